@@ -1,0 +1,165 @@
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include "instance.h"
+
+static const char *state_name(InstanceState s) {
+    switch (s) {
+    case ST_INSTANTIATED: return "instantiated";
+    case ST_INITIALIZATION: return "initialization mode";
+    case ST_STEP: return "step mode";
+    case ST_TERMINATED: return "terminated";
+    case ST_ERROR: return "error";
+    default: return "unknown";
+    }
+}
+
+void logf_(Instance *inst, Status st, const char *fmt, ...) {
+    char msg[512];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(msg, sizeof msg, fmt, ap);
+    va_end(ap);
+    if (inst->log && (inst->logging_on || st != RS_OK))
+        inst->log(inst, st, st == RS_ERROR ? "logStatusError" : "logEvents", msg);
+}
+
+Instance *instance_new(const char *name, LogFn log, void *env, int logging_on) {
+    Instance *inst = (Instance *)calloc(1, sizeof(Instance));
+    if (!inst) return NULL;
+    snprintf(inst->instance_name, sizeof inst->instance_name, "%s", name ? name : "");
+    inst->log = log;
+    inst->env = env;
+    inst->logging_on = logging_on;
+    instance_reset(inst);
+    return inst;
+}
+
+void instance_free(Instance *inst) { free(inst); }
+
+void instance_reset(Instance *inst) {
+    memset(&inst->s, 0, sizeof inst->s);
+    for (int i = 0; i < N_VARS; i++) inst->s.values[i] = VARIABLES[i].start;
+    inst->s.state = ST_INSTANTIATED;
+    inst->s.dirty = 1;
+    model_start(inst);
+}
+
+int allowed(Instance *inst, const char *function, int states) {
+    if (inst->s.state & states) return 0;
+    logf_(inst, RS_ERROR, "%s must not be called in %s", function, state_name(inst->s.state));
+    inst->s.state = ST_ERROR;
+    return 1;
+}
+
+static const VarInfo *lookup(Instance *inst, unsigned vr, VarType type) {
+    if (vr >= N_VARS || VARIABLES[vr].name == NULL) {
+        logf_(inst, RS_ERROR, "unknown value reference %u", vr);
+        return NULL;
+    }
+    if (VARIABLES[vr].type != type) {
+        logf_(inst, RS_ERROR, "variable %s (value reference %u) is not of the requested type",
+              VARIABLES[vr].name, vr);
+        return NULL;
+    }
+    return &VARIABLES[vr];
+}
+
+double current_time(const Instance *inst) {
+    return inst->s.start_time + (double)inst->s.sample * model_sample_time(inst);
+}
+
+Status get_value(Instance *inst, unsigned vr, VarType type, double *value) {
+    if (vr == VR_TIME) { *value = current_time(inst); return RS_OK; }
+    if (!lookup(inst, vr, type)) return RS_ERROR;
+    *value = inst->s.values[vr];
+    return RS_OK;
+}
+
+Status set_value(Instance *inst, unsigned vr, VarType type, double value) {
+    const VarInfo *v = lookup(inst, vr, type);
+    if (!v) return RS_ERROR;
+    int init_or_before = inst->s.state & (ST_INSTANTIATED | ST_INITIALIZATION);
+    int ok;
+    switch (v->causality) {
+    case CAUS_INPUT: ok = inst->s.state & (ST_INSTANTIATED | ST_INITIALIZATION | ST_STEP); break;
+    case CAUS_PARAMETER: ok = init_or_before || (v->variability == VAR_TUNABLE && inst->s.state == ST_STEP); break;
+    default: ok = 0;
+    }
+    if (!ok) {
+        logf_(inst, RS_ERROR, "variable %s (causality %s, variability %s) cannot be set in %s",
+              v->name, CAUSALITY_NAMES[v->causality], VARIABILITY_NAMES[v->variability],
+              state_name(inst->s.state));
+        return RS_ERROR;
+    }
+    if (isnan(value) || value < v->min || value > v->max) {
+        logf_(inst, RS_ERROR, "%s = %g is outside its range [%g, %g]", v->name, value, v->min, v->max);
+        return RS_ERROR;
+    }
+    if (type == TYPE_INT && value != floor(value)) {
+        logf_(inst, RS_ERROR, "%s must be an integer, got %g", v->name, value);
+        return RS_ERROR;
+    }
+    inst->s.values[vr] = value;
+    if (v->causality == CAUS_PARAMETER) inst->s.dirty = 1;
+    return RS_OK;
+}
+
+static Status prepare(Instance *inst) {
+    if (!inst->s.dirty) return RS_OK;
+    const char *err = model_prepare(inst);
+    if (err) {
+        logf_(inst, RS_ERROR, "%s", err);
+        inst->s.state = ST_ERROR;
+        return RS_ERROR;
+    }
+    inst->s.dirty = 0;
+    return RS_OK;
+}
+
+Status enter_initialization(Instance *inst, double start_time) {
+    inst->s.start_time = start_time;
+    inst->s.sample = 0;
+    inst->s.state = ST_INITIALIZATION;
+    return RS_OK;
+}
+
+Status exit_initialization(Instance *inst) {
+    if (prepare(inst) != RS_OK) return RS_ERROR;
+    const char *err = model_initialize(inst);
+    if (err) {
+        logf_(inst, RS_ERROR, "%s", err);
+        inst->s.state = ST_ERROR;
+        return RS_ERROR;
+    }
+    inst->s.state = ST_STEP;
+    return RS_OK;
+}
+
+Status do_step(Instance *inst, double t, double h) {
+    double ts = model_sample_time(inst);
+    double now = current_time(inst);
+    if (fabs(t - now) > 1e-9 * fmax(1.0, fabs(now)) + 1e-3 * ts) {
+        logf_(inst, RS_ERROR, "doStep at t = %.12g, but the FMU is at t = %.12g", t, now);
+        return RS_ERROR;
+    }
+    double n_real = h / ts;
+    int64_t n = (int64_t)llround(n_real);
+    if (n < 1 || fabs(n_real - (double)n) > 1e-6) {
+        logf_(inst, RS_ERROR, "communication step %.12g s is not a whole multiple of the sample time %.12g s", h, ts);
+        return RS_ERROR;
+    }
+    if (prepare(inst) != RS_OK) return RS_ERROR;
+    for (int64_t i = 0; i < n; i++) {
+        const char *err = model_sample(inst);
+        if (err) {
+            logf_(inst, RS_ERROR, "t = %.9g s: %s", current_time(inst), err);
+            inst->s.state = ST_ERROR;
+            return RS_ERROR;
+        }
+        inst->s.sample++;
+    }
+    return RS_OK;
+}

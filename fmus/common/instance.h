@@ -1,0 +1,69 @@
+/* The part of an FMU that does not depend on the FMI version: variable storage,
+ * the calling-sequence state machine, range checks and logging.
+ * Written once for every model under fmus/; a model provides model.c plus the
+ * variables.h that `reflearn build` generates from its model.toml. */
+#ifndef REFLEARN_INSTANCE_H
+#define REFLEARN_INSTANCE_H
+
+#include <stddef.h>
+#include <stdint.h>
+#include "variables.h"   /* generated: N_VARS, VR_*, VARIABLES[], ModelState via config.h */
+
+typedef enum {
+    ST_INSTANTIATED    = 1 << 0,
+    ST_INITIALIZATION  = 1 << 1,
+    ST_STEP            = 1 << 2,
+    ST_TERMINATED      = 1 << 3,
+    ST_ERROR           = 1 << 4,
+    ST_ANY             = 0x1F
+} InstanceState;
+
+typedef enum { RS_OK = 0, RS_WARNING = 1, RS_ERROR = 3 } Status;
+
+typedef struct Instance Instance;
+typedef void (*LogFn)(Instance *inst, Status status, const char *category, const char *message);
+
+/* Everything get/set FMU state must capture: copied as one block. */
+typedef struct {
+    double values[N_VARS];
+    ModelState model;
+    int64_t sample;      /* samples done since start time */
+    double start_time;
+    int dirty;           /* a parameter changed: model_prepare() before the next sample */
+    InstanceState state;
+} Snapshot;
+
+struct Instance {
+    char instance_name[128];
+    LogFn log;
+    void *env;           /* the FMI version's callbacks */
+    int logging_on;
+    Snapshot s;
+};
+
+Instance *instance_new(const char *name, LogFn log, void *env, int logging_on);
+void instance_free(Instance *inst);
+void instance_reset(Instance *inst);
+void logf_(Instance *inst, Status st, const char *fmt, ...);
+
+/* 0 when the call is allowed in the current state, else logs and sets ST_ERROR */
+int allowed(Instance *inst, const char *function, int states);
+
+Status get_value(Instance *inst, unsigned vr, VarType type, double *value);
+Status set_value(Instance *inst, unsigned vr, VarType type, double value);
+
+Status enter_initialization(Instance *inst, double start_time);
+Status exit_initialization(Instance *inst);
+Status do_step(Instance *inst, double t, double h);
+double current_time(const Instance *inst);
+
+/* Implemented by each model (model.c). Return 0 on success, else a message. */
+void model_start(Instance *inst);                 /* state after instantiation / reset */
+const char *model_prepare(Instance *inst);        /* derived quantities from parameters */
+const char *model_initialize(Instance *inst);     /* outputs at the start time */
+const char *model_sample(Instance *inst);         /* advance exactly one sample time */
+double model_sample_time(const Instance *inst);
+
+#define V(inst, name) ((inst)->s.values[VR_##name])
+
+#endif

@@ -1,0 +1,59 @@
+"""Safe extraction of FMU archives: an FMU is a zip from someone else.
+
+Every entry is checked before anything is written: no absolute paths, no drive letters,
+no backslashes, no '..' that leaves the folder, no symbolic links, and a cap on the
+total uncompressed size (zip bombs).
+"""
+from __future__ import annotations
+
+import stat
+import tempfile
+import zipfile
+from pathlib import Path, PurePosixPath
+
+MAX_TOTAL_BYTES = 2 * 1024 ** 3
+
+
+class UnsafeArchive(ValueError):
+    pass
+
+
+def check_archive(path: str | Path, max_total: int = MAX_TOTAL_BYTES) -> list[str]:
+    """Raise UnsafeArchive naming the first bad entry; return the entry names."""
+    path = Path(path)
+    try:
+        zf = zipfile.ZipFile(path)
+    except (zipfile.BadZipFile, OSError) as e:
+        raise UnsafeArchive(f"{path}: not a readable zip archive ({e})") from None
+    with zf:
+        total = 0
+        names = []
+        for info in zf.infolist():
+            name = info.filename
+            p = PurePosixPath(name)
+            if "\\" in name or ":" in name or p.is_absolute() or name.startswith("/"):
+                raise UnsafeArchive(f"{path}: entry {name!r} has an absolute path or a drive letter")
+            if ".." in p.parts:
+                raise UnsafeArchive(f"{path}: entry {name!r} would be written outside the extraction folder")
+            mode = info.external_attr >> 16
+            if stat.S_ISLNK(mode):
+                raise UnsafeArchive(f"{path}: entry {name!r} is a symbolic link")
+            total += info.file_size
+            if total > max_total:
+                raise UnsafeArchive(f"{path}: uncompressed size exceeds {max_total} bytes")
+            names.append(name)
+    return names
+
+
+def safe_extract(path: str | Path, target: str | Path | None = None) -> Path:
+    """Extract an FMU after check_archive(); returns the folder."""
+    check_archive(path)
+    target = Path(target) if target else Path(tempfile.mkdtemp(prefix="reflearn_fmu_"))
+    root = target.resolve()
+    with zipfile.ZipFile(path) as zf:
+        for info in zf.infolist():
+            dest = (root / info.filename).resolve()
+            if root not in dest.parents and dest != root:
+                raise UnsafeArchive(f"{path}: entry {info.filename!r} resolves outside the extraction folder")
+        zf.extractall(root)
+    return root

@@ -1,0 +1,105 @@
+"""The reflearn command: verbs in the manner of fmpy's CLI.
+
+  reflearn build [--force] [--out DIR]     build every FMU under fmus/
+  reflearn info FMU                        a plant's interface as the master sees it
+  reflearn run SCENARIO [--out DIR] [--set key=value ...]
+  reflearn train SCENARIO                  collect data, train and export the DNN
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def _cmd_build(args):
+    from .fmubuild import DEFAULT_OUT_DIR, build_all
+    paths = build_all(Path(args.out) if args.out else DEFAULT_OUT_DIR, force=args.force)
+    for p in paths:
+        print(p)
+    return 0
+
+
+def _cmd_info(args):
+    from .fmu import FmuComponent, VariableMap, declared_unit
+    from .master import resolve_fmu
+    names = dict(m.split("=", 1) for m in args.map)
+    comp = FmuComponent(resolve_fmu(args.fmu, args.fmi_version), VariableMap(names), required=("x_r", "x"))
+    md = comp.md
+    print(f"{comp.path.name}: FMI {md.fmiVersion} co-simulation, model {md.modelName!r}, "
+          f"step {comp.step:g} s (DefaultExperiment)")
+    print("Signals the master connects (ours -> FMU variable, scale):")
+    for m in list(comp.inputs.values()) + list(comp.outputs.values()):
+        print(f"  {m.signal:7s} -> {m.variable:12s} {m.causality:7s} scale {m.scale:g}")
+    print("Parameters:")
+    for v in md.modelVariables:
+        if v.causality == "parameter":
+            unit = declared_unit(v) or ""
+            print(f"  {v.name:14s} = {str(v.start):>24s} {unit:10s} {v.description or ''}")
+    comp.close()
+    return 0
+
+
+def _cmd_run(args):
+    from . import scenario
+    from .master import run_scenario
+    from .report import markdown_table
+    overrides = list(args.set)
+    if args.out:
+        overrides.append(f'run.out="{args.out}"')
+    resolved = scenario.load(args.scenario, overrides)
+    root = run_scenario(resolved, file=args.scenario, quiet=args.quiet)
+    from .results import RunFolder
+    print(markdown_table(RunFolder(root).read_metrics()))
+    print(f"report: {root / 'report.md'}")
+    return 0
+
+
+def _cmd_train(args):
+    from . import scenario
+    from .dnn import train_from_scenario
+    resolved = scenario.load(args.scenario, list(args.set))
+    for path in train_from_scenario(resolved, force=args.force):
+        print(path)
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="reflearn", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("build", help="build the FMUs under fmus/ (skips what is up to date)")
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--out", help="output folder (default build/fmus)")
+    p.set_defaults(func=_cmd_build)
+    p = sub.add_parser("info", help="show a plant FMU's interface the way the master sees it")
+    p.add_argument("fmu", help="FMU path or bundled:NAME")
+    p.add_argument("--fmi-version", type=int, default=2, choices=(2, 3))
+    p.add_argument("--map", action="append", default=[], metavar="SIGNAL=NAME")
+    p.set_defaults(func=_cmd_info)
+    p = sub.add_parser("run", help="run a scenario file")
+    p.add_argument("scenario")
+    p.add_argument("--out", help="output folder (default results/NAME)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario key, e.g. --set run.iterations=3")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=_cmd_run)
+    p = sub.add_parser("train", help="collect training data, train and export the scenario's DNN")
+    p.add_argument("scenario")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--force", action="store_true", help="retrain even if a matching model exists")
+    p.set_defaults(func=_cmd_train)
+    args = parser.parse_args(argv)
+    from .fmu import FmuError
+    from .scenario import ScenarioError
+    try:
+        return args.func(args)
+    except (ScenarioError, FmuError, FileNotFoundError) as e:
+        print(f"reflearn {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("reflearn: interrupted; finished iterations are on disk", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

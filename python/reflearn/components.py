@@ -1,0 +1,107 @@
+"""The interfaces the master connects: what a generator gives, what a learner sees.
+
+- A *plant* has `step` (its sample time) and `simulate(inputs) -> outputs` over whole
+  sequences: an FMU (reflearn.fmu.FmuComponent) or a Python slave (PythonSlave below).
+- A *generator* turns the desired trajectory x_d into the first Command (x_r, u_ff) at
+  once: identity, the offline DNN, or a generator FMU stepped through x_d.
+- A *learner* starts from that Command and returns the next one after each iteration
+  (RBFNN, ILC), or keeps it (NoLearner).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass
+class Command:
+    """What the plant is given for one iteration: reference x_r [um], feedforward u_ff [V]."""
+    x_r: np.ndarray
+    u_ff: np.ndarray | None = None
+
+
+@dataclass
+class IterationRecord:
+    """One finished iteration, as the learner sees it (all arrays of the same length)."""
+    iteration: int
+    t: np.ndarray
+    x_d: np.ndarray
+    x_r: np.ndarray
+    u_ff: np.ndarray | None
+    x: np.ndarray
+    metrics: dict
+
+
+class LearningStopped(Exception):
+    """A learner gave up (divergence, NaN): the message says why; the master keeps the best."""
+
+
+class Plant(Protocol):
+    step: float
+
+    def simulate(self, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]: ...
+
+
+class Generator(Protocol):
+    def generate(self, t: np.ndarray, x_d: np.ndarray) -> Command: ...
+
+
+class Learner(Protocol):
+    def start(self, t: np.ndarray, x_d: np.ndarray, first: Command) -> Command: ...
+
+    def update(self, record: IterationRecord) -> Command: ...
+
+
+class IdentityGenerator:
+    """x_r = x_d: the stage's own controller alone (the PID row of Table 3)."""
+
+    def generate(self, t, x_d):
+        return Command(x_r=np.array(x_d, dtype=float))
+
+
+class NoLearner:
+    """Keeps the generator's command for every iteration."""
+
+    def start(self, t, x_d, first):
+        self.command = first
+        return first
+
+    def update(self, record):
+        return self.command
+
+
+class PythonSlave:
+    """A Python object stepped in-process as a plant or generator.
+
+    `model` has reset() and step(t, h, inputs: dict) -> dict of outputs; outputs at
+    sample 0 come from model.outputs() after reset, as for an FMU after initialisation.
+    """
+
+    def __init__(self, model, step: float):
+        self.model = model
+        self.step = step
+
+    def simulate(self, inputs):
+        n = len(next(iter(inputs.values())))
+        self.model.reset()
+        first = self.model.outputs()
+        out = {k: np.empty(n) for k in first}
+        for k, v in first.items():
+            out[k][0] = v
+        for i in range(n - 1):
+            y = self.model.step(i * self.step, self.step, {s: a[i] for s, a in inputs.items()})
+            for s, v in y.items():
+                out[s][i + 1] = v
+        return out
+
+
+class FmuGenerator:
+    """A generator FMU (input x_d, output x_r) stepped through the whole x_d at once."""
+
+    def __init__(self, component):
+        self.component = component
+
+    def generate(self, t, x_d):
+        return Command(x_r=self.component.simulate({"x_d": x_d})["x_r"])

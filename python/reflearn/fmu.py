@@ -1,0 +1,278 @@
+"""An FMU (FMI 2.0 or 3.0 co-simulation, any vendor's) as a component of the master.
+
+The master speaks our signal names and units (x_r, x, u_ff, d in um and V); a
+VariableMap translates them to the FMU's names and units. `simulate` steps the FMU at
+a fixed communication step through whole input sequences, calling the FMI functions
+through ctypes with preallocated buffers (the per-step cost is the FMI call itself).
+"""
+from __future__ import annotations
+
+import ctypes
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from fmpy import read_model_description
+from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi3 import FMU3Slave
+
+from .archive import safe_extract
+
+# factors to our units: value_ours = value_fmu * factor
+UNIT_FACTORS = {
+    "um": {"m": 1e6, "mm": 1e3, "um": 1.0, "µm": 1.0, "nm": 1e-3},
+    "V": {"V": 1.0, "mV": 1e-3, "kV": 1e3},
+}
+SIGNAL_UNITS = {"x_r": "um", "x_d": "um", "x": "um", "x_true": "um", "u_ff": "V", "u": "V", "d": "V"}
+INPUT_SIGNALS = ("x_r", "u_ff", "d")
+OUTPUT_SIGNALS = ("x", "x_true", "u")
+
+
+class FmuError(RuntimeError):
+    """An FMU that cannot be used as asked: the message names the FMU and the variable."""
+
+
+@dataclass
+class Mapped:
+    signal: str          # our name
+    variable: str        # the FMU's name
+    scale: float         # value_fmu = value_ours * scale
+    vr: int
+    causality: str
+
+
+@dataclass
+class VariableMap:
+    """Our signal name -> FMU variable name and scale (value_fmu = value_ours * scale)."""
+    names: dict = field(default_factory=dict)
+    scales: dict = field(default_factory=dict)
+
+    def variable(self, signal: str) -> str:
+        return self.names.get(signal, signal)
+
+
+def declared_unit(var) -> str | None:
+    unit = getattr(var, "unit", None)
+    if unit is None and getattr(var, "declaredType", None) is not None:
+        unit = getattr(var.declaredType, "unit", None)
+    return unit
+
+
+def unit_scale(signal: str, unit: str | None, fmu_name: str, var_name: str) -> float:
+    """Scale from our unit to the FMU's declared unit (value_fmu = value_ours * scale)."""
+    ours = SIGNAL_UNITS.get(signal)
+    if ours is None or unit is None:
+        return 1.0
+    factors = UNIT_FACTORS[ours]
+    if unit not in factors:
+        raise FmuError(f"{fmu_name}: variable {var_name!r} (mapped to {signal}) has unit {unit!r}, "
+                       f"which cannot be converted to {ours}; give a scale in the variable map")
+    return 1.0 / factors[unit]
+
+
+class FmuComponent:
+    """A co-simulation FMU stepped by the master.
+
+    inputs/outputs: our signal names to connect. parameters: FMU variable name -> value.
+    """
+
+    def __init__(self, path: str | Path, varmap: VariableMap | None = None, parameters: dict | None = None,
+                 inputs=INPUT_SIGNALS, outputs=OUTPUT_SIGNALS, required=("x_r", "x"), step: float | None = None,
+                 instance_name: str = "plant"):
+        self.path = Path(path)
+        if not self.path.exists():
+            raise FmuError(f"FMU not found: {self.path}")
+        self.varmap = varmap or VariableMap()
+        self.md = read_model_description(str(self.path), validate=False)
+        if self.md.coSimulation is None:
+            raise FmuError(f"{self.path.name}: the FMU does not support co-simulation")
+        self.fmi_version = int(self.md.fmiVersion.split(".")[0])
+        self.variables = {v.name: v for v in self.md.modelVariables}
+        self.inputs = self._connect(inputs, required, ("input",))
+        self.outputs = self._connect(outputs, required, ("output",))
+        self.parameters = dict(parameters or {})
+        for name in self.parameters:
+            if name not in self.variables:
+                raise FmuError(f"{self.path.name}: no variable {name!r} to set as a parameter "
+                               f"(parameters: {', '.join(self.parameter_names())})")
+            if self.variables[name].causality not in ("parameter", "input"):
+                raise FmuError(f"{self.path.name}: {name!r} has causality {self.variables[name].causality}, not parameter")
+        default_step = self.md.defaultExperiment.stepSize if self.md.defaultExperiment else None
+        self.step = float(step or default_step or 0)
+        if not self.step:
+            raise FmuError(f"{self.path.name}: no step size: the FMU has no DefaultExperiment stepSize, give plant.step")
+        self._unzipdir = safe_extract(self.path)
+        self._slave = None
+        self._needs_reset = False
+
+    # ---- interface description ----
+    def parameter_names(self) -> list[str]:
+        return [v.name for v in self.md.modelVariables if v.causality == "parameter"]
+
+    def _connect(self, signals, required, causalities) -> dict[str, Mapped]:
+        out = {}
+        for sig in signals:
+            name = self.varmap.variable(sig)
+            var = self.variables.get(name)
+            if var is None:
+                if sig in required:
+                    raise FmuError(f"{self.path.name}: no variable {name!r} for signal {sig} "
+                                   f"(map it with plant.map.{sig} = \"NAME\")")
+                continue
+            if var.causality not in causalities:
+                raise FmuError(f"{self.path.name}: variable {name!r} (signal {sig}) has causality "
+                               f"{var.causality!r}, expected {' or '.join(causalities)}")
+            if var.type not in ("Real", "Float64", "Float32"):
+                raise FmuError(f"{self.path.name}: variable {name!r} (signal {sig}) is {var.type}, expected a real")
+            scale = self.varmap.scales.get(sig)
+            if scale is None:
+                scale = unit_scale(sig, declared_unit(var), self.path.name, name)
+            out[sig] = Mapped(sig, name, float(scale), int(var.valueReference), var.causality)
+        return out
+
+    # ---- lifecycle ----
+    def _new_slave(self):
+        cls = FMU2Slave if self.fmi_version == 2 else FMU3Slave
+        kwargs = dict(guid=self.md.guid) if self.fmi_version == 2 else dict(instantiationToken=self.md.instantiationToken)
+        slave = cls(unzipDirectory=str(self._unzipdir), modelIdentifier=self.md.coSimulation.modelIdentifier,
+                    instanceName=self._instance_name(), **kwargs)
+        slave.instantiate()
+        return slave
+
+    def _instance_name(self) -> str:
+        return "plant"
+
+    def _set_parameters(self, slave) -> None:
+        for name, value in self.parameters.items():
+            var = self.variables[name]
+            vr = [var.valueReference]
+            if var.type in ("Integer", "Int32", "Int64", "Enumeration"):
+                (slave.setInteger if self.fmi_version == 2 else slave.setInt32)(vr, [int(value)])
+            elif var.type == "Boolean":
+                slave.setBoolean(vr, [bool(value)])
+            else:
+                (slave.setReal if self.fmi_version == 2 else slave.setFloat64)(vr, [float(value)])
+
+    def _start(self):
+        if self._slave is None:
+            self._slave = self._new_slave()
+        elif self._needs_reset:
+            try:
+                self._slave.reset()
+            except Exception:   # reset not supported or failed: a fresh instance
+                self._discard()
+                self._slave = self._new_slave()
+        s = self._slave
+        self._needs_reset = True
+        if self.fmi_version == 2:
+            s.setupExperiment(startTime=0.0)
+        self._set_parameters(s)
+        if self.fmi_version == 2:
+            s.enterInitializationMode()
+        else:
+            s.enterInitializationMode(startTime=0.0)
+        s.exitInitializationMode()
+        return s
+
+    def _discard(self):
+        if self._slave is not None:
+            try:
+                self._slave.freeInstance()
+            except Exception:
+                pass
+            self._slave = None
+
+    def close(self):
+        self._discard()
+        shutil.rmtree(self._unzipdir, ignore_errors=True)
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    # ---- stepping ----
+    def simulate(self, inputs: dict[str, np.ndarray], n: int | None = None) -> dict[str, np.ndarray]:
+        """Step through whole input sequences (our names and units); one sample per step.
+
+        Output sample k is the FMU's output at t_k = k * step: sample 0 after
+        initialisation, sample k after the step from t_{k-1} that used input sample k-1.
+        """
+        if n is None:
+            n = len(next(iter(inputs.values())))
+        unknown = set(inputs) - set(self.inputs)
+        if unknown:
+            raise FmuError(f"{self.path.name}: no input for signal(s) {', '.join(sorted(unknown))}")
+        ins = [self.inputs[s] for s in inputs]
+        outs = list(self.outputs.values())
+        u = np.empty((n, len(ins)))
+        for j, m in enumerate(ins):
+            arr = np.asarray(inputs[m.signal], dtype=float)
+            if arr.shape != (n,):
+                raise FmuError(f"input {m.signal} has shape {arr.shape}, expected ({n},)")
+            u[:, j] = arr * m.scale
+        y = np.empty((n, len(outs)))
+        slave = self._start()
+        try:
+            self._loop(slave, ins, outs, u, y)
+        except FmuError:
+            self._discard()
+            raise
+        for j, m in enumerate(outs):
+            y[:, j] /= m.scale
+        return {m.signal: y[:, j].copy() for j, m in enumerate(outs)}
+
+    def _loop(self, slave, ins, outs, u, y):
+        n = len(u)
+        h = float(self.step)
+        if self.fmi_version == 2:
+            dll, comp = slave.dll, slave.component
+            set_real, do_step, get_real = dll.fmi2SetReal, dll.fmi2DoStep, dll.fmi2GetReal
+            set_real.argtypes = get_real.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p]
+            do_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int]
+            step = lambda t: do_step(comp, t, h, 1)
+            setv = lambda vr, nv, buf: set_real(comp, vr, nv, buf)
+            getv = lambda vr, nv, buf: get_real(comp, vr, nv, buf)
+        else:
+            dll, comp = slave.dll, slave.instance
+            set_f, do_step, get_f = dll.fmi3SetFloat64, dll.fmi3DoStep, dll.fmi3GetFloat64
+            set_f.argtypes = get_f.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_size_t]
+            do_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_bool,
+                                ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+            flags = (ctypes.c_bool * 3)()
+            last = ctypes.c_double()
+            p0, p1, p2, pl = (ctypes.addressof(flags), ctypes.addressof(flags) + 1,
+                              ctypes.addressof(flags) + 2, ctypes.addressof(last))
+            step = lambda t: do_step(comp, t, h, True, p0, p1, p2, pl)
+            setv = lambda vr, nv, buf: set_f(comp, vr, nv, buf, nv)
+            getv = lambda vr, nv, buf: get_f(comp, vr, nv, buf, nv)
+        n_in, n_out = len(ins), len(outs)
+        vr_in = (ctypes.c_uint32 * n_in)(*[m.vr for m in ins])
+        vr_out = (ctypes.c_uint32 * n_out)(*[m.vr for m in outs])
+        ubuf = np.ascontiguousarray(u)
+        ybuf = np.zeros(n_out)
+        yaddr = ybuf.ctypes.data
+        row = ubuf.strides[0]
+        uaddr = ubuf.ctypes.data
+        if n_in and setv(vr_in, n_in, uaddr) > 1:
+            raise FmuError(self._where("setting inputs", 0.0))
+        if getv(vr_out, n_out, yaddr) > 1:
+            raise FmuError(self._where("reading outputs after initialisation", 0.0))
+        y[0] = ybuf
+        for k in range(n - 1):
+            t = k * h
+            if n_in and setv(vr_in, n_in, uaddr + k * row) > 1:
+                raise FmuError(self._where("setting inputs", t))
+            if step(t) > 1:
+                raise FmuError(self._where("doStep", t))
+            if getv(vr_out, n_out, yaddr) > 1:
+                raise FmuError(self._where("reading outputs", t + h))
+            y[k + 1] = ybuf
+        if not np.all(np.isfinite(y)):
+            bad = int(np.argmax(~np.all(np.isfinite(y), axis=1)))
+            raise FmuError(f"{self.path.name}: output is NaN or Inf at t = {bad * h:.6g} s (sample {bad})")
+
+    def _where(self, what: str, t: float) -> str:
+        return f"{self.path.name}: {what} failed at t = {t:.6g} s (see the FMU's log above)"

@@ -1,0 +1,204 @@
+"""The master: runs a scenario's methods, iteration by iteration, on the plant FMU.
+
+For each method: the generator turns x_d into the first command; for j = 1..N the plant
+is reset and stepped through the whole trajectory, the iteration is written to disk
+with its metrics (Eqs. 39-42), and the learner computes the next command. A method
+stops early when e_rms falls below the scenario's threshold (Section 5.3 iii) or when
+its learner gives up; the best reference so far is kept either way.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import fmubuild
+from .components import Command, IdentityGenerator, IterationRecord, LearningStopped, NoLearner
+from .fmu import FmuComponent, FmuError, VariableMap
+from .metrics import tracking_metrics
+from .results import RunFolder, read_signals, write_json, write_signals
+from .scenario import ScenarioError, digest
+from .trajectories import NurbsSpec, random_nurbs
+
+
+def resolve_fmu(spec: str, fmi_version: int = 2) -> Path:
+    if spec.startswith("bundled:"):
+        return fmubuild.bundled_fmu(spec.split(":", 1)[1], fmi_version)
+    return Path(spec)
+
+
+def make_plant(plant: dict, extra_parameters: dict | None = None, file="<scenario>") -> FmuComponent:
+    names = {sig: e["name"] for sig, e in plant["map"].items()}
+    scales = {sig: e["scale"] for sig, e in plant["map"].items() if "scale" in e}
+    params = {**plant["parameters"], **(extra_parameters or {})}
+    path = resolve_fmu(plant["fmu"], plant["fmi_version"])
+    try:
+        return FmuComponent(path, VariableMap(names, scales), params, step=plant["step"] or None)
+    except FmuError as e:
+        raise ScenarioError(file, "plant", str(e)) from None
+
+
+def make_trajectory(traj: dict, step: float, file="<scenario>") -> tuple[np.ndarray, np.ndarray]:
+    if traj["kind"] == "nurbs":
+        spec = NurbsSpec(seed=traj["seed"], duration=traj["duration"], sample_time=step, low=traj["low"],
+                         high=traj["high"], max_speed=traj["max_speed"], dt_min=traj["dt_min"], dt_max=traj["dt_max"])
+        return random_nurbs(spec)
+    path = Path(traj["file"])
+    try:
+        data = read_signals(path)
+    except (OSError, ValueError) as e:
+        raise ScenarioError(file, "trajectory.file", f"cannot read {path}: {e}") from None
+    if "time" not in data or "x_d" not in data:
+        raise ScenarioError(file, "trajectory.file", f"{path} needs columns 'time' and 'x_d'")
+    t = np.arange(0, data["time"][-1] - data["time"][0] + step / 2, step)
+    return t, np.interp(t + data["time"][0], data["time"], data["x_d"])
+
+
+def make_generator(method: dict, resolved: dict, plant: FmuComponent, file):
+    kind = method["generator"]
+    if kind == "identity":
+        return IdentityGenerator()
+    if kind == "dnn":
+        from .dnn import DnnGenerator, ensure_model
+        return DnnGenerator(ensure_model(resolved, method, plant))
+    if kind == "fmu":
+        from .components import FmuGenerator
+        comp = FmuComponent(method["generator_fmu"], inputs=("x_d",), outputs=("x_r",), required=("x_d", "x_r"),
+                            step=plant.step)
+        return FmuGenerator(comp)
+    raise ScenarioError(file, "method.generator", f"unknown generator {kind!r}")
+
+
+def make_learner(method: dict, step: float, file):
+    kind, opts = method["learner"], dict(method["learner_options"])
+    try:
+        if kind == "none":
+            return NoLearner()
+        if kind == "rbfnn":
+            from .rbfnn import RbfnnLearner
+            return RbfnnLearner(sample_time=step, **opts)
+        if kind in ("ilc_uff", "ilc_reference"):
+            from .ilc import IlcLearner
+            return IlcLearner(target="u_ff" if kind == "ilc_uff" else "x_r", sample_time=step, **opts)
+    except TypeError as e:
+        raise ScenarioError(file, "method.learner_options", str(e)) from None
+    raise ScenarioError(file, "method.learner", f"unknown learner {kind!r}")
+
+
+def _feedforward(method, resolved, plant, t, x_d, command: Command) -> Command:
+    if method["feedforward"] == "forward_dnn":
+        from .forward_dnn import forward_feedforward
+        command.u_ff = forward_feedforward(resolved, method, plant, t, x_d)
+    return command
+
+
+class Progress:
+    """One line per iteration; a tqdm bar when the output is a terminal."""
+
+    def __init__(self, total: int, label: str, quiet: bool):
+        self.quiet = quiet
+        self.bar = None
+        if not quiet and sys.stderr.isatty():
+            from tqdm import tqdm
+            self.bar = tqdm(total=total, desc=label, unit="iter", leave=True)
+        self.label = label
+
+    def update(self, j: int, m: dict, seconds: float):
+        msg = f"e_rms={m['e_rms']:.4g} um e_max={m['e_max']:.4g} um"
+        if self.bar:
+            self.bar.set_postfix_str(msg)
+            self.bar.update(1)
+        elif not self.quiet:
+            print(f"  {self.label} iteration {j}: {msg} ({seconds:.2f} s)", file=sys.stderr, flush=True)
+
+    def close(self):
+        if self.bar:
+            self.bar.close()
+
+
+def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t, x_d, plant: FmuComponent,
+               file, quiet=False) -> dict:
+    run = resolved["run"]
+    n_iter = method["iterations"] or run["iterations"]
+    name = method["name"]
+    entry = metrics["methods"].setdefault(name, {"iterations": [], "status": "running"})
+    generator = make_generator(method, resolved, plant, file)
+    learner = make_learner(method, plant.step, file)
+    t0 = time.perf_counter()
+    first = _feedforward(method, resolved, plant, t, x_d, generator.generate(t, x_d))
+    entry["generator_seconds"] = time.perf_counter() - t0
+    if first.u_ff is not None and "u_ff" not in plant.inputs:
+        raise ScenarioError(file, "plant.map.u_ff", f"method {name} needs a u_ff input, and the plant has none")
+    command = learner.start(t, x_d, first)
+    progress = Progress(n_iter, name, quiet)
+    best = None
+    try:
+        for j in range(1, n_iter + 1):
+            t1 = time.perf_counter()
+            inputs = {"x_r": command.x_r}
+            if command.u_ff is not None:
+                inputs["u_ff"] = command.u_ff
+            out = plant.simulate(inputs)
+            m = tracking_metrics(out["x"], x_d)
+            folder.write_iteration(name, j, t, x_d, command.x_r, command.u_ff, out["x"])
+            entry["iterations"].append(m)
+            if best is None or m["e_rms"] < best[1]["e_rms"]:
+                best = (j, m, command)
+            entry["final_iteration"] = best[0]
+            folder.write_metrics(metrics)
+            progress.update(j, m, time.perf_counter() - t1)
+            if run["threshold"] > 0 and m["e_rms"] < run["threshold"]:
+                entry["status"] = "converged"
+                entry["message"] = f"e_rms {m['e_rms']:.4g} um below the threshold {run['threshold']:g} um at iteration {j}"
+                entry["final_iteration"] = j
+                best = (j, m, command)
+                break
+            if j < n_iter:
+                command = learner.update(IterationRecord(j, t, x_d, command.x_r, command.u_ff, out["x"], m))
+        else:
+            entry["status"] = "done"
+    except LearningStopped as e:
+        entry["status"] = "stopped"
+        entry["message"] = f"{e}; kept the reference of iteration {best[0]} (e_rms {best[1]['e_rms']:.4g} um)"
+    finally:
+        progress.close()
+    j, m, cmd = best
+    write_signals(folder.method_dir(name) / "final_reference.csv",
+                  {"time": t, "x_r": cmd.x_r, "u_ff": np.zeros_like(t) if cmd.u_ff is None else cmd.u_ff})
+    folder.write_metrics(metrics)
+    return entry
+
+
+def run_scenario(resolved: dict, file="<scenario>", quiet=False) -> Path:
+    """Run every method of a resolved scenario; returns the run folder."""
+    from .report import write_report
+    folder = RunFolder(resolved["run"]["out"])
+    write_json(folder.root / "scenario.json", resolved)
+    base_plant = make_plant(resolved["plant"], file=file)
+    t, x_d = make_trajectory(resolved["trajectory"], base_plant.step, file)
+    noise = {**_start_values(base_plant), **resolved["plant"]["parameters"]}.get("noise_rms")
+    metrics = {"name": resolved["run"]["name"], "description": resolved["run"]["description"],
+               "scenario_sha256": digest(resolved), "plant": str(base_plant.path.name), "step": base_plant.step,
+               "samples": len(t), "noise_floor_rms": noise, "methods": {}}
+    folder.write_metrics(metrics)
+    for method in resolved["method"]:
+        plant = base_plant if not method["parameters"] else make_plant(resolved["plant"], method["parameters"], file)
+        run_method(method, resolved, folder, metrics, t, x_d, plant, file, quiet)
+        if plant is not base_plant:
+            plant.close()
+    base_plant.close()
+    write_report(folder.root)
+    return folder.root
+
+
+def _start_values(plant: FmuComponent) -> dict:
+    out = {}
+    for v in plant.md.modelVariables:
+        if v.causality == "parameter" and v.start is not None:
+            try:
+                out[v.name] = float(v.start)
+            except ValueError:
+                pass
+    return out

@@ -1,0 +1,22 @@
+"""Tracking-error metrics of the paper, Eqs. (39)-(42). Units follow the inputs (um)."""
+from __future__ import annotations
+
+import numpy as np
+
+RAVER_FLOOR = 0.01  # e_raver skips samples with |x_d| below this share of max|x_d| (Eq. 42 divides by x_d)
+
+
+def tracking_metrics(x: np.ndarray, x_d: np.ndarray) -> dict[str, float]:
+    """e_max (Eq. 40), e_rms (Eq. 41), e_raver in percent (Eq. 42), for e = x - x_d (Eq. 39).
+
+    Eq. (42) is undefined where x_d = 0 (our trajectories start and end at rest at 0 um),
+    so e_raver averages over the samples where |x_d| >= RAVER_FLOOR * max|x_d|.
+    """
+    x = np.asarray(x, dtype=float)
+    x_d = np.asarray(x_d, dtype=float)
+    if x.shape != x_d.shape:
+        raise ValueError(f"x has shape {x.shape} but x_d has shape {x_d.shape}")
+    e = x - x_d
+    mask = np.abs(x_d) >= RAVER_FLOOR * np.max(np.abs(x_d)) if np.any(x_d) else np.zeros_like(x_d, bool)
+    raver = float(np.mean(np.abs(e[mask]) / np.abs(x_d[mask])) * 100) if mask.any() else float("nan")
+    return {"e_max": float(np.max(np.abs(e))), "e_rms": float(np.sqrt(np.mean(e ** 2))), "e_raver": raver}

@@ -1,0 +1,114 @@
+"""Plots and report.md of a run folder, in the manner of the paper's Figs. 9-12."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .results import RunFolder, atomic_write_text, safe_name  # noqa: E402
+
+METRICS = (("e_max", "e_max [um]"), ("e_rms", "e_rms [um]"), ("e_raver", "e_raver [%]"))
+
+
+def _save(fig, path: Path) -> str:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    tmp.replace(path)
+    return f"plots/{path.name}"
+
+
+def final_table(metrics: dict) -> list[tuple[str, int, dict]]:
+    rows = []
+    for name, m in metrics["methods"].items():
+        if m["iterations"]:
+            final = m.get("final_iteration") or len(m["iterations"])
+            rows.append((name, final, m["iterations"][final - 1]))
+    return rows
+
+
+def markdown_table(metrics: dict) -> str:
+    lines = ["| method | iteration | e_max [um] | e_rms [um] | e_raver [%] | status |", "|---|---|---|---|---|---|"]
+    for name, j, m in final_table(metrics):
+        status = metrics["methods"][name].get("status", "")
+        lines.append(f"| {name} | {j} | {m['e_max']:.4g} | {m['e_rms']:.4g} | {m['e_raver']:.4g} | {status} |")
+    return "\n".join(lines)
+
+
+def write_report(root: str | Path) -> Path:
+    folder = RunFolder(root)
+    metrics = folder.read_metrics()
+    plots_dir = folder.root / "plots"
+    images = []
+    methods = [n for n, m in metrics["methods"].items() if m["iterations"]]
+    # trajectory and zoom (Fig. 9), error over time (Fig. 10 / 11a): final iteration of each method
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 6))
+    fig_e, ax_e = plt.subplots(figsize=(9, 3.5))
+    for k, name in enumerate(methods):
+        m = metrics["methods"][name]
+        sig = folder.read_iteration(name, m.get("final_iteration") or len(m["iterations"]))
+        t = sig["time"]
+        if k == 0:
+            ax1.plot(t, sig["x_d"], "k-", lw=1.2, label="x_d")
+        ax1.plot(t, sig["x"], lw=0.8, label=f"x ({name})")
+        ax1.plot(t, sig["x_r"], "--", lw=0.6, label=f"x_r ({name})")
+        ax_e.plot(t, sig["x"] - sig["x_d"], lw=0.7, label=name)
+        lo = int(len(t) * 0.45)
+        hi = lo + max(int(len(t) * 0.05), 2)
+        if k == 0:
+            ax2.plot(t[lo:hi], sig["x_d"][lo:hi], "k-", lw=1.2, label="x_d")
+        ax2.plot(t[lo:hi], sig["x"][lo:hi], lw=0.8, label=name)
+    ax1.set_ylabel("position [um]")
+    ax1.legend(fontsize=7, ncol=3)
+    ax2.set_xlabel("time [s]")
+    ax2.set_ylabel("zoom [um]")
+    ax2.legend(fontsize=7)
+    images.append(("Trajectories (final iteration) and a zoom", _save(fig, plots_dir / "trajectory.png")))
+    ax_e.set_xlabel("time [s]")
+    ax_e.set_ylabel("e = x - x_d [um]")
+    ax_e.legend(fontsize=7)
+    images.append(("Tracking error over time (final iteration)", _save(fig_e, plots_dir / "error.png")))
+    if any(len(metrics["methods"][n]["iterations"]) > 1 for n in methods):
+        fig, axes = plt.subplots(1, 3, figsize=(12, 3.5))
+        for ax, (key, label) in zip(axes, METRICS):
+            for name in methods:
+                vals = [it[key] for it in metrics["methods"][name]["iterations"]]
+                ax.semilogy(np.arange(1, len(vals) + 1), vals, "o-", ms=3, label=name)
+            floor = metrics.get("noise_floor_rms")
+            if key == "e_rms" and floor:
+                ax.axhline(floor, color="gray", ls=":", label="noise floor")
+            ax.set_xlabel("iteration")
+            ax.set_ylabel(label)
+        axes[0].legend(fontsize=7)
+        images.append(("Convergence over iterations (Figs. 11b, 12)", _save(fig, plots_dir / "convergence.png")))
+    text = [f"# {metrics['name']}", ""]
+    if metrics.get("description"):
+        text += [metrics["description"], ""]
+    text += [f"Plant: `{metrics['plant']}`, sample time {metrics['step']:g} s, "
+             f"{metrics['samples']} samples per iteration.", ""]
+    if metrics.get("noise_floor_rms"):
+        text += [f"Sensor-noise floor of e_rms (the noise_rms parameter): {metrics['noise_floor_rms']:.4g} um.", ""]
+    text += ["## Final iteration of each method", "", markdown_table(metrics), ""]
+    for name, m in metrics["methods"].items():
+        if m.get("message"):
+            text.append(f"- {name}: {m['message']}")
+    if len(methods) and any(len(metrics["methods"][n]["iterations"]) > 1 for n in methods):
+        text += ["", "## Per iteration", "", "| method | " + " | ".join(str(j + 1) for j in range(
+            max(len(metrics["methods"][n]["iterations"]) for n in methods))) + " |"]
+        text.append("|---" * (1 + max(len(metrics["methods"][n]["iterations"]) for n in methods)) + "|")
+        for name in methods:
+            text.append(f"| {name} e_rms | " + " | ".join(f"{it['e_rms']:.4g}" for it in metrics["methods"][name]["iterations"]) + " |")
+    text.append("")
+    for caption, rel in images:
+        text += [f"![{caption}]({rel})", ""]
+    path = folder.root / "report.md"
+    atomic_write_text(path, "\n".join(text))
+    return path
+
+
+__all__ = ["write_report", "markdown_table", "safe_name"]

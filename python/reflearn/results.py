@@ -1,0 +1,85 @@
+"""A run folder: written atomically, readable while the run goes on or after it died.
+
+results/<run>/
+  scenario.json              the scenario as resolved (every default filled in)
+  metrics.json               every metric of every finished iteration and method
+  <method>/iter_NNN.csv      per-sample signals (time, x_d, x_r, u_ff, x), fmpy.util.read_csv reads it
+  <method>/final_reference.csv   the reference kept at the end (best or converged)
+  plots/*.png, report.md     written at the end by reflearn.report
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+COLUMNS = ("time", "x_d", "x_r", "u_ff", "x")
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def write_json(path: Path, data) -> None:
+    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
+
+
+def safe_name(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "method"
+
+
+def write_signals(path: Path, columns: dict[str, np.ndarray]) -> None:
+    names = list(columns)
+    data = np.column_stack([np.asarray(columns[c], dtype=float) for c in names])
+    lines = [",".join(names)] + [",".join(f"{v:.12g}" for v in row) for row in data]
+    atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def read_signals(path: Path) -> dict[str, np.ndarray]:
+    data = np.genfromtxt(path, delimiter=",", names=True)
+    return {n: np.asarray(data[n]) for n in data.dtype.names}
+
+
+class RunFolder:
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+
+    def method_dir(self, method: str) -> Path:
+        return self.root / safe_name(method)
+
+    def iteration_csv(self, method: str, j: int) -> Path:
+        return self.method_dir(method) / f"iter_{j:03d}.csv"
+
+    def write_iteration(self, method: str, j: int, t, x_d, x_r, u_ff, x) -> Path:
+        path = self.iteration_csv(method, j)
+        u = np.zeros_like(t) if u_ff is None else u_ff
+        write_signals(path, dict(zip(COLUMNS, (t, x_d, x_r, u, x))))
+        return path
+
+    def read_iteration(self, method: str, j: int) -> dict[str, np.ndarray]:
+        return read_signals(self.iteration_csv(method, j))
+
+    def write_metrics(self, metrics: dict) -> None:
+        write_json(self.root / "metrics.json", metrics)
+
+    def read_metrics(self) -> dict:
+        return json.loads((self.root / "metrics.json").read_text())

@@ -1,0 +1,245 @@
+"""Scenario files (TOML): what to run, checked against a schema before anything runs.
+
+A scenario is data: it is parsed with tomllib, never evaluated, and names no code to
+import. Every key is checked; an unknown key, a missing field or a wrong type gives one
+ScenarioError naming the file, the key and what was expected. Paths are resolved
+relative to the scenario file. See scenarios/README.md for every key.
+"""
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+
+class ScenarioError(ValueError):
+    def __init__(self, file, key: str, message: str):
+        self.file, self.key = str(file), key
+        super().__init__(f"{file}: {key}: {message}")
+
+
+@dataclass(frozen=True)
+class F:
+    """One field: its types, default (REQUIRED if none), allowed values, description."""
+    types: tuple
+    default: Any = None
+    required: bool = False
+    choices: tuple | None = None
+    doc: str = ""
+    min: float | None = None
+
+
+NUM = (int, float)
+ANY_TABLE = "table"   # a free-form table (names chosen by the user) checked elsewhere
+
+SCHEMA = {
+    "run": {
+        "name": F((str,), required=True, doc="name of the run; the default output folder is results/NAME"),
+        "iterations": F((int,), 1, doc="iterations N of the same task", min=1),
+        "threshold": F(NUM, 0.0, doc="stop learning when e_rms [um] falls below this (0: never)", min=0),
+        "out": F((str,), "", doc="output folder (default results/NAME, relative to the working directory)"),
+        "seed": F((int,), 0, doc="seed for everything random that the scenario does not seed itself"),
+        "description": F((str,), "", doc="free text, shown in the report"),
+    },
+    "plant": {
+        "fmu": F((str,), "bundled:PiezoStage", doc="'bundled:NAME' or a path to a vendor FMU"),
+        "fmi_version": F((int,), 2, choices=(2, 3), doc="which bundled FMU to use"),
+        "step": F(NUM, 0.0, doc="communication step [s] (0: the FMU's DefaultExperiment stepSize)", min=0),
+        "map": F((dict,), {}, doc="our signal -> FMU variable name, or {name, scale}"),
+        "parameters": F((dict,), {}, doc="FMU parameter name -> value"),
+    },
+    "trajectory": {
+        "kind": F((str,), "nurbs", choices=("nurbs", "csv"), doc="random NURBS (Eq. 9) or a CSV file"),
+        "seed": F((int,), 1000, doc="NURBS seed"),
+        "duration": F(NUM, 2.0, doc="NURBS duration [s]", min=0),
+        "low": F(NUM, 0.0, doc="bottom of the range [um]"),
+        "high": F(NUM, 60.0, doc="top of the range [um]"),
+        "max_speed": F(NUM, 1500.0, doc="speed limit of the zero-phase filter [um/s]", min=0),
+        "dt_min": F(NUM, 0.03, doc="shortest control-point spacing [s]", min=0),
+        "dt_max": F(NUM, 0.05, doc="longest control-point spacing [s]", min=0),
+        "file": F((str,), "", doc="CSV file with columns time and x_d (kind = 'csv')"),
+    },
+    "method": [{
+        "name": F((str,), required=True, doc="label in tables and plots"),
+        "generator": F((str,), "identity", choices=("identity", "dnn", "fmu"),
+                       doc="offline reference generator: x_r = x_d, the DNN, or a generator FMU"),
+        "model": F((str,), "", doc="DNN model folder (generator = 'dnn'); trained first if absent"),
+        "generator_fmu": F((str,), "", doc="generator FMU path (generator = 'fmu')"),
+        "feedforward": F((str,), "", choices=("", "forward_dnn"), doc="feedforward u_ff source"),
+        "learner": F((str,), "none", choices=("none", "rbfnn", "ilc_uff", "ilc_reference"),
+                     doc="online learner between iterations"),
+        "learner_options": F((dict,), {}, doc="hyper-parameters of the learner (see its docs)"),
+        "parameters": F((dict,), {}, doc="plant parameters for this method only"),
+        "iterations": F((int,), 0, doc="iterations for this method (0: run.iterations)", min=0),
+    }],
+    "dnn": {
+        "train_seeds": F((list,), [1, 2, 3, 4, 5, 6, 7, 8], doc="NURBS seeds of the training runs"),
+        "train_duration": F(NUM, 4.0, doc="duration of each training run [s]", min=0),
+        "hidden": F((list,), [64, 64, 64], doc="hidden layer sizes"),
+        "epochs": F((int,), 300, doc="maximum epochs", min=1),
+        "batch_size": F((int,), 1024, doc="batch size", min=1),
+        "learning_rate": F(NUM, 1e-3, doc="Adam learning rate", min=0),
+        "patience": F((int,), 30, doc="early-stopping patience [epochs]", min=1),
+        "seed": F((int,), 0, doc="training seed"),
+    },
+}
+
+
+def _check_table(file, prefix: str, table: dict, schema: dict) -> dict:
+    out = {}
+    for key in table:
+        if key not in schema:
+            raise ScenarioError(file, f"{prefix}{key}",
+                                f"unknown key (expected one of: {', '.join(schema)})")
+    for key, f in schema.items():
+        name = f"{prefix}{key}"
+        if key not in table:
+            if f.required:
+                raise ScenarioError(file, name, f"missing (required: {f.doc})")
+            out[key] = copy.deepcopy(f.default)
+            continue
+        value = table[key]
+        if isinstance(value, bool) or not isinstance(value, f.types):
+            want = " or ".join({int: "an integer", float: "a number", str: "a string", dict: "a table",
+                                list: "a list"}[t] for t in f.types)
+            raise ScenarioError(file, name, f"expected {want}, got {value!r}")
+        if f.choices is not None and value not in f.choices:
+            raise ScenarioError(file, name, f"expected one of {', '.join(map(repr, f.choices))}, got {value!r}")
+        if f.min is not None and value < f.min:
+            raise ScenarioError(file, name, f"must be >= {f.min}, got {value!r}")
+        out[key] = float(value) if f.types == NUM else value
+    return out
+
+
+def _check_map(file, table: dict) -> dict:
+    out = {}
+    for sig, entry in table.items():
+        key = f"plant.map.{sig}"
+        if sig not in ("x_r", "x", "u_ff", "d", "x_true", "u"):
+            raise ScenarioError(file, key, "unknown signal (expected x_r, x, u_ff, d, x_true or u)")
+        if isinstance(entry, str):
+            out[sig] = {"name": entry}
+        elif isinstance(entry, dict):
+            extra = set(entry) - {"name", "scale"}
+            if extra or "name" not in entry:
+                raise ScenarioError(file, key, "expected a variable name or a table {name = \"...\", scale = number}")
+            if not isinstance(entry["name"], str):
+                raise ScenarioError(file, key + ".name", f"expected a string, got {entry['name']!r}")
+            if "scale" in entry and (isinstance(entry["scale"], bool) or not isinstance(entry["scale"], NUM)
+                                     or entry["scale"] == 0):
+                raise ScenarioError(file, key + ".scale", f"expected a non-zero number, got {entry['scale']!r}")
+            out[sig] = dict(entry)
+        else:
+            raise ScenarioError(file, key, f"expected a variable name or a table, got {entry!r}")
+    return out
+
+
+def _check_parameters(file, prefix: str, table: dict) -> dict:
+    for k, v in table.items():
+        if isinstance(v, bool) or not isinstance(v, NUM):
+            raise ScenarioError(file, f"{prefix}{k}", f"expected a number, got {v!r}")
+    return dict(table)
+
+
+def parse(data: dict, file="<scenario>", base_dir: Path | None = None) -> dict:
+    """Check a scenario table and fill in every default; returns the resolved scenario."""
+    for key in data:
+        if key not in SCHEMA:
+            raise ScenarioError(file, key, f"unknown section (expected one of: {', '.join(SCHEMA)})")
+    if "run" not in data:
+        raise ScenarioError(file, "run", "missing section [run]")
+    out = {}
+    for section, schema in SCHEMA.items():
+        if isinstance(schema, list):
+            items = data.get(section, [{"name": "PID"}])
+            if not isinstance(items, list) or not items:
+                raise ScenarioError(file, section, "expected one or more [[method]] tables")
+            out[section] = [_check_table(file, f"{section}[{i}].", item, schema[0]) if isinstance(item, dict)
+                            else _raise(file, f"{section}[{i}]", "expected a table") for i, item in enumerate(items)]
+            names = [m["name"] for m in out[section]]
+            if len(set(names)) != len(names):
+                raise ScenarioError(file, "method.name", f"method names must be unique, got {names}")
+        else:
+            table = data.get(section, {})
+            if not isinstance(table, dict):
+                raise ScenarioError(file, section, "expected a table")
+            out[section] = _check_table(file, f"{section}.", table, schema)
+    out["plant"]["map"] = _check_map(file, out["plant"]["map"])
+    out["plant"]["parameters"] = _check_parameters(file, "plant.parameters.", out["plant"]["parameters"])
+    for i, m in enumerate(out["method"]):
+        m["parameters"] = _check_parameters(file, f"method[{i}].parameters.", m["parameters"])
+        if m["generator"] == "fmu" and not m["generator_fmu"]:
+            raise ScenarioError(file, f"method[{i}].generator_fmu", "required when generator = 'fmu'")
+    traj = out["trajectory"]
+    if traj["kind"] == "csv" and not traj["file"]:
+        raise ScenarioError(file, "trajectory.file", "required when kind = 'csv'")
+    if traj["dt_min"] > traj["dt_max"]:
+        raise ScenarioError(file, "trajectory.dt_min", "must not exceed trajectory.dt_max")
+    base = Path(base_dir) if base_dir else Path.cwd()
+    for holder, key in [(out["plant"], "fmu"), (traj, "file")] + [(m, "model") for m in out["method"]] \
+            + [(m, "generator_fmu") for m in out["method"]]:
+        v = holder[key]
+        if v and not v.startswith("bundled:") and not Path(v).is_absolute():
+            holder[key] = str((base / v).resolve())
+    if not out["run"]["out"]:
+        out["run"]["out"] = str(Path("results") / out["run"]["name"])
+    return out
+
+
+def _raise(file, key, msg):
+    raise ScenarioError(file, key, msg)
+
+
+def set_override(data: dict, assignment: str, file="--set") -> None:
+    """Apply `key.sub=value` (value parsed as a TOML value, else a string) to raw scenario data.
+
+    `method.learner=rbfnn` sets the key in every method; `method[1].learner=...` in one."""
+    if "=" not in assignment:
+        raise ScenarioError(file, assignment, "expected KEY=VALUE")
+    key, raw = assignment.split("=", 1)
+    key = key.strip()
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    parts = key.split(".")
+    if parts[0].startswith("method"):
+        methods = data.setdefault("method", [{"name": "PID"}])
+        if parts[0] == "method":
+            targets = methods
+        else:
+            try:
+                targets = [methods[int(parts[0][len("method["):-1])]]
+            except (ValueError, IndexError):
+                raise ScenarioError(file, key, "no such method") from None
+        for m in targets:
+            _assign(m, parts[1:], value)
+    else:
+        _assign(data, parts, value)
+
+
+def _assign(table: dict, parts: list[str], value) -> None:
+    for p in parts[:-1]:
+        table = table.setdefault(p, {})
+    table[parts[-1]] = value
+
+
+def load(path: str | Path, overrides: list[str] = ()) -> dict:
+    path = Path(path)
+    if not path.exists():
+        raise ScenarioError(path, "(file)", "no such file")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(path, "(syntax)", f"not valid TOML: {e}") from None
+    for o in overrides:
+        set_override(data, o)
+    return parse(data, file=path, base_dir=path.parent)
+
+
+def digest(resolved: dict) -> str:
+    return hashlib.sha256(json.dumps(resolved, sort_keys=True).encode()).hexdigest()

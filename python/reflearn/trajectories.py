@@ -1,0 +1,86 @@
+"""Desired trajectories: the paper's random NURBS curves (Section 3.3, Eq. 9).
+
+Control points have abscissae t_i spaced by dt_i = 0.01 + U(0.02, 0.04) s and ordinates
+from N(25, 10). The curve is a cubic NURBS through those control points (random weights
+in [0.5, 1.5], clamped uniform knots), resampled on the sample grid, mapped to the
+stage's range (0-60 um), and low-passed without phase shift (forward-backward
+Butterworth) with a cut-off lowered until the peak speed is within the limit.
+It starts and ends at rest at the bottom of the range, so every repetition of a task
+begins from the same state.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal
+
+
+@dataclass(frozen=True)
+class NurbsSpec:
+    """Parameters of a random NURBS trajectory (units: s, um, um/s)."""
+    seed: int = 0
+    duration: float = 2.0
+    sample_time: float = 1e-4
+    low: float = 0.0
+    high: float = 60.0
+    mean: float = 25.0
+    std: float = 10.0
+    dt_min: float = 0.03          # 0.01 + rand(0.02, 0.04), the paper's Eq. (9)
+    dt_max: float = 0.05
+    max_speed: float = 1500.0
+    cutoff: float = 20.0          # starting cut-off of the zero-phase filter [Hz]
+    rest: float = 0.1             # time at rest at the start and the end [s]
+
+
+def _nurbs_curve(points: np.ndarray, weights: np.ndarray, n_eval: int, degree: int = 3) -> np.ndarray:
+    """Evaluate a clamped, uniform-knot NURBS curve of 2-D control points."""
+    from scipy.interpolate import BSpline
+    n = len(points)
+    inner = np.linspace(0, 1, n - degree + 1)
+    knots = np.concatenate([np.zeros(degree), inner, np.ones(degree)])
+    u = np.linspace(0, 1, n_eval)
+    homogeneous = np.column_stack([points * weights[:, None], weights])
+    curve = BSpline(knots, homogeneous, degree)(u)
+    return curve[:, :2] / curve[:, 2:3]
+
+
+def random_nurbs(spec: NurbsSpec = NurbsSpec()) -> tuple[np.ndarray, np.ndarray]:
+    """Return (t, x_d): a seeded random NURBS trajectory on the sample grid."""
+    rng = np.random.default_rng(spec.seed)
+    n_samples = int(round(spec.duration / spec.sample_time))
+    t = np.arange(n_samples) * spec.sample_time
+    moving = spec.duration - 2 * spec.rest
+    if moving <= 0:
+        raise ValueError(f"duration {spec.duration} s leaves no time to move after rest {spec.rest} s at each end")
+    ts = [0.0]
+    while ts[-1] < moving:
+        ts.append(ts[-1] + rng.uniform(spec.dt_min, spec.dt_max))
+    ts = np.array(ts) * (moving / ts[-1])
+    xs = rng.normal(spec.mean, spec.std, len(ts))
+    xs[:2] = xs[-2:] = xs.min()                     # rest at the bottom at both ends
+    weights = rng.uniform(0.5, 1.5, len(ts))
+    curve = _nurbs_curve(np.column_stack([ts, xs]), weights, 20 * len(ts) + 1000)
+    n_move = int(round(moving / spec.sample_time))
+    tm = np.arange(n_move) * spec.sample_time
+    xm = np.interp(tm, curve[:, 0], curve[:, 1])
+    lo = xm.min()
+    x = np.full(n_samples, lo)
+    i0 = int(round(spec.rest / spec.sample_time))
+    x[i0:i0 + n_move] = xm
+    x = _speed_limited(x, spec)
+    x = spec.low + (x - x.min()) * (spec.high - spec.low) / (x.max() - x.min())
+    x = _speed_limited(x, spec)
+    x -= x[0] - spec.low                            # start exactly at rest at `low`
+    return t, x
+
+
+def _speed_limited(x: np.ndarray, spec: NurbsSpec) -> np.ndarray:
+    fs = 1.0 / spec.sample_time
+    cutoff = spec.cutoff
+    while True:
+        sos = signal.butter(2, cutoff, fs=fs, output="sos")
+        y = signal.sosfiltfilt(sos, x)
+        if np.max(np.abs(np.diff(y))) * fs <= spec.max_speed or cutoff < 0.2:
+            return y
+        cutoff *= 0.8

@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# Set up a fresh machine: system packages where we can, a virtual environment in .venv,
+# the reflearn package (editable) with its test extras, and the FMUs.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+if ! command -v x86_64-w64-mingw32-gcc >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "setup: installing gcc-mingw-w64-x86-64 for the win64 FMU binaries"
+    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq gcc-mingw-w64-x86-64 >/dev/null) \
+      || echo "setup: could not install gcc-mingw-w64-x86-64: the FMUs get linux64 binaries only"
+  else
+    echo "setup: x86_64-w64-mingw32-gcc not found and cannot install it: linux64 binaries only"
+  fi
+fi
+PY=${PYTHON:-python3}
+[ -x .venv/bin/python ] || "$PY" -m venv .venv
+.venv/bin/python -m pip install -q --upgrade pip
+.venv/bin/python -m pip install -q -e ".[test]"
+.venv/bin/reflearn build
