@@ -84,10 +84,10 @@ package PiezoStage
     parameter Real Kp = 0.01 "PID proportional gain [V/um]";
     parameter Real Ki = 800 "PID integral gain [V/(um.s)]";
     parameter Real Kd = 0 "PID derivative gain [V.s/um]";
-    parameter Real pd_K = 5e-5 "gain K of the PD law [V.s/um]";
-    parameter Real pd_alpha = 200 "alpha of the PD law [1/s]";
-    parameter Real ladrc_b0 = 3000 "LADRC input gain b0 [um/(V.s)]";
-    parameter Real ladrc_w0 = 2500 "LADRC observer bandwidth [rad/s]";
+    parameter Real pd_K = 2e-6 "gain K of the PD law [V.s/um]";
+    parameter Real pd_alpha = 5000 "alpha of the PD law [1/s]";
+    parameter Real ladrc_b0 = 200 "LADRC input gain b0 [um/(V.s)]";
+    parameter Real ladrc_w0 = 250 "LADRC observer bandwidth [rad/s]";
     parameter Real ladrc_wc = 700 "LADRC controller bandwidth [rad/s]";
     parameter Real u_min = -30 "amplifier lower voltage limit [V]";
     parameter Real u_max = 150 "amplifier upper voltage limit [V]";

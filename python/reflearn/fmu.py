@@ -134,9 +134,8 @@ class FmuComponent:
     # ---- lifecycle ----
     def _new_slave(self):
         cls = FMU2Slave if self.fmi_version == 2 else FMU3Slave
-        kwargs = dict(guid=self.md.guid) if self.fmi_version == 2 else dict(instantiationToken=self.md.instantiationToken)
-        slave = cls(unzipDirectory=str(self._unzipdir), modelIdentifier=self.md.coSimulation.modelIdentifier,
-                    instanceName=self._instance_name(), **kwargs)
+        slave = cls(guid=self.md.guid, unzipDirectory=str(self._unzipdir),
+                    modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self._instance_name())
         slave.instantiate()
         return slave
 
@@ -236,7 +235,7 @@ class FmuComponent:
             setv = lambda vr, nv, buf: set_real(comp, vr, nv, buf)
             getv = lambda vr, nv, buf: get_real(comp, vr, nv, buf)
         else:
-            dll, comp = slave.dll, slave.instance
+            dll, comp = slave.dll, slave.component
             set_f, do_step, get_f = dll.fmi3SetFloat64, dll.fmi3DoStep, dll.fmi3GetFloat64
             set_f.argtypes = get_f.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_size_t]
             do_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_bool,

@@ -54,7 +54,7 @@ def random_nurbs(spec: NurbsSpec = NurbsSpec()) -> tuple[np.ndarray, np.ndarray]
     if moving <= 0:
         raise ValueError(f"duration {spec.duration} s leaves no time to move after rest {spec.rest} s at each end")
     ts = [0.0]
-    while ts[-1] < moving:
+    while ts[-1] < moving or len(ts) < 6:   # a cubic needs a few points
         ts.append(ts[-1] + rng.uniform(spec.dt_min, spec.dt_max))
     ts = np.array(ts) * (moving / ts[-1])
     xs = rng.normal(spec.mean, spec.std, len(ts))

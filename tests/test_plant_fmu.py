@@ -1,0 +1,245 @@
+"""The bundled PiezoStage FMUs, driven for real: FMI conformance, physics, semantics."""
+import shutil
+import sys
+import subprocess
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy import read_model_description, simulate_fmu
+from fmpy.fmi2 import FMU2Slave
+from fmpy.validation import validate_fmu
+
+from reflearn.archive import safe_extract
+from reflearn.fmu import FmuComponent
+from reflearn.metrics import tracking_metrics
+from reflearn.trajectories import NurbsSpec, random_nurbs
+
+TS = 1e-4
+QUIET = {"noise_rms": 0.0}
+
+
+def run(fmu, x_r=None, n=None, u_ff=None, **params):
+    comp = FmuComponent(fmu, parameters=params)
+    inputs = {}
+    if x_r is not None:
+        inputs["x_r"] = np.asarray(x_r, float)
+    if u_ff is not None:
+        inputs["u_ff"] = np.asarray(u_ff, float)
+    out = comp.simulate(inputs, n=n)
+    comp.close()
+    return out
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_fmpy_validate_and_simulate(fmus, version):
+    assert validate_fmu(str(fmus[version])) == []
+    result = simulate_fmu(str(fmus[version]), stop_time=0.05, output_interval=TS, start_values={"x_r": 10.0},
+                          output=["x", "x_true", "u"])
+    assert len(result) == 501
+    assert abs(result["x_true"][-1] - 10.0) < 0.05
+
+
+def test_fmi2_and_fmi3_agree(fmus):
+    t, x_d = random_nurbs(NurbsSpec(seed=3, duration=0.5))
+    a, b = run(fmus[2], x_d), run(fmus[3], x_d)
+    assert np.array_equal(a["x"], b["x"])
+
+
+def test_libcosim_matches_fmpy(fmus):
+    from reflearn.cosim import run_libcosim
+    t, x_d = random_nurbs(NurbsSpec(seed=4, duration=0.3))
+    ours = run(fmus[2], x_d)
+    theirs = run_libcosim(fmus[2], {"x_r": x_d}, ["x", "u"], TS)
+    assert np.max(np.abs(theirs["x"][1:] - ours["x"][1:])) < 1e-12
+    assert np.max(np.abs(theirs["u"][1:] - ours["u"][1:])) < 1e-12
+
+
+def test_step_response_integral_action_removes_static_error(fmus):
+    n = 3000  # 0.3 s
+    out = run(fmus[2], np.full(n, 20.0), **QUIET)
+    assert abs(out["x_true"][-1] - 20.0) < 1e-3
+    assert out["x_true"].max() < 20.0 * 1.2  # no wild overshoot
+    # 1 sample of computation delay plus one sample of ZOH: nothing moves before t_2
+    assert out["x_true"][1] == 0.0
+
+
+def hysteresis_loop_width(fmus, **params):
+    """Open loop (controller = none): a full-stroke 1 Hz sine of u_ff, relative loop width."""
+    t = np.arange(int(2.0 / TS)) * TS
+    u = 75 - 75 * np.cos(2 * np.pi * t)          # 0 .. 150 V, 1 Hz, two periods
+    out = run(fmus[2], n=len(t), u_ff=u, controller=3, creep_ratio=0.0, **QUIET, **params)
+    second = t >= 1.0                               # the second period, past the initial curve
+    uu, xx = out["u"][second], out["x_true"][second]
+    rising = np.gradient(uu) > 0
+    grid = np.linspace(10, 140, 50)
+    up = np.interp(grid, uu[rising], xx[rising])
+    order = np.argsort(uu[~rising])
+    down = np.interp(grid, uu[~rising][order], xx[~rising][order])
+    return np.max(down - up) / (xx.max() - xx.min())
+
+
+def test_hysteresis_loop_width_in_band(fmus):
+    width = hysteresis_loop_width(fmus)
+    assert 0.10 <= width <= 0.15, width
+    assert hysteresis_loop_width(fmus, bw_Ad=0.0) < 1e-6   # switched off: no loop
+
+
+def test_noise_rms_matches_parameter(fmus):
+    n = 20000
+    for rms in (0.002, 0.01):
+        out = run(fmus[2], n=n, controller=3, noise_rms=rms)
+        assert np.all(out["x_true"] == 0.0)
+        assert abs(np.std(out["x"]) / rms - 1) < 0.03
+
+
+def test_quantisation(fmus):
+    out = run(fmus[2], np.full(500, 1.234), noise_rms=0.0, quant_step=0.01)
+    q = out["x"] / 0.01
+    assert np.allclose(q, np.round(q), atol=1e-9)
+
+
+def test_default_pid_error_on_standard_trajectory_is_the_papers_order(fmus):
+    t, x_d = random_nurbs(NurbsSpec(seed=1000, duration=2.0))
+    m = tracking_metrics(run(fmus[2], x_d)["x"], x_d)
+    assert 0.3 <= m["e_rms"] <= 0.7, m
+    assert 1.0 <= m["e_max"] <= 2.0, m
+
+
+def test_periodic_disturbance_and_input_d_move_the_stage(fmus):
+    n = 4000
+    base = run(fmus[2], np.full(n, 10.0), **QUIET)
+    dist = run(fmus[2], np.full(n, 10.0), dist_amp=5.0, dist_freq=100.0, **QUIET)
+    assert np.max(np.abs(dist["x_true"] - base["x_true"])[2000:]) > 0.01
+
+
+def test_controllers_pd_and_ladrc_defaults_are_stable(fmus):
+    t, x_d = random_nurbs(NurbsSpec(seed=1000, duration=2.0))
+    pid = tracking_metrics(run(fmus[2], x_d)["x"], x_d)
+    for controller in (1, 2):
+        out = run(fmus[2], x_d, controller=controller)
+        assert np.max(np.abs(out["x_true"])) < 70       # no limit cycle
+        assert np.max(np.abs(np.diff(out["u"][-2000:]))) < 1.0
+    # LADRC with the paper's (scaled) bandwidths tracks, worse than the PID (see the FMU docs)
+    ladrc = tracking_metrics(run(fmus[2], x_d, controller=2)["x"], x_d)
+    assert pid["e_rms"] < ladrc["e_rms"] < 5.0
+
+
+def test_determinism_and_reset(fmus):
+    t, x_d = random_nurbs(NurbsSpec(seed=5, duration=0.3))
+    comp = FmuComponent(fmus[2])
+    a = comp.simulate({"x_r": x_d})      # fresh instance
+    b = comp.simulate({"x_r": x_d})      # after fmi2Reset
+    comp.close()
+    assert np.array_equal(a["x"], b["x"])
+    c = run(fmus[2], x_d, noise_seed=2)
+    assert not np.array_equal(a["x"], c["x"])
+
+
+def _slave(fmu):
+    md = read_model_description(str(fmu))
+    d = safe_extract(fmu)
+    s = FMU2Slave(guid=md.guid, unzipDirectory=str(d), modelIdentifier="PiezoStage", instanceName="t")
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    return s, vr
+
+
+def test_get_set_and_serialize_state_round_trip(fmus):
+    s, vr = _slave(fmus[2])
+    s.instantiate()
+    s.setupExperiment(startTime=0)
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+
+    def steps(k0, n):
+        out = []
+        for k in range(k0, k0 + n):
+            s.setReal([vr["x_r"]], [5.0 + np.sin(k / 50)])
+            s.doStep(k * TS, TS)
+            out.append(s.getReal([vr["x"]])[0])
+        return out
+
+    steps(0, 100)
+    state = s.getFMUstate()
+    blob = s.serializeFMUstate(state)
+    first = steps(100, 200)
+    s.setFMUstate(state)
+    assert steps(100, 200) == first
+    restored = s.deSerializeFMUstate(blob)
+    s.setFMUstate(restored)
+    assert steps(100, 200) == first
+    s.freeFMUstate(state)
+    s.freeFMUstate(restored)
+    s.terminate()
+    s.freeInstance()
+
+
+def test_illegal_calls_return_errors_with_a_message(fmus):
+    from fmpy.fmi1 import FMICallException
+    s, vr = _slave(fmus[2])
+    s.instantiate(loggingOn=True)
+    s.setupExperiment(startTime=0)
+    with pytest.raises(FMICallException):
+        s.doStep(0.0, TS)                                  # before initialisation
+    s.reset()
+    s.setupExperiment(startTime=0)
+    with pytest.raises(FMICallException):
+        s.setReal([vr["noise_rms"]], [-1.0])               # out of range
+    with pytest.raises(FMICallException):
+        s.setReal([vr["x"]], [1.0])                        # an output
+    s.reset()
+    s.setupExperiment(startTime=0)
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    with pytest.raises(FMICallException):
+        s.doStep(0.0, 1.5 * TS)                            # not a multiple of Ts
+    with pytest.raises(FMICallException):
+        s.setReal([vr["Ts"]], [2e-4])                      # fixed parameter after initialisation
+    s.doStep(0.0, 10 * TS)                                 # whole multiples are fine
+    s.terminate()
+    s.freeInstance()
+
+
+def test_error_messages_reach_the_log(fmus, capfd):
+    proc = subprocess.run(
+        [sys.executable, "-c", (
+            "from fmpy import simulate_fmu\n"
+            f"simulate_fmu(r'{fmus[2]}', stop_time=0.01, start_values={{'noise_rms': -1.0}}, debug_logging=True)\n")],
+        capture_output=True, text=True)
+    assert proc.returncode != 0
+    assert "noise_rms = -1 is outside its range" in proc.stdout + proc.stderr
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_fmpy_compile_rebuild_gives_the_same_result(fmus, tmp_path, version):
+    from fmpy.build import build_platform_binary
+    src = tmp_path / "unzipped"
+    safe_extract(fmus[version], src)
+    shutil.rmtree(src / "binaries")
+    build_platform_binary(src)
+    rebuilt = tmp_path / f"rebuilt{version}.fmu"
+    with zipfile.ZipFile(rebuilt, "w") as z:
+        for p in src.rglob("*"):
+            if p.is_file():
+                z.write(p, p.relative_to(src).as_posix())
+    t, x_d = random_nurbs(NurbsSpec(seed=6, duration=0.3))
+    assert np.array_equal(run(fmus[version], x_d)["x"], run(rebuilt, x_d)["x"])
+
+
+@pytest.mark.parametrize("version,folder", [(2, "win64"), (3, "x86_64-windows")])
+def test_win64_binaries_export_the_fmi_functions(fmus, tmp_path, version, folder):
+    objdump = shutil.which("x86_64-w64-mingw32-objdump")
+    if objdump is None:
+        pytest.skip("x86_64-w64-mingw32-objdump not installed (apt-get install gcc-mingw-w64-x86-64)")
+    with zipfile.ZipFile(fmus[version]) as z:
+        names = z.namelist()
+        if f"binaries/{folder}/PiezoStage.dll" not in names:
+            pytest.skip("the build skipped win64 (no cross compiler when it ran)")
+        z.extract(f"binaries/{folder}/PiezoStage.dll", tmp_path)
+    dump = subprocess.run([objdump, "-p", str(tmp_path / "binaries" / folder / "PiezoStage.dll")],
+                          capture_output=True, text=True).stdout
+    assert "pei-x86-64" in dump
+    prefix = f"fmi{version}"
+    for fn in ("Instantiate", "DoStep", "FreeInstance", "Reset"):
+        name = prefix + (fn if version == 2 or fn != "Instantiate" else "InstantiateCoSimulation")
+        assert name in dump, name
