@@ -74,7 +74,7 @@ double current_time(const Instance *inst) {
 Status get_value(Instance *inst, unsigned vr, VarType type, double *value) {
     if (vr == VR_TIME) { *value = current_time(inst); return RS_OK; }
     if (!lookup(inst, vr, type)) return RS_ERROR;
-    *value = inst->s.values[vr];
+    *value = inst->s.values[vr] * VARIABLES[vr].scale;
     return RS_OK;
 }
 
@@ -102,7 +102,7 @@ Status set_value(Instance *inst, unsigned vr, VarType type, double value) {
         logf_(inst, RS_ERROR, "%s must be an integer, got %g", v->name, value);
         return RS_ERROR;
     }
-    inst->s.values[vr] = value;
+    inst->s.values[vr] = value / v->scale;
     if (v->causality == CAUS_PARAMETER) inst->s.dirty = 1;
     return RS_OK;
 }

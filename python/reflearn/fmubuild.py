@@ -16,7 +16,7 @@ import tempfile
 import tomllib
 import uuid
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -56,6 +56,8 @@ class Variable:
     min: float | None
     max: float | None
     description: str
+    internal: str = ""   # the name model.c uses (a variant may rename)
+    scale: float = 1.0   # exposed value = internal value * scale (a variant may change units)
 
 
 @dataclass
@@ -71,17 +73,37 @@ class ModelSpec:
     units: dict
     variables: list[Variable]
     guid: str
+    extra_inputs: list = field(default_factory=list)
 
     @property
     def sources(self) -> list[Path]:
-        return [self.folder / "model.c", self.folder / "config.h", self.folder / "model.toml"]
+        return [self.folder / "model.c", self.folder / "config.h", self.folder / "model.toml"] + self.extra_inputs
 
 
 def load_spec(folder: Path) -> ModelSpec:
+    """Read model.toml. A variant (`[model] base = "OTHER"`) reuses OTHER's sources and
+    variables, renaming and rescaling those listed in its `[rename]` table."""
     path = folder / "model.toml"
     raw = path.read_bytes()
     data = tomllib.loads(raw.decode())
     model = data["model"]
+    if "base" in model:
+        base = load_spec(folder.parent / model["base"])
+        for v in base.variables:
+            r = data.get("rename", {}).get(v.internal)
+            if r:
+                sc = float(r.get("scale", 1.0))
+                v.name, v.unit, v.scale = r["name"], r.get("unit", v.unit), sc
+                v.description = r.get("description", v.description)
+        units = {**base.units, **data.get("units", {})}
+        for v in base.variables:
+            if v.unit and v.unit not in units:
+                raise BuildError(f"{path}: unit {v.unit!r} of {v.name} is not in [units]")
+        guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, hashlib.sha256(raw + base.guid.encode()).hexdigest())) + "}"
+        return ModelSpec(folder=base.folder, name=model["name"], description=model.get("description", base.description),
+                         author=base.author, version=base.version, start_time=base.start_time,
+                         stop_time=base.stop_time, step_size=base.step_size, units=units,
+                         variables=base.variables, guid=guid, extra_inputs=[path])
     variables = []
     for i, v in enumerate(data["variable"], start=1):
         causality = v["causality"]
@@ -98,7 +120,7 @@ def load_spec(folder: Path) -> ModelSpec:
         variables.append(Variable(
             name=v["name"], vr=i, causality=causality, variability=variability, type=vtype,
             unit=v.get("unit"), start=start, min=v.get("min"), max=v.get("max"),
-            description=v.get("description", "")))
+            description=v.get("description", ""), internal=v["name"]))
         if variables[-1].unit and variables[-1].unit not in data["units"]:
             raise BuildError(f"{path}: variable {v['name']}: unit {v['unit']!r} is not in [units]")
     guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, hashlib.sha256(raw).hexdigest())) + "}"
@@ -126,18 +148,18 @@ def variables_header(spec: ModelSpec) -> str:
         "static const char *const CAUSALITY_NAMES[] = { " + ", ".join(f'"{c}"' for c in CAUSALITIES) + " };",
         "static const char *const VARIABILITY_NAMES[] = { " + ", ".join(f'"{c}"' for c in VARIABILITIES) + " };",
         "typedef struct { const char *name; VarType type; int causality; int variability;"
-        " double start, min, max; } VarInfo;",
+        " double start, min, max, scale; } VarInfo;  /* exposed = internal * scale */",
     ]
     for v in spec.variables:
-        lines.append(f"#define VR_{v.name} {v.vr}")
+        lines.append(f"#define VR_{v.internal} {v.vr}")
     lines.append("static const VarInfo VARIABLES[N_VARS] = {")
-    lines.append('    { "time", TYPE_REAL, CAUS_INDEPENDENT, VAR_CONTINUOUS, 0.0, -1e300, 1e300 },')
+    lines.append('    { "time", TYPE_REAL, CAUS_INDEPENDENT, VAR_CONTINUOUS, 0.0, -1e300, 1e300, 1.0 },')
     for v in spec.variables:
         lo = -1e300 if v.min is None else v.min
         hi = 1e300 if v.max is None else v.max
         lines.append(f'    {{ "{v.name}", {"TYPE_INT" if v.type == "integer" else "TYPE_REAL"}, '
                      f"CAUS_{v.causality.upper()}, VAR_{v.variability.upper()}, "
-                     f"{_num(v.start)}, {_num(lo)}, {_num(hi)} }},")
+                     f"{_num(v.start)}, {_num(lo * v.scale)}, {_num(hi * v.scale)}, {_num(v.scale)} }},")
     lines += ["};", "#endif", ""]
     return "\n".join(lines)
 
@@ -152,6 +174,11 @@ def _unit_definitions(spec: ModelSpec, used: set[str]) -> list[str]:
         out.append(f"    <Unit name={quoteattr(name)}><BaseUnit {attrs}{fac}/></Unit>".replace("<BaseUnit />", "<BaseUnit/>"))
     out.append("  </UnitDefinitions>")
     return out
+
+
+def _exposed(v: Variable, key: str):
+    val = getattr(v, key)
+    return None if val is None else val * v.scale
 
 
 def _initial(v: Variable) -> str:
@@ -183,12 +210,10 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
             attrs = ""
             if v.unit and tag == "Real":
                 attrs += f" unit={quoteattr(v.unit)}"
-            if v.min is not None:
-                attrs += f' min="{int(v.min) if tag == "Integer" else repr(float(v.min))}"'
-            if v.max is not None:
-                attrs += f' max="{int(v.max) if tag == "Integer" else repr(float(v.max))}"'
-            if v.start is not None:
-                attrs += f' start="{int(v.start) if tag == "Integer" else repr(float(v.start))}"'
+            for key in ("min", "max", "start"):
+                val = _exposed(v, key)
+                if val is not None:
+                    attrs += f' {key}="{int(val) if tag == "Integer" else repr(float(val))}"'
             lines.append(f'    <ScalarVariable name="{v.name}" valueReference="{v.vr}" causality="{v.causality}" '
                          f'variability="{v.variability}"{_initial(v)} description={quoteattr(v.description)}>'
                          f"<{tag}{attrs}/></ScalarVariable>")
@@ -213,7 +238,7 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
             if v.unit and tag == "Float64":
                 attrs += f" unit={quoteattr(v.unit)}"
             for key in ("min", "max", "start"):
-                val = getattr(v, key)
+                val = _exposed(v, key)
                 if val is not None:
                     attrs += f' {key}="{int(val) if tag == "Int32" else repr(float(val))}"'
             lines.append(f'    <{tag} name="{v.name}" valueReference="{v.vr}" causality="{v.causality}" '

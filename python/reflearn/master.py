@@ -162,8 +162,16 @@ def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t
     except LearningStopped as e:
         entry["status"] = "stopped"
         entry["message"] = f"{e}; kept the reference of iteration {best[0]} (e_rms {best[1]['e_rms']:.4g} um)"
+    except FmuError as e:
+        entry["status"] = "failed"
+        kept = f"; kept the reference of iteration {best[0]}" if best else ""
+        entry["message"] = f"plant failed in iteration {len(entry['iterations']) + 1}: {e}{kept}"
+        print(f"reflearn: {name}: {entry['message']}", file=sys.stderr)
     finally:
         progress.close()
+    folder.write_metrics(metrics)
+    if best is None:
+        return entry
     j, m, cmd = best
     write_signals(folder.method_dir(name) / "final_reference.csv",
                   {"time": t, "x_r": cmd.x_r, "u_ff": np.zeros_like(t) if cmd.u_ff is None else cmd.u_ff})

@@ -1,0 +1,54 @@
+"""P-type iterative learning control, the paper's comparison [46] (learning rate 0.8).
+
+Two forms, with e = x - x_d:
+- target = "u_ff" (the paper's form: it alters the control signal):
+      u_ff^{j+1}(k) = u_ff^j(k) - L g e^j(k + lead)
+  g [V/um] scales the error to volts (default 1 V/um, the stage's inverse static gain).
+  In a closed loop with integral action this is slow: the PID integrator rejects u_ff at
+  low frequency (u_ff -> x behaves like jw / Ki), so the learned voltage is fought by the
+  servo, and at higher frequencies the P-type update has no phase lead; L = 0.8 drifts
+  upward after a few iterations, which the divergence guard stops.
+- target = "x_r" (what users of a closed stage can apply):
+      x_r^{j+1}(k) = x_r^j(k) - L e^j(k + lead)
+`lead` samples (default 2: the servo's computation delay plus the hold) shift the error to
+the sample the update can still influence. `q_cutoff` > 0 adds the usual zero-phase
+robustness filter on the update (off by default, as in the paper's P-type law).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .components import Command, IterationRecord
+from .safety import DivergenceGuard
+from .signals import advance, zero_phase_lowpass
+
+
+class IlcLearner:
+    def __init__(self, sample_time: float, target: str = "x_r", gain: float = 0.8, lead: int = 2,
+                 error_to_volts: float = 1.0, q_cutoff: float = 0.0, patience: int = 3):
+        if target not in ("x_r", "u_ff"):
+            raise ValueError("target must be 'x_r' or 'u_ff'")
+        if lead < 0:
+            raise ValueError("lead must be >= 0")
+        self.sample_time, self.target, self.gain, self.lead = sample_time, target, gain, lead
+        self.error_to_volts, self.q_cutoff = error_to_volts, q_cutoff
+        self.guard = DivergenceGuard(patience)
+
+    def start(self, t, x_d, first: Command) -> Command:
+        self.command = Command(np.array(first.x_r, float),
+                               np.zeros_like(x_d, dtype=float) if self.target == "u_ff" and first.u_ff is None
+                               else first.u_ff)
+        return self.command
+
+    def update(self, record: IterationRecord) -> Command:
+        self.guard.check(record.iteration, record.metrics["e_rms"])
+        step = self.gain * advance(record.x - record.x_d, self.lead)
+        step = zero_phase_lowpass(step, self.q_cutoff, self.sample_time)
+        if self.target == "u_ff":
+            self.command = Command(self.command.x_r, self.command.u_ff - self.error_to_volts * step)
+        else:
+            self.command = Command(self.command.x_r - step, self.command.u_ff)
+        return self.command
+
+    def state(self) -> dict:
+        return {"x_r": self.command.x_r.copy(), "u_ff": None if self.command.u_ff is None else self.command.u_ff.copy()}

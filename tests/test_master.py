@@ -1,0 +1,130 @@
+"""The master end to end: scenario files, the real FMUs, run folders on disk."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy.util import read_csv
+
+from reflearn import scenario
+from reflearn.master import run_scenario
+from reflearn.results import RunFolder
+from reflearn.scenario import ScenarioError
+
+REPO = Path(__file__).resolve().parents[1]
+SCEN = REPO / "scenarios"
+
+
+def reflearn(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "reflearn.cli", *args], cwd=cwd, capture_output=True, text=True)
+
+
+def test_baseline_pid_end_to_end(fmus, in_tmp):
+    proc = reflearn("run", str(SCEN / "baseline_pid.toml"), "--out", "run1", cwd=in_tmp)
+    assert proc.returncode == 0, proc.stderr
+    root = in_tmp / "run1"
+    m = json.loads((root / "metrics.json").read_text())["methods"]["PID"]["iterations"][0]
+    assert 0.3 <= m["e_rms"] <= 0.7 and 1.0 <= m["e_max"] <= 2.0
+    sig = read_csv(str(root / "PID" / "iter_001.csv"))
+    assert set(sig.dtype.names) == {"time", "x_d", "x_r", "u_ff", "x"}
+    assert np.array_equal(sig["x_r"], sig["x_d"])
+    resolved = json.loads((root / "scenario.json").read_text())
+    assert resolved["run"]["threshold"] == 0.0 and resolved["plant"]["fmi_version"] == 2
+    report = (root / "report.md").read_text()
+    assert "| PID | 1 |" in report and (root / "plots" / "trajectory.png").stat().st_size > 1000
+    assert "PID" in proc.stdout and "report:" in proc.stdout
+
+
+def _final_x(root, method="PID", j=1):
+    return RunFolder(root).read_iteration(method, j)["x"]
+
+
+def test_vendor_fmu_driven_by_the_map_alone(fmus, in_tmp):
+    ours = run_scenario(scenario.load(SCEN / "baseline_pid.toml", ['run.out="a"', "trajectory.duration=0.5"]), quiet=True)
+    theirs = run_scenario(scenario.load(SCEN / "vendor_swap.toml", ['run.out="b"', "trajectory.duration=0.5"]), quiet=True)
+    assert np.allclose(_final_x(ours), _final_x(theirs), rtol=0, atol=1e-9)
+
+
+def test_fmi2_and_fmi3_plants_give_the_same_run(fmus, in_tmp):
+    a = run_scenario(scenario.load(SCEN / "baseline_pid.toml", ['run.out="a"', "trajectory.duration=0.5"]), quiet=True)
+    b = run_scenario(scenario.load(SCEN / "baseline_pid.toml", ['run.out="b"', "trajectory.duration=0.5",
+                                                                "plant.fmi_version=3"]), quiet=True)
+    assert np.array_equal(_final_x(a), _final_x(b))
+
+
+BAD = [
+    ("[run]\nname='x'\nbogus=1\n", "run.bogus", "unknown key"),
+    ("[run]\niterations=2\n", "run.name", "missing"),
+    ("[run]\nname='x'\niterations='many'\n", "run.iterations", "expected an integer"),
+    ("[run]\nname='x'\n[trajectory]\nkind='spline'\n", "trajectory.kind", "expected one of"),
+    ("[run]\nname='x'\n[plant.map]\nx_r='setpoint'\n", "plant", "no variable 'setpoint'"),
+    ("[run]\nname='x'\n[plant.map]\nx='u'\n", "plant", "cannot be converted to um"),
+    ("[run]\nname='x'\n[plant.map]\nx_r='Kp'\n", "plant", "causality 'parameter', expected input"),
+    ("[run]\nname='x'\n[plant.parameters]\nnoise='high'\n", "plant.parameters.noise", "expected a number"),
+    ("[run]\nname='x'\n[[method]]\nname='A'\nlearner='magic'\n", "method[0].learner", "expected one of"),
+    ("[run]\nname='x'\n[[method]]\nname='A'\nlearner_options={alpha=1}\nlearner='rbfnn'\n", "method.learner_options",
+     "alpha"),
+    ("[run]\nname='x'\n[plant.parameters]\nnot_a_param=1.0\n", "plant", "no variable 'not_a_param'"),
+    ("[run\nname='x'\n", "(syntax)", "not valid TOML"),
+]
+
+
+@pytest.mark.parametrize("text,key,message", BAD)
+def test_bad_scenarios_name_the_key(fmus, in_tmp, text, key, message):
+    path = in_tmp / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ScenarioError) as err:
+        run_scenario(scenario.load(path, ["trajectory.duration=0.3"]), file=path, quiet=True)
+    assert err.value.key == key
+    assert message in str(err.value) and "bad.toml" in str(err.value)
+
+
+def test_cli_reports_a_bad_scenario_in_one_line(in_tmp):
+    (in_tmp / "bad.toml").write_text("[run]\nname='x'\nbogus=1\n")
+    proc = reflearn("run", "bad.toml", cwd=in_tmp)
+    assert proc.returncode == 1
+    assert proc.stderr.strip().count("\n") == 0 and "run.bogus: unknown key" in proc.stderr
+
+
+def test_killed_run_keeps_finished_iterations(fmus, in_tmp):
+    proc = subprocess.Popen([sys.executable, "-m", "reflearn.cli", "run", str(SCEN / "baseline_pid.toml"),
+                             "--out", "killed", "--quiet", "--set", "run.iterations=30",
+                             "--set", "method.learner=ilc_reference"], cwd=in_tmp,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    metrics = in_tmp / "killed" / "metrics.json"
+    deadline = time.time() + 120
+    done = 0
+    while time.time() < deadline and proc.poll() is None:
+        if metrics.exists():
+            done = len(json.loads(metrics.read_text())["methods"].get("PID", {}).get("iterations", []))
+            if done >= 2:
+                break
+        time.sleep(0.01)
+    assert proc.poll() is None, proc.stderr.read()
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    data = json.loads(metrics.read_text())
+    its = data["methods"]["PID"]["iterations"]
+    assert len(its) >= 2
+    for j in range(1, len(its) + 1):
+        sig = read_csv(str(in_tmp / "killed" / "PID" / f"iter_{j:03d}.csv"))
+        assert len(sig) == 20000
+    assert not list((in_tmp / "killed").rglob("*.tmp"))
+
+
+@pytest.mark.parametrize("path", sorted(SCEN.glob("*.toml")), ids=lambda p: p.stem)
+def test_every_shipped_scenario_runs(fmus, in_tmp, path):
+    """Every scenario under scenarios/, shortened: 2 iterations of a 0.5 s trajectory."""
+    over = ['run.out="short"', "run.iterations=2", "trajectory.duration=0.5", "dnn.epochs=5",
+            "dnn.train_duration=1.0", "dnn.train_seeds=[1, 2]"]
+    root = run_scenario(scenario.load(path, over), file=path, quiet=True)
+    metrics = json.loads((root / "metrics.json").read_text())
+    for name, m in metrics["methods"].items():
+        assert m["iterations"], name
+        assert all(np.isfinite(it["e_rms"]) for it in m["iterations"])
+    assert (root / "report.md").exists()
