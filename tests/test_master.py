@@ -67,8 +67,8 @@ BAD = [
     ("[run]\nname='x'\n[plant.map]\nx_r='Kp'\n", "plant", "causality 'parameter', expected input"),
     ("[run]\nname='x'\n[plant.parameters]\nnoise='high'\n", "plant.parameters.noise", "expected a number"),
     ("[run]\nname='x'\n[[method]]\nname='A'\nlearner='magic'\n", "method[0].learner", "expected one of"),
-    ("[run]\nname='x'\n[[method]]\nname='A'\nlearner_options={alpha=1}\nlearner='rbfnn'\n", "method.learner_options",
-     "alpha"),
+    ("[run]\nname='x'\n[[method]]\nname='A'\nlearner_options={alfa=1}\nlearner='rbfnn'\n", "method.learner_options",
+     "alfa"),
     ("[run]\nname='x'\n[plant.parameters]\nnot_a_param=1.0\n", "plant", "no variable 'not_a_param'"),
     ("[run\nname='x'\n", "(syntax)", "not valid TOML"),
 ]

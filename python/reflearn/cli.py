@@ -89,11 +89,12 @@ def main(argv=None) -> int:
     p.add_argument("--force", action="store_true", help="retrain even if a matching model exists")
     p.set_defaults(func=_cmd_train)
     args = parser.parse_args(argv)
+    from .dnn import ModelError
     from .fmu import FmuError
     from .scenario import ScenarioError
     try:
         return args.func(args)
-    except (ScenarioError, FmuError, FileNotFoundError) as e:
+    except (ScenarioError, FmuError, ModelError, FileNotFoundError) as e:
         print(f"reflearn {args.command}: error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -82,16 +82,9 @@ def make_learner(method: dict, step: float, file):
         if kind in ("ilc_uff", "ilc_reference"):
             from .ilc import IlcLearner
             return IlcLearner(target="u_ff" if kind == "ilc_uff" else "x_r", sample_time=step, **opts)
-    except TypeError as e:
-        raise ScenarioError(file, "method.learner_options", str(e)) from None
+    except (TypeError, ValueError) as e:
+        raise ScenarioError(file, "method.learner_options", f"method {method['name']}: {e}") from None
     raise ScenarioError(file, "method.learner", f"unknown learner {kind!r}")
-
-
-def _feedforward(method, resolved, plant, t, x_d, command: Command) -> Command:
-    if method["feedforward"] == "forward_dnn":
-        from .forward_dnn import forward_feedforward
-        command.u_ff = forward_feedforward(resolved, method, plant, t, x_d)
-    return command
 
 
 class Progress:
@@ -127,7 +120,7 @@ def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t
     generator = make_generator(method, resolved, plant, file)
     learner = make_learner(method, plant.step, file)
     t0 = time.perf_counter()
-    first = _feedforward(method, resolved, plant, t, x_d, generator.generate(t, x_d))
+    first = generator.generate(t, x_d)
     entry["generator_seconds"] = time.perf_counter() - t0
     if first.u_ff is not None and "u_ff" not in plant.inputs:
         raise ScenarioError(file, "plant.map.u_ff", f"method {name} needs a u_ff input, and the plant has none")

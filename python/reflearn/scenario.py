@@ -69,7 +69,6 @@ SCHEMA = {
                        doc="offline reference generator: x_r = x_d, the DNN, or a generator FMU"),
         "model": F((str,), "", doc="DNN model folder (generator = 'dnn'); trained first if absent"),
         "generator_fmu": F((str,), "", doc="generator FMU path (generator = 'fmu')"),
-        "feedforward": F((str,), "", choices=("", "forward_dnn"), doc="feedforward u_ff source"),
         "learner": F((str,), "none", choices=("none", "rbfnn", "ilc_uff", "ilc_reference"),
                      doc="online learner between iterations"),
         "learner_options": F((dict,), {}, doc="hyper-parameters of the learner (see its docs)"),

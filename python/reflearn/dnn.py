@@ -1,0 +1,288 @@
+"""Offline learning: a DNN that inverts the closed loop (Section 3, 5.2), torch -> ONNX -> onnxruntime.
+
+Data: the bundled (or scenario's) plant run with x_r = x_d on seeded random NURBS
+trajectories; the measured x is recorded. Features at sample k (NARX-style, 27 of them):
+(x, x', x'') at k, k+1, ..., k+8, with x' and x'' from a zero-phase low-pass (cut-off
+`DERIVATIVE_CUTOFF`) and central differences, which keeps the 2 nm sensor noise out of
+the derivatives. Target: the reference x_r(k) that produced them.
+At generation time the same features are built from a new x_d, and the network gives x_r_off.
+
+Network: an MLP (tanh) that predicts the residual x_r(k) - x(k); the input normalisation and
+the skip connection are inside the exported ONNX graph, whose output is x_r itself. The
+paper's Table 2 was not extracted, so the size (3 x 64) is ours, chosen by measurement: it
+reaches the offline targets on the bundled stage; smaller nets lose accuracy, larger ones gain little.
+The ONNX graph is written with onnx.helper from the trained weights (Gemm + Tanh), checked
+with the onnx checker, and run by onnxruntime; a test checks torch and onnxruntime agree.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .components import Command
+from .signals import zero_phase_lowpass
+
+LOOKAHEAD = 8
+DERIVATIVE_CUTOFF = 300.0  # Hz
+FORMAT = "reflearn-dnn/1"
+
+
+class ModelError(RuntimeError):
+    pass
+
+
+def features(x: np.ndarray, sample_time: float) -> np.ndarray:
+    """(N, 27): x, x', x'' at k..k+8 (units um, um/s, um/s^2), last samples held at the end."""
+    xf = zero_phase_lowpass(np.asarray(x, float), DERIVATIVE_CUTOFF, sample_time)
+    d1 = np.gradient(xf, sample_time)
+    d2 = np.gradient(d1, sample_time)
+    base = np.column_stack([np.asarray(x, float), d1, d2])
+    n = len(x)
+    idx = np.minimum(np.arange(n)[:, None] + np.arange(LOOKAHEAD + 1)[None, :], n - 1)
+    return base[idx].reshape(n, 3 * (LOOKAHEAD + 1))   # [x(k), x'(k), x''(k), x(k+1), ...]
+
+
+def feature_names() -> list[str]:
+    return [f"{s}(k+{i})" for i in range(LOOKAHEAD + 1) for s in ("x", "dx", "ddx")]
+
+
+# ---------------- data ----------------
+def collect(plant, seeds, duration: float, log=print) -> dict:
+    from .trajectories import NurbsSpec, random_nurbs
+    xs, targets = [], []
+    for i, seed in enumerate(seeds, 1):
+        t, x_d = random_nurbs(NurbsSpec(seed=int(seed), duration=duration, sample_time=plant.step))
+        x = plant.simulate({"x_r": x_d})["x"]
+        xs.append(x)
+        targets.append(x_d)
+        log(f"  collected run {i}/{len(seeds)} (NURBS seed {seed}, {len(t)} samples)")
+    return {"x": xs, "x_r": targets}
+
+
+def data_hash(data: dict) -> str:
+    h = hashlib.sha256()
+    for a, b in zip(data["x"], data["x_r"]):
+        h.update(np.ascontiguousarray(a).tobytes())
+        h.update(np.ascontiguousarray(b).tobytes())
+    return h.hexdigest()
+
+
+# ---------------- training ----------------
+def train(data: dict, sample_time: float, hidden=(64, 64, 64), epochs=300, batch_size=1024, learning_rate=1e-3,
+          patience=30, seed=0, stride=2, log=print):
+    """Fit the MLP; returns (weights as numpy, normalisation, history dict)."""
+    import torch
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    X = np.concatenate([features(x, sample_time)[::stride] for x in data["x"]])
+    y = np.concatenate([(r - x)[::stride] for x, r in zip(data["x"], data["x_r"])])
+    mean, std = X.mean(0), X.std(0) + 1e-12
+    y_scale = float(np.std(y) + 1e-12)
+    order = rng.permutation(len(X))
+    n_val = max(1, len(X) // 5)
+    val, tr = order[:n_val], order[n_val:]
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    Xt = torch.tensor((X - mean) / std, dtype=torch.float32, device=device)
+    yt = torch.tensor(y / y_scale, dtype=torch.float32, device=device)[:, None]
+    layers, width = [], X.shape[1]
+    for h in hidden:
+        layers += [torch.nn.Linear(width, h), torch.nn.Tanh()]
+        width = h
+    layers.append(torch.nn.Linear(width, 1))
+    net = torch.nn.Sequential(*layers).to(device)
+    opt = torch.optim.Adam(net.parameters(), lr=learning_rate)
+    best, best_state, wait, history = float("inf"), None, 0, {"train": [], "val": []}
+    tr_t = torch.tensor(tr, device=device)
+    for epoch in range(1, epochs + 1):
+        net.train()
+        perm = tr_t[torch.randperm(len(tr_t), device=device)]
+        total = 0.0
+        for i in range(0, len(perm), batch_size):
+            b = perm[i:i + batch_size]
+            opt.zero_grad()
+            loss = torch.mean((net(Xt[b]) - yt[b]) ** 2)
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(b)
+        net.eval()
+        with torch.no_grad():
+            vloss = float(torch.mean((net(Xt[val]) - yt[val]) ** 2))
+        history["train"].append(total / len(tr))
+        history["val"].append(vloss)
+        if vloss < best * (1 - 1e-4):
+            best, wait = vloss, 0
+            best_state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
+        else:
+            wait += 1
+        if epoch % 10 == 0 or epoch == 1:
+            log(f"  epoch {epoch}: train {history['train'][-1]:.3e} val {vloss:.3e}")
+        if wait >= patience:
+            log(f"  early stop at epoch {epoch} (best val {best:.3e})")
+            break
+    net.load_state_dict(best_state)
+    weights = [(m.weight.detach().cpu().numpy().astype(np.float64), m.bias.detach().cpu().numpy().astype(np.float64))
+               for m in net if isinstance(m, torch.nn.Linear)]
+    norm = {"mean": mean, "std": std, "y_scale": y_scale}
+    history["device"] = device
+    history["best_val"] = best
+    return net.cpu(), weights, norm, history
+
+
+def torch_predict(net, feats: np.ndarray, norm: dict) -> np.ndarray:
+    import torch
+    with torch.no_grad():
+        z = torch.tensor((feats - norm["mean"]) / norm["std"], dtype=torch.float32)
+        return feats[:, 0] + net(z).numpy()[:, 0].astype(np.float64) * norm["y_scale"]
+
+
+def export_onnx(weights, norm: dict, path: Path) -> None:
+    """x_r = x(k) + y_scale * MLP((features - mean) / std), as one ONNX graph (float32)."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+    f32 = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
+    inits = [numpy_helper.from_array(f32(norm["mean"])[None], "mean"),
+             numpy_helper.from_array(f32(norm["std"])[None], "std"),
+             numpy_helper.from_array(f32([norm["y_scale"]]), "y_scale"),
+             numpy_helper.from_array(np.array([0], np.int64), "start0"),
+             numpy_helper.from_array(np.array([1], np.int64), "end1"),
+             numpy_helper.from_array(np.array([1], np.int64), "axis1")]
+    nodes = [helper.make_node("Sub", ["features", "mean"], ["centred"]),
+             helper.make_node("Div", ["centred", "std"], ["h0"])]
+    for i, (W, b) in enumerate(weights):
+        inits += [numpy_helper.from_array(f32(W), f"W{i}"), numpy_helper.from_array(f32(b), f"b{i}")]
+        out = f"z{i}" if i < len(weights) - 1 else "residual_n"
+        nodes.append(helper.make_node("Gemm", [f"h{i}", f"W{i}", f"b{i}"], [out], transB=1))
+        if i < len(weights) - 1:
+            nodes.append(helper.make_node("Tanh", [out], [f"h{i + 1}"]))
+    nodes += [helper.make_node("Mul", ["residual_n", "y_scale"], ["residual"]),
+              helper.make_node("Slice", ["features", "start0", "end1", "axis1"], ["x_now"]),
+              helper.make_node("Add", ["x_now", "residual"], ["x_r"])]
+    graph = helper.make_graph(nodes, "reflearn_dnn_generator",
+                              [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["N", len(norm["mean"])])],
+                              [helper.make_tensor_value_info("x_r", TensorProto.FLOAT, ["N", 1])], inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="reflearn")
+    model.ir_version = 8
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
+
+
+# ---------------- the generator ----------------
+class DnnGenerator:
+    """x_d -> x_r_off with the exported ONNX model in onnxruntime (Fig. 3)."""
+
+    def __init__(self, model_dir: str | Path):
+        import onnx
+        import onnxruntime as ort
+        self.model_dir = Path(model_dir)
+        meta_path = self.model_dir / "model.json"
+        onnx_path = self.model_dir / "model.onnx"
+        if not meta_path.exists() or not onnx_path.exists():
+            raise ModelError(f"{self.model_dir}: no model.json / model.onnx (train it with `reflearn train`)")
+        self.meta = json.loads(meta_path.read_text())
+        if self.meta.get("format") != FORMAT:
+            raise ModelError(f"{meta_path}: format {self.meta.get('format')!r}, expected {FORMAT!r}")
+        onnx.checker.check_model(str(onnx_path))      # a model file is data: checked before a session opens
+        self.session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+        self.sample_time = float(self.meta["sample_time"])
+
+    def predict(self, feats: np.ndarray) -> np.ndarray:
+        out = self.session.run(["x_r"], {"features": feats.astype(np.float32)})[0]
+        return out[:, 0].astype(np.float64)
+
+    def generate(self, t, x_d) -> Command:
+        dt = float(t[1] - t[0])
+        if abs(dt - self.sample_time) > 1e-12:
+            raise ModelError(f"{self.model_dir}: trained at sample time {self.sample_time} s, the plant steps {dt} s")
+        return Command(x_r=self.predict(features(x_d, dt)))
+
+
+# ---------------- caching from a scenario ----------------
+def _fmu_digest(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def model_key(resolved: dict, plant) -> dict:
+    return {"plant_fmu_sha256": _fmu_digest(plant.path), "plant_parameters": plant.parameters,
+            "sample_time": plant.step, "dnn": resolved["dnn"]}
+
+
+def default_model_dir(key: dict) -> Path:
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
+    return Path("models") / f"dnn-{digest}"
+
+
+def ensure_model(resolved: dict, method: dict, plant, force=False, log=None) -> Path:
+    """The scenario's model folder, trained first when absent; refuses a stale one."""
+    log = log or (lambda m: print(m, file=sys.stderr, flush=True))
+    key = model_key(resolved, plant)
+    model_dir = Path(method["model"]) if method.get("model") else default_model_dir(key)
+    meta = model_dir / "model.json"
+    if meta.exists() and not force:
+        old = json.loads(meta.read_text()).get("key")
+        if old == json.loads(json.dumps(key)):
+            return model_dir
+        changed = [k for k in key if json.loads(json.dumps(key))[k] != (old or {}).get(k)]
+        raise ModelError(f"{model_dir}: trained on a different {', '.join(changed) or 'setup'}; "
+                         f"retrain with `reflearn train SCENARIO --force` or remove the folder")
+    return train_model(resolved, plant, model_dir, key, log)
+
+
+def train_model(resolved: dict, plant, model_dir: Path, key: dict, log) -> Path:
+    cfg = resolved["dnn"]
+    t0 = time.perf_counter()
+    log(f"reflearn: training the DNN into {model_dir} ({len(cfg['train_seeds'])} runs of {cfg['train_duration']} s)")
+    data = collect(plant, cfg["train_seeds"], cfg["train_duration"], log)
+    t1 = time.perf_counter()
+    net, weights, norm, history = train(data, plant.step, tuple(cfg["hidden"]), cfg["epochs"], cfg["batch_size"],
+                                        cfg["learning_rate"], cfg["patience"], cfg["seed"], log=log)
+    t2 = time.perf_counter()
+    model_dir.mkdir(parents=True, exist_ok=True)
+    export_onnx(weights, norm, model_dir / "model.onnx.part")
+    (model_dir / "model.onnx.part").replace(model_dir / "model.onnx")
+    import torch
+    torch.save({k: v for k, v in net.state_dict().items()}, model_dir / "weights.pt")
+    np.savez(model_dir / "training_data.npz", seeds=np.array(cfg["train_seeds"]),
+             **{f"x_{i}": x for i, x in enumerate(data["x"])}, **{f"x_r_{i}": r for i, r in enumerate(data["x_r"])})
+    _plot_loss(history, model_dir / "training_loss.png")
+    meta = {"format": FORMAT, "key": key, "sample_time": plant.step, "features": feature_names(),
+            "feature_units": ["um", "um/s", "um/s2"] * (LOOKAHEAD + 1), "output": "x_r", "output_unit": "um",
+            "derivative_cutoff_hz": DERIVATIVE_CUTOFF, "lookahead": LOOKAHEAD, "training_data_sha256": data_hash(data),
+            "train_seeds": cfg["train_seeds"], "hidden": cfg["hidden"], "epochs_run": len(history["train"]),
+            "best_val_loss": history["best_val"], "device": history["device"],
+            "seconds": {"collect": t1 - t0, "train": t2 - t1}}
+    from .results import write_json
+    write_json(model_dir / "model.json", meta)
+    log(f"reflearn: DNN trained in {t2 - t1:.1f} s ({meta['epochs_run']} epochs, data {t1 - t0:.1f} s)")
+    return model_dir
+
+
+def _plot_loss(history, path: Path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.semilogy(history["train"], label="train")
+    ax.semilogy(history["val"], label="validation")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("MSE (normalised)")
+    ax.legend()
+    fig.savefig(path, dpi=100, bbox_inches="tight")
+    plt.close(fig)
+
+
+def train_from_scenario(resolved: dict, force=False) -> list[Path]:
+    from .master import make_plant
+    out = []
+    plant = make_plant(resolved["plant"])
+    for method in resolved["method"]:
+        if method["generator"] == "dnn":
+            p = make_plant(resolved["plant"], method["parameters"]) if method["parameters"] else plant
+            out.append(ensure_model(resolved, method, p, force=force))
+    if not out:
+        raise ModelError("the scenario has no method with generator = 'dnn'")
+    return out

@@ -1,0 +1,155 @@
+"""The learners on the real plant FMU: RBFNN online learning, ILC, safety, the DNN generator."""
+import json
+import warnings
+
+import numpy as np
+import pytest
+
+from reflearn import scenario
+from reflearn.components import Command, IterationRecord
+from reflearn.dnn import DnnGenerator, ModelError, ensure_model, features, torch_predict, train, collect
+from reflearn.master import make_plant, run_scenario
+from reflearn.rbfnn import RbfnnLearner
+
+BASE = """
+[run]
+name = "t"
+iterations = {iters}
+[trajectory]
+seed = 1000
+duration = 1.0
+[dnn]
+train_seeds = [1, 2]
+train_duration = 1.0
+epochs = 15
+patience = 5
+"""
+
+
+def run(in_tmp, methods: str, iters=6, extra=()):
+    path = in_tmp / "s.toml"
+    path.write_text(BASE.format(iters=iters) + methods)
+    root = run_scenario(scenario.load(path, list(extra)), file=path, quiet=True)
+    return json.loads((root / "metrics.json").read_text()), root
+
+
+def test_rbfnn_initial_fit_reproduces_the_initial_reference():
+    t = np.arange(2000) * 1e-4
+    x_d = 30 + 20 * np.sin(2 * np.pi * 3 * t)
+    learner = RbfnnLearner(sample_time=1e-4)
+    cmd = learner.start(t, x_d, Command(x_d + 0.1))
+    assert np.max(np.abs(cmd.x_r - (x_d + 0.1))) < 1e-6
+    assert learner.init_epochs > 1                       # it is a descent, not a copy
+    assert 0.79 < learner.learning_gain < 0.81
+
+
+def test_rbfnn_update_is_eq22_pointwise():
+    t = np.arange(1000) * 1e-4
+    x_d = 10 + 5 * np.sin(2 * np.pi * 5 * t)
+    learner = RbfnnLearner(sample_time=1e-4, cutoff=0)
+    cmd = learner.start(t, x_d, Command(x_d.copy()))
+    e = 0.01 * np.sin(2 * np.pi * 5 * t)
+    rec = IterationRecord(1, t, x_d, cmd.x_r, None, x_d + e, {"e_rms": 0.01})
+    new = learner.update(rec)
+    eps = np.gradient(e, 1e-4) + learner.alpha * e
+    expected = cmd.x_r - learner.alpha * learner.K * learner.Q * np.sum(learner.S ** 2, axis=1) * eps
+    assert np.allclose(new.x_r, expected, atol=1e-12)
+
+
+def test_online_learning_converges_to_the_noise_floor(fmus, in_tmp):
+    m, _ = run(in_tmp, "[[method]]\nname='on'\nlearner='rbfnn'\n", iters=6)
+    its = m["methods"]["on"]["iterations"]
+    assert its[-1]["e_rms"] < 1.5 * m["noise_floor_rms"]
+    assert its[-1]["e_rms"] < its[0]["e_rms"] / 50
+
+
+def test_online_learning_cancels_a_repetitive_disturbance(fmus, in_tmp):
+    m, _ = run(in_tmp, "[[method]]\nname='on'\nlearner='rbfnn'\nparameters={dist_amp=2.0, dist_freq=50.0}\n", iters=6)
+    its = m["methods"]["on"]["iterations"]
+    assert its[-1]["e_rms"] < 2 * m["noise_floor_rms"] and its[0]["e_rms"] > 0.3
+
+
+def test_too_large_gain_stops_safely_and_keeps_the_best(fmus, in_tmp):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        m, root = run(in_tmp, "[[method]]\nname='hot'\nlearner='rbfnn'\nlearner_options={gain=3.5}\n", iters=12)
+    assert any("outside (0, 2)" in str(w.message) for w in caught)
+    entry = m["methods"]["hot"]
+    assert entry["status"] == "stopped" and "grew for 3 iterations" in entry["message"]
+    best = min(range(len(entry["iterations"])), key=lambda i: entry["iterations"][i]["e_rms"]) + 1
+    assert entry["final_iteration"] == best
+    kept = np.genfromtxt(root / "hot" / "final_reference.csv", delimiter=",", names=True)["x_r"]
+    ran = np.genfromtxt(root / "hot" / f"iter_{best:03d}.csv", delimiter=",", names=True)["x_r"]
+    assert np.allclose(kept, ran, atol=1e-9)
+
+
+def test_ilc_reference_converges_and_ilc_uff_needs_the_input(fmus, in_tmp):
+    m, _ = run(in_tmp, "[[method]]\nname='ilc'\nlearner='ilc_reference'\n", iters=4)
+    its = m["methods"]["ilc"]["iterations"]
+    assert its[-1]["e_rms"] < its[0]["e_rms"] / 20
+    m, _ = run(in_tmp, "[[method]]\nname='u'\nlearner='ilc_uff'\n", iters=2)
+    assert len(m["methods"]["u"]["iterations"]) == 2
+
+
+@pytest.fixture(scope="module")
+def small_model(fmus, tmp_path_factory):
+    root = tmp_path_factory.mktemp("dnn")
+    path = root / "s.toml"
+    path.write_text(BASE.format(iters=1) + "[[method]]\nname='dnn'\ngenerator='dnn'\nmodel='m'\n")
+    resolved = scenario.load(path)
+    plant = make_plant(resolved["plant"])
+    model_dir = ensure_model(resolved, resolved["method"][0], plant, log=lambda *_: None)
+    return resolved, plant, model_dir, path
+
+
+def test_onnx_and_torch_agree(small_model):
+    import torch
+    resolved, plant, model_dir, _ = small_model
+    from reflearn.trajectories import NurbsSpec, random_nurbs
+    t, x_d = random_nurbs(NurbsSpec(seed=77, duration=0.5))
+    feats = features(x_d, plant.step)
+    gen = DnnGenerator(model_dir)
+    state = torch.load(model_dir / "weights.pt", weights_only=True)
+    cfg = resolved["dnn"]
+    layers, width = [], feats.shape[1]
+    for h in cfg["hidden"]:
+        layers += [torch.nn.Linear(width, h), torch.nn.Tanh()]
+        width = h
+    net = torch.nn.Sequential(*layers, torch.nn.Linear(width, 1))
+    net.load_state_dict(state)
+    data = np.load(model_dir / "training_data.npz")
+    xs = [data[f"x_{i}"] for i in range(2)]
+    X = np.concatenate([features(x, plant.step)[::2] for x in xs])
+    rs = np.concatenate([(data[f"x_r_{i}"] - x)[::2] for i, x in enumerate(xs)])
+    norm = {"mean": X.mean(0), "std": X.std(0) + 1e-12, "y_scale": float(np.std(rs) + 1e-12)}
+    assert np.max(np.abs(gen.predict(feats) - torch_predict(net, feats, norm))) < 1e-5 * 60
+
+
+def test_training_is_reproducible(small_model):
+    resolved, plant, _, _ = small_model
+    data = collect(plant, [1], 0.5, log=lambda *_: None)
+    a = train(data, plant.step, hidden=(16,), epochs=3, seed=4, log=lambda *_: None)
+    b = train(data, plant.step, hidden=(16,), epochs=3, seed=4, log=lambda *_: None)
+    assert a[3]["val"] == b[3]["val"]
+    assert all(np.array_equal(wa, wb) for (wa, _), (wb, _) in zip(a[1], b[1]))
+
+
+def test_a_changed_plant_refuses_the_stale_model(small_model):
+    resolved, _, model_dir, _ = small_model
+    changed = make_plant({**resolved["plant"], "parameters": {"k": 1.1}})
+    with pytest.raises(ModelError, match="plant_parameters"):
+        ensure_model(resolved, resolved["method"][0], changed)
+
+
+def test_dnn_generator_cuts_the_error(small_model, in_tmp):
+    _, _, model_dir, _ = small_model
+    m, _ = run(in_tmp, f"[[method]]\nname='PID'\n[[method]]\nname='dnn'\ngenerator='dnn'\nmodel='{model_dir}'\n", iters=1)
+    pid, dnn = (m["methods"][k]["iterations"][0]["e_rms"] for k in ("PID", "dnn"))
+    assert dnn < 0.5 * pid
+
+
+def test_model_folder_that_is_not_a_model_is_refused(tmp_path):
+    (tmp_path / "model.json").write_text('{"format": "something-else"}')
+    (tmp_path / "model.onnx").write_bytes(b"not onnx")
+    with pytest.raises(ModelError, match="format"):
+        DnnGenerator(tmp_path)
