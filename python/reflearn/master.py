@@ -127,9 +127,13 @@ def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t
     command = learner.start(t, x_d, first)
     progress = Progress(n_iter, name, quiet)
     best = None
+    base_seed = int(plant.parameters.get("noise_seed", _start_values(plant).get("noise_seed", 1)))
+    fresh_noise = run["fresh_noise"] and "noise_seed" in plant.variables
     try:
         for j in range(1, n_iter + 1):
             t1 = time.perf_counter()
+            if fresh_noise:
+                plant.parameters["noise_seed"] = base_seed + j - 1
             inputs = {"x_r": command.x_r}
             if command.u_ff is not None:
                 inputs["u_ff"] = command.u_ff

@@ -44,6 +44,8 @@ SCHEMA = {
         "out": F((str,), "", doc="output folder (default results/NAME, relative to the working directory)"),
         "seed": F((int,), 0, doc="seed for everything random that the scenario does not seed itself"),
         "description": F((str,), "", doc="free text, shown in the report"),
+        "fresh_noise": F((bool,), True, doc="give a plant with a noise_seed parameter a new seed each iteration "
+                         "(real sensor noise does not repeat; identical noise would be learnt as if it were signal)"),
     },
     "plant": {
         "fmu": F((str,), "bundled:PiezoStage", doc="'bundled:NAME' or a path to a vendor FMU"),
@@ -102,9 +104,9 @@ def _check_table(file, prefix: str, table: dict, schema: dict) -> dict:
             out[key] = copy.deepcopy(f.default)
             continue
         value = table[key]
-        if isinstance(value, bool) or not isinstance(value, f.types):
+        if (isinstance(value, bool) and bool not in f.types) or not isinstance(value, f.types):
             want = " or ".join({int: "an integer", float: "a number", str: "a string", dict: "a table",
-                                list: "a list"}[t] for t in f.types)
+                                list: "a list", bool: "true or false"}[t] for t in f.types)
             raise ScenarioError(file, name, f"expected {want}, got {value!r}")
         if f.choices is not None and value not in f.choices:
             raise ScenarioError(file, name, f"expected one of {', '.join(map(repr, f.choices))}, got {value!r}")
