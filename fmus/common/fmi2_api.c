@@ -124,48 +124,37 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *state) {
     GUARD("fmi2GetFMUstate", ST_INSTANTIATED | ST_INITIALIZATION | ST_STEP | ST_TERMINATED);
-    Snapshot *s = *state ? (Snapshot *)*state : (Snapshot *)malloc(sizeof(Snapshot));
-    if (!s) return fmi2Error;
-    *s = INST->s;
-    *state = s;
-    return fmi2OK;
+    *state = state_get(INST, *state);
+    return *state ? fmi2OK : fmi2Error;
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate state) {
     GUARD("fmi2SetFMUstate", ST_INSTANTIATED | ST_INITIALIZATION | ST_STEP | ST_TERMINATED);
-    if (!state) { logf_(INST, RS_ERROR, "fmi2SetFMUstate: state is NULL"); return fmi2Error; }
-    INST->s = *(Snapshot *)state;
-    return fmi2OK;
+    return (fmi2Status)state_set(INST, state);
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *state) {
     if (!c) return fmi2Error;
-    if (state && *state) { free(*state); *state = NULL; }
+    if (state) { state_free(*state); *state = NULL; }
     return fmi2OK;
 }
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate state, size_t *size) {
     (void)state;
     if (!c) return fmi2Error;
-    *size = sizeof(Snapshot);
+    *size = state_size();
     return fmi2OK;
 }
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate state, fmi2Byte bytes[], size_t size) {
     if (!c) return fmi2Error;
-    if (!state || size < sizeof(Snapshot)) { logf_(INST, RS_ERROR, "fmi2SerializeFMUstate: buffer too small"); return fmi2Error; }
-    memcpy(bytes, state, sizeof(Snapshot));
-    return fmi2OK;
+    return (fmi2Status)state_serialize(INST, state, (unsigned char *)bytes, size);
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size_t size, fmi2FMUstate *state) {
     if (!c) return fmi2Error;
-    if (size != sizeof(Snapshot)) { logf_(INST, RS_ERROR, "fmi2DeSerializeFMUstate: %zu bytes, expected %zu", size, sizeof(Snapshot)); return fmi2Error; }
-    Snapshot *s = (Snapshot *)malloc(sizeof(Snapshot));
-    if (!s) return fmi2Error;
-    memcpy(s, bytes, sizeof(Snapshot));
-    *state = s;
-    return fmi2OK;
+    *state = state_deserialize(INST, (const unsigned char *)bytes, size);
+    return *state ? fmi2OK : fmi2Error;
 }
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[], size_t nu,

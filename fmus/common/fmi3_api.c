@@ -158,48 +158,37 @@ fmi3Status fmi3SetClock(fmi3Instance instance, const fmi3ValueReference vr[], si
 
 fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *state) {
     GUARD("fmi3GetFMUState", ST_INSTANTIATED | ST_INITIALIZATION | ST_STEP | ST_TERMINATED);
-    Snapshot *s = *state ? (Snapshot *)*state : (Snapshot *)malloc(sizeof(Snapshot));
-    if (!s) return fmi3Error;
-    *s = INST->s;
-    *state = s;
-    return fmi3OK;
+    *state = state_get(INST, *state);
+    return *state ? fmi3OK : fmi3Error;
 }
 
 fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState state) {
     GUARD("fmi3SetFMUState", ST_INSTANTIATED | ST_INITIALIZATION | ST_STEP | ST_TERMINATED);
-    if (!state) { logf_(INST, RS_ERROR, "fmi3SetFMUState: state is NULL"); return fmi3Error; }
-    INST->s = *(Snapshot *)state;
-    return fmi3OK;
+    return (fmi3Status)state_set(INST, state);
 }
 
 fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *state) {
     if (!instance) return fmi3Error;
-    if (state && *state) { free(*state); *state = NULL; }
+    if (state) { state_free(*state); *state = NULL; }
     return fmi3OK;
 }
 
 fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState state, size_t *size) {
     (void)state;
     if (!instance) return fmi3Error;
-    *size = sizeof(Snapshot);
+    *size = state_size();
     return fmi3OK;
 }
 
 fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState state, fmi3Byte bytes[], size_t size) {
     if (!instance) return fmi3Error;
-    if (!state || size < sizeof(Snapshot)) { logf_(INST, RS_ERROR, "fmi3SerializeFMUState: buffer too small"); return fmi3Error; }
-    memcpy(bytes, state, sizeof(Snapshot));
-    return fmi3OK;
+    return (fmi3Status)state_serialize(INST, state, (unsigned char *)bytes, size);
 }
 
 fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte bytes[], size_t size, fmi3FMUState *state) {
     if (!instance) return fmi3Error;
-    if (size != sizeof(Snapshot)) { logf_(INST, RS_ERROR, "fmi3DeserializeFMUState: %zu bytes, expected %zu", size, sizeof(Snapshot)); return fmi3Error; }
-    Snapshot *s = (Snapshot *)malloc(sizeof(Snapshot));
-    if (!s) return fmi3Error;
-    memcpy(s, bytes, sizeof(Snapshot));
-    *state = s;
-    return fmi3OK;
+    *state = state_deserialize(INST, (const unsigned char *)bytes, size);
+    return *state ? fmi3OK : fmi3Error;
 }
 
 fmi3Status fmi3EnterStepMode(fmi3Instance instance) {

@@ -163,3 +163,38 @@ Status do_step(Instance *inst, double t, double h) {
     }
     return RS_OK;
 }
+
+void *state_get(Instance *inst, void *reuse) {
+    Snapshot *s = reuse ? (Snapshot *)reuse : (Snapshot *)malloc(sizeof(Snapshot));
+    if (s) *s = inst->s;
+    return s;
+}
+
+Status state_set(Instance *inst, const void *state) {
+    if (!state) { logf_(inst, RS_ERROR, "set FMU state: the state is NULL"); return RS_ERROR; }
+    inst->s = *(const Snapshot *)state;
+    return RS_OK;
+}
+
+void state_free(void *state) { free(state); }
+
+size_t state_size(void) { return sizeof(Snapshot); }
+
+Status state_serialize(Instance *inst, const void *state, unsigned char *bytes, size_t size) {
+    if (!state || size < sizeof(Snapshot)) {
+        logf_(inst, RS_ERROR, "serialize FMU state: buffer of %zu bytes, need %zu", size, sizeof(Snapshot));
+        return RS_ERROR;
+    }
+    memcpy(bytes, state, sizeof(Snapshot));
+    return RS_OK;
+}
+
+void *state_deserialize(Instance *inst, const unsigned char *bytes, size_t size) {
+    if (size != sizeof(Snapshot)) {
+        logf_(inst, RS_ERROR, "deserialize FMU state: %zu bytes, expected %zu", size, sizeof(Snapshot));
+        return NULL;
+    }
+    Snapshot *s = (Snapshot *)malloc(sizeof(Snapshot));
+    if (s) memcpy(s, bytes, sizeof(Snapshot));
+    return s;
+}

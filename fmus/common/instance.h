@@ -57,6 +57,14 @@ Status exit_initialization(Instance *inst);
 Status do_step(Instance *inst, double t, double h);
 double current_time(const Instance *inst);
 
+/* FMU state snapshots, shared by both APIs; NULL / RS_ERROR with a log message on failure */
+void *state_get(Instance *inst, void *reuse);
+Status state_set(Instance *inst, const void *state);
+void state_free(void *state);
+size_t state_size(void);
+Status state_serialize(Instance *inst, const void *state, unsigned char *bytes, size_t size);
+void *state_deserialize(Instance *inst, const unsigned char *bytes, size_t size);
+
 /* Implemented by each model (model.c). Return 0 on success, else a message. */
 void model_start(Instance *inst);                 /* state after instantiation / reset */
 const char *model_prepare(Instance *inst);        /* derived quantities from parameters */
