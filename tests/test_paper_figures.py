@@ -2,6 +2,7 @@
 
 These are the numbers the README quotes; each test runs `reflearn run` on the shipped file.
 """
+import hashlib
 import json
 import subprocess
 import sys
@@ -18,13 +19,14 @@ def workdir(tmp_path_factory):
 
 
 def run(workdir, name, *sets):
+    out = name + "_" + hashlib.sha256(repr(sets).encode()).hexdigest()[:8]
     args = [sys.executable, "-m", "reflearn.cli", "run", str(REPO / "scenarios" / f"{name}.toml"), "--quiet",
-            "--out", name + "_".join(s.replace("=", "").replace(".", "") for s in sets)]
+            "--out", out]
     for s in sets:
         args += ["--set", s]
     proc = subprocess.run(args, cwd=workdir, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    return json.loads((workdir / args[-1 - 2 * len(sets)] / "metrics.json").read_text())
+    return json.loads((workdir / out / "metrics.json").read_text())
 
 
 def final(m, method):
@@ -39,13 +41,21 @@ def test_table3_offline_dnn(fmus, workdir):
     assert dnn["e_rms"] < ladrc["e_rms"]
 
 
+def test_forward_dnn_helps_but_less_than_offline_dnn(fmus, workdir):
+    m = run(workdir, "offline_table3")
+    assert final(m, "Offline-DNN")["e_rms"] < final(m, "Forward-DNN")["e_rms"] < final(m, "PID")["e_rms"]
+
+
 @pytest.mark.parametrize("sets", [
     ("trajectory.seed=2024", "trajectory.max_speed=700.0", "trajectory.high=40.0"),   # slower, smaller range
     ("plant.parameters.k=1.1", "plant.parameters.m=6.966e-09"),                      # stiffness and mass +10 %
 ])
 def test_offline_dnn_generalises(fmus, workdir, sets):
-    m = run(workdir, "offline_table3", *sets, "dnn.train_seeds=[1, 2, 3, 4, 5, 6, 7, 8]")
-    assert final(m, "Offline-DNN")["e_rms"] <= 0.4 * final(m, "PID")["e_rms"]
+    nominal = run(workdir, "offline_table3")["methods"]["Offline-DNN"]["model"]
+    m = run(workdir, "offline_table3", *sets, f'method[2].model="{nominal}"', "method[2].reuse_model=true")
+    assert m["methods"]["Offline-DNN"]["model"] == nominal
+    for key in ("e_rms", "e_max"):
+        assert final(m, "Offline-DNN")[key] <= 0.4 * final(m, "PID")[key]
 
 
 def test_table4_hybrid_vs_ilc(fmus, workdir):

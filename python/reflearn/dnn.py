@@ -52,15 +52,21 @@ def feature_names() -> list[str]:
 
 
 # ---------------- data ----------------
-def collect(plant, seeds, duration: float, log=print) -> dict:
+def collect(plant, seeds, duration: float, log=print, drive: str = "x_r") -> dict:
+    """Run `plant` on NURBS trajectories fed to `drive` and record x.
+
+    drive = "x_r": the closed loop with x_r = x_d (Offline-DNN data); drive = "u_ff": an open
+    loop driven by a voltage trajectory (Forward-DNN data; 0-60 um maps to 0-60 V at the
+    stage's 1 um/V static gain). The targets are what was fed in."""
     from .trajectories import NurbsSpec, random_nurbs
     xs, targets = [], []
     for i, seed in enumerate(seeds, 1):
-        t, x_d = random_nurbs(NurbsSpec(seed=int(seed), duration=duration, sample_time=plant.step))
-        x = plant.simulate({"x_r": x_d})["x"]
+        t, signal_in = random_nurbs(NurbsSpec(seed=int(seed), duration=duration, sample_time=plant.step))
+        inputs = {drive: signal_in} if drive == "x_r" else {"x_r": np.zeros_like(signal_in), drive: signal_in}
+        x = plant.simulate(inputs)["x"]
         xs.append(x)
-        targets.append(x_d)
-        log(f"  collected run {i}/{len(seeds)} (NURBS seed {seed}, {len(t)} samples)")
+        targets.append(signal_in)
+        log(f"  collected run {i}/{len(seeds)} (NURBS seed {seed}, {len(t)} samples, driving {drive})")
     return {"x": xs, "x_r": targets}
 
 
@@ -201,25 +207,45 @@ class DnnGenerator:
         return Command(x_r=self.predict(features(x_d, dt)))
 
 
+class ForwardDnnGenerator(DnnGenerator):
+    """Forward-DNN [27]: x_r = x_d for the PID, u_ff from the open-loop inverse model."""
+
+    def generate(self, t, x_d) -> Command:
+        return Command(x_r=np.array(x_d, float), u_ff=super().generate(t, x_d).x_r)
+
+
 # ---------------- caching from a scenario ----------------
 def _fmu_digest(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def model_key(resolved: dict, plant) -> dict:
-    return {"plant_fmu_sha256": _fmu_digest(plant.path), "plant_parameters": plant.parameters,
-            "sample_time": plant.step, "dnn": resolved["dnn"]}
+KINDS = {"inverse": "x_r", "forward": "u_ff"}   # model kind -> the input it learns to produce
+
+
+def model_key(resolved: dict, plant, kind: str = "inverse") -> dict:
+    key = {"kind": kind, "plant_fmu_sha256": _fmu_digest(plant.path), "plant_parameters": plant.parameters,
+           "sample_time": plant.step, "dnn": resolved["dnn"]}
+    if kind == "inverse":      # keep the keys of models trained before Forward-DNN existed
+        del key["kind"]
+    return key
 
 
 def default_model_dir(key: dict) -> Path:
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
-    return Path("models") / f"dnn-{digest}"
+    return Path("models") / f"{'dnn' if 'kind' not in key else 'fwd'}-{digest}"
 
 
-def ensure_model(resolved: dict, method: dict, plant, force=False, log=None) -> Path:
-    """The scenario's model folder, trained first when absent; refuses a stale one."""
+def ensure_model(resolved: dict, method: dict, plant, force=False, log=None, kind: str = "inverse") -> Path:
+    """The scenario's model folder, trained first when absent; refuses a stale one.
+
+    kind = "inverse": the closed loop's inverse (x -> x_r, the Offline-DNN); kind = "forward":
+    the open-loop stage's inverse (x -> u, the Forward-DNN of [27]), trained with the servo
+    off (`dnn.open_loop_parameters`)."""
     log = log or (lambda m: print(m, file=sys.stderr, flush=True))
-    key = model_key(resolved, plant)
+    if kind == "forward":
+        from .master import make_plant
+        plant = make_plant(resolved["plant"], {**plant.parameters, **resolved["dnn"]["open_loop_parameters"]})
+    key = model_key(resolved, plant, kind)
     model_dir = Path(method["model"]) if method.get("model") else default_model_dir(key)
     meta = model_dir / "model.json"
     if meta.exists() and not force:
@@ -227,16 +253,20 @@ def ensure_model(resolved: dict, method: dict, plant, force=False, log=None) -> 
         if old == json.loads(json.dumps(key)):
             return model_dir
         changed = [k for k in key if json.loads(json.dumps(key))[k] != (old or {}).get(k)]
+        if method.get("reuse_model"):
+            log(f"reflearn: using {model_dir} although it was trained on a different {', '.join(changed)} (reuse_model)")
+            method["model_mismatch"] = changed
+            return model_dir
         raise ModelError(f"{model_dir}: trained on a different {', '.join(changed) or 'setup'}; "
                          f"retrain with `reflearn train SCENARIO --force` or remove the folder")
-    return train_model(resolved, plant, model_dir, key, log)
+    return train_model(resolved, plant, model_dir, key, log, KINDS[kind])
 
 
-def train_model(resolved: dict, plant, model_dir: Path, key: dict, log) -> Path:
+def train_model(resolved: dict, plant, model_dir: Path, key: dict, log, drive: str = "x_r") -> Path:
     cfg = resolved["dnn"]
     t0 = time.perf_counter()
     log(f"reflearn: training the DNN into {model_dir} ({len(cfg['train_seeds'])} runs of {cfg['train_duration']} s)")
-    data = collect(plant, cfg["train_seeds"], cfg["train_duration"], log)
+    data = collect(plant, cfg["train_seeds"], cfg["train_duration"], log, drive=drive)
     t1 = time.perf_counter()
     net, weights, norm, history = train(data, plant.step, tuple(cfg["hidden"]), cfg["epochs"], cfg["batch_size"],
                                         cfg["learning_rate"], cfg["patience"], cfg["seed"], log=log)
@@ -250,7 +280,8 @@ def train_model(resolved: dict, plant, model_dir: Path, key: dict, log) -> Path:
              **{f"x_{i}": x for i, x in enumerate(data["x"])}, **{f"x_r_{i}": r for i, r in enumerate(data["x_r"])})
     _plot_loss(history, model_dir / "training_loss.png")
     meta = {"format": FORMAT, "key": key, "sample_time": plant.step, "features": feature_names(),
-            "feature_units": ["um", "um/s", "um/s2"] * (LOOKAHEAD + 1), "output": "x_r", "output_unit": "um",
+            "feature_units": ["um", "um/s", "um/s2"] * (LOOKAHEAD + 1), "output": drive,
+            "output_unit": "um" if drive == "x_r" else "V",
             "derivative_cutoff_hz": DERIVATIVE_CUTOFF, "lookahead": LOOKAHEAD, "training_data_sha256": data_hash(data),
             "train_seeds": cfg["train_seeds"], "hidden": cfg["hidden"], "epochs_run": len(history["train"]),
             "best_val_loss": history["best_val"], "device": history["device"],
@@ -280,9 +311,10 @@ def train_from_scenario(resolved: dict, force=False) -> list[Path]:
     out = []
     plant = make_plant(resolved["plant"])
     for method in resolved["method"]:
-        if method["generator"] == "dnn":
+        if method["generator"] in ("dnn", "forward_dnn"):
             p = make_plant(resolved["plant"], method["parameters"]) if method["parameters"] else plant
-            out.append(ensure_model(resolved, method, p, force=force))
+            kind = "inverse" if method["generator"] == "dnn" else "forward"
+            out.append(ensure_model(resolved, method, p, force=force, kind=kind))
     if not out:
-        raise ModelError("the scenario has no method with generator = 'dnn'")
+        raise ModelError("the scenario has no method with generator = 'dnn' or 'forward_dnn'")
     return out

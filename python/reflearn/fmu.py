@@ -142,8 +142,8 @@ class FmuComponent:
     def _instance_name(self) -> str:
         return "plant"
 
-    def _set_parameters(self, slave) -> None:
-        for name, value in self.parameters.items():
+    def _set_parameters(self, slave, overrides: dict | None = None) -> None:
+        for name, value in {**self.parameters, **(overrides or {})}.items():
             var = self.variables[name]
             vr = [var.valueReference]
             if var.type in ("Integer", "Int32", "Int64", "Enumeration"):
@@ -153,7 +153,7 @@ class FmuComponent:
             else:
                 (slave.setReal if self.fmi_version == 2 else slave.setFloat64)(vr, [float(value)])
 
-    def _start(self):
+    def _start(self, overrides: dict | None = None):
         if self._slave is None:
             self._slave = self._new_slave()
         elif self._needs_reset:
@@ -166,7 +166,7 @@ class FmuComponent:
         self._needs_reset = True
         if self.fmi_version == 2:
             s.setupExperiment(startTime=0.0)
-        self._set_parameters(s)
+        self._set_parameters(s, overrides)
         if self.fmi_version == 2:
             s.enterInitializationMode()
         else:
@@ -193,8 +193,11 @@ class FmuComponent:
             pass
 
     # ---- stepping ----
-    def simulate(self, inputs: dict[str, np.ndarray], n: int | None = None) -> dict[str, np.ndarray]:
+    def simulate(self, inputs: dict[str, np.ndarray], n: int | None = None,
+                 overrides: dict | None = None) -> dict[str, np.ndarray]:
         """Step through whole input sequences (our names and units); one sample per step.
+
+        `overrides`: parameter values for this run only (e.g. a fresh noise seed).
 
         Output sample k is the FMU's output at t_k = k * step: sample 0 after
         initialisation, sample k after the step from t_{k-1} that used input sample k-1.
@@ -213,7 +216,10 @@ class FmuComponent:
                 raise FmuError(f"input {m.signal} has shape {arr.shape}, expected ({n},)")
             u[:, j] = arr * m.scale
         y = np.empty((n, len(outs)))
-        slave = self._start()
+        for name in overrides or {}:
+            if name not in self.variables:
+                raise FmuError(f"{self.path.name}: no parameter {name!r}")
+        slave = self._start(overrides)
         try:
             self._loop(slave, ins, outs, u, y)
         except FmuError:

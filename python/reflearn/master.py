@@ -63,6 +63,9 @@ def make_generator(method: dict, resolved: dict, plant: FmuComponent, file):
     if kind == "dnn":
         from .dnn import DnnGenerator, ensure_model
         return DnnGenerator(ensure_model(resolved, method, plant))
+    if kind == "forward_dnn":
+        from .dnn import ForwardDnnGenerator, ensure_model
+        return ForwardDnnGenerator(ensure_model(resolved, method, plant, kind="forward"))
     if kind == "fmu":
         from .components import FmuGenerator
         comp = FmuComponent(method["generator_fmu"], inputs=("x_d",), outputs=("x_r",), required=("x_d", "x_r"),
@@ -118,6 +121,10 @@ def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t
     name = method["name"]
     entry = metrics["methods"].setdefault(name, {"iterations": [], "status": "running"})
     generator = make_generator(method, resolved, plant, file)
+    if getattr(generator, "model_dir", None):
+        entry["model"] = str(Path(generator.model_dir).resolve())
+        if method.get("model_mismatch"):
+            entry["model_mismatch"] = method.pop("model_mismatch")
     learner = make_learner(method, plant.step, file)
     t0 = time.perf_counter()
     first = generator.generate(t, x_d)
@@ -132,12 +139,10 @@ def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t
     try:
         for j in range(1, n_iter + 1):
             t1 = time.perf_counter()
-            if fresh_noise:
-                plant.parameters["noise_seed"] = base_seed + j - 1
             inputs = {"x_r": command.x_r}
             if command.u_ff is not None:
                 inputs["u_ff"] = command.u_ff
-            out = plant.simulate(inputs)
+            out = plant.simulate(inputs, overrides={"noise_seed": base_seed + j - 1} if fresh_noise else None)
             m = tracking_metrics(out["x"], x_d)
             folder.write_iteration(name, j, t, x_d, command.x_r, command.u_ff, out["x"])
             entry["iterations"].append(m)

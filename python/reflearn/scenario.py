@@ -67,9 +67,11 @@ SCHEMA = {
     },
     "method": [{
         "name": F((str,), required=True, doc="label in tables and plots"),
-        "generator": F((str,), "identity", choices=("identity", "dnn", "fmu"),
-                       doc="offline reference generator: x_r = x_d, the DNN, or a generator FMU"),
+        "generator": F((str,), "identity", choices=("identity", "dnn", "forward_dnn", "fmu"),
+                       doc="offline generator: x_r = x_d, the DNN, the Forward-DNN feedforward, or a generator FMU"),
         "model": F((str,), "", doc="DNN model folder (generator = 'dnn'); trained first if absent"),
+        "reuse_model": F((bool,), False, doc="use `model` even if it was trained on another plant or data set "
+                         "(robustness studies); the mismatch is written to metrics.json"),
         "generator_fmu": F((str,), "", doc="generator FMU path (generator = 'fmu')"),
         "learner": F((str,), "none", choices=("none", "rbfnn", "ilc_uff", "ilc_reference"),
                      doc="online learner between iterations"),
@@ -86,6 +88,8 @@ SCHEMA = {
         "learning_rate": F(NUM, 1e-3, doc="Adam learning rate", min=0),
         "patience": F((int,), 30, doc="early-stopping patience [epochs]", min=1),
         "seed": F((int,), 0, doc="training seed"),
+        "open_loop_parameters": F((dict,), {"controller": 3},
+                                  doc="plant parameters that switch the servo off, for the Forward-DNN's data"),
     },
 }
 
@@ -171,6 +175,8 @@ def parse(data: dict, file="<scenario>", base_dir: Path | None = None) -> dict:
             out[section] = _check_table(file, f"{section}.", table, schema)
     out["plant"]["map"] = _check_map(file, out["plant"]["map"])
     out["plant"]["parameters"] = _check_parameters(file, "plant.parameters.", out["plant"]["parameters"])
+    out["dnn"]["open_loop_parameters"] = _check_parameters(file, "dnn.open_loop_parameters.",
+                                                           out["dnn"]["open_loop_parameters"])
     for i, m in enumerate(out["method"]):
         m["parameters"] = _check_parameters(file, f"method[{i}].parameters.", m["parameters"])
         if m["generator"] == "fmu" and not m["generator_fmu"]:
