@@ -4,6 +4,7 @@
   reflearn info FMU                        a plant's interface as the master sees it
   reflearn run SCENARIO [--out DIR] [--set key=value ...]
   reflearn train SCENARIO                  collect data, train and export the DNN
+  reflearn validate FMU [--map S=NAME]     can this vendor FMU be driven by the learners?
 """
 from __future__ import annotations
 
@@ -64,6 +65,39 @@ def _cmd_train(args):
     return 0
 
 
+def _pairs(items, what, convert=str):
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise SystemExit(f"reflearn: --{what} expects SIGNAL=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            out[k.strip()] = convert(v)
+        except ValueError:
+            raise SystemExit(f"reflearn: --{what} {item!r}: {v!r} is not a number") from None
+    return out
+
+
+def _cmd_validate(args):
+    import json
+    from .validate import format_report, validate
+    try:
+        names, scales = _pairs(args.map, "map"), _pairs(args.scale, "scale", float)
+    except SystemExit as e:
+        print(e, file=sys.stderr)
+        return 2
+    if args.scenario:
+        from . import scenario
+        resolved = scenario.load(args.scenario)
+        for sig, entry in resolved["plant"]["map"].items():
+            names.setdefault(sig, entry["name"])
+            if "scale" in entry:
+                scales.setdefault(sig, entry["scale"])
+    rep = validate(args.fmu, names, scales, timeout=args.timeout)
+    print(json.dumps(rep.to_json(), indent=2) if args.json else format_report(rep))
+    return 0 if rep.ok else 1
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="reflearn", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -83,6 +117,15 @@ def main(argv=None) -> int:
                    help="override a scenario key, e.g. --set run.iterations=3")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_cmd_run)
+    p = sub.add_parser("validate", help="check whether a vendor plant FMU can be driven by the learners")
+    p.add_argument("fmu")
+    p.add_argument("--map", action="append", default=[], metavar="SIGNAL=NAME", help="e.g. --map x_r=setpoint")
+    p.add_argument("--scale", action="append", default=[], metavar="SIGNAL=FACTOR",
+                   help="value_fmu = value_ours * FACTOR, where the FMU declares no convertible unit")
+    p.add_argument("--scenario", help="take the variable map from a scenario file")
+    p.add_argument("--json", action="store_true", help="the report as JSON")
+    p.add_argument("--timeout", type=float, default=60.0, help="seconds for the behaviour checks")
+    p.set_defaults(func=_cmd_validate)
     p = sub.add_parser("train", help="collect training data, train and export the scenario's DNN")
     p.add_argument("scenario")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")

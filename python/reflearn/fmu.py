@@ -71,6 +71,27 @@ def unit_scale(signal: str, unit: str | None, fmu_name: str, var_name: str) -> f
     return 1.0 / factors[unit]
 
 
+def connect_signal(variables: dict, varmap: VariableMap, sig: str, causalities, fmu_name: str,
+                   required: bool = True) -> Mapped | None:
+    """Map one of our signals onto an FMU variable; FmuError names what is wrong."""
+    name = varmap.variable(sig)
+    var = variables.get(name)
+    if var is None:
+        if required:
+            raise FmuError(f"{fmu_name}: no variable {name!r} for signal {sig} "
+                           f"(map it with plant.map.{sig} = \"NAME\")")
+        return None
+    if var.causality not in causalities:
+        raise FmuError(f"{fmu_name}: variable {name!r} (signal {sig}) has causality "
+                       f"{var.causality!r}, expected {' or '.join(causalities)}")
+    if var.type not in ("Real", "Float64", "Float32"):
+        raise FmuError(f"{fmu_name}: variable {name!r} (signal {sig}) is {var.type}, expected a real")
+    scale = varmap.scales.get(sig)
+    if scale is None:
+        scale = unit_scale(sig, declared_unit(var), fmu_name, name)
+    return Mapped(sig, name, float(scale), int(var.valueReference), var.causality)
+
+
 class FmuComponent:
     """A co-simulation FMU stepped by the master.
 
@@ -113,22 +134,9 @@ class FmuComponent:
     def _connect(self, signals, required, causalities) -> dict[str, Mapped]:
         out = {}
         for sig in signals:
-            name = self.varmap.variable(sig)
-            var = self.variables.get(name)
-            if var is None:
-                if sig in required:
-                    raise FmuError(f"{self.path.name}: no variable {name!r} for signal {sig} "
-                                   f"(map it with plant.map.{sig} = \"NAME\")")
-                continue
-            if var.causality not in causalities:
-                raise FmuError(f"{self.path.name}: variable {name!r} (signal {sig}) has causality "
-                               f"{var.causality!r}, expected {' or '.join(causalities)}")
-            if var.type not in ("Real", "Float64", "Float32"):
-                raise FmuError(f"{self.path.name}: variable {name!r} (signal {sig}) is {var.type}, expected a real")
-            scale = self.varmap.scales.get(sig)
-            if scale is None:
-                scale = unit_scale(sig, declared_unit(var), self.path.name, name)
-            out[sig] = Mapped(sig, name, float(scale), int(var.valueReference), var.causality)
+            m = connect_signal(self.variables, self.varmap, sig, causalities, self.path.name, sig in required)
+            if m is not None:
+                out[sig] = m
         return out
 
     # ---- lifecycle ----

@@ -95,6 +95,11 @@ def load_spec(folder: Path) -> ModelSpec:
                 sc = float(r.get("scale", 1.0))
                 v.name, v.unit, v.scale = r["name"], r.get("unit", v.unit), sc
                 v.description = r.get("description", v.description)
+        for name, value in data.get("start", {}).items():   # variant start values
+            match = [v for v in base.variables if v.internal == name]
+            if not match:
+                raise BuildError(f"{path}: [start] {name}: no such variable in {model['base']}")
+            match[0].start = value
         units = {**base.units, **data.get("units", {})}
         for v in base.variables:
             if v.unit and v.unit not in units:
@@ -311,6 +316,12 @@ def build_fmu(spec: ModelSpec, fmi_version: int, out_dir: Path, targets: list[st
                     z.write(p, p.relative_to(stage).as_posix())
         partial.replace(out)
     return out
+
+
+def build_folder(folder: Path, out_dir: Path, fmi_versions=(2, 3)) -> list[Path]:
+    """Build one model folder (anywhere, e.g. a test's) for linux64; returns the FMUs."""
+    spec = load_spec(Path(folder))
+    return [build_fmu(spec, v, Path(out_dir), ["linux64"]) for v in fmi_versions]
 
 
 def model_folders(root: Path = FMU_SOURCE_DIR) -> list[Path]:

@@ -1,0 +1,240 @@
+"""`reflearn validate`: can this vendor FMU be driven by the learners, and if not, why.
+
+Checks, in order, each pass / warn / fail with a one-line reason and a fix where it fails:
+the archive (before anything is extracted), the model description (fmpy's validation),
+FMI version and co-simulation, a binary for this platform, the mapped interface (x_r, x
+and the optional u_ff and d), then the behaviour, in a child process (reflearn.probe), so
+that a crash, a hang or an exit() in the vendor's binary is a failed check, not a dead
+validator. The verdict lists the methods the FMU supports and the scenario snippet.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import fmpy
+from fmpy import read_model_description
+
+from .archive import UnsafeArchive, check_archive, safe_extract
+from .fmu import FmuError, VariableMap, connect_signal
+
+PASS, WARN, FAIL = "pass", "warn", "fail"
+METHODS = {  # method -> signals it needs
+    "Offline-DNN": ("x_r", "x"), "online RBFNN": ("x_r", "x"), "hybrid": ("x_r", "x"),
+    "ILC (x_r)": ("x_r", "x"), "ILC (u_ff)": ("x_r", "x", "u_ff"), "Forward-DNN": ("x_r", "x", "u_ff"),
+}
+
+
+@dataclass
+class Check:
+    name: str
+    status: str
+    reason: str
+    fix: str = ""
+
+
+@dataclass
+class Report:
+    fmu: str
+    checks: list = field(default_factory=list)
+    behaviour: dict = field(default_factory=dict)
+    methods: list = field(default_factory=list)
+    snippet: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return all(c.status != FAIL for c in self.checks)
+
+    def add(self, *args, **kw) -> Check:
+        c = Check(*args, **kw)
+        self.checks.append(c)
+        return c
+
+    def to_json(self) -> dict:
+        return {"fmu": self.fmu, "driveable": self.ok, "checks": [asdict(c) for c in self.checks],
+                "behaviour": self.behaviour, "methods": self.methods, "snippet": self.snippet}
+
+
+def _archive_checks(rep: Report, path: Path) -> Path | None:
+    if not path.exists():
+        rep.add("archive", FAIL, f"{path} does not exist")
+        return None
+    try:
+        names = check_archive(path)
+    except UnsafeArchive as e:
+        rep.add("archive", FAIL, str(e), "ask the vendor for an archive whose entries stay inside the FMU")
+        return None
+    rep.add("archive", PASS, f"zip with {len(names)} entries, all inside the extraction folder")
+    return safe_extract(path, tempfile.mkdtemp(prefix="reflearn_validate_"))
+
+
+def _description_checks(rep: Report, path: Path, unzipped: Path):
+    try:
+        md = read_model_description(str(unzipped), validate=False)
+    except Exception as e:
+        rep.add("model description", FAIL, f"modelDescription.xml cannot be read: {e}",
+                "the file must be well-formed XML following the FMI schema")
+        return None
+    try:
+        problems = fmpy.validation.validate_fmu(str(path))
+    except Exception as e:   # fmpy raises on some malformed files instead of listing them
+        problems = [str(e)]
+    if problems:
+        rep.add("model description", FAIL, f"fmpy validate: {len(problems)} problem(s): " + "; ".join(problems[:5]),
+                "fix the model description (see `fmpy validate FMU`)")
+    else:
+        rep.add("model description", PASS, "fmpy validate finds no problem")
+    if md.fmiVersion not in ("2.0", "3.0"):
+        rep.add("FMI version", FAIL, f"FMI {md.fmiVersion}; FMI 2.0 or 3.0 is needed", "export the FMU as FMI 2.0 or 3.0")
+        return None
+    rep.add("FMI version", PASS, f"FMI {md.fmiVersion}")
+    if md.coSimulation is None:
+        rep.add("co-simulation", FAIL, "the FMU supports model exchange only", "export it for co-simulation")
+        return None
+    rep.add("co-simulation", PASS, f"model identifier {md.coSimulation.modelIdentifier}")
+    folder = fmpy.platform if md.fmiVersion == "2.0" else fmpy.platform_tuple
+    binary = unzipped / "binaries" / folder / (md.coSimulation.modelIdentifier + fmpy.sharedLibraryExtension)
+    if binary.exists():
+        rep.add("binary", PASS, f"binaries/{folder}/{binary.name}")
+    elif (unzipped / "sources").is_dir():
+        rep.add("binary", FAIL, f"no binary for {folder}, but the FMU has sources",
+                f"build one with `fmpy compile {path}` and validate again")
+    else:
+        rep.add("binary", FAIL, f"no binary for {folder} and no sources", f"ask the vendor for a {folder} binary")
+    return md
+
+
+def _interface_checks(rep: Report, md, varmap: VariableMap, fmu_name: str) -> dict:
+    variables = {v.name: v for v in md.modelVariables}
+    found = {}
+    for sig, causality, needed in (("x_r", ("input",), True), ("x", ("output",), True),
+                                   ("u_ff", ("input",), False), ("d", ("input",), False)):
+        try:
+            m = connect_signal(variables, varmap, sig, causality, fmu_name, required=needed)
+        except FmuError as e:
+            rep.add(f"signal {sig}", FAIL, str(e).split(": ", 1)[1],
+                    f"map it with --map {sig}=NAME (and a scale with --scale {sig}=FACTOR if its unit is not declared)")
+            continue
+        if m is None:
+            need = {"u_ff": "the ILC (u_ff) and Forward-DNN baselines need it",
+                    "d": "disturbance studies need it"}[sig]
+            rep.add(f"signal {sig}", WARN, f"absent (no variable {varmap.variable(sig)!r}): {need}")
+            continue
+        found[sig] = m
+        rep.add(f"signal {sig}", PASS, f"{m.variable} ({m.causality}), value_fmu = value_ours * {m.scale:g}")
+    return found
+
+
+def _behaviour(rep: Report, path: Path, found: dict, timeout: float) -> None:
+    args = [sys.executable, "-m", "reflearn.probe", str(path)]
+    for sig, m in found.items():
+        args += ["--map", f"{sig}={m.variable}", "--scale", f"{sig}={m.scale!r}"]
+    try:
+        proc = subprocess.run(args, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired as e:
+        last = _last_phase(e.stderr)
+        rep.add("behaviour", FAIL, f"no answer within {timeout:g} s during '{last}' (doStep hangs?)",
+                "check the FMU outside the learners; a doStep must return")
+        return
+    last = _last_phase(proc.stderr)
+    if proc.returncode < 0:
+        name = signal.Signals(-proc.returncode).name
+        rep.add("behaviour", FAIL, f"the FMU crashed ({name}) during '{last}'", "report the crash to the vendor")
+        return
+    out = proc.stdout.strip().splitlines()
+    if proc.returncode != 0 or not out:
+        rep.add("behaviour", FAIL, f"the FMU ended the process (exit status {proc.returncode}) during '{last}'",
+                "an FMU must not call exit(); report it to the vendor")
+        return
+    res = json.loads(out[-1])
+    if "error" in res and "NaN or Inf" in res["error"]:
+        rep.add("finite outputs", FAIL, res["error"].split(": ", 2)[-1], "report it to the vendor")
+        return
+    if "error" in res:
+        rep.add("behaviour", FAIL, f"during '{last}': {res['error']}", "see the FMU's log above")
+        return
+    rep.behaviour = res
+    if not res["finite"]:
+        rep.add("finite outputs", FAIL, "the position output is NaN or Inf", "report it to the vendor")
+        return
+    rep.add("finite outputs", PASS, "finite on a step and a sine")
+    if res["max_abs_output"] > 100:
+        rep.add("stable loop", FAIL, f"|x| reaches {res['max_abs_output']:.3g} um for a 5 um sine: unstable",
+                "the stage's own controller must be stable before a reference can be learned")
+        return
+    rep.add("stable loop", PASS, f"|x| stays below {res['max_abs_output']:.3g} um")
+    g = res["static_gain"]
+    if abs(g - 1) > 0.1:
+        rep.add("tracking", FAIL, f"static gain {g:.3g} (expected near 1)",
+                "check the unit scale of x_r and x in the map (--scale)")
+    else:
+        rep.add("tracking", PASS, f"static gain {g:.4f}, sine error {res['sine_error_rms']:.3g} um rms")
+    tol = 6 * res["noise_rms"] + 1e-12
+    if res["repeat_max_diff"] > tol:
+        rep.add("repeatable", FAIL, f"two identical runs differ by {res['repeat_max_diff']:.3g} um "
+                f"(noise {res['noise_rms']:.3g} um)", "the online learner needs the same response to the same input")
+    else:
+        rep.add("repeatable", PASS, f"identical runs differ by {res['repeat_max_diff']:.3g} um")
+    if res["initial_output"] != res["reset_initial_output"]:
+        rep.add("reset", FAIL, "reset does not return the FMU to its initial output", "fmi2Reset must restore the start")
+    else:
+        rep.add("reset", PASS, "reset returns it to its initial state")
+    bw = f"{res['bandwidth_hz']:.0f} Hz" if res["bandwidth_hz"] else "unknown"
+    delay = f"{res['delay_s'] * 1e3:.2f} ms" if res["delay_s"] is not None else "unknown"
+    rep.add("measured", PASS, f"sample time {res['sample_time']:g} s, bandwidth about {bw}, delay {delay}, "
+            f"noise {res['noise_rms'] * 1e3:.2g} nm rms")
+
+
+def _last_phase(stderr) -> str:
+    if isinstance(stderr, bytes):
+        stderr = stderr.decode(errors="replace")
+    phases = [line[7:] for line in (stderr or "").splitlines() if line.startswith("phase: ")]
+    return phases[-1] if phases else "start"
+
+
+def validate(path: str | Path, names: dict | None = None, scales: dict | None = None, timeout: float = 60.0) -> Report:
+    path = Path(path)
+    rep = Report(fmu=str(path))
+    varmap = VariableMap(names or {}, scales or {})
+    unzipped = _archive_checks(rep, path)
+    if unzipped is None:
+        return rep
+    try:
+        md = _description_checks(rep, path, unzipped)
+        found = _interface_checks(rep, md, varmap, path.name) if md is not None else {}
+        if rep.ok:
+            _behaviour(rep, path, found, timeout)
+    finally:
+        shutil.rmtree(unzipped, ignore_errors=True)
+    if rep.ok:
+        rep.methods = [m for m, sigs in METHODS.items() if all(s in found for s in sigs)]
+        stem = "".join(ch if ch.isalnum() else "_" for ch in path.stem)
+        lines = ["[run]", f'name = "{stem}"', "iterations = 10", "", "[plant]", f'fmu = "{path.resolve()}"', "",
+                 "[plant.map]"]
+        for sig, m in found.items():
+            scale = varmap.scales.get(sig)
+            lines.append(f'{sig} = {{ name = "{m.variable}", scale = {scale!r} }}' if scale else f'{sig} = "{m.variable}"')
+        lines += ["", "[[method]]", 'name = "Online-RBFNN"', 'learner = "rbfnn"']
+        rep.snippet = "\n".join(lines) + "\n"
+    return rep
+
+
+def format_report(rep: Report) -> str:
+    mark = {PASS: "pass", WARN: "WARN", FAIL: "FAIL"}
+    lines = [f"reflearn validate {rep.fmu}"]
+    for c in rep.checks:
+        lines.append(f"  [{mark[c.status]}] {c.name}: {c.reason}")
+        if c.fix and c.status == FAIL:
+            lines.append(f"         fix: {c.fix}")
+    if rep.ok:
+        lines += ["", f"Verdict: can be driven. Supported: {', '.join(rep.methods)}.",
+                  "Scenario snippet:", "", rep.snippet]
+    else:
+        lines += ["", "Verdict: cannot be driven as it is (see the failed checks)."]
+    return "\n".join(lines)

@@ -1,0 +1,139 @@
+"""`reflearn validate` on our FMUs, a vendor-style FMU, and FMUs broken on purpose."""
+import json
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from reflearn.fmubuild import build_folder
+from reflearn.validate import FAIL, validate
+
+BROKEN = Path(__file__).parent / "broken_fmus"
+
+
+@pytest.fixture(scope="module")
+def faulty(tmp_path_factory):
+    out = tmp_path_factory.mktemp("faulty")
+    return {name: build_folder(BROKEN / f"{name}Stage", out, (2,))[0]
+            for name in ("Faulty", "Nan", "Segfault", "Hang", "Exit", "Unstable", "NonRepeatable")}
+
+
+def edited(src: Path, dst: Path, replace=(), drop=None, extra=None) -> Path:
+    """A copy of an FMU with its model description edited, entries dropped or added."""
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            if drop and item.filename.startswith(drop):
+                continue
+            data = zin.read(item)
+            if item.filename == "modelDescription.xml":
+                text = data.decode()
+                for old, new in replace:
+                    assert old in text, old
+                    text = text.replace(old, new)
+                data = text.encode()
+            zout.writestr(item, data)
+        for name, data in (extra or {}).items():
+            zout.writestr(name, data)
+    return dst
+
+
+def failed(rep):
+    return [c for c in rep.checks if c.status == FAIL]
+
+
+def the_failure(rep, name):
+    fails = failed(rep)
+    assert len(fails) == 1, [(c.name, c.reason) for c in fails]
+    assert fails[0].name == name, (fails[0].name, fails[0].reason)
+    return fails[0]
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_our_fmus_pass(fmus, version):
+    rep = validate(fmus[version])
+    assert rep.ok, [(c.name, c.reason) for c in failed(rep)]
+    assert "hybrid" in rep.methods and "ILC (u_ff)" in rep.methods
+    assert rep.behaviour["sample_time"] == 1e-4
+    assert 0.0015 < rep.behaviour["noise_rms"] < 0.0025
+    assert 50 < rep.behaviour["bandwidth_hz"] < 300
+
+
+def test_vendor_fmu_passes_with_the_map_and_its_snippet_runs(in_tmp):
+    from reflearn.fmubuild import fmu_path
+    vendor = fmu_path("VendorStage", 2)
+    assert not validate(vendor).ok                      # our names are not theirs
+    proc = subprocess.run([sys.executable, "-m", "reflearn.cli", "validate", str(vendor), "--map", "x_r=setpoint",
+                           "--map", "x=position", "--map", "u_ff=voltage_offset", "--json"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout
+    report = json.loads(proc.stdout)
+    assert report["driveable"]
+    (in_tmp / "vendor.toml").write_text(report["snippet"])
+    run = subprocess.run([sys.executable, "-m", "reflearn.cli", "run", "vendor.toml", "--quiet", "--set",
+                          "trajectory.duration=0.3", "--set", "run.iterations=2"], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+
+
+def test_missing_output(fmus, tmp_path):
+    fmu = edited(fmus[2], tmp_path / "m.fmu", [('name="x" valueReference', 'name="xx" valueReference')])
+    assert "no variable 'x'" in the_failure(validate(fmu), "signal x").reason
+
+
+def test_input_declared_as_parameter(fmus, tmp_path):
+    fmu = edited(fmus[2], tmp_path / "p.fmu", [('name="x_r" valueReference="1" causality="input" variability="continuous"',
+                                                'name="x_r" valueReference="1" causality="parameter" variability="tunable" initial="exact"')])
+    assert "causality 'parameter'" in the_failure(validate(fmu), "signal x_r").reason
+
+
+def test_unit_that_cannot_be_converted(fmus, tmp_path):
+    fmu = edited(fmus[2], tmp_path / "u.fmu", [('Measured position (sensor gain, noise, quantisation)"><Real unit="um"',
+                                                'Measured position (sensor gain, noise, quantisation)"><Real unit="V"')])
+    c = the_failure(validate(fmu), "signal x")
+    assert "cannot be converted to um" in c.reason and "--scale" in c.fix
+
+
+@pytest.mark.parametrize("name,check,words", [
+    ("Nan", "finite outputs", "NaN"),
+    ("Segfault", "behaviour", "SIGSEGV"),
+    ("Exit", "behaviour", "exit status 3"),
+    ("Unstable", "stable loop", "unstable"),
+    ("NonRepeatable", "repeatable", "differ"),
+])
+def test_faulty_behaviour(faulty, name, check, words):
+    assert words in the_failure(validate(faulty[name], timeout=30), check).reason
+
+
+def test_a_doStep_that_never_returns_is_time_limited(faulty):
+    c = the_failure(validate(faulty["Hang"], timeout=5), "behaviour")
+    assert "no answer within 5 s" in c.reason and "small step" in c.reason
+
+
+def test_the_healthy_faulty_stage_passes(faulty):
+    assert validate(faulty["Faulty"]).ok
+
+
+def test_path_traversal_is_refused_before_extraction(fmus, tmp_path):
+    fmu = edited(fmus[2], tmp_path / "evil.fmu", extra={"../evil.txt": b"gotcha"})
+    assert "outside the extraction folder" in the_failure(validate(fmu), "archive").reason
+    assert not (tmp_path / "evil.txt").exists() and not Path("/tmp/evil.txt").exists()
+
+
+def test_malformed_model_description(fmus, tmp_path):
+    fmu = edited(fmus[2], tmp_path / "x.fmu", [("</fmiModelDescription>", "</fmiModelDescripti")])
+    assert "cannot be read" in the_failure(validate(fmu), "model description").reason
+
+
+def test_no_binary_for_this_platform_offers_fmpy_compile(fmus, tmp_path):
+    fmu = edited(fmus[2], tmp_path / "nb.fmu", drop="binaries/linux64/")
+    c = the_failure(validate(fmu), "binary")
+    assert "fmpy compile" in c.fix
+
+
+def test_exit_codes(fmus, tmp_path):
+    cli = [sys.executable, "-m", "reflearn.cli", "validate"]
+    assert subprocess.run(cli + [str(fmus[3])], capture_output=True).returncode == 0
+    assert subprocess.run(cli + [str(tmp_path / "none.fmu")], capture_output=True).returncode == 1
+    assert subprocess.run(cli + [str(fmus[3]), "--map", "x_r"], capture_output=True).returncode == 2
+    assert subprocess.run(cli, capture_output=True).returncode == 2
