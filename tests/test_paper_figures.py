@@ -51,8 +51,10 @@ def test_forward_dnn_helps_but_less_than_offline_dnn(fmus, workdir):
     ("plant.parameters.k=1.1", "plant.parameters.m=6.966e-09"),                      # stiffness and mass +10 %
 ])
 def test_offline_dnn_generalises(fmus, workdir, sets):
-    nominal = run(workdir, "offline_table3")["methods"]["Offline-DNN"]["model"]
-    m = run(workdir, "offline_table3", *sets, f'method[2].model="{nominal}"', "method[2].reuse_model=true")
+    methods = run(workdir, "offline_table3")["methods"]
+    nominal, forward = methods["Offline-DNN"]["model"], methods["Forward-DNN"]["model"]
+    m = run(workdir, "offline_table3", *sets, f'method[2].model="{nominal}"', "method[2].reuse_model=true",
+            f'method[3].model="{forward}"', "method[3].reuse_model=true")
     assert m["methods"]["Offline-DNN"]["model"] == nominal
     for key in ("e_rms", "e_max"):
         assert final(m, "Offline-DNN")[key] <= 0.4 * final(m, "PID")[key]

@@ -5,6 +5,7 @@
   reflearn run SCENARIO [--out DIR] [--set key=value ...]
   reflearn train SCENARIO                  collect data, train and export the DNN
   reflearn validate FMU [--map S=NAME]     can this vendor FMU be driven by the learners?
+  reflearn bench [--steps N] [--repeat R]  cost per step against a C driver, fmpy and libcosim
 """
 from __future__ import annotations
 
@@ -42,14 +43,16 @@ def _cmd_info(args):
 
 
 def _cmd_run(args):
+    import json
     from . import scenario
     from .master import run_scenario
     from .report import markdown_table
     overrides = list(args.set)
-    if args.out:
-        overrides.append(f'run.out="{args.out}"')
+    out = args.resume or args.out
+    if out:
+        overrides.append(f"run.out={json.dumps(str(out))}")
     resolved = scenario.load(args.scenario, overrides)
-    root = run_scenario(resolved, file=args.scenario, quiet=args.quiet)
+    root = run_scenario(resolved, file=args.scenario, quiet=args.quiet, resume=bool(args.resume))
     from .results import RunFolder
     print(markdown_table(RunFolder(root).read_metrics()))
     print(f"report: {root / 'report.md'}")
@@ -98,6 +101,15 @@ def _cmd_validate(args):
     return 0 if rep.ok else 1
 
 
+def _cmd_bench(args):
+    import json
+    from .bench import format_bench, run_bench
+    log = (lambda *_: None) if args.json else (lambda m: print(m, file=sys.stderr, flush=True))
+    result = run_bench(args.steps, args.repeat, args.hybrid_duration, log=log)
+    print(json.dumps(result, indent=2) if args.json else format_bench(result))
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="reflearn", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -116,6 +128,7 @@ def main(argv=None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario key, e.g. --set run.iterations=3")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--resume", metavar="DIR", help="continue an interrupted run in DIR from its last finished iteration")
     p.set_defaults(func=_cmd_run)
     p = sub.add_parser("validate", help="check whether a vendor plant FMU can be driven by the learners")
     p.add_argument("fmu")
@@ -126,6 +139,12 @@ def main(argv=None) -> int:
     p.add_argument("--json", action="store_true", help="the report as JSON")
     p.add_argument("--timeout", type=float, default=60.0, help="seconds for the behaviour checks")
     p.set_defaults(func=_cmd_validate)
+    p = sub.add_parser("bench", help="measure the cost per step of the master against a C driver and others")
+    p.add_argument("--steps", type=int, default=100_000)
+    p.add_argument("--repeat", type=int, default=5)
+    p.add_argument("--hybrid-duration", type=float, default=10.0, help="trajectory of the end-to-end hybrid run [s]")
+    p.add_argument("--json", action="store_true", help="the results as JSON on stdout")
+    p.set_defaults(func=_cmd_bench)
     p = sub.add_parser("train", help="collect training data, train and export the scenario's DNN")
     p.add_argument("scenario")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")

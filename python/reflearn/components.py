@@ -53,6 +53,10 @@ class Learner(Protocol):
 
     def update(self, record: IterationRecord) -> Command: ...
 
+    def state(self) -> dict: ...          # arrays and JSON-able values, for checkpoints
+
+    def set_state(self, state: dict) -> None: ...
+
 
 class IdentityGenerator:
     """x_r = x_d: the stage's own controller alone (the PID row of Table 3)."""
@@ -70,6 +74,12 @@ class NoLearner:
 
     def update(self, record):
         return self.command
+
+    def state(self) -> dict:
+        return {}
+
+    def set_state(self, state: dict) -> None:
+        pass
 
 
 class PythonSlave:

@@ -92,6 +92,29 @@ def connect_signal(variables: dict, varmap: VariableMap, sig: str, causalities, 
     return Mapped(sig, name, float(scale), int(var.valueReference), var.causality)
 
 
+_STEPPER = []
+
+
+def _stepper():
+    """The C stepper library, built on first use; None where it cannot be built."""
+    if not _STEPPER:
+        from .fmubuild import build_stepper
+        lib = None
+        try:
+            path = build_stepper(log=lambda *_: None)
+            if path is not None:
+                lib = ctypes.CDLL(str(path))
+                for f in (lib.run_fmi2, lib.run_fmi3):
+                    f.restype = ctypes.c_int
+                    f.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p,
+                                  ctypes.c_size_t, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
+                                  ctypes.c_double, ctypes.c_void_p]
+        except Exception:   # no compiler, or a failed build: the Python loop does the same
+            lib = None
+        _STEPPER.append(lib)
+    return _STEPPER[0]
+
+
 class FmuComponent:
     """A co-simulation FMU stepped by the master.
 
@@ -100,7 +123,7 @@ class FmuComponent:
 
     def __init__(self, path: str | Path, varmap: VariableMap | None = None, parameters: dict | None = None,
                  inputs=INPUT_SIGNALS, outputs=OUTPUT_SIGNALS, required=("x_r", "x"), step: float | None = None,
-                 instance_name: str = "plant"):
+                 instance_name: str = "plant", per_step: bool = False):
         self.path = Path(path)
         if not self.path.exists():
             raise FmuError(f"FMU not found: {self.path}")
@@ -126,6 +149,7 @@ class FmuComponent:
         self._unzipdir = safe_extract(self.path)
         self._slave = None
         self._needs_reset = False
+        self.per_step = per_step      # True: the Python loop instead of the C stepper
 
     # ---- interface description ----
     def parameter_names(self) -> list[str]:
@@ -238,6 +262,35 @@ class FmuComponent:
         return {m.signal: y[:, j].copy() for j, m in enumerate(outs)}
 
     def _loop(self, slave, ins, outs, u, y):
+        stepper = None if self.per_step else _stepper()
+        if stepper is None:
+            self._loop_python(slave, ins, outs, u, y)
+        else:
+            self._loop_c(stepper, slave, ins, outs, u, y)
+        if not np.all(np.isfinite(y)):
+            bad = int(np.argmax(~np.all(np.isfinite(y), axis=1)))
+            raise FmuError(f"{self.path.name}: output is NaN or Inf at t = {bad * self.step:.6g} s (sample {bad})")
+
+    def _loop_c(self, stepper, slave, ins, outs, u, y):
+        """The whole sequence in one call into reflearn/c/stepper.c."""
+        n = len(u)
+        names = ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal") if self.fmi_version == 2 else \
+            ("fmi3SetFloat64", "fmi3DoStep", "fmi3GetFloat64")
+        fns = [ctypes.cast(getattr(slave.dll, f), ctypes.c_void_p) for f in names]
+        run = stepper.run_fmi2 if self.fmi_version == 2 else stepper.run_fmi3
+        vr_in = (ctypes.c_uint32 * max(len(ins), 1))(*[m.vr for m in ins])
+        vr_out = (ctypes.c_uint32 * len(outs))(*[m.vr for m in outs])
+        ubuf = np.ascontiguousarray(u, dtype=np.float64)
+        ybuf = np.zeros((n, len(outs)))
+        failed = ctypes.c_size_t(0)
+        status = run(*fns, ctypes.c_void_p(slave.component), vr_in, len(ins), vr_out, len(outs),
+                     ubuf.ctypes.data, ybuf.ctypes.data, n, float(self.step), ctypes.byref(failed))
+        if status > 1:
+            raise FmuError(self._where("stepping (status %d)" % status, failed.value * self.step))
+        y[:] = ybuf
+
+    def _loop_python(self, slave, ins, outs, u, y):
+        """Per-step path: the same loop through ctypes from Python (no compiler needed)."""
         n = len(u)
         h = float(self.step)
         if self.fmi_version == 2:
@@ -283,9 +336,6 @@ class FmuComponent:
             if getv(vr_out, n_out, yaddr) > 1:
                 raise FmuError(self._where("reading outputs", t + h))
             y[k + 1] = ybuf
-        if not np.all(np.isfinite(y)):
-            bad = int(np.argmax(~np.all(np.isfinite(y), axis=1)))
-            raise FmuError(f"{self.path.name}: output is NaN or Inf at t = {bad * h:.6g} s (sample {bad})")
 
     def _where(self, what: str, t: float) -> str:
         return f"{self.path.name}: {what} failed at t = {t:.6g} s (see the FMU's log above)"

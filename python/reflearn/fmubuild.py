@@ -340,6 +340,7 @@ def build_all(out_dir: Path = DEFAULT_OUT_DIR, force: bool = False, log=print, w
     if not win64:
         log("reflearn build: x86_64-w64-mingw32-gcc not found: skipping the win64 binaries "
             "(apt-get install gcc-mingw-w64-x86-64 to add them)")
+    build_stepper(force=force, log=log)
     built = []
     for folder in model_folders():
         spec = load_spec(folder)
@@ -359,6 +360,25 @@ def _has_targets(fmu: Path, version: int, targets: list[str]) -> bool:
     with zipfile.ZipFile(fmu) as z:
         names = set(z.namelist())
     return all(any(n.startswith(f"binaries/{PLATFORMS[(version, t)][0]}/") for n in names) for t in targets)
+
+
+STEPPER_SOURCE = Path(__file__).parent / "c" / "stepper.c"
+STEPPER_LIB = REPO_ROOT / "build" / "lib" / "libreflearn_stepper.so"
+
+
+def build_stepper(force: bool = False, log=print) -> Path | None:
+    """The master's C inner loop (reflearn/c/stepper.c) as a shared library; None without gcc."""
+    if not force and STEPPER_LIB.exists() and STEPPER_LIB.stat().st_mtime >= STEPPER_SOURCE.stat().st_mtime:
+        return STEPPER_LIB
+    if shutil.which("gcc") is None:
+        log("reflearn build: gcc not found: the master steps FMUs from Python (slower)")
+        return None
+    STEPPER_LIB.parent.mkdir(parents=True, exist_ok=True)
+    tmp = STEPPER_LIB.with_suffix(".so.part")
+    _compile([STEPPER_SOURCE], [], "gcc", tmp)
+    tmp.replace(STEPPER_LIB)
+    log(f"{STEPPER_LIB.name}: built")
+    return STEPPER_LIB
 
 
 def bundled_fmu(name: str = "PiezoStage", fmi_version: int = 2) -> Path:

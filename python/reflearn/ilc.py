@@ -51,4 +51,11 @@ class IlcLearner:
         return self.command
 
     def state(self) -> dict:
-        return {"x_r": self.command.x_r.copy(), "u_ff": None if self.command.u_ff is None else self.command.u_ff.copy()}
+        s = {"x_r": self.command.x_r.copy(), "history": list(self.guard.history)}
+        if self.command.u_ff is not None:
+            s["u_ff"] = self.command.u_ff.copy()
+        return s
+
+    def set_state(self, state: dict) -> None:
+        self.command = Command(np.array(state["x_r"]), None if state.get("u_ff") is None else np.array(state["u_ff"]))
+        self.guard.history = list(state.get("history", []))

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import fmubuild
+from . import checkpoint, fmubuild
 from .components import Command, IdentityGenerator, IterationRecord, LearningStopped, NoLearner
 from .fmu import FmuComponent, FmuError, VariableMap
 from .metrics import tracking_metrics
@@ -115,10 +115,15 @@ class Progress:
 
 
 def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t, x_d, plant: FmuComponent,
-               file, quiet=False) -> dict:
+               file, quiet=False, resume=False) -> dict:
     run = resolved["run"]
     n_iter = method["iterations"] or run["iterations"]
     name = method["name"]
+    saved = checkpoint.load(folder, name) if resume else None
+    if saved and saved["entry"]["status"] != "running":
+        metrics["methods"][name] = saved["entry"]          # finished before the interruption
+        folder.write_metrics(metrics)
+        return saved["entry"]
     entry = metrics["methods"].setdefault(name, {"iterations": [], "status": "running"})
     generator = make_generator(method, resolved, plant, file)
     if getattr(generator, "model_dir", None):
@@ -134,10 +139,17 @@ def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t
     command = learner.start(t, x_d, first)
     progress = Progress(n_iter, name, quiet)
     best = None
+    start = 1
+    if saved:
+        entry = metrics["methods"][name] = saved["entry"]
+        learner.set_state(saved["learner"])
+        command, best, start = saved["command"], saved["best"], saved["iteration"] + 1
+        if not quiet:
+            print(f"  {name}: resuming after iteration {saved['iteration']}", file=sys.stderr)
     base_seed = int(plant.parameters.get("noise_seed", _start_values(plant).get("noise_seed", 1)))
     fresh_noise = run["fresh_noise"] and "noise_seed" in plant.variables
     try:
-        for j in range(1, n_iter + 1):
+        for j in range(start, n_iter + 1):
             t1 = time.perf_counter()
             inputs = {"x_r": command.x_r}
             if command.u_ff is not None:
@@ -146,6 +158,7 @@ def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t
             m = tracking_metrics(out["x"], x_d)
             folder.write_iteration(name, j, t, x_d, command.x_r, command.u_ff, out["x"])
             entry["iterations"].append(m)
+            entry.setdefault("iteration_seconds", []).append(time.perf_counter() - t1)
             if best is None or m["e_rms"] < best[1]["e_rms"]:
                 best = (j, m, command)
             entry["final_iteration"] = best[0]
@@ -159,6 +172,7 @@ def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t
                 break
             if j < n_iter:
                 command = learner.update(IterationRecord(j, t, x_d, command.x_r, command.u_ff, out["x"], m))
+                checkpoint.save(folder, name, j, entry, learner.state(), command, best)
         else:
             entry["status"] = "done"
     except LearningStopped as e:
@@ -178,15 +192,25 @@ def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t
     write_signals(folder.method_dir(name) / "final_reference.csv",
                   {"time": t, "x_r": cmd.x_r, "u_ff": np.zeros_like(t) if cmd.u_ff is None else cmd.u_ff})
     folder.write_metrics(metrics)
+    checkpoint.save(folder, name, len(entry["iterations"]), entry, learner.state(), cmd, best)
     return entry
 
 
-def run_scenario(resolved: dict, file="<scenario>", quiet=False) -> Path:
-    """Run every method of a resolved scenario; returns the run folder."""
+def run_scenario(resolved: dict, file="<scenario>", quiet=False, resume=False) -> Path:
+    """Run every method of a resolved scenario; returns the run folder.
+
+    resume: continue the run in resolved["run"]["out"] from its last finished iteration,
+    after checking that neither the scenario nor an FMU changed."""
     from .report import write_report
     folder = RunFolder(resolved["run"]["out"])
-    write_json(folder.root / "scenario.json", resolved)
     base_plant = make_plant(resolved["plant"], file=file)
+    identity = checkpoint.run_identity(resolved, [base_plant.path] + [
+        Path(m["generator_fmu"]) for m in resolved["method"] if m["generator"] == "fmu"])
+    if resume:
+        checkpoint.check_identity(folder, identity, file)
+    else:
+        checkpoint.write_identity(folder, identity)
+    write_json(folder.root / "scenario.json", resolved)
     t, x_d = make_trajectory(resolved["trajectory"], base_plant.step, file)
     noise = {**_start_values(base_plant), **resolved["plant"]["parameters"]}.get("noise_rms")
     metrics = {"name": resolved["run"]["name"], "description": resolved["run"]["description"],
@@ -195,7 +219,7 @@ def run_scenario(resolved: dict, file="<scenario>", quiet=False) -> Path:
     folder.write_metrics(metrics)
     for method in resolved["method"]:
         plant = base_plant if not method["parameters"] else make_plant(resolved["plant"], method["parameters"], file)
-        run_method(method, resolved, folder, metrics, t, x_d, plant, file, quiet)
+        run_method(method, resolved, folder, metrics, t, x_d, plant, file, quiet, resume)
         if plant is not base_plant:
             plant.close()
     base_plant.close()

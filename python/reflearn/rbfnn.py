@@ -107,7 +107,12 @@ class RbfnnLearner:
 
     # ---- state, for checkpoints and the FMU form ----
     def state(self) -> dict:
-        return {"W": self.W.copy(), "S": self.S.copy()}
+        s = {"W": self.W.copy(), "S": self.S.copy(), "history": list(self.guard.history)}
+        if self.u_ff is not None:
+            s["u_ff"] = np.array(self.u_ff)
+        return s
 
     def set_state(self, state: dict) -> None:
         self.W, self.S = np.array(state["W"]), np.array(state["S"])
+        self.u_ff = state.get("u_ff")
+        self.guard.history = list(state.get("history", []))

@@ -1,0 +1,191 @@
+"""`reflearn bench`: what a step costs, side by side in one process and run.
+
+For the bundled plant FMU and the pass-through FMU (FMI 2.0 co-simulation, 1 input, 1
+output, the same input sequence), per step: (a) a C driver compiled here that calls the
+FMU's functions in a loop (the floor), (b) the master stepping the plant (C inner loop),
+(b') the master's per-step Python path, (c) one full learning iteration (plant, RBFNN
+update, metrics, results written), (d) fmpy.simulate_fmu with an input table, (e) libcosim
+through libcosimpy. Medians of the repeats, with min and max, and the ratio to (a). Then
+one 10-iteration hybrid run end to end, split into its parts.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import fmubuild
+from .components import Command, IterationRecord
+from .fmu import FmuComponent
+from .metrics import tracking_metrics
+
+DRIVER_SOURCE = Path(__file__).parent / "c" / "driver.c"
+
+
+def machine() -> dict:
+    cpu = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(), "system": platform.platform()}
+
+
+def _stats(seconds: list[float], steps: int) -> dict:
+    us = [s / steps * 1e6 for s in seconds]
+    return {"median_us": statistics.median(us), "min_us": min(us), "max_us": max(us), "repeats": len(us)}
+
+
+def _timed(fn, repeat: int) -> list[float]:
+    out = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+def _driver(tmp: Path) -> Path:
+    exe = tmp / "driver"
+    cmd = ["gcc", "-O2", "-std=c99", "-D_DEFAULT_SOURCE", f"-I{fmubuild.FMI_HEADERS}",
+           f"-I{DRIVER_SOURCE.parent}", str(DRIVER_SOURCE), "-o", str(exe), "-ldl", "-lm"]
+    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    return exe
+
+
+def bench_fmu(fmu: Path, steps: int, repeat: int, tmp: Path, driver: Path, log) -> dict:
+    from fmpy import read_model_description, simulate_fmu
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    h = 1e-4
+    t = np.arange(steps) * h
+    x_r = 30 + 20 * np.sin(2 * np.pi * 5 * t)
+    rows = {}
+    unz = tmp / fmu.stem
+    from .archive import safe_extract
+    safe_extract(fmu, unz)
+    lib = unz / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
+    log(f"  {fmu.name}: (a) C driver")
+    out = subprocess.run([str(driver), str(lib), md.guid, str(steps), str(repeat), repr(h), str(vr["x_r"]),
+                          str(vr["x"])], check=True, capture_output=True, text=True).stdout
+    rows["a_c_driver"] = _stats([float(v) for v in out.split()], steps)
+    comp = FmuComponent(fmu, inputs=("x_r",), outputs=("x",))
+    comp.simulate({"x_r": x_r[:100]})
+    log(f"  {fmu.name}: (b) master, plant alone")
+    fast = {}
+    rows["b_master_plant"] = _stats(_timed(lambda: fast.update(comp.simulate({"x_r": x_r})), repeat), steps)
+    slow_comp = FmuComponent(fmu, inputs=("x_r",), outputs=("x",), per_step=True)
+    slow = {}
+    log(f"  {fmu.name}: (b') master, per-step Python path")
+    rows["b_master_per_step_python"] = _stats(_timed(lambda: slow.update(slow_comp.simulate({"x_r": x_r})),
+                                                     max(1, repeat // 2)), steps)
+    agree = bool(np.array_equal(fast["x"], slow["x"]))
+    log(f"  {fmu.name}: (c) one learning iteration")
+    from .rbfnn import RbfnnLearner
+    from .results import RunFolder
+    folder = RunFolder(tmp / f"iter_{fmu.stem}")
+    learner = RbfnnLearner(sample_time=h)
+    cmd = learner.start(t, x_r, Command(x_r.copy()))
+
+    def iteration():
+        nonlocal cmd
+        x = comp.simulate({"x_r": cmd.x_r})["x"]
+        m = tracking_metrics(x, x_r)
+        folder.write_iteration("bench", 1, t, x_r, cmd.x_r, None, x)
+        cmd = learner.update(IterationRecord(1, t, x_r, cmd.x_r, None, x, m))
+        folder.write_metrics({"bench": m})
+    learner.guard.patience = 10 ** 9
+    rows["c_learning_iteration"] = _stats(_timed(iteration, repeat), steps)
+    log(f"  {fmu.name}: (d) fmpy.simulate_fmu")
+    table = np.array(list(zip(t, x_r)), dtype=[("time", float), ("x_r", float)])
+    rows["d_fmpy_simulate_fmu"] = _stats(_timed(lambda: simulate_fmu(
+        str(fmu), stop_time=t[-1], step_size=h, output_interval=h, input=table, output=["x"]), max(1, repeat // 2)),
+        steps)
+    log(f"  {fmu.name}: (e) libcosim")
+    try:
+        from .cosim import run_libcosim
+        n_e = min(steps, 20000)       # libcosim is slow: fewer steps, same per-step figure
+        rows["e_libcosim"] = _stats(_timed(lambda: run_libcosim(fmu, {"x_r": x_r[:n_e]}, ["x"], h), 1), n_e)
+    except ImportError as e:
+        rows["e_libcosim"] = {"error": str(e)}
+    floor = rows["a_c_driver"]["median_us"]
+    for r in rows.values():
+        if "median_us" in r:
+            r["ratio_to_a"] = r["median_us"] / floor
+    comp.close()
+    slow_comp.close()
+    return {"loops": rows, "fast_and_per_step_paths_agree": agree}
+
+
+def bench_hybrid(duration: float, tmp: Path, log) -> dict:
+    from . import scenario
+    from .master import run_scenario
+    path = Path(__file__).resolve().parents[2] / "scenarios" / "hybrid.toml"
+    over = [f'run.out="{tmp / "hybrid"}"', f"trajectory.duration={duration}", "method[0].iterations=1"]
+    resolved = scenario.load(path, over)
+    resolved["method"] = [m for m in resolved["method"] if m["name"] == "Hybrid"]
+    t0 = time.perf_counter()
+    from .dnn import ensure_model
+    from .master import make_plant
+    plant = make_plant(resolved["plant"])
+    model_dir = ensure_model(resolved, resolved["method"][0], plant, log=log)
+    meta = json.loads((model_dir / "model.json").read_text())
+    t1 = time.perf_counter()
+    root = run_scenario(resolved, quiet=True)
+    t2 = time.perf_counter()
+    metrics = json.loads((root / "metrics.json").read_text())
+    entry = metrics["methods"]["Hybrid"]
+    return {"trajectory_seconds": duration, "samples": metrics["samples"], "iterations": len(entry["iterations"]),
+            "model_ready_seconds": t1 - t0, "model": str(model_dir),
+            "data_collection_seconds": meta["seconds"]["collect"], "dnn_training_seconds": meta["seconds"]["train"],
+            "dnn_inference_seconds": entry["generator_seconds"],
+            "iterations_seconds": sum(entry.get("iteration_seconds", [])),
+            "run_wall_seconds": t2 - t1, "final_e_rms": entry["iterations"][-1]["e_rms"]}
+
+
+def run_bench(steps: int = 100_000, repeat: int = 5, hybrid_duration: float = 10.0, log=print) -> dict:
+    fmubuild.build_all(log=lambda *_: None)
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        driver = _driver(tmp)
+        result = {"machine": machine(), "steps": steps, "repeat": repeat, "fmus": {}}
+        for name in ("PiezoStage", "Passthrough"):
+            log(f"bench: {name}")
+            result["fmus"][name] = bench_fmu(fmubuild.fmu_path(name, 2), steps, repeat, tmp, driver, log)
+        log("bench: 10-iteration hybrid run")
+        result["hybrid_run"] = bench_hybrid(hybrid_duration, tmp, log)
+    result["peak_memory_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return result
+
+
+def format_bench(r: dict) -> str:
+    m = r["machine"]
+    lines = [f"reflearn bench on {m['cpu']} ({m['cores']} cores), {r['steps']} steps, {r['repeat']} repeats", ""]
+    for name, fr in r["fmus"].items():
+        lines += [f"{name} (FMI 2.0 CS)", "| loop | median us/step | min | max | x (a) |", "|---|---|---|---|---|"]
+        for loop, s in fr["loops"].items():
+            if "median_us" in s:
+                lines.append(f"| {loop} | {s['median_us']:.3f} | {s['min_us']:.3f} | {s['max_us']:.3f} | "
+                             f"{s['ratio_to_a']:.2f} |")
+            else:
+                lines.append(f"| {loop} | {s.get('error')} | | | |")
+        lines += [f"fast and per-step paths agree: {fr['fast_and_per_step_paths_agree']}", ""]
+    h = r["hybrid_run"]
+    lines += [f"Hybrid run, {h['iterations']} iterations over {h['trajectory_seconds']:g} s ({h['samples']} samples):",
+              f"  model ready {h['model_ready_seconds']:.2f} s (data collection {h['data_collection_seconds']:.2f} s and "
+              f"training {h['dnn_training_seconds']:.2f} s when it was trained), DNN inference "
+              f"{h['dnn_inference_seconds']:.3f} s, iterations {h['iterations_seconds']:.2f} s, whole run "
+              f"{h['run_wall_seconds']:.2f} s",
+              f"Peak memory (whole bench process): {r['peak_memory_mib']:.0f} MiB"]
+    return "\n".join(lines)

@@ -1,0 +1,73 @@
+"""Runs that survive: checkpoints and resume, refused resumes, and the kept best reference."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from reflearn import scenario
+from reflearn.master import run_scenario
+from reflearn.scenario import ScenarioError
+
+SCEN = Path(__file__).resolve().parents[1] / "scenarios" / "online.toml"
+SETS = ["--set", "run.iterations=5", "--set", "trajectory.duration=4.0"]
+
+
+def cli(*args, cwd):
+    return subprocess.Popen([sys.executable, "-m", "reflearn.cli", "run", str(SCEN), "--quiet", *args], cwd=cwd,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def final(root: Path):
+    m = json.loads((root / "metrics.json").read_text())
+    refs = {name: np.genfromtxt(root / name.replace(", ", "_").replace(" ", "_") / "final_reference.csv",
+                                delimiter=",", names=True)["x_r"] for name in m["methods"]}
+    return {k: v["iterations"] for k, v in m["methods"].items()}, refs
+
+
+def test_sigkill_in_iteration_3_then_resume_is_bit_identical(fmus, in_tmp):
+    whole = cli("--out", "whole", *SETS, cwd=in_tmp)
+    assert whole.wait() == 0, whole.stderr.read()
+    proc = cli("--out", "cut", *SETS, cwd=in_tmp)
+    ck = in_tmp / "cut" / "checkpoint" / "Online-RBFNN.json"
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        if ck.exists() and json.loads(ck.read_text())["iteration"] == 2:
+            break
+        time.sleep(0.005)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert json.loads(ck.read_text())["iteration"] == 2
+    assert not (in_tmp / "cut" / "Online-RBFNN" / "iter_004.csv").exists()
+    again = cli("--resume", "cut", *SETS, cwd=in_tmp)
+    assert again.wait() == 0, again.stderr.read()
+    a_metrics, a_refs = final(in_tmp / "whole")
+    b_metrics, b_refs = final(in_tmp / "cut")
+    assert a_metrics == b_metrics
+    for k in a_refs:
+        assert np.array_equal(a_refs[k], b_refs[k]), k
+
+
+def test_resume_with_a_changed_scenario_is_refused(fmus, in_tmp):
+    over = ['run.out="r"', "run.iterations=2", "trajectory.duration=0.3"]
+    run_scenario(scenario.load(SCEN, over), quiet=True)
+    with pytest.raises(ScenarioError, match="scenario changed since the run started: run.iterations"):
+        run_scenario(scenario.load(SCEN, over[:1] + ["run.iterations=3", over[2]]), quiet=True, resume=True)
+
+
+def test_resume_of_a_finished_run_changes_nothing(fmus, in_tmp):
+    over = ['run.out="r"', "run.iterations=2", "trajectory.duration=0.3"]
+    root = run_scenario(scenario.load(SCEN, over), quiet=True)
+    before = (root / "metrics.json").read_text()
+    run_scenario(scenario.load(SCEN, over), quiet=True, resume=True)
+    assert json.loads((root / "metrics.json").read_text())["methods"] == json.loads(before)["methods"]
+
+
+def test_resume_without_a_checkpoint_is_refused(fmus, in_tmp):
+    with pytest.raises(ScenarioError, match="no checkpoint"):
+        run_scenario(scenario.load(SCEN, ['run.out="empty"', "trajectory.duration=0.3"]), quiet=True, resume=True)
