@@ -4,12 +4,14 @@ For the bundled plant FMU and the pass-through FMU (FMI 2.0 co-simulation, 1 inp
 output, the same input sequence), per step: (a) a C driver compiled here that calls the
 FMU's functions in a loop (the floor), (b) the master stepping the plant (C inner loop),
 (b') the master's per-step Python path, (c) one full learning iteration (plant, RBFNN
-update, metrics, results written), (d) fmpy.simulate_fmu with an input table, (e) libcosim
+update, metrics, results written as .npz; and (c') the same with CSV results), (d) fmpy.simulate_fmu with an input table, (e) libcosim
 through libcosimpy. Medians of the repeats, with min and max, and the ratio to (a). Then
 one 10-iteration hybrid run end to end, split into its parts.
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
 import platform
@@ -94,24 +96,26 @@ def bench_fmu(fmu: Path, steps: int, repeat: int, tmp: Path, driver: Path, log) 
     log(f"  {fmu.name}: (c) one learning iteration")
     from .rbfnn import RbfnnLearner
     from .results import RunFolder
-    folder = RunFolder(tmp / f"iter_{fmu.stem}")
     learner = RbfnnLearner(sample_time=h)
-    cmd = learner.start(t, x_r, Command(x_r.copy()))
-
-    def iteration():
-        nonlocal cmd
-        x = comp.simulate({"x_r": cmd.x_r})["x"]
-        m = tracking_metrics(x, x_r)
-        folder.write_iteration("bench", 1, t, x_r, cmd.x_r, None, x)
-        cmd = learner.update(IterationRecord(1, t, x_r, cmd.x_r, None, x, m))
-        folder.write_metrics({"bench": m})
     learner.guard.patience = 10 ** 9
-    rows["c_learning_iteration"] = _stats(_timed(iteration, repeat), steps)
+    for signals, row in (("npz", "c_learning_iteration"), ("csv", "c_learning_iteration_csv_results")):
+        folder = RunFolder(tmp / f"iter_{fmu.stem}_{signals}", signals)
+        cmd = learner.start(t, x_r, Command(x_r.copy()))
+
+        def iteration():
+            nonlocal cmd
+            x = comp.simulate({"x_r": cmd.x_r})["x"]
+            m = tracking_metrics(x, x_r)
+            folder.write_iteration("bench", 1, t, x_r, cmd.x_r, None, x)
+            cmd = learner.update(IterationRecord(1, t, x_r, cmd.x_r, None, x, m))
+            folder.write_metrics({"bench": m})
+        rows[row] = _stats(_timed(iteration, repeat), steps)
     log(f"  {fmu.name}: (d) fmpy.simulate_fmu")
     table = np.array(list(zip(t, x_r)), dtype=[("time", float), ("x_r", float)])
-    rows["d_fmpy_simulate_fmu"] = _stats(_timed(lambda: simulate_fmu(
-        str(fmu), stop_time=t[-1], step_size=h, output_interval=h, input=table, output=["x"]), max(1, repeat // 2)),
-        steps)
+    def fmpy_run():   # fmpy prints "missing input" warnings for the unconnected inputs: keep stdout clean
+        with contextlib.redirect_stdout(io.StringIO()):
+            simulate_fmu(str(fmu), stop_time=t[-1], step_size=h, output_interval=h, input=table, output=["x"])
+    rows["d_fmpy_simulate_fmu"] = _stats(_timed(fmpy_run, max(1, repeat // 2)), steps)
     log(f"  {fmu.name}: (e) libcosim")
     try:
         from .cosim import run_libcosim
@@ -132,7 +136,7 @@ def bench_hybrid(duration: float, tmp: Path, log) -> dict:
     from . import scenario
     from .master import run_scenario
     path = Path(__file__).resolve().parents[2] / "scenarios" / "hybrid.toml"
-    over = [f'run.out="{tmp / "hybrid"}"', f"trajectory.duration={duration}", "method[0].iterations=1"]
+    over = [f'run.out="{tmp / "hybrid"}"', f"trajectory.duration={duration}", 'run.signals="npz"']
     resolved = scenario.load(path, over)
     resolved["method"] = [m for m in resolved["method"] if m["name"] == "Hybrid"]
     t0 = time.perf_counter()

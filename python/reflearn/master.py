@@ -172,6 +172,7 @@ def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t
                 break
             if j < n_iter:
                 command = learner.update(IterationRecord(j, t, x_d, command.x_r, command.u_ff, out["x"], m))
+                entry["iteration_seconds"][-1] = time.perf_counter() - t1     # plant, results and learner
                 checkpoint.save(folder, name, j, entry, learner.state(), command, best)
         else:
             entry["status"] = "done"
@@ -202,7 +203,7 @@ def run_scenario(resolved: dict, file="<scenario>", quiet=False, resume=False) -
     resume: continue the run in resolved["run"]["out"] from its last finished iteration,
     after checking that neither the scenario nor an FMU changed."""
     from .report import write_report
-    folder = RunFolder(resolved["run"]["out"])
+    folder = RunFolder(resolved["run"]["out"], resolved["run"]["signals"])
     base_plant = make_plant(resolved["plant"], file=file)
     identity = checkpoint.run_identity(resolved, [base_plant.path] + [
         Path(m["generator_fmu"]) for m in resolved["method"] if m["generator"] == "fmu"])

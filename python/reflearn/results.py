@@ -4,6 +4,9 @@ results/<run>/
   scenario.json              the scenario as resolved (every default filled in)
   metrics.json               every metric of every finished iteration and method
   <method>/iter_NNN.csv      per-sample signals (time, x_d, x_r, u_ff, x), fmpy.util.read_csv reads it
+                             (run.signals = "csv", the default), or
+  <method>/iter_NNN.npz      the same columns as float64 arrays (run.signals = "npz": numpy.load with
+                             allow_pickle=False; about 10x faster to write for long trajectories)
   <method>/final_reference.csv   the reference kept at the end (best or converged)
   plots/*.png, report.md     written at the end by reflearn.report
 """
@@ -58,9 +61,21 @@ def read_signals(path: Path) -> dict[str, np.ndarray]:
     return {n: np.asarray(data[n]) for n in data.dtype.names}
 
 
+def write_npz(path: Path, columns: dict[str, np.ndarray]) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".npz.tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, **{k: np.asarray(v, dtype=float) for k, v in columns.items()})
+    os.replace(tmp, path)
+
+
 class RunFolder:
-    def __init__(self, root: str | Path):
+    def __init__(self, root: str | Path, signals: str = "csv"):
+        if signals not in ("csv", "npz"):
+            raise ValueError(f"signals must be 'csv' or 'npz', got {signals!r}")
         self.root = Path(root)
+        self.signals = signals
         self.root.mkdir(parents=True, exist_ok=True)
 
     def method_dir(self, method: str) -> Path:
@@ -70,13 +85,22 @@ class RunFolder:
         return self.method_dir(method) / f"iter_{j:03d}.csv"
 
     def write_iteration(self, method: str, j: int, t, x_d, x_r, u_ff, x) -> Path:
-        path = self.iteration_csv(method, j)
         u = np.zeros_like(t) if u_ff is None else u_ff
-        write_signals(path, dict(zip(COLUMNS, (t, x_d, x_r, u, x))))
+        columns = dict(zip(COLUMNS, (t, x_d, x_r, u, x)))
+        path = self.iteration_csv(method, j)
+        if self.signals == "npz":
+            path = path.with_suffix(".npz")
+            write_npz(path, columns)
+        else:
+            write_signals(path, columns)
         return path
 
     def read_iteration(self, method: str, j: int) -> dict[str, np.ndarray]:
-        return read_signals(self.iteration_csv(method, j))
+        path = self.iteration_csv(method, j)
+        if path.exists():
+            return read_signals(path)
+        with np.load(path.with_suffix(".npz"), allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
 
     def write_metrics(self, metrics: dict) -> None:
         write_json(self.root / "metrics.json", metrics)

@@ -44,6 +44,8 @@ SCHEMA = {
         "out": F((str,), "", doc="output folder (default results/NAME, relative to the working directory)"),
         "seed": F((int,), 0, doc="seed for everything random that the scenario does not seed itself"),
         "description": F((str,), "", doc="free text, shown in the report"),
+        "signals": F((str,), "csv", choices=("csv", "npz"), doc="per-iteration signal files: CSV (fmpy read_csv) "
+                     "or numpy .npz (faster for long trajectories)"),
         "fresh_noise": F((bool,), True, doc="give a plant with a noise_seed parameter a new seed each iteration "
                          "(real sensor noise does not repeat; identical noise would be learnt as if it were signal)"),
     },
