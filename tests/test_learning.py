@@ -153,3 +153,57 @@ def test_model_folder_that_is_not_a_model_is_refused(tmp_path):
     (tmp_path / "model.onnx").write_bytes(b"not onnx")
     with pytest.raises(ModelError, match="format"):
         DnnGenerator(tmp_path)
+
+
+def test_generator_fmu_agrees_with_the_python_slave_under_fmpy_and_libcosim(small_model, tmp_path):
+    from reflearn.components import FmuGenerator
+    from reflearn.cosim import run_libcosim
+    from reflearn.fmu import FmuComponent
+    from reflearn.slave_fmus import build_dnn_generator_fmu
+    from reflearn.trajectories import NurbsSpec, random_nurbs
+    from fmpy.validation import validate_fmu
+    _, plant, model_dir, _ = small_model
+    fmu = build_dnn_generator_fmu(model_dir, tmp_path / "gen.fmu")
+    assert validate_fmu(str(fmu)) == []
+    t, x_d = random_nurbs(NurbsSpec(seed=99, duration=0.3))
+    python = DnnGenerator(model_dir).generate(t, x_d).x_r
+    comp = FmuComponent(fmu, inputs=("x_d",), outputs=("x_r",), required=("x_d", "x_r"), step=plant.step)
+    gen = FmuGenerator(comp)
+    assert gen.delay == 10
+    assert np.max(np.abs(gen.generate(t, x_d).x_r - python)) < 1e-9
+    padded = np.concatenate([x_d, np.repeat(x_d[-1:], gen.delay)])
+    cosim = run_libcosim(fmu, {"x_d": padded}, ["x_r"], plant.step)["x_r"][gen.delay:gen.delay + len(x_d)]
+    assert np.max(np.abs(cosim - python)) < 1e-9
+
+
+def test_master_runs_the_generator_fmu_like_the_slave(small_model, in_tmp, tmp_path):
+    from reflearn.slave_fmus import build_dnn_generator_fmu
+    _, _, model_dir, _ = small_model
+    fmu = build_dnn_generator_fmu(model_dir, tmp_path / "gen.fmu")
+    m, _ = run(in_tmp, f"[[method]]\nname='slave'\ngenerator='dnn'\nmodel='{model_dir}'\n"
+                       f"[[method]]\nname='fmu'\ngenerator='fmu'\ngenerator_fmu='{fmu}'\n", iters=1)
+    a, b = (m["methods"][k]["iterations"][0] for k in ("slave", "fmu"))
+    assert a == b
+
+
+def test_rbfnn_learner_fmu_matches_the_python_slave_over_iterations(fmus, in_tmp, tmp_path):
+    from reflearn.costep import run_learner_fmu
+    from reflearn.results import RunFolder
+    from reflearn.slave_fmus import build_rbfnn_learner_fmu
+    m, root = run(in_tmp, "[[method]]\nname='on'\nlearner='rbfnn'\n", iters=4)
+    folder = RunFolder(root)
+    master = [folder.read_iteration("on", j) for j in range(1, 5)]
+    fmu = build_rbfnn_learner_fmu(tmp_path / "learner.fmu")
+    x_d = master[0]["x_d"]
+    reps = run_learner_fmu(fmu, fmus[2], x_d, x_d, 4, 1e-4)
+    for j in range(4):
+        # repetition 1 plays x_init itself, the slave its RBF fit (equal to 1e-9 um)
+        assert np.max(np.abs(reps[j]["x_r"] - master[j]["x_r"])) < 1e-6, j
+    assert reps[3]["x_r"].std() > 0 and not np.allclose(reps[3]["x_r"], x_d)
+    # weights saved after every update continue in a new session
+    state = tmp_path / "w.npz"
+    first = run_learner_fmu(fmu, fmus[2], x_d, x_d, 3, 1e-4, learner_parameters={"state_file": str(state)})
+    later = run_learner_fmu(fmu, fmus[2], x_d, x_d, 1, 1e-4, learner_parameters={"state_file": str(state)},
+                            base_seed=4)
+    assert np.max(np.abs(later[0]["x_r"] - reps[3]["x_r"])) < 1e-6
+    assert np.array_equal(first[2]["x_r"], reps[2]["x_r"])

@@ -27,13 +27,14 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t n,
 
 fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String resources,
                               const fmi2CallbackFunctions *functions, fmi2Boolean visible, fmi2Boolean loggingOn) {
-    (void)resources; (void)visible;
+    (void)visible;
     static fmi2CallbackFunctions none = {0};
     fmi2CallbackFunctions *cb = (fmi2CallbackFunctions *)malloc(sizeof *cb);
     if (!cb) return NULL;
     *cb = functions ? *functions : none;
     Instance *inst = instance_new(name, log_fmi2, cb, loggingOn);
     if (!inst) { free(cb); return NULL; }
+    instance_set_resources(inst, resources);
     if (type != fmi2CoSimulation) {
         logf_(inst, RS_ERROR, "%s supports co-simulation only", MODEL_IDENTIFIER_STRING);
     } else if (!guid || strcmp(guid, MODEL_GUID) != 0) {

@@ -41,13 +41,14 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String name, fmi3String token, fmi3
         fmi3Boolean visible, fmi3Boolean loggingOn, fmi3Boolean eventModeUsed, fmi3Boolean earlyReturnAllowed,
         const fmi3ValueReference required[], size_t nRequired, fmi3InstanceEnvironment env,
         fmi3LogMessageCallback logMessage, fmi3IntermediateUpdateCallback intermediateUpdate) {
-    (void)resourcePath; (void)visible; (void)earlyReturnAllowed; (void)required; (void)nRequired; (void)intermediateUpdate;
+    (void)visible; (void)earlyReturnAllowed; (void)required; (void)nRequired; (void)intermediateUpdate;
     Callbacks3 *cb = (Callbacks3 *)malloc(sizeof *cb);
     if (!cb) return NULL;
     cb->env = env;
     cb->log = logMessage;
     Instance *inst = instance_new(name, log_fmi3, cb, loggingOn);
     if (!inst) { free(cb); return NULL; }
+    instance_set_resources(inst, resourcePath);
     if (eventModeUsed) {
         logf_(inst, RS_ERROR, "%s has no events: instantiate it with eventModeUsed = false", MODEL_IDENTIFIER_STRING);
     } else if (!token || strcmp(token, MODEL_GUID) != 0) {

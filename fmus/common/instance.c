@@ -37,7 +37,42 @@ Instance *instance_new(const char *name, LogFn log, void *env, int logging_on) {
     return inst;
 }
 
-void instance_free(Instance *inst) { free(inst); }
+void instance_free(Instance *inst) {
+    if (inst && inst->data && inst->data_free) inst->data_free(inst->data);
+    free(inst);
+}
+
+static int hex_digit(char c) {
+    if (c >= '0' && c <= '9') return c - '0';
+    if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+    if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+    return -1;
+}
+
+void instance_set_resources(Instance *inst, const char *location) {
+    inst->resources[0] = '\0';
+    if (!location || !*location) return;
+    const char *p = location;
+    int uri = strncmp(p, "file:", 5) == 0;
+    if (uri) {
+        p += 5;
+        if (strncmp(p, "///", 3) == 0) p += 2;                     /* file:///path */
+        else if (strncmp(p, "//localhost/", 12) == 0) p += 11;     /* file://localhost/path */
+        if (p[0] == '/' && p[1] && p[2] == ':') p++;               /* /C:/... on Windows */
+    }
+    size_t n = 0, cap = sizeof inst->resources - 2;
+    for (; *p && n < cap; p++) {
+        int hi, lo;
+        if (uri && p[0] == '%' && (hi = hex_digit(p[1])) >= 0 && (lo = hex_digit(p[2])) >= 0) {
+            inst->resources[n++] = (char)(hi * 16 + lo);
+            p += 2;
+        } else {
+            inst->resources[n++] = *p;
+        }
+    }
+    if (n > 0 && inst->resources[n - 1] != '/' && inst->resources[n - 1] != '\\') inst->resources[n++] = '/';
+    inst->resources[n] = '\0';
+}
 
 void instance_reset(Instance *inst) {
     memset(&inst->s, 0, sizeof inst->s);

@@ -39,10 +39,16 @@ struct Instance {
     void *env;           /* the FMI version's callbacks */
     int logging_on;
     Snapshot s;
+    char resources[4096];              /* the FMU's resources folder, ending in '/'; "" if not given */
+    void *data;                        /* a model's constant data (e.g. a table), not part of FMU state */
+    void (*data_free)(void *data);     /* called by instance_free when set */
+    char message[1024];                /* room for a model's formatted error message */
 };
 
 Instance *instance_new(const char *name, LogFn log, void *env, int logging_on);
 void instance_free(Instance *inst);
+/* Store the resource location: a file:// URI (FMI 2) or a plain path (FMI 3). */
+void instance_set_resources(Instance *inst, const char *location);
 void instance_reset(Instance *inst);
 void logf_(Instance *inst, Status st, const char *fmt, ...);
 

@@ -108,10 +108,19 @@ class PythonSlave:
 
 
 class FmuGenerator:
-    """A generator FMU (input x_d, output x_r) stepped through the whole x_d at once."""
+    """A generator FMU (input x_d, output x_r) stepped through the whole x_d at once.
+
+    An FMU whose x_r lags x_d (a look-ahead made causal) declares the lag as a parameter
+    `delay_samples`; x_d is then held at its last value for that many extra samples and the
+    output shifted back, so x_r lines up with x_d."""
 
     def __init__(self, component):
         self.component = component
+        var = component.variables.get("delay_samples")
+        self.delay = int(var.start) if var is not None and var.start is not None else 0
 
     def generate(self, t, x_d):
-        return Command(x_r=self.component.simulate({"x_d": x_d})["x_r"])
+        x_d = np.asarray(x_d, float)
+        padded = np.concatenate([x_d, np.repeat(x_d[-1:], self.delay)])
+        x_r = self.component.simulate({"x_d": padded})["x_r"]
+        return Command(x_r=x_r[self.delay:self.delay + len(x_d)])

@@ -5,7 +5,8 @@ trajectories; the measured x is recorded. Features at sample k (NARX-style, 27 o
 (x, x', x'') at k, k+1, ..., k+8, with x' and x'' from a zero-phase low-pass (cut-off
 `DERIVATIVE_CUTOFF`) and central differences, which keeps the 2 nm sensor noise out of
 the derivatives. Target: the reference x_r(k) that produced them.
-At generation time the same features are built from a new x_d, and the network gives x_r_off.
+At generation time the same features are built from a new x_d (noise free, so by plain
+central differences: `desired_features`), and the network gives x_r_off.
 
 Network: an MLP (tanh) that predicts the residual x_r(k) - x(k); the input normalisation and
 the skip connection are inside the exported ONNX graph, whose output is x_r itself. The
@@ -45,6 +46,47 @@ def features(x: np.ndarray, sample_time: float) -> np.ndarray:
     n = len(x)
     idx = np.minimum(np.arange(n)[:, None] + np.arange(LOOKAHEAD + 1)[None, :], n - 1)
     return base[idx].reshape(n, 3 * (LOOKAHEAD + 1))   # [x(k), x'(k), x''(k), x(k+1), ...]
+
+
+# x_d is noise free: its derivatives are plain central differences, so the same features can
+# be built causally, DESIRED_DELAY samples late, by a generator FMU that receives x_d sample by sample.
+DESIRED_DELAY = LOOKAHEAD + 1
+
+
+def _desired_base(x: np.ndarray, sample_time: float) -> np.ndarray:
+    """(N, 3): x, x', x'' by central differences, x held before the start and after the end."""
+    xe = np.concatenate([x[:1], x, np.repeat(x[-1:], LOOKAHEAD + 1)])
+    d1 = (xe[2:] - xe[:-2]) / (2 * sample_time)
+    d2 = (xe[2:] - 2 * xe[1:-1] + xe[:-2]) / sample_time ** 2
+    return np.column_stack([xe[1:-1], d1, d2])
+
+
+def desired_features(x_d: np.ndarray, sample_time: float) -> np.ndarray:
+    """(N, 27): the features of a desired trajectory, laid out as features()."""
+    x_d = np.asarray(x_d, float)
+    base = _desired_base(x_d, sample_time)
+    n = len(x_d)
+    idx = np.arange(n)[:, None] + np.arange(LOOKAHEAD + 1)[None, :]
+    return base[idx].reshape(n, 3 * (LOOKAHEAD + 1))
+
+
+class DesiredFeatureStream:
+    """desired_features() one sample at a time: push x_d(k), get the features of k - DESIRED_DELAY."""
+
+    def __init__(self, sample_time: float):
+        self.sample_time = sample_time
+        self.buffer: list[float] = []
+
+    def push(self, x_d: float) -> np.ndarray | None:
+        self.buffer.append(float(x_d))
+        k = len(self.buffer) - 1 - DESIRED_DELAY
+        if k < 0:
+            return None
+        window = np.array([self.buffer[max(k + i, 0)] for i in range(-1, LOOKAHEAD + 2)])
+        ts = self.sample_time
+        d1 = (window[2:] - window[:-2]) / (2 * ts)
+        d2 = (window[2:] - 2 * window[1:-1] + window[:-2]) / ts ** 2
+        return np.column_stack([window[1:-1], d1, d2]).reshape(1, -1)
 
 
 def feature_names() -> list[str]:
@@ -204,7 +246,7 @@ class DnnGenerator:
         dt = float(t[1] - t[0])
         if abs(dt - self.sample_time) > 1e-12:
             raise ModelError(f"{self.model_dir}: trained at sample time {self.sample_time} s, the plant steps {dt} s")
-        return Command(x_r=self.predict(features(x_d, dt)))
+        return Command(x_r=self.predict(desired_features(x_d, dt)))
 
 
 class ForwardDnnGenerator(DnnGenerator):
@@ -314,7 +356,11 @@ def train_from_scenario(resolved: dict, force=False) -> list[Path]:
         if method["generator"] in ("dnn", "forward_dnn"):
             p = make_plant(resolved["plant"], method["parameters"]) if method["parameters"] else plant
             kind = "inverse" if method["generator"] == "dnn" else "forward"
-            out.append(ensure_model(resolved, method, p, force=force, kind=kind))
+            model_dir = ensure_model(resolved, method, p, force=force, kind=kind)
+            out.append(model_dir)
+            if kind == "inverse":     # the same generator as an FMU, for hosts that are not our master
+                from .slave_fmus import build_dnn_generator_fmu
+                out.append(build_dnn_generator_fmu(model_dir))
     if not out:
         raise ModelError("the scenario has no method with generator = 'dnn' or 'forward_dnn'")
     return out

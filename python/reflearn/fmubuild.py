@@ -385,3 +385,26 @@ def bundled_fmu(name: str = "PiezoStage", fmi_version: int = 2) -> Path:
     """Path of a bundled FMU, building it first if it is missing or stale."""
     build_all(log=lambda *_: None)
     return fmu_path(name, fmi_version)
+
+
+def repack(fmu: Path, out: Path, resources: dict[str, bytes], edit_description=None) -> Path:
+    """Copy a built FMU to `out`, adding (or replacing) files under resources/.
+
+    edit_description: optional function modelDescription.xml text -> text (e.g. the
+    DefaultExperiment of the data put in the resources). Written atomically."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_name(out.name + ".part")
+    added = {f"resources/{name}": data for name, data in resources.items()}
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as dst:
+        for info in src.infolist():
+            if info.filename in added:
+                continue
+            data = src.read(info.filename)
+            if info.filename == "modelDescription.xml" and edit_description is not None:
+                data = edit_description(data.decode()).encode()
+            dst.writestr(info, data)
+        for name, data in added.items():
+            dst.writestr(name, data)
+    partial.replace(out)
+    return out
