@@ -13,7 +13,7 @@ def test_bench_json_has_every_figure(fmus, in_tmp):
     for name in ("PiezoStage", "Passthrough"):
         fr = r["fmus"][name]
         assert fr["fast_and_per_step_paths_agree"] is True
-        for loop in ("a_c_driver", "b_master_plant", "b_master_per_step_python", "c_learning_iteration", "c_learning_iteration_csv_results",
+        for loop in ("a_c_driver", "b_master_plant", "b_master_per_step_python", "b_master_plant_isolated", "c_learning_iteration", "c_learning_iteration_csv_results",
                      "d_fmpy_simulate_fmu", "e_libcosim"):
             s = fr["loops"][loop]
             assert s["min_us"] <= s["median_us"] <= s["max_us"] and s["ratio_to_a"] > 0

@@ -109,7 +109,8 @@ def test_onnx_and_torch_agree(small_model):
     t, x_d = random_nurbs(NurbsSpec(seed=77, duration=0.5))
     feats = features(x_d, plant.step)
     gen = DnnGenerator(model_dir)
-    state = torch.load(model_dir / "weights.pt", weights_only=True)
+    from reflearn.dnn import load_weights
+    state = load_weights(model_dir)
     cfg = resolved["dnn"]
     layers, width = [], feats.shape[1]
     for h in cfg["hidden"]:

@@ -71,3 +71,55 @@ def test_resume_of_a_finished_run_changes_nothing(fmus, in_tmp):
 def test_resume_without_a_checkpoint_is_refused(fmus, in_tmp):
     with pytest.raises(ScenarioError, match="no checkpoint"):
         run_scenario(scenario.load(SCEN, ['run.out="empty"', "trajectory.duration=0.3"]), quiet=True, resume=True)
+
+
+BROKEN = Path(__file__).parent / "broken_fmus"
+
+
+@pytest.fixture(scope="module")
+def faulty(tmp_path_factory):
+    from reflearn.fmubuild import build_folder
+    out = tmp_path_factory.mktemp("faulty")
+    return {name: build_folder(BROKEN / f"{name}Stage", out, (2,))[0] for name in ("Segfault", "Hang", "Exit", "Nan")}
+
+
+@pytest.mark.parametrize("name,words", [("Segfault", "killed by SIGSEGV"), ("Exit", "exit status 3"),
+                                        ("Hang", "no progress"), ("Nan", "NaN or Inf")])
+def test_a_plant_that_fails_in_iteration_3_ends_the_run_cleanly(faulty, in_tmp, name, words):
+    path = in_tmp / "s.toml"
+    path.write_text(f"""
+[run]
+name = "faulty"
+iterations = 5
+[plant]
+fmu = "{faulty[name]}"
+step_timeout = 2.0
+parameters = {{ fault_after_runs = 2 }}
+[trajectory]
+duration = 0.3
+[[method]]
+name = "ILC"
+learner = "ilc_reference"
+""")
+    root = run_scenario(scenario.load(path), file=path, quiet=True)      # returns: this process survived
+    entry = json.loads((root / "metrics.json").read_text())["methods"]["ILC"]
+    assert entry["status"] == "failed"
+    assert words in entry["message"] and faulty[name].name in entry["message"]
+    assert "iteration 3" in entry["message"] and "--resume" in entry["message"]
+    if name != "Nan":
+        assert "last good time t = 0.005" in entry["message"]
+    assert len(entry["iterations"]) == 2
+    for j in (1, 2):
+        assert len(np.genfromtxt(root / "ILC" / f"iter_{j:03d}.csv", delimiter=",", names=True)) == 3000
+    assert (root / "report.md").exists()
+
+
+def test_a_reference_outside_the_declared_range_stops_and_keeps_the_best(fmus, in_tmp):
+    path = in_tmp / "s.toml"
+    path.write_text("[run]\nname='r'\niterations=30\n[trajectory]\nduration=0.3\n[[method]]\nname='hot'\n"
+                    "learner='ilc_reference'\nlearner_options={gain=3.5, patience=100}\n")
+    root = run_scenario(scenario.load(path), quiet=True)
+    entry = json.loads((root / "metrics.json").read_text())["methods"]["hot"]
+    assert entry["status"] == "stopped" and "outside x_r's declared range [-1000, 1000]" in entry["message"]
+    its = entry["iterations"]
+    assert entry["final_iteration"] == 1 + min(range(len(its)), key=lambda i: its[i]["e_rms"])

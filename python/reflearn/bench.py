@@ -3,7 +3,8 @@
 For the bundled plant FMU and the pass-through FMU (FMI 2.0 co-simulation, 1 input, 1
 output, the same input sequence), per step: (a) a C driver compiled here that calls the
 FMU's functions in a loop (the floor), (b) the master stepping the plant (C inner loop),
-(b') the master's per-step Python path, (c) one full learning iteration (plant, RBFNN
+(b') the master's per-step Python path, (b'') the master with the plant isolated in a child
+process, (c) one full learning iteration (plant, RBFNN
 update, metrics, results written as .npz; and (c') the same with CSV results), (d) fmpy.simulate_fmu with an input table, (e) libcosim
 through libcosimpy. Medians of the repeats, with min and max, and the ratio to (a). Then
 one 10-iteration hybrid run end to end, split into its parts.
@@ -92,7 +93,15 @@ def bench_fmu(fmu: Path, steps: int, repeat: int, tmp: Path, driver: Path, log) 
     log(f"  {fmu.name}: (b') master, per-step Python path")
     rows["b_master_per_step_python"] = _stats(_timed(lambda: slow.update(slow_comp.simulate({"x_r": x_r})),
                                                      max(1, repeat // 2)), steps)
-    agree = bool(np.array_equal(fast["x"], slow["x"]))
+    log(f"  {fmu.name}: (b'') master, plant isolated in a child process")
+    from .isolation import IsolatedFmu
+    iso = IsolatedFmu(fmu, inputs=("x_r",), outputs=("x",))
+    iso.simulate({"x_r": x_r[:100]})            # start the child outside the timing
+    isolated = {}
+    rows["b_master_plant_isolated"] = _stats(_timed(lambda: isolated.update(iso.simulate({"x_r": x_r})), repeat),
+                                             steps)
+    iso.close()
+    agree = bool(np.array_equal(fast["x"], slow["x"]) and np.array_equal(fast["x"], isolated["x"]))
     log(f"  {fmu.name}: (c) one learning iteration")
     from .rbfnn import RbfnnLearner
     from .results import RunFolder

@@ -219,6 +219,19 @@ def export_onnx(weights, norm: dict, path: Path) -> None:
     onnx.save(model, str(path))
 
 
+def load_weights(model_dir: str | Path) -> dict:
+    """The torch state dict of a trained model, loaded as data only (weights_only=True):
+    a checkpoint that would run code when unpickled is refused."""
+    import pickle
+
+    import torch
+    path = Path(model_dir) / "weights.pt"
+    try:
+        return torch.load(path, weights_only=True, map_location="cpu")
+    except (pickle.UnpicklingError, RuntimeError, AttributeError, TypeError) as e:
+        raise ModelError(f"{path}: refused: not a plain tensor checkpoint ({str(e).splitlines()[0]})") from None
+
+
 # ---------------- the generator ----------------
 class DnnGenerator:
     """x_d -> x_r_off with the exported ONNX model in onnxruntime (Fig. 3)."""

@@ -108,7 +108,7 @@ def _stepper():
                     f.restype = ctypes.c_int
                     f.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p,
                                   ctypes.c_size_t, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
-                                  ctypes.c_double, ctypes.c_void_p]
+                                  ctypes.c_double, ctypes.c_void_p, ctypes.c_void_p]
         except Exception:   # no compiler, or a failed build: the Python loop does the same
             lib = None
         _STEPPER.append(lib)
@@ -150,6 +150,7 @@ class FmuComponent:
         self._slave = None
         self._needs_reset = False
         self.per_step = per_step      # True: the Python loop instead of the C stepper
+        self.progress = ctypes.c_size_t(0)   # steps done in the current run (shared memory when isolated)
 
     # ---- interface description ----
     def parameter_names(self) -> list[str]:
@@ -162,6 +163,23 @@ class FmuComponent:
             if m is not None:
                 out[sig] = m
         return out
+
+    def range_violation(self, inputs: dict[str, np.ndarray]) -> str | None:
+        """Where an input leaves its variable's declared [min, max], in words; None if nowhere."""
+        for sig, arr in inputs.items():
+            m = self.inputs.get(sig)
+            var = self.variables.get(m.variable) if m else None
+            if var is None:
+                continue
+            lo = float(var.min) if var.min is not None else -np.inf
+            hi = float(var.max) if var.max is not None else np.inf
+            vals = np.asarray(arr, float) * m.scale
+            bad = np.nonzero((vals < lo) | (vals > hi) | ~np.isfinite(vals))[0]
+            if len(bad):
+                k = int(bad[0])
+                return (f"{sig} = {arr[k]:.6g} at t = {k * self.step:.6g} s is outside {m.variable}'s declared "
+                        f"range [{lo:g}, {hi:g}] (FMU units)")
+        return None
 
     # ---- lifecycle ----
     def _new_slave(self):
@@ -251,6 +269,7 @@ class FmuComponent:
         for name in overrides or {}:
             if name not in self.variables:
                 raise FmuError(f"{self.path.name}: no parameter {name!r}")
+        self.progress.value = 0
         slave = self._start(overrides)
         try:
             self._loop(slave, ins, outs, u, y)
@@ -284,7 +303,8 @@ class FmuComponent:
         ybuf = np.zeros((n, len(outs)))
         failed = ctypes.c_size_t(0)
         status = run(*fns, ctypes.c_void_p(slave.component), vr_in, len(ins), vr_out, len(outs),
-                     ubuf.ctypes.data, ybuf.ctypes.data, n, float(self.step), ctypes.byref(failed))
+                     ubuf.ctypes.data, ybuf.ctypes.data, n, float(self.step), ctypes.byref(failed),
+                     ctypes.byref(self.progress))
         if status > 1:
             raise FmuError(self._where("stepping (status %d)" % status, failed.value * self.step))
         y[:] = ybuf
@@ -336,6 +356,7 @@ class FmuComponent:
             if getv(vr_out, n_out, yaddr) > 1:
                 raise FmuError(self._where("reading outputs", t + h))
             y[k + 1] = ybuf
+            self.progress.value = k + 1
 
     def _where(self, what: str, t: float) -> str:
         return f"{self.path.name}: {what} failed at t = {t:.6g} s (see the FMU's log above)"

@@ -34,7 +34,13 @@ def make_plant(plant: dict, extra_parameters: dict | None = None, file="<scenari
     scales = {sig: e["scale"] for sig, e in plant["map"].items() if "scale" in e}
     params = {**plant["parameters"], **(extra_parameters or {})}
     path = resolve_fmu(plant["fmu"], plant["fmi_version"])
+    isolate = plant.get("isolate", "off") == "on" or (plant.get("isolate") == "auto"
+                                                       and not plant["fmu"].startswith("bundled:"))
     try:
+        if isolate:
+            from .isolation import IsolatedFmu
+            return IsolatedFmu(path, VariableMap(names, scales), params, step=plant["step"] or None,
+                               step_timeout=plant["step_timeout"], iteration_timeout=plant["iteration_timeout"])
         return FmuComponent(path, VariableMap(names, scales), params, step=plant["step"] or None)
     except FmuError as e:
         raise ScenarioError(file, "plant", str(e)) from None
@@ -120,7 +126,7 @@ def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t
     n_iter = method["iterations"] or run["iterations"]
     name = method["name"]
     saved = checkpoint.load(folder, name) if resume else None
-    if saved and saved["entry"]["status"] != "running":
+    if saved and saved["entry"]["status"] in ("done", "converged", "stopped"):
         metrics["methods"][name] = saved["entry"]          # finished before the interruption
         folder.write_metrics(metrics)
         return saved["entry"]
@@ -154,6 +160,9 @@ def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t
             inputs = {"x_r": command.x_r}
             if command.u_ff is not None:
                 inputs["u_ff"] = command.u_ff
+            violation = plant.range_violation(inputs)
+            if violation:
+                raise LearningStopped(f"iteration {j}: {violation}")
             out = plant.simulate(inputs, overrides={"noise_seed": base_seed + j - 1} if fresh_noise else None)
             m = tracking_metrics(out["x"], x_d)
             folder.write_iteration(name, j, t, x_d, command.x_r, command.u_ff, out["x"])
@@ -178,11 +187,13 @@ def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t
             entry["status"] = "done"
     except LearningStopped as e:
         entry["status"] = "stopped"
-        entry["message"] = f"{e}; kept the reference of iteration {best[0]} (e_rms {best[1]['e_rms']:.4g} um)"
+        kept = f"kept the reference of iteration {best[0]} (e_rms {best[1]['e_rms']:.4g} um)" if best else "nothing ran"
+        entry["message"] = f"{e}; {kept}"
     except FmuError as e:
         entry["status"] = "failed"
         kept = f"; kept the reference of iteration {best[0]}" if best else ""
-        entry["message"] = f"plant failed in iteration {len(entry['iterations']) + 1}: {e}{kept}"
+        entry["message"] = (f"plant failed in iteration {len(entry['iterations']) + 1}: {e}{kept}; "
+                            f"`reflearn run SCENARIO --resume {folder.root}` retries from there")
         print(f"reflearn: {name}: {entry['message']}", file=sys.stderr)
     finally:
         progress.close()
@@ -193,7 +204,8 @@ def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t
     write_signals(folder.method_dir(name) / "final_reference.csv",
                   {"time": t, "x_r": cmd.x_r, "u_ff": np.zeros_like(t) if cmd.u_ff is None else cmd.u_ff})
     folder.write_metrics(metrics)
-    checkpoint.save(folder, name, len(entry["iterations"]), entry, learner.state(), cmd, best)
+    if entry["status"] != "failed":     # a failed iteration is retried on resume from the last checkpoint
+        checkpoint.save(folder, name, len(entry["iterations"]), entry, learner.state(), cmd, best)
     return entry
 
 

@@ -55,6 +55,10 @@ SCHEMA = {
         "step": F(NUM, 0.0, doc="communication step [s] (0: the FMU's DefaultExperiment stepSize)", min=0),
         "map": F((dict,), {}, doc="our signal -> FMU variable name, or {name, scale}"),
         "parameters": F((dict,), {}, doc="FMU parameter name -> value"),
+        "isolate": F((str,), "auto", choices=("auto", "on", "off"),
+                     doc="run the plant FMU in a child process (auto: for every FMU that is not bundled)"),
+        "step_timeout": F(NUM, 10.0, doc="isolated plant: seconds without progress before it counts as hung", min=0),
+        "iteration_timeout": F(NUM, 600.0, doc="isolated plant: seconds one iteration may take", min=0),
     },
     "trajectory": {
         "kind": F((str,), "nurbs", choices=("nurbs", "csv"), doc="random NURBS (Eq. 9) or a CSV file"),

@@ -37,10 +37,10 @@ int main(int argc, char **argv) {
         fmi2EnterInitializationMode(c);
         fmi2ExitInitializationMode(c);
         struct timespec a, b;
-        size_t failed = 0;
+        size_t failed = 0, progress = 0;
         clock_gettime(CLOCK_MONOTONIC, &a);
         int st = run_fmi2((void *)fmi2SetReal, (void *)fmi2DoStep, (void *)fmi2GetReal, c, &vr_in, 1, &vr_out, 1,
-                          u, y, n, h, &failed);
+                          u, y, n, h, &failed, &progress);
         clock_gettime(CLOCK_MONOTONIC, &b);
         if (st) { fprintf(stderr, "status %d at sample %zu\n", st, failed); return 4; }
         printf("%.9f\n", (double)(b.tv_sec - a.tv_sec) + 1e-9 * (double)(b.tv_nsec - a.tv_nsec));

@@ -2,7 +2,9 @@
  * Called from Python (reflearn.fmu) with the FMU's own function pointers, and by the
  * bench's C driver, so both loops are the same code. Returns 0, or the FMI status of the
  * failed call with *failed_at set to its sample. Input row k is held during [t_k, t_k+1);
- * output row 0 is read after initialisation and row k+1 after the step from t_k. */
+ * output row 0 is read after initialisation and row k+1 after the step from t_k.
+ * *progress is the number of steps done, written after each one: a parent process reads it
+ * (shared memory) to say where an isolated FMU crashed or hung. */
 #include <stddef.h>
 
 typedef unsigned int vr_t;
@@ -21,7 +23,7 @@ typedef int (*step3_t)(void *, double, double, _Bool, _Bool *, _Bool *, _Bool *,
 
 EXPORT int run_fmi2(void *set, void *step, void *get, void *c, const vr_t *vr_in, size_t n_in,
                     const vr_t *vr_out, size_t n_out, const double *u, double *y, size_t n, double h,
-                    size_t *failed_at) {
+                    size_t *failed_at, volatile size_t *progress) {
     set2_t s = (set2_t)set; step2_t d = (step2_t)step; get2_t g = (get2_t)get;
     int st;
     if (n_in && (st = s(c, vr_in, n_in, u)) > 1) { *failed_at = 0; return st; }
@@ -30,13 +32,14 @@ EXPORT int run_fmi2(void *set, void *step, void *get, void *c, const vr_t *vr_in
         if (n_in && (st = s(c, vr_in, n_in, u + k * n_in)) > 1) { *failed_at = k; return st; }
         if ((st = d(c, (double)k * h, h, 1)) > 1) { *failed_at = k; return st; }
         if ((st = g(c, vr_out, n_out, y + (k + 1) * n_out)) > 1) { *failed_at = k + 1; return st; }
+        *progress = k + 1;
     }
     return 0;
 }
 
 EXPORT int run_fmi3(void *set, void *step, void *get, void *c, const vr_t *vr_in, size_t n_in,
                     const vr_t *vr_out, size_t n_out, const double *u, double *y, size_t n, double h,
-                    size_t *failed_at) {
+                    size_t *failed_at, volatile size_t *progress) {
     set3_t s = (set3_t)set; step3_t d = (step3_t)step; get3_t g = (get3_t)get;
     int st;
     _Bool event, terminate, early;
@@ -47,6 +50,7 @@ EXPORT int run_fmi3(void *set, void *step, void *get, void *c, const vr_t *vr_in
         if (n_in && (st = s(c, vr_in, n_in, u + k * n_in, n_in)) > 1) { *failed_at = k; return st; }
         if ((st = d(c, (double)k * h, h, 1, &event, &terminate, &early, &last)) > 1) { *failed_at = k; return st; }
         if ((st = g(c, vr_out, n_out, y + (k + 1) * n_out, n_out)) > 1) { *failed_at = k + 1; return st; }
+        *progress = k + 1;
     }
     return 0;
 }

@@ -23,7 +23,7 @@ const char *model_sample(Instance *inst) {
     double gain = (fault == 5) ? 2.01 : 0.2;         /* 2.01: |1 - gain| > 1, the loop diverges */
     inst->s.model.x += gain * (V(inst, x_r) - inst->s.model.x);
     V(inst, x) = inst->s.model.x + (fault == 6 ? 0.01 * runs : 0.0);
-    if (t > 0.005) {
+    if (t > 0.005 && runs > (int)V(inst, fault_after_runs)) {
         if (fault == 1) V(inst, x) = NAN;
         if (fault == 2) { volatile int *p = NULL; *p = 1; }
         if (fault == 3) { for (;;) { } }

@@ -1,0 +1,110 @@
+"""A plant FMU in a child process: a crash, exit() or hang in its native code ends that
+iteration with a clear error, not the master.
+
+IsolatedFmu has FmuComponent's interface. The parent reads the model description (no
+native code is loaded there); a spawned child loads the binary and runs each `simulate`.
+The child writes the number of steps done to shared memory after every step, so the
+parent can name the last good time when the child dies, and can tell a hang (no progress
+for `step_timeout` seconds, or an iteration over `iteration_timeout`) from a slow run.
+A dead child is replaced by a fresh one at the next call.
+"""
+from __future__ import annotations
+
+import ctypes
+import multiprocessing as mp
+import signal
+import time
+
+from .fmu import FmuComponent, FmuError
+
+
+def _serve(conn, args: dict, progress):
+    comp = FmuComponent(**args)
+    comp.progress = progress.get_obj()      # the C stepper writes into shared memory
+    while True:
+        try:
+            request = conn.recv()
+        except EOFError:
+            return
+        if request is None:
+            comp.close()
+            return
+        inputs, n, overrides = request
+        try:
+            conn.send(("ok", comp.simulate(inputs, n=n, overrides=overrides)))
+        except FmuError as e:
+            conn.send(("error", str(e)))
+
+
+class IsolatedFmu:
+    def __init__(self, path, varmap=None, parameters=None, step_timeout: float = 10.0,
+                 iteration_timeout: float = 600.0, **kwargs):
+        self._args = dict(path=path, varmap=varmap, parameters=parameters, **kwargs)
+        self.local = FmuComponent(**self._args)           # description only: loads no binary
+        self.path, self.md, self.variables = self.local.path, self.local.md, self.local.variables
+        self.inputs, self.outputs, self.step = self.local.inputs, self.local.outputs, self.local.step
+        self.fmi_version = self.local.fmi_version
+        self.parameters = self.local.parameters
+        self.range_violation = self.local.range_violation
+        self.step_timeout, self.iteration_timeout = step_timeout, iteration_timeout
+        self._ctx = mp.get_context("spawn")
+        self._proc = None
+        self._progress = self._ctx.Value(ctypes.c_size_t, 0)
+
+    def _spawn(self):
+        self._conn, child = self._ctx.Pipe()
+        args = {**self._args, "parameters": self.parameters}
+        self._proc = self._ctx.Process(target=_serve, args=(child, args, self._progress), daemon=True)
+        self._proc.start()
+        child.close()
+
+    def simulate(self, inputs, n=None, overrides=None):
+        if self._proc is None or not self._proc.is_alive():
+            self._spawn()
+        self._progress.value = 0
+        self._conn.send((inputs, n, overrides))
+        start = last_change = time.monotonic()
+        last = 0
+        while not self._conn.poll(0.02):
+            now = time.monotonic()
+            done = self._progress.value
+            if done != last:
+                last, last_change = done, now
+            if not self._proc.is_alive():
+                break
+            if now - last_change > self.step_timeout or now - start > self.iteration_timeout:
+                self._kill()
+                raise FmuError(f"{self.path.name}: no progress for {now - last_change:.1f} s "
+                               f"(a step or the iteration hangs); last good time t = {last * self.step:.6g} s")
+        if self._conn.poll(0):
+            try:
+                status, payload = self._conn.recv()
+            except EOFError:
+                status, payload = "dead", None
+            if status == "ok":
+                return payload
+            if status == "error":
+                raise FmuError(payload)
+        self._proc.join(1.0)
+        code = self._proc.exitcode
+        why = (f"was killed by {signal.Signals(-code).name}" if code is not None and code < 0
+               else f"ended with exit status {code}")
+        self._proc = None
+        raise FmuError(f"{self.path.name}: the plant process {why}; last good time t = "
+                       f"{self._progress.value * self.step:.6g} s")
+
+    def _kill(self):
+        if self._proc is not None:
+            self._proc.kill()
+            self._proc.join(2.0)
+            self._proc = None
+
+    def close(self):
+        if self._proc is not None and self._proc.is_alive():
+            try:
+                self._conn.send(None)
+                self._proc.join(2.0)
+            except (OSError, BrokenPipeError):
+                pass
+        self._kill()
+        self.local.close()
