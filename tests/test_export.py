@@ -171,9 +171,12 @@ def test_ssp_archive_is_well_formed(run_dir, kept, in_tmp):
     assert [(p.name, p.value) for p in export.ssp_parameter_set(ssp).parameters] == [("plant.noise_seed", "3")]
 
 
-def test_ssp_runs_under_libcosim_like_our_master(run_dir, kept, in_tmp):
+@pytest.mark.parametrize("method", [None, "Online-RBFNN, periodic disturbance"])
+def test_ssp_runs_under_libcosim_like_our_master(run_dir, in_tmp, method):
+    """Default method, and one whose plant has parameters of its own (dist_amp, dist_freq)."""
     from libcosimpy.CosimExecution import CosimExecution
-    ssp = export.export_system(run_dir, "ssp", in_tmp / "replay.ssp")
+    kept = export.load_reference(run_dir, method=method)
+    ssp = export.export_system(run_dir, "ssp", in_tmp / "replay.ssp", method=method)
     ex = CosimExecution.from_ssp_file(str(ssp))      # step size from the SSD's OSP annotation
     iq = ex.slave_index_from_instance_name("plant")
     vq = {v.name.decode(): v.reference for v in ex.slave_variables(iq)}

@@ -94,7 +94,8 @@ def test_cli_reports_a_bad_scenario_in_one_line(in_tmp):
 def test_killed_run_keeps_finished_iterations(fmus, in_tmp):
     proc = subprocess.Popen([sys.executable, "-m", "reflearn.cli", "run", str(SCEN / "baseline_pid.toml"),
                              "--out", "killed", "--quiet", "--set", "run.iterations=30",
-                             "--set", "method.learner=ilc_reference"], cwd=in_tmp,
+                             "--set", "method.learner=rbfnn", "--set", "method.learner_options={patience=1000}"],
+                            cwd=in_tmp,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     metrics = in_tmp / "killed" / "metrics.json"
     deadline = time.time() + 120

@@ -6,6 +6,8 @@
   reflearn train SCENARIO                  collect data, train and export the DNN
   reflearn validate FMU [--map S=NAME]     can this vendor FMU be driven by the learners?
   reflearn bench [--steps N] [--repeat R]  cost per step against a C driver, fmpy and libcosim
+  reflearn export RUN_DIR --reference {csv,mat,fmu} | --system {ssp,osp};  reflearn export MODEL --generator fmu
+  reflearn sweep SCENARIO --grid K=V1,V2 [--random K=DIST] [--workers W | --scheduler ADDR]
 """
 from __future__ import annotations
 
@@ -110,6 +112,32 @@ def _cmd_bench(args):
     return 0
 
 
+def _cmd_export(args):
+    from .export import ExportError, export_reference, export_system, load_reference
+    try:
+        if args.generator:
+            from .export import export_generator
+            path = export_generator(args.run_dir, args.out, args.fmi_version)
+            print(path)
+            return 0
+        if args.reference:
+            path = export_reference(args.run_dir, args.reference, args.out, args.iteration, args.method,
+                                    args.fmi_version)
+        else:
+            path = export_system(args.run_dir, args.system, args.out, args.iteration, args.method)
+        kept = load_reference(args.run_dir, args.iteration, args.method)
+    except ExportError as e:
+        print(f"reflearn export: error: {e}", file=sys.stderr)
+        return 1
+    print(f"{path}  ({kept.method}, iteration {kept.iteration}, e_rms {kept.e_rms:.4g} um)")
+    return 0
+
+
+def _cmd_sweep(args):
+    from .sweep import command
+    return command(args)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="reflearn", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -145,6 +173,23 @@ def main(argv=None) -> int:
     p.add_argument("--hybrid-duration", type=float, default=10.0, help="trajectory of the end-to-end hybrid run [s]")
     p.add_argument("--json", action="store_true", help="the results as JSON on stdout")
     p.set_defaults(func=_cmd_bench)
+    p = sub.add_parser("export", help="a run's learned reference as CSV, .mat or player FMU, or the replay "
+                                      "system as SSP / OSP")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a finished run folder (results/NAME), or a model folder "
+                                                      "(models/dnn-...) with --generator")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--generator", choices=("fmu",), help="the trained DNN generator as a self-contained C FMU")
+    what.add_argument("--reference", choices=("csv", "mat", "fmu"), help="the reference x_r (and u_ff) with its time base")
+    what.add_argument("--system", choices=("ssp", "osp"), help="reference player + the run's plant, connected")
+    p.add_argument("--iteration", type=int, help="default: the kept iteration (metrics.json final_iteration)")
+    p.add_argument("--method", help="default: the method with the lowest kept e_rms")
+    p.add_argument("--fmi-version", type=int, default=2, choices=(2, 3), help="of an exported FMU")
+    p.add_argument("--out", help="output file (default RUN_DIR/export/METHOD_iter_NNN.EXT)")
+    p.set_defaults(func=_cmd_export)
+    p = sub.add_parser("sweep", help="run a scenario over a grid or a seeded sample of overrides, on Dask")
+    from .sweep import add_arguments as _sweep_arguments
+    _sweep_arguments(p)
+    p.set_defaults(func=_cmd_sweep)
     p = sub.add_parser("train", help="collect training data, train and export the scenario's DNN")
     p.add_argument("scenario")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")

@@ -189,20 +189,25 @@ def torch_predict(net, feats: np.ndarray, norm: dict) -> np.ndarray:
 
 
 def export_onnx(weights, norm: dict, path: Path) -> None:
-    """x_r = x(k) + y_scale * MLP((features - mean) / std), as one ONNX graph (float32)."""
+    """x_r = x(k) + y_scale * MLP((features - mean) / std), as one ONNX graph in float64.
+
+    Double precision throughout (weights trained in float32 are stored exactly), so that a C
+    generator computing in double (fmus/DnnGenerator) agrees with onnxruntime to ~1e-12 um.
+    Models exported earlier in float32 still load: DnnGenerator.predict feeds the input
+    dtype the graph declares."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
-    f32 = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
-    inits = [numpy_helper.from_array(f32(norm["mean"])[None], "mean"),
-             numpy_helper.from_array(f32(norm["std"])[None], "std"),
-             numpy_helper.from_array(f32([norm["y_scale"]]), "y_scale"),
+    f64 = lambda a: np.asarray(a, dtype=np.float64)  # noqa: E731
+    inits = [numpy_helper.from_array(f64(norm["mean"])[None], "mean"),
+             numpy_helper.from_array(f64(norm["std"])[None], "std"),
+             numpy_helper.from_array(f64([norm["y_scale"]]), "y_scale"),
              numpy_helper.from_array(np.array([0], np.int64), "start0"),
              numpy_helper.from_array(np.array([1], np.int64), "end1"),
              numpy_helper.from_array(np.array([1], np.int64), "axis1")]
     nodes = [helper.make_node("Sub", ["features", "mean"], ["centred"]),
              helper.make_node("Div", ["centred", "std"], ["h0"])]
     for i, (W, b) in enumerate(weights):
-        inits += [numpy_helper.from_array(f32(W), f"W{i}"), numpy_helper.from_array(f32(b), f"b{i}")]
+        inits += [numpy_helper.from_array(f64(W), f"W{i}"), numpy_helper.from_array(f64(b), f"b{i}")]
         out = f"z{i}" if i < len(weights) - 1 else "residual_n"
         nodes.append(helper.make_node("Gemm", [f"h{i}", f"W{i}", f"b{i}"], [out], transB=1))
         if i < len(weights) - 1:
@@ -211,8 +216,8 @@ def export_onnx(weights, norm: dict, path: Path) -> None:
               helper.make_node("Slice", ["features", "start0", "end1", "axis1"], ["x_now"]),
               helper.make_node("Add", ["x_now", "residual"], ["x_r"])]
     graph = helper.make_graph(nodes, "reflearn_dnn_generator",
-                              [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["N", len(norm["mean"])])],
-                              [helper.make_tensor_value_info("x_r", TensorProto.FLOAT, ["N", 1])], inits)
+                              [helper.make_tensor_value_info("features", TensorProto.DOUBLE, ["N", len(norm["mean"])])],
+                              [helper.make_tensor_value_info("x_r", TensorProto.DOUBLE, ["N", 1])], inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="reflearn")
     model.ir_version = 8
     onnx.checker.check_model(model)
@@ -250,9 +255,11 @@ class DnnGenerator:
         onnx.checker.check_model(str(onnx_path))      # a model file is data: checked before a session opens
         self.session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
         self.sample_time = float(self.meta["sample_time"])
+        declared = self.session.get_inputs()[0].type          # "tensor(double)", or "tensor(float)" for older models
+        self.input_dtype = np.float64 if declared == "tensor(double)" else np.float32
 
     def predict(self, feats: np.ndarray) -> np.ndarray:
-        out = self.session.run(["x_r"], {"features": feats.astype(np.float32)})[0]
+        out = self.session.run(["x_r"], {"features": np.asarray(feats).astype(self.input_dtype)})[0]
         return out[:, 0].astype(np.float64)
 
     def generate(self, t, x_d) -> Command:

@@ -10,6 +10,7 @@ An FMU is rebuilt only when one of its inputs is newer than the archive.
 from __future__ import annotations
 
 import hashlib
+import os
 import shutil
 import subprocess
 import tempfile
@@ -309,11 +310,13 @@ def build_fmu(spec: ModelSpec, fmi_version: int, out_dir: Path, targets: list[st
             bindir.mkdir(parents=True)
             _compile([src / f for f in c_files], [src, FMI_HEADERS], compiler, bindir / (spec.name + suffix))
         out.parent.mkdir(parents=True, exist_ok=True)
-        partial = out.with_suffix(".fmu.part")
+        partial = out.with_suffix(f".fmu.{os.getpid()}.part")   # unique: two processes may build at once
         with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
             for p in sorted(stage.rglob("*")):
-                if p.is_file():
-                    z.write(p, p.relative_to(stage).as_posix())
+                if p.is_file():   # fixed timestamps: the same sources give the same bytes (and sha256)
+                    info = zipfile.ZipInfo(p.relative_to(stage).as_posix(), date_time=(1980, 1, 1, 0, 0, 0))
+                    info.external_attr = 0o644 << 16
+                    z.writestr(info, p.read_bytes(), zipfile.ZIP_DEFLATED)
         partial.replace(out)
     return out
 
@@ -329,7 +332,7 @@ def model_folders(root: Path = FMU_SOURCE_DIR) -> list[Path]:
 
 
 def _inputs(spec: ModelSpec) -> list[Path]:
-    return spec.sources + [COMMON_DIR / f for f in COMMON_SOURCES[2] + COMMON_SOURCES[3] + COMMON_HEADERS] + [Path(__file__)]
+    return spec.sources + [spec.folder / "README.md"] + [COMMON_DIR / f for f in COMMON_SOURCES[2] + COMMON_SOURCES[3] + COMMON_HEADERS] + [Path(__file__)]
 
 
 def build_all(out_dir: Path = DEFAULT_OUT_DIR, force: bool = False, log=print, win64: bool | None = None) -> list[Path]:
@@ -374,7 +377,7 @@ def build_stepper(force: bool = False, log=print) -> Path | None:
         log("reflearn build: gcc not found: the master steps FMUs from Python (slower)")
         return None
     STEPPER_LIB.parent.mkdir(parents=True, exist_ok=True)
-    tmp = STEPPER_LIB.with_suffix(".so.part")
+    tmp = STEPPER_LIB.with_suffix(f".so.{os.getpid()}.part")
     _compile([STEPPER_SOURCE], [], "gcc", tmp)
     tmp.replace(STEPPER_LIB)
     log(f"{STEPPER_LIB.name}: built")

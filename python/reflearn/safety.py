@@ -7,9 +7,10 @@ from .components import LearningStopped
 
 
 class DivergenceGuard:
-    """Raise LearningStopped when e_rms grew `patience` iterations in a row, or is not finite."""
+    """Raise LearningStopped when e_rms grew by more than `growth` (2 %) `patience` iterations in a
+    row, or is not finite. The margin keeps noise-floor fluctuations from counting as growth."""
 
-    def __init__(self, patience: int = 3, growth: float = 1.0):
+    def __init__(self, patience: int = 3, growth: float = 1.02):
         if patience < 1:
             raise ValueError("patience must be at least 1")
         self.patience = patience

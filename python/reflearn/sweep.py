@@ -299,7 +299,7 @@ def run_sweep(scenario_path, grid=(), random=(), samples=None, seed=0, base=(), 
         client, cluster = _client(workers, scheduler, len(todo))
         try:
             log(f"reflearn sweep: scheduler {client.scheduler.address}, "
-                f"{len(client.scheduler_info(n_workers=-1)['workers'])} workers")
+                f"{len(client.nthreads())} workers")
             for note in client.submit(prepare, scenario_path, base, pure=False).result():
                 log(f"reflearn sweep: {note}")
             token = uuid.uuid4().hex[:6]

@@ -1,0 +1,193 @@
+"""reflearn export MODEL --generator fmu: the trained DNN generator as a self-contained C FMU
+(fmus/DnnGenerator), checked against the onnxruntime generator under fmpy and libcosim."""
+import json
+import shutil
+import subprocess
+import sys
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy.validation import validate_fmu
+
+from reflearn import export, fmubuild, scenario
+from reflearn.components import FmuGenerator
+from reflearn.dnn import DESIRED_DELAY, DnnGenerator, ensure_model
+from reflearn.fmu import FmuComponent
+from reflearn.master import make_plant, run_scenario
+from reflearn.trajectories import NurbsSpec, random_nurbs
+
+BASE = """
+[run]
+name = "t"
+iterations = 1
+[trajectory]
+seed = 1000
+duration = 1.0
+[dnn]
+train_seeds = [1, 2]
+train_duration = 1.0
+epochs = 15
+patience = 5
+"""
+TOL = 1e-9   # um
+
+
+@pytest.fixture(scope="module")
+def small_model(fmus, tmp_path_factory):
+    root = tmp_path_factory.mktemp("dnn")
+    path = root / "s.toml"
+    path.write_text(BASE + "[[method]]\nname='dnn'\ngenerator='dnn'\nmodel='m'\n")
+    resolved = scenario.load(path)
+    plant = make_plant(resolved["plant"])
+    model_dir = ensure_model(resolved, resolved["method"][0], plant, log=lambda *_: None)
+    return plant, model_dir
+
+
+@pytest.fixture(scope="module")
+def c_fmus(small_model, tmp_path_factory):
+    _, model_dir = small_model
+    out = tmp_path_factory.mktemp("gen")
+    return {v: export.export_generator(model_dir, out / f"gen{v}.fmu", v) for v in (2, 3)}
+
+
+@pytest.fixture(scope="module")
+def trajectory(small_model):
+    """The test trajectory and the onnxruntime generator's x_r for it."""
+    _, model_dir = small_model
+    t, x_d = random_nurbs(NurbsSpec(seed=99, duration=0.3))
+    return t, x_d, DnnGenerator(model_dir).generate(t, x_d).x_r
+
+
+def component(fmu, plant):
+    return FmuComponent(fmu, inputs=("x_d",), outputs=("x_r",), required=("x_d", "x_r"), step=plant.step)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_the_c_generator_passes_fmpy_validate(c_fmus, version):
+    assert validate_fmu(str(c_fmus[version])) == []
+    with zipfile.ZipFile(c_fmus[version]) as z:
+        names = set(z.namelist())
+        xml = z.read("modelDescription.xml").decode()
+    assert {"resources/weights.bin", "sources/model.c", "documentation/index.md"} <= names
+    assert 'name="delay_samples"' in xml and 'name="Ts"' in xml
+
+
+def test_weights_bin_holds_the_onnx_initialisers(small_model, c_fmus):
+    import onnx
+    from onnx import numpy_helper
+    _, model_dir = small_model
+    with zipfile.ZipFile(c_fmus[2]) as z:
+        net = export.read_weights(z.read("resources/weights.bin"))
+    inits = {t.name: numpy_helper.to_array(t) for t in onnx.load(str(model_dir / "model.onnx")).graph.initializer}
+    assert inits["mean"].dtype == np.float64          # export_onnx writes the graph in double
+    assert net.sample_time == json.loads((model_dir / "model.json").read_text())["sample_time"]
+    assert np.array_equal(net.mean, inits["mean"][0]) and np.array_equal(net.std, inits["std"][0])
+    assert net.y_scale == inits["y_scale"][0] and len(net.layers) == 4
+    for i, (W, b) in enumerate(net.layers):
+        assert np.array_equal(W, inits[f"W{i}"]) and np.array_equal(b, inits[f"b{i}"])
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_the_c_generator_agrees_with_onnxruntime_under_fmpy(small_model, c_fmus, trajectory, version):
+    plant, _ = small_model
+    t, x_d, python = trajectory
+    gen = FmuGenerator(component(c_fmus[version], plant))
+    assert gen.delay == DESIRED_DELAY + 1 == 10
+    x_r = gen.generate(t, x_d).x_r
+    assert np.max(np.abs(x_r - python)) < TOL
+    assert np.max(np.abs(x_r - x_d)) > 1e-3            # the network does something
+
+
+def test_the_delay_convention_of_the_pythonfmu_generator(small_model, c_fmus, trajectory):
+    """The step from t_k leaves x_r_off(k - 9); before that the output is the first x_d."""
+    plant, _ = small_model
+    _, x_d, python = trajectory
+    raw = component(c_fmus[2], plant).simulate({"x_d": x_d})["x_r"]   # sample m: after the step from t_{m-1}
+    assert np.all(raw[:10] == x_d[0])
+    assert np.max(np.abs(raw[10:] - python[:len(x_d) - 10])) < TOL
+
+
+def test_the_c_generator_agrees_with_onnxruntime_under_libcosim(small_model, c_fmus, trajectory):
+    from reflearn.cosim import run_libcosim
+    plant, _ = small_model
+    _, x_d, python = trajectory
+    delay = 10
+    padded = np.concatenate([x_d, np.repeat(x_d[-1:], delay)])
+    cosim = run_libcosim(c_fmus[2], {"x_d": padded}, ["x_r"], plant.step)["x_r"][delay:delay + len(x_d)]
+    assert np.max(np.abs(cosim - python)) < TOL
+
+
+def test_the_master_runs_it_like_the_onnxruntime_generator(small_model, c_fmus, in_tmp):
+    _, model_dir = small_model
+    path = in_tmp / "s.toml"
+    path.write_text(BASE + f"[[method]]\nname='dnn'\ngenerator='dnn'\nmodel='{model_dir}'\n"
+                           f"[[method]]\nname='c'\ngenerator='fmu'\ngenerator_fmu='{c_fmus[2]}'\n")
+    root = run_scenario(scenario.load(path), file=path, quiet=True)
+    m = json.loads((root / "metrics.json").read_text())
+    a, b = (m["methods"][k]["iterations"][0] for k in ("dnn", "c"))
+    assert a.keys() == b.keys()
+    for key in a:
+        if isinstance(a[key], float):
+            assert b[key] == pytest.approx(a[key], rel=1e-9, abs=1e-12), key
+        else:
+            assert a[key] == b[key], key
+
+
+def _simulate_in_a_subprocess(fmu, start_values="{}"):
+    code = ("from fmpy import simulate_fmu\n"
+            f"simulate_fmu(r'{fmu}', stop_time=0.01, start_values={start_values}, debug_logging=True)\n")
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+
+
+def test_the_template_and_a_wrong_sample_time_fail_at_initialisation(fmus, c_fmus):
+    fmubuild.build_all(log=lambda *_: None)
+    proc = _simulate_in_a_subprocess(fmubuild.fmu_path("DnnGenerator", 2))
+    assert proc.returncode != 0
+    assert "this FMU is the template" in proc.stdout + proc.stderr and "weights.bin" in proc.stdout + proc.stderr
+    proc = _simulate_in_a_subprocess(c_fmus[3], "{'Ts': 2e-4}")
+    assert proc.returncode != 0 and "was trained at 0.0001 s" in proc.stdout + proc.stderr
+
+
+def test_a_folder_that_is_not_a_model_is_refused(small_model, tmp_path):
+    _, model_dir = small_model
+    with pytest.raises(export.ExportError, match="model.json: not found"):
+        export.export_generator(tmp_path)
+    with pytest.raises(export.ExportError, match="not a folder"):
+        export.export_generator(tmp_path / "missing")
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    shutil.copy(model_dir / "model.json", bad / "model.json")
+    (bad / "model.onnx").write_bytes(b"not onnx")
+    with pytest.raises(export.ExportError, match="model.onnx"):
+        export.export_generator(bad)
+    meta = json.loads((model_dir / "model.json").read_text())
+    (bad / "model.json").write_text(json.dumps({**meta, "output": "u_ff"}))
+    with pytest.raises(export.ExportError, match="Forward-DNN"):
+        export.export_generator(bad)
+    with pytest.raises(export.ExportError, match="FMI version"):
+        export.export_generator(model_dir, tmp_path / "x.fmu", 4)
+
+
+def test_default_output_is_in_the_model_folder(small_model):
+    _, model_dir = small_model
+    out = export.export_generator(model_dir, fmi_version=3)
+    assert out == model_dir / "generator_c_fmi3.fmu" and out.exists()
+
+
+@pytest.mark.parametrize("version,folder", [(2, "win64"), (3, "x86_64-windows")])
+def test_win64_binaries_are_pe32plus_dlls_exporting_fmi(c_fmus, tmp_path, version, folder):
+    objdump = shutil.which("x86_64-w64-mingw32-objdump")
+    if objdump is None:
+        pytest.skip("x86_64-w64-mingw32-objdump not installed (apt-get install gcc-mingw-w64-x86-64)")
+    member = f"binaries/{folder}/DnnGenerator.dll"
+    with zipfile.ZipFile(c_fmus[version]) as z:
+        if member not in z.namelist():
+            pytest.skip("the build skipped win64 (no cross compiler when it ran)")
+        z.extract(member, tmp_path)
+    dump = subprocess.run([objdump, "-p", str(tmp_path / member)], capture_output=True, text=True).stdout
+    assert "pei-x86-64" in dump and "PE32+" in dump
+    prefix = f"fmi{version}"
+    for fn in ("Instantiate", "DoStep", "FreeInstance", "Reset", "GetReal" if version == 2 else "GetFloat64"):
+        name = prefix + (fn if version == 2 or fn != "Instantiate" else "InstantiateCoSimulation")
+        assert name in dump, name
