@@ -32,3 +32,33 @@ def fmus():
 def in_tmp(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     return tmp_path
+
+
+SMALL_DNN = """
+[run]
+name = "t"
+iterations = {iters}
+[trajectory]
+seed = 1000
+duration = 1.0
+[dnn]
+train_seeds = [1, 2]
+train_duration = 1.0
+epochs = 15
+patience = 5
+"""
+
+
+@pytest.fixture(scope="session")
+def small_model(fmus, tmp_path_factory):
+    """A quickly trained DNN (2 short runs, 15 epochs): (resolved scenario, plant, model folder, scenario path)."""
+    from reflearn import scenario
+    from reflearn.dnn import ensure_model
+    from reflearn.master import make_plant
+    root = tmp_path_factory.mktemp("dnn")
+    path = root / "s.toml"
+    path.write_text(SMALL_DNN.format(iters=1) + "[[method]]\nname='dnn'\ngenerator='dnn'\nmodel='m'\n")
+    resolved = scenario.load(path)
+    plant = make_plant(resolved["plant"])
+    model_dir = ensure_model(resolved, resolved["method"][0], plant, log=lambda *_: None)
+    return resolved, plant, model_dir, path

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from fmpy.validation import validate_fmu
 
+from conftest import SMALL_DNN
 from reflearn import export, fmubuild, scenario
 from reflearn.components import FmuGenerator
 from reflearn.dnn import DESIRED_DELAY, DnnGenerator, ensure_model
@@ -17,44 +18,26 @@ from reflearn.fmu import FmuComponent
 from reflearn.master import make_plant, run_scenario
 from reflearn.trajectories import NurbsSpec, random_nurbs
 
-BASE = """
-[run]
-name = "t"
-iterations = 1
-[trajectory]
-seed = 1000
-duration = 1.0
-[dnn]
-train_seeds = [1, 2]
-train_duration = 1.0
-epochs = 15
-patience = 5
-"""
 TOL = 1e-9   # um
 
 
 @pytest.fixture(scope="module")
-def small_model(fmus, tmp_path_factory):
-    root = tmp_path_factory.mktemp("dnn")
-    path = root / "s.toml"
-    path.write_text(BASE + "[[method]]\nname='dnn'\ngenerator='dnn'\nmodel='m'\n")
-    resolved = scenario.load(path)
-    plant = make_plant(resolved["plant"])
-    model_dir = ensure_model(resolved, resolved["method"][0], plant, log=lambda *_: None)
-    return plant, model_dir
+def gen_model(small_model):
+    """(plant, model folder) of the shared small DNN (tests/conftest.py)."""
+    return small_model[1], small_model[2]
 
 
 @pytest.fixture(scope="module")
-def c_fmus(small_model, tmp_path_factory):
-    _, model_dir = small_model
+def c_fmus(gen_model, tmp_path_factory):
+    _, model_dir = gen_model
     out = tmp_path_factory.mktemp("gen")
     return {v: export.export_generator(model_dir, out / f"gen{v}.fmu", v) for v in (2, 3)}
 
 
 @pytest.fixture(scope="module")
-def trajectory(small_model):
+def trajectory(gen_model):
     """The test trajectory and the onnxruntime generator's x_r for it."""
-    _, model_dir = small_model
+    _, model_dir = gen_model
     t, x_d = random_nurbs(NurbsSpec(seed=99, duration=0.3))
     return t, x_d, DnnGenerator(model_dir).generate(t, x_d).x_r
 
@@ -73,10 +56,10 @@ def test_the_c_generator_passes_fmpy_validate(c_fmus, version):
     assert 'name="delay_samples"' in xml and 'name="Ts"' in xml
 
 
-def test_weights_bin_holds_the_onnx_initialisers(small_model, c_fmus):
+def test_weights_bin_holds_the_onnx_initialisers(gen_model, c_fmus):
     import onnx
     from onnx import numpy_helper
-    _, model_dir = small_model
+    _, model_dir = gen_model
     with zipfile.ZipFile(c_fmus[2]) as z:
         net = export.read_weights(z.read("resources/weights.bin"))
     inits = {t.name: numpy_helper.to_array(t) for t in onnx.load(str(model_dir / "model.onnx")).graph.initializer}
@@ -89,8 +72,8 @@ def test_weights_bin_holds_the_onnx_initialisers(small_model, c_fmus):
 
 
 @pytest.mark.parametrize("version", [2, 3])
-def test_the_c_generator_agrees_with_onnxruntime_under_fmpy(small_model, c_fmus, trajectory, version):
-    plant, _ = small_model
+def test_the_c_generator_agrees_with_onnxruntime_under_fmpy(gen_model, c_fmus, trajectory, version):
+    plant, _ = gen_model
     t, x_d, python = trajectory
     gen = FmuGenerator(component(c_fmus[version], plant))
     assert gen.delay == DESIRED_DELAY + 1 == 10
@@ -99,18 +82,18 @@ def test_the_c_generator_agrees_with_onnxruntime_under_fmpy(small_model, c_fmus,
     assert np.max(np.abs(x_r - x_d)) > 1e-3            # the network does something
 
 
-def test_the_delay_convention_of_the_pythonfmu_generator(small_model, c_fmus, trajectory):
+def test_the_delay_convention_of_the_pythonfmu_generator(gen_model, c_fmus, trajectory):
     """The step from t_k leaves x_r_off(k - 9); before that the output is the first x_d."""
-    plant, _ = small_model
+    plant, _ = gen_model
     _, x_d, python = trajectory
     raw = component(c_fmus[2], plant).simulate({"x_d": x_d})["x_r"]   # sample m: after the step from t_{m-1}
     assert np.all(raw[:10] == x_d[0])
     assert np.max(np.abs(raw[10:] - python[:len(x_d) - 10])) < TOL
 
 
-def test_the_c_generator_agrees_with_onnxruntime_under_libcosim(small_model, c_fmus, trajectory):
+def test_the_c_generator_agrees_with_onnxruntime_under_libcosim(gen_model, c_fmus, trajectory):
     from reflearn.cosim import run_libcosim
-    plant, _ = small_model
+    plant, _ = gen_model
     _, x_d, python = trajectory
     delay = 10
     padded = np.concatenate([x_d, np.repeat(x_d[-1:], delay)])
@@ -118,10 +101,10 @@ def test_the_c_generator_agrees_with_onnxruntime_under_libcosim(small_model, c_f
     assert np.max(np.abs(cosim - python)) < TOL
 
 
-def test_the_master_runs_it_like_the_onnxruntime_generator(small_model, c_fmus, in_tmp):
-    _, model_dir = small_model
+def test_the_master_runs_it_like_the_onnxruntime_generator(gen_model, c_fmus, in_tmp):
+    _, model_dir = gen_model
     path = in_tmp / "s.toml"
-    path.write_text(BASE + f"[[method]]\nname='dnn'\ngenerator='dnn'\nmodel='{model_dir}'\n"
+    path.write_text(SMALL_DNN.format(iters=1) + f"[[method]]\nname='dnn'\ngenerator='dnn'\nmodel='{model_dir}'\n"
                            f"[[method]]\nname='c'\ngenerator='fmu'\ngenerator_fmu='{c_fmus[2]}'\n")
     root = run_scenario(scenario.load(path), file=path, quiet=True)
     m = json.loads((root / "metrics.json").read_text())
@@ -149,8 +132,8 @@ def test_the_template_and_a_wrong_sample_time_fail_at_initialisation(fmus, c_fmu
     assert proc.returncode != 0 and "was trained at 0.0001 s" in proc.stdout + proc.stderr
 
 
-def test_a_folder_that_is_not_a_model_is_refused(small_model, tmp_path):
-    _, model_dir = small_model
+def test_a_folder_that_is_not_a_model_is_refused(gen_model, tmp_path):
+    _, model_dir = gen_model
     with pytest.raises(export.ExportError, match="model.json: not found"):
         export.export_generator(tmp_path)
     with pytest.raises(export.ExportError, match="not a folder"):
@@ -169,8 +152,8 @@ def test_a_folder_that_is_not_a_model_is_refused(small_model, tmp_path):
         export.export_generator(model_dir, tmp_path / "x.fmu", 4)
 
 
-def test_default_output_is_in_the_model_folder(small_model):
-    _, model_dir = small_model
+def test_default_output_is_in_the_model_folder(gen_model):
+    _, model_dir = gen_model
     out = export.export_generator(model_dir, fmi_version=3)
     assert out == model_dir / "generator_c_fmi3.fmu" and out.exists()
 

@@ -11,19 +11,7 @@ from reflearn.dnn import DnnGenerator, ModelError, ensure_model, features, torch
 from reflearn.master import make_plant, run_scenario
 from reflearn.rbfnn import RbfnnLearner
 
-BASE = """
-[run]
-name = "t"
-iterations = {iters}
-[trajectory]
-seed = 1000
-duration = 1.0
-[dnn]
-train_seeds = [1, 2]
-train_duration = 1.0
-epochs = 15
-patience = 5
-"""
+from conftest import SMALL_DNN as BASE
 
 
 def run(in_tmp, methods: str, iters=6, extra=()):
@@ -89,17 +77,6 @@ def test_ilc_reference_converges_and_ilc_uff_needs_the_input(fmus, in_tmp):
     assert its[-1]["e_rms"] < its[0]["e_rms"] / 20
     m, _ = run(in_tmp, "[[method]]\nname='u'\nlearner='ilc_uff'\n", iters=2)
     assert len(m["methods"]["u"]["iterations"]) == 2
-
-
-@pytest.fixture(scope="module")
-def small_model(fmus, tmp_path_factory):
-    root = tmp_path_factory.mktemp("dnn")
-    path = root / "s.toml"
-    path.write_text(BASE.format(iters=1) + "[[method]]\nname='dnn'\ngenerator='dnn'\nmodel='m'\n")
-    resolved = scenario.load(path)
-    plant = make_plant(resolved["plant"])
-    model_dir = ensure_model(resolved, resolved["method"][0], plant, log=lambda *_: None)
-    return resolved, plant, model_dir, path
 
 
 def test_onnx_and_torch_agree(small_model):

@@ -14,13 +14,18 @@ from .results import RunFolder, atomic_write_text, safe_name  # noqa: E402
 METRICS = (("e_max", "e_max [um]"), ("e_rms", "e_rms [um]"), ("e_raver", "e_raver [%]"))
 
 
-def _save(fig, path: Path) -> str:
+def save_figure(fig, path: Path) -> Path:
+    """Write a figure as PNG atomically and close it."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.png")
     fig.savefig(tmp, dpi=110, bbox_inches="tight")
     plt.close(fig)
     tmp.replace(path)
-    return f"plots/{path.name}"
+    return path
+
+
+def _save(fig, path: Path) -> str:
+    return f"plots/{save_figure(fig, path).name}"
 
 
 def final_table(metrics: dict) -> list[tuple[str, int, dict]]:

@@ -69,6 +69,7 @@ from pathlib import Path
 import numpy as np
 
 from . import scenario
+from .report import save_figure as _save
 from .results import atomic_write_text, write_json
 from .scenario import ScenarioError
 
@@ -453,16 +454,6 @@ def write_plots(rows: list[dict], histories: dict, keys: list[str], out: Path) -
     ax.legend(fontsize=7)
     paths.append(_save(fig, out / "plots" / "convergence.png"))
     return paths
-
-
-def _save(fig, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    tmp.replace(path)
-    return path
 
 
 def _spread(vals) -> str:
