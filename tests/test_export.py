@@ -10,7 +10,7 @@ import pytest
 from fmpy import simulate_fmu
 from fmpy.validation import validate_fmu
 
-from reflearn import export, fmubuild, scenario
+from reflearn import export, fmubuild, scenario, system_export
 from reflearn.fmu import FmuComponent
 from reflearn.master import run_scenario
 from reflearn.metrics import tracking_metrics
@@ -156,7 +156,7 @@ def test_player_replays_the_kept_e_rms_under_libcosim(run_dir, kept, fmus, in_tm
 
 def test_ssp_archive_is_well_formed(run_dir, kept, in_tmp):
     from fmpy.ssp.ssd import read_ssd
-    ssp = export.export_system(run_dir, "ssp", in_tmp / "replay.ssp")
+    ssp = system_export.export_system(run_dir, "ssp", in_tmp / "replay.ssp")
     with zipfile.ZipFile(ssp) as z:
         assert set(z.namelist()) == {"SystemStructure.ssd", "resources/ReferencePlayer.fmu", "resources/PiezoStage.fmu"}
         ssd_text = z.read("SystemStructure.ssd").decode()
@@ -168,7 +168,7 @@ def test_ssp_archive_is_well_formed(run_dir, kept, in_tmp):
     assert '<ssd:Connector name="x_r" kind="output"><ssc:Real unit="um"/>' in ssd_text
     assert '<ssd:Connector name="u_ff" kind="input"><ssc:Real unit="V"/>' in ssd_text
     assert {u.name for u in ssd.units} == {"um", "V"}
-    assert [(p.name, p.value) for p in export.ssp_parameter_set(ssp).parameters] == [("plant.noise_seed", "3")]
+    assert [(p.name, p.value) for p in system_export.ssp_parameter_set(ssp).parameters] == [("plant.noise_seed", "3")]
 
 
 @pytest.mark.parametrize("method", [None, "Online-RBFNN, periodic disturbance"])
@@ -176,7 +176,7 @@ def test_ssp_runs_under_libcosim_like_our_master(run_dir, in_tmp, method):
     """Default method, and one whose plant has parameters of its own (dist_amp, dist_freq)."""
     from libcosimpy.CosimExecution import CosimExecution
     kept = export.load_reference(run_dir, method=method)
-    ssp = export.export_system(run_dir, "ssp", in_tmp / "replay.ssp", method=method)
+    ssp = system_export.export_system(run_dir, "ssp", in_tmp / "replay.ssp", method=method)
     ex = CosimExecution.from_ssp_file(str(ssp))      # step size from the SSD's OSP annotation
     iq = ex.slave_index_from_instance_name("plant")
     vq = {v.name.decode(): v.reference for v in ex.slave_variables(iq)}
@@ -185,10 +185,10 @@ def test_ssp_runs_under_libcosim_like_our_master(run_dir, in_tmp, method):
 
 def test_ssp_runs_under_fmpy_like_our_master(run_dir, kept, in_tmp):
     from fmpy.ssp.simulation import simulate_ssp
-    ssp = export.export_system(run_dir, "ssp", in_tmp / "replay.ssp")
+    ssp = system_export.export_system(run_dir, "ssp", in_tmp / "replay.ssp")
     n = len(kept.t)
     res = simulate_ssp(str(ssp), stop_time=float(kept.t[-1]), step_size=kept.step,
-                       parameter_set=export.ssp_parameter_set(ssp))
+                       parameter_set=system_export.ssp_parameter_set(ssp))
     # fmpy's row k holds the values after the step from t_k; its connectors start at 0, so
     # the plant sees x_r = 0 instead of x_r(t_0) during the first step only
     x = np.concatenate([[np.nan], res["plant.x"][: n - 1]])
@@ -198,7 +198,7 @@ def test_ssp_runs_under_fmpy_like_our_master(run_dir, kept, in_tmp):
 
 def test_osp_system_runs_under_libcosim(run_dir, kept, in_tmp):
     from libcosimpy.CosimExecution import CosimExecution
-    xml = export.export_system(run_dir, "osp", in_tmp / "osp")
+    xml = system_export.export_system(run_dir, "osp", in_tmp / "osp")
     assert xml.name == "OspSystemStructure.xml" and (xml.parent / "PiezoStage.fmu").exists()
     ex = CosimExecution.from_osp_config_file(str(xml.parent))
     iq = ex.slave_index_from_instance_name("plant")

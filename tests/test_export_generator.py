@@ -11,11 +11,11 @@ import pytest
 from fmpy.validation import validate_fmu
 
 from conftest import SMALL_DNN
-from reflearn import export, fmubuild, scenario
+from reflearn import export, fmubuild, generator_export, scenario
 from reflearn.components import FmuGenerator
-from reflearn.dnn import DESIRED_DELAY, DnnGenerator, ensure_model
+from reflearn.dnn import DESIRED_DELAY, DnnGenerator
 from reflearn.fmu import FmuComponent
-from reflearn.master import make_plant, run_scenario
+from reflearn.master import run_scenario
 from reflearn.trajectories import NurbsSpec, random_nurbs
 
 TOL = 1e-9   # um
@@ -31,7 +31,7 @@ def gen_model(small_model):
 def c_fmus(gen_model, tmp_path_factory):
     _, model_dir = gen_model
     out = tmp_path_factory.mktemp("gen")
-    return {v: export.export_generator(model_dir, out / f"gen{v}.fmu", v) for v in (2, 3)}
+    return {v: generator_export.export_generator(model_dir, out / f"gen{v}.fmu", v) for v in (2, 3)}
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +61,7 @@ def test_weights_bin_holds_the_onnx_initialisers(gen_model, c_fmus):
     from onnx import numpy_helper
     _, model_dir = gen_model
     with zipfile.ZipFile(c_fmus[2]) as z:
-        net = export.read_weights(z.read("resources/weights.bin"))
+        net = generator_export.read_weights(z.read("resources/weights.bin"))
     inits = {t.name: numpy_helper.to_array(t) for t in onnx.load(str(model_dir / "model.onnx")).graph.initializer}
     assert inits["mean"].dtype == np.float64          # export_onnx writes the graph in double
     assert net.sample_time == json.loads((model_dir / "model.json").read_text())["sample_time"]
@@ -135,26 +135,26 @@ def test_the_template_and_a_wrong_sample_time_fail_at_initialisation(fmus, c_fmu
 def test_a_folder_that_is_not_a_model_is_refused(gen_model, tmp_path):
     _, model_dir = gen_model
     with pytest.raises(export.ExportError, match="model.json: not found"):
-        export.export_generator(tmp_path)
+        generator_export.export_generator(tmp_path)
     with pytest.raises(export.ExportError, match="not a folder"):
-        export.export_generator(tmp_path / "missing")
+        generator_export.export_generator(tmp_path / "missing")
     bad = tmp_path / "bad"
     bad.mkdir()
     shutil.copy(model_dir / "model.json", bad / "model.json")
     (bad / "model.onnx").write_bytes(b"not onnx")
     with pytest.raises(export.ExportError, match="model.onnx"):
-        export.export_generator(bad)
+        generator_export.export_generator(bad)
     meta = json.loads((model_dir / "model.json").read_text())
     (bad / "model.json").write_text(json.dumps({**meta, "output": "u_ff"}))
     with pytest.raises(export.ExportError, match="Forward-DNN"):
-        export.export_generator(bad)
+        generator_export.export_generator(bad)
     with pytest.raises(export.ExportError, match="FMI version"):
-        export.export_generator(model_dir, tmp_path / "x.fmu", 4)
+        generator_export.export_generator(model_dir, tmp_path / "x.fmu", 4)
 
 
 def test_default_output_is_in_the_model_folder(gen_model):
     _, model_dir = gen_model
-    out = export.export_generator(model_dir, fmi_version=3)
+    out = generator_export.export_generator(model_dir, fmi_version=3)
     assert out == model_dir / "generator_c_fmi3.fmu" and out.exists()
 
 

@@ -1,6 +1,4 @@
 """Untrusted inputs never run code: scenario files (fuzzed), model files, FMU archives."""
-import os
-import pickle
 import string
 
 import pytest

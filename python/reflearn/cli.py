@@ -113,10 +113,11 @@ def _cmd_bench(args):
 
 
 def _cmd_export(args):
-    from .export import ExportError, export_reference, export_system, load_reference
+    from .export import ExportError, export_reference, load_reference
+    from .system_export import export_system
     try:
         if args.generator:
-            from .export import export_generator
+            from .generator_export import export_generator
             path = export_generator(args.run_dir, args.out, args.fmi_version)
             print(path)
             return 0

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from . import checkpoint, fmubuild
-from .components import Command, IdentityGenerator, IterationRecord, LearningStopped, NoLearner
+from .components import IdentityGenerator, IterationRecord, LearningStopped, NoLearner
 from .fmu import FmuComponent, FmuError, VariableMap
 from .metrics import tracking_metrics
 from .results import RunFolder, read_signals, write_json, write_signals

@@ -1,0 +1,198 @@
+"""The replayed closed loop of a finished run as an SSP 1.0 archive (SystemStructure.ssd with
+the reference-player FMU, the run's plant FMU, their connections, parameters and units) or
+as an OSP system structure, for fmpy's SSP support, libcosim and other SSP tools."""
+from __future__ import annotations
+
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+from .export import PLAYER, UNITS, ExportError, Kept, default_out, load_reference, plant_fmu, player_fmu
+from .results import safe_name
+
+SYSTEM_KINDS = ("ssp", "osp")
+
+
+@dataclass
+class Wiring:
+    """How the player's outputs reach the plant (our signal -> plant variable, scale)."""
+    plant_path: Path
+    plant_md: object
+    links: list            # [(signal, plant variable, scale value_fmu = value_ours * scale)]
+    outputs: list          # plant outputs to show: [(variable, unit)]
+
+
+def _wiring(kept: Kept) -> Wiring:
+    from fmpy import read_model_description
+    from .fmu import FmuError, VariableMap, connect_signal, declared_unit
+    path = plant_fmu(kept.plant, 2)
+    md = read_model_description(str(path), validate=False)
+    if md.fmiVersion != "2.0":
+        raise ExportError(f"{path}: FMI {md.fmiVersion}; a system for fmpy's SSP support and libcosim needs FMI 2.0")
+    variables = {v.name: v for v in md.modelVariables}
+    m = kept.plant.get("map", {})
+    vmap = VariableMap({s: e["name"] for s, e in m.items()}, {s: e["scale"] for s, e in m.items() if "scale" in e})
+    links = []
+    try:
+        for sig, required in (("x_r", True), ("u_ff", False)):
+            c = connect_signal(variables, vmap, sig, ("input",), path.name, required)
+            if c is not None:
+                links.append((sig, c.variable, c.scale))
+        outs = [connect_signal(variables, vmap, s, ("output",), path.name, s == "x") for s in ("x", "x_true", "u")]
+    except FmuError as e:
+        raise ExportError(str(e)) from None
+    for name in kept.parameters:
+        if name not in variables:
+            raise ExportError(f"{path}: no parameter {name!r} (set by the run's scenario)")
+    outputs = [(o.variable, declared_unit(variables[o.variable])) for o in outs if o is not None]
+    return Wiring(path, md, links, outputs)
+
+
+def _param_element(var, value, ns: str) -> str:
+    """<ns:Real value=.../> or Integer / Boolean, by the FMU variable's type."""
+    if var.type in ("Integer", "Enumeration"):
+        return f'<{ns}:Integer value="{int(value)}"/>'
+    if var.type == "Boolean":
+        return f'<{ns}:Boolean value="{str(bool(value)).lower()}"/>'
+    return f'<{ns}:Real value="{float(value)!r}"/>'
+
+
+def _unit_xml(md, used: set) -> list[str]:
+    out = []
+    for u in md.unitDefinitions:
+        if u.name in used and u.baseUnit is not None:
+            b = u.baseUnit
+            attrs = " ".join(f'{k}="{getattr(b, k)}"' for k in ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+                             if getattr(b, k, 0))
+            if b.factor != 1.0:
+                attrs += f' factor="{b.factor!r}"'
+            out.append(f"    <ssc:Unit name={quoteattr(u.name)}><ssc:BaseUnit {attrs}/></ssc:Unit>")
+    return out
+
+
+def system_description(kept: Kept, wiring: Wiring, player_source: str, plant_source: str) -> str:
+    """SystemStructure.ssd (SSP 1.0): components player and plant, the plant's parameters of
+    the exported iteration, connections x_r (and u_ff) with their units."""
+    from .fmu import declared_unit
+    variables = {v.name: v for v in wiring.plant_md.modelVariables}
+    unit = lambda name: declared_unit(variables[name])
+    conn = lambda name, kind, u: (f'          <ssd:Connector name={quoteattr(name)} kind="{kind}">'
+                                  f'<ssc:Real{" unit=" + quoteattr(u) if u else ""}/></ssd:Connector>')
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
+             '<ssd:SystemStructureDescription xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"',
+             '    xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"',
+             '    xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"',
+             '    xmlns:osp="http://opensimulationplatform.com/SSP/OSPAnnotations"',
+             f'    version="1.0" name={quoteattr(safe_name(kept.run_dir.name) + "_replay")} '
+             'generationTool="reflearn export">',
+             f'  <ssd:System name="replay" description={quoteattr(f"{kept.method}, iteration {kept.iteration}: the learned reference replayed to the closed loop")}>',
+             "    <ssd:Elements>",
+             f'      <ssd:Component name="player" type="application/x-fmu-sharedlibrary" source="{player_source}">',
+             "        <ssd:Connectors>"]
+    lines += [conn(sig, "output", UNITS[sig]) for sig, _, _ in wiring.links]
+    lines += ["        </ssd:Connectors>", "      </ssd:Component>",
+              f'      <ssd:Component name="plant" type="application/x-fmu-sharedlibrary" source="{plant_source}">',
+              "        <ssd:Connectors>"]
+    lines += [conn(var, "input", unit(var)) for _, var, _ in wiring.links]
+    lines += [conn(var, "output", u) for var, u in wiring.outputs]
+    lines.append("        </ssd:Connectors>")
+    if kept.parameters:
+        lines += ["        <ssd:ParameterBindings>", "          <ssd:ParameterBinding>", "            <ssd:ParameterValues>",
+                  f'              <ssv:ParameterSet version="1.0" name="iteration_{kept.iteration}">',
+                  "                <ssv:Parameters>"]
+        lines += [f"                  <ssv:Parameter name={quoteattr(n)}>{_param_element(variables[n], v, 'ssv')}</ssv:Parameter>"
+                  for n, v in kept.parameters.items()]
+        lines += ["                </ssv:Parameters>", "              </ssv:ParameterSet>",
+                  "            </ssd:ParameterValues>", "          </ssd:ParameterBinding>", "        </ssd:ParameterBindings>"]
+    lines += ["      </ssd:Component>", "    </ssd:Elements>", "    <ssd:Connections>"]
+    for sig, var, scale in wiring.links:
+        head = f'      <ssd:Connection startElement="player" startConnector="{sig}" endElement="plant" endConnector={quoteattr(var)}'
+        lines.append(head + "/>" if scale == 1.0 else
+                     head + f'><ssc:LinearTransformation factor="{scale!r}"/></ssd:Connection>')
+    lines += ["    </ssd:Connections>", "  </ssd:System>", "  <ssd:Units>"]
+    used = {UNITS[s] for s, _, _ in wiring.links} | {unit(v) for _, v, _ in wiring.links} | {u for _, u in wiring.outputs}
+    lines += _unit_xml(wiring.plant_md, used - {None})
+    lines += ["  </ssd:Units>",
+              f'  <ssd:DefaultExperiment startTime="{float(kept.t[0])!r}" stopTime="{float(kept.t[-1])!r}">',
+              '    <ssd:Annotations><ssc:Annotation type="com.opensimulationplatform"><osp:Algorithm>'
+              f'<osp:FixedStepAlgorithm baseStepSize="{kept.step!r}"/></osp:Algorithm></ssc:Annotation></ssd:Annotations>',
+              "  </ssd:DefaultExperiment>", "</ssd:SystemStructureDescription>", ""]
+    return "\n".join(lines)
+
+
+def osp_description(kept: Kept, wiring: Wiring, player_source: str, plant_source: str) -> str:
+    """OspSystemStructure.xml for libcosim (OSP): the same system as the SSP archive."""
+    variables = {v.name: v for v in wiring.plant_md.modelVariables}
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
+             '<OspSystemStructure xmlns="http://opensimulationplatform.com/MSMI/OSPSystemStructure" version="0.1">',
+             f"  <StartTime>{float(kept.t[0])!r}</StartTime>", f"  <BaseStepSize>{kept.step!r}</BaseStepSize>",
+             "  <Algorithm>fixedStep</Algorithm>",
+             "  <Simulators>", f'    <Simulator name="player" source="{player_source}"/>',
+             f'    <Simulator name="plant" source="{plant_source}">', "      <InitialValues>"]
+    lines += [f"        <InitialValue variable={quoteattr(n)}>{_param_element(variables[n], v, 'x').replace('x:', '')}</InitialValue>"
+              for n, v in kept.parameters.items()]
+    lines += ["      </InitialValues>", "    </Simulator>", "  </Simulators>", "  <Connections>"]
+    for sig, var, scale in wiring.links:
+        if scale != 1.0:
+            raise ExportError(f"{wiring.plant_path.name}: {sig} -> {var} needs a scale of {scale:g}, which this OSP "
+                              "export does not write; use --system ssp")
+        lines.append(f'    <VariableConnection><Variable simulator="player" name="{sig}"/>'
+                     f"<Variable simulator=\"plant\" name={quoteattr(var)}/></VariableConnection>")
+    lines += ["  </Connections>", "</OspSystemStructure>", ""]
+    return "\n".join(lines)
+
+
+def export_system(run_dir, kind: str = "ssp", out=None, iteration: int | None = None,
+                  method: str | None = None) -> Path:
+    """The player FMU (FMI 2.0) with the reference, wired to the run's plant FMU (FMI 2.0).
+
+    kind "ssp": an .ssp archive (SystemStructure.ssd, resources/*.fmu); returns it.
+    kind "osp": a folder with OspSystemStructure.xml and the two FMUs; returns the XML file.
+    Default out: RUN_DIR/export/<method>_iter_NNN.ssp or <method>_iter_NNN_osp/."""
+    if kind not in SYSTEM_KINDS:
+        raise ExportError(f"system kind {kind!r}: expected one of {', '.join(SYSTEM_KINDS)}")
+    kept = load_reference(run_dir, iteration, method)
+    wiring = _wiring(kept)
+    plant_name = wiring.plant_md.coSimulation.modelIdentifier + ".fmu"
+    if plant_name == PLAYER + ".fmu":
+        plant_name = "plant_" + plant_name
+    out = Path(out) if out else default_out(kept, ".ssp" if kind == "ssp" else "_osp")
+    if kind == "osp":
+        out.mkdir(parents=True, exist_ok=True)
+        player_fmu(kept, out / (PLAYER + ".fmu"), 2)
+        (out / plant_name).write_bytes(wiring.plant_path.read_bytes())
+        xml = out / "OspSystemStructure.xml"
+        xml.write_text(osp_description(kept, wiring, PLAYER + ".fmu", plant_name))
+        return xml
+    out.parent.mkdir(parents=True, exist_ok=True)
+    player = out.with_name(out.name + ".player.tmp")
+    partial = out.with_name(out.name + ".part")
+    try:
+        player_fmu(kept, player, 2)
+        ssd = system_description(kept, wiring, f"resources/{PLAYER}.fmu", f"resources/{plant_name}")
+        with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
+            z.writestr("SystemStructure.ssd", ssd)
+            z.write(player, f"resources/{PLAYER}.fmu")
+            z.write(wiring.plant_path, f"resources/{plant_name}")
+        partial.replace(out)
+    finally:
+        player.unlink(missing_ok=True)
+        partial.unlink(missing_ok=True)
+    return out
+
+
+def ssp_parameter_set(ssp: str | Path):
+    """The plant's parameters in an exported .ssp as one fmpy ParameterSet with names
+    "component.variable": fmpy.ssp.simulation.simulate_ssp does not apply an SSD's
+    parameter bindings itself, it takes them as its parameter_set argument."""
+    from fmpy.ssp.ssd import ParameterSet, read_ssd
+    ssd = read_ssd(str(ssp))
+    params = []
+    for comp in ssd.system.elements:
+        for binding in getattr(comp, "parameterBindings", []):
+            for pset in binding.parameterValues:
+                for p in pset.parameters:
+                    p.name = f"{comp.name}.{p.name}"
+                    params.append(p)
+    return ParameterSet(name="bindings", parameters=params)
