@@ -79,7 +79,8 @@ def write_report(root: str | Path) -> Path:
     ax_e.legend(fontsize=7)
     images.append(("Tracking error over time (final iteration)", _save(fig_e, plots_dir / "error.png")))
     if any(len(metrics["methods"][n]["iterations"]) > 1 for n in methods):
-        fig, axes = plt.subplots(1, 3, figsize=(12, 3.5))
+        fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+        fig.subplots_adjust(wspace=0.35)
         for ax, (key, label) in zip(axes, METRICS):
             for name in methods:
                 vals = [it[key] for it in metrics["methods"][name]["iterations"]]
