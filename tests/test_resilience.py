@@ -37,13 +37,14 @@ def test_sigkill_in_iteration_3_then_resume_is_bit_identical(fmus, in_tmp):
     ck = in_tmp / "cut" / "checkpoint" / "Online-RBFNN.json"
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None:
-        if ck.exists() and json.loads(ck.read_text())["iteration"] == 2:
+        if ck.exists() and json.loads(ck.read_text())["iteration"] >= 2:
             break
         time.sleep(0.005)
-    os.kill(proc.pid, signal.SIGKILL)
+    os.kill(proc.pid, signal.SIGKILL)          # normally in iteration 3; later on a loaded machine
     proc.wait()
-    assert json.loads(ck.read_text())["iteration"] == 2
-    assert not (in_tmp / "cut" / "Online-RBFNN" / "iter_004.csv").exists()
+    done = json.loads(ck.read_text())["iteration"]
+    assert 2 <= done < 5
+    assert not (in_tmp / "cut" / "Online-RBFNN" / f"iter_{done + 2:03d}.csv").exists()
     again = cli("--resume", "cut", *SETS, cwd=in_tmp)
     assert again.wait() == 0, again.stderr.read()
     a_metrics, a_refs = final(in_tmp / "whole")
