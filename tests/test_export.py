@@ -52,10 +52,16 @@ def test_kept_reference_is_the_runs_best(run_dir, kept):
 def test_csv_round_trips_exactly(run_dir, kept, in_tmp):
     path = export.export_reference(run_dir, "csv", in_tmp / "ref.csv")
     lines = path.read_text().splitlines()
-    assert lines[0] == "time,x_r,u_ff" and "x_r [um]" in lines[1] and "u_ff [V]" in lines[1]
+    assert lines[0] == "time,x_r,u_ff"
+    meta = json.loads(path.with_name(path.name + ".json").read_text())
+    assert meta["units"] == {"time": "s", "x_r": "um", "u_ff": "V"} and meta["iteration"] == kept.iteration
     back = export.read_csv(path)
+    from fmpy.util import read_csv as fmpy_read_csv
+    theirs = fmpy_read_csv(str(path))
     for c in ("time", "x_r", "u_ff"):
         assert np.array_equal(back[c], getattr(kept, "t" if c == "time" else c)), c
+        assert np.array_equal(theirs[c], back[c]), c
+
 
 def test_csv_drives_the_plant_under_fmpy(run_dir, kept, fmus, in_tmp):
     """The column names are the plant's inputs: the table is an fmpy input as it stands."""

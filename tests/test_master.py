@@ -129,3 +129,29 @@ def test_every_shipped_scenario_runs(fmus, in_tmp, path):
         assert m["iterations"], name
         assert all(np.isfinite(it["e_rms"]) for it in m["iterations"])
     assert (root / "report.md").exists()
+
+
+@pytest.mark.parametrize("assignment,words", [("method=3", "expected SECTION.KEY=VALUE"),
+                                              ("run.iterations.x=3", "iterations is a value, not a table"),
+                                              ("trajectory.duration=0.1", "needs at least 0.3 s"),
+                                              ("trajectory.low=70.0", "must be below trajectory.high")])
+def test_bad_overrides_name_the_key(in_tmp, assignment, words):
+    with pytest.raises(ScenarioError, match=words):
+        scenario.load(SCEN / "baseline_pid.toml", [assignment])
+
+
+def test_a_parameter_outside_its_range_and_a_file_that_is_not_an_fmu_are_one_line_errors(fmus, in_tmp):
+    (in_tmp / "fake.fmu").write_text("not a zip")
+    for sets, words in ((["plant.parameters.m=0.0"], "outside its declared range"),
+                        ([f'plant.fmu="{in_tmp / "fake.fmu"}"'], "not a readable FMU")):
+        args = ["run", str(SCEN / "baseline_pid.toml"), "--quiet"] + [a for s in sets for a in ("--set", s)]
+        proc = reflearn(*args, cwd=in_tmp)
+        assert proc.returncode == 1 and words in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_run_exits_1_when_a_method_failed(in_tmp):
+    from reflearn.fmubuild import build_folder
+    fmu = build_folder(Path(__file__).parent / "broken_fmus" / "NanStage", in_tmp, (2,))[0]
+    proc = reflearn("run", str(SCEN / "baseline_pid.toml"), "--quiet", "--set", f'plant.fmu="{fmu}"',
+                    "--set", "trajectory.duration=0.3", cwd=in_tmp)
+    assert proc.returncode == 1 and "NaN or Inf" in proc.stderr and "Traceback" not in proc.stderr

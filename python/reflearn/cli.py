@@ -27,7 +27,11 @@ def _cmd_build(args):
 def _cmd_info(args):
     from .fmu import FmuComponent, VariableMap, declared_unit
     from .master import resolve_fmu
-    names = dict(m.split("=", 1) for m in args.map)
+    try:
+        names = _pairs(args.map, "map")
+    except SystemExit as e:
+        print(e, file=sys.stderr)
+        return 2
     comp = FmuComponent(resolve_fmu(args.fmu, args.fmi_version), VariableMap(names), required=("x_r", "x"))
     md = comp.md
     print(f"{comp.path.name}: FMI {md.fmiVersion} co-simulation, model {md.modelName!r}, "
@@ -56,9 +60,13 @@ def _cmd_run(args):
     resolved = scenario.load(args.scenario, overrides)
     root = run_scenario(resolved, file=args.scenario, quiet=args.quiet, resume=bool(args.resume))
     from .results import RunFolder
-    print(markdown_table(RunFolder(root).read_metrics()))
+    metrics = RunFolder(root).read_metrics()
+    print(markdown_table(metrics))
     print(f"report: {root / 'report.md'}")
-    return 0
+    failed = [n for n, m in metrics["methods"].items() if m.get("status") == "failed"]
+    for n in failed:
+        print(f"reflearn run: {n}: {metrics['methods'][n].get('message', 'failed')}", file=sys.stderr)
+    return 1 if failed else 0
 
 
 def _cmd_train(args):
@@ -205,6 +213,8 @@ def main(argv=None) -> int:
     except (ScenarioError, FmuError, ModelError, FileNotFoundError) as e:
         print(f"reflearn {args.command}: error: {e}", file=sys.stderr)
         return 1
+    except BrokenPipeError:     # `reflearn info ... | head`
+        return 0
     except KeyboardInterrupt:
         print("reflearn: interrupted; finished iterations are on disk", file=sys.stderr)
         return 130

@@ -123,7 +123,7 @@ def data_hash(data: dict) -> str:
 # ---------------- training ----------------
 def train(data: dict, sample_time: float, hidden=(64, 64, 64), epochs=300, batch_size=1024, learning_rate=1e-3,
           patience=30, seed=0, stride=2, log=print):
-    """Fit the MLP; returns (weights as numpy, normalisation, history dict)."""
+    """Fit the MLP; returns (torch net, weights as numpy [(W, b) per layer], normalisation, history)."""
     import torch
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)

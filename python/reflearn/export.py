@@ -161,16 +161,17 @@ def _plant_description(plant: dict):
 # ---- CSV and .mat ----
 
 def write_csv(kept: Kept, out: Path) -> Path:
-    """time,x_r,u_ff (the plant's input names), then a '#' comment line with the units, then
-    the rows with 17 significant digits (exact float64). numpy.genfromtxt(names=True) reads it
-    (and its result is an fmpy.simulate_fmu input as it stands), pandas with comment="#"."""
-    lines = ["time,x_r,u_ff",
-             f"# time [s], x_r [um], u_ff [V]; reflearn export of {kept.run_dir.name}, method "
-             f"{kept.method}, iteration {kept.iteration}, sample time {kept.step!r} s, sample and hold"]
+    """time,x_r,u_ff (the plant's input names; units s, um, V), rows with 17 significant digits
+    (exact float64): fmpy.util.read_csv and `fmpy simulate --input-file` read it as it is.
+    Units and provenance go beside it, in OUT.json."""
+    lines = ["time,x_r,u_ff"]
     lines += [f"{a!r},{b!r},{c!r}" for a, b, c in zip(kept.t.tolist(), kept.x_r.tolist(), kept.u_ff.tolist())]
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines) + "\n")
+    out.with_name(out.name + ".json").write_text(json.dumps(
+        {"units": UNITS, "run": str(kept.run_dir), "method": kept.method, "iteration": kept.iteration,
+         "sample_time_s": kept.step, "hold": "sample and hold: row k from t_k to t_k+1"}, indent=2) + "\n")
     return out
 
 

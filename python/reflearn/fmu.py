@@ -79,7 +79,7 @@ def connect_signal(variables: dict, varmap: VariableMap, sig: str, causalities, 
     if var is None:
         if required:
             raise FmuError(f"{fmu_name}: no variable {name!r} for signal {sig} "
-                           f"(map it with plant.map.{sig} = \"NAME\")")
+                           f"(map it: plant.map.{sig} = \"NAME\" in a scenario, --map {sig}=NAME on the command line)")
         return None
     if var.causality not in causalities:
         raise FmuError(f"{fmu_name}: variable {name!r} (signal {sig}) has causality "
@@ -128,7 +128,14 @@ class FmuComponent:
         if not self.path.exists():
             raise FmuError(f"FMU not found: {self.path}")
         self.varmap = varmap or VariableMap()
-        self.md = read_model_description(str(self.path), validate=False)
+        from .archive import UnsafeArchive, check_archive
+        try:
+            check_archive(self.path)
+            self.md = read_model_description(str(self.path), validate=False)
+        except UnsafeArchive as e:
+            raise FmuError(str(e)) from None
+        except Exception as e:      # not a zip, no or a malformed modelDescription.xml
+            raise FmuError(f"{self.path}: not a readable FMU ({e}); `reflearn validate` says more") from None
         if self.md.coSimulation is None:
             raise FmuError(f"{self.path.name}: the FMU does not support co-simulation")
         self.fmi_version = int(self.md.fmiVersion.split(".")[0])
@@ -140,13 +147,20 @@ class FmuComponent:
             if name not in self.variables:
                 raise FmuError(f"{self.path.name}: no variable {name!r} to set as a parameter "
                                f"(parameters: {', '.join(self.parameter_names())})")
-            if self.variables[name].causality not in ("parameter", "input"):
-                raise FmuError(f"{self.path.name}: {name!r} has causality {self.variables[name].causality}, not parameter")
+            var = self.variables[name]
+            if var.causality not in ("parameter", "input"):
+                raise FmuError(f"{self.path.name}: {name!r} has causality {var.causality}, not parameter")
+            value = self.parameters[name]
+            for bound, ok in ((var.min, lambda b: value >= float(b)), (var.max, lambda b: value <= float(b))):
+                if bound is not None and not ok(bound):
+                    raise FmuError(f"{self.path.name}: parameter {name} = {value!r} is outside its declared "
+                                   f"range [{var.min}, {var.max}]")
         default_step = self.md.defaultExperiment.stepSize if self.md.defaultExperiment else None
         self.step = float(step or default_step or 0)
         if not self.step:
             raise FmuError(f"{self.path.name}: no step size: the FMU has no DefaultExperiment stepSize, give plant.step")
         self._unzipdir = safe_extract(self.path)
+        self.instance_name = instance_name
         self._slave = None
         self._needs_reset = False
         self.per_step = per_step      # True: the Python loop instead of the C stepper
@@ -185,12 +199,9 @@ class FmuComponent:
     def _new_slave(self):
         cls = FMU2Slave if self.fmi_version == 2 else FMU3Slave
         slave = cls(guid=self.md.guid, unzipDirectory=str(self._unzipdir),
-                    modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self._instance_name())
+                    modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.instance_name)
         slave.instantiate()
         return slave
-
-    def _instance_name(self) -> str:
-        return "plant"
 
     def _set_parameters(self, slave, overrides: dict | None = None) -> None:
         for name, value in {**self.parameters, **(overrides or {})}.items():
@@ -270,7 +281,13 @@ class FmuComponent:
             if name not in self.variables:
                 raise FmuError(f"{self.path.name}: no parameter {name!r}")
         self.progress.value = 0
-        slave = self._start(overrides)
+        try:
+            slave = self._start(overrides)
+        except FmuError:
+            raise
+        except Exception as e:      # an FMI call failed while setting up: the FMU's log says why
+            self._discard()
+            raise FmuError(f"{self.path.name}: instantiation or initialisation failed ({e})") from None
         try:
             self._loop(slave, ins, outs, u, y)
         except FmuError:

@@ -3,7 +3,8 @@
 Two forms, with e = x - x_d:
 - target = "u_ff" (the paper's form: it alters the control signal):
       u_ff^{j+1}(k) = u_ff^j(k) - L g e^j(k + lead)
-  g [V/um] scales the error to volts (default 1 V/um, the stage's inverse static gain).
+  g = `error_to_volts` [V/um] scales the error to volts (default 1 V/um, the stage's inverse
+  static gain).
   In a closed loop with integral action this is slow: the PID integrator rejects u_ff at
   low frequency (u_ff -> x behaves like jw / Ki), so the learned voltage is fought by the
   servo, and at higher frequencies the P-type update has no phase lead; L = 0.8 drifts

@@ -32,7 +32,7 @@ def _serve(conn, args: dict, progress):
         inputs, n, overrides = request
         try:
             conn.send(("ok", comp.simulate(inputs, n=n, overrides=overrides)))
-        except FmuError as e:
+        except Exception as e:      # FmuError, or an FMI call that failed: a message, not a dead child
             conn.send(("error", str(e)))
 
 
@@ -72,10 +72,12 @@ class IsolatedFmu:
                 last, last_change = done, now
             if not self._proc.is_alive():
                 break
-            if now - last_change > self.step_timeout or now - start > self.iteration_timeout:
+            stuck, too_long = now - last_change > self.step_timeout, now - start > self.iteration_timeout
+            if stuck or too_long:
                 self._kill()
-                raise FmuError(f"{self.path.name}: no progress for {now - last_change:.1f} s "
-                               f"(a step or the iteration hangs); last good time t = {last * self.step:.6g} s")
+                why = (f"no progress for {now - last_change:.1f} s (a step hangs)" if stuck
+                       else f"the iteration took over {self.iteration_timeout:g} s (plant.iteration_timeout)")
+                raise FmuError(f"{self.path.name}: {why}; last good time t = {last * self.step:.6g} s")
         if self._conn.poll(0):
             try:
                 status, payload = self._conn.recv()

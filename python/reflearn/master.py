@@ -34,8 +34,8 @@ def make_plant(plant: dict, extra_parameters: dict | None = None, file="<scenari
     scales = {sig: e["scale"] for sig, e in plant["map"].items() if "scale" in e}
     params = {**plant["parameters"], **(extra_parameters or {})}
     path = resolve_fmu(plant["fmu"], plant["fmi_version"])
-    isolate = plant.get("isolate", "off") == "on" or (plant.get("isolate") == "auto"
-                                                       and not plant["fmu"].startswith("bundled:"))
+    isolate = plant.get("isolate", "auto") == "on" or (plant.get("isolate", "auto") == "auto"
+                                                        and not plant["fmu"].startswith("bundled:"))
     try:
         if isolate:
             from .isolation import IsolatedFmu

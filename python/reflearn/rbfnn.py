@@ -4,10 +4,13 @@ Each point k has its own single-hidden-layer RBFNN, x_r_on(k) = W_k^T S(Z_k) (Eq
 with Gaussian nodes s_j(Z) = exp(-|Z - c_j|^2 / (2 b^2)) (Eq. 13).
 
 Choices (Section 4.5 asks that centres and widths lie in the effective field):
-- Input Z_k = (x_d(k) / range, x_d'(k) / max|x_d'|): the task's position and velocity,
-  normalised to [-1, 1]; fixed per point, since every iteration repeats the same task.
-- `nodes` centres per point at Z_k + offsets along the position axis (offsets
-  `spacing` apart, centred on Z_k), width `width`: every node is active at its own Z_k.
+- Input Z_k = (2 (x_d(k) - min x_d) / range - 1, x_d'(k) / max|x_d'|): the task's position
+  and velocity in [-1, 1]; fixed per point, since every iteration repeats the same task.
+- `nodes` centres per point at Z_k + offsets along the position axis (offsets `spacing`
+  apart, centred on Z_k), width `width`: every node is active at its own Z_k, in the
+  "effective field" Section 4.5 asks for. Because each network only ever sees its own Z_k,
+  S(Z_k) is the same vector for every k (here [0.61, 1, 0.61]): the per-point networks
+  differ in their weights, not their activations, and Z matters only through that choice.
 - Initialisation by gradient descent on E = (x_init - W^T S)^2 / 2 (Eqs. 35-38, weights
   only; with Z_k fixed the centres and widths need no training), to x_init = x_d (online)
   or x_r_off from the DNN (hybrid).
@@ -19,8 +22,9 @@ Choices (Section 4.5 asks that centres and widths lie in the effective field):
 With Z_k fixed, Eq. (22) moves each reference point by -alpha K Q |S(Z_k)|^2 eps(k): a
 PD-type update whose gain L = alpha^2 K Q |S|^2 acts on e and whose lead 1/alpha acts on
 e'. The paper's alpha = 110, K = 0.04, Q = 1e-4 are in its hardware's units and give
-L = 0.05 here (far too slow). Our defaults keep K = 0.04, put alpha near the closed
-loop's corner (2 pi 140 Hz = 880 1/s) and choose Q so that L = 0.8 for the default nodes.
+L = 0.084 here with the default 3 nodes (|S|^2 = 1.74): far too slow. Our defaults keep
+K = 0.04, put alpha near the closed loop's corner (2 pi 140 Hz = 880 1/s) and choose Q so
+that L = 0.8 for the default nodes.
 Convergence (Section 4.4, and |1 - L G(jw)| < 1 with G(0) = 1 at low frequency) needs
 0 < L < 2; the learner warns when L is outside that range.
 """

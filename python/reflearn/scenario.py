@@ -192,6 +192,11 @@ def parse(data: dict, file="<scenario>", base_dir: Path | None = None) -> dict:
         raise ScenarioError(file, "trajectory.file", "required when kind = 'csv'")
     if traj["dt_min"] > traj["dt_max"]:
         raise ScenarioError(file, "trajectory.dt_min", "must not exceed trajectory.dt_max")
+    if traj["low"] >= traj["high"]:
+        raise ScenarioError(file, "trajectory.low", f"must be below trajectory.high ({traj['high']:g})")
+    if traj["kind"] == "nurbs" and traj["duration"] < 0.3:
+        raise ScenarioError(file, "trajectory.duration", "a NURBS trajectory needs at least 0.3 s "
+                            "(0.1 s at rest at each end, and room to move)")
     base = Path(base_dir) if base_dir else Path.cwd()
     for holder, key in [(out["plant"], "fmu"), (traj, "file")] + [(m, "model") for m in out["method"]] \
             + [(m, "generator_fmu") for m in out["method"]]:
@@ -220,6 +225,8 @@ def set_override(data: dict, assignment: str, file="--set") -> None:
     except tomllib.TOMLDecodeError:
         value = raw
     parts = key.split(".")
+    if not key or any(not p for p in parts) or (parts[0].startswith("method") and len(parts) < 2):
+        raise ScenarioError(file, key, "expected SECTION.KEY=VALUE (e.g. run.iterations=3, method.learner=rbfnn)")
     if parts[0].startswith("method"):
         methods = data.setdefault("method", [{"name": "PID"}])
         if parts[0] == "method":
@@ -230,14 +237,16 @@ def set_override(data: dict, assignment: str, file="--set") -> None:
             except (ValueError, IndexError):
                 raise ScenarioError(file, key, "no such method") from None
         for m in targets:
-            _assign(m, parts[1:], value)
+            _assign(m, parts[1:], value, file, key)
     else:
-        _assign(data, parts, value)
+        _assign(data, parts, value, file, key)
 
 
-def _assign(table: dict, parts: list[str], value) -> None:
+def _assign(table: dict, parts: list[str], value, file, key) -> None:
     for p in parts[:-1]:
         table = table.setdefault(p, {})
+        if not isinstance(table, dict):
+            raise ScenarioError(file, key, f"{p} is a value, not a table")
     table[parts[-1]] = value
 
 

@@ -265,8 +265,10 @@ def _client(workers: int | None, scheduler: str | None, n_cases: int):
     from distributed import Client, LocalCluster
     if scheduler:
         return Client(scheduler, timeout="30s"), None
+    # non-daemonic workers: an isolated vendor plant (reflearn.isolation) starts a child process
     with dask.config.set({"distributed.scheduler.allowed-failures": 0,
-                          "distributed.scheduler.worker-saturation": 1.0}):
+                          "distributed.scheduler.worker-saturation": 1.0,
+                          "distributed.worker.daemon": False}):
         cluster = LocalCluster(n_workers=max(1, min(workers or _cores(), n_cases)), threads_per_worker=1,
                                processes=True, host="127.0.0.1", dashboard_address=None)
     return Client(cluster), cluster

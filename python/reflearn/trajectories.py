@@ -5,8 +5,10 @@ from N(25, 10). The curve is a cubic NURBS through those control points (random 
 in [0.5, 1.5], clamped uniform knots), resampled on the sample grid, mapped to the
 stage's range (0-60 um), and low-passed without phase shift (forward-backward
 Butterworth) with a cut-off lowered until the peak speed is within the limit.
-It starts and ends at rest at the bottom of the range, so every repetition of a task
-begins from the same state.
+It starts exactly at rest at `low` and ends at rest there too, so every repetition of a
+task begins from the same state. The zero-phase filter rings where the curve leaves and
+rejoins the rest level, so x_d dips below `low` by up to a few tenths of a micrometre
+(seed 1000: -0.09 um) and its top is up to that much below `high`.
 """
 from __future__ import annotations
 
