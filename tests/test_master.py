@@ -143,7 +143,7 @@ def test_bad_overrides_name_the_key(in_tmp, assignment, words):
 def test_a_parameter_outside_its_range_and_a_file_that_is_not_an_fmu_are_one_line_errors(fmus, in_tmp):
     (in_tmp / "fake.fmu").write_text("not a zip")
     for sets, words in ((["plant.parameters.m=0.0"], "outside its declared range"),
-                        ([f'plant.fmu="{in_tmp / "fake.fmu"}"'], "not a readable FMU")):
+                        ([f'plant.fmu="{in_tmp / "fake.fmu"}"'], "not a readable zip archive")):
         args = ["run", str(SCEN / "baseline_pid.toml"), "--quiet"] + [a for s in sets for a in ("--set", s)]
         proc = reflearn(*args, cwd=in_tmp)
         assert proc.returncode == 1 and words in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
