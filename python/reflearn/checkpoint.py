@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import copy
 import hashlib
-import io
 import json
 from pathlib import Path
 
 import numpy as np
 
 from .components import Command
-from .results import RunFolder, atomic_write_text, safe_name, write_json
+from .results import RunFolder, atomic_write_text, safe_name, write_json, write_npz
 from .scenario import ScenarioError
 
 
@@ -78,12 +77,7 @@ def save(folder: RunFolder, method: str, iteration: int, entry: dict, learner_st
             arrays[f"learner.{k}"] = v
         else:
             scalars[k] = v
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)
-    tmp = arr_path.with_suffix(".npz.tmp")
-    arr_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp.write_bytes(buf.getvalue())
-    tmp.replace(arr_path)
+    write_npz(arr_path, arrays)
     # the JSON is written last: it names the iteration the arrays belong to
     atomic_write_text(meta_path, json.dumps({"iteration": iteration, "entry": entry, "best": [best[0], best[1]],
                                              "learner": scalars}, indent=1))

@@ -14,27 +14,22 @@ from fmpy import read_model_description
 from fmpy.fmi2 import FMU2Slave
 
 from .archive import safe_extract
+from .fmu import set_values
 
 
 class _Slave:
     def __init__(self, path: Path, name: str):
         self.md = read_model_description(str(path))
         self.dir = safe_extract(path)
-        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self.types = {v.name: v.type for v in self.md.modelVariables}
+        self.variables = {v.name: v for v in self.md.modelVariables}
+        self.vr = {name: v.valueReference for name, v in self.variables.items()}
         self.s = FMU2Slave(guid=self.md.guid, unzipDirectory=str(self.dir),
                            modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
         self.s.instantiate()
 
     def start(self, parameters: dict):
         self.s.setupExperiment(startTime=0.0)
-        for k, v in parameters.items():
-            if self.types[k] == "Integer":
-                self.s.setInteger([self.vr[k]], [int(v)])
-            elif self.types[k] == "String":
-                self.s.setString([self.vr[k]], [str(v)])
-            else:
-                self.s.setReal([self.vr[k]], [float(v)])
+        set_values(self.s, self.variables, parameters)
         self.s.enterInitializationMode()
         self.s.exitInitializationMode()
 

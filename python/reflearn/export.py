@@ -133,9 +133,8 @@ def _replay_parameters(plant: dict, params: dict, run: dict, j: int) -> dict:
     variables = {v.name: v for v in md.modelVariables}
     out = dict(params)
     if run.get("fresh_noise", True) and "noise_seed" in variables:
-        start = variables["noise_seed"].start
-        base = int(float(params.get("noise_seed", start if start is not None else 1)))
-        out["noise_seed"] = base + j - 1
+        from .master import noise_seed_for
+        out["noise_seed"] = noise_seed_for(params, variables, j)
     return out
 
 

@@ -92,6 +92,21 @@ def connect_signal(variables: dict, varmap: VariableMap, sig: str, causalities, 
     return Mapped(sig, name, float(scale), int(var.valueReference), var.causality)
 
 
+def set_values(slave, variables: dict, values: dict, fmi_version: int = 2) -> None:
+    """Set FMU variables by name through an fmpy slave, each with its declared type."""
+    for name, value in values.items():
+        var = variables[name]
+        vr = [var.valueReference]
+        if var.type in ("Integer", "Int32", "Int64", "Enumeration"):
+            (slave.setInteger if fmi_version == 2 else slave.setInt32)(vr, [int(value)])
+        elif var.type == "Boolean":
+            slave.setBoolean(vr, [bool(value)])
+        elif var.type == "String":
+            slave.setString(vr, [str(value)])
+        else:
+            (slave.setReal if fmi_version == 2 else slave.setFloat64)(vr, [float(value)])
+
+
 _STEPPER = []
 
 
@@ -204,15 +219,7 @@ class FmuComponent:
         return slave
 
     def _set_parameters(self, slave, overrides: dict | None = None) -> None:
-        for name, value in {**self.parameters, **(overrides or {})}.items():
-            var = self.variables[name]
-            vr = [var.valueReference]
-            if var.type in ("Integer", "Int32", "Int64", "Enumeration"):
-                (slave.setInteger if self.fmi_version == 2 else slave.setInt32)(vr, [int(value)])
-            elif var.type == "Boolean":
-                slave.setBoolean(vr, [bool(value)])
-            else:
-                (slave.setReal if self.fmi_version == 2 else slave.setFloat64)(vr, [float(value)])
+        set_values(slave, self.variables, {**self.parameters, **(overrides or {})}, self.fmi_version)
 
     def _start(self, overrides: dict | None = None):
         if self._slave is None:

@@ -152,7 +152,6 @@ def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t
         command, best, start = saved["command"], saved["best"], saved["iteration"] + 1
         if not quiet:
             print(f"  {name}: resuming after iteration {saved['iteration']}", file=sys.stderr)
-    base_seed = int(plant.parameters.get("noise_seed", _start_values(plant).get("noise_seed", 1)))
     fresh_noise = run["fresh_noise"] and "noise_seed" in plant.variables
     try:
         for j in range(start, n_iter + 1):
@@ -163,7 +162,8 @@ def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t
             violation = plant.range_violation(inputs)
             if violation:
                 raise LearningStopped(f"iteration {j}: {violation}")
-            out = plant.simulate(inputs, overrides={"noise_seed": base_seed + j - 1} if fresh_noise else None)
+            seed = noise_seed_for(plant.parameters, plant.variables, j) if fresh_noise else None
+            out = plant.simulate(inputs, overrides=None if seed is None else {"noise_seed": seed})
             m = tracking_metrics(out["x"], x_d)
             folder.write_iteration(name, j, t, x_d, command.x_r, command.u_ff, out["x"])
             entry["iterations"].append(m)
@@ -238,6 +238,13 @@ def run_scenario(resolved: dict, file="<scenario>", quiet=False, resume=False) -
     base_plant.close()
     write_report(folder.root)
     return folder.root
+
+
+def noise_seed_for(parameters: dict, variables: dict, j: int) -> int:
+    """The sensor-noise seed of iteration j (run.fresh_noise): the configured seed (or the FMU's
+    start value, or 1) + j - 1. Real sensor noise does not repeat between iterations."""
+    start = variables["noise_seed"].start
+    return int(float(parameters.get("noise_seed", start if start is not None else 1))) + j - 1
 
 
 def _start_values(plant: FmuComponent) -> dict:

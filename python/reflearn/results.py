@@ -12,6 +12,7 @@ results/<run>/
 """
 from __future__ import annotations
 
+import io
 import json
 import os
 import re
@@ -24,12 +25,17 @@ COLUMNS = ("time", "x_d", "x_r", "u_ff", "x")
 
 
 def atomic_write_text(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode())
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write a file so that a reader sees the old or the new one, never half of it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -61,13 +67,11 @@ def read_signals(path: Path) -> dict[str, np.ndarray]:
     return {n: np.asarray(data[n]) for n in data.dtype.names}
 
 
-def write_npz(path: Path, columns: dict[str, np.ndarray]) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".npz.tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, **{k: np.asarray(v, dtype=float) for k, v in columns.items()})
-    os.replace(tmp, path)
+def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """numpy .npz, atomically (read back with allow_pickle=False)."""
+    buf = io.BytesIO()
+    np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
+    atomic_write_bytes(path, buf.getvalue())
 
 
 class RunFolder:
