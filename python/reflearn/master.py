@@ -221,6 +221,8 @@ def run_scenario(resolved: dict, file="<scenario>", quiet=False, resume=False) -
         Path(m["generator_fmu"]) for m in resolved["method"] if m["generator"] == "fmu"])
     if resume:
         checkpoint.check_identity(folder, identity, file)
+        for stale in folder.root.rglob(".*.tmp"):     # writes cut short by the interruption
+            stale.unlink(missing_ok=True)
     else:
         checkpoint.write_identity(folder, identity)
     write_json(folder.root / "scenario.json", resolved)
