@@ -106,8 +106,8 @@ def test_faulty_behaviour(faulty, name, check, words):
 
 
 def test_a_doStep_that_never_returns_is_time_limited(faulty):
-    c = the_failure(validate(faulty["Hang"], timeout=5), "behaviour")
-    assert "no answer within 5 s" in c.reason and "small step" in c.reason
+    c = the_failure(validate(faulty["Hang"], timeout=15), "behaviour")
+    assert "no answer within 15 s" in c.reason and "small step" in c.reason
 
 
 def test_the_healthy_faulty_stage_passes(faulty):

@@ -17,10 +17,17 @@ import time
 
 from .fmu import FmuComponent, FmuError
 
+STARTUP_TIMEOUT = 120.0    # s for the child to import Python and open the FMU
+
 
 def _serve(conn, args: dict, progress):
-    comp = FmuComponent(**args)
+    try:
+        comp = FmuComponent(**args)
+    except Exception as e:
+        conn.send(("error", str(e)))
+        return
     comp.progress = progress.get_obj()      # the C stepper writes into shared memory
+    conn.send("ready")                      # the step clock starts now, not while Python imports
     while True:
         try:
             request = conn.recv()
@@ -57,6 +64,15 @@ class IsolatedFmu:
         self._proc = self._ctx.Process(target=_serve, args=(child, args, self._progress), daemon=True)
         self._proc.start()
         child.close()
+        try:
+            hello = self._conn.recv() if self._conn.poll(STARTUP_TIMEOUT) else None
+        except EOFError:
+            hello = None
+        if hello != "ready":
+            self._kill()
+            if isinstance(hello, tuple):         # the child could not open the FMU: its message
+                raise FmuError(hello[1])
+            raise FmuError(f"{self.path.name}: the plant process did not start within {STARTUP_TIMEOUT:g} s")
 
     def simulate(self, inputs, n=None, overrides=None):
         if self._proc is None or not self._proc.is_alive():
