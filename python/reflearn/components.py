@@ -1,7 +1,8 @@
 """The interfaces the master connects: what a generator gives, what a learner sees.
 
 - A *plant* has `step` (its sample time) and `simulate(inputs) -> outputs` over whole
-  sequences: an FMU (reflearn.fmu.FmuComponent) or a Python slave (PythonSlave below).
+  sequences: an FMU (reflearn.fmu.FmuComponent, or reflearn.isolation.IsolatedFmu in a
+  child process).
 - A *generator* turns the desired trajectory x_d into the first Command (x_r, u_ff) at
   once: identity, the offline DNN, or a generator FMU stepped through x_d.
 - A *learner* starts from that Command and returns the next one after each iteration
@@ -80,31 +81,6 @@ class NoLearner:
 
     def set_state(self, state: dict) -> None:
         pass
-
-
-class PythonSlave:
-    """A Python object stepped in-process as a plant or generator.
-
-    `model` has reset() and step(t, h, inputs: dict) -> dict of outputs; outputs at
-    sample 0 come from model.outputs() after reset, as for an FMU after initialisation.
-    """
-
-    def __init__(self, model, step: float):
-        self.model = model
-        self.step = step
-
-    def simulate(self, inputs):
-        n = len(next(iter(inputs.values())))
-        self.model.reset()
-        first = self.model.outputs()
-        out = {k: np.empty(n) for k in first}
-        for k, v in first.items():
-            out[k][0] = v
-        for i in range(n - 1):
-            y = self.model.step(i * self.step, self.step, {s: a[i] for s, a in inputs.items()})
-            for s, v in y.items():
-                out[s][i + 1] = v
-        return out
 
 
 class FmuGenerator:

@@ -34,7 +34,6 @@ class F:
 
 
 NUM = (int, float)
-ANY_TABLE = "table"   # a free-form table (names chosen by the user) checked elsewhere
 
 SCHEMA = {
     "run": {
