@@ -66,14 +66,9 @@ static Net *net_read(Instance *inst) {
     unsigned char *bytes = NULL;
     Net *net = NULL;
     FILE *f = NULL;
-    if (!inst->resources[0]) {
-        snprintf(inst->message, sizeof inst->message, "no resource location given at instantiation: cannot find " WEIGHTS_FILE);
-        return NULL;
-    }
-    snprintf(path, sizeof path, "%s%s", inst->resources, WEIGHTS_FILE);
-    f = fopen(path, "rb");
-    if (!f) FAIL("cannot open the network's weights %s (this FMU is the template: "
-                 "`reflearn export MODEL_DIR --generator fmu` adds a trained model's weights)", path);
+    f = resource_open(inst, WEIGHTS_FILE, "rb", "the network's weights", "this FMU is the template: "
+                      "`reflearn export MODEL_DIR --generator fmu` adds a trained model's weights", path, sizeof path);
+    if (!f) return NULL;
     if (fseek(f, 0, SEEK_END) != 0) FAIL("%s: cannot be read", path);
     long size = ftell(f);
     if (size < 0 || fseek(f, 0, SEEK_SET) != 0) FAIL("%s: cannot be read", path);

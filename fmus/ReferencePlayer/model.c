@@ -50,17 +50,9 @@ static int table_push(Table *tb, size_t *cap, double t, double x, double u) {
 /* Read and check the table; NULL and a message in inst->message on failure. */
 static Table *table_read(Instance *inst) {
     char path[sizeof inst->resources + sizeof TABLE_FILE];
-    if (!inst->resources[0]) {
-        snprintf(inst->message, sizeof inst->message, "no resource location given at instantiation: cannot find " TABLE_FILE);
-        return NULL;
-    }
-    snprintf(path, sizeof path, "%s%s", inst->resources, TABLE_FILE);
-    FILE *f = fopen(path, "r");
-    if (!f) {
-        snprintf(inst->message, sizeof inst->message, "cannot open the reference table %s "
-                 "(this FMU is the template: `reflearn export RUN --reference fmu` adds a table)", path);
-        return NULL;
-    }
+    FILE *f = resource_open(inst, TABLE_FILE, "r", "the reference table", "this FMU is the template: "
+                            "`reflearn export RUN --reference fmu` adds a table", path, sizeof path);
+    if (!f) return NULL;
     Table *tb = calloc(1, sizeof *tb);
     size_t cap = 0, line_no = 0;
     int header = 1, bad = 0;

@@ -233,3 +233,15 @@ void *state_deserialize(Instance *inst, const unsigned char *bytes, size_t size)
     if (s) memcpy(s, bytes, sizeof(Snapshot));
     return s;
 }
+
+FILE *resource_open(Instance *inst, const char *name, const char *mode, const char *what, const char *hint,
+                    char *path, size_t size) {
+    snprintf(path, size, "%s%s", inst->resources, name);
+    if (!inst->resources[0]) {
+        snprintf(inst->message, sizeof inst->message, "no resource location given at instantiation: cannot find %s", name);
+        return NULL;
+    }
+    FILE *f = fopen(path, mode);
+    if (!f) snprintf(inst->message, sizeof inst->message, "cannot open %s %s (%s)", what, path, hint);
+    return f;
+}

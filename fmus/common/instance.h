@@ -6,6 +6,7 @@
 #define REFLEARN_INSTANCE_H
 
 #include <stddef.h>
+#include <stdio.h>
 #include <stdint.h>
 #include "variables.h"   /* generated: N_VARS, VR_*, VARIABLES[], ModelState via config.h */
 
@@ -49,6 +50,10 @@ Instance *instance_new(const char *name, LogFn log, void *env, int logging_on);
 void instance_free(Instance *inst);
 /* Store the resource location: a file:// URI (FMI 2) or a plain path (FMI 3). */
 void instance_set_resources(Instance *inst, const char *location);
+/* fopen(resources/NAME); on failure NULL and inst->message says "cannot open WHAT PATH (HINT)".
+ * PATH (size bytes) receives the full path either way. */
+FILE *resource_open(Instance *inst, const char *name, const char *mode, const char *what, const char *hint,
+                    char *path, size_t size);
 void instance_reset(Instance *inst);
 void logf_(Instance *inst, Status st, const char *fmt, ...);
 
