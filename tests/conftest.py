@@ -2,22 +2,9 @@ from pathlib import Path
 
 import pytest
 
-from reflearn import fmubuild
+from reflearn.fmi import build as fmubuild
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def pytest_addoption(parser):
-    parser.addoption("--runslow", action="store_true", help="run the long paper scenarios too")
-
-
-def pytest_collection_modifyitems(config, items):
-    if config.getoption("--runslow"):
-        return
-    skip = pytest.mark.skip(reason="long run: pass --runslow")
-    for item in items:
-        if "slow" in item.keywords:
-            item.add_marker(skip)
 
 
 @pytest.fixture(scope="session")
@@ -52,12 +39,12 @@ patience = 5
 def small_model(fmus, tmp_path_factory):
     """A quickly trained DNN (2 short runs, 15 epochs): (resolved scenario, plant, model folder, scenario path)."""
     from reflearn import scenario
-    from reflearn.dnn import ensure_model
-    from reflearn.master import make_plant
+    from reflearn.dnn.store import ensure_model
+    from reflearn.wiring import make_plant
     root = tmp_path_factory.mktemp("dnn")
     path = root / "s.toml"
     path.write_text(SMALL_DNN.format(iters=1) + "[[method]]\nname='dnn'\ngenerator='dnn'\nmodel='m'\n")
     resolved = scenario.load(path)
     plant = make_plant(resolved["plant"])
-    model_dir = ensure_model(resolved, resolved["method"][0], plant, log=lambda *_: None)
+    model_dir = ensure_model(resolved, resolved["method"][0], plant, log=lambda *_: None).path
     return resolved, plant, model_dir, path

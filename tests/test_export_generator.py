@@ -11,10 +11,14 @@ import pytest
 from fmpy.validation import validate_fmu
 
 from conftest import SMALL_DNN
-from reflearn import export, fmubuild, generator_export, scenario
-from reflearn.components import FmuGenerator
-from reflearn.dnn import DESIRED_DELAY, DnnGenerator
-from reflearn.fmu import FmuComponent
+from reflearn import scenario
+from reflearn.export import generator as generator_export, reference as export
+from reflearn.fmi import build as fmubuild
+from reflearn.roles import FmuGenerator
+from reflearn.dnn.features import DESIRED_DELAY
+from reflearn.dnn.generator import DnnGenerator
+from reflearn.dnn.network import Network
+from reflearn.fmi.component import FmuComponent
 from reflearn.master import run_scenario
 from reflearn.trajectories import NurbsSpec, random_nurbs
 
@@ -67,8 +71,10 @@ def test_weights_bin_holds_the_onnx_initialisers(gen_model, c_fmus):
     assert net.sample_time == json.loads((model_dir / "model.json").read_text())["sample_time"]
     assert np.array_equal(net.mean, inits["mean"][0]) and np.array_equal(net.std, inits["std"][0])
     assert net.y_scale == inits["y_scale"][0] and len(net.layers) == 4
-    for i, (W, b) in enumerate(net.layers):
+    stored = Network.load(model_dir)            # both are derived from the model's one network
+    for i, ((W, b), (Ws, bs)) in enumerate(zip(net.layers, stored.layers)):
         assert np.array_equal(W, inits[f"W{i}"]) and np.array_equal(b, inits[f"b{i}"])
+        assert np.array_equal(W, Ws) and np.array_equal(b, bs)
 
 
 @pytest.mark.parametrize("version", [2, 3])
@@ -92,7 +98,7 @@ def test_the_delay_convention_of_the_pythonfmu_generator(gen_model, c_fmus, traj
 
 
 def test_the_c_generator_agrees_with_onnxruntime_under_libcosim(gen_model, c_fmus, trajectory):
-    from reflearn.cosim import run_libcosim
+    from reflearn.fmi.libcosim import run_libcosim
     plant, _ = gen_model
     _, x_d, python = trajectory
     delay = 10
@@ -141,8 +147,9 @@ def test_a_folder_that_is_not_a_model_is_refused(gen_model, tmp_path):
     bad = tmp_path / "bad"
     bad.mkdir()
     shutil.copy(model_dir / "model.json", bad / "model.json")
-    (bad / "model.onnx").write_bytes(b"not onnx")
-    with pytest.raises(export.ExportError, match="model.onnx"):
+    with open(bad / "network.npz", "wb") as f:
+        np.savez(f, W0=np.array([{"pickled": 1}], dtype=object))
+    with pytest.raises(export.ExportError, match="network.npz: not a plain-array network file"):
         generator_export.export_generator(bad)
     meta = json.loads((model_dir / "model.json").read_text())
     (bad / "model.json").write_text(json.dumps({**meta, "output": "u_ff"}))

@@ -6,10 +6,16 @@ import numpy as np
 import pytest
 
 from reflearn import scenario
-from reflearn.components import Command, IterationRecord
-from reflearn.dnn import DnnGenerator, ModelError, ensure_model, features, torch_predict, train, collect
-from reflearn.master import make_plant, run_scenario
-from reflearn.rbfnn import RbfnnLearner
+from reflearn.roles import Command, IterationRecord
+from reflearn.dnn.data import collect
+from reflearn.dnn.features import features
+from reflearn.dnn.generator import DnnGenerator
+from reflearn.dnn.network import ModelError, Network
+from reflearn.dnn.store import ensure_model
+from reflearn.dnn.train import train
+from reflearn.master import run_scenario
+from reflearn.wiring import make_plant
+from reflearn.learn.rbfnn import RbfnnLearner
 
 from conftest import SMALL_DNN as BASE
 
@@ -79,28 +85,25 @@ def test_ilc_reference_converges_and_ilc_uff_needs_the_input(fmus, in_tmp):
     assert len(m["methods"]["u"]["iterations"]) == 2
 
 
-def test_onnx_and_torch_agree(small_model):
+def test_onnx_graph_and_torch_compute_the_stored_network(small_model):
+    """model.onnx is derived from network.npz: onnxruntime and a torch MLP built from the same
+    weights agree, so the graph is the network and not something read back by pattern."""
     import torch
-    resolved, plant, model_dir, _ = small_model
+    _, plant, model_dir, _ = small_model
     from reflearn.trajectories import NurbsSpec, random_nurbs
     t, x_d = random_nurbs(NurbsSpec(seed=77, duration=0.5))
     feats = features(x_d, plant.step)
-    gen = DnnGenerator(model_dir)
-    from reflearn.dnn import load_weights
-    state = load_weights(model_dir)
-    cfg = resolved["dnn"]
-    layers, width = [], feats.shape[1]
-    for h in cfg["hidden"]:
-        layers += [torch.nn.Linear(width, h), torch.nn.Tanh()]
-        width = h
-    net = torch.nn.Sequential(*layers, torch.nn.Linear(width, 1))
-    net.load_state_dict(state)
-    data = np.load(model_dir / "training_data.npz")
-    xs = [data[f"x_{i}"] for i in range(2)]
-    X = np.concatenate([features(x, plant.step)[::2] for x in xs])
-    rs = np.concatenate([(data[f"x_r_{i}"] - x)[::2] for i, x in enumerate(xs)])
-    norm = {"mean": X.mean(0), "std": X.std(0) + 1e-12, "y_scale": float(np.std(rs) + 1e-12)}
-    assert np.max(np.abs(gen.predict(feats) - torch_predict(net, feats, norm))) < 1e-5 * 60
+    net = Network.load(model_dir)
+    layers = []
+    for i, (W, b) in enumerate(net.layers):
+        lin = torch.nn.Linear(W.shape[1], W.shape[0], dtype=torch.float64)
+        lin.weight.data, lin.bias.data = torch.tensor(W), torch.tensor(b)
+        layers += [lin] + ([torch.nn.Tanh()] if i < len(net.layers) - 1 else [])
+    with torch.no_grad():
+        z = torch.tensor((feats - net.mean) / net.std)
+        expected = feats[:, 0] + torch.nn.Sequential(*layers)(z).numpy()[:, 0] * net.y_scale
+    assert np.max(np.abs(DnnGenerator(model_dir).predict(feats) - expected)) < 1e-9
+    assert np.ptp(expected) > 1          # a real reference, not a constant
 
 
 def test_training_is_reproducible(small_model):
@@ -108,8 +111,8 @@ def test_training_is_reproducible(small_model):
     data = collect(plant, [1], 0.5, log=lambda *_: None)
     a = train(data, plant.step, hidden=(16,), epochs=3, seed=4, log=lambda *_: None)
     b = train(data, plant.step, hidden=(16,), epochs=3, seed=4, log=lambda *_: None)
-    assert a[3]["val"] == b[3]["val"]
-    assert all(np.array_equal(wa, wb) for (wa, _), (wb, _) in zip(a[1], b[1]))
+    assert a[2]["val"] == b[2]["val"]
+    assert all(np.array_equal(wa, wb) for (wa, _), (wb, _) in zip(a[1].layers, b[1].layers))
 
 
 def test_a_changed_plant_refuses_the_stale_model(small_model):
@@ -133,39 +136,8 @@ def test_model_folder_that_is_not_a_model_is_refused(tmp_path):
         DnnGenerator(tmp_path)
 
 
-def test_generator_fmu_agrees_with_the_python_slave_under_fmpy_and_libcosim(small_model, tmp_path):
-    from reflearn.components import FmuGenerator
-    from reflearn.cosim import run_libcosim
-    from reflearn.fmu import FmuComponent
-    from reflearn.slave_fmus import build_dnn_generator_fmu
-    from reflearn.trajectories import NurbsSpec, random_nurbs
-    from fmpy.validation import validate_fmu
-    _, plant, model_dir, _ = small_model
-    fmu = build_dnn_generator_fmu(model_dir, tmp_path / "gen.fmu")
-    assert validate_fmu(str(fmu)) == []
-    t, x_d = random_nurbs(NurbsSpec(seed=99, duration=0.3))
-    python = DnnGenerator(model_dir).generate(t, x_d).x_r
-    comp = FmuComponent(fmu, inputs=("x_d",), outputs=("x_r",), required=("x_d", "x_r"), step=plant.step)
-    gen = FmuGenerator(comp)
-    assert gen.delay == 10
-    assert np.max(np.abs(gen.generate(t, x_d).x_r - python)) < 1e-9
-    padded = np.concatenate([x_d, np.repeat(x_d[-1:], gen.delay)])
-    cosim = run_libcosim(fmu, {"x_d": padded}, ["x_r"], plant.step)["x_r"][gen.delay:gen.delay + len(x_d)]
-    assert np.max(np.abs(cosim - python)) < 1e-9
-
-
-def test_master_runs_the_generator_fmu_like_the_slave(small_model, in_tmp, tmp_path):
-    from reflearn.slave_fmus import build_dnn_generator_fmu
-    _, _, model_dir, _ = small_model
-    fmu = build_dnn_generator_fmu(model_dir, tmp_path / "gen.fmu")
-    m, _ = run(in_tmp, f"[[method]]\nname='slave'\ngenerator='dnn'\nmodel='{model_dir}'\n"
-                       f"[[method]]\nname='fmu'\ngenerator='fmu'\ngenerator_fmu='{fmu}'\n", iters=1)
-    a, b = (m["methods"][k]["iterations"][0] for k in ("slave", "fmu"))
-    assert a == b
-
-
 def test_rbfnn_learner_fmu_matches_the_python_slave_over_iterations(fmus, in_tmp, tmp_path):
-    from reflearn.costep import run_learner_fmu
+    from reflearn.fmi.costep import run_learner_fmu
     from reflearn.results import RunFolder
     from reflearn.slave_fmus import build_rbfnn_learner_fmu
     m, root = run(in_tmp, "[[method]]\nname='on'\nlearner='rbfnn'\n", iters=4)

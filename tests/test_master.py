@@ -151,7 +151,7 @@ def test_a_parameter_outside_its_range_and_a_file_that_is_not_an_fmu_are_one_lin
 
 
 def test_run_exits_1_when_a_method_failed(in_tmp):
-    from reflearn.fmubuild import build_folder
+    from reflearn.fmi.build import build_folder
     fmu = build_folder(Path(__file__).parent / "broken_fmus" / "NanStage", in_tmp, (2,))[0]
     proc = reflearn("run", str(SCEN / "baseline_pid.toml"), "--quiet", "--set", f'plant.fmu="{fmu}"',
                     "--set", "trajectory.duration=0.3", cwd=in_tmp)

@@ -29,7 +29,7 @@ FMU_NAME = {"u_ff_const": "u_ff", "d_const": "d"}
 
 @pytest.fixture(scope="module")
 def fmu_path():
-    from reflearn.fmubuild import BuildError, build_all, bundled_fmu, fmu_path
+    from reflearn.fmi.build import BuildError, build_all, bundled_fmu, fmu_path
     try:
         return bundled_fmu("PiezoStage", 2)
     except BuildError as err:   # e.g. the optional win64 cross-compile fails: linux64 is enough here

@@ -10,8 +10,8 @@ from fmpy import read_model_description, simulate_fmu
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
-from reflearn.archive import safe_extract
-from reflearn.fmu import FmuComponent
+from reflearn.fmi.archive import safe_extract
+from reflearn.fmi.component import FmuComponent
 from reflearn.metrics import tracking_metrics
 from reflearn.trajectories import NurbsSpec, random_nurbs
 
@@ -47,7 +47,7 @@ def test_fmi2_and_fmi3_agree(fmus):
 
 
 def test_libcosim_matches_fmpy(fmus):
-    from reflearn.cosim import run_libcosim
+    from reflearn.fmi.libcosim import run_libcosim
     t, x_d = random_nurbs(NurbsSpec(seed=4, duration=0.3))
     ours = run(fmus[2], x_d)
     theirs = run_libcosim(fmus[2], {"x_r": x_d}, ["x", "u"], TS)

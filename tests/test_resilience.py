@@ -79,7 +79,7 @@ BROKEN = Path(__file__).parent / "broken_fmus"
 
 @pytest.fixture(scope="module")
 def faulty(tmp_path_factory):
-    from reflearn.fmubuild import build_folder
+    from reflearn.fmi.build import build_folder
     out = tmp_path_factory.mktemp("faulty")
     return {name: build_folder(BROKEN / f"{name}Stage", out, (2,))[0] for name in ("Segfault", "Hang", "Exit", "Nan")}
 

@@ -1,14 +1,14 @@
 """Untrusted inputs never run code: scenario files (fuzzed), model files, FMU archives."""
 import string
 
+import numpy as np
 import pytest
-import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from reflearn import scenario
-from reflearn.archive import UnsafeArchive, safe_extract
-from reflearn.dnn import ModelError, load_weights
+from reflearn.fmi.archive import UnsafeArchive, safe_extract
+from reflearn.dnn.network import ModelError, Network
 from reflearn.scenario import SCHEMA, ScenarioError
 
 KEYS = sorted({k for sec in SCHEMA.values() for k in (sec[0] if isinstance(sec, list) else sec)} | {"bogus", "x_r"})
@@ -61,15 +61,16 @@ class _Payload:
         return (open, (self.marker, "w"))
 
 
-def test_a_torch_checkpoint_that_runs_code_is_refused(tmp_path):
+def test_a_network_file_that_runs_code_is_refused(tmp_path):
     marker = tmp_path / "pwned"
-    torch.save({"w": torch.zeros(2), "evil": _Payload(str(marker))}, tmp_path / "weights.pt")
-    with pytest.raises(ModelError, match="refused"):
-        load_weights(tmp_path)
+    with open(tmp_path / "network.npz", "wb") as f:
+        np.savez(f, W0=np.array([_Payload(str(marker))], dtype=object))
+    with pytest.raises(ModelError, match="network.npz: not a plain-array network file"):
+        Network.load(tmp_path)
     assert not marker.exists()
     # the same file does run code when loaded the unsafe way: the test is not vacuous
-    with open(tmp_path / "weights.pt", "rb"):
-        torch.load(tmp_path / "weights.pt", weights_only=False)
+    with np.load(tmp_path / "network.npz", allow_pickle=True) as z:
+        z["W0"]
     assert marker.exists()
 
 

@@ -12,7 +12,8 @@ import pytest
 
 pytest.importorskip("distributed")
 
-from reflearn import scenario, sweep  # noqa: E402
+from reflearn import scenario  # noqa: E402
+from reflearn.tools import sweep  # noqa: E402
 from reflearn.master import run_scenario  # noqa: E402
 from reflearn.scenario import ScenarioError  # noqa: E402
 
@@ -26,12 +27,19 @@ ARGS = [ONLINE, "--set", SHORT[0], "--set", SHORT[1], "--grid", "plant.parameter
 METRIC_COLS = ("status", "final_iteration", "iterations", "e_max", "e_rms", "e_raver")
 
 
+def read_table(path) -> list[dict]:
+    """sweep.csv back as rows of strings."""
+    import csv
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
 @pytest.fixture(scope="module")
 def local_sweep(fmus, tmp_path_factory):
     """The sweep of ARGS on a LocalCluster with two workers: (exit status, rows of sweep.csv, out)."""
     out = tmp_path_factory.mktemp("local") / "sweep"
     rc = sweep.main(ARGS + ["--workers", "2", "--out", str(out)])
-    return rc, sweep.read_table(out / "sweep.csv"), out
+    return rc, read_table(out / "sweep.csv"), out
 
 
 def test_expand_grid_random_and_ids():
@@ -152,7 +160,7 @@ def test_scheduler_and_worker_processes_give_the_same_table(local_sweep, cluster
     cluster.worker(1)
     rc = sweep.main(ARGS + ["--scheduler", cluster.address, "--out", str(in_tmp / "remote")])
     assert rc == 1
-    assert sweep.read_table(in_tmp / "remote" / "sweep.csv") == local_sweep[1]
+    assert read_table(in_tmp / "remote" / "sweep.csv") == local_sweep[1]
 
 
 def _state(case_dir: Path) -> str:
@@ -195,7 +203,7 @@ def test_killed_worker_loses_only_its_case_and_rerun_completes_it(fmus, cluster,
     again = sweep.run_sweep(ONLINE, **args)       # the re-run completes it and recomputes nothing else
     assert again["ran"] == [victim] and sorted(again["skipped"]) == sorted(stamps) and not again["failed"]
     assert all((out / "cases" / i / "metrics.json").stat().st_mtime_ns == s for i, s in stamps.items())
-    rows = sweep.read_table(out / "sweep.csv")
+    rows = read_table(out / "sweep.csv")
     assert len(rows) == 4 * 3 and all(r["status"] == "done" and not r["error"] for r in rows)
     # the re-run case is the same as a case run alone (deterministic)
     alone = run_scenario(scenario.load(ONLINE, next(c["overrides"] for c in again["cases"] if c["id"] == victim)

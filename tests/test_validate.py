@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from reflearn.fmubuild import build_folder
-from reflearn.validate import FAIL, validate
+from reflearn.fmi.build import build_folder
+from reflearn.tools.validate import FAIL, validate
 
 BROKEN = Path(__file__).parent / "broken_fmus"
 
@@ -61,7 +61,7 @@ def test_our_fmus_pass(fmus, version):
 
 
 def test_vendor_fmu_passes_with_the_map_and_its_snippet_runs(in_tmp):
-    from reflearn.fmubuild import fmu_path
+    from reflearn.fmi.build import fmu_path
     vendor = fmu_path("VendorStage", 2)
     assert not validate(vendor).ok                      # our names are not theirs
     proc = subprocess.run([sys.executable, "-m", "reflearn.cli", "validate", str(vendor), "--map", "x_r=setpoint",

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .components import Command
+from .roles import Command
 from .results import RunFolder, atomic_write_text, safe_name, write_json, write_npz
 from .scenario import ScenarioError
 

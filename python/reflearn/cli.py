@@ -11,13 +11,16 @@
 """
 from __future__ import annotations
 
+# Each subcommand imports its modules when it runs (deferred on purpose: `reflearn --help` and
+# `reflearn build` should not wait for torch, matplotlib, dask or onnxruntime to load).
+
 import argparse
 import sys
 from pathlib import Path
 
 
 def _cmd_build(args):
-    from .fmubuild import DEFAULT_OUT_DIR, build_all
+    from .fmi.build import DEFAULT_OUT_DIR, build_all
     paths = build_all(Path(args.out) if args.out else DEFAULT_OUT_DIR, force=args.force)
     for p in paths:
         print(p)
@@ -25,8 +28,8 @@ def _cmd_build(args):
 
 
 def _cmd_info(args):
-    from .fmu import FmuComponent, VariableMap, declared_unit
-    from .master import resolve_fmu
+    from .fmi.component import FmuComponent, VariableMap, declared_unit
+    from .wiring import resolve_fmu
     try:
         names = _pairs(args.map, "map")
     except SystemExit as e:
@@ -71,10 +74,17 @@ def _cmd_run(args):
 
 def _cmd_train(args):
     from . import scenario
-    from .dnn import train_from_scenario
+    from .dnn.network import ModelError
+    from .export.generator import export_generator
+    from .wiring import train_models
     resolved = scenario.load(args.scenario, list(args.set))
-    for path in train_from_scenario(resolved, force=args.force):
-        print(path)
+    models = train_models(resolved, force=args.force, file=args.scenario)
+    if not models:
+        raise ModelError(f"{args.scenario}: no method with generator = 'dnn' or 'forward_dnn'")
+    for kind, model_dir in models:
+        print(model_dir)
+        if kind == "inverse":     # the same generator as a C FMU, for hosts that are not our master
+            print(export_generator(model_dir, model_dir / "generator.fmu"))
     return 0
 
 
@@ -93,7 +103,7 @@ def _pairs(items, what, convert=str):
 
 def _cmd_validate(args):
     import json
-    from .validate import format_report, validate
+    from .tools.validate import format_report, validate
     try:
         names, scales = _pairs(args.map, "map"), _pairs(args.scale, "scale", float)
     except SystemExit as e:
@@ -113,7 +123,7 @@ def _cmd_validate(args):
 
 def _cmd_bench(args):
     import json
-    from .bench import format_bench, run_bench
+    from .tools.bench import format_bench, run_bench
     log = (lambda *_: None) if args.json else (lambda m: print(m, file=sys.stderr, flush=True))
     result = run_bench(args.steps, args.repeat, args.hybrid_duration, log=log)
     print(json.dumps(result, indent=2) if args.json else format_bench(result))
@@ -121,11 +131,11 @@ def _cmd_bench(args):
 
 
 def _cmd_export(args):
-    from .export import ExportError, export_reference, load_reference
-    from .system_export import export_system
+    from .export.reference import ExportError, export_reference, load_reference
+    from .export.system import export_system
     try:
         if args.generator:
-            from .generator_export import export_generator
+            from .export.generator import export_generator
             path = export_generator(args.run_dir, args.out, args.fmi_version)
             print(path)
             return 0
@@ -143,13 +153,12 @@ def _cmd_export(args):
 
 
 def _cmd_sweep(args):
-    from .sweep import command
+    from .tools.sweep import command
     return command(args)
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="reflearn", description=__doc__.split("\n")[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+def _run_commands(sub) -> None:
+    """build, info, run, train: the commands of the run itself."""
     p = sub.add_parser("build", help="build the FMUs under fmus/ (skips what is up to date)")
     p.add_argument("--force", action="store_true")
     p.add_argument("--out", help="output folder (default build/fmus)")
@@ -167,6 +176,15 @@ def main(argv=None) -> int:
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--resume", metavar="DIR", help="continue an interrupted run in DIR from its last finished iteration")
     p.set_defaults(func=_cmd_run)
+    p = sub.add_parser("train", help="collect training data, train and export the scenario's DNN")
+    p.add_argument("scenario")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--force", action="store_true", help="retrain even if a matching model exists")
+    p.set_defaults(func=_cmd_train)
+
+
+def _tool_commands(sub) -> None:
+    """validate, bench, export, sweep: the tools around the run."""
     p = sub.add_parser("validate", help="check whether a vendor plant FMU can be driven by the learners")
     p.add_argument("fmu")
     p.add_argument("--map", action="append", default=[], metavar="SIGNAL=NAME", help="e.g. --map x_r=setpoint")
@@ -196,17 +214,19 @@ def main(argv=None) -> int:
     p.add_argument("--out", help="output file (default RUN_DIR/export/METHOD_iter_NNN.EXT)")
     p.set_defaults(func=_cmd_export)
     p = sub.add_parser("sweep", help="run a scenario over a grid or a seeded sample of overrides, on Dask")
-    from .sweep import add_arguments as _sweep_arguments
+    from .tools.sweep import add_arguments as _sweep_arguments
     _sweep_arguments(p)
     p.set_defaults(func=_cmd_sweep)
-    p = sub.add_parser("train", help="collect training data, train and export the scenario's DNN")
-    p.add_argument("scenario")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--force", action="store_true", help="retrain even if a matching model exists")
-    p.set_defaults(func=_cmd_train)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="reflearn", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    _run_commands(sub)
+    _tool_commands(sub)
     args = parser.parse_args(argv)
-    from .dnn import ModelError
-    from .fmu import FmuError
+    from .dnn.network import ModelError
+    from .fmi.component import FmuError
     from .scenario import ScenarioError
     try:
         return args.func(args)

@@ -14,86 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
-from . import checkpoint, fmubuild
-from .components import IdentityGenerator, IterationRecord, LearningStopped, NoLearner
-from .fmu import FmuComponent, FmuError, VariableMap
+from . import checkpoint
+from .fmi.component import FmuError
 from .metrics import tracking_metrics
-from .results import RunFolder, read_signals, write_json, write_signals
+from .report import write_report
+from .results import RunFolder, write_json, write_signals
+from .roles import IterationRecord, LearningStopped, Plant
 from .scenario import ScenarioError, digest
-from .trajectories import NurbsSpec, random_nurbs
-
-
-def resolve_fmu(spec: str, fmi_version: int = 2) -> Path:
-    if spec.startswith("bundled:"):
-        return fmubuild.bundled_fmu(spec.split(":", 1)[1], fmi_version)
-    return Path(spec)
-
-
-def make_plant(plant: dict, extra_parameters: dict | None = None, file="<scenario>") -> FmuComponent:
-    names = {sig: e["name"] for sig, e in plant["map"].items()}
-    scales = {sig: e["scale"] for sig, e in plant["map"].items() if "scale" in e}
-    params = {**plant["parameters"], **(extra_parameters or {})}
-    path = resolve_fmu(plant["fmu"], plant["fmi_version"])
-    isolate = plant.get("isolate", "auto") == "on" or (plant.get("isolate", "auto") == "auto"
-                                                        and not plant["fmu"].startswith("bundled:"))
-    try:
-        if isolate:
-            from .isolation import IsolatedFmu
-            return IsolatedFmu(path, VariableMap(names, scales), params, step=plant["step"] or None,
-                               step_timeout=plant["step_timeout"], iteration_timeout=plant["iteration_timeout"])
-        return FmuComponent(path, VariableMap(names, scales), params, step=plant["step"] or None)
-    except FmuError as e:
-        raise ScenarioError(file, "plant", str(e)) from None
-
-
-def make_trajectory(traj: dict, step: float, file="<scenario>") -> tuple[np.ndarray, np.ndarray]:
-    if traj["kind"] == "nurbs":
-        spec = NurbsSpec(seed=traj["seed"], duration=traj["duration"], sample_time=step, low=traj["low"],
-                         high=traj["high"], max_speed=traj["max_speed"], dt_min=traj["dt_min"], dt_max=traj["dt_max"])
-        return random_nurbs(spec)
-    path = Path(traj["file"])
-    try:
-        data = read_signals(path)
-    except (OSError, ValueError) as e:
-        raise ScenarioError(file, "trajectory.file", f"cannot read {path}: {e}") from None
-    if "time" not in data or "x_d" not in data:
-        raise ScenarioError(file, "trajectory.file", f"{path} needs columns 'time' and 'x_d'")
-    t = np.arange(0, data["time"][-1] - data["time"][0] + step / 2, step)
-    return t, np.interp(t + data["time"][0], data["time"], data["x_d"])
-
-
-def make_generator(method: dict, resolved: dict, plant: FmuComponent, file):
-    kind = method["generator"]
-    if kind == "identity":
-        return IdentityGenerator()
-    if kind == "dnn":
-        from .dnn import DnnGenerator, ensure_model
-        return DnnGenerator(ensure_model(resolved, method, plant))
-    if kind == "forward_dnn":
-        from .dnn import ForwardDnnGenerator, ensure_model
-        return ForwardDnnGenerator(ensure_model(resolved, method, plant, kind="forward"))
-    if kind == "fmu":
-        from .components import FmuGenerator
-        comp = FmuComponent(method["generator_fmu"], inputs=("x_d",), outputs=("x_r",), required=("x_d", "x_r"),
-                            step=plant.step)
-        return FmuGenerator(comp)
-    raise ScenarioError(file, "method.generator", f"unknown generator {kind!r}")
-
-
-def make_learner(method: dict, step: float, file):
-    kind, opts = method["learner"], dict(method["learner_options"])
-    try:
-        if kind == "none":
-            return NoLearner()
-        if kind == "rbfnn":
-            from .rbfnn import RbfnnLearner
-            return RbfnnLearner(sample_time=step, **opts)
-        if kind in ("ilc_uff", "ilc_reference"):
-            from .ilc import IlcLearner
-            return IlcLearner(target="u_ff" if kind == "ilc_uff" else "x_r", sample_time=step, **opts)
-    except (TypeError, ValueError) as e:
-        raise ScenarioError(file, "method.learner_options", f"method {method['name']}: {e}") from None
-    raise ScenarioError(file, "method.learner", f"unknown learner {kind!r}")
+from .wiring import make_generator, make_learner, make_plant, make_trajectory
 
 
 class Progress:
@@ -120,93 +48,133 @@ class Progress:
             self.bar.close()
 
 
-def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t, x_d, plant: FmuComponent,
+class MethodRun:
+    """One method of a scenario: its learner, the command of the next iteration, the best so far,
+    and its entry in metrics.json; started fresh or from its checkpoint."""
+
+    def __init__(self, method: dict, resolved: dict, folder: RunFolder, metrics: dict, t, x_d, plant: Plant,
+                 file, quiet=False):
+        self.method, self.resolved, self.folder, self.metrics = method, resolved, folder, metrics
+        self.t, self.x_d, self.plant, self.file, self.quiet = t, x_d, plant, file, quiet
+        self.name = method["name"]
+        self.n_iter = method["iterations"] or resolved["run"]["iterations"]
+        self.learner = make_learner(method, plant.step, file)
+        self.best = None            # (iteration, metrics, command)
+        self.next_iteration = 1
+
+    def start(self) -> None:
+        """Generator and learner.start: the command of iteration 1."""
+        entry = self.entry = self.metrics["methods"].setdefault(self.name, {"iterations": [], "status": "running"})
+        generator, stored = make_generator(self.method, self.resolved, self.plant, self.file)
+        if stored is not None:
+            entry["model"] = str(Path(stored.path).resolve())
+            if stored.mismatch:
+                entry["model_mismatch"] = stored.mismatch
+        t0 = time.perf_counter()
+        first = generator.generate(self.t, self.x_d)
+        entry["generator_seconds"] = time.perf_counter() - t0
+        if first.u_ff is not None and "u_ff" not in self.plant.inputs:
+            raise ScenarioError(self.file, "plant.map.u_ff", f"method {self.name} needs a u_ff input, and the plant has none")
+        self.command = self.learner.start(self.t, self.x_d, first)
+
+    def restore(self, saved: dict) -> None:
+        """Continue after the checkpointed iteration; the generator is not run again."""
+        self.entry = self.metrics["methods"][self.name] = saved["entry"]
+        self.learner.set_state(saved["learner"])
+        self.command, self.best = saved["command"], saved["best"]
+        self.next_iteration = saved["iteration"] + 1
+        if not self.quiet:
+            print(f"  {self.name}: resuming after iteration {saved['iteration']}", file=sys.stderr)
+
+    def iterate(self, j: int) -> dict:
+        """Run iteration j on the plant, write it, keep the best; returns its metrics."""
+        command, plant = self.command, self.plant
+        inputs = {"x_r": command.x_r} if command.u_ff is None else {"x_r": command.x_r, "u_ff": command.u_ff}
+        violation = plant.range_violation(inputs)
+        if violation:
+            raise LearningStopped(f"iteration {j}: {violation}")
+        fresh_noise = self.resolved["run"]["fresh_noise"] and "noise_seed" in plant.variables
+        seed = noise_seed_for(plant.parameters, plant.variables, j) if fresh_noise else None
+        self.x = plant.simulate(inputs, overrides=None if seed is None else {"noise_seed": seed})["x"]
+        m = tracking_metrics(self.x, self.x_d)
+        self.folder.write_iteration(self.name, j, self.t, self.x_d, command.x_r, command.u_ff, self.x)
+        self.entry["iterations"].append(m)
+        if self.best is None or m["e_rms"] < self.best[1]["e_rms"]:
+            self.best = (j, m, command)
+        self.entry["final_iteration"] = self.best[0]
+        self.folder.write_metrics(self.metrics)
+        return m
+
+    def learn(self, j: int, m: dict) -> None:
+        """The learner's next command from iteration j, then the checkpoint."""
+        c = self.command
+        self.command = self.learner.update(IterationRecord(j, self.t, self.x_d, c.x_r, c.u_ff, self.x, m))
+        checkpoint.save(self.folder, self.name, j, self.entry, self.learner.state(), self.command, self.best)
+
+    def loop(self) -> None:
+        """Iterations until done, converged, stopped by the learner or failed by the plant."""
+        entry, threshold = self.entry, self.resolved["run"]["threshold"]
+        progress = Progress(self.n_iter, self.name, self.quiet)
+        try:
+            for j in range(self.next_iteration, self.n_iter + 1):
+                t1 = time.perf_counter()
+                m = self.iterate(j)
+                seconds = entry.setdefault("iteration_seconds", [])
+                seconds.append(time.perf_counter() - t1)
+                progress.update(j, m, seconds[-1])
+                if threshold > 0 and m["e_rms"] < threshold:
+                    entry["status"] = "converged"
+                    entry["message"] = f"e_rms {m['e_rms']:.4g} um below the threshold {threshold:g} um at iteration {j}"
+                    entry["final_iteration"], self.best = j, (j, m, self.command)
+                    break
+                if j < self.n_iter:
+                    self.learn(j, m)
+                    seconds[-1] = time.perf_counter() - t1     # plant, results and learner
+            else:
+                entry["status"] = "done"
+        except LearningStopped as e:
+            entry["status"] = "stopped"
+            kept = f"kept the reference of iteration {self.best[0]} (e_rms {self.best[1]['e_rms']:.4g} um)" \
+                if self.best else "nothing ran"
+            entry["message"] = f"{e}; {kept}"
+        except FmuError as e:
+            entry["status"] = "failed"
+            kept = f"; kept the reference of iteration {self.best[0]}" if self.best else ""
+            entry["message"] = (f"plant failed in iteration {len(entry['iterations']) + 1}: {e}{kept}; "
+                                f"`reflearn run SCENARIO --resume {self.folder.root}` retries from there")
+            print(f"reflearn: {self.name}: {entry['message']}", file=sys.stderr)
+        finally:
+            progress.close()
+            self.folder.write_metrics(self.metrics)
+
+    def finish(self) -> None:
+        """The best reference as final_reference.csv, and the final checkpoint."""
+        if self.best is None:
+            return
+        j, m, cmd = self.best
+        write_signals(self.folder.method_dir(self.name) / "final_reference.csv",
+                      {"time": self.t, "x_r": cmd.x_r, "u_ff": np.zeros_like(self.t) if cmd.u_ff is None else cmd.u_ff})
+        if self.entry["status"] != "failed":     # a failed iteration is retried on resume from the last checkpoint
+            checkpoint.save(self.folder, self.name, len(self.entry["iterations"]), self.entry, self.learner.state(),
+                            cmd, self.best)
+
+
+def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t, x_d, plant: Plant,
                file, quiet=False, resume=False) -> dict:
-    run = resolved["run"]
-    n_iter = method["iterations"] or run["iterations"]
-    name = method["name"]
-    saved = checkpoint.load(folder, name) if resume else None
+    """Run one method (or continue it from its checkpoint); returns its metrics entry."""
+    saved = checkpoint.load(folder, method["name"]) if resume else None
     if saved and saved["entry"]["status"] in ("done", "converged", "stopped"):
-        metrics["methods"][name] = saved["entry"]          # finished before the interruption
+        metrics["methods"][method["name"]] = saved["entry"]          # finished before the interruption
         folder.write_metrics(metrics)
         return saved["entry"]
-    entry = metrics["methods"].setdefault(name, {"iterations": [], "status": "running"})
-    generator = make_generator(method, resolved, plant, file)
-    if getattr(generator, "model_dir", None):
-        entry["model"] = str(Path(generator.model_dir).resolve())
-        if method.get("model_mismatch"):
-            entry["model_mismatch"] = method.pop("model_mismatch")
-    learner = make_learner(method, plant.step, file)
-    t0 = time.perf_counter()
-    first = generator.generate(t, x_d)
-    entry["generator_seconds"] = time.perf_counter() - t0
-    if first.u_ff is not None and "u_ff" not in plant.inputs:
-        raise ScenarioError(file, "plant.map.u_ff", f"method {name} needs a u_ff input, and the plant has none")
-    command = learner.start(t, x_d, first)
-    progress = Progress(n_iter, name, quiet)
-    best = None
-    start = 1
+    run = MethodRun(method, resolved, folder, metrics, t, x_d, plant, file, quiet)
     if saved:
-        entry = metrics["methods"][name] = saved["entry"]
-        learner.set_state(saved["learner"])
-        command, best, start = saved["command"], saved["best"], saved["iteration"] + 1
-        if not quiet:
-            print(f"  {name}: resuming after iteration {saved['iteration']}", file=sys.stderr)
-    fresh_noise = run["fresh_noise"] and "noise_seed" in plant.variables
-    try:
-        for j in range(start, n_iter + 1):
-            t1 = time.perf_counter()
-            inputs = {"x_r": command.x_r}
-            if command.u_ff is not None:
-                inputs["u_ff"] = command.u_ff
-            violation = plant.range_violation(inputs)
-            if violation:
-                raise LearningStopped(f"iteration {j}: {violation}")
-            seed = noise_seed_for(plant.parameters, plant.variables, j) if fresh_noise else None
-            out = plant.simulate(inputs, overrides=None if seed is None else {"noise_seed": seed})
-            m = tracking_metrics(out["x"], x_d)
-            folder.write_iteration(name, j, t, x_d, command.x_r, command.u_ff, out["x"])
-            entry["iterations"].append(m)
-            entry.setdefault("iteration_seconds", []).append(time.perf_counter() - t1)
-            if best is None or m["e_rms"] < best[1]["e_rms"]:
-                best = (j, m, command)
-            entry["final_iteration"] = best[0]
-            folder.write_metrics(metrics)
-            progress.update(j, m, time.perf_counter() - t1)
-            if run["threshold"] > 0 and m["e_rms"] < run["threshold"]:
-                entry["status"] = "converged"
-                entry["message"] = f"e_rms {m['e_rms']:.4g} um below the threshold {run['threshold']:g} um at iteration {j}"
-                entry["final_iteration"] = j
-                best = (j, m, command)
-                break
-            if j < n_iter:
-                command = learner.update(IterationRecord(j, t, x_d, command.x_r, command.u_ff, out["x"], m))
-                entry["iteration_seconds"][-1] = time.perf_counter() - t1     # plant, results and learner
-                checkpoint.save(folder, name, j, entry, learner.state(), command, best)
-        else:
-            entry["status"] = "done"
-    except LearningStopped as e:
-        entry["status"] = "stopped"
-        kept = f"kept the reference of iteration {best[0]} (e_rms {best[1]['e_rms']:.4g} um)" if best else "nothing ran"
-        entry["message"] = f"{e}; {kept}"
-    except FmuError as e:
-        entry["status"] = "failed"
-        kept = f"; kept the reference of iteration {best[0]}" if best else ""
-        entry["message"] = (f"plant failed in iteration {len(entry['iterations']) + 1}: {e}{kept}; "
-                            f"`reflearn run SCENARIO --resume {folder.root}` retries from there")
-        print(f"reflearn: {name}: {entry['message']}", file=sys.stderr)
-    finally:
-        progress.close()
-    folder.write_metrics(metrics)
-    if best is None:
-        return entry
-    j, m, cmd = best
-    write_signals(folder.method_dir(name) / "final_reference.csv",
-                  {"time": t, "x_r": cmd.x_r, "u_ff": np.zeros_like(t) if cmd.u_ff is None else cmd.u_ff})
-    folder.write_metrics(metrics)
-    if entry["status"] != "failed":     # a failed iteration is retried on resume from the last checkpoint
-        checkpoint.save(folder, name, len(entry["iterations"]), entry, learner.state(), cmd, best)
-    return entry
+        run.restore(saved)
+    else:
+        run.start()
+    run.loop()
+    run.finish()
+    return run.entry
 
 
 def run_scenario(resolved: dict, file="<scenario>", quiet=False, resume=False) -> Path:
@@ -214,7 +182,6 @@ def run_scenario(resolved: dict, file="<scenario>", quiet=False, resume=False) -
 
     resume: continue the run in resolved["run"]["out"] from its last finished iteration,
     after checking that neither the scenario nor an FMU changed."""
-    from .report import write_report
     folder = RunFolder(resolved["run"]["out"], resolved["run"]["signals"])
     base_plant = make_plant(resolved["plant"], file=file)
     identity = checkpoint.run_identity(resolved, [base_plant.path] + [
@@ -249,7 +216,7 @@ def noise_seed_for(parameters: dict, variables: dict, j: int) -> int:
     return int(float(parameters.get("noise_seed", start if start is not None else 1))) + j - 1
 
 
-def _start_values(plant: FmuComponent) -> dict:
+def _start_values(plant: Plant) -> dict:
     out = {}
     for v in plant.md.modelVariables:
         if v.causality == "parameter" and v.start is not None:

@@ -1,6 +1,7 @@
 """Plots and report.md of a run folder, in the manner of the paper's Figs. 9-12."""
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import matplotlib
@@ -9,19 +10,29 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .results import RunFolder, atomic_write_text, safe_name  # noqa: E402
+from .results import RunFolder, atomic_write_bytes, atomic_write_text, safe_name  # noqa: E402
 
 METRICS = (("e_max", "e_max [um]"), ("e_rms", "e_rms [um]"), ("e_raver", "e_raver [%]"))
 
 
 def save_figure(fig, path: Path) -> Path:
-    """Write a figure as PNG atomically and close it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    """Write a figure as PNG atomically (results.atomic_write_bytes) and close it."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
     plt.close(fig)
-    tmp.replace(path)
+    atomic_write_bytes(path, buf.getvalue())
     return path
+
+
+def loss_figure(history: dict):
+    """Training and validation loss per epoch of a DNN training (reflearn.dnn.train)."""
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.semilogy(history["train"], label="train")
+    ax.semilogy(history["val"], label="validation")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("MSE (normalised)")
+    ax.legend()
+    return fig
 
 
 def _save(fig, path: Path) -> str:
@@ -45,13 +56,9 @@ def markdown_table(metrics: dict) -> str:
     return "\n".join(lines)
 
 
-def write_report(root: str | Path) -> Path:
-    folder = RunFolder(root)
-    metrics = folder.read_metrics()
-    plots_dir = folder.root / "plots"
+def _final_iteration_figures(folder: RunFolder, metrics: dict, methods: list[str], plots_dir: Path) -> list:
+    """Trajectory and zoom (Fig. 9), error over time (Fig. 10 / 11a): the final iteration of each method."""
     images = []
-    methods = [n for n, m in metrics["methods"].items() if m["iterations"]]
-    # trajectory and zoom (Fig. 9), error over time (Fig. 10 / 11a): final iteration of each method
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 6))
     fig_e, ax_e = plt.subplots(figsize=(9, 3.5))
     for k, name in enumerate(methods):
@@ -78,6 +85,12 @@ def write_report(root: str | Path) -> Path:
     ax_e.set_ylabel("e = x - x_d [um]")
     ax_e.legend(fontsize=7)
     images.append(("Tracking error over time (final iteration)", _save(fig_e, plots_dir / "error.png")))
+    return images
+
+
+def _convergence_figure(metrics: dict, methods: list[str], plots_dir: Path) -> list:
+    """e_max, e_rms, e_raver over iterations (Figs. 11b, 12), where some method ran more than one."""
+    images = []
     if any(len(metrics["methods"][n]["iterations"]) > 1 for n in methods):
         fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
         fig.subplots_adjust(wspace=0.35)
@@ -92,6 +105,17 @@ def write_report(root: str | Path) -> Path:
             ax.set_ylabel(label)
         axes[0].legend(fontsize=7)
         images.append(("Convergence over iterations (Figs. 11b, 12)", _save(fig, plots_dir / "convergence.png")))
+    return images
+
+
+def write_report(root: str | Path) -> Path:
+    """report.md with its plots, from a run folder's metrics.json and iteration files."""
+    folder = RunFolder(root)
+    metrics = folder.read_metrics()
+    plots_dir = folder.root / "plots"
+    methods = [n for n, m in metrics["methods"].items() if m["iterations"]]
+    images = (_final_iteration_figures(folder, metrics, methods, plots_dir)
+              + _convergence_figure(metrics, methods, plots_dir))
     text = [f"# {metrics['name']}", ""]
     if metrics.get("description"):
         text += [metrics["description"], ""]

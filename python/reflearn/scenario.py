@@ -24,7 +24,7 @@ class ScenarioError(ValueError):
 
 @dataclass(frozen=True)
 class F:
-    """One field: its types, default (REQUIRED if none), allowed values, description."""
+    """One field: its types, default (or required), allowed values, lower bound, description."""
     types: tuple
     default: Any = None
     required: bool = False
@@ -41,7 +41,6 @@ SCHEMA = {
         "iterations": F((int,), 1, doc="iterations N of the same task", min=1),
         "threshold": F(NUM, 0.0, doc="stop learning when e_rms [um] falls below this (0: never)", min=0),
         "out": F((str,), "", doc="output folder (default results/NAME, relative to the working directory)"),
-        "seed": F((int,), 0, doc="seed for everything random that the scenario does not seed itself"),
         "description": F((str,), "", doc="free text, shown in the report"),
         "signals": F((str,), "csv", choices=("csv", "npz"), doc="per-iteration signal files: CSV (fmpy read_csv) "
                      "or numpy .npz (faster for long trajectories)"),

@@ -6,7 +6,7 @@ repetition the host sets x_d(k), x_init(k) (the reference to start from: x_d, or
 x_r_off for hybrid learning) and x(k) (the stage's measured position at t_k), reads x_r(k)
 (computed from the inputs and the weights: direct feedthrough, no step needed), applies it
 to the stage, then calls doStep. After the last sample of a repetition the per-point weights
-are updated by Eq. (22) (reflearn.rbfnn.RbfnnLearner, the same code as the master's Python
+are updated by Eq. (22) (reflearn.learn.rbfnn.RbfnnLearner, the same code as the master's Python
 slave), and the next repetition plays the new reference. During the first repetition x_r = x_init.
 The host resets the stage for every repetition, not this FMU.
 
@@ -58,7 +58,7 @@ class ReflearnRbfnnLearner(Fmi2Slave):
                                        description="1 when the divergence guard stopped learning (best kept)"))
 
     def exit_initialization_mode(self):
-        from reflearn.rbfnn import RbfnnLearner
+        from reflearn.learn.rbfnn import RbfnnLearner
         n = int(self.period_samples)
         self.learner = RbfnnLearner(sample_time=self.sample_time, alpha=self.alpha, K=self.K, gain=self.gain,
                                     cutoff=self.cutoff)
@@ -78,7 +78,7 @@ class ReflearnRbfnnLearner(Fmi2Slave):
         return float(self.reference[min(self.k, len(self.reference) - 1)])
 
     def do_step(self, current_time, step_size):
-        from reflearn.components import Command, IterationRecord, LearningStopped
+        from reflearn.roles import Command, IterationRecord, LearningStopped
         from reflearn.metrics import tracking_metrics
         for name in self.buf:
             self.buf[name][self.k] = getattr(self, name)

@@ -4,7 +4,7 @@ A vendor's binary may crash, hang or call exit(); in this process that only ends
 process. Progress goes to stderr one phase a line (so the parent can say where it died);
 the result is one JSON object on stdout.
 
-    python -m reflearn.probe FMU --map SIGNAL=NAME ... [--scale SIGNAL=FACTOR ...]
+    python -m reflearn.tools.probe FMU --map SIGNAL=NAME ... [--scale SIGNAL=FACTOR ...]
 """
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import sys
 
 import numpy as np
 
-from .fmu import FmuComponent, VariableMap
+from ..fmi.component import FmuComponent, VariableMap
 
 
 def phase(name: str) -> None:

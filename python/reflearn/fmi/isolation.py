@@ -15,7 +15,7 @@ import multiprocessing as mp
 import signal
 import time
 
-from .fmu import FmuComponent, FmuError
+from .component import FmuComponent, FmuError, FmuInterface
 
 STARTUP_TIMEOUT = 120.0    # s for the child to import Python and open the FMU
 
@@ -43,16 +43,15 @@ def _serve(conn, args: dict, progress):
             conn.send(("error", str(e)))
 
 
-class IsolatedFmu:
+class IsolatedFmu(FmuInterface):
+    """roles.Plant with its FMU in a child process: the description is read here, the binary
+    is loaded and stepped only in the child (an FmuComponent there)."""
+
     def __init__(self, path, varmap=None, parameters=None, step_timeout: float = 10.0,
                  iteration_timeout: float = 600.0, **kwargs):
+        described = {k: v for k, v in kwargs.items() if k in ("inputs", "outputs", "required", "step")}
+        super().__init__(path, varmap, parameters, **described)
         self._args = dict(path=path, varmap=varmap, parameters=parameters, **kwargs)
-        self.local = FmuComponent(**self._args)           # description only: loads no binary
-        self.path, self.md, self.variables = self.local.path, self.local.md, self.local.variables
-        self.inputs, self.outputs, self.step = self.local.inputs, self.local.outputs, self.local.step
-        self.fmi_version = self.local.fmi_version
-        self.parameters = self.local.parameters
-        self.range_violation = self.local.range_violation
         self.step_timeout, self.iteration_timeout = step_timeout, iteration_timeout
         self._ctx = mp.get_context("spawn")
         self._proc = None
@@ -125,4 +124,3 @@ class IsolatedFmu:
             except (OSError, BrokenPipeError):
                 pass
         self._kill()
-        self.local.close()

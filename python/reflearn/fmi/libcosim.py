@@ -12,7 +12,7 @@ def run_libcosim(fmu: str | Path, inputs: dict[str, np.ndarray], outputs: list[s
     """Step `fmu` len(inputs) - 1 times; output sample k (k >= 1) is at t_k = k * step.
 
     Sample 0 is not observable before the first step under libcosim and is NaN.
-    Input sample k is held during [t_k, t_k+1), as in reflearn.fmu.FmuComponent.simulate.
+    Input sample k is held during [t_k, t_k+1), as in reflearn.fmi.component.FmuComponent.simulate.
     """
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level

@@ -8,8 +8,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-from .export import PLAYER, UNITS, ExportError, Kept, default_out, load_reference, plant_fmu, player_fmu
-from .results import safe_name
+from .reference import PLAYER, UNITS, ExportError, Kept, default_out, load_reference, plant_fmu, player_fmu
+from ..fmi.component import FmuError, VariableMap, connect_signal, declared_unit
+from ..results import safe_name
 
 SYSTEM_KINDS = ("ssp", "osp")
 
@@ -25,7 +26,6 @@ class Wiring:
 
 def _wiring(kept: Kept) -> Wiring:
     from fmpy import read_model_description
-    from .fmu import FmuError, VariableMap, connect_signal, declared_unit
     path = plant_fmu(kept.plant, 2)
     md = read_model_description(str(path), validate=False)
     if md.fmiVersion != "2.0":
@@ -74,7 +74,6 @@ def _unit_xml(md, used: set) -> list[str]:
 def system_description(kept: Kept, wiring: Wiring, player_source: str, plant_source: str) -> str:
     """SystemStructure.ssd (SSP 1.0): components player and plant, the plant's parameters of
     the exported iteration, connections x_r (and u_ff) with their units."""
-    from .fmu import declared_unit
     variables = {v.name: v for v in wiring.plant_md.modelVariables}
     unit = lambda name: declared_unit(variables[name])
     conn = lambda name, kind, u: (f'          <ssd:Connector name={quoteattr(name)} kind="{kind}">'

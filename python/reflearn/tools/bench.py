@@ -25,12 +25,20 @@ from pathlib import Path
 
 import numpy as np
 
-from . import fmubuild
-from .components import Command, IterationRecord
-from .fmu import FmuComponent
-from .metrics import tracking_metrics
+from ..fmi import build as fmubuild
+from ..roles import Command, IterationRecord
+from ..fmi.component import FmuComponent
+from ..metrics import tracking_metrics
+from .. import scenario
+from ..dnn.store import ensure_model
+from ..fmi.archive import safe_extract
+from ..fmi.isolation import IsolatedFmu
+from ..learn.rbfnn import RbfnnLearner
+from ..master import run_scenario
+from ..results import RunFolder
+from ..wiring import make_plant
 
-DRIVER_SOURCE = Path(__file__).parent / "c" / "driver.c"
+DRIVER_SOURCE = Path(__file__).parents[1] / "fmi" / "c" / "driver.c"
 
 
 def machine() -> dict:
@@ -76,7 +84,6 @@ def bench_fmu(fmu: Path, steps: int, repeat: int, tmp: Path, driver: Path, log) 
     x_r = 30 + 20 * np.sin(2 * np.pi * 5 * t)
     rows = {}
     unz = tmp / fmu.stem
-    from .archive import safe_extract
     safe_extract(fmu, unz)
     lib = unz / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
     log(f"  {fmu.name}: (a) C driver")
@@ -94,7 +101,6 @@ def bench_fmu(fmu: Path, steps: int, repeat: int, tmp: Path, driver: Path, log) 
     rows["b_master_per_step_python"] = _stats(_timed(lambda: slow.update(slow_comp.simulate({"x_r": x_r})),
                                                      max(1, repeat // 2)), steps)
     log(f"  {fmu.name}: (b'') master, plant isolated in a child process")
-    from .isolation import IsolatedFmu
     iso = IsolatedFmu(fmu, inputs=("x_r",), outputs=("x",))
     iso.simulate({"x_r": x_r[:100]})            # start the child outside the timing
     isolated = {}
@@ -103,8 +109,6 @@ def bench_fmu(fmu: Path, steps: int, repeat: int, tmp: Path, driver: Path, log) 
     iso.close()
     agree = bool(np.array_equal(fast["x"], slow["x"]) and np.array_equal(fast["x"], isolated["x"]))
     log(f"  {fmu.name}: (c) one learning iteration")
-    from .rbfnn import RbfnnLearner
-    from .results import RunFolder
     learner = RbfnnLearner(sample_time=h)
     learner.guard.patience = 10 ** 9
     for signals, row in (("npz", "c_learning_iteration"), ("csv", "c_learning_iteration_csv_results")):
@@ -127,7 +131,7 @@ def bench_fmu(fmu: Path, steps: int, repeat: int, tmp: Path, driver: Path, log) 
     rows["d_fmpy_simulate_fmu"] = _stats(_timed(fmpy_run, max(1, repeat // 2)), steps)
     log(f"  {fmu.name}: (e) libcosim")
     try:
-        from .cosim import run_libcosim
+        from ..fmi.libcosim import run_libcosim      # deferred: libcosimpy is an optional (test) dependency
         n_e = min(steps, 20000)       # libcosim is slow: fewer steps, same per-step figure
         rows["e_libcosim"] = _stats(_timed(lambda: run_libcosim(fmu, {"x_r": x_r[:n_e]}, ["x"], h), 1), n_e)
     except ImportError as e:
@@ -142,17 +146,13 @@ def bench_fmu(fmu: Path, steps: int, repeat: int, tmp: Path, driver: Path, log) 
 
 
 def bench_hybrid(duration: float, tmp: Path, log) -> dict:
-    from . import scenario
-    from .master import run_scenario
-    path = Path(__file__).resolve().parents[2] / "scenarios" / "hybrid.toml"
+    path = Path(__file__).resolve().parents[3] / "scenarios" / "hybrid.toml"
     over = [f'run.out="{tmp / "hybrid"}"', f"trajectory.duration={duration}", 'run.signals="npz"']
     resolved = scenario.load(path, over)
     resolved["method"] = [m for m in resolved["method"] if m["name"] == "Hybrid"]
     t0 = time.perf_counter()
-    from .dnn import ensure_model
-    from .master import make_plant
     plant = make_plant(resolved["plant"])
-    model_dir = ensure_model(resolved, resolved["method"][0], plant, log=log)
+    model_dir = ensure_model(resolved, resolved["method"][0], plant, log=log).path
     meta = json.loads((model_dir / "model.json").read_text())
     t1 = time.perf_counter()
     root = run_scenario(resolved, quiet=True)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import math
 
-from .components import LearningStopped
+from ..roles import LearningStopped
 
 
 class DivergenceGuard:

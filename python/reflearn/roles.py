@@ -1,8 +1,8 @@
-"""The interfaces the master connects: what a generator gives, what a learner sees.
+"""The roles the master connects, one protocol each, and the data that passes between them.
 
-- A *plant* has `step` (its sample time) and `simulate(inputs) -> outputs` over whole
-  sequences: an FMU (reflearn.fmu.FmuComponent, or reflearn.isolation.IsolatedFmu in a
-  child process).
+- A *plant* (Plant) is described by its FMU's interface and steps whole sequences:
+  reflearn.fmi.component.FmuComponent in this process, reflearn.fmi.isolation.IsolatedFmu in a
+  child process; both are an fmi.component.FmuInterface plus `simulate` and `close`.
 - A *generator* turns the desired trajectory x_d into the first Command (x_r, u_ff) at
   once: identity, the offline DNN, or a generator FMU stepped through x_d.
 - A *learner* starts from that Command and returns the next one after each iteration
@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -40,9 +41,21 @@ class LearningStopped(Exception):
 
 
 class Plant(Protocol):
-    step: float
+    """What the master, the DNN's data collection and the tools use of a plant."""
+    path: Path                       # the FMU file
+    md: object                       # its fmpy ModelDescription
+    step: float                      # [s] one sample: one FMU step
+    variables: dict                  # FMU variable name -> fmpy ModelVariable
+    parameters: dict                 # FMU variable name -> value set before every run
+    inputs: dict                     # our signal name (x_r, u_ff, d) -> fmi.component.Mapped
+    outputs: dict                    # our signal name (x, ...) -> fmi.component.Mapped
 
-    def simulate(self, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]: ...
+    def range_violation(self, inputs: dict[str, np.ndarray]) -> str | None: ...
+
+    def simulate(self, inputs: dict[str, np.ndarray], n: int | None = None,
+                 overrides: dict | None = None) -> dict[str, np.ndarray]: ...
+
+    def close(self) -> None: ...
 
 
 class Generator(Protocol):
@@ -70,11 +83,10 @@ class NoLearner:
     """Keeps the generator's command for every iteration."""
 
     def start(self, t, x_d, first):
-        self.command = first
         return first
 
     def update(self, record):
-        return self.command
+        return Command(record.x_r, record.u_ff)
 
     def state(self) -> dict:
         return {}

@@ -34,9 +34,9 @@ import warnings
 
 import numpy as np
 
-from .components import Command, IterationRecord
-from .safety import DivergenceGuard
-from .signals import smooth_derivative, zero_phase_lowpass
+from ..roles import Command, IterationRecord
+from .guard import DivergenceGuard
+from .filters import smooth_derivative, zero_phase_lowpass
 
 
 class RbfnnLearner:
@@ -72,7 +72,11 @@ class RbfnnLearner:
         return np.column_stack([pos, vel])
 
     def activations(self, Z: np.ndarray) -> np.ndarray:
-        """S(Z_k), shape (N, nodes), with centres c_kj = Z_k + (offset_j, 0)."""
+        """S(Z_k), shape (N, nodes), with centres c_kj = Z_k + (offset_j, 0) (Eq. 13).
+
+        |Z_k - c_kj| = |offset_j| whatever Z_k is, so every row is the same vector
+        exp(-offset_j^2 / (2 width^2)): Z only places the centres. Written in Eq. (13)'s form
+        so that other centre choices drop in here."""
         centres = Z[:, None, :] + np.stack([self.offsets, np.zeros_like(self.offsets)], axis=-1)[None]
         d2 = np.sum((Z[:, None, :] - centres) ** 2, axis=-1)
         return np.exp(-d2 / (2 * self.width ** 2))

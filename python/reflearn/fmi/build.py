@@ -23,7 +23,7 @@ from xml.sax.saxutils import quoteattr
 
 import fmpy
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
+REPO_ROOT = Path(__file__).resolve().parents[3]
 FMU_SOURCE_DIR = REPO_ROOT / "fmus"
 DEFAULT_OUT_DIR = REPO_ROOT / "build" / "fmus"
 COMMON_DIR = FMU_SOURCE_DIR / "common"

@@ -3,7 +3,7 @@
 Checks, in order, each pass / warn / fail with a one-line reason and a fix where it fails:
 the archive (before anything is extracted), the model description (fmpy's validation),
 FMI version and co-simulation, a binary for this platform, the mapped interface (x_r, x
-and the optional u_ff and d), then the behaviour, in a child process (reflearn.probe), so
+and the optional u_ff and d), then the behaviour, in a child process (reflearn.tools.probe), so
 that a crash, a hang or an exit() in the vendor's binary is a failed check, not a dead
 validator. The verdict lists the methods the FMU supports and the scenario snippet.
 """
@@ -21,8 +21,8 @@ from pathlib import Path
 import fmpy
 from fmpy import read_model_description
 
-from .archive import UnsafeArchive, check_archive, safe_extract
-from .fmu import FmuError, VariableMap, connect_signal
+from ..fmi.archive import UnsafeArchive, check_archive, safe_extract
+from ..fmi.component import FmuError, VariableMap, connect_signal
 
 PASS, WARN, FAIL = "pass", "warn", "fail"
 METHODS = {  # method -> signals it needs
@@ -132,7 +132,7 @@ def _interface_checks(rep: Report, md, varmap: VariableMap, fmu_name: str) -> di
 
 
 def _behaviour(rep: Report, path: Path, found: dict, timeout: float) -> None:
-    args = [sys.executable, "-m", "reflearn.probe", str(path)]
+    args = [sys.executable, "-m", "reflearn.tools.probe", str(path)]
     for sig, m in found.items():
         args += ["--map", f"{sig}={m.variable}", "--scale", f"{sig}={m.scale!r}"]
     try:

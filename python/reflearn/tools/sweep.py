@@ -68,10 +68,14 @@ from pathlib import Path
 
 import numpy as np
 
-from . import scenario
-from .report import save_figure as _save
-from .results import atomic_write_text, write_json
-from .scenario import ScenarioError
+from .. import scenario
+from ..report import save_figure as _save
+from ..results import atomic_write_text, write_json
+from ..scenario import ScenarioError
+from ..dnn.store import ensure_model, model_key
+from ..fmi import build as fmubuild
+from ..master import run_scenario
+from ..wiring import make_plant, open_loop_plant
 
 COLUMNS = ("case", "method", "status", "final_iteration", "iterations", "e_max", "e_rms", "e_raver", "error", "message")
 METRICS = (("e_max", "um"), ("e_rms", "um"), ("e_raver", "%"))
@@ -210,7 +214,6 @@ def run_case(scenario_path: str, overrides: list[str], case_dir: str) -> dict:
 
     Returns {"error": "" or "Type: message", "skipped": bool, "seconds": wall time [s], "worker": host:pid}.
     Skips a case that is already finished (Dask may recompute a task whose worker died)."""
-    from .master import run_scenario
     t0 = time.perf_counter()
     out = {"error": "", "skipped": False, "worker": f"{os.uname().nodename}:{os.getpid()}"}
     try:
@@ -229,17 +232,16 @@ def prepare(scenario_path: str, base: list[str]) -> list[str]:
     """Before the fan-out, on one worker: build the bundled FMUs and train every DNN model
     that a method names by path and that does not exist yet, on the unswept scenario.
     Returns what it did, one line each (a model trained on another setup is a warning)."""
-    from . import fmubuild
-    from .master import make_plant
     fmubuild.build_all(log=lambda *_: None)
     resolved = scenario.load(scenario_path, list(base))
     notes = []
     for method in resolved["method"]:
         if method["generator"] not in ("dnn", "forward_dnn") or not method["model"]:
             continue
-        from .dnn import ensure_model, model_key
         kind = "inverse" if method["generator"] == "dnn" else "forward"
         plant = make_plant(resolved["plant"], method["parameters"], file=scenario_path)
+        if kind == "forward":
+            plant = open_loop_plant(resolved, plant, scenario_path)
         meta = Path(method["model"]) / "model.json"
         if not meta.exists():
             ensure_model(resolved, method, plant, kind=kind, log=lambda *_: None)
@@ -261,11 +263,11 @@ def _cores() -> int:
 
 
 def _client(workers: int | None, scheduler: str | None, n_cases: int):
-    import dask
+    import dask      # deferred, like pyarrow and matplotlib below: only sweeps need them
     from distributed import Client, LocalCluster
     if scheduler:
         return Client(scheduler, timeout="30s"), None
-    # non-daemonic workers: an isolated vendor plant (reflearn.isolation) starts a child process
+    # non-daemonic workers: an isolated vendor plant (reflearn.fmi.isolation) starts a child process
     with dask.config.set({"distributed.scheduler.allowed-failures": 0,
                           "distributed.scheduler.worker-saturation": 1.0,
                           "distributed.worker.daemon": False}):
@@ -394,12 +396,6 @@ def write_table(rows: list[dict], out: Path) -> list[Path]:
     return paths + [out / "sweep.parquet"]
 
 
-def read_table(path: str | Path) -> list[dict]:
-    """sweep.csv back as rows of strings."""
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
-
-
 def _methods(rows):
     return list(dict.fromkeys(r["method"] for r in rows if r.get("e_rms") is not None))
 
@@ -525,7 +521,7 @@ def command(args) -> int:
 
 
 def main(argv=None) -> int:
-    """`python -m reflearn.sweep ...`: the same as `reflearn sweep ...`."""
+    """`python -m reflearn.tools.sweep ...`: the same as `reflearn sweep ...`."""
     import argparse
     p = argparse.ArgumentParser(prog="reflearn sweep", description=__doc__.split("\n")[0])
     add_arguments(p)

@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .components import Command, IterationRecord
-from .safety import DivergenceGuard
-from .signals import advance, zero_phase_lowpass
+from ..roles import Command, IterationRecord
+from .guard import DivergenceGuard
+from .filters import advance, zero_phase_lowpass
 
 
 class IlcLearner:

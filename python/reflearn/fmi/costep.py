@@ -14,7 +14,7 @@ from fmpy import read_model_description
 from fmpy.fmi2 import FMU2Slave
 
 from .archive import safe_extract
-from .fmu import set_values
+from .component import set_values
 
 
 class _Slave:

@@ -17,7 +17,8 @@ from fmpy import read_model_description
 from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 
-from .archive import safe_extract
+from .archive import UnsafeArchive, check_archive, safe_extract
+from .build import build_stepper
 
 # factors to our units: value_ours = value_fmu * factor
 UNIT_FACTORS = {
@@ -113,7 +114,6 @@ _STEPPER = []
 def _stepper():
     """The C stepper library, built on first use; None where it cannot be built."""
     if not _STEPPER:
-        from .fmubuild import build_stepper
         lib = None
         try:
             path = build_stepper(log=lambda *_: None)
@@ -130,20 +130,20 @@ def _stepper():
     return _STEPPER[0]
 
 
-class FmuComponent:
-    """A co-simulation FMU stepped by the master.
+class FmuInterface:
+    """What a co-simulation FMU offers the master, read from its model description alone (no
+    binary is loaded): the connected signals, parameters, step and declared input ranges.
 
     inputs/outputs: our signal names to connect. parameters: FMU variable name -> value.
+    The roles.Plant protocol is this interface plus `simulate` and `close`.
     """
 
     def __init__(self, path: str | Path, varmap: VariableMap | None = None, parameters: dict | None = None,
-                 inputs=INPUT_SIGNALS, outputs=OUTPUT_SIGNALS, required=("x_r", "x"), step: float | None = None,
-                 instance_name: str = "plant", per_step: bool = False):
+                 inputs=INPUT_SIGNALS, outputs=OUTPUT_SIGNALS, required=("x_r", "x"), step: float | None = None):
         self.path = Path(path)
         if not self.path.exists():
             raise FmuError(f"FMU not found: {self.path}")
         self.varmap = varmap or VariableMap()
-        from .archive import UnsafeArchive, check_archive
         try:
             check_archive(self.path)
             self.md = read_model_description(str(self.path), validate=False)
@@ -174,14 +174,7 @@ class FmuComponent:
         self.step = float(step or default_step or 0)
         if not self.step:
             raise FmuError(f"{self.path.name}: no step size: the FMU has no DefaultExperiment stepSize, give plant.step")
-        self._unzipdir = safe_extract(self.path)
-        self.instance_name = instance_name
-        self._slave = None
-        self._needs_reset = False
-        self.per_step = per_step      # True: the Python loop instead of the C stepper
-        self.progress = ctypes.c_size_t(0)   # steps done in the current run (shared memory when isolated)
 
-    # ---- interface description ----
     def parameter_names(self) -> list[str]:
         return [v.name for v in self.md.modelVariables if v.causality == "parameter"]
 
@@ -209,6 +202,22 @@ class FmuComponent:
                 return (f"{sig} = {arr[k]:.6g} at t = {k * self.step:.6g} s is outside {m.variable}'s declared "
                         f"range [{lo:g}, {hi:g}] (FMU units)")
         return None
+
+
+class FmuComponent(FmuInterface):
+    """A co-simulation FMU stepped by the master in this process (roles.Plant); the inner loop
+    is C (fmi/c/stepper.c) unless per_step."""
+
+    def __init__(self, path: str | Path, varmap: VariableMap | None = None, parameters: dict | None = None,
+                 inputs=INPUT_SIGNALS, outputs=OUTPUT_SIGNALS, required=("x_r", "x"), step: float | None = None,
+                 instance_name: str = "plant", per_step: bool = False):
+        super().__init__(path, varmap, parameters, inputs, outputs, required, step)
+        self._unzipdir = safe_extract(self.path)
+        self.instance_name = instance_name
+        self._slave = None
+        self._needs_reset = False
+        self.per_step = per_step      # True: the Python loop instead of the C stepper
+        self.progress = ctypes.c_size_t(0)   # steps done in the current run (shared memory when isolated)
 
     # ---- lifecycle ----
     def _new_slave(self):

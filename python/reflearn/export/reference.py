@@ -1,7 +1,7 @@
 """Hand a finished run's learned reference x_r (with u_ff) to other tools: as CSV, as a
 MATLAB .mat file or as a reference-player FMU (fmus/ReferencePlayer). The replayed closed
-loop as SSP / OSP is reflearn.system_export; a trained DNN generator as a C FMU is
-reflearn.generator_export.
+loop as SSP / OSP is reflearn.export.system; a trained DNN generator as a C FMU is
+reflearn.export.generator.
 
 The run folder is read as data only (JSON, CSV, numpy files without pickles). The
 reference exported is the kept one (metrics.json: methods[NAME].final_iteration) unless
@@ -18,8 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import fmubuild
-from .results import safe_name
+from ..fmi import build as fmubuild
+from ..master import noise_seed_for
+from ..results import safe_name
+from ..wiring import resolve_fmu
 
 UNITS = {"time": "s", "x_r": "um", "u_ff": "V"}
 PLAYER = "ReferencePlayer"
@@ -133,7 +135,6 @@ def _replay_parameters(plant: dict, params: dict, run: dict, j: int) -> dict:
     variables = {v.name: v for v in md.modelVariables}
     out = dict(params)
     if run.get("fresh_noise", True) and "noise_seed" in variables:
-        from .master import noise_seed_for
         out["noise_seed"] = noise_seed_for(params, variables, j)
     return out
 
@@ -142,7 +143,6 @@ def _replay_parameters(plant: dict, params: dict, run: dict, j: int) -> dict:
 
 def plant_fmu(plant: dict, fmi_version: int | None = None) -> Path:
     """The run's plant FMU; a bundled plant in the FMI version asked for."""
-    from .master import resolve_fmu
     spec = plant["fmu"]
     if spec.startswith("bundled:"):
         return resolve_fmu(spec, fmi_version or plant.get("fmi_version", 2))
@@ -172,11 +172,6 @@ def write_csv(kept: Kept, out: Path) -> Path:
         {"units": UNITS, "run": str(kept.run_dir), "method": kept.method, "iteration": kept.iteration,
          "sample_time_s": kept.step, "hold": "sample and hold: row k from t_k to t_k+1"}, indent=2) + "\n")
     return out
-
-
-def read_csv(path: str | Path) -> dict[str, np.ndarray]:
-    """Read back what write_csv wrote (columns time, x_r, u_ff)."""
-    return _read_columns(Path(path))
 
 
 def write_mat(kept: Kept, out: Path) -> Path:

@@ -1,0 +1,32 @@
+"""Training data for the DNN: the plant run on seeded random NURBS trajectories (Eq. 9)."""
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+
+from ..trajectories import NurbsSpec, random_nurbs
+
+
+def collect(plant, seeds, duration: float, log=print, drive: str = "x_r") -> dict:
+    """Run `plant` on NURBS trajectories fed to `drive` and record x; {"x": [...], "x_r": [...]}.
+
+    drive = "x_r": the closed loop with x_r = x_d (Offline-DNN data); drive = "u_ff": an open
+    loop driven by a voltage trajectory (Forward-DNN data; 0-60 um maps to 0-60 V at the
+    stage's 1 um/V static gain). The targets (key "x_r" either way) are what was fed in."""
+    xs, targets = [], []
+    for i, seed in enumerate(seeds, 1):
+        t, signal_in = random_nurbs(NurbsSpec(seed=int(seed), duration=duration, sample_time=plant.step))
+        inputs = {drive: signal_in} if drive == "x_r" else {"x_r": np.zeros_like(signal_in), drive: signal_in}
+        xs.append(plant.simulate(inputs)["x"])
+        targets.append(signal_in)
+        log(f"  collected run {i}/{len(seeds)} (NURBS seed {seed}, {len(t)} samples, driving {drive})")
+    return {"x": xs, "x_r": targets}
+
+
+def data_hash(data: dict) -> str:
+    h = hashlib.sha256()
+    for a, b in zip(data["x"], data["x_r"]):
+        h.update(np.ascontiguousarray(a).tobytes())
+        h.update(np.ascontiguousarray(b).tobytes())
+    return h.hexdigest()

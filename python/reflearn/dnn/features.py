@@ -1,0 +1,48 @@
+"""The DNN's inputs (NARX-style, 27 of them): (x, x', x'') at k, k+1, ..., k+LOOKAHEAD.
+
+Measured x (training): derivatives from a zero-phase low-pass (cut-off DERIVATIVE_CUTOFF)
+and central differences, which keeps the 2 nm sensor noise out of them. Desired x_d
+(generation): noise free, so plain central differences, which a causal generator
+(fmus/DnnGenerator) can compute DESIRED_DELAY samples late."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..learn.filters import zero_phase_lowpass
+
+LOOKAHEAD = 8
+DERIVATIVE_CUTOFF = 300.0  # Hz
+DESIRED_DELAY = LOOKAHEAD + 1
+
+
+def _stack_lookahead(base: np.ndarray, n: int) -> np.ndarray:
+    """(N, 3 (LOOKAHEAD+1)) from rows of `base`: [x(k), x'(k), x''(k), x(k+1), ...]; base has
+    at least n + LOOKAHEAD rows, or indices past its end are held at the last row."""
+    idx = np.minimum(np.arange(n)[:, None] + np.arange(LOOKAHEAD + 1)[None, :], len(base) - 1)
+    return base[idx].reshape(n, 3 * (LOOKAHEAD + 1))
+
+
+def features(x: np.ndarray, sample_time: float) -> np.ndarray:
+    """(N, 27): x, x', x'' at k..k+8 (units um, um/s, um/s^2), last samples held at the end."""
+    x = np.asarray(x, float)
+    xf = zero_phase_lowpass(x, DERIVATIVE_CUTOFF, sample_time)
+    d1 = np.gradient(xf, sample_time)
+    d2 = np.gradient(d1, sample_time)
+    return _stack_lookahead(np.column_stack([x, d1, d2]), len(x))
+
+
+def desired_features(x_d: np.ndarray, sample_time: float) -> np.ndarray:
+    """(N, 27): the features of a desired trajectory, laid out as features(); x_d held before
+    the start and after the end, derivatives by central differences."""
+    x_d = np.asarray(x_d, float)
+    xe = np.concatenate([x_d[:1], x_d, np.repeat(x_d[-1:], LOOKAHEAD + 1)])
+    d1 = (xe[2:] - xe[:-2]) / (2 * sample_time)
+    d2 = (xe[2:] - 2 * xe[1:-1] + xe[:-2]) / sample_time ** 2
+    return _stack_lookahead(np.column_stack([xe[1:-1], d1, d2]), len(x_d))
+
+
+def feature_names() -> list[str]:
+    return [f"{s}(k+{i})" for i in range(LOOKAHEAD + 1) for s in ("x", "dx", "ddx")]
+
+
+FEATURE_UNITS = ["um", "um/s", "um/s2"] * (LOOKAHEAD + 1)

@@ -1,0 +1,62 @@
+"""The offline generator (Fig. 3): x_d -> x_r_off with a trained model's ONNX graph in onnxruntime."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..roles import Command
+from .features import desired_features
+from .network import ModelError
+
+FORMAT = "reflearn-dnn/2"         # model.json's format; /2: network.npz replaces weights.pt
+
+
+def read_meta(model_dir: Path) -> dict:
+    path = Path(model_dir) / "model.json"
+    if not path.exists():
+        raise ModelError(f"{path}: not found (train the model with `reflearn train SCENARIO`)")
+    try:
+        meta = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as e:
+        raise ModelError(f"{path}: not JSON ({e})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        found = meta.get("format") if isinstance(meta, dict) else None
+        raise ModelError(f"{path}: format {found!r}, expected {FORMAT!r} (retrain with `reflearn train --force`)")
+    return meta
+
+
+class DnnGenerator:
+    """x_d -> x_r_off: the model folder's model.onnx, checked by the onnx checker, in onnxruntime."""
+
+    def __init__(self, model_dir: str | Path):
+        import onnx                 # deferred: heavy, and only generators need them
+        import onnxruntime as ort
+        self.model_dir = Path(model_dir)
+        self.meta = read_meta(self.model_dir)
+        onnx_path = self.model_dir / "model.onnx"
+        if not onnx_path.exists():
+            raise ModelError(f"{onnx_path}: not found (train it with `reflearn train SCENARIO`)")
+        try:
+            onnx.checker.check_model(str(onnx_path))      # a model file is data: checked before a session opens
+        except Exception as e:      # onnx raises its own ValidationError and protobuf's DecodeError
+            raise ModelError(f"{onnx_path}: refused by the ONNX checker: {str(e).splitlines()[0]}") from None
+        self.session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+        self.sample_time = float(self.meta["sample_time"])
+
+    def predict(self, feats: np.ndarray) -> np.ndarray:
+        return self.session.run(["x_r"], {"features": np.asarray(feats, np.float64)})[0][:, 0]
+
+    def generate(self, t, x_d) -> Command:
+        dt = float(t[1] - t[0])
+        if abs(dt - self.sample_time) > 1e-12:
+            raise ModelError(f"{self.model_dir}: trained at sample time {self.sample_time} s, the plant steps {dt} s")
+        return Command(x_r=self.predict(desired_features(x_d, dt)))
+
+
+class ForwardDnnGenerator(DnnGenerator):
+    """Forward-DNN [27]: x_r = x_d for the PID, u_ff from the open-loop inverse model."""
+
+    def generate(self, t, x_d) -> Command:
+        return Command(x_r=np.array(x_d, float), u_ff=super().generate(t, x_d).x_r)

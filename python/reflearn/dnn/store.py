@@ -1,0 +1,102 @@
+"""Trained models on disk: a folder per model, keyed on what it was trained for, trained when
+absent and refused when stale (a different plant, its parameters, sample time or [dnn] section).
+
+A folder holds model.json (the key, features, units, training figures), network.npz (the
+network: reflearn.dnn.network), model.onnx (derived from it, for onnxruntime), training_data.npz
+and training_loss.png."""
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..report import loss_figure, save_figure
+from ..results import atomic_write_bytes, write_json
+from .data import collect, data_hash
+from .features import DERIVATIVE_CUTOFF, FEATURE_UNITS, LOOKAHEAD, feature_names
+from .generator import FORMAT
+from .network import ModelError
+
+KINDS = {"inverse": "x_r", "forward": "u_ff"}   # model kind -> the input it learns to produce
+
+
+@dataclass
+class StoredModel:
+    path: Path
+    mismatch: list[str] = field(default_factory=list)   # key fields that differ (reuse_model = true)
+
+
+def _fmu_digest(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def model_key(resolved: dict, plant, kind: str = "inverse") -> dict:
+    key = {"kind": kind, "plant_fmu_sha256": _fmu_digest(plant.path), "plant_parameters": plant.parameters,
+           "sample_time": plant.step, "dnn": resolved["dnn"]}
+    if kind == "inverse":      # keep the keys of models trained before Forward-DNN existed
+        del key["kind"]
+    return key
+
+
+def default_model_dir(key: dict) -> Path:
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
+    return Path("models") / f"{'dnn' if 'kind' not in key else 'fwd'}-{digest}"
+
+
+def ensure_model(resolved: dict, method: dict, plant, force=False, log=None, kind: str = "inverse") -> StoredModel:
+    """The scenario's model folder for `plant`, trained first when absent; a stale one is refused
+    (or, with the method's reuse_model, used and its mismatch reported).
+
+    kind = "inverse": the closed loop's inverse (x -> x_r, the Offline-DNN); kind = "forward":
+    the open-loop stage's inverse (x -> u, the Forward-DNN of [27]): `plant` must then be the
+    stage with the servo off (`dnn.open_loop_parameters`), which the caller builds."""
+    log = log or (lambda m: print(m, file=sys.stderr, flush=True))
+    key = json.loads(json.dumps(model_key(resolved, plant, kind)))     # as it reads back from JSON
+    model_dir = Path(method["model"]) if method.get("model") else default_model_dir(key)
+    meta = model_dir / "model.json"
+    if meta.exists() and not force:
+        old = json.loads(meta.read_text()).get("key") or {}
+        if old == key:
+            return StoredModel(model_dir)
+        changed = [k for k in key if key[k] != old.get(k)]
+        if method.get("reuse_model"):
+            log(f"reflearn: using {model_dir} although it was trained on a different {', '.join(changed)} (reuse_model)")
+            return StoredModel(model_dir, changed)
+        raise ModelError(f"{model_dir}: trained on a different {', '.join(changed) or 'setup'}; "
+                         f"retrain with `reflearn train SCENARIO --force` or remove the folder")
+    return StoredModel(train_model(resolved["dnn"], plant, model_dir, key, log, KINDS[kind]))
+
+
+def train_model(cfg: dict, plant, model_dir: Path, key: dict, log, drive: str = "x_r") -> Path:
+    """Collect data on `plant`, train, and write the model folder; returns it."""
+    from .train import train       # deferred: imports torch
+    t0 = time.perf_counter()
+    log(f"reflearn: training the DNN into {model_dir} ({len(cfg['train_seeds'])} runs of {cfg['train_duration']} s)")
+    data = collect(plant, cfg["train_seeds"], cfg["train_duration"], log, drive=drive)
+    t1 = time.perf_counter()
+    _, network, history = train(data, plant.step, tuple(cfg["hidden"]), cfg["epochs"], cfg["batch_size"],
+                                cfg["learning_rate"], cfg["patience"], cfg["seed"], log=log)
+    t2 = time.perf_counter()
+    model_dir.mkdir(parents=True, exist_ok=True)
+    network.save(model_dir)
+    network.to_onnx(model_dir / "model.onnx")
+    buf = io.BytesIO()
+    np.savez(buf, seeds=np.array(cfg["train_seeds"]), **{f"x_{i}": x for i, x in enumerate(data["x"])},
+             **{f"x_r_{i}": r for i, r in enumerate(data["x_r"])})
+    atomic_write_bytes(model_dir / "training_data.npz", buf.getvalue())
+    save_figure(loss_figure(history), model_dir / "training_loss.png")
+    meta = {"format": FORMAT, "key": key, "sample_time": plant.step, "features": feature_names(),
+            "feature_units": FEATURE_UNITS, "output": drive, "output_unit": "um" if drive == "x_r" else "V",
+            "derivative_cutoff_hz": DERIVATIVE_CUTOFF, "lookahead": LOOKAHEAD, "training_data_sha256": data_hash(data),
+            "train_seeds": cfg["train_seeds"], "hidden": cfg["hidden"], "epochs_run": len(history["train"]),
+            "best_val_loss": history["best_val"], "device": history["device"],
+            "seconds": {"collect": t1 - t0, "train": t2 - t1}}
+    write_json(model_dir / "model.json", meta)      # last: a folder with model.json is complete
+    log(f"reflearn: DNN trained in {t2 - t1:.1f} s ({meta['epochs_run']} epochs, data {t1 - t0:.1f} s)")
+    return model_dir

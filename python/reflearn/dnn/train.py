@@ -1,0 +1,76 @@
+"""Training the DNN in torch: an MLP (tanh) predicting the residual x_r(k) - x(k) from the 27
+features, Adam with early stopping on a validation split. The paper's Table 2 was not
+extracted, so the size (3 x 64) is ours, chosen by measurement."""
+from __future__ import annotations
+
+import numpy as np
+
+from .features import features
+from .network import Network
+
+
+def _mlp(torch, n_in: int, hidden):
+    layers, width = [], n_in
+    for h in hidden:
+        layers += [torch.nn.Linear(width, h), torch.nn.Tanh()]
+        width = h
+    layers.append(torch.nn.Linear(width, 1))
+    return torch.nn.Sequential(*layers)
+
+
+def _epoch(torch, net, opt, Xt, yt, tr_t, batch_size: int) -> float:
+    net.train()
+    perm = tr_t[torch.randperm(len(tr_t), device=tr_t.device)]
+    total = 0.0
+    for i in range(0, len(perm), batch_size):
+        b = perm[i:i + batch_size]
+        opt.zero_grad()
+        loss = torch.mean((net(Xt[b]) - yt[b]) ** 2)
+        loss.backward()
+        opt.step()
+        total += loss.item() * len(b)
+    return total / len(perm)
+
+
+def train(data: dict, sample_time: float, hidden=(64, 64, 64), epochs=300, batch_size=1024, learning_rate=1e-3,
+          patience=30, seed=0, stride=2, log=print):
+    """Fit the MLP to data from dnn.data.collect; returns (torch net, Network, history)."""
+    import torch       # deferred: torch is needed only while training (inference is onnxruntime)
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    X = np.concatenate([features(x, sample_time)[::stride] for x in data["x"]])
+    y = np.concatenate([(r - x)[::stride] for x, r in zip(data["x"], data["x_r"])])
+    mean, std = X.mean(0), X.std(0) + 1e-12
+    y_scale = float(np.std(y) + 1e-12)
+    order = rng.permutation(len(X))
+    n_val = max(1, len(X) // 5)
+    val, tr = order[:n_val], order[n_val:]
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    Xt = torch.tensor((X - mean) / std, dtype=torch.float32, device=device)
+    yt = torch.tensor(y / y_scale, dtype=torch.float32, device=device)[:, None]
+    net = _mlp(torch, X.shape[1], hidden).to(device)
+    opt = torch.optim.Adam(net.parameters(), lr=learning_rate)
+    best, best_state, wait, history = float("inf"), None, 0, {"train": [], "val": []}
+    tr_t = torch.tensor(tr, device=device)
+    for epoch in range(1, epochs + 1):
+        history["train"].append(_epoch(torch, net, opt, Xt, yt, tr_t, batch_size))
+        net.eval()
+        with torch.no_grad():
+            vloss = float(torch.mean((net(Xt[val]) - yt[val]) ** 2))
+        history["val"].append(vloss)
+        if vloss < best * (1 - 1e-4):
+            best, wait = vloss, 0
+            best_state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
+        else:
+            wait += 1
+        if epoch % 10 == 0 or epoch == 1:
+            log(f"  epoch {epoch}: train {history['train'][-1]:.3e} val {vloss:.3e}")
+        if wait >= patience:
+            log(f"  early stop at epoch {epoch} (best val {best:.3e})")
+            break
+    net.load_state_dict(best_state)
+    layers = [(m.weight.detach().cpu().numpy().astype(np.float64), m.bias.detach().cpu().numpy().astype(np.float64))
+              for m in net if isinstance(m, torch.nn.Linear)]
+    history["device"] = device
+    history["best_val"] = best
+    return net.cpu(), Network(sample_time, mean, std, y_scale, layers), history

@@ -1,0 +1,116 @@
+"""Builds a scenario's parts from its resolved sections: the plant, the desired trajectory, each
+method's generator and learner, and the DNN models a scenario needs (`reflearn train`)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .dnn.generator import DnnGenerator, ForwardDnnGenerator
+from .dnn.store import StoredModel, ensure_model
+from .fmi import build as fmubuild
+from .fmi.component import FmuComponent, FmuError, VariableMap
+from .fmi.isolation import IsolatedFmu
+from .learn.ilc import IlcLearner
+from .learn.rbfnn import RbfnnLearner
+from .results import read_signals
+from .roles import FmuGenerator, Generator, IdentityGenerator, Learner, NoLearner, Plant
+from .scenario import ScenarioError
+from .trajectories import NurbsSpec, random_nurbs
+
+
+def resolve_fmu(spec: str, fmi_version: int = 2) -> Path:
+    if spec.startswith("bundled:"):
+        return fmubuild.bundled_fmu(spec.split(":", 1)[1], fmi_version)
+    return Path(spec)
+
+
+def make_plant(plant: dict, extra_parameters: dict | None = None, file="<scenario>") -> Plant:
+    """The scenario's plant FMU with its map and parameters; in a child process (IsolatedFmu)
+    when plant.isolate says so ("auto": every FMU that is not bundled)."""
+    names = {sig: e["name"] for sig, e in plant["map"].items()}
+    scales = {sig: e["scale"] for sig, e in plant["map"].items() if "scale" in e}
+    params = {**plant["parameters"], **(extra_parameters or {})}
+    path = resolve_fmu(plant["fmu"], plant["fmi_version"])
+    isolate = plant.get("isolate", "auto") == "on" or (plant.get("isolate", "auto") == "auto"
+                                                        and not plant["fmu"].startswith("bundled:"))
+    try:
+        if isolate:
+            return IsolatedFmu(path, VariableMap(names, scales), params, step=plant["step"] or None,
+                               step_timeout=plant["step_timeout"], iteration_timeout=plant["iteration_timeout"])
+        return FmuComponent(path, VariableMap(names, scales), params, step=plant["step"] or None)
+    except FmuError as e:
+        raise ScenarioError(file, "plant", str(e)) from None
+
+
+def open_loop_plant(resolved: dict, plant: Plant, file="<scenario>") -> Plant:
+    """The same stage with its servo off (dnn.open_loop_parameters): the Forward-DNN's data."""
+    return make_plant(resolved["plant"], {**plant.parameters, **resolved["dnn"]["open_loop_parameters"]}, file)
+
+
+def make_trajectory(traj: dict, step: float, file="<scenario>") -> tuple[np.ndarray, np.ndarray]:
+    if traj["kind"] == "nurbs":
+        spec = NurbsSpec(seed=traj["seed"], duration=traj["duration"], sample_time=step, low=traj["low"],
+                         high=traj["high"], max_speed=traj["max_speed"], dt_min=traj["dt_min"], dt_max=traj["dt_max"])
+        return random_nurbs(spec)
+    path = Path(traj["file"])
+    try:
+        data = read_signals(path)
+    except (OSError, ValueError) as e:
+        raise ScenarioError(file, "trajectory.file", f"cannot read {path}: {e}") from None
+    if "time" not in data or "x_d" not in data:
+        raise ScenarioError(file, "trajectory.file", f"{path} needs columns 'time' and 'x_d'")
+    t = np.arange(0, data["time"][-1] - data["time"][0] + step / 2, step)
+    return t, np.interp(t + data["time"][0], data["time"], data["x_d"])
+
+
+def make_generator(method: dict, resolved: dict, plant: Plant, file) -> tuple[Generator, StoredModel | None]:
+    """The method's generator, and the model it uses (None for one without a model)."""
+    kind = method["generator"]
+    if kind == "identity":
+        return IdentityGenerator(), None
+    if kind == "dnn":
+        stored = ensure_model(resolved, method, plant)
+        return DnnGenerator(stored.path), stored
+    if kind == "forward_dnn":
+        stored = ensure_model(resolved, method, open_loop_plant(resolved, plant, file), kind="forward")
+        return ForwardDnnGenerator(stored.path), stored
+    if kind == "fmu":
+        comp = FmuComponent(method["generator_fmu"], inputs=("x_d",), outputs=("x_r",), required=("x_d", "x_r"),
+                            step=plant.step)
+        return FmuGenerator(comp), None
+    raise ScenarioError(file, "method.generator", f"unknown generator {kind!r}")
+
+
+LEARNERS = {"rbfnn": lambda step, **o: RbfnnLearner(sample_time=step, **o),
+            "ilc_uff": lambda step, **o: IlcLearner(target="u_ff", sample_time=step, **o),
+            "ilc_reference": lambda step, **o: IlcLearner(target="x_r", sample_time=step, **o)}
+
+
+def make_learner(method: dict, step: float, file) -> Learner:
+    kind, opts = method["learner"], dict(method["learner_options"])
+    if kind == "none":
+        return NoLearner()
+    if kind not in LEARNERS:
+        raise ScenarioError(file, "method.learner", f"unknown learner {kind!r}")
+    try:
+        return LEARNERS[kind](step, **opts)
+    except (TypeError, ValueError) as e:
+        raise ScenarioError(file, "method.learner_options", f"method {method['name']}: {e}") from None
+
+
+def train_models(resolved: dict, force=False, file="<scenario>") -> list[tuple[str, Path]]:
+    """Train (or find) every DNN the scenario's methods use: [(kind, model folder)], kind
+    "inverse" (generator = "dnn") or "forward" (generator = "forward_dnn")."""
+    out = []
+    plant = make_plant(resolved["plant"], file=file)
+    for method in resolved["method"]:
+        if method["generator"] not in ("dnn", "forward_dnn"):
+            continue
+        p = make_plant(resolved["plant"], method["parameters"], file) if method["parameters"] else plant
+        if method["generator"] == "dnn":
+            out.append(("inverse", ensure_model(resolved, method, p, force=force).path))
+        else:
+            fwd = open_loop_plant(resolved, p, file)
+            out.append(("forward", ensure_model(resolved, method, fwd, force=force, kind="forward").path))
+    return out
