@@ -73,8 +73,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
 
 fmi2Status fmi2Terminate(fmi2Component c) {
     GUARD("fmi2Terminate", ST_STEP);
-    INST->s.state = ST_TERMINATED;
-    return fmi2OK;
+    return (fmi2Status)terminate(INST);
 }
 
 fmi2Status fmi2Reset(fmi2Component c) {
@@ -117,10 +116,16 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
     (void)vr; (void)v; return no_variables(c, "fmi2SetBoolean", n);
 }
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]) {
-    (void)vr; (void)v; return no_variables(c, "fmi2GetString", n);
+    GUARD("fmi2GetString", ST_INITIALIZATION | ST_STEP | ST_TERMINATED | ST_ERROR);
+    for (size_t i = 0; i < n; i++)
+        if (get_string(INST, vr[i], &v[i]) != RS_OK) return fmi2Error;
+    return fmi2OK;
 }
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]) {
-    (void)vr; (void)v; return no_variables(c, "fmi2SetString", n);
+    GUARD("fmi2SetString", ST_INSTANTIATED | ST_INITIALIZATION | ST_STEP);
+    for (size_t i = 0; i < n; i++)
+        if (set_string(INST, vr[i], v[i]) != RS_OK) return fmi2Error;
+    return fmi2OK;
 }
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *state) {
@@ -141,9 +146,8 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *state) {
 }
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate state, size_t *size) {
-    (void)state;
     if (!c) return fmi2Error;
-    *size = state_size();
+    *size = state_size(state);
     return fmi2OK;
 }
 

@@ -95,8 +95,7 @@ fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {
 
 fmi3Status fmi3Terminate(fmi3Instance instance) {
     GUARD("fmi3Terminate", ST_STEP);
-    INST->s.state = ST_TERMINATED;
-    return fmi3OK;
+    return (fmi3Status)terminate(INST);
 }
 
 fmi3Status fmi3Reset(fmi3Instance instance) {
@@ -142,7 +141,21 @@ NOVARS(UInt32, fmi3UInt32)
 NOVARS(Int64, fmi3Int64)
 NOVARS(UInt64, fmi3UInt64)
 NOVARS(Boolean, fmi3Boolean)
-NOVARS(String, fmi3String)
+
+fmi3Status fmi3GetString(fmi3Instance instance, const fmi3ValueReference vr[], size_t n, fmi3String v[], size_t nv) {
+    GUARD("fmi3GetString", READABLE);
+    if (nv != n) { logf_(INST, RS_ERROR, "fmi3GetString: only scalar variables (nValues = nValueReferences)"); return fmi3Error; }
+    for (size_t i = 0; i < n; i++)
+        if (get_string(INST, vr[i], &v[i]) != RS_OK) return fmi3Error;
+    return fmi3OK;
+}
+fmi3Status fmi3SetString(fmi3Instance instance, const fmi3ValueReference vr[], size_t n, const fmi3String v[], size_t nv) {
+    GUARD("fmi3SetString", WRITABLE);
+    if (nv != n) { logf_(INST, RS_ERROR, "fmi3SetString: only scalar variables (nValues = nValueReferences)"); return fmi3Error; }
+    for (size_t i = 0; i < n; i++)
+        if (set_string(INST, vr[i], v[i]) != RS_OK) return fmi3Error;
+    return fmi3OK;
+}
 
 fmi3Status fmi3GetBinary(fmi3Instance instance, const fmi3ValueReference vr[], size_t n, size_t sizes[], fmi3Binary v[], size_t nv) {
     (void)vr; (void)sizes; (void)v; (void)nv; return no_variables(instance, "fmi3GetBinary", n);
@@ -175,9 +188,8 @@ fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *state) {
 }
 
 fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState state, size_t *size) {
-    (void)state;
     if (!instance) return fmi3Error;
-    *size = state_size();
+    *size = state_size(state);
     return fmi3OK;
 }
 

@@ -38,7 +38,9 @@ Instance *instance_new(const char *name, LogFn log, void *env, int logging_on) {
 }
 
 void instance_free(Instance *inst) {
-    if (inst && inst->data && inst->data_free) inst->data_free(inst->data);
+    if (!inst) return;
+    if (inst->data && inst->data_free) inst->data_free(inst->data);
+    for (int i = 0; i < N_VARS; i++) free(inst->strings[i]);
     free(inst);
 }
 
@@ -139,6 +141,42 @@ Status set_value(Instance *inst, unsigned vr, VarType type, double value) {
     }
     inst->s.values[vr] = value / v->scale;
     if (v->causality == CAUS_PARAMETER) inst->s.dirty = 1;
+#ifdef MODEL_HOOKS
+    if (v->causality == CAUS_INPUT) model_input_set(inst, vr);
+#endif
+    return RS_OK;
+}
+
+const char *string_value(const Instance *inst, unsigned vr) {
+    if (vr >= N_VARS || VARIABLES[vr].type != TYPE_STRING) return "";
+    if (inst->strings[vr]) return inst->strings[vr];
+    return VARIABLES[vr].start_string ? VARIABLES[vr].start_string : "";
+}
+
+Status get_string(Instance *inst, unsigned vr, const char **value) {
+    if (!lookup(inst, vr, TYPE_STRING)) return RS_ERROR;
+    *value = string_value(inst, vr);
+    return RS_OK;
+}
+
+Status set_string(Instance *inst, unsigned vr, const char *value) {
+    const VarInfo *v = lookup(inst, vr, TYPE_STRING);
+    if (!v) return RS_ERROR;
+    int ok = (inst->s.state & (ST_INSTANTIATED | ST_INITIALIZATION)) ||
+             (v->variability == VAR_TUNABLE && inst->s.state == ST_STEP);
+    if (!ok) {
+        logf_(inst, RS_ERROR, "variable %s (causality %s, variability %s) cannot be set in %s",
+              v->name, CAUSALITY_NAMES[v->causality], VARIABILITY_NAMES[v->variability], state_name(inst->s.state));
+        return RS_ERROR;
+    }
+    if (!value) value = "";
+    size_t n = strlen(value) + 1;
+    char *copy = (char *)malloc(n);
+    if (!copy) { logf_(inst, RS_ERROR, "%s: out of memory", v->name); return RS_ERROR; }
+    memcpy(copy, value, n);
+    free(inst->strings[vr]);
+    inst->strings[vr] = copy;
+    inst->s.dirty = 1;
     return RS_OK;
 }
 
@@ -199,38 +237,98 @@ Status do_step(Instance *inst, double t, double h) {
     return RS_OK;
 }
 
+Status terminate(Instance *inst) {
+    inst->s.state = ST_TERMINATED;
+#ifdef MODEL_HOOKS
+    const char *err = model_terminate(inst);
+    if (err) {
+        logf_(inst, RS_ERROR, "%s", err);
+        inst->s.state = ST_ERROR;
+        return RS_ERROR;
+    }
+#endif
+    return RS_OK;
+}
+
+/* A snapshot: the Snapshot, then `extra` bytes of the model's own state (MODEL_HOOKS). */
+typedef struct {
+    Snapshot s;
+    size_t extra;
+} Blob;
+
+static size_t extra_size(const Instance *inst) {
+#ifdef MODEL_HOOKS
+    return model_extra_size(inst);
+#else
+    (void)inst;
+    return 0;
+#endif
+}
+
 void *state_get(Instance *inst, void *reuse) {
-    Snapshot *s = reuse ? (Snapshot *)reuse : (Snapshot *)malloc(sizeof(Snapshot));
-    if (s) *s = inst->s;
-    return s;
+    size_t extra = extra_size(inst);
+    Blob *b = (Blob *)reuse;
+    if (!b || b->extra != extra) {
+        Blob *n = (Blob *)realloc(b, sizeof(Blob) + extra);
+        if (!n) { logf_(inst, RS_ERROR, "get FMU state: out of memory (%zu bytes)", sizeof(Blob) + extra); return NULL; }
+        b = n;
+    }
+    b->s = inst->s;
+    b->extra = extra;
+#ifdef MODEL_HOOKS
+    if (extra) model_extra_save(inst, (unsigned char *)(b + 1));
+#endif
+    return b;
 }
 
 Status state_set(Instance *inst, const void *state) {
     if (!state) { logf_(inst, RS_ERROR, "set FMU state: the state is NULL"); return RS_ERROR; }
-    inst->s = *(const Snapshot *)state;
+    const Blob *b = (const Blob *)state;
+#ifdef MODEL_HOOKS
+    Snapshot keep = inst->s;
+    inst->s = b->s;
+    const char *err = model_extra_load(inst, (const unsigned char *)(b + 1), b->extra);
+    if (err) {
+        inst->s = keep;
+        logf_(inst, RS_ERROR, "set FMU state: %s", err);
+        return RS_ERROR;
+    }
+#else
+    inst->s = b->s;
+#endif
     return RS_OK;
 }
 
 void state_free(void *state) { free(state); }
 
-size_t state_size(void) { return sizeof(Snapshot); }
+size_t state_size(const void *state) {
+    return state ? sizeof(Blob) + ((const Blob *)state)->extra : sizeof(Blob);
+}
 
 Status state_serialize(Instance *inst, const void *state, unsigned char *bytes, size_t size) {
-    if (!state || size < sizeof(Snapshot)) {
-        logf_(inst, RS_ERROR, "serialize FMU state: buffer of %zu bytes, need %zu", size, sizeof(Snapshot));
+    size_t need = state_size(state);
+    if (!state || size < need) {
+        logf_(inst, RS_ERROR, "serialize FMU state: buffer of %zu bytes, need %zu", size, need);
         return RS_ERROR;
     }
-    memcpy(bytes, state, sizeof(Snapshot));
+    memcpy(bytes, state, need);
     return RS_OK;
 }
 
 void *state_deserialize(Instance *inst, const unsigned char *bytes, size_t size) {
-    if (size != sizeof(Snapshot)) {
-        logf_(inst, RS_ERROR, "deserialize FMU state: %zu bytes, expected %zu", size, sizeof(Snapshot));
+    Blob head;
+    if (!bytes || size < sizeof(Blob)) {
+        logf_(inst, RS_ERROR, "deserialize FMU state: %zu bytes, expected at least %zu", size, sizeof(Blob));
         return NULL;
     }
-    Snapshot *s = (Snapshot *)malloc(sizeof(Snapshot));
-    if (s) memcpy(s, bytes, sizeof(Snapshot));
+    memcpy(&head, bytes, sizeof head);
+    if (size != sizeof(Blob) + head.extra) {
+        logf_(inst, RS_ERROR, "deserialize FMU state: %zu bytes, expected %zu", size, sizeof(Blob) + head.extra);
+        return NULL;
+    }
+    void *s = malloc(size);
+    if (!s) { logf_(inst, RS_ERROR, "deserialize FMU state: out of memory (%zu bytes)", size); return NULL; }
+    memcpy(s, bytes, size);
     return s;
 }
 

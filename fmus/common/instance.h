@@ -44,6 +44,7 @@ struct Instance {
     void *data;                        /* a model's constant data (e.g. a table), not part of FMU state */
     void (*data_free)(void *data);     /* called by instance_free when set */
     char message[1024];                /* room for a model's formatted error message */
+    char *strings[N_VARS];             /* String parameters' values (NULL: the start value); not FMU state */
 };
 
 Instance *instance_new(const char *name, LogFn log, void *env, int logging_on);
@@ -62,17 +63,24 @@ int allowed(Instance *inst, const char *function, int states);
 
 Status get_value(Instance *inst, unsigned vr, VarType type, double *value);
 Status set_value(Instance *inst, unsigned vr, VarType type, double value);
+/* String parameters: get gives the stored text (valid until the next set); set copies it. */
+Status get_string(Instance *inst, unsigned vr, const char **value);
+Status set_string(Instance *inst, unsigned vr, const char *value);
+const char *string_value(const Instance *inst, unsigned vr);
+#define STR(inst, name) string_value((inst), VR_##name)
 
 Status enter_initialization(Instance *inst, double start_time);
 Status exit_initialization(Instance *inst);
 Status do_step(Instance *inst, double t, double h);
+Status terminate(Instance *inst);
 double current_time(const Instance *inst);
 
-/* FMU state snapshots, shared by both APIs; NULL / RS_ERROR with a log message on failure */
+/* FMU state snapshots, shared by both APIs; NULL / RS_ERROR with a log message on failure.
+ * A snapshot is the Snapshot block followed by the model's extra state (MODEL_HOOKS). */
 void *state_get(Instance *inst, void *reuse);
 Status state_set(Instance *inst, const void *state);
 void state_free(void *state);
-size_t state_size(void);
+size_t state_size(const void *state);
 Status state_serialize(Instance *inst, const void *state, unsigned char *bytes, size_t size);
 void *state_deserialize(Instance *inst, const unsigned char *bytes, size_t size);
 
@@ -82,6 +90,18 @@ const char *model_prepare(Instance *inst);        /* derived quantities from par
 const char *model_initialize(Instance *inst);     /* outputs at the start time */
 const char *model_sample(Instance *inst);         /* advance exactly one sample time */
 double model_sample_time(const Instance *inst);
+
+/* Optional hooks: a model whose config.h defines MODEL_HOOKS implements these too.
+ * Its state beyond ModelState (arrays sized by a parameter, in Instance.data) is saved
+ * and restored with the FMU state as `model_extra_size` bytes after the Snapshot. */
+#ifdef MODEL_HOOKS
+size_t model_extra_size(const Instance *inst);                 /* bytes of extra state now */
+void model_extra_save(const Instance *inst, unsigned char *dst);
+/* restore from `size` bytes (after the Snapshot is restored); a message on failure */
+const char *model_extra_load(Instance *inst, const unsigned char *src, size_t size);
+const char *model_terminate(Instance *inst);                   /* at fmiTerminate; a message on failure */
+void model_input_set(Instance *inst, unsigned vr);             /* after an input was set */
+#endif
 
 #define V(inst, name) ((inst)->s.values[VR_##name])
 

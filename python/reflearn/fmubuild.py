@@ -59,6 +59,7 @@ class Variable:
     description: str
     internal: str = ""   # the name model.c uses (a variant may rename)
     scale: float = 1.0   # exposed value = internal value * scale (a variant may change units)
+    depends_on: list | None = None   # an output's inputs (None: all; []: none, no direct feedthrough)
 
 
 @dataclass
@@ -120,15 +121,27 @@ def load_spec(folder: Path) -> ModelSpec:
         variability = v.get("variability", default_variability[causality])
         if vtype == "integer" and variability == "continuous":
             variability = "discrete"
+        if vtype not in ("real", "integer", "string"):
+            raise BuildError(f"{path}: variable {v.get('name')}: type {vtype!r}")
+        if vtype == "string" and (causality != "parameter" or variability not in ("fixed", "tunable")):
+            raise BuildError(f"{path}: variable {v['name']}: a string must be a fixed or tunable parameter")
         start = v.get("start")
         if causality != "output" and start is None:
             raise BuildError(f"{path}: variable {v['name']} needs a start value")
+        depends_on = v.get("depends_on")
+        if depends_on is not None and causality != "output":
+            raise BuildError(f"{path}: variable {v['name']}: depends_on is for outputs")
         variables.append(Variable(
             name=v["name"], vr=i, causality=causality, variability=variability, type=vtype,
             unit=v.get("unit"), start=start, min=v.get("min"), max=v.get("max"),
-            description=v.get("description", ""), internal=v["name"]))
+            description=v.get("description", ""), internal=v["name"], depends_on=depends_on))
         if variables[-1].unit and variables[-1].unit not in data["units"]:
             raise BuildError(f"{path}: variable {v['name']}: unit {v['unit']!r} is not in [units]")
+    names = {v.name: v for v in variables}
+    for v in variables:
+        for d in v.depends_on or []:
+            if d not in names or names[d].causality != "input":
+                raise BuildError(f"{path}: variable {v.name}: depends_on {d!r} is not an input")
     guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, hashlib.sha256(raw).hexdigest())) + "}"
     return ModelSpec(folder=folder, name=model["name"], description=model.get("description", ""),
                      author=model.get("author", ""), version=model.get("version", "1.0"),
@@ -137,7 +150,13 @@ def load_spec(folder: Path) -> ModelSpec:
 
 
 def _num(x: float) -> str:
-    return repr(float(x)) if x is not None else "0.0"
+    return repr(float(x)) if x is not None and not isinstance(x, str) else "0.0"
+
+
+def _c_string(s) -> str:
+    if not isinstance(s, str):
+        return "NULL"
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
 def variables_header(spec: ModelSpec) -> str:
@@ -148,24 +167,26 @@ def variables_header(spec: ModelSpec) -> str:
         f'#define MODEL_GUID "{spec.guid}"',
         f"#define N_VARS {len(spec.variables) + 1}",
         "#define VR_TIME 0",
-        "typedef enum { TYPE_REAL, TYPE_INT } VarType;",
+        "typedef enum { TYPE_REAL, TYPE_INT, TYPE_STRING } VarType;",
         "enum { " + ", ".join(f"CAUS_{c.upper()}" for c in CAUSALITIES) + " };",
         "enum { " + ", ".join(f"VAR_{c.upper()}" for c in VARIABILITIES) + " };",
         "static const char *const CAUSALITY_NAMES[] = { " + ", ".join(f'"{c}"' for c in CAUSALITIES) + " };",
         "static const char *const VARIABILITY_NAMES[] = { " + ", ".join(f'"{c}"' for c in VARIABILITIES) + " };",
         "typedef struct { const char *name; VarType type; int causality; int variability;"
-        " double start, min, max, scale; } VarInfo;  /* exposed = internal * scale */",
+        " double start, min, max, scale; const char *start_string; } VarInfo;  /* exposed = internal * scale */",
     ]
     for v in spec.variables:
         lines.append(f"#define VR_{v.internal} {v.vr}")
     lines.append("static const VarInfo VARIABLES[N_VARS] = {")
-    lines.append('    { "time", TYPE_REAL, CAUS_INDEPENDENT, VAR_CONTINUOUS, 0.0, -1e300, 1e300, 1.0 },')
+    lines.append('    { "time", TYPE_REAL, CAUS_INDEPENDENT, VAR_CONTINUOUS, 0.0, -1e300, 1e300, 1.0, NULL },')
     for v in spec.variables:
         lo = -1e300 if v.min is None else v.min
         hi = 1e300 if v.max is None else v.max
-        lines.append(f'    {{ "{v.name}", {"TYPE_INT" if v.type == "integer" else "TYPE_REAL"}, '
+        ctype = {"integer": "TYPE_INT", "string": "TYPE_STRING"}.get(v.type, "TYPE_REAL")
+        lines.append(f'    {{ "{v.name}", {ctype}, '
                      f"CAUS_{v.causality.upper()}, VAR_{v.variability.upper()}, "
-                     f"{_num(v.start)}, {_num(lo * v.scale)}, {_num(hi * v.scale)}, {_num(v.scale)} }},")
+                     f"{_num(v.start)}, {_num(lo * v.scale)}, {_num(hi * v.scale)}, {_num(v.scale)}, "
+                     f"{_c_string(v.start) if v.type == 'string' else 'NULL'} }},")
     lines += ["};", "#endif", ""]
     return "\n".join(lines)
 
@@ -184,6 +205,8 @@ def _unit_definitions(spec: ModelSpec, used: set[str]) -> list[str]:
 
 def _exposed(v: Variable, key: str):
     val = getattr(v, key)
+    if v.type == "string":
+        return None
     return None if val is None else val * v.scale
 
 
@@ -212,8 +235,8 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
         index = {}
         for i, v in enumerate(spec.variables, start=1):
             index[v.name] = i
-            tag = "Integer" if v.type == "integer" else "Real"
-            attrs = ""
+            tag = {"integer": "Integer", "string": "String"}.get(v.type, "Real")
+            attrs = f" start={quoteattr(v.start)}" if tag == "String" else ""
             if v.unit and tag == "Real":
                 attrs += f" unit={quoteattr(v.unit)}"
             for key in ("min", "max", "start"):
@@ -225,7 +248,9 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
                          f"<{tag}{attrs}/></ScalarVariable>")
         lines.append("  </ModelVariables>")
         lines.append("  <ModelStructure>")
-        lines.append("    <Outputs>" + "".join(f'<Unknown index="{index[v.name]}"/>' for v in outputs) + "</Outputs>")
+        deps2 = lambda v: "" if v.depends_on is None else \
+            f' dependencies="{" ".join(str(index[d]) for d in v.depends_on)}"'
+        lines.append("    <Outputs>" + "".join(f'<Unknown index="{index[v.name]}"{deps2(v)}/>' for v in outputs) + "</Outputs>")
         lines.append("    <InitialUnknowns>" + "".join(f'<Unknown index="{index[v.name]}"/>' for v in outputs) + "</InitialUnknowns>")
         lines.append("  </ModelStructure>")
     else:
@@ -239,7 +264,7 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
         lines.append('    <Float64 name="time" valueReference="0" causality="independent" variability="continuous" '
                      'description="Simulation time"/>')
         for v in spec.variables:
-            tag = "Int32" if v.type == "integer" else "Float64"
+            tag = {"integer": "Int32", "string": "String"}.get(v.type, "Float64")
             attrs = ""
             if v.unit and tag == "Float64":
                 attrs += f" unit={quoteattr(v.unit)}"
@@ -247,11 +272,15 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
                 val = _exposed(v, key)
                 if val is not None:
                     attrs += f' {key}="{int(val) if tag == "Int32" else repr(float(val))}"'
-            lines.append(f'    <{tag} name="{v.name}" valueReference="{v.vr}" causality="{v.causality}" '
-                         f'variability="{v.variability}"{_initial(v)} description={quoteattr(v.description)}{attrs}/>')
+            head3 = (f'    <{tag} name="{v.name}" valueReference="{v.vr}" causality="{v.causality}" '
+                     f'variability="{v.variability}"{_initial(v)} description={quoteattr(v.description)}{attrs}')
+            lines.append(head3 + (f"><Start value={quoteattr(v.start)}/></{tag}>" if tag == "String" else "/>"))
         lines.append("  </ModelVariables>")
         lines.append("  <ModelStructure>")
-        lines += [f'    <Output valueReference="{v.vr}"/>' for v in outputs]
+        vrs = {v.name: v.vr for v in spec.variables}
+        deps3 = lambda v: "" if v.depends_on is None else \
+            f' dependencies="{" ".join(str(vrs[d]) for d in v.depends_on)}"'
+        lines += [f'    <Output valueReference="{v.vr}"{deps3(v)}/>' for v in outputs]
         lines += [f'    <InitialUnknown valueReference="{v.vr}"/>' for v in outputs]
         lines.append("  </ModelStructure>")
     lines.append("</fmiModelDescription>")
