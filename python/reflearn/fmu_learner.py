@@ -1,0 +1,231 @@
+"""The C learner FMU (fmus/ReferenceLearner) behind the learner interface of our master.
+
+`FmuLearner` has the interface of RbfnnLearner / IlcLearner (start, update, state,
+set_state) and does the learning in the FMU, so the master can run the same C code a
+Simulink or libcosim host runs, and a test can hold the two against each other.
+
+How the FMU is fed (table mode, gap = 0):
+- `start(t, x_d, first)` writes x_d and x_init = first.x_r as resources/x_d.csv and
+  resources/x_init.csv into a private copy of the FMU (values in um, scale = 1), so the
+  FMU knows the whole task at initialisation, as RbfnnLearner.start does.
+- The FMU reveals a repetition's reference sample by sample while it is stepped with that
+  repetition's measurements. The master needs the whole x_r before the plant runs, so the
+  adapter previews it: get the FMU state, step through the repetition with x = x_d (x_r
+  does not depend on x within a repetition: no feedthrough), read x_r, set the state back.
+- `update(record)` steps the FMU through the repetition with the measured record.x (the
+  step from t_k records x[k]); the step recording the last sample performs the update
+  (gap = 0), and the preview then gives the next repetition's reference.
+The FMU's own guard stops learning: `update` then raises LearningStopped (as the Python
+learners do) and the FMU keeps playing its best reference.
+"""
+from __future__ import annotations
+
+import ctypes
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from fmpy import extract, read_model_description
+
+from .components import Command, IterationRecord, LearningStopped
+
+METHODS = {"rbfnn": 0, "ilc_x_r": 1, "ilc_reference": 1, "ilc_u_ff": 2, "ilc_uff": 2}
+
+
+def write_table(path: Path, t: np.ndarray, values: np.ndarray, name: str) -> None:
+    """A learner table: header, one row `time,value` per sample (values with full precision)."""
+    with open(path, "w") as f:
+        f.write(f"time,{name}\n")
+        for ti, v in zip(t, values):
+            f.write(f"{float(ti)!r},{float(v)!r}\n")
+
+
+class FmuLearner:
+    """Drive the ReferenceLearner FMU (FMI 2 or 3) one repetition per `update`.
+
+    path: the learner FMU. sample_time: Ts [s]. method: "rbfnn", "ilc_x_r", "ilc_u_ff"
+    (or 0, 1, 2). params: further FMU parameters by their FMU names (alpha, K, gain,
+    nodes, spacing, width, cutoff, ilc_gain, ilc_lead, ilc_q_cutoff, patience, ...).
+    """
+
+    def __init__(self, path, sample_time: float, method="rbfnn", **params):
+        self.path = Path(path)
+        self.sample_time = float(sample_time)
+        self.method = METHODS[method] if isinstance(method, str) else int(method)
+        self.params = dict(params)
+        self.md = read_model_description(str(self.path))
+        self.fmi_version = int(self.md.fmiVersion.split(".")[0])
+        self.variables = {v.name: v for v in self.md.modelVariables}
+        for name in self.params:
+            if name not in self.variables or self.variables[name].causality != "parameter":
+                raise ValueError(f"{self.path.name}: no parameter {name!r}")
+        self.vr = {n: self.variables[n].valueReference for n in
+                   ("x", "x_d", "x_r", "u_ff", "repetition", "e_rms_last", "stopped", "best_repetition")}
+        self.log: list[str] = []
+        self._slave = None
+        self._dir = None
+        self._saved_state = None
+
+    # ---- FMU plumbing ----
+    def _logger(self, *args):
+        # FMI 2 (through fmpy's proxy): env, instance, status, category, message
+        # FMI 3: env, status, category, message
+        msg = args[-1]
+        self.log.append(msg.decode(errors="replace") if isinstance(msg, bytes) else str(msg))
+
+    def _instantiate(self):
+        from fmpy.fmi2 import FMU2Slave
+        from fmpy.fmi3 import FMU3Slave
+        cls = FMU2Slave if self.fmi_version == 2 else FMU3Slave
+        self._slave = cls(guid=self.md.guid, unzipDirectory=str(self._dir),
+                          modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName="learner")
+        if self.fmi_version == 2:
+            from fmpy import fmi2
+            cb = fmi2.fmi2CallbackFunctions()
+            cb.logger = fmi2.fmi2CallbackLoggerTYPE(self._logger)
+            cb.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmi2.calloc)
+            cb.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmi2.free)
+            try:
+                from fmpy.logging import addLoggerProxy
+                addLoggerProxy(ctypes.byref(cb))
+            except Exception:
+                pass
+            self._callbacks = cb
+            self._slave.instantiate(callbacks=cb)
+        else:
+            self._slave.instantiate(logMessage=self._logger)
+
+    def _check(self, status_ok: bool, what: str):
+        if not status_ok:
+            raise RuntimeError(f"{self.path.name}: {what} failed: " + ("; ".join(self.log[-3:]) or "no message"))
+
+    def _call(self, fn, *args, what=""):
+        try:
+            return fn(*args)
+        except Exception as e:
+            raise RuntimeError(f"{self.path.name}: {what or fn.__name__} failed: "
+                               + ("; ".join(self.log[-3:]) or str(e))) from None
+
+    def _set_real(self, name, value):
+        f = self._slave.setReal if self.fmi_version == 2 else self._slave.setFloat64
+        f([self.vr[name]], [float(value)])
+
+    def _get_real(self, name):
+        f = self._slave.getReal if self.fmi_version == 2 else self._slave.getFloat64
+        return f([self.vr[name]])[0]
+
+    def _get_int(self, name):
+        f = self._slave.getInteger if self.fmi_version == 2 else self._slave.getInt32
+        return int(f([self.vr[name]])[0])
+
+    def _step(self):
+        self._call(self._slave.doStep, self._t, self.sample_time, what=f"doStep at t = {self._t:.6g} s")
+        self._k += 1
+        self._t = self._k * self.sample_time
+
+    def _preview(self) -> Command:
+        """The coming repetition's x_r (and u_ff), without changing the FMU's state."""
+        n = len(self.x_d)
+        state = self._slave.getFMUState()
+        x_r, u_ff = np.empty(n), np.empty(n)
+        k0 = self._k
+        for k in range(n):
+            x_r[k], u_ff[k] = self._get_real("x_r"), self._get_real("u_ff")
+            if k < n - 1:
+                self._set_real("x", self.x_d[k])
+                self._step()
+        self._slave.setFMUState(state)
+        self._slave.freeFMUState(state)
+        self._k = k0
+        self._t = k0 * self.sample_time
+        return Command(x_r, u_ff if self.method == 2 else self.u_ff)
+
+    # ---- the learner interface ----
+    def start(self, t, x_d, first: Command) -> Command:
+        self.close()
+        self.x_d = np.asarray(x_d, float)
+        x_init = np.asarray(first.x_r, float)
+        if self.method == 2 and first.u_ff is not None and np.any(np.asarray(first.u_ff) != 0):
+            raise ValueError("the learner FMU's u_ff form starts from u_ff = 0")
+        self.u_ff = first.u_ff
+        self._dir = Path(tempfile.mkdtemp(prefix="reflearn_learner_"))
+        extract(str(self.path), str(self._dir))
+        res = self._dir / "resources"
+        res.mkdir(exist_ok=True)
+        tt = np.arange(len(self.x_d)) * self.sample_time
+        write_table(res / "x_d.csv", tt, self.x_d, "x_d")
+        write_table(res / "x_init.csv", tt, x_init, "x_init")
+        self._instantiate()
+        s = self._slave
+        if self.fmi_version == 2:
+            s.setupExperiment(startTime=0.0)
+        from .fmu import set_values
+        values = {"Ts": self.sample_time, "period": len(self.x_d), "gap": 0, "method": self.method, **self.params}
+        self._call(set_values, s, self.variables, values, self.fmi_version, what="setting parameters")
+        if self.fmi_version == 2:
+            self._call(s.enterInitializationMode, what="enterInitializationMode")
+        else:
+            self._call(lambda: s.enterInitializationMode(startTime=0.0), what="enterInitializationMode")
+        self._call(s.exitInitializationMode, what="exitInitializationMode")
+        self._k, self._t = 0, 0.0
+        self.command = self._preview()
+        return self.command
+
+    def update(self, record: IterationRecord) -> Command:
+        x = np.asarray(record.x, float)
+        if x.shape != self.x_d.shape:
+            raise ValueError(f"record.x has shape {x.shape}, expected {self.x_d.shape}")
+        for k in range(len(x)):
+            self._set_real("x", x[k])
+            self._step()
+        self.command = self._preview()
+        if self._get_int("stopped"):
+            msg = next((m for m in reversed(self.log) if "learning stopped" in m), "the learner FMU stopped learning")
+            raise LearningStopped(msg)
+        return self.command
+
+    @property
+    def repetition(self) -> int:
+        return self._get_int("repetition")
+
+    @property
+    def e_rms_last(self) -> float:
+        return self._get_real("e_rms_last")
+
+    def state(self) -> dict:
+        st = self._slave.getFMUState()
+        data = self._slave.serializeFMUState(st)
+        self._slave.freeFMUState(st)
+        return {"fmu_state": np.frombuffer(data, dtype=np.uint8).copy(), "k": self._k}
+
+    def set_state(self, state: dict) -> None:
+        data = bytes(np.asarray(state["fmu_state"], np.uint8))
+        des = self._slave.deSerializeFMUstate if self.fmi_version == 2 else self._slave.deserializeFMUState
+        st = self._call(des, data, what="deserializing the FMU state")
+        self._call(self._slave.setFMUState, st, what="setFMUState")
+        self._slave.freeFMUState(st)
+        self._k = int(state["k"])
+        self._t = self._k * self.sample_time
+        self.command = self._preview()
+
+    def terminate(self) -> None:
+        """fmiTerminate: the FMU writes its state_file, if one is set."""
+        self._call(self._slave.terminate, what="terminate")
+
+    def close(self) -> None:
+        if self._slave is not None:
+            try:
+                self._slave.freeInstance()
+            except Exception:
+                pass
+            self._slave = None
+        if self._dir is not None:
+            shutil.rmtree(self._dir, ignore_errors=True)
+            self._dir = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
