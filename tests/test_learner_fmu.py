@@ -1,0 +1,489 @@
+"""The C learner FMU (fmus/ReferenceLearner), driven for real through fmpy and held against
+the Python learners (reflearn.rbfnn, reflearn.ilc) sample by sample."""
+import ctypes
+import re
+import shutil
+import subprocess
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy import extract, read_model_description
+from fmpy.validation import validate_fmu
+
+from reflearn import fmubuild
+from reflearn.components import Command, IterationRecord, LearningStopped
+from reflearn.fmu import FmuComponent, set_values
+from reflearn.fmu_learner import FmuLearner, write_table
+from reflearn.ilc import IlcLearner
+from reflearn.metrics import tracking_metrics
+from reflearn.rbfnn import RbfnnLearner
+from reflearn.trajectories import NurbsSpec, random_nurbs
+
+TS = 1e-4
+TOL = 1e-9   # um per sample
+
+
+@pytest.fixture(scope="module")
+def learner():
+    fmubuild.build_all(log=lambda *_: None)
+    return {v: fmubuild.fmu_path("ReferenceLearner", v) for v in (2, 3)}
+
+
+@pytest.fixture(scope="module")
+def plant():
+    fmubuild.build_all(log=lambda *_: None)
+    p = FmuComponent(fmubuild.fmu_path("PiezoStage", 2))
+    yield p
+    p.close()
+
+
+@pytest.fixture(scope="module")
+def task():
+    return random_nurbs(NurbsSpec(seed=3, duration=0.3))
+
+
+class Host:
+    """A sample-by-sample host for the learner FMU, like a Simulink FMU Import block: at
+    t_k read the outputs, set the inputs, doStep(t_k, h). Resources (tables) are written
+    into a private copy of the FMU; the FMU's log is kept in self.log."""
+
+    def __init__(self, fmu, tmp_path, tables=None, version=None, name="h"):
+        self.md = read_model_description(str(fmu))
+        self.version = int(self.md.fmiVersion[0])
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.dir = tmp_path / f"unzip_{name}"
+        if self.dir.exists():
+            shutil.rmtree(self.dir)
+        extract(str(fmu), str(self.dir))
+        (self.dir / "resources").mkdir(exist_ok=True)
+        for fname, (t, v) in (tables or {}).items():
+            write_table(self.dir / "resources" / fname, t, v, fname.split(".")[0])
+        self.log = []
+        from fmpy.fmi2 import FMU2Slave
+        from fmpy.fmi3 import FMU3Slave
+        cls = FMU2Slave if self.version == 2 else FMU3Slave
+        self.s = cls(guid=self.md.guid, unzipDirectory=str(self.dir),
+                     modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
+        if self.version == 2:
+            from fmpy import fmi2
+            from fmpy.logging import addLoggerProxy
+            cb = fmi2.fmi2CallbackFunctions()
+            cb.logger = fmi2.fmi2CallbackLoggerTYPE(lambda *a: self.log.append(a[-1].decode()))
+            cb.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmi2.calloc)
+            cb.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmi2.free)
+            addLoggerProxy(ctypes.byref(cb))
+            self.cb = cb
+            self.s.instantiate(callbacks=cb)
+        else:
+            self.s.instantiate(logMessage=lambda *a: self.log.append(a[-1].decode()))
+        self.t = 0.0
+        self.k = 0
+
+    def init(self, **params):
+        if self.version == 2:
+            self.s.setupExperiment(startTime=0.0)
+        set_values(self.s, self.vars, params, self.version)
+        if self.version == 2:
+            self.s.enterInitializationMode()
+        else:
+            self.s.enterInitializationMode(startTime=0.0)
+        self.s.exitInitializationMode()
+        return self
+
+    def real(self, name):
+        f = self.s.getReal if self.version == 2 else self.s.getFloat64
+        return f([self.vars[name].valueReference])[0]
+
+    def int(self, name):
+        f = self.s.getInteger if self.version == 2 else self.s.getInt32
+        return int(f([self.vars[name].valueReference])[0])
+
+    def set(self, **values):
+        f = self.s.setReal if self.version == 2 else self.s.setFloat64
+        for n, v in values.items():
+            f([self.vars[n].valueReference], [float(v)])
+
+    def step(self, n=1):
+        self.s.doStep(self.t, n * TS) if self.version == 3 else self.s.doStep(self.t, n * TS)
+        self.k += n
+        self.t = self.k * TS
+
+    def repetition(self, x, gap=0, x_d=None, outputs=("x_r",)):
+        """Feed one repetition's x (and x_d), then the gap; returns the outputs read at each
+        t_k of the repetition (what the host applies during [t_k, t_k+1))."""
+        got = {o: np.empty(len(x)) for o in outputs}
+        for k in range(len(x)):
+            if x_d is not None:
+                self.set(x_d=x_d[k])
+            for o in outputs:
+                got[o][k] = self.real(o)
+            self.set(x=x[k])
+            self.step()
+        for _ in range(gap):
+            self.set(x=-12345.0)     # ignored during the gap
+            self.step()
+        return got
+
+    def close(self):
+        try:
+            self.s.freeInstance()
+        except Exception:
+            pass
+
+
+def _record(j, t, x_d, x_r, x):
+    return IterationRecord(j, t, x_d, x_r, None, x, tracking_metrics(x, x_d))
+
+
+# ---------------------------------------------------------------- (a) conformance
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_fmpy_validate(learner, version):
+    assert validate_fmu(str(learner[version])) == []
+    md = read_model_description(str(learner[version]))
+    names = {v.name for v in md.modelVariables}
+    assert {"x", "x_d", "x_r", "u_ff", "repetition", "e_rms_last", "stopped", "best_repetition",
+            "Ts", "period", "gap", "method", "scale", "learning", "start_repetition", "patience", "state_file"} <= names
+
+
+def test_no_direct_feedthrough_from_x(learner):
+    with zipfile.ZipFile(learner[2]) as z:
+        xml2 = z.read("modelDescription.xml").decode()
+    with zipfile.ZipFile(learner[3]) as z:
+        xml3 = z.read("modelDescription.xml").decode()
+    md = read_model_description(str(learner[2]))
+    index = {v.name: i for i, v in enumerate(md.modelVariables, start=1)}
+    outputs = re.search(r"<Outputs>(.*)</Outputs>", xml2).group(1)
+    deps = dict(re.findall(r'index="(\d+)" dependencies="([^"]*)"', outputs))
+    assert deps[str(index["x_r"])].split() == [str(index["x_d"])]
+    assert all(str(index["x"]) not in d.split() for d in deps.values())
+    assert len(deps) == 6
+    md3 = read_model_description(str(learner[3]))
+    vr3 = {v.name: v.valueReference for v in md3.modelVariables}
+    for m in re.finditer(r'<Output valueReference="(\d+)" dependencies="([^"]*)"', xml3):
+        assert str(vr3["x"]) not in m.group(2).split()
+
+
+@pytest.mark.parametrize("version,folder", [(2, "win64"), (3, "x86_64-windows")])
+def test_win64_dll(learner, tmp_path, version, folder):
+    objdump = shutil.which("x86_64-w64-mingw32-objdump")
+    if objdump is None:
+        pytest.skip("x86_64-w64-mingw32-objdump not installed (apt-get install gcc-mingw-w64-x86-64)")
+    member = f"binaries/{folder}/ReferenceLearner.dll"
+    with zipfile.ZipFile(learner[version]) as z:
+        if member not in z.namelist():
+            pytest.skip("the build skipped win64 (no cross compiler when it ran)")
+        z.extract(member, tmp_path)
+    dump = subprocess.run([objdump, "-p", str(tmp_path / member)], capture_output=True, text=True).stdout
+    assert "pei-x86-64" in dump and "PE32+" in dump
+    prefix = f"fmi{version}"
+    for fn in ("Instantiate" if version == 2 else "InstantiateCoSimulation", "DoStep", "FreeInstance", "Reset",
+               "GetFMUstate" if version == 2 else "GetFMUState", "Terminate"):
+        assert re.search(rf"\b{prefix}{fn}\b", dump), prefix + fn
+    dlls = {d.lower() for d in re.findall(r"DLL Name: (\S+)", dump)}
+    assert dlls, "no import table found"
+    system = re.compile(r"^(kernel32|msvcrt|ucrtbase|api-ms-win-[a-z0-9-]+)\.dll$")
+    assert all(system.match(d) for d in dlls), dlls
+
+
+# ---------------------------------------------------------------- (b) C against Python
+
+def _compare(learner_fmu, plant, task, python, method, tmp_path, gap, reps=10, **params):
+    """Reps of the master's loop: the plant (reset each time) runs the Python learner's x_r,
+    the same record goes to the Python learner and, sample by sample, to the FMU; the FMU's
+    x_r read during each repetition is compared with the Python command for it."""
+    t, x_d = task
+    host = Host(learner_fmu, tmp_path, {"x_d.csv": (t, x_d)}, name=f"cmp{method}{gap}")
+    host.init(Ts=TS, gap=gap, method=method, **params)
+    cmd = python.start(t, x_d, Command(x_d.copy()))
+    worst, stopped_py = 0.0, None
+    outs = ("x_r", "u_ff")
+    for j in range(1, reps + 1):
+        x = plant.simulate({"x_r": cmd.x_r, **({"u_ff": cmd.u_ff} if cmd.u_ff is not None else {})})["x"]
+        got = host.repetition(x, gap=gap, outputs=outs)
+        worst = max(worst, float(np.max(np.abs(got["x_r"] - cmd.x_r))))
+        if cmd.u_ff is not None:
+            worst = max(worst, float(np.max(np.abs(got["u_ff"] - cmd.u_ff))))
+        rec = _record(j, t, x_d, cmd.x_r, x)
+        assert host.int("repetition") == j
+        assert host.real("e_rms_last") == pytest.approx(rec.metrics["e_rms"], rel=1e-12)
+        if stopped_py is None:
+            try:
+                cmd = python.update(rec)
+            except LearningStopped:
+                stopped_py = j
+        if stopped_py is not None:
+            break
+    host.close()
+    return worst, stopped_py, host
+
+
+@pytest.mark.parametrize("gap", [0, 7])
+def test_rbfnn_c_matches_python(learner, plant, task, tmp_path, gap):
+    worst, stopped, host = _compare(learner[2], plant, task, RbfnnLearner(TS), 0, tmp_path, gap)
+    print(f"RBFNN gap {gap}: max |x_r C - x_r Python| = {worst:.3g} um")
+    assert stopped is None
+    assert worst <= TOL
+
+
+def test_rbfnn_c_matches_python_fmi3_with_other_gains(learner, plant, task, tmp_path):
+    py = RbfnnLearner(TS, alpha=600.0, K=0.05, gain=0.6, nodes=5, spacing=0.04, width=0.07, cutoff=250.0)
+    worst, stopped, _ = _compare(learner[3], plant, task, py, 0, tmp_path, 3, reps=6,
+                                 alpha=600.0, K=0.05, gain=0.6, nodes=5, spacing=0.04, width=0.07, cutoff=250.0)
+    assert stopped is None and worst <= TOL
+
+
+@pytest.mark.parametrize("gap", [0, 4])
+def test_ilc_x_r_c_matches_python(learner, plant, task, tmp_path, gap):
+    worst, stopped, _ = _compare(learner[2], plant, task, IlcLearner(TS, target="x_r"), 1, tmp_path, gap, reps=8)
+    print(f"ILC x_r gap {gap}: max diff {worst:.3g} um")
+    assert worst <= TOL
+
+
+def test_ilc_with_q_filter_and_u_ff_match_python(learner, plant, task, tmp_path):
+    worst, _, _ = _compare(learner[2], plant, task, IlcLearner(TS, target="x_r", q_cutoff=500.0, lead=3), 1,
+                           tmp_path, 2, reps=5, ilc_q_cutoff=500.0, ilc_lead=3)
+    assert worst <= TOL
+    worst, _, _ = _compare(learner[2], plant, task, IlcLearner(TS, target="u_ff", gain=0.3), 2, tmp_path, 2,
+                           reps=4, ilc_gain=0.3)
+    assert worst <= TOL
+
+
+def test_fmu_learner_adapter_matches_python_for_ten_iterations(learner, plant, task):
+    t, x_d = task
+    for version in (2, 3):
+        fl, py = FmuLearner(learner[version], TS), RbfnnLearner(TS)
+        cf, cp = fl.start(t, x_d, Command(x_d.copy())), py.start(t, x_d, Command(x_d.copy()))
+        worst = 0.0
+        for j in range(1, 11):
+            worst = max(worst, float(np.max(np.abs(cf.x_r - cp.x_r))))
+            x = plant.simulate({"x_r": cf.x_r})["x"]
+            rec = _record(j, t, x_d, cf.x_r, x)
+            cf, cp = fl.update(rec), py.update(rec)
+        worst = max(worst, float(np.max(np.abs(cf.x_r - cp.x_r))))
+        assert fl.repetition == 10
+        # the state round trip through the adapter
+        st = fl.state()
+        x = plant.simulate({"x_r": cf.x_r})["x"]
+        a = fl.update(_record(11, t, x_d, cf.x_r, x)).x_r
+        fl.set_state(st)
+        b = fl.update(_record(11, t, x_d, cf.x_r, x)).x_r
+        assert np.array_equal(a, b)
+        fl.close()
+        print(f"FmuLearner FMI {version}: max |diff| over 10 iterations {worst:.3g} um")
+        assert worst <= TOL
+
+
+def test_guard_stops_like_python_and_keeps_the_best(learner, plant, task, tmp_path):
+    """A learning gain too large for the loop: both stop at the same repetition, and the FMU
+    then plays the reference of its best repetition."""
+    t, x_d = task
+    py = IlcLearner(TS, target="x_r", gain=1.9, lead=0)
+    host = Host(learner[2], tmp_path, {"x_d.csv": (t, x_d)}, name="guard")
+    host.init(Ts=TS, method=1, ilc_gain=1.9, ilc_lead=0, gap=2)
+    cmd = py.start(t, x_d, Command(x_d.copy()))
+    played, e = {}, {}
+    stop_py = None
+    for j in range(1, 16):
+        x = plant.simulate({"x_r": cmd.x_r})["x"]
+        got = host.repetition(x, gap=2)["x_r"]
+        assert np.max(np.abs(got - cmd.x_r)) <= TOL
+        played[j], e[j] = got, host.real("e_rms_last")
+        try:
+            cmd = py.update(_record(j, t, x_d, cmd.x_r, x))
+        except LearningStopped:
+            stop_py = j
+            break
+    assert stop_py is not None, "the gain should make ILC diverge"
+    assert host.int("stopped") == 1 and host.int("repetition") == stop_py
+    best = host.int("best_repetition")
+    assert best == min(e, key=e.get)
+    nxt = host.repetition(np.zeros(len(x_d)), gap=2)["x_r"]
+    assert np.array_equal(nxt, played[best])
+    assert any("learning stopped" in m for m in host.log)
+    host.close()
+
+
+# ---------------------------------------------------------------- input mode and scale
+
+def test_x_d_as_input(learner, plant, task, tmp_path):
+    """No x_d table: the first repetition records x_d and plays it (feedthrough from x_d),
+    the fit and the first update run in the gap; from the second repetition on x_r is the
+    Python learner's."""
+    t, x_d = task
+    n = len(x_d)
+    host = Host(learner[2], tmp_path, name="input").init(Ts=TS, period=n, gap=5)
+    py = RbfnnLearner(TS)
+    cmd = py.start(t, x_d, Command(x_d.copy()))
+    x = plant.simulate({"x_r": x_d})["x"]
+    got = host.repetition(x, gap=5, x_d=x_d)["x_r"]
+    assert np.array_equal(got, x_d)
+    assert np.max(np.abs(cmd.x_r - x_d)) <= 1e-9 * max(1, np.max(np.abs(x_d)))   # Python's fit tolerance
+    cmd = py.update(_record(1, t, x_d, x_d, x))
+    for j in range(2, 5):
+        x = plant.simulate({"x_r": cmd.x_r})["x"]
+        got = host.repetition(x, gap=5, x_d=x_d)["x_r"]
+        assert np.max(np.abs(got - cmd.x_r)) <= TOL
+        cmd = py.update(_record(j, t, x_d, cmd.x_r, x))
+    # a different x_d in a later repetition is an error
+    bad = x_d.copy()
+    bad[10] += 1.0
+    with pytest.raises(Exception):
+        host.repetition(x, gap=5, x_d=bad)
+    assert any("must repeat" in m for m in host.log)
+    host.close()
+
+
+def test_scale_metres(learner, plant, task, tmp_path):
+    t, x_d = task
+    um = Host(learner[2], tmp_path, {"x_d.csv": (t, x_d)}, name="um").init(Ts=TS, gap=1)
+    m = Host(learner[2], tmp_path, {"x_d.csv": (t, x_d * 1e-6)}, name="m").init(Ts=TS, gap=1, scale=1e6)
+    py = RbfnnLearner(TS)
+    cmd = py.start(t, x_d, Command(x_d.copy()))
+    for j in range(1, 5):
+        x = plant.simulate({"x_r": cmd.x_r})["x"]
+        a = um.repetition(x, gap=1)["x_r"]
+        b = m.repetition(x * 1e-6, gap=1)["x_r"]
+        assert np.max(np.abs(b * 1e6 - a)) <= TOL
+        assert m.real("e_rms_last") * 1e6 == pytest.approx(um.real("e_rms_last"), rel=1e-9)
+        cmd = py.update(_record(j, t, x_d, cmd.x_r, x))
+    um.close()
+    m.close()
+
+
+# ---------------------------------------------------------------- (c) state
+
+def _loop(host, plant, x_d, reps, gap):
+    """Learner and plant in one loop (the plant reset each repetition, as in our master)."""
+    xs = []
+    for _ in range(reps):
+        # the reference of this repetition, read while the x of the same repetition comes in:
+        # no feedthrough from x, so the plant can run it afterwards with the same numbers
+        state = host.s.getFMUState()
+        k0 = host.k
+        x_r = host.repetition(np.zeros(len(x_d)), gap=0)["x_r"]
+        host.s.setFMUState(state)
+        host.s.freeFMUState(state)
+        host.k, host.t = k0, k0 * TS
+        x = plant.simulate({"x_r": x_r})["x"]
+        got = host.repetition(x, gap=gap)["x_r"]
+        assert np.array_equal(got, x_r)
+        xs.append(got)
+    return xs
+
+
+@pytest.mark.parametrize("method", [0, 1])
+def test_save_restart_load_equals_one_run(learner, plant, task, tmp_path, method):
+    t, x_d = task
+    tables = {"x_d.csv": (t, x_d)}
+    params = dict(Ts=TS, gap=3, method=method)
+    one = Host(learner[2], tmp_path, tables, name="one").init(**params)
+    ten = _loop(one, plant, x_d, 10, 3)
+    one.close()
+    sf = tmp_path / f"learned{method}.bin"
+    first = Host(learner[2], tmp_path, tables, name="first").init(state_file=str(sf), **params)
+    a = _loop(first, plant, x_d, 5, 3)
+    first.s.terminate()
+    first.close()
+    assert sf.exists()
+    second = Host(learner[3], tmp_path, tables, name="second").init(state_file=str(sf), **params)  # FMI 3 reads it too
+    assert second.int("repetition") == 5
+    b = _loop(second, plant, x_d, 5, 3)
+    second.close()
+    for j, (p, q) in enumerate(zip(a + b, ten), start=1):
+        assert np.array_equal(p, q), f"repetition {j}"
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_fmu_state_round_trip_mid_repetition_and_mid_gap(learner, plant, task, tmp_path, version):
+    t, x_d = task
+    n = len(x_d)
+    host = Host(learner[version], tmp_path, {"x_d.csv": (t, x_d)}, name=f"rt{version}").init(Ts=TS, gap=20)
+    x = plant.simulate({"x_r": x_d})["x"]
+    host.repetition(x, gap=0)
+    host.step(5)      # into the gap: the update is running
+    for where in ("gap", "repetition"):
+        st = host.s.getFMUState()
+        blob = host.s.serializeFMUState(st)
+        k0 = host.k
+
+        def run():
+            host.k, host.t = k0, k0 * TS
+            out = []
+            for i in range(n + 40):
+                out.append(host.real("x_r"))
+                host.set(x=x[i % n])
+                host.step()
+            return np.array(out)
+        a = run()
+        host.s.setFMUState(st)
+        b = run()
+        des = host.s.deSerializeFMUstate if version == 2 else host.s.deserializeFMUState
+        st2 = des(blob)
+        host.s.setFMUState(st2)
+        c = run()
+        assert np.array_equal(a, b) and np.array_equal(a, c), where
+        host.s.freeFMUState(st)
+        host.s.freeFMUState(st2)
+        host.step(7)  # now mid-repetition
+    host.close()
+
+
+# ---------------------------------------------------------------- (d) bad parameters
+
+def _expect_error(host, call, text):
+    with pytest.raises(Exception):
+        call()
+    assert any(text in m for m in host.log), (text, host.log)
+
+
+def test_bad_parameters_give_errors_with_a_message(learner, task, tmp_path):
+    t, x_d = task
+    fmu = learner[2]
+    tab = {"x_d.csv": (t, x_d)}
+    h = Host(fmu, tmp_path, name="p0")
+    _expect_error(h, lambda: h.init(Ts=TS), "period = 0 and no resources/x_d.csv")
+    h.close()
+    for name, value, text in (("alpha", -1.0, "alpha = -1 is outside"), ("K", float("nan"), "K = nan"),
+                              ("ilc_gain", -0.5, "ilc_gain = -0.5 is outside"), ("scale", -1.0, "scale = -1")):
+        h = Host(fmu, tmp_path, tab, name="neg")
+        _expect_error(h, lambda: h.init(Ts=TS, **{name: value}), text)
+        h.close()
+    for params, text in (({"alpha": 0.0}, "must be positive"), ({"cutoff": 6000.0}, "Nyquist"),
+                         ({"period": 17}, "period = 17, but resources/x_d.csv has"),
+                         ({"method": 1, "ilc_lead": 5000}, "ilc_lead = 5000")):
+        h = Host(fmu, tmp_path, tab, name="bad")
+        _expect_error(h, lambda: h.init(Ts=TS, **params), text)
+        h.close()
+    h = Host(fmu, tmp_path, {**tab, "x_init.csv": (t[:-1], x_d[:-1])}, name="len")
+    _expect_error(h, lambda: h.init(Ts=TS), f"x_init.csv has {len(x_d) - 1} rows, the period is {len(x_d)}")
+    h.close()
+    h = Host(fmu, tmp_path, {"x_d.csv": (t * 2, x_d)}, name="ts")
+    _expect_error(h, lambda: h.init(Ts=TS), "the time column must advance by Ts")
+    h.close()
+    h = Host(fmu, tmp_path, tab, name="step").init(Ts=TS)
+    _expect_error(h, lambda: h.s.doStep(0.0, 1.5 * TS), "not a whole multiple of the sample time")
+    h.close()
+
+
+def test_state_file_from_another_trajectory_or_method(learner, plant, task, tmp_path):
+    t, x_d = task
+    sf = tmp_path / "s.bin"
+    h = Host(learner[2], tmp_path, {"x_d.csv": (t, x_d)}, name="w").init(Ts=TS, state_file=str(sf))
+    h.repetition(plant.simulate({"x_r": x_d})["x"])
+    h.s.terminate()
+    h.close()
+    other = x_d.copy()
+    other[100] += 0.5
+    h = Host(learner[2], tmp_path, {"x_d.csv": (t, other)}, name="o")
+    _expect_error(h, lambda: h.init(Ts=TS, state_file=str(sf)), "learned for another trajectory")
+    h.close()
+    h = Host(learner[2], tmp_path, {"x_d.csv": (t, x_d)}, name="m")
+    _expect_error(h, lambda: h.init(Ts=TS, method=1, state_file=str(sf)), "written with method 0")
+    h.close()
+    junk = tmp_path / "junk.bin"
+    junk.write_bytes(b"not a state" * 10)
+    h = Host(learner[2], tmp_path, {"x_d.csv": (t, x_d)}, name="j")
+    _expect_error(h, lambda: h.init(Ts=TS, state_file=str(junk)), "not a ReferenceLearner state file")
+    h.close()
