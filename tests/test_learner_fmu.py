@@ -1,6 +1,5 @@
 """The C learner FMU (fmus/ReferenceLearner), driven for real through fmpy and held against
 the Python learners (reflearn.rbfnn, reflearn.ilc) sample by sample."""
-import ctypes
 import re
 import shutil
 import subprocess
@@ -14,7 +13,7 @@ from fmpy.validation import validate_fmu
 from reflearn import fmubuild
 from reflearn.components import Command, IterationRecord, LearningStopped
 from reflearn.fmu import FmuComponent, set_values
-from reflearn.fmu_learner import FmuLearner, write_table
+from reflearn.fmu_learner import FmuLearner, fmi2_callbacks, write_table
 from reflearn.ilc import IlcLearner
 from reflearn.metrics import tracking_metrics
 from reflearn.rbfnn import RbfnnLearner
@@ -66,15 +65,8 @@ class Host:
         self.s = cls(guid=self.md.guid, unzipDirectory=str(self.dir),
                      modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
         if self.version == 2:
-            from fmpy import fmi2
-            from fmpy.logging import addLoggerProxy
-            cb = fmi2.fmi2CallbackFunctions()
-            cb.logger = fmi2.fmi2CallbackLoggerTYPE(lambda *a: self.log.append(a[-1].decode()))
-            cb.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmi2.calloc)
-            cb.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmi2.free)
-            addLoggerProxy(ctypes.byref(cb))
-            self.cb = cb
-            self.s.instantiate(callbacks=cb)
+            self.cb = fmi2_callbacks(self.log.append)
+            self.s.instantiate(callbacks=self.cb)
         else:
             self.s.instantiate(logMessage=lambda *a: self.log.append(a[-1].decode()))
         self.t = 0.0
@@ -487,3 +479,53 @@ def test_state_file_from_another_trajectory_or_method(learner, plant, task, tmp_
     h = Host(learner[2], tmp_path, {"x_d.csv": (t, x_d)}, name="j")
     _expect_error(h, lambda: h.init(Ts=TS, state_file=str(junk)), "not a ReferenceLearner state file")
     h.close()
+
+
+def test_start_repetition_and_learning_switch(learner, plant, task, tmp_path):
+    """start_repetition = 3: repetitions 1-3 play the fitted x_init, and the first update uses
+    repetition 3's error (the Python learner given only that record); learning = 0 (tunable)
+    keeps the reference from the next repetition on."""
+    t, x_d = task
+    host = Host(learner[2], tmp_path, {"x_d.csv": (t, x_d)}, name="sr").init(Ts=TS, gap=2, start_repetition=3)
+    py = RbfnnLearner(TS)
+    first = py.start(t, x_d, Command(x_d.copy())).x_r
+    x = {}
+    for j in (1, 2, 3):
+        x[j] = plant.simulate({"x_r": first}, overrides={"noise_seed": 100 + j})["x"]
+        got = host.repetition(x[j], gap=2)["x_r"]
+        assert np.max(np.abs(got - first)) <= TOL
+        if j == 1:
+            ref1 = got
+        else:
+            assert np.array_equal(got, ref1)
+    cmd = py.update(_record(3, t, x_d, first, x[3]))
+    x4 = plant.simulate({"x_r": cmd.x_r})["x"]
+    got = host.repetition(x4, gap=2)["x_r"]
+    assert np.max(np.abs(got - cmd.x_r)) <= TOL and np.max(np.abs(got - first)) > 1e-3
+    host.s.setInteger([host.vars["learning"].valueReference], [0])
+    ref5 = host.repetition(x4, gap=2)["x_r"]        # updated from repetition 4 (learning was on when it began)
+    assert np.max(np.abs(ref5 - got)) > 1e-4
+    ref6 = host.repetition(x4, gap=2)["x_r"]
+    ref7 = host.repetition(x4 + 0.5, gap=2)["x_r"]
+    assert np.array_equal(ref6, ref5) and np.array_equal(ref7, ref5)
+    host.close()
+
+
+def test_terminate_during_the_gap_finishes_the_update(learner, plant, task, tmp_path):
+    t, x_d = task
+    tables = {"x_d.csv": (t, x_d)}
+    one = Host(learner[2], tmp_path, tables, name="g1").init(Ts=TS, gap=50)
+    xs = [plant.simulate({"x_r": x_d}, overrides={"noise_seed": s})["x"] for s in (1, 2, 3)]
+    for x in xs[:2]:
+        one.repetition(x, gap=50)
+    ref3 = one.repetition(xs[2], gap=50)["x_r"]
+    one.close()
+    sf = tmp_path / "gap.bin"
+    a = Host(learner[2], tmp_path, tables, name="g2").init(Ts=TS, gap=50, state_file=str(sf))
+    a.repetition(xs[0], gap=50)
+    a.repetition(xs[1], gap=3)     # 3 of the 50 gap steps: the update is still running
+    a.s.terminate()
+    a.close()
+    b = Host(learner[2], tmp_path, tables, name="g3").init(Ts=TS, gap=50, state_file=str(sf))
+    assert np.array_equal(b.repetition(xs[2], gap=50)["x_r"], ref3)
+    b.close()

@@ -41,6 +41,36 @@ def write_table(path: Path, t: np.ndarray, values: np.ndarray, name: str) -> Non
             f.write(f"{float(ti)!r},{float(v)!r}\n")
 
 
+_LOGGER6 = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p,
+                            ctypes.c_void_p)
+
+
+def fmi2_callbacks(sink):
+    """FMI 2 callbacks whose logger hands each message (str) to `sink`.
+
+    Our FMUs call logger(env, instance, status, category, "%s", message); ctypes cannot
+    take C varargs, but on x86-64 (System V and Windows) the first variadic pointer is
+    passed like a sixth argument, so the logger reads it as one, and only when the format
+    is exactly "%s" (other formats are passed on unformatted). fmpy's addLoggerProxy is
+    not used: it keeps one process-wide logger, which would reroute every other FMI 2
+    FMU's messages here and call a freed callback once this one is gone."""
+    from fmpy import fmi2
+
+    def log(env, instance, status, category, fmt, arg):
+        if fmt == b"%s" and arg:
+            sink(ctypes.string_at(arg).decode(errors="replace"))
+        else:
+            sink((fmt or b"").decode(errors="replace"))
+
+    keep = _LOGGER6(log)
+    cb = fmi2.fmi2CallbackFunctions()
+    cb.logger = ctypes.cast(keep, fmi2.fmi2CallbackLoggerTYPE)
+    cb.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmi2.calloc)
+    cb.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmi2.free)
+    cb._keep = keep          # the callback lives as long as the struct
+    return cb
+
+
 class FmuLearner:
     """Drive the ReferenceLearner FMU (FMI 2 or 3) one repetition per `update`.
 
@@ -69,7 +99,6 @@ class FmuLearner:
 
     # ---- FMU plumbing ----
     def _logger(self, *args):
-        # FMI 2 (through fmpy's proxy): env, instance, status, category, message
         # FMI 3: env, status, category, message
         msg = args[-1]
         self.log.append(msg.decode(errors="replace") if isinstance(msg, bytes) else str(msg))
@@ -81,18 +110,8 @@ class FmuLearner:
         self._slave = cls(guid=self.md.guid, unzipDirectory=str(self._dir),
                           modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName="learner")
         if self.fmi_version == 2:
-            from fmpy import fmi2
-            cb = fmi2.fmi2CallbackFunctions()
-            cb.logger = fmi2.fmi2CallbackLoggerTYPE(self._logger)
-            cb.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmi2.calloc)
-            cb.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmi2.free)
-            try:
-                from fmpy.logging import addLoggerProxy
-                addLoggerProxy(ctypes.byref(cb))
-            except Exception:
-                pass
-            self._callbacks = cb
-            self._slave.instantiate(callbacks=cb)
+            self._callbacks = fmi2_callbacks(self.log.append)
+            self._slave.instantiate(callbacks=self._callbacks)
         else:
             self._slave.instantiate(logMessage=self._logger)
 
