@@ -1,5 +1,5 @@
 """The C learner FMU (fmus/ReferenceLearner), driven for real through fmpy and held against
-the Python learners (reflearn.rbfnn, reflearn.ilc) sample by sample."""
+the Python learners (reflearn.learn.rbfnn, reflearn.learn.ilc) sample by sample."""
 import re
 import shutil
 import subprocess
@@ -10,13 +10,13 @@ import pytest
 from fmpy import extract, read_model_description
 from fmpy.validation import validate_fmu
 
-from reflearn import fmubuild
-from reflearn.components import Command, IterationRecord, LearningStopped
-from reflearn.fmu import FmuComponent, set_values
-from reflearn.fmu_learner import FmuLearner, fmi2_callbacks, write_table
-from reflearn.ilc import IlcLearner
+from reflearn.fmi import build as fmubuild
+from reflearn.roles import Command, IterationRecord, LearningStopped
+from reflearn.fmi.component import FmuComponent, set_values
+from reflearn.learn.fmu_learner import FmuLearner, fmi2_callbacks, write_table
+from reflearn.learn.ilc import IlcLearner
 from reflearn.metrics import tracking_metrics
-from reflearn.rbfnn import RbfnnLearner
+from reflearn.learn.rbfnn import RbfnnLearner
 from reflearn.trajectories import NurbsSpec, random_nurbs
 
 TS = 1e-4
@@ -529,3 +529,33 @@ def test_terminate_during_the_gap_finishes_the_update(learner, plant, task, tmp_
     b = Host(learner[2], tmp_path, tables, name="g3").init(Ts=TS, gap=50, state_file=str(sf))
     assert np.array_equal(b.repetition(xs[2], gap=50)["x_r"], ref3)
     b.close()
+
+
+def _run_master(in_tmp, methods: str, iters: int, extra=(), name="s.toml"):
+    import json
+    from conftest import SMALL_DNN
+    from reflearn import scenario as scen
+    from reflearn.master import run_scenario
+    path = in_tmp / name
+    path.write_text(SMALL_DNN.format(iters=iters) + methods)
+    root = run_scenario(scen.load(path, list(extra)), file=path, quiet=True)
+    return json.loads((root / "metrics.json").read_text()), root
+
+
+def test_master_runs_the_c_learner_like_the_python_one(fmus, in_tmp):
+    """learner = "fmu" in a scenario: the C learner FMU in our master gives the Python
+    learner's iterations (same plant runs, same noise seeds)."""
+    from reflearn.results import RunFolder
+    m, root = _run_master(in_tmp, "[[method]]\nname='py'\nlearner='rbfnn'\n"
+                                  "[[method]]\nname='c'\nlearner='fmu'\n"
+                                  "[[method]]\nname='ilc_c'\nlearner='fmu'\nlearner_options={method='ilc_reference'}\n"
+                                  "[[method]]\nname='ilc_py'\nlearner='ilc_reference'\n", iters=4)
+    folder = RunFolder(root)
+    for a, b in (("py", "c"), ("ilc_py", "ilc_c")):
+        for j in range(1, 5):
+            pa, pb = folder.read_iteration(a, j), folder.read_iteration(b, j)
+            assert np.max(np.abs(pa["x_r"] - pb["x_r"])) < 1e-9, (a, j)
+        ea = [it["e_rms"] for it in m["methods"][a]["iterations"]]
+        eb = [it["e_rms"] for it in m["methods"][b]["iterations"]]
+        assert np.allclose(ea, eb, rtol=1e-9) and eb[-1] < eb[0] / 20
+

@@ -30,10 +30,13 @@ def final(root: Path):
     return {k: v["iterations"] for k, v in m["methods"].items()}, refs
 
 
-def test_sigkill_in_iteration_3_then_resume_is_bit_identical(fmus, in_tmp):
-    whole = cli("--out", "whole", *SETS, cwd=in_tmp)
+@pytest.mark.parametrize("learner", [[], ["--set", 'method.learner="fmu"']], ids=["python", "c_learner_fmu"])
+def test_sigkill_in_iteration_3_then_resume_is_bit_identical(fmus, in_tmp, learner):
+    """With the C learner FMU the checkpoint holds its serialized FMU state."""
+    sets = SETS + learner
+    whole = cli("--out", "whole", *sets, cwd=in_tmp)
     assert whole.wait() == 0, whole.stderr.read()
-    proc = cli("--out", "cut", *SETS, cwd=in_tmp)
+    proc = cli("--out", "cut", *sets, cwd=in_tmp)
     ck = in_tmp / "cut" / "checkpoint" / "Online-RBFNN.json"
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None:
@@ -45,7 +48,7 @@ def test_sigkill_in_iteration_3_then_resume_is_bit_identical(fmus, in_tmp):
     done = json.loads(ck.read_text())["iteration"]
     assert 2 <= done < 5
     assert not (in_tmp / "cut" / "Online-RBFNN" / f"iter_{done + 2:03d}.csv").exists()
-    again = cli("--resume", "cut", *SETS, cwd=in_tmp)
+    again = cli("--resume", "cut", *sets, cwd=in_tmp)
     assert again.wait() == 0, again.stderr.read()
     a_metrics, a_refs = final(in_tmp / "whole")
     b_metrics, b_refs = final(in_tmp / "cut")

@@ -77,8 +77,10 @@ SCHEMA = {
         "reuse_model": F((bool,), False, doc="use `model` even if it was trained on another plant or data set "
                          "(robustness studies); the mismatch is written to metrics.json"),
         "generator_fmu": F((str,), "", doc="generator FMU path (generator = 'fmu')"),
-        "learner": F((str,), "none", choices=("none", "rbfnn", "ilc_uff", "ilc_reference"),
-                     doc="online learner between iterations"),
+        "learner": F((str,), "none", choices=("none", "rbfnn", "ilc_uff", "ilc_reference", "fmu"),
+                     doc="online learner between iterations; fmu: the C learner FMU (learner_fmu)"),
+        "learner_fmu": F((str,), "bundled:ReferenceLearner", doc="learner = fmu: the learner FMU (path or "
+                         "bundled:NAME); learner_options are its parameters, method = rbfnn, ilc_reference or ilc_uff"),
         "learner_options": F((dict,), {}, doc="hyper-parameters of the learner (see its docs)"),
         "parameters": F((dict,), {}, doc="plant parameters for this method only"),
         "iterations": F((int,), 0, doc="iterations for this method (0: run.iterations)", min=0),

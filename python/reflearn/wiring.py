@@ -11,6 +11,7 @@ from .dnn.store import StoredModel, ensure_model
 from .fmi import build as fmubuild
 from .fmi.component import FmuComponent, FmuError, VariableMap
 from .fmi.isolation import IsolatedFmu
+from .learn.fmu_learner import FmuLearner
 from .learn.ilc import IlcLearner
 from .learn.rbfnn import RbfnnLearner
 from .results import read_signals
@@ -91,6 +92,11 @@ def make_learner(method: dict, step: float, file) -> Learner:
     kind, opts = method["learner"], dict(method["learner_options"])
     if kind == "none":
         return NoLearner()
+    if kind == "fmu":         # the C learner FMU, the same code a Simulink or libcosim host runs
+        try:
+            return FmuLearner(resolve_fmu(method["learner_fmu"]), step, **opts)
+        except (KeyError, ValueError, OSError) as e:
+            raise ScenarioError(file, "method.learner_fmu", f"method {method['name']}: {e}") from None
     if kind not in LEARNERS:
         raise ScenarioError(file, "method.learner", f"unknown learner {kind!r}")
     try:

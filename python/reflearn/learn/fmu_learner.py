@@ -28,7 +28,8 @@ from pathlib import Path
 import numpy as np
 from fmpy import extract, read_model_description
 
-from .components import Command, IterationRecord, LearningStopped
+from ..fmi.component import set_values
+from ..roles import Command, IterationRecord, LearningStopped
 
 METHODS = {"rbfnn": 0, "ilc_x_r": 1, "ilc_reference": 1, "ilc_u_ff": 2, "ilc_uff": 2}
 
@@ -162,12 +163,16 @@ class FmuLearner:
 
     # ---- the learner interface ----
     def start(self, t, x_d, first: Command) -> Command:
-        self.close()
-        self.x_d = np.asarray(x_d, float)
-        x_init = np.asarray(first.x_r, float)
         if self.method == 2 and first.u_ff is not None and np.any(np.asarray(first.u_ff) != 0):
             raise ValueError("the learner FMU's u_ff form starts from u_ff = 0")
-        self.u_ff = first.u_ff
+        self._open(np.asarray(x_d, float), np.asarray(first.x_r, float), first.u_ff)
+        self.command = self._preview()
+        return self.command
+
+    def _open(self, x_d: np.ndarray, x_init: np.ndarray, u_ff) -> None:
+        """A private copy of the FMU with the task's tables, instantiated and initialised."""
+        self.close()
+        self.x_d, self.x_init, self.u_ff = x_d, x_init, u_ff
         self._dir = Path(tempfile.mkdtemp(prefix="reflearn_learner_"))
         extract(str(self.path), str(self._dir))
         res = self._dir / "resources"
@@ -179,7 +184,6 @@ class FmuLearner:
         s = self._slave
         if self.fmi_version == 2:
             s.setupExperiment(startTime=0.0)
-        from .fmu import set_values
         values = {"Ts": self.sample_time, "period": len(self.x_d), "gap": 0, "method": self.method, **self.params}
         self._call(set_values, s, self.variables, values, self.fmi_version, what="setting parameters")
         if self.fmi_version == 2:
@@ -188,8 +192,6 @@ class FmuLearner:
             self._call(lambda: s.enterInitializationMode(startTime=0.0), what="enterInitializationMode")
         self._call(s.exitInitializationMode, what="exitInitializationMode")
         self._k, self._t = 0, 0.0
-        self.command = self._preview()
-        return self.command
 
     def update(self, record: IterationRecord) -> Command:
         x = np.asarray(record.x, float)
@@ -216,9 +218,16 @@ class FmuLearner:
         st = self._slave.getFMUState()
         data = self._slave.serializeFMUState(st)
         self._slave.freeFMUState(st)
-        return {"fmu_state": np.frombuffer(data, dtype=np.uint8).copy(), "k": self._k}
+        out = {"fmu_state": np.frombuffer(data, dtype=np.uint8).copy(), "k": self._k, "x_d": self.x_d,
+               "x_init": self.x_init}
+        if self.u_ff is not None:
+            out["u_ff"] = np.asarray(self.u_ff, float)
+        return out
 
     def set_state(self, state: dict) -> None:
+        """Back to a state() (a checkpoint): a fresh instance is opened when there is none."""
+        if self._slave is None:
+            self._open(np.asarray(state["x_d"], float), np.asarray(state["x_init"], float), state.get("u_ff"))
         data = bytes(np.asarray(state["fmu_state"], np.uint8))
         des = self._slave.deSerializeFMUstate if self.fmi_version == 2 else self._slave.deserializeFMUState
         st = self._call(des, data, what="deserializing the FMU state")
