@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from fmpy.validation import validate_fmu
 
-from conftest import SMALL_DNN
+from conftest import WIN64, fmi_names, win64_dll_dump, SMALL_DNN
 from reflearn import scenario
 from reflearn.export import generator as generator_export, reference as export
 from reflearn.fmi import build as fmubuild
@@ -88,7 +88,7 @@ def test_the_c_generator_agrees_with_onnxruntime_under_fmpy(gen_model, c_fmus, t
     assert np.max(np.abs(x_r - x_d)) > 1e-3            # the network does something
 
 
-def test_the_delay_convention_of_the_pythonfmu_generator(gen_model, c_fmus, trajectory):
+def test_the_delay_convention_of_the_generator_fmu(gen_model, c_fmus, trajectory):
     """The step from t_k leaves x_r_off(k - 9); before that the output is the first x_d."""
     plant, _ = gen_model
     _, x_d, python = trajectory
@@ -165,19 +165,9 @@ def test_default_output_is_in_the_model_folder(gen_model):
     assert out == model_dir / "generator_c_fmi3.fmu" and out.exists()
 
 
-@pytest.mark.parametrize("version,folder", [(2, "win64"), (3, "x86_64-windows")])
+@pytest.mark.parametrize("version,folder", WIN64)
 def test_win64_binaries_are_pe32plus_dlls_exporting_fmi(c_fmus, tmp_path, version, folder):
-    objdump = shutil.which("x86_64-w64-mingw32-objdump")
-    if objdump is None:
-        pytest.skip("x86_64-w64-mingw32-objdump not installed (apt-get install gcc-mingw-w64-x86-64)")
-    member = f"binaries/{folder}/DnnGenerator.dll"
-    with zipfile.ZipFile(c_fmus[version]) as z:
-        if member not in z.namelist():
-            pytest.skip("the build skipped win64 (no cross compiler when it ran)")
-        z.extract(member, tmp_path)
-    dump = subprocess.run([objdump, "-p", str(tmp_path / member)], capture_output=True, text=True).stdout
-    assert "pei-x86-64" in dump and "PE32+" in dump
-    prefix = f"fmi{version}"
-    for fn in ("Instantiate", "DoStep", "FreeInstance", "Reset", "GetReal" if version == 2 else "GetFloat64"):
-        name = prefix + (fn if version == 2 or fn != "Instantiate" else "InstantiateCoSimulation")
+    dump = win64_dll_dump(c_fmus[version], folder, "DnnGenerator", tmp_path)
+    for name in fmi_names(version, ("Instantiate", "DoStep", "FreeInstance", "Reset",
+                                    "GetReal" if version == 2 else "GetFloat64")):
         assert name in dump, name

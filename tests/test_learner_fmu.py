@@ -2,7 +2,6 @@
 the Python learners (reflearn.learn.rbfnn, reflearn.learn.ilc) sample by sample."""
 import re
 import shutil
-import subprocess
 import zipfile
 
 import numpy as np
@@ -18,6 +17,8 @@ from reflearn.learn.ilc import IlcLearner
 from reflearn.metrics import tracking_metrics
 from reflearn.learn.rbfnn import RbfnnLearner
 from reflearn.trajectories import NurbsSpec, random_nurbs
+
+from conftest import WIN64, fmi_names, win64_dll_dump
 
 TS = 1e-4
 TOL = 1e-9   # um per sample
@@ -157,26 +158,12 @@ def test_no_direct_feedthrough_from_x(learner):
         assert str(vr3["x"]) not in m.group(2).split()
 
 
-@pytest.mark.parametrize("version,folder", [(2, "win64"), (3, "x86_64-windows")])
+@pytest.mark.parametrize("version,folder", WIN64)
 def test_win64_dll(learner, tmp_path, version, folder):
-    objdump = shutil.which("x86_64-w64-mingw32-objdump")
-    if objdump is None:
-        pytest.skip("x86_64-w64-mingw32-objdump not installed (apt-get install gcc-mingw-w64-x86-64)")
-    member = f"binaries/{folder}/ReferenceLearner.dll"
-    with zipfile.ZipFile(learner[version]) as z:
-        if member not in z.namelist():
-            pytest.skip("the build skipped win64 (no cross compiler when it ran)")
-        z.extract(member, tmp_path)
-    dump = subprocess.run([objdump, "-p", str(tmp_path / member)], capture_output=True, text=True).stdout
-    assert "pei-x86-64" in dump and "PE32+" in dump
-    prefix = f"fmi{version}"
-    for fn in ("Instantiate" if version == 2 else "InstantiateCoSimulation", "DoStep", "FreeInstance", "Reset",
-               "GetFMUstate" if version == 2 else "GetFMUState", "Terminate"):
-        assert re.search(rf"\b{prefix}{fn}\b", dump), prefix + fn
-    dlls = {d.lower() for d in re.findall(r"DLL Name: (\S+)", dump)}
-    assert dlls, "no import table found"
-    system = re.compile(r"^(kernel32|msvcrt|ucrtbase|api-ms-win-[a-z0-9-]+)\.dll$")
-    assert all(system.match(d) for d in dlls), dlls
+    dump = win64_dll_dump(learner[version], folder, "ReferenceLearner", tmp_path)
+    for name in fmi_names(version, ("Instantiate", "DoStep", "FreeInstance", "Reset", "Terminate",
+                                    "GetFMUstate" if version == 2 else "GetFMUState")):
+        assert re.search(rf"\b{name}\b", dump), name
 
 
 # ---------------------------------------------------------------- (b) C against Python

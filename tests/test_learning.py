@@ -134,26 +134,3 @@ def test_model_folder_that_is_not_a_model_is_refused(tmp_path):
     (tmp_path / "model.onnx").write_bytes(b"not onnx")
     with pytest.raises(ModelError, match="format"):
         DnnGenerator(tmp_path)
-
-
-def test_rbfnn_learner_fmu_matches_the_python_slave_over_iterations(fmus, in_tmp, tmp_path):
-    from reflearn.fmi.costep import run_learner_fmu
-    from reflearn.results import RunFolder
-    from reflearn.slave_fmus import build_rbfnn_learner_fmu
-    m, root = run(in_tmp, "[[method]]\nname='on'\nlearner='rbfnn'\n", iters=4)
-    folder = RunFolder(root)
-    master = [folder.read_iteration("on", j) for j in range(1, 5)]
-    fmu = build_rbfnn_learner_fmu(tmp_path / "learner.fmu")
-    x_d = master[0]["x_d"]
-    reps = run_learner_fmu(fmu, fmus[2], x_d, x_d, 4, 1e-4)
-    for j in range(4):
-        # repetition 1 plays x_init itself, the slave its RBF fit (equal to 1e-9 um)
-        assert np.max(np.abs(reps[j]["x_r"] - master[j]["x_r"])) < 1e-6, j
-    assert reps[3]["x_r"].std() > 0 and not np.allclose(reps[3]["x_r"], x_d)
-    # weights saved after every update continue in a new session
-    state = tmp_path / "w.npz"
-    first = run_learner_fmu(fmu, fmus[2], x_d, x_d, 3, 1e-4, learner_parameters={"state_file": str(state)})
-    later = run_learner_fmu(fmu, fmus[2], x_d, x_d, 1, 1e-4, learner_parameters={"state_file": str(state)},
-                            base_seed=4)
-    assert np.max(np.abs(later[0]["x_r"] - reps[3]["x_r"])) < 1e-6
-    assert np.array_equal(first[2]["x_r"], reps[2]["x_r"])

@@ -15,6 +15,8 @@ from reflearn.fmi.component import FmuComponent
 from reflearn.metrics import tracking_metrics
 from reflearn.trajectories import NurbsSpec, random_nurbs
 
+from conftest import WIN64, fmi_names, win64_dll_dump
+
 TS = 1e-4
 QUIET = {"noise_rms": 0.0}
 
@@ -226,20 +228,8 @@ def test_fmpy_compile_rebuild_gives_the_same_result(fmus, tmp_path, version):
     assert np.array_equal(run(fmus[version], x_d)["x"], run(rebuilt, x_d)["x"])
 
 
-@pytest.mark.parametrize("version,folder", [(2, "win64"), (3, "x86_64-windows")])
+@pytest.mark.parametrize("version,folder", WIN64)
 def test_win64_binaries_export_the_fmi_functions(fmus, tmp_path, version, folder):
-    objdump = shutil.which("x86_64-w64-mingw32-objdump")
-    if objdump is None:
-        pytest.skip("x86_64-w64-mingw32-objdump not installed (apt-get install gcc-mingw-w64-x86-64)")
-    with zipfile.ZipFile(fmus[version]) as z:
-        names = z.namelist()
-        if f"binaries/{folder}/PiezoStage.dll" not in names:
-            pytest.skip("the build skipped win64 (no cross compiler when it ran)")
-        z.extract(f"binaries/{folder}/PiezoStage.dll", tmp_path)
-    dump = subprocess.run([objdump, "-p", str(tmp_path / "binaries" / folder / "PiezoStage.dll")],
-                          capture_output=True, text=True).stdout
-    assert "pei-x86-64" in dump
-    prefix = f"fmi{version}"
-    for fn in ("Instantiate", "DoStep", "FreeInstance", "Reset"):
-        name = prefix + (fn if version == 2 or fn != "Instantiate" else "InstantiateCoSimulation")
+    dump = win64_dll_dump(fmus[version], folder, "PiezoStage", tmp_path)
+    for name in fmi_names(version, ("Instantiate", "DoStep", "FreeInstance", "Reset")):
         assert name in dump, name

@@ -82,6 +82,35 @@ class ModelSpec:
         return [self.folder / "model.c", self.folder / "config.h", self.folder / "model.toml"] + self.extra_inputs
 
 
+def _variable(path: Path, vr: int, v: dict, units: dict) -> Variable:
+    """One [[variable]] of a model.toml, checked; value reference vr."""
+    causality = v["causality"]
+    if causality not in ("parameter", "input", "output"):
+        raise BuildError(f"{path}: variable {v.get('name')}: causality {causality!r}")
+    default_variability = {"parameter": "tunable", "input": "continuous", "output": "continuous"}
+    vtype = v.get("type", "real")
+    variability = v.get("variability", default_variability[causality])
+    if vtype == "integer" and variability == "continuous":
+        variability = "discrete"
+    if vtype not in ("real", "integer", "string"):
+        raise BuildError(f"{path}: variable {v.get('name')}: type {vtype!r}")
+    if vtype == "string" and (causality != "parameter" or variability not in ("fixed", "tunable")):
+        raise BuildError(f"{path}: variable {v['name']}: a string must be a fixed or tunable parameter")
+    start = v.get("start")
+    if causality != "output" and start is None:
+        raise BuildError(f"{path}: variable {v['name']} needs a start value")
+    depends_on = v.get("depends_on")
+    if depends_on is not None and causality != "output":
+        raise BuildError(f"{path}: variable {v['name']}: depends_on is for outputs")
+    var = Variable(
+        name=v["name"], vr=vr, causality=causality, variability=variability, type=vtype,
+        unit=v.get("unit"), start=start, min=v.get("min"), max=v.get("max"),
+        description=v.get("description", ""), internal=v["name"], depends_on=depends_on)
+    if var.unit and var.unit not in units:
+        raise BuildError(f"{path}: variable {v['name']}: unit {v['unit']!r} is not in [units]")
+    return var
+
+
 def load_spec(folder: Path) -> ModelSpec:
     """Read model.toml. A variant (`[model] base = "OTHER"`) reuses OTHER's sources and
     variables, renaming and rescaling those listed in its `[rename]` table."""
@@ -111,32 +140,7 @@ def load_spec(folder: Path) -> ModelSpec:
                          author=base.author, version=base.version, start_time=base.start_time,
                          stop_time=base.stop_time, step_size=base.step_size, units=units,
                          variables=base.variables, guid=guid, extra_inputs=[path])
-    variables = []
-    for i, v in enumerate(data["variable"], start=1):
-        causality = v["causality"]
-        if causality not in ("parameter", "input", "output"):
-            raise BuildError(f"{path}: variable {v.get('name')}: causality {causality!r}")
-        default_variability = {"parameter": "tunable", "input": "continuous", "output": "continuous"}
-        vtype = v.get("type", "real")
-        variability = v.get("variability", default_variability[causality])
-        if vtype == "integer" and variability == "continuous":
-            variability = "discrete"
-        if vtype not in ("real", "integer", "string"):
-            raise BuildError(f"{path}: variable {v.get('name')}: type {vtype!r}")
-        if vtype == "string" and (causality != "parameter" or variability not in ("fixed", "tunable")):
-            raise BuildError(f"{path}: variable {v['name']}: a string must be a fixed or tunable parameter")
-        start = v.get("start")
-        if causality != "output" and start is None:
-            raise BuildError(f"{path}: variable {v['name']} needs a start value")
-        depends_on = v.get("depends_on")
-        if depends_on is not None and causality != "output":
-            raise BuildError(f"{path}: variable {v['name']}: depends_on is for outputs")
-        variables.append(Variable(
-            name=v["name"], vr=i, causality=causality, variability=variability, type=vtype,
-            unit=v.get("unit"), start=start, min=v.get("min"), max=v.get("max"),
-            description=v.get("description", ""), internal=v["name"], depends_on=depends_on))
-        if variables[-1].unit and variables[-1].unit not in data["units"]:
-            raise BuildError(f"{path}: variable {v['name']}: unit {v['unit']!r} is not in [units]")
+    variables = [_variable(path, i, v, data["units"]) for i, v in enumerate(data["variable"], start=1)]
     names = {v.name: v for v in variables}
     for v in variables:
         for d in v.depends_on or []:
@@ -214,6 +218,17 @@ def _initial(v: Variable) -> str:
     return ' initial="exact"' if v.causality == "parameter" else ""
 
 
+def _value_attributes(v, tag: str, real_tag: str, int_tag: str) -> str:
+    """unit (reals only), min, max and start of a variable as XML attributes; a string's start is
+    written by the caller (FMI 2 and FMI 3 put it in different places)."""
+    attrs = f" unit={quoteattr(v.unit)}" if v.unit and tag == real_tag else ""
+    for key in ("min", "max", "start"):
+        val = _exposed(v, key)
+        if val is not None:
+            attrs += f' {key}="{int(val) if tag == int_tag else repr(float(val))}"'
+    return attrs
+
+
 def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]) -> str:
     used = {v.unit for v in spec.variables if v.unit}
     outputs = [v for v in spec.variables if v.causality == "output"]
@@ -236,13 +251,7 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
         for i, v in enumerate(spec.variables, start=1):
             index[v.name] = i
             tag = {"integer": "Integer", "string": "String"}.get(v.type, "Real")
-            attrs = f" start={quoteattr(v.start)}" if tag == "String" else ""
-            if v.unit and tag == "Real":
-                attrs += f" unit={quoteattr(v.unit)}"
-            for key in ("min", "max", "start"):
-                val = _exposed(v, key)
-                if val is not None:
-                    attrs += f' {key}="{int(val) if tag == "Integer" else repr(float(val))}"'
+            attrs = (f" start={quoteattr(v.start)}" if tag == "String" else "") + _value_attributes(v, tag, "Real", "Integer")
             lines.append(f'    <ScalarVariable name="{v.name}" valueReference="{v.vr}" causality="{v.causality}" '
                          f'variability="{v.variability}"{_initial(v)} description={quoteattr(v.description)}>'
                          f"<{tag}{attrs}/></ScalarVariable>")
@@ -265,13 +274,7 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
                      'description="Simulation time"/>')
         for v in spec.variables:
             tag = {"integer": "Int32", "string": "String"}.get(v.type, "Float64")
-            attrs = ""
-            if v.unit and tag == "Float64":
-                attrs += f" unit={quoteattr(v.unit)}"
-            for key in ("min", "max", "start"):
-                val = _exposed(v, key)
-                if val is not None:
-                    attrs += f' {key}="{int(val) if tag == "Int32" else repr(float(val))}"'
+            attrs = _value_attributes(v, tag, "Float64", "Int32")
             head3 = (f'    <{tag} name="{v.name}" valueReference="{v.vr}" causality="{v.causality}" '
                      f'variability="{v.variability}"{_initial(v)} description={quoteattr(v.description)}{attrs}')
             lines.append(head3 + (f"><Start value={quoteattr(v.start)}/></{tag}>" if tag == "String" else "/>"))
