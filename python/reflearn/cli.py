@@ -6,7 +6,8 @@
   reflearn train SCENARIO                  collect data, train and export the DNN
   reflearn validate FMU [--map S=NAME]     can this vendor FMU be driven by the learners?
   reflearn bench [--steps N] [--repeat R]  cost per step against a C driver, fmpy and libcosim
-  reflearn export RUN_DIR --reference {csv,mat,fmu} | --system {ssp,osp};  reflearn export MODEL --generator fmu
+  reflearn export RUN_DIR --reference {csv,mat,fmu} | --system {ssp,osp} | --learner fmu | --system {ssp,osp} --learner
+  reflearn export MODEL --generator fmu
   reflearn sweep SCENARIO --grid K=V1,V2 [--random K=DIST] [--workers W | --scheduler ADDR]
 """
 from __future__ import annotations
@@ -134,6 +135,28 @@ def _cmd_export(args):
     from .export.reference import ExportError, export_reference, load_reference
     from .export.system import export_system
     try:
+        if args.learner:
+            if args.generator or args.reference:
+                print("reflearn export: error: --learner goes alone or with --system", file=sys.stderr)
+                return 2
+            if args.iteration is not None:
+                print("reflearn export: error: --learner starts from the method's iteration 1; --iteration does not "
+                      "apply", file=sys.stderr)
+                return 2
+            from .export.learner import export_learner, learner_task
+            from .export.system import export_learning_system
+            if args.system:
+                path = export_learning_system(args.run_dir, args.system, args.out, args.method, args.repetitions)
+            else:
+                path = export_learner(args.run_dir, args.out, args.method, args.fmi_version, args.repetitions)
+            task = learner_task(args.run_dir, args.method)
+            print(f"{path}  ({task.start.method}: learner from iteration 1, e_rms {task.start.e_rms:.4g} um, "
+                  f"{args.repetitions or task.iterations} repetitions of {len(task.start.t)} samples)")
+            return 0
+        if not (args.generator or args.reference or args.system):
+            print("reflearn export: error: one of --generator, --reference, --system, --learner is required",
+                  file=sys.stderr)
+            return 2
         if args.generator:
             from .export.generator import export_generator
             path = export_generator(args.run_dir, args.out, args.fmi_version)
@@ -204,10 +227,16 @@ def _tool_commands(sub) -> None:
                                       "system as SSP / OSP")
     p.add_argument("run_dir", metavar="RUN_DIR", help="a finished run folder (results/NAME), or a model folder "
                                                       "(models/dnn-...) with --generator")
-    what = p.add_mutually_exclusive_group(required=True)
+    what = p.add_mutually_exclusive_group()
     what.add_argument("--generator", choices=("fmu",), help="the trained DNN generator as a self-contained C FMU")
     what.add_argument("--reference", choices=("csv", "mat", "fmu"), help="the reference x_r (and u_ff) with its time base")
-    what.add_argument("--system", choices=("ssp", "osp"), help="reference player + the run's plant, connected")
+    what.add_argument("--system", choices=("ssp", "osp"), help="reference player + the run's plant, connected; "
+                                                               "with --learner: learner FMU + plant in a loop")
+    p.add_argument("--learner", nargs="?", const="fmu", choices=("fmu",),
+                   help="the run's learning method as the C learner FMU (x_d, the iteration-1 reference and the "
+                        "settings inside); with --system ssp|osp: that FMU and the plant FMU in a loop")
+    p.add_argument("--repetitions", type=int, help="--learner: repetitions in the DefaultExperiment "
+                                                   "(default: the run's iterations of the method)")
     p.add_argument("--iteration", type=int, help="default: the kept iteration (metrics.json final_iteration)")
     p.add_argument("--method", help="default: the method with the lowest kept e_rms")
     p.add_argument("--fmi-version", type=int, default=2, choices=(2, 3), help="of an exported FMU")

@@ -22,6 +22,7 @@ class Wiring:
     plant_md: object
     links: list            # [(signal, plant variable, scale value_fmu = value_ours * scale)]
     outputs: list          # plant outputs to show: [(variable, unit)]
+    x_scale: float = 1.0   # plant x = our x * x_scale
 
 
 def _wiring(kept: Kept) -> Wiring:
@@ -46,7 +47,7 @@ def _wiring(kept: Kept) -> Wiring:
         if name not in variables:
             raise ExportError(f"{path}: no parameter {name!r} (set by the run's scenario)")
     outputs = [(o.variable, declared_unit(variables[o.variable])) for o in outs if o is not None]
-    return Wiring(path, md, links, outputs)
+    return Wiring(path, md, links, outputs, outs[0].scale)
 
 
 def _param_element(var, value, ns: str) -> str:
@@ -195,3 +196,148 @@ def ssp_parameter_set(ssp: str | Path):
                     p.name = f"{comp.name}.{p.name}"
                     params.append(p)
     return ParameterSet(name="bindings", parameters=params)
+
+
+# ---- the learning system: learner FMU + plant FMU in a loop, no reflearn code in it ----
+
+LEARNING_KINDS = ("ssp", "osp")
+
+
+def _learning_links(wiring: Wiring) -> list:
+    """[(from element, from connector, to element, to connector, factor, (from unit, to unit))]."""
+    variables = {v.name: v for v in wiring.plant_md.modelVariables}
+    unit = lambda name: declared_unit(variables[name])
+    links = [("learner", sig, "plant", var, scale, ("um" if sig == "x_r" else "V", unit(var)))
+             for sig, var, scale in wiring.links]
+    x_var = wiring.outputs[0][0]
+    links.append(("plant", x_var, "learner", "x", 1.0 / wiring.x_scale, (unit(x_var), "um")))
+    return links
+
+
+def learning_system_description(task, wiring: Wiring, learner_source: str, plant_source: str,
+                                repetitions: int) -> str:
+    """SystemStructure.ssd (SSP 1.0): learner.x_r (and u_ff) -> plant, plant.x -> learner.x, the
+    plant's parameters of the run's iteration 1, the units, and a DefaultExperiment over
+    `repetitions` repetitions of the task (time runs on, the plant is not reset)."""
+    kept = task.start
+    variables = {v.name: v for v in wiring.plant_md.modelVariables}
+    unit = lambda name: declared_unit(variables[name])
+    conn = lambda name, kind, u, typ="Real": (
+        f'          <ssd:Connector name={quoteattr(name)} kind="{kind}">'
+        f'<ssc:{typ}{" unit=" + quoteattr(u) if u else ""}/></ssd:Connector>')
+    links = _learning_links(wiring)
+    stop = len(kept.t) * repetitions * kept.step
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
+             '<ssd:SystemStructureDescription xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"',
+             '    xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"',
+             '    xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"',
+             '    xmlns:osp="http://opensimulationplatform.com/SSP/OSPAnnotations"',
+             f'    version="1.0" name={quoteattr(safe_name(kept.run_dir.name) + "_learning")} '
+             'generationTool="reflearn export">',
+             f'  <ssd:System name="learning" description={quoteattr(f"{kept.method}: the learner FMU and the plant in a loop, {repetitions} repetitions of {len(kept.t)} samples from the run iteration 1 reference")}>',
+             "    <ssd:Elements>",
+             f'      <ssd:Component name="learner" type="application/x-fmu-sharedlibrary" source="{learner_source}">',
+             "        <ssd:Connectors>", conn("x", "input", "um")]
+    lines += [conn(sig, "output", "um" if sig == "x_r" else "V") for sig, _, _ in wiring.links]
+    lines += [conn("e_rms_last", "output", "um"), conn("repetition", "output", None, "Integer"),
+              "        </ssd:Connectors>", "      </ssd:Component>",
+              f'      <ssd:Component name="plant" type="application/x-fmu-sharedlibrary" source="{plant_source}">',
+              "        <ssd:Connectors>"]
+    lines += [conn(var, "input", unit(var)) for _, var, _ in wiring.links]
+    lines += [conn(var, "output", u) for var, u in wiring.outputs]
+    lines.append("        </ssd:Connectors>")
+    params = kept.parameters
+    if params:
+        lines += ["        <ssd:ParameterBindings>", "          <ssd:ParameterBinding>", "            <ssd:ParameterValues>",
+                  '              <ssv:ParameterSet version="1.0" name="iteration_1">',
+                  "                <ssv:Parameters>"]
+        lines += [f"                  <ssv:Parameter name={quoteattr(n)}>{_param_element(variables[n], v, 'ssv')}</ssv:Parameter>"
+                  for n, v in params.items()]
+        lines += ["                </ssv:Parameters>", "              </ssv:ParameterSet>",
+                  "            </ssd:ParameterValues>", "          </ssd:ParameterBinding>", "        </ssd:ParameterBindings>"]
+    lines += ["      </ssd:Component>", "    </ssd:Elements>", "    <ssd:Connections>"]
+    for a, ac, b, bc, factor, _ in links:
+        head = (f'      <ssd:Connection startElement="{a}" startConnector={quoteattr(ac)} '
+                f'endElement="{b}" endConnector={quoteattr(bc)}')
+        lines.append(head + "/>" if factor == 1.0 else
+                     head + f'><ssc:LinearTransformation factor="{factor!r}"/></ssd:Connection>')
+    lines += ["    </ssd:Connections>", "  </ssd:System>", "  <ssd:Units>"]
+    used = {u for *_, us in links for u in us} | {u for _, u in wiring.outputs}
+    um = '    <ssc:Unit name="um"><ssc:BaseUnit m="1" factor="1e-06"/></ssc:Unit>'
+    plant_units = _unit_xml(wiring.plant_md, used - {None})
+    if not any('name="um"' in u for u in plant_units):
+        plant_units.insert(0, um)
+    lines += plant_units
+    lines += ["  </ssd:Units>",
+              f'  <ssd:DefaultExperiment startTime="0.0" stopTime="{float(stop)!r}">',
+              '    <ssd:Annotations><ssc:Annotation type="com.opensimulationplatform"><osp:Algorithm>'
+              f'<osp:FixedStepAlgorithm baseStepSize="{kept.step!r}"/></osp:Algorithm></ssc:Annotation></ssd:Annotations>',
+              "  </ssd:DefaultExperiment>", "</ssd:SystemStructureDescription>", ""]
+    return "\n".join(lines)
+
+
+def learning_osp_description(task, wiring: Wiring, learner_source: str, plant_source: str) -> str:
+    """OspSystemStructure.xml for libcosim: the same loop as the SSP archive."""
+    kept = task.start
+    variables = {v.name: v for v in wiring.plant_md.modelVariables}
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
+             '<OspSystemStructure xmlns="http://opensimulationplatform.com/MSMI/OSPSystemStructure" version="0.1">',
+             "  <StartTime>0.0</StartTime>", f"  <BaseStepSize>{kept.step!r}</BaseStepSize>",
+             "  <Algorithm>fixedStep</Algorithm>",
+             "  <Simulators>", f'    <Simulator name="learner" source="{learner_source}"/>',
+             f'    <Simulator name="plant" source="{plant_source}">', "      <InitialValues>"]
+    lines += [f"        <InitialValue variable={quoteattr(n)}>{_param_element(variables[n], v, 'x').replace('x:', '')}</InitialValue>"
+              for n, v in kept.parameters.items()]
+    lines += ["      </InitialValues>", "    </Simulator>", "  </Simulators>", "  <Connections>"]
+    for a, ac, b, bc, factor, _ in _learning_links(wiring):
+        if factor != 1.0:
+            raise ExportError(f"{wiring.plant_path.name}: {a}.{ac} -> {b}.{bc} needs a factor of {factor:g}, which "
+                              "this OSP export does not write; use --system ssp")
+        lines.append(f"    <VariableConnection><Variable simulator=\"{a}\" name={quoteattr(ac)}/>"
+                     f"<Variable simulator=\"{b}\" name={quoteattr(bc)}/></VariableConnection>")
+    lines += ["  </Connections>", "</OspSystemStructure>", ""]
+    return "\n".join(lines)
+
+
+def export_learning_system(run_dir, kind: str = "ssp", out=None, method: str | None = None,
+                           repetitions: int | None = None) -> Path:
+    """The run's learning method as the learner FMU (FMI 2.0, reflearn.export.learner) in a loop
+    with the run's plant FMU (FMI 2.0), for `repetitions` (default: the run's iterations of
+    the method) repetitions of the task, started from the method's iteration-1 reference.
+
+    kind "ssp": an .ssp archive (SystemStructure.ssd, resources/*.fmu); returns it.
+    kind "osp": a folder with OspSystemStructure.xml and the two FMUs; returns the XML file.
+    Default out: RUN_DIR/export/<method>_learning.ssp or <method>_learning_osp/."""
+    from .learner import LEARNER, learner_task, write_learner
+    if kind not in LEARNING_KINDS:
+        raise ExportError(f"system kind {kind!r}: expected one of {', '.join(LEARNING_KINDS)}")
+    task = learner_task(run_dir, method)
+    reps = int(repetitions or task.iterations)
+    wiring = _wiring(task.start)
+    plant_name = wiring.plant_md.coSimulation.modelIdentifier + ".fmu"
+    if plant_name == LEARNER + ".fmu":
+        plant_name = "plant_" + plant_name
+    base = task.start.run_dir / "export" / f"{safe_name(task.start.method)}_learning"
+    out = Path(out) if out else Path(str(base) + (".ssp" if kind == "ssp" else "_osp"))
+    if kind == "osp":
+        out.mkdir(parents=True, exist_ok=True)
+        write_learner(task, out / (LEARNER + ".fmu"), 2, reps)
+        (out / plant_name).write_bytes(wiring.plant_path.read_bytes())
+        xml = out / "OspSystemStructure.xml"
+        xml.write_text(learning_osp_description(task, wiring, LEARNER + ".fmu", plant_name))
+        return xml
+    out.parent.mkdir(parents=True, exist_ok=True)
+    learner = out.with_name(out.name + ".learner.tmp")
+    partial = out.with_name(out.name + ".part")
+    try:
+        write_learner(task, learner, 2, reps)
+        ssd = learning_system_description(task, wiring, f"resources/{LEARNER}.fmu", f"resources/{plant_name}", reps)
+        with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
+            z.writestr("SystemStructure.ssd", ssd)
+            z.write(learner, f"resources/{LEARNER}.fmu")
+            z.write(wiring.plant_path, f"resources/{plant_name}")
+        partial.replace(out)
+    finally:
+        learner.unlink(missing_ok=True)
+        partial.unlink(missing_ok=True)
+    return out

@@ -1,0 +1,194 @@
+"""A run's learning method as one self-contained C FMU (fmus/ReferenceLearner): the bundled
+learner with the run's task x_d and the method's starting reference (its iteration-1 x_r:
+x_d for an online method from x_r = x_d, the DNN's x_r_off for a Hybrid method) in
+resources/x_d.csv and resources/x_init.csv, and the method's learner settings (sample time,
+period, the scenario's learner_options) as the parameters' start values.
+
+The exported FMU learns in um (scale = 1): its x, x_d and x_r are declared in um, as the
+master's signals are. A stage in other units is connected through a unit conversion (the
+SSP system of reflearn.export.system does it with a LinearTransformation on each
+connection), or by setting `scale` in the host.
+"""
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..fmi import build as fmubuild
+from ..results import safe_name
+from .reference import ExportError, Kept, load_reference, read_json
+
+LEARNER = "ReferenceLearner"
+X_D_TABLE, X_INIT_TABLE = "x_d.csv", "x_init.csv"   # the learner's tables under resources/
+POSITION_UNIT = "um"
+
+# scenario learner -> FMU `method`
+FMU_METHOD = {"rbfnn": 0, "ilc_reference": 1, "ilc_uff": 2}
+_FMU_METHOD_NAMES = {"rbfnn": 0, "ilc_x_r": 1, "ilc_reference": 1, "ilc_u_ff": 2, "ilc_uff": 2}
+# Python learner option -> FMU parameter (reflearn.learn.rbfnn.RbfnnLearner, reflearn.learn.ilc.IlcLearner)
+RBFNN_OPTIONS = {n: n for n in ("alpha", "K", "Q", "gain", "nodes", "spacing", "width", "cutoff", "init_rate",
+                                "init_tol", "init_max_epochs", "patience")}
+ILC_OPTIONS = {"gain": "ilc_gain", "lead": "ilc_lead", "q_cutoff": "ilc_q_cutoff",
+               "error_to_volts": "error_to_volts", "patience": "patience"}
+
+
+@dataclass
+class LearnerTask:
+    """What goes into the exported learner: the task, the starting reference, the settings."""
+    start: Kept                  # the method's iteration 1 (x_r: the starting reference)
+    x_d: np.ndarray              # [um]
+    parameters: dict             # FMU parameter name -> value
+    iterations: int              # repetitions the run made of this method
+
+
+def learner_parameters(method: dict, step: float, period: int) -> dict:
+    """The FMU parameters equivalent to a scenario method's learner (as scenario.json has it)."""
+    kind, opts = method.get("learner", "none"), dict(method.get("learner_options") or {})
+    params = {"Ts": float(step), "period": int(period), "gap": 0, "scale": 1.0}
+    if kind == "fmu":                 # learner_options are the FMU's own parameters already
+        if opts.get("method") is not None and isinstance(opts["method"], str):
+            if opts["method"] not in _FMU_METHOD_NAMES:
+                raise ExportError(f"method {method.get('name')!r}: learner FMU method {opts['method']!r} unknown")
+            opts["method"] = _FMU_METHOD_NAMES[opts["method"]]
+        return {**params, "method": 0, **opts}
+    if kind not in FMU_METHOD:
+        raise ExportError(f"method {method.get('name')!r} has learner {kind!r}: only rbfnn, ilc_reference, "
+                          "ilc_uff (or fmu) have a learner FMU form")
+    table = RBFNN_OPTIONS if kind == "rbfnn" else ILC_OPTIONS
+    params["method"] = FMU_METHOD[kind]
+    for name, value in opts.items():
+        if name not in table:
+            raise ExportError(f"method {method.get('name')!r}: learner option {name!r} has no learner FMU parameter "
+                              f"(known: {', '.join(table)})")
+        if value is None:
+            if name == "Q":
+                value = 0.0           # the FMU's "from gain"
+            else:
+                continue
+        params[table[name]] = value
+    return params
+
+
+def _methods_with_learner(scenario: dict) -> dict:
+    return {m["name"]: m for m in scenario.get("method", []) if m.get("learner", "none") in (*FMU_METHOD, "fmu")}
+
+
+def learner_task(run_dir, method: str | None = None) -> LearnerTask:
+    """The learning method of a finished run (default: the one with a learner and the lowest
+    kept e_rms), read as data: iteration 1's x_r and x_d, the settings from scenario.json."""
+    run_dir = Path(run_dir)
+    scenario = read_json(run_dir / "scenario.json")
+    learners = _methods_with_learner(scenario)
+    if method is None:
+        metrics = read_json(run_dir / "metrics.json")
+        done = {n: e for n, e in (metrics.get("methods") or {}).items()
+                if n in learners and e.get("final_iteration") and e.get("iterations")}
+        if not done:
+            raise ExportError(f"{run_dir / 'scenario.json'}: no method with an online learner (rbfnn, ilc_reference, "
+                              "ilc_uff, fmu) finished an iteration")
+        method = min(done, key=lambda n: done[n]["iterations"][done[n]["final_iteration"] - 1]["e_rms"])
+    elif method not in learners:
+        names = {m["name"] for m in scenario.get("method", [])}
+        if method not in names:
+            raise ExportError(f"{run_dir / 'scenario.json'}: no method {method!r} (methods: {', '.join(sorted(names))})")
+        raise ExportError(f"{run_dir / 'scenario.json'}: method {method!r} has no online learner "
+                          f"(learner = {next(m for m in scenario['method'] if m['name'] == method).get('learner')!r})")
+    start = load_reference(run_dir, 1, method)
+    if start.x_d is None:
+        raise ExportError(f"{start.source}: no column 'x_d' (the task the learner repeats)")
+    params = learner_parameters(learners[method], start.step, len(start.t))
+    if params.get("method") == 2 and np.any(start.u_ff != 0):
+        raise ExportError(f"{start.source}: the learner FMU's u_ff form starts from u_ff = 0")
+    metrics = read_json(run_dir / "metrics.json")
+    iterations = len(metrics["methods"][method]["iterations"])
+    return LearnerTask(start, np.asarray(start.x_d, float), params, iterations)
+
+
+def table_bytes(t: np.ndarray, values: np.ndarray, name: str) -> bytes:
+    """A learner table (fmus/ReferenceLearner/README.md): `time,NAME`, full float64 precision."""
+    rows = [f"time,{name}"] + [f"{float(a)!r},{float(b)!r}" for a, b in zip(t, values)]
+    return ("\n".join(rows) + "\n").encode()
+
+
+def _description_editor(parameters: dict, fmi_version: int, stop_time: float, model_description: str):
+    """modelDescription.xml edited as XML: parameter start values, the position unit um,
+    the DefaultExperiment (and FMI 3's fixedInternalStepSize)."""
+    step = float(parameters["Ts"])
+
+    def fmt(value, kind: str) -> str:
+        if kind in ("Integer", "Int32", "Enumeration"):
+            if float(value) != int(value):
+                raise ExportError(f"learner parameter value {value!r} is not an integer")
+            return str(int(value))
+        if kind == "Boolean":
+            return str(bool(value)).lower()
+        if kind == "String":
+            return str(value)
+        v = float(value)
+        if not math.isfinite(v):
+            raise ExportError(f"learner parameter value {value!r} is not finite")
+        return repr(v)
+
+    def edit(xml: str) -> str:
+        root = ET.fromstring(xml)
+        units = root.find("UnitDefinitions")
+        if units is None:
+            units = ET.Element("UnitDefinitions")
+            root.insert(list(root).index(root.find("DefaultExperiment")), units)
+        if not any(u.get("name") == POSITION_UNIT for u in units):
+            u = ET.SubElement(units, "Unit", name=POSITION_UNIT)
+            ET.SubElement(u, "BaseUnit", m="1", factor="1e-06")
+        found = set()
+        for var in root.find("ModelVariables"):
+            if fmi_version == 2:
+                name, typed = var.get("name"), next(iter(var))
+                kind = typed.tag
+            else:
+                name, typed, kind = var.get("name"), var, var.tag
+            if name in ("x", "x_d", "x_r", "e_rms_last"):
+                typed.set("unit", POSITION_UNIT)
+            if name in parameters:
+                if var.get("causality") != "parameter":
+                    raise ExportError(f"{model_description}: {name!r} is not a parameter")
+                typed.set("start", fmt(parameters[name], kind))
+                found.add(name)
+        missing = set(parameters) - found
+        if missing:
+            raise ExportError(f"{model_description}: no parameter {', '.join(sorted(missing))}")
+        exp = root.find("DefaultExperiment")
+        exp.attrib.update(startTime="0.0", stopTime=repr(float(stop_time)), stepSize=repr(step))
+        if fmi_version == 3:
+            root.find("CoSimulation").set("fixedInternalStepSize", repr(step))
+        ET.indent(root, "  ")
+        return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+    return edit
+
+
+def default_learner_out(task: LearnerTask, fmi_version: int) -> Path:
+    return task.start.run_dir / "export" / f"{safe_name(task.start.method)}_learner_fmi{fmi_version}.fmu"
+
+
+def export_learner(run_dir, out=None, method: str | None = None, fmi_version: int = 2,
+                   repetitions: int | None = None) -> Path:
+    """The run's learning method as the ReferenceLearner FMU (FMI 2.0 or 3.0 co-simulation):
+    resources/x_d.csv and x_init.csv (um), the learner settings as start values, the
+    DefaultExperiment over `repetitions` (default: the run's iterations of the method)
+    repetitions of the task. Default out: RUN_DIR/export/<method>_learner_fmi<V>.fmu."""
+    if fmi_version not in (2, 3):
+        raise ExportError(f"FMI version {fmi_version!r}: expected 2 or 3")
+    task = learner_task(run_dir, method)
+    return write_learner(task, out or default_learner_out(task, fmi_version), fmi_version, repetitions)
+
+
+def write_learner(task: LearnerTask, out, fmi_version: int = 2, repetitions: int | None = None) -> Path:
+    fmubuild.build_all(log=lambda *_: None)
+    template = fmubuild.fmu_path(LEARNER, fmi_version)
+    t = task.start.t - task.start.t[0]
+    n = len(t) * (repetitions or task.iterations)
+    tables = {X_D_TABLE: table_bytes(t, task.x_d, "x_d"), X_INIT_TABLE: table_bytes(t, task.start.x_r, "x_init")}
+    edit = _description_editor(task.parameters, fmi_version, n * task.start.step, f"{template.name}/modelDescription.xml")
+    return fmubuild.repack(template, Path(out), tables, edit)

@@ -1,0 +1,223 @@
+"""reflearn export RUN --learner fmu and --system ssp|osp --learner: the run's learning method as
+the C learner FMU, and that FMU in a loop with the plant FMU, run by libcosim (and fmpy's SSP
+runner) with no reflearn code in the loop, against our master's iterations.
+
+What holds, and why (measured, bundled PiezoStage, learner rbfnn from x_r = x_d):
+- The loop is the master's loop: with a plant that has no memory across repetitions
+  (bw_Ad = 0: no hysteresis, creep_ratio = 0, noise_rms = 0), libcosim's e_rms per
+  repetition equals the master's to 7e-11, 2e-9, 5e-8, 1.3e-6 relative in repetitions 1..4
+  (asserted: 1e-5): what is left is the closed loop's residual state at the end of a
+  repetition (the trajectory ends at rest, the servo's integrator and the stage not exactly),
+  which the master resets and the co-simulation carries on, about 1e-8 um.
+- Repetition 1 is the master's iteration 1 (same noise seed, plant from rest): 2e-9 relative
+  (sample 0 comes from the run's CSV with 12 digits).
+- From repetition 2 the co-simulation's plant is not reset (time runs on) and its sensor
+  noise is one stream instead of a fresh seed per iteration. The Bouc-Wen hysteresis state
+  carried from one repetition into the next dominates: 0.5 s x 4 repetitions: +18 %, +16 %,
+  +13 % in repetitions 2..4 (creep and noise alone, hysteresis off: +0.02 .. +0.14 %);
+  2 s x 10 (the standard trajectory): +7.4, +6.9, +5.0 % in repetitions 2..4, then within
+  2 % at the noise floor (last 1.02x the floor). So the issue's 1 % holds for repetition 1
+  and for a plant without memory, not per repetition for the hysteretic stage; the test
+  asserts what holds: exact for the memoryless plant, repetition 1 exact and repetitions
+  2.. within 25 % above and still converging for the default plant.
+"""
+import json
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy import read_model_description
+from fmpy.validation import validate_fmu
+
+from reflearn import scenario
+from reflearn.cli import main
+from reflearn.export import learner as lx, system as system_export
+from reflearn.export.reference import ExportError
+from reflearn.master import run_scenario
+from reflearn.metrics import tracking_metrics
+from reflearn.results import RunFolder
+
+SCENARIO = """
+[run]
+name = "s"
+iterations = 4
+out = "{out}"
+[plant]
+fmu = "bundled:PiezoStage"
+parameters = {{ {params} }}
+[trajectory]
+kind = "nurbs"
+seed = 1000
+duration = 0.5
+[[method]]
+name = "PID"
+iterations = 1
+[[method]]
+name = "Online-RBFNN"
+generator = "identity"
+learner = "rbfnn"
+learner_options = {{ alpha = 880.0, K = 0.04 }}
+"""
+METHOD = "Online-RBFNN"
+
+
+def _run(root, out, params=""):
+    path = root / f"{out}.toml"
+    path.write_text(SCENARIO.format(out=out, params=params))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(root)
+        return run_scenario(scenario.load(str(path)), quiet=True).resolve()
+
+
+@pytest.fixture(scope="module")
+def run_dir(fmus, tmp_path_factory):
+    """4 iterations of 0.5 s (5000 samples) on the default stage (noise, creep, hysteresis)."""
+    return _run(tmp_path_factory.mktemp("run"), "r")
+
+
+@pytest.fixture(scope="module")
+def memoryless_run(fmus, tmp_path_factory):
+    """The same on a stage with no memory across repetitions: no hysteresis, creep or noise."""
+    return _run(tmp_path_factory.mktemp("run0"), "r0", "bw_Ad = 0.0, creep_ratio = 0.0, noise_rms = 0.0")
+
+
+def _master_e_rms(run_dir):
+    return [i["e_rms"] for i in json.loads((run_dir / "metrics.json").read_text())["methods"][METHOD]["iterations"]]
+
+
+def _cosim_e_rms(ex, run_dir):
+    """Step a libcosim execution of the learning system through the run's iterations; e_rms per
+    repetition from the plant's x (sample 0, not observable before the first step, from the
+    run), and the learner's own e_rms_last at each repetition's end."""
+    from libcosimpy.CosimObserver import CosimObserver
+    ip, il = ex.slave_index_from_instance_name("plant"), ex.slave_index_from_instance_name("learner")
+    vq = {v.name.decode(): v.reference for v in ex.slave_variables(ip)}
+    vl = {v.name.decode(): v.reference for v in ex.slave_variables(il)}
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(observer=obs)
+    sig = RunFolder(run_dir).read_iteration(METHOD, 1)
+    P, N = len(sig["x_d"]), len(_master_e_rms(run_dir))
+    x = np.full(P * N + 1, np.nan)
+    own = []
+    for k in range(P * N):
+        assert ex.step(), f"libcosim step {k} failed"
+        x[k + 1] = obs.last_real_values(ip, [vq["x"]])[0]
+        if (k + 1) % P == 0:
+            own.append(obs.last_real_values(il, [vl["e_rms_last"]])[0])
+    x[0] = sig["x"][0]
+    ours = [tracking_metrics(x[j * P:(j + 1) * P], sig["x_d"])["e_rms"] for j in range(N)]
+    return np.array(ours), np.array(own)
+
+
+def _libcosim_ssp(ssp):
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    log_output_level(CosimLogLevel.ERROR)
+    return CosimExecution.from_ssp_file(str(ssp))
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_learner_fmu_carries_the_task_the_start_and_the_settings(run_dir, in_tmp, version):
+    path = lx.export_learner(run_dir, in_tmp / f"l{version}.fmu", fmi_version=version)
+    assert validate_fmu(str(path)) == []
+    sig = RunFolder(run_dir).read_iteration(METHOD, 1)
+    with zipfile.ZipFile(path) as z:
+        x_d = np.genfromtxt(z.open("resources/x_d.csv"), delimiter=",", names=True)
+        x_init = np.genfromtxt(z.open("resources/x_init.csv"), delimiter=",", names=True)
+    assert np.array_equal(x_d["x_d"], sig["x_d"]) and np.array_equal(x_init["x_init"], sig["x_r"])
+    md = read_model_description(str(path))
+    start = {v.name: v.start for v in md.modelVariables}
+    P = len(sig["x_d"])
+    assert float(start["Ts"]) == 1e-4 and int(start["period"]) == P and int(start["method"]) == 0
+    assert float(start["alpha"]) == 880.0 and float(start["K"]) == 0.04 and int(start["gap"]) == 0
+    assert {v.name: v.unit for v in md.modelVariables if v.name in ("x", "x_r")} == {"x": "um", "x_r": "um"}
+    assert float(md.defaultExperiment.stepSize) == 1e-4
+    assert float(md.defaultExperiment.stopTime) == pytest.approx(4 * P * 1e-4)
+
+
+def test_learner_parameters_from_the_scenarios_learner():
+    rb = lx.learner_parameters({"name": "a", "learner": "rbfnn", "learner_options": {"Q": None, "nodes": 5}}, 1e-4, 10)
+    assert rb == {"Ts": 1e-4, "period": 10, "gap": 0, "scale": 1.0, "method": 0, "Q": 0.0, "nodes": 5}
+    ilc = lx.learner_parameters({"name": "b", "learner": "ilc_reference",
+                                 "learner_options": {"gain": 0.5, "lead": 3, "q_cutoff": 500.0}}, 1e-4, 10)
+    assert ilc["method"] == 1 and (ilc["ilc_gain"], ilc["ilc_lead"], ilc["ilc_q_cutoff"]) == (0.5, 3, 500.0)
+    assert lx.learner_parameters({"name": "c", "learner": "fmu",
+                                  "learner_options": {"method": "ilc_u_ff"}}, 1e-4, 10)["method"] == 2
+    with pytest.raises(ExportError, match="learner option 'bogus'"):
+        lx.learner_parameters({"name": "d", "learner": "rbfnn", "learner_options": {"bogus": 1}}, 1e-4, 10)
+    with pytest.raises(ExportError, match="has learner 'none'"):
+        lx.learner_parameters({"name": "e", "learner": "none"}, 1e-4, 10)
+
+
+def test_a_method_without_learner_is_refused(run_dir, in_tmp):
+    with pytest.raises(ExportError, match="method 'PID' has no online learner"):
+        lx.export_learner(run_dir, in_tmp / "x.fmu", method="PID")
+
+
+def test_ssp_learning_system_is_well_formed(run_dir, in_tmp):
+    from fmpy.ssp.ssd import read_ssd
+    ssp = system_export.export_learning_system(run_dir, "ssp", in_tmp / "learning.ssp")
+    with zipfile.ZipFile(ssp) as z:
+        assert set(z.namelist()) == {"SystemStructure.ssd", "resources/ReferenceLearner.fmu",
+                                     "resources/PiezoStage.fmu"}
+    ssd = read_ssd(str(ssp))     # validates against the SSP 1.0 schema
+    links = {(c.startElement, c.startConnector, c.endElement, c.endConnector) for c in ssd.system.connections}
+    assert links == {("learner", "x_r", "plant", "x_r"), ("learner", "u_ff", "plant", "u_ff"),
+                     ("plant", "x", "learner", "x")}
+    assert [(p.name, p.value) for p in system_export.ssp_parameter_set(ssp).parameters] == [("plant.noise_seed", "1")]
+
+
+def test_libcosim_loop_equals_the_master_on_a_memoryless_plant(memoryless_run, in_tmp):
+    ssp = system_export.export_learning_system(memoryless_run, "ssp", in_tmp / "learning.ssp")
+    ours, own = _cosim_e_rms(_libcosim_ssp(ssp), memoryless_run)
+    master = np.array(_master_e_rms(memoryless_run))
+    assert np.all(np.abs(ours / master - 1) < 1e-5), (ours, master)     # measured: 7e-11 .. 1.3e-6
+    assert np.all(np.abs(own / ours - 1) < 1e-9)          # the FMU's own e_rms_last says the same
+
+
+def test_libcosim_loop_on_the_default_stage(run_dir, in_tmp):
+    """Repetition 1 exact; then the hysteresis carried over (no reset) costs 10-20 % at 0.5 s."""
+    ssp = system_export.export_learning_system(run_dir, "ssp", in_tmp / "learning.ssp")
+    ours, own = _cosim_e_rms(_libcosim_ssp(ssp), run_dir)
+    master = np.array(_master_e_rms(run_dir))
+    rel = ours / master - 1
+    assert abs(rel[0]) < 1e-7          # measured 2e-9: sample 0 from the run's CSV (12 digits)
+    assert np.all(rel[1:] > -0.05) and np.all(rel[1:] < 0.25), rel
+    assert np.all(np.diff(ours) < 0) and ours[-1] < 0.02 * ours[0]     # still learns as fast
+    assert np.all(np.abs(own / ours - 1) < 1e-6)
+
+
+def test_osp_learning_system_runs_like_the_ssp(memoryless_run, in_tmp):
+    from libcosimpy.CosimExecution import CosimExecution
+    xml = system_export.export_learning_system(memoryless_run, "osp", in_tmp / "osp")
+    assert (xml.parent / "ReferenceLearner.fmu").exists() and (xml.parent / "PiezoStage.fmu").exists()
+    ours, _ = _cosim_e_rms(CosimExecution.from_osp_config_file(str(xml.parent)), memoryless_run)
+    assert np.all(np.abs(ours / np.array(_master_e_rms(memoryless_run)) - 1) < 1e-5)
+
+
+def test_fmpy_ssp_runs_the_loop_one_step_late(memoryless_run, in_tmp):
+    """fmpy.ssp.simulate_ssp: no DefaultExperiment (stop time and step must be given), no
+    parameter bindings (ssp_parameter_set), no LinearTransformation or unit conversion, and
+    every connector starts at 0 and is copied after each step: the learner records x = 0 as
+    the first repetition's sample 0 and the plant sees x_r = 0 during the first step."""
+    from fmpy.ssp.simulation import simulate_ssp
+    ssp = system_export.export_learning_system(memoryless_run, "ssp", in_tmp / "learning.ssp")
+    sig = RunFolder(memoryless_run).read_iteration(METHOD, 1)
+    P = len(sig["x_d"])
+    res = simulate_ssp(str(ssp), stop_time=4 * P * 1e-4 - 0.5e-4, step_size=1e-4,
+                       parameter_set=system_export.ssp_parameter_set(ssp))
+    x = np.concatenate([[sig["x"][0]], res["plant.x"]])[: 4 * P]
+    ours = np.array([tracking_metrics(x[j * P:(j + 1) * P], sig["x_d"])["e_rms"] for j in range(4)])
+    master = np.array(_master_e_rms(memoryless_run))
+    assert np.all(np.abs(ours / master - 1) < 0.01), (ours, master)
+
+
+def test_cli_exports_the_learner_and_the_learning_system(run_dir, in_tmp, capsys):
+    assert main(["export", str(run_dir), "--learner", "fmu", "--fmi-version", "3", "--out", "l.fmu"]) == 0
+    assert "Online-RBFNN: learner from iteration 1" in capsys.readouterr().out
+    assert read_model_description("l.fmu").fmiVersion == "3.0"
+    assert main(["export", str(run_dir), "--system", "ssp", "--learner", "--out", "s.ssp"]) == 0
+    assert zipfile.is_zipfile("s.ssp")
+    assert main(["export", str(run_dir), "--learner", "--method", "PID"]) == 1
+    assert "has no online learner" in capsys.readouterr().err
+    assert main(["export", str(run_dir), "--learner", "--reference", "csv"]) == 2
