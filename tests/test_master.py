@@ -119,7 +119,8 @@ def test_killed_run_keeps_finished_iterations(fmus, in_tmp):
     assert all(p.name.startswith(".") for p in (in_tmp / "killed").rglob("*.tmp"))
 
 
-@pytest.mark.parametrize("path", sorted(SCEN.glob("*.toml")), ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", sorted(p for p in SCEN.glob("*.toml") if "\n[trial]" not in p.read_text()),
+                         ids=lambda p: p.stem)     # the [trial] scenarios drive recordings: tests/test_trial.py
 def test_every_shipped_scenario_runs(fmus, in_tmp, path):
     """Every scenario under scenarios/, shortened: 2 iterations of a 0.5 s trajectory."""
     over = ['run.out="short"', "run.iterations=2", "trajectory.duration=0.5", "dnn.epochs=5",

@@ -8,6 +8,8 @@
   reflearn bench [--steps N] [--repeat R]  cost per step against a C driver, fmpy and libcosim
   reflearn export RUN_DIR --reference {csv,mat,fmu} | --system {ssp,osp};  reflearn export MODEL --generator fmu
   reflearn sweep SCENARIO --grid K=V1,V2 [--random K=DIST] [--workers W | --scheduler ADDR]
+  reflearn trial start SCENARIO --out DIR | update DIR RECORDING | status DIR | excite SCENARIO --out DIR
+  reflearn train SCENARIO --from-recordings DIR   the DNN from the recordings of `trial excite`'s tables
 """
 from __future__ import annotations
 
@@ -71,11 +73,29 @@ def _cmd_run(args):
 
 def _cmd_train(args):
     from . import scenario
-    from .dnn import train_from_scenario
+    from .dnn import train_from_recordings, train_from_scenario
     resolved = scenario.load(args.scenario, list(args.set))
-    for path in train_from_scenario(resolved, force=args.force):
+    if args.from_recordings:
+        if "trial" not in resolved:
+            raise scenario.ScenarioError(args.scenario, "trial", "--from-recordings needs a [trial] section (the "
+                                         "recordings' columns, units and the stage's limits)")
+        from .trial.recording import RecordingError
+        from .trial.state import TrialError
+        try:
+            paths = train_from_recordings(resolved, args.from_recordings, force=args.force)
+        except (RecordingError, TrialError) as e:
+            print(f"reflearn train: error: {e}", file=sys.stderr)
+            return 1
+    else:
+        paths = train_from_scenario(resolved, force=args.force)
+    for path in paths:
         print(path)
     return 0
+
+
+def _cmd_trial(args):
+    from .trial.session import command
+    return command(args)
 
 
 def _pairs(items, what, convert=str):
@@ -203,7 +223,14 @@ def main(argv=None) -> int:
     p.add_argument("scenario")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--force", action="store_true", help="retrain even if a matching model exists")
+    p.add_argument("--from-recordings", metavar="DIR", help="train from the recordings of `reflearn trial excite`'s "
+                                                            "tables in DIR (DIR/recordings/) instead of a plant FMU")
     p.set_defaults(func=_cmd_train)
+    p = sub.add_parser("trial", help="learn on a real stage trial by trial from recorded files "
+                                     "(start | update | status | excite)")
+    from .trial.session import add_arguments as _trial_arguments
+    _trial_arguments(p)
+    p.set_defaults(func=_cmd_trial)
     args = parser.parse_args(argv)
     from .dnn import ModelError
     from .fmu import FmuError

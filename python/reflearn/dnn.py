@@ -329,8 +329,15 @@ def train_model(resolved: dict, plant, model_dir: Path, key: dict, log, drive: s
     t0 = time.perf_counter()
     log(f"reflearn: training the DNN into {model_dir} ({len(cfg['train_seeds'])} runs of {cfg['train_duration']} s)")
     data = collect(plant, cfg["train_seeds"], cfg["train_duration"], log, drive=drive)
+    return fit_and_save(cfg, data, plant.step, model_dir, key, log, drive, time.perf_counter() - t0)
+
+
+def fit_and_save(cfg: dict, data: dict, sample_time: float, model_dir: Path, key: dict, log, drive: str = "x_r",
+                 collect_seconds: float = 0.0, extra: dict | None = None) -> Path:
+    """Train on collected data ({"x": [...], "x_r": [...]}) and write the model folder."""
     t1 = time.perf_counter()
-    net, weights, norm, history = train(data, plant.step, tuple(cfg["hidden"]), cfg["epochs"], cfg["batch_size"],
+    t0 = t1 - collect_seconds
+    net, weights, norm, history = train(data, sample_time, tuple(cfg["hidden"]), cfg["epochs"], cfg["batch_size"],
                                         cfg["learning_rate"], cfg["patience"], cfg["seed"], log=log)
     t2 = time.perf_counter()
     model_dir.mkdir(parents=True, exist_ok=True)
@@ -341,13 +348,13 @@ def train_model(resolved: dict, plant, model_dir: Path, key: dict, log, drive: s
     np.savez(model_dir / "training_data.npz", seeds=np.array(cfg["train_seeds"]),
              **{f"x_{i}": x for i, x in enumerate(data["x"])}, **{f"x_r_{i}": r for i, r in enumerate(data["x_r"])})
     _plot_loss(history, model_dir / "training_loss.png")
-    meta = {"format": FORMAT, "key": key, "sample_time": plant.step, "features": feature_names(),
+    meta = {"format": FORMAT, "key": key, "sample_time": sample_time, "features": feature_names(),
             "feature_units": ["um", "um/s", "um/s2"] * (LOOKAHEAD + 1), "output": drive,
             "output_unit": "um" if drive == "x_r" else "V",
             "derivative_cutoff_hz": DERIVATIVE_CUTOFF, "lookahead": LOOKAHEAD, "training_data_sha256": data_hash(data),
             "train_seeds": cfg["train_seeds"], "hidden": cfg["hidden"], "epochs_run": len(history["train"]),
             "best_val_loss": history["best_val"], "device": history["device"],
-            "seconds": {"collect": t1 - t0, "train": t2 - t1}}
+            "seconds": {"collect": t1 - t0, "train": t2 - t1}, **(extra or {})}
     from .results import write_json
     write_json(model_dir / "model.json", meta)
     log(f"reflearn: DNN trained in {t2 - t1:.1f} s ({meta['epochs_run']} epochs, data {t1 - t0:.1f} s)")
@@ -366,6 +373,40 @@ def _plot_loss(history, path: Path):
     ax.legend()
     fig.savefig(path, dpi=100, bbox_inches="tight")
     plt.close(fig)
+
+
+def train_from_recordings(resolved: dict, root, force=False, log=None) -> list[Path]:
+    """The DNN of each generator = 'dnn' method, trained on the recordings of `reflearn trial excite`'s
+    tables in `root` (a stage that exists only as recordings). The model goes to method.model, or to
+    ROOT/model; one trained on the same recordings and [dnn] settings is reused."""
+    from .trial.session import excitation_data
+    log = log or (lambda m: print(m, file=sys.stderr, flush=True))
+    methods = [m for m in resolved["method"] if m["generator"] in ("dnn", "forward_dnn")]
+    if any(m["generator"] == "forward_dnn" for m in methods):
+        raise ModelError("generator 'forward_dnn' needs open-loop runs with a u_ff input: not from wave-generator "
+                         "recordings")
+    if not methods:
+        raise ModelError("the scenario has no method with generator = 'dnn'")
+    t0 = time.perf_counter()
+    data, used = excitation_data(resolved, root, log)
+    ts = resolved["trial"]["sample_time"]
+    key = {"source": "recordings", "recordings_data_sha256": [u["data_sha256"] for u in used], "sample_time": ts,
+           "dnn": resolved["dnn"]}
+    out = []
+    for method in methods:
+        model_dir = Path(method["model"]) if method["model"] else Path(root) / "model"
+        meta = model_dir / "model.json"
+        if meta.exists() and not force:
+            old = json.loads(meta.read_text()).get("key")
+            if old == json.loads(json.dumps(key)):
+                out.append(model_dir)
+                continue
+            raise ModelError(f"{model_dir}: trained on other recordings or [dnn] settings; retrain with "
+                             "`reflearn train SCENARIO --from-recordings DIR --force` or remove the folder")
+        log(f"reflearn: training the DNN into {model_dir} from {len(used)} recordings in {root}")
+        out.append(fit_and_save(resolved["dnn"], data, ts, model_dir, key, log, "x_r", time.perf_counter() - t0,
+                                {"recordings": used}))
+    return out
 
 
 def train_from_scenario(resolved: dict, force=False) -> list[Path]:

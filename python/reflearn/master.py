@@ -29,7 +29,10 @@ def resolve_fmu(spec: str, fmi_version: int = 2) -> Path:
     return Path(spec)
 
 
-def make_plant(plant: dict, extra_parameters: dict | None = None, file="<scenario>") -> FmuComponent:
+def make_plant(plant: dict | None, extra_parameters: dict | None = None, file="<scenario>") -> FmuComponent:
+    if plant is None:
+        raise ScenarioError(file, "plant", "this scenario drives a real stage through [trial] and names no plant "
+                            "FMU: use `reflearn trial`, or add a [plant] section to simulate the stage")
     names = {sig: e["name"] for sig, e in plant["map"].items()}
     scales = {sig: e["scale"] for sig, e in plant["map"].items() if "scale" in e}
     params = {**plant["parameters"], **(extra_parameters or {})}

@@ -96,7 +96,35 @@ SCHEMA = {
         "open_loop_parameters": F((dict,), {"controller": 3},
                                   doc="plant parameters that switch the servo off, for the Forward-DNN's data"),
     },
+    # optional: a real stage driven through its wave generator and data recorder (`reflearn trial`);
+    # with it, [plant] may be left out
+    "trial": {
+        "sample_time": F(NUM, required=True, doc="sample time of the reference table (the wave generator) [s]", min=0),
+        "table_unit": F((str,), "um", choices=("m", "mm", "um", "nm", "V"), doc="unit of the wave-generator table"),
+        "table_resolution": F(NUM, 1e-4, doc="the table's values are rounded to this, in table_unit (0: not rounded)",
+                              min=0),
+        "table_um_per_volt": F(NUM, 0.0, doc="um per V of a table in V (table_unit = 'V')", min=0),
+        "trigger_window": F(NUM, 0.005, doc="largest trigger offset between table and recording accepted [s]", min=0),
+        "lead_in": F(NUM, -1.0, doc="rest at the first value before the reference, in the table [s] "
+                     "(negative: trigger_window)"),
+        "lead_out": F(NUM, -1.0, doc="rest at the last value after the reference, in the table [s] "
+                      "(negative: trigger_window)"),
+        "max_growth": F(NUM, 2.0, doc="a trial whose e_rms exceeds this times the best so far stops the method "
+                        "and hands back the best reference", min=1),
+        "saturation_time": F(NUM, 0.001, doc="a recorded signal flat at its extreme this long while the reference "
+                             "moves counts as saturated [s]", min=0),
+        "recording": F((dict,), required=True, doc="the recording's columns (or .mat variables): x (required), x_r, u, "
+                       "time, each a name or {name, unit, scale}; sample_time [s] when there is no time column"),
+        "limits": F((dict,), required=True, doc="stroke = [low, high] [um], max_rate [um/s]: a reference never "
+                    "leaves them"),
+    },
 }
+
+# units a recording or a table may use, as factors to ours (um for positions, s for time, V for voltages)
+LENGTH_UNITS = {"m": 1e6, "mm": 1e3, "um": 1.0, "nm": 1e-3}
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
+RECORDED_SIGNALS = {"x": "measured position", "x_r": "the set point as the controller saw it (exact trigger "
+                    "alignment)", "u": "amplifier voltage (checked for saturation)", "time": "time"}
 
 
 def _check_table(file, prefix: str, table: dict, schema: dict) -> dict:
@@ -148,6 +176,61 @@ def _check_map(file, table: dict) -> dict:
     return out
 
 
+def _check_trial(file, trial: dict) -> dict:
+    """[trial]'s nested tables: the recording's columns with their units, and the stage's limits."""
+    rec, out = dict(trial["recording"]), {}
+    sample_time = rec.pop("sample_time", 0.0)
+    if isinstance(sample_time, bool) or not isinstance(sample_time, NUM) or sample_time < 0:
+        raise ScenarioError(file, "trial.recording.sample_time", f"expected a number >= 0 [s], got {sample_time!r}")
+    for sig, entry in rec.items():
+        key = f"trial.recording.{sig}"
+        if sig not in RECORDED_SIGNALS:
+            raise ScenarioError(file, key, f"unknown signal (expected one of: {', '.join(RECORDED_SIGNALS)}, "
+                                "sample_time)")
+        entry = {"name": entry} if isinstance(entry, str) else entry
+        if not isinstance(entry, dict) or set(entry) - {"name", "unit", "scale"} or not isinstance(
+                entry.get("name"), str) or not entry["name"]:
+            raise ScenarioError(file, key, "expected a column name or a table {name = \"...\", unit = \"...\"}")
+        units = TIME_UNITS if sig == "time" else {"V": 1.0} if sig == "u" else {**LENGTH_UNITS, "V": None}
+        unit = entry.get("unit", {"time": "s", "u": "V"}.get(sig, "um"))
+        if unit not in units:
+            raise ScenarioError(file, key + ".unit", f"expected one of {', '.join(units)}, got {unit!r}")
+        scale = entry.get("scale", units[unit])
+        if scale is None or isinstance(scale, bool) or not isinstance(scale, NUM) or scale == 0:
+            raise ScenarioError(file, key + ".scale", "a position in V needs scale = um per V (a non-zero number)"
+                                if unit == "V" else f"expected a non-zero number, got {scale!r}")
+        out[sig] = {"name": entry["name"], "unit": unit, "scale": float(scale)}
+    if "x" not in out:
+        raise ScenarioError(file, "trial.recording.x", "missing: the column of the measured position")
+    if "time" not in out and not sample_time:
+        raise ScenarioError(file, "trial.recording.sample_time", "required when the recording has no time column")
+    out["sample_time"] = float(sample_time)
+    trial["recording"] = out
+    limits = dict(trial["limits"])
+    for key in limits:
+        if key not in ("stroke", "max_rate"):
+            raise ScenarioError(file, f"trial.limits.{key}", "unknown key (expected stroke, max_rate)")
+    for key in ("stroke",):
+        v = limits.get(key)
+        if not (isinstance(v, list) and len(v) == 2 and all(isinstance(a, NUM) and not isinstance(a, bool) for a in v)
+                and v[0] < v[1]):
+            raise ScenarioError(file, f"trial.limits.{key}", f"expected [low, high] with low < high, got {v!r}")
+        limits[key] = [float(v[0]), float(v[1])]
+    rate = limits.get("max_rate")
+    if isinstance(rate, bool) or not isinstance(rate, NUM) or rate <= 0:
+        raise ScenarioError(file, "trial.limits.max_rate", f"expected a positive number [um/s], got {rate!r}")
+    limits["max_rate"] = float(rate)
+    trial["limits"] = limits
+    if trial["sample_time"] <= 0:
+        raise ScenarioError(file, "trial.sample_time", "must be positive")
+    if trial["table_unit"] == "V" and not trial["table_um_per_volt"]:
+        raise ScenarioError(file, "trial.table_um_per_volt", "required when table_unit = 'V'")
+    for key in ("lead_in", "lead_out"):
+        if trial[key] < 0:
+            trial[key] = trial["trigger_window"]
+    return trial
+
+
 def _check_parameters(file, prefix: str, table: dict) -> dict:
     for k, v in table.items():
         if isinstance(v, bool) or not isinstance(v, NUM):
@@ -174,12 +257,19 @@ def parse(data: dict, file="<scenario>", base_dir: Path | None = None) -> dict:
             if len(set(names)) != len(names):
                 raise ScenarioError(file, "method.name", f"method names must be unique, got {names}")
         else:
+            if section == "trial" and section not in data:
+                continue
             table = data.get(section, {})
             if not isinstance(table, dict):
                 raise ScenarioError(file, section, "expected a table")
             out[section] = _check_table(file, f"{section}.", table, schema)
-    out["plant"]["map"] = _check_map(file, out["plant"]["map"])
-    out["plant"]["parameters"] = _check_parameters(file, "plant.parameters.", out["plant"]["parameters"])
+    if "trial" in out:
+        out["trial"] = _check_trial(file, out["trial"])
+        if "plant" not in data:          # a real stage: no plant FMU
+            out["plant"] = None
+    if out["plant"] is not None:
+        out["plant"]["map"] = _check_map(file, out["plant"]["map"])
+        out["plant"]["parameters"] = _check_parameters(file, "plant.parameters.", out["plant"]["parameters"])
     out["dnn"]["open_loop_parameters"] = _check_parameters(file, "dnn.open_loop_parameters.",
                                                            out["dnn"]["open_loop_parameters"])
     for i, m in enumerate(out["method"]):
@@ -197,7 +287,7 @@ def parse(data: dict, file="<scenario>", base_dir: Path | None = None) -> dict:
         raise ScenarioError(file, "trajectory.duration", "a NURBS trajectory needs at least 0.3 s "
                             "(0.1 s at rest at each end, and room to move)")
     base = Path(base_dir) if base_dir else Path.cwd()
-    for holder, key in [(out["plant"], "fmu"), (traj, "file")] + [(m, "model") for m in out["method"]] \
+    for holder, key in [(out["plant"] or {"fmu": ""}, "fmu"), (traj, "file")] + [(m, "model") for m in out["method"]] \
             + [(m, "generator_fmu") for m in out["method"]]:
         v = holder[key]
         if v and not v.startswith("bundled:") and not Path(v).is_absolute():

@@ -1,0 +1,492 @@
+"""The commands `reflearn trial start | update | status | excite`.
+
+start   SCENARIO --out DIR     the first reference of each method (its generator's x_r, through the
+                               learner's start) as wave-generator files, and the learner's state
+update  DIR RECORDING          one recorded trial: read, check, align, metrics (Eqs. 39-42), the
+                               learner's update, the next reference (clamped to the stage's limits)
+status  DIR                    where each method stands: trials done, best, what to play next
+excite  SCENARIO --out DIR     the NURBS excitation references of [dnn] (x_r = x_d) for training the
+                               DNN from recordings (`reflearn train SCENARIO --from-recordings DIR`)
+
+Exit status: 0 done; 1 refused (bad recording, duplicate, old trial: DIR is left as it was);
+3 the method stopped (the error grew): the next reference is the best so far.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .. import scenario
+from ..components import Command, IterationRecord, LearningStopped
+from ..metrics import tracking_metrics
+from ..results import atomic_write_text, write_json, write_npz, write_signals
+from ..scenario import ScenarioError
+from . import limits, recording, tables
+from .state import FORMAT, TrialError, TrialFolder, learner_state
+
+STOPPED = 3
+EXCITE_FORMAT = "reflearn-excite/1"
+TRIAL_GENERATORS = ("identity", "dnn", "fmu")
+
+
+def _say(msg: str) -> None:
+    print(msg, flush=True)
+
+
+def load_trial_scenario(path, overrides=()) -> dict:
+    resolved = scenario.load(path, list(overrides))
+    if "trial" not in resolved:
+        raise ScenarioError(path, "trial", "missing section [trial]: `reflearn trial` needs the stage's sample time, "
+                            "recording columns and limits")
+    return resolved
+
+
+def _prepare(resolved: dict, x_r: np.ndarray) -> tuple[tables.Table, list[str], limits.Clamped]:
+    trial = resolved["trial"]
+    lim = trial["limits"]
+    clamped, where = limits.clamp(x_r, trial["sample_time"], lim["stroke"], lim["max_rate"])
+    table, text = tables.make_table(clamped, trial)
+    return table, text, where
+
+
+def _write_reference(folder: TrialFolder, resolved, method: str, trial_no: int, x_r: np.ndarray, note: str):
+    table, text, where = _prepare(resolved, x_r)
+    stem = folder.reference_stem(method, trial_no)
+    paths = tables.write(stem.parent, stem.name, table, text, resolved["trial"],
+                         {"method": method, "trial": trial_no, "note": note, "clamped": where.describe()})
+    return table, where, paths
+
+
+# ---------------- start ----------------
+
+def start(scenario_path, out, model=None, overrides=()) -> int:
+    resolved = load_trial_scenario(scenario_path, overrides)
+    from ..master import make_learner, make_trajectory
+    trial = resolved["trial"]
+    ts = trial["sample_time"]
+    folder = TrialFolder(out)
+    if folder.exists():
+        raise TrialError(f"{folder.root}: already holds a trial ({_where_text(folder)}): "
+                         "go on with `reflearn trial update`, or start in another --out")
+    t, x_d = make_trajectory(resolved["trajectory"], ts, scenario_path)
+    first_refs = {}
+    for i, method in enumerate(resolved["method"]):
+        if method["generator"] not in TRIAL_GENERATORS:
+            raise ScenarioError(scenario_path, f"method[{i}].generator", f"{method['generator']!r}: a stage driven "
+                                "through its wave generator takes x_r only (generator identity, dnn or fmu)")
+        if method["learner"] == "ilc_uff":
+            raise ScenarioError(scenario_path, f"method[{i}].learner", "ilc_uff needs a u_ff input: a stage driven "
+                                "through its wave generator takes x_r only")
+        generator = _generator(method, model, ts, scenario_path, i)
+        learner = make_learner(method, ts, scenario_path)
+        command = learner.start(t, x_d, generator.generate(t, x_d))
+        first_refs[method["name"]] = (learner, command)
+    run = folder.run_folder(resolved["run"]["signals"])
+    write_npz(folder.root / "trajectory.npz", {"t": t, "x_d": x_d})
+    write_json(folder.root / "scenario.json", resolved)
+    lines = []
+    for method in resolved["method"]:
+        name = method["name"]
+        learner, command = first_refs[name]
+        table, where, paths = _write_reference(folder, resolved, name, 1, command.x_r, "first reference")
+        entry = {"iterations": [], "status": "running", "trials": []}
+        if method["generator"] == "dnn":
+            entry["model"] = str(Path(_model_dir(method, model, scenario_path, 0)).resolve())
+        state = {"method": name, "trials_done": 0, "status": "learning", "message": "", "best": None,
+                 "recordings": [], "entry": entry, "next_clamped": where.to_json()}
+        folder.commit(name, state, {"x_r_next": table.core, "best_x_r": table.core}, learner.state())
+        lines.append(f"{name}: play {paths[0]} ({len(table.values)} samples at {1 / ts:g} Hz, "
+                     f"{table.lead_in} lead-in, {table.lead_out} lead-out; {where.describe()})")
+    _write_metrics(folder, resolved)
+    write_json(folder.meta_path, {"format": FORMAT, "scenario": resolved, "scenario_sha256": scenario.digest(resolved),
+                                  "sample_time": ts, "samples": len(t), "methods": [m["name"] for m in resolved["method"]]})
+    for line in lines:
+        _say(line)
+    _say(f"then: reflearn trial update {folder.root} RECORDING" + ("" if len(lines) == 1 else " --method NAME"))
+    return 0
+
+
+def _model_dir(method, model, file, i):
+    d = model or method["model"]
+    if not d:
+        raise ScenarioError(file, f"method[{i}].model", "generator 'dnn' on a real stage needs its model: train it with "
+                            "`reflearn train SCENARIO --from-recordings DIR` and give it with --model DIR/model "
+                            "(or method.model)")
+    return d
+
+
+def _generator(method, model, ts, file, i):
+    from ..components import FmuGenerator, IdentityGenerator
+    if method["generator"] == "identity":
+        return IdentityGenerator()
+    if method["generator"] == "dnn":
+        from ..dnn import DnnGenerator
+        return DnnGenerator(_model_dir(method, model, file, i))
+    from ..fmu import FmuComponent
+    return FmuGenerator(FmuComponent(method["generator_fmu"], inputs=("x_d",), outputs=("x_r",),
+                                     required=("x_d", "x_r"), step=ts))
+
+
+# ---------------- update ----------------
+
+def _pick_method(meta: dict, method: str | None, root) -> str:
+    names = meta["methods"]
+    if method is None:
+        if len(names) > 1:
+            raise TrialError(f"{root}: holds methods {', '.join(names)}: say which one this recording is of with --method")
+        return names[0]
+    if method not in names:
+        raise TrialError(f"{root}: no method {method!r} (methods: {', '.join(names)})")
+    return method
+
+
+def _full(core: np.ndarray, table: tables.Table) -> np.ndarray:
+    return np.concatenate([np.repeat(core[:1], table.lead_in), core, np.repeat(core[-1:], table.lead_out)])
+
+
+def update(root, recording_path, method: str | None = None) -> int:
+    folder = TrialFolder(root)
+    meta = folder.meta()
+    with folder.lock():
+        return _update(folder, meta, Path(recording_path), method)
+
+
+def _update(folder: TrialFolder, meta: dict, path: Path, method: str | None) -> int:
+    from ..master import make_learner
+    resolved = meta["scenario"]
+    trial = resolved["trial"]
+    ts = trial["sample_time"]
+    name = _pick_method(meta, method, folder.root)
+    spec = next(m for m in resolved["method"] if m["name"] == name)
+    state = folder.state(name)
+    k = state["trials_done"] + 1
+    expects = f"{folder.root} expects the recording of trial {k} of {name} (play {folder.reference_stem(name, k)}.txt)"
+    if state["status"] != "learning":
+        raise TrialError(f"{folder.root}: {name} has {state['status']} after trial {state['trials_done']} "
+                         f"({state['message']}); its last reference is the best so far: "
+                         f"{folder.reference_stem(name, k)}.txt. Start again with `reflearn trial start`")
+    arrays = folder.arrays(name, state)
+    t, x_d = folder.trajectory()
+    lead_in, lead_out = int(round(trial["lead_in"] / ts)), int(round(trial["lead_out"] / ts))
+    table = tables.Table(np.array([]), lead_in, lead_out, ts)
+    table.values = _full(arrays["x_r_next"], table)
+    played = table.core
+
+    rec = recording.read(path, trial["recording"])
+    for used in state["recordings"]:
+        if used["sha256"] == rec.sha256:
+            raise TrialError(f"{path}: the same file as the recording of trial {used['trial']} ({used['file']}); {expects}")
+    recording.check_length(rec, (len(played) - 1) * ts)
+    al = _align_to_this_trial(folder, name, k, rec, table, x_d, trial, expects)
+    recording.check_saturation(rec, al, table.values, ts, trial["saturation_time"])
+    sig = recording.resample(rec, al, table.core_times())
+    _check_positions_are_new(folder, name, k, rec, sig, expects)
+    data_sha = recording.data_digest(sig)
+    for used in state["recordings"]:
+        if used["data_sha256"] == data_sha:
+            raise TrialError(f"{path}: the same data as the recording of trial {used['trial']} ({used['file']}); {expects}")
+
+    x = sig["x"]
+    m = tracking_metrics(x, x_d)
+    entry = state["entry"]
+    best = state["best"]
+    learner = make_learner(spec, ts, "trial.json")
+    learner.set_state(learner_state(state, arrays))
+    status, message = "learning", ""
+    best_x_r = arrays["best_x_r"]
+    if best is None or m["e_rms"] < best["e_rms"]:
+        best, best_x_r = {"trial": k, "e_rms": m["e_rms"]}, played
+    threshold = resolved["run"]["threshold"]
+    kept = f"the next reference is the best so far, of trial {best['trial']} (e_rms {best['e_rms']:.4g} um)"
+    if state["best"] is not None and m["e_rms"] > trial["max_growth"] * state["best"]["e_rms"]:
+        status = "stopped"
+        message = (f"{path}: column {rec.columns['x']!r}: e_rms {m['e_rms']:.4g} um in trial {k} grew beyond "
+                   f"{trial['max_growth']:g} x the best so far ({state['best']['e_rms']:.4g} um, trial "
+                   f"{state['best']['trial']}, trial.max_growth); {kept}")
+        nxt = best_x_r
+    elif threshold > 0 and m["e_rms"] < threshold:
+        status = "converged"
+        message = f"e_rms {m['e_rms']:.4g} um below the threshold {threshold:g} um in trial {k}; kept this reference"
+        nxt = played
+    else:
+        try:
+            nxt = learner.update(IterationRecord(k, t, x_d, played, None, x, m)).x_r
+        except LearningStopped as e:
+            status = "stopped"
+            message = f"{path}: column {rec.columns['x']!r}: {e}; {kept}"
+            nxt = best_x_r
+
+    run = folder.run_folder(resolved["run"]["signals"])
+    run.write_iteration(name, k, t, x_d, played, None, x)
+    next_table, where, paths = _write_reference(folder, resolved, name, k + 1, nxt,
+                                                f"after trial {k}" if status == "learning" else message)
+    write_signals(folder.method_dir(name) / "final_reference.csv",
+                  {"time": t, "x_r": best_x_r, "u_ff": np.zeros_like(t)})
+    info = {"trial": k, "file": str(path.resolve()), "sha256": rec.sha256, "data_sha256": data_sha,
+            "offset_s": al.offset, "lag_samples": al.lag, "aligned_on": rec.columns[al.channel],
+            "recording_sample_time": rec.sample_time, "match_rms_um": al.residual_rms,
+            "next_clamped": where.to_json(), "next_reference": str(paths[0].relative_to(folder.root))}
+    entry["iterations"].append(m)
+    entry["trials"].append(info)
+    entry["final_iteration"] = best["trial"]
+    entry["status"] = {"learning": "running", "stopped": "stopped", "converged": "converged"}[status]
+    if message:
+        entry["message"] = message
+    new_state = {**state, "trials_done": k, "status": status, "message": message, "best": best,
+                 "recordings": state["recordings"] + [{"trial": k, "file": str(path.resolve()), "sha256": rec.sha256,
+                                                       "data_sha256": data_sha}],
+                 "entry": entry, "next_clamped": where.to_json()}
+    new_state.pop("learner", None)
+    folder.commit(name, new_state, {"x_r_next": next_table.core, "best_x_r": best_x_r},
+                  learner.state() if status == "learning" else learner_state(state, arrays))
+    _write_metrics(folder, resolved)
+    _write_report(folder, resolved)
+    side = "after" if al.offset >= 0 else "before"
+    _say(f"{name} trial {k}: e_rms {m['e_rms']:.4g} um, e_max {m['e_max']:.4g} um, e_raver {m['e_raver']:.4g} %  "
+         f"(trigger offset {al.offset * 1e3:+.4g} ms: the recorder started {side} the wave generator; aligned on "
+         f"{rec.columns[al.channel]!r})")
+    if status == "learning":
+        _say(f"next: play {paths[0]} ({where.describe()})")
+        return 0
+    if status == "converged":
+        _say(f"{name} converged: {message}; {paths[0]} is the same reference")
+        return 0
+    print(f"reflearn trial update: {message}: play {paths[0]}", file=sys.stderr)
+    return STOPPED
+
+
+def _align_to_this_trial(folder, name, k, rec, table, x_d, trial, expects) -> recording.Alignment:
+    """The trigger offset of a recording of trial k. With a recorded set point, the set point must
+    be trial k's reference; one that is an older trial's reference is refused as such."""
+    ts = trial["sample_time"]
+    try:
+        al, failed = recording.align(rec, table.values, _full(x_d, table), ts, trial["trigger_window"]), None
+    except recording.RecordingError as e:
+        al, failed = None, e
+    if "x_r" not in rec.signals:
+        if failed:
+            raise failed
+        return al
+    res_um = trial["table_resolution"] * tables.um_per_unit(trial)
+    tol = max(10 * res_um, 1e-6 * float(np.ptp(table.values)), 1e-9)
+    if al is not None and al.residual_rms <= tol:
+        return al
+    run = folder.run_folder()
+    for j in range(k - 1, 0, -1):
+        old = tables.Table(np.array([]), table.lead_in, table.lead_out, ts)
+        signals = run.read_iteration(name, j)
+        old.values = _full(signals["x_r"], old)
+        try:
+            al_j = recording.align(rec, old.values, old.values, ts, trial["trigger_window"])
+        except recording.RecordingError:
+            continue
+        if al_j.residual_rms <= tol:
+            try:
+                same = np.max(np.abs(recording.resample(rec, al_j, old.core_times())["x"] - signals["x"])) < 1e-6
+            except recording.RecordingError:
+                same = False
+            what = (f"the same data as the recording of trial {j}" if same
+                    else f"the set point recorded is the reference of trial {j}, an older trial")
+            raise TrialError(f"{rec.path}: column {rec.columns['x_r']!r}: {what}; {expects}")
+    if failed:
+        raise failed
+    raise rec.error("x_r", f"the set point recorded differs from the reference of trial {k} by {al.residual_rms:.4g} "
+                    f"um rms (more than {tol:.3g} um) at the best trigger offset {al.offset * 1e3:+.4g} ms: not a "
+                    "recording of this reference")
+
+
+def _check_positions_are_new(folder, name, k, rec, sig, expects):
+    """Refuse positions identical to an earlier trial's (the same data exported again)."""
+    run = folder.run_folder()
+    for j in range(k - 1, 0, -1):
+        if np.max(np.abs(sig["x"] - run.read_iteration(name, j)["x"])) < 1e-6:
+            raise TrialError(f"{rec.path}: column {rec.columns['x']!r}: the same positions as trial {j}, an older "
+                             f"trial; {expects}")
+
+
+# ---------------- metrics, report, status ----------------
+
+def _write_metrics(folder: TrialFolder, resolved: dict) -> None:
+    methods = {}
+    for m in resolved["method"]:
+        methods[m["name"]] = folder.state(m["name"])["entry"]
+    folder.run_folder().write_metrics({
+        "name": resolved["run"]["name"], "description": resolved["run"]["description"],
+        "scenario_sha256": scenario.digest(resolved), "plant": "a real stage (trials from recordings)",
+        "step": resolved["trial"]["sample_time"], "samples": int(len(folder.trajectory()[0])),
+        "noise_floor_rms": None, "methods": methods})
+
+
+def _write_report(folder: TrialFolder, resolved: dict) -> None:
+    from ..report import write_report
+    path = write_report(folder.root)
+    lines = ["", "## Trials", "",
+             "| method | trial | recording | trigger offset [ms] | aligned on | e_rms [um] | next reference |",
+             "|---|---|---|---|---|---|---|"]
+    notes = []
+    for m in resolved["method"]:
+        entry = folder.state(m["name"])["entry"]
+        for info, it in zip(entry["trials"], entry["iterations"]):
+            clamped = limits.Clamped(info["next_clamped"]["stroke"], info["next_clamped"]["rate"],
+                                     info["next_clamped"]["max_change_um"])
+            lines.append(f"| {m['name']} | {info['trial']} | {Path(info['file']).name} | {info['offset_s'] * 1e3:+.4g} | "
+                         f"{info['aligned_on']} | {it['e_rms']:.4g} | {info['next_reference']} |")
+            if clamped.any:
+                notes.append(f"- {m['name']}, reference after trial {info['trial']}: {clamped.describe()}")
+    lines += [""] + (notes or ["No reference was clamped to the stage's limits."]) + [""]
+    atomic_write_text(path, path.read_text() + "\n".join(lines))
+
+
+def _where_text(folder: TrialFolder) -> str:
+    meta = folder.meta()
+    parts = []
+    for name in meta["methods"]:
+        st = folder.state(name)
+        parts.append(f"{name}: {st['trials_done']} trials, {st['status']}")
+    return "; ".join(parts)
+
+
+def status(root) -> int:
+    folder = TrialFolder(root)
+    meta = folder.meta()
+    trial = meta["scenario"]["trial"]
+    _say(f"{folder.root}: {meta['scenario']['run']['name']}, reference of {meta['samples']} samples at "
+         f"{1 / meta['sample_time']:g} Hz, lead-in {trial['lead_in'] * 1e3:g} ms, trigger window "
+         f"+-{trial['trigger_window'] * 1e3:g} ms")
+    for name in meta["methods"]:
+        st = folder.state(name)
+        k = st["trials_done"]
+        best = st["best"]
+        last = st["entry"]["iterations"][-1]["e_rms"] if st["entry"]["iterations"] else None
+        line = f"  {name}: {k} trial{'s' if k != 1 else ''} done, {st['status']}"
+        if last is not None:
+            line += f"; last e_rms {last:.4g} um, best {best['e_rms']:.4g} um (trial {best['trial']})"
+        _say(line)
+        nxt = folder.reference_stem(name, k + 1)
+        if st["status"] == "learning":
+            _say(f"    expects the recording of trial {k + 1}: play {nxt}.txt, then "
+                 f"`reflearn trial update {folder.root} RECORDING{' --method ' + name if len(meta['methods']) > 1 else ''}`")
+        else:
+            _say(f"    {st['message']}")
+            _say(f"    its best reference: {nxt}.txt (also {folder.method_dir(name) / 'final_reference.csv'})")
+        clamped = limits.Clamped(st["next_clamped"]["stroke"], st["next_clamped"]["rate"],
+                                 st["next_clamped"]["max_change_um"])
+        if clamped.any:
+            _say(f"    next reference {clamped.describe()}")
+    return 0
+
+
+# ---------------- excitation for the offline DNN ----------------
+
+def excite(scenario_path, out, overrides=()) -> int:
+    """The excitation tables of [dnn] (NURBS seeds, durations; x_r = x_d) in OUT, and excite.json."""
+    from ..trajectories import NurbsSpec, random_nurbs
+    resolved = load_trial_scenario(scenario_path, overrides)
+    trial, cfg = resolved["trial"], resolved["dnn"]
+    ts = trial["sample_time"]
+    out = Path(out)
+    if (out / "excite.json").exists():
+        raise TrialError(f"{out}: already holds excitation tables (excite.json): use another --out")
+    entries, arrays = [], {}
+    for seed in cfg["train_seeds"]:
+        _, x = random_nurbs(NurbsSpec(seed=int(seed), duration=cfg["train_duration"], sample_time=ts))
+        table, text, where = _prepare(resolved, x)
+        stem = f"seed_{int(seed):04d}"
+        paths = tables.write(out, stem, table, text, trial, {"seed": int(seed), "clamped": where.describe()})
+        arrays[f"x_r_{int(seed)}"] = table.core
+        entries.append({"seed": int(seed), "table": paths[0].name, "recording": f"recordings/{stem}.csv",
+                        "clamped": where.to_json()})
+        _say(f"{paths[0]}: NURBS seed {seed}, {cfg['train_duration']:g} s ({where.describe()})")
+    write_npz(out / "excite.npz", arrays)
+    write_json(out / "excite.json", {"format": EXCITE_FORMAT, "scenario_sha256": scenario.digest(resolved),
+                                     "sample_time": ts, "duration": cfg["train_duration"], "trial": trial,
+                                     "tables": entries})
+    (out / "recordings").mkdir(exist_ok=True)
+    _say(f"play each table, save its recording as {out / 'recordings'}/seed_NNNN.csv (or .mat), then: "
+         f"reflearn train {scenario_path} --from-recordings {out}")
+    return 0
+
+
+def excitation_data(resolved: dict, root, log=print) -> tuple[dict, list[dict]]:
+    """The DNN's training data from the recordings of `trial excite`'s tables: ({"x": [...], "x_r": [...]}
+    on the reference's sample grid, and one record per recording: seed, file, sha256, trigger offset)."""
+    root = Path(root)
+    path = root / "excite.json"
+    if not path.exists():
+        raise TrialError(f"{root}: no excite.json: write the excitation tables with `reflearn trial excite`")
+    meta = json.loads(path.read_text())
+    if meta.get("format") != EXCITE_FORMAT:
+        raise TrialError(f"{path}: format {meta.get('format')!r}, expected {EXCITE_FORMAT!r}")
+    trial = resolved["trial"]
+    if "trial" not in resolved or abs(meta["sample_time"] - trial["sample_time"]) > 1e-15:
+        raise TrialError(f"{path}: tables at sample time {meta['sample_time']} s, the scenario's trial.sample_time is "
+                         f"{trial['sample_time']} s")
+    ts = meta["sample_time"]
+    lead_in, lead_out = int(round(meta["trial"]["lead_in"] / ts)), int(round(meta["trial"]["lead_out"] / ts))
+    with np.load(root / "excite.npz", allow_pickle=False) as z:
+        cores = {k: np.array(z[k]) for k in z.files}
+    data, used = {"x": [], "x_r": []}, []
+    for e in meta["tables"]:
+        stem = Path(e["recording"]).stem
+        found = sorted(p for p in (root / "recordings").glob(f"{stem}.*") if not p.name.startswith("."))
+        if not found:
+            raise TrialError(f"{root / 'recordings' / stem}.csv: missing: the recording of {e['table']} "
+                             f"(NURBS seed {e['seed']})")
+        rec_path = found[0]
+        core = cores[f"x_r_{e['seed']}"]
+        table = tables.Table(np.array([]), lead_in, lead_out, ts)
+        table.values = _full(core, table)
+        rec = recording.read(rec_path, trial["recording"])
+        recording.check_length(rec, (len(core) - 1) * ts)
+        al = recording.align(rec, table.values, table.values, ts, meta["trial"]["trigger_window"])
+        recording.check_saturation(rec, al, table.values, ts, trial["saturation_time"])
+        sig = recording.resample(rec, al, table.core_times())
+        data["x"].append(sig["x"])
+        data["x_r"].append(core)
+        used.append({"seed": e["seed"], "file": str(rec_path), "sha256": rec.sha256,
+                     "data_sha256": recording.data_digest(sig), "offset_s": al.offset,
+                     "aligned_on": rec.columns[al.channel]})
+        log(f"  recording of seed {e['seed']}: {rec_path.name}, trigger offset {al.offset * 1e3:+.4g} ms "
+            f"(aligned on {rec.columns[al.channel]!r})")
+    return data, used
+
+
+# ---------------- the CLI ----------------
+
+def add_arguments(p) -> None:
+    sub = p.add_subparsers(dest="trial_command", required=True)
+    q = sub.add_parser("start", help="write the first reference and the learner's state into DIR")
+    q.add_argument("scenario")
+    q.add_argument("--out", required=True, metavar="DIR")
+    q.add_argument("--model", help="the DNN model folder (from `reflearn train --from-recordings`) for generator 'dnn'")
+    q.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    q = sub.add_parser("update", help="learn from one recorded trial and write the next reference")
+    q.add_argument("dir", metavar="DIR")
+    q.add_argument("recording", metavar="RECORDING", help="the recorded trial: CSV (or other text) or .mat")
+    q.add_argument("--method", help="which method's trial this is (when DIR holds several)")
+    q = sub.add_parser("status", help="where the trials in DIR stand, and what to play next")
+    q.add_argument("dir", metavar="DIR")
+    q = sub.add_parser("excite", help="write the DNN's excitation references (x_r = x_d) as wave-generator tables")
+    q.add_argument("scenario")
+    q.add_argument("--out", required=True, metavar="DIR")
+    q.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+
+
+def command(args) -> int:
+    try:
+        if args.trial_command == "start":
+            return start(args.scenario, args.out, args.model, args.set)
+        if args.trial_command == "update":
+            return update(args.dir, args.recording, args.method)
+        if args.trial_command == "status":
+            return status(args.dir)
+        return excite(args.scenario, args.out, args.set)
+    except (recording.RecordingError, TrialError) as e:
+        print(f"reflearn trial {args.trial_command}: error: {e}", file=sys.stderr)
+        return 1
+
+
+__all__ = ["start", "update", "status", "excite", "excitation_data", "Command"]

@@ -1,0 +1,130 @@
+"""The trial folder: what has been learnt from which recording, and which trial comes next.
+
+DIR/
+  trial.json                    the resolved scenario, sample time, lead samples, methods (written last by start)
+  trajectory.npz                t [s], x_d [um] of the task
+  scenario.json, metrics.json, report.md, plots/      as a `reflearn run` folder (reflearn.results.RunFolder)
+  <method>/reference_NNN.{txt,csv,mat}                the reference to play in trial NNN
+  <method>/iter_NNN.csv         trial NNN as learnt from: time, x_d, x_r (played), u_ff, x (recorded, resampled)
+  <method>/final_reference.csv  the best reference so far
+  <method>/state.json           trials done, status, best, recordings used (sha256 of the file and of its data),
+                                the metrics entry, the learner's scalars, and which arrays file holds the rest
+  <method>/state/trial_NNN.npz  after trial NNN: the next reference, the best one, the learner's arrays
+
+state.json is replaced atomically and last: it names (with its sha256) the arrays file it belongs to, so
+a crash at any point leaves the folder at the previous or the next trial, never between. Arrays files of
+earlier trials are kept. An update holds an exclusive lock (flock on trial.json) while it runs.
+"""
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..results import RunFolder, safe_name, write_json, write_npz
+
+FORMAT = "reflearn-trial/1"
+
+
+class TrialError(ValueError):
+    """A trial folder refuses an update (a duplicate or old recording, a stopped method, no folder)."""
+
+
+class TrialFolder:
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+
+    # ---- the folder ----
+    @property
+    def meta_path(self) -> Path:
+        return self.root / "trial.json"
+
+    def exists(self) -> bool:
+        return self.meta_path.exists()
+
+    def meta(self) -> dict:
+        if not self.exists():
+            raise TrialError(f"{self.root}: not a trial folder (no trial.json): start one with "
+                             "`reflearn trial start SCENARIO --out DIR`")
+        try:
+            meta = json.loads(self.meta_path.read_text())
+        except ValueError as e:
+            raise TrialError(f"{self.meta_path}: not readable as JSON ({e})") from None
+        if meta.get("format") != FORMAT:
+            raise TrialError(f"{self.meta_path}: format {meta.get('format')!r}, expected {FORMAT!r}")
+        return meta
+
+    def run_folder(self, signals: str = "csv") -> RunFolder:
+        return RunFolder(self.root, signals)
+
+    @contextlib.contextmanager
+    def lock(self):
+        """An exclusive lock on the folder for one update (a second one at the same time is refused)."""
+        with open(self.meta_path, "rb") as f:
+            try:
+                fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise TrialError(f"{self.root}: another `reflearn trial update` is running on this folder") from None
+            try:
+                yield
+            finally:
+                fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        with np.load(self.root / "trajectory.npz", allow_pickle=False) as z:
+            return np.array(z["t"]), np.array(z["x_d"])
+
+    # ---- one method ----
+    def method_dir(self, method: str) -> Path:
+        return self.root / safe_name(method)
+
+    def reference_stem(self, method: str, trial: int) -> Path:
+        return self.method_dir(method) / f"reference_{trial:03d}"
+
+    def state(self, method: str) -> dict:
+        path = self.method_dir(method) / "state.json"
+        if not path.exists():
+            raise TrialError(f"{path}: missing: the folder has no state for method {method!r}")
+        return json.loads(path.read_text())
+
+    def arrays(self, method: str, state: dict) -> dict[str, np.ndarray]:
+        path = self.method_dir(method) / state["arrays"]
+        data = path.read_bytes()
+        if hashlib.sha256(data).hexdigest() != state["arrays_sha256"]:
+            raise TrialError(f"{path}: does not match the sha256 in state.json: the folder was changed by hand")
+        with np.load(path, allow_pickle=False) as z:
+            return {k: np.array(z[k]) for k in z.files}
+
+    def commit(self, method: str, state: dict, arrays: dict[str, np.ndarray], learner_state: dict) -> None:
+        """Write the arrays of state['trials_done'] and then, atomically, state.json naming them."""
+        arrays = dict(arrays)
+        scalars = {}
+        for k, v in learner_state.items():
+            if isinstance(v, np.ndarray):
+                arrays[f"learner.{k}"] = v
+            else:
+                scalars[k] = v
+        rel = f"state/trial_{state['trials_done']:03d}.npz"
+        path = self.method_dir(method) / rel
+        write_npz(path, arrays)
+        state = {**state, "learner": scalars, "arrays": rel,
+                 "arrays_sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+        write_json(self.method_dir(method) / "state.json", state)
+
+
+def learner_state(state: dict, arrays: dict[str, np.ndarray]) -> dict:
+    """The learner's state (for its set_state) from state.json's scalars and the arrays file."""
+    out = dict(state.get("learner", {}))
+    out.update({k[len("learner."):]: v for k, v in arrays.items() if k.startswith("learner.")})
+    return out
+
+
+def folder_digest(root: str | Path) -> dict[str, str]:
+    """sha256 of every file under root, by relative path (tests compare it before and after a refusal)."""
+    root = Path(root)
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}

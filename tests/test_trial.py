@@ -1,0 +1,326 @@
+"""`reflearn trial`: learning on a real stage from recorded files.
+
+"The hardware" is the bundled PiezoStage FMU run outside reflearn's master, by fmpy's
+simulate_fmu with an input table read from the wave-generator file that reflearn wrote. Its
+recording is written the way a vendor's data recorder might: other column names, position in
+metres, twice the sample rate (sample and hold), started 37 recorder samples after the wave
+generator, a few header lines, ';' as delimiter; or as a .mat file in other units.
+"""
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import simulate_fmu
+from scipy.io import savemat
+
+from reflearn import fmubuild, scenario
+from reflearn.cli import main
+from reflearn.master import run_scenario
+from reflearn.scenario import ScenarioError
+from reflearn.trial.state import folder_digest
+
+REPO = Path(__file__).resolve().parents[1]
+TRIAL_SCENARIO = REPO / "scenarios" / "trial_hybrid.toml"
+TS = 1e-4
+LATE = 37          # recorder samples (at twice the rate) between the wave generator's start and the recorder's
+# the same shortened task and DNN settings in `reflearn run scenarios/hybrid.toml` and in the trials
+SHORT = ["trajectory.duration=0.5", "dnn.train_seeds=[1, 2]", "dnn.train_duration=1.0", "dnn.epochs=10",
+         "dnn.patience=5"]
+MAT_COLUMNS = ['trial.recording.time={name="tt", unit="ms"}', 'trial.recording.x={name="xpos", unit="nm"}',
+               'trial.recording.x_r={name="xset", unit="mm"}', 'trial.recording.u={name="drive", unit="V"}']
+
+
+def sets(overrides):
+    return [a for o in overrides for a in ("--set", o)]
+
+
+def play(table_txt, seed, out, late=LATE, ratio=2, parameters=None, edit=None, fmt=None):
+    """Play a wave-generator table on the simulated stage and write what its data recorder would.
+
+    The table (one value per line, um) is the FMU's input; noise_seed = seed, as `reflearn run`
+    gives iteration `seed`. The recorder samples at `ratio` x the rate (holding each sample) and
+    starts `late` of its samples after the table (negative: before, the stage at rest at the first
+    value). `edit(columns)` may spoil the columns (um, V, s) before they are written."""
+    table_values = np.loadtxt(table_txt)
+    n = len(table_values)
+    values = np.concatenate([table_values, np.full(400, table_values[-1])])   # the generator holds its last value
+    t = np.arange(len(values)) * TS
+    table = np.zeros(len(values), dtype=[("time", float), ("x_r", float), ("u_ff", float), ("d", float)])
+    table["time"], table["x_r"] = t, values
+    res = simulate_fmu(str(fmubuild.bundled_fmu("PiezoStage", 2)), stop_time=t[-1], step_size=TS, output_interval=TS,
+                       input=table, output=["x", "u"], start_values={"noise_seed": seed, **(parameters or {})})
+    cols = {"target": values, "pos": res["x"], "volt": res["u"]}
+    cols = {k: np.repeat(v, ratio) for k, v in cols.items()}
+    if late >= 0:
+        cols = {k: v[late:] for k, v in cols.items()}
+    else:   # the recorder started first: the stage rests at the first set point (noise of another seed)
+        rest = values[0] + 0.002 * np.random.default_rng(seed + 10_000).standard_normal(-late)
+        cols = {k: np.concatenate([np.full(-late, v[0]) if k != "pos" else rest, v]) for k, v in cols.items()}
+    cols = {k: v[:ratio * n] for k, v in cols.items()}    # it records as long as the table lasts
+    cols["t"] = np.arange(len(cols["pos"])) * TS / ratio
+    if edit:
+        edit(cols)
+    out = Path(out)
+    if (fmt or out.suffix) == ".mat":
+        savemat(out, {"tt": cols["t"] * 1e3, "xpos": cols["pos"] * 1e3, "xset": cols["target"] * 1e-3,
+                      "drive": cols["volt"], "header": "simulated data recorder"}, oned_as="column")
+    else:
+        lines = ["# data recorder export (simulated PiezoStage)", f"# sample rate {ratio / TS:g} Hz",
+                 "# axis 1, units: s; m; m; V", "t;target;pos;volt"]
+        lines += [f"{a:.8f};{b * 1e-6:.12e};{c * 1e-6:.12e};{d:.9g}"
+                  for a, b, c, d in zip(cols["t"], cols["target"], cols["pos"], cols["volt"])]
+        out.write_text("\n".join(lines) + "\n")
+    return out
+
+
+def hybrid_run_e_rms(workdir: Path) -> list[float]:
+    """`reflearn run scenarios/hybrid.toml`, shortened like the trials: Hybrid's e_rms per iteration."""
+    over = SHORT + [f'run.out="{workdir / "run"}"']
+    root = run_scenario(scenario.load(REPO / "scenarios" / "hybrid.toml", over), quiet=True)
+    return [it["e_rms"] for it in json.loads((root / "metrics.json").read_text())["methods"]["Hybrid"]["iterations"]]
+
+
+def trial_loop(work: Path, suffix: str, extra=(), trials=10) -> list[float]:
+    """excite -> recordings -> train --from-recordings -> start -> `trials` updates; Hybrid's e_rms per trial."""
+    s = sets(SHORT + list(extra))
+    exc, out = work / "excite", work / "trials"
+    assert main(["trial", "excite", str(TRIAL_SCENARIO), "--out", str(exc)] + s) == 0
+    for seed in (1, 2):    # collect() runs every training trajectory with the plant's noise seed (1)
+        play(exc / f"seed_{seed:04d}.txt", 1, exc / "recordings" / f"seed_{seed:04d}{suffix}")
+    assert main(["train", str(TRIAL_SCENARIO), "--from-recordings", str(exc)] + s) == 0
+    assert main(["trial", "start", str(TRIAL_SCENARIO), "--out", str(out), "--model", str(exc / "model")] + s) == 0
+    for j in range(1, trials + 1):
+        rec = play(out / "Hybrid" / f"reference_{j:03d}.txt", j, work / f"rec_{j:03d}{suffix}")
+        assert main(["trial", "update", str(out), str(rec)]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())["methods"]["Hybrid"]
+    assert all(abs(info["offset_s"] - LATE * TS / 2) < 1e-12 for info in metrics["trials"])
+    return [it["e_rms"] for it in metrics["iterations"]]
+
+
+@pytest.fixture(scope="module")
+def run_reference(fmus, tmp_path_factory):
+    work = tmp_path_factory.mktemp("run")
+    import os
+    cwd = os.getcwd()
+    os.chdir(work)            # the run's DNN goes to models/ under here
+    try:
+        return hybrid_run_e_rms(work)
+    finally:
+        os.chdir(cwd)
+
+
+def test_hybrid_trials_from_csv_recordings_match_reflearn_run(run_reference, tmp_path, capsys):
+    """The issue's end-to-end test: 10 trials of Hybrid, within 5 % of `reflearn run`'s e_rms per iteration."""
+    got = trial_loop(tmp_path, ".csv")
+    want = run_reference
+    assert len(got) == len(want) == 10
+    rel = [abs(a / b - 1) for a, b in zip(got, want)]
+    print("e_rms per iteration, trial vs run [um]:", [f"{a:.5g}/{b:.5g}" for a, b in zip(got, want)])
+    assert max(rel) < 0.05, rel
+    assert got[-1] < want[0] / 10          # it learnt: down to the noise floor
+    report = (tmp_path / "trials" / "report.md").read_text()
+    assert "## Trials" in report and "+1.85" in report and "plots/convergence.png" in report
+    assert (tmp_path / "trials" / "plots" / "convergence.png").exists()
+    capsys.readouterr()
+    assert main(["trial", "status", str(tmp_path / "trials")]) == 0
+    assert "expects the recording of trial 11" in capsys.readouterr().out
+
+
+def test_the_same_loop_through_mat_recordings(run_reference, tmp_path):
+    got = trial_loop(tmp_path, ".mat", MAT_COLUMNS, trials=4)
+    rel = [abs(a / b - 1) for a, b in zip(got, run_reference)]
+    assert max(rel) < 0.05, rel
+
+
+# ---------------- refusals: each leaves DIR as it was ----------------
+
+ONLINE = SHORT + ['method.generator="identity"']
+
+
+@pytest.fixture(scope="module")
+def two_trials(fmus, tmp_path_factory):
+    """A trial folder of the online learner (x_r = x_d first) after 2 trials."""
+    work = tmp_path_factory.mktemp("two")
+    out = work / "trials"
+    assert main(["trial", "start", str(TRIAL_SCENARIO), "--out", str(out)] + sets(ONLINE)) == 0
+    for j in (1, 2):
+        assert main(["trial", "update", str(out), str(play(out / "Hybrid" / f"reference_{j:03d}.txt", j,
+                                                           work / f"rec_{j:03d}.csv"))]) == 0
+    return work
+
+
+@pytest.fixture
+def folder(two_trials, tmp_path):
+    shutil.copytree(two_trials, tmp_path / "w")
+    return tmp_path / "w"
+
+
+def refused(folder, rec, capsys, *words, code=1):
+    before = folder_digest(folder / "trials")
+    capsys.readouterr()
+    rc = main(["trial", "update", str(folder / "trials"), str(rec)])
+    err = capsys.readouterr().err
+    assert rc == code, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and str(rec) in lines[0] and "Traceback" not in err, err
+    for w in words:
+        assert w in lines[0], lines[0]
+    if code == 1:
+        assert folder_digest(folder / "trials") == before
+    return lines[0]
+
+
+def third(folder, edit=None, name="rec_003.csv", **kw):
+    return play(folder / "trials" / "Hybrid" / "reference_003.txt", 3, folder / name, edit=edit, **kw)
+
+
+def _at(cols, key, i, value):
+    cols[key] = cols[key].astype(float).copy()
+    cols[key][i] = value
+
+
+@pytest.mark.parametrize("what,column,words", [("nan", "pos", "NaN at line 1005"), ("inf", "pos", "Inf at line 1005"),
+                                               ("nan", "volt", "NaN at line 1005")])
+def test_nan_and_inf_are_refused(folder, capsys, what, column, words):
+    rec = third(folder, lambda c: _at(c, column, 1000, float(what)))
+    refused(folder, rec, capsys, f"column {column!r}", words)
+
+
+def test_a_gap_in_time_and_an_empty_cell_are_refused(folder, capsys):
+    def gap(c):
+        for k in c:
+            c[k] = np.delete(c[k], np.arange(500, 520))
+    refused(folder, third(folder, gap), capsys, "column 't'", "a gap of 1.05 ms after line 504")
+    rec = third(folder, name="empty.csv")
+    lines = rec.read_text().splitlines()
+    lines[700] = ";".join(lines[700].split(";")[:2] + ["", lines[700].split(";")[3]])
+    rec.write_text("\n".join(lines) + "\n")
+    refused(folder, rec, capsys, "column 'pos'", "no value at line 701: a gap")
+
+
+def test_a_saturated_sensor_is_refused(folder, capsys):
+    def clip(c):
+        c["pos"] = np.minimum(c["pos"], 45.0)
+    refused(folder, third(folder, clip), capsys, "column 'pos'", "(its maximum)", "saturated")
+
+
+def test_a_recording_shorter_than_the_reference_is_refused(folder, capsys):
+    def cut(c):
+        for k in c:
+            c[k] = c[k][:7000]
+    refused(folder, third(folder, cut), capsys, "column 'pos'", "shorter than the reference")
+    # long enough, but it ends before the reference does once aligned
+    def cut_end(c):
+        for k in c:
+            c[k] = c[k][:len(c[k]) - 150]
+    refused(folder, third(folder, cut_end, name="end.csv"), capsys, "column 'pos'", "shorter than the reference",
+            "trigger offset +1.85 ms")
+
+
+def test_the_same_recording_twice_and_an_older_trial_are_refused(folder, capsys):
+    expects = "expects the recording of trial 3 of Hybrid"
+    refused(folder, folder / "rec_002.csv", capsys, "the same file as the recording of trial 2", expects)
+    old = play(folder / "trials" / "Hybrid" / "reference_001.txt", 7, folder / "old.csv")   # trial 1's reference, replayed
+    refused(folder, old, capsys, "column 'target'", "the reference of trial 1, an older trial", expects)
+
+
+def test_the_same_data_in_another_file_is_refused(folder, capsys):
+    src = (folder / "rec_002.csv").read_text().splitlines()
+    copy = folder / "rec_002_again.csv"
+    copy.write_text("\n".join(["# exported again"] + src) + "\n")       # other bytes, the same data
+    refused(folder, copy, capsys, "the same data as the recording of trial 2")
+
+
+@pytest.mark.parametrize("late", [300, -300])
+def test_a_trigger_offset_beyond_the_window_is_refused(folder, capsys, late):
+    rec = third(folder, late=late)
+    refused(folder, rec, capsys, "column 'target'", f"trigger offset {late * TS / 2 * 1e3:+.4g} ms",
+            "beyond the window of +-5 ms")
+
+
+def test_error_growth_hands_back_the_best_reference(folder, capsys):
+    trials = folder / "trials"
+    before = folder_digest(trials)
+    rec = third(folder, parameters={"dist_amp": 5.0, "dist_freq": 80.0})     # something shook the stage
+    line = refused(folder, rec, capsys, "column 'pos'", "grew beyond 2 x the best so far", "trial 2", code=3)
+    assert "reference_004.txt" in line
+    proposed = np.loadtxt(trials / "Hybrid" / "reference_003.txt")     # what the learner made of trial 2
+    played2 = np.genfromtxt(trials / "Hybrid" / "iter_002.csv", delimiter=",", names=True)["x_r"]   # the best trial
+    handed = np.loadtxt(trials / "Hybrid" / "reference_004.txt")
+    lead = int(0.005 / TS)
+    assert np.allclose(handed[lead:-lead], played2, atol=1e-5)          # the best trial's reference, not a new one
+    assert not np.allclose(proposed[lead:-lead], played2, atol=1e-3)
+    after = folder_digest(trials)
+    changed = {k for k in before if before[k] != after.get(k)}
+    assert changed <= {"metrics.json", "report.md", "Hybrid/state.json", "Hybrid/final_reference.csv"} | {
+        k for k in before if k.startswith("plots/")}, changed
+    assert "Hybrid/iter_003.csv" in after                          # the trial itself is kept
+    capsys.readouterr()
+    assert main(["trial", "status", str(trials)]) == 0
+    assert "stopped" in capsys.readouterr().out
+    # and a stopped method takes no more recordings
+    refused_state = folder_digest(trials)
+    assert main(["trial", "update", str(trials), str(third(folder, name="more.csv"))]) == 1
+    assert folder_digest(trials) == refused_state
+
+
+# ---------------- alignment, limits, the scenario ----------------
+
+def test_a_recorder_started_early_is_aligned_and_a_mat_file_with_other_names_refused(folder, capsys):
+    rec = play(folder / "trials" / "Hybrid" / "reference_003.txt", 3, folder / "rec_003.mat", late=-45)
+    trials = folder / "trials"
+    meta = json.loads((trials / "trial.json").read_text())
+    assert meta["scenario"]["trial"]["recording"]["x"]["name"] == "pos"
+    # the folder's scenario names CSV columns: a .mat with other names is refused, naming the variable
+    refused(folder, rec, capsys, "column 't'", "no such variable (variables: tt, xpos")
+    rec = third(folder, late=-45)
+    assert main(["trial", "update", str(trials), str(rec)]) == 0
+    info = json.loads((trials / "metrics.json").read_text())["methods"]["Hybrid"]["trials"][-1]
+    assert info["lag_samples"] == -45 and abs(info["offset_s"] + 45 * TS / 2) < 1e-12
+
+
+def test_references_are_clamped_to_the_stroke_and_rate_and_the_report_says_where(fmus, tmp_path, capsys):
+    out = tmp_path / "trials"
+    over = ONLINE + ["trial.limits.stroke=[0.0, 50.0]", "trial.limits.max_rate=600.0"]
+    capsys.readouterr()
+    assert main(["trial", "start", str(TRIAL_SCENARIO), "--out", str(out)] + sets(over)) == 0
+    said = capsys.readouterr().out
+    assert "clamped to the stroke limit at" in said and "to the rate limit at" in said
+    table = np.loadtxt(out / "Hybrid" / "reference_001.txt")
+    assert table.max() <= 50.0 and table.min() >= 0.0
+    assert np.max(np.abs(np.diff(table))) <= 600.0 * TS + 1e-5
+    x_d = np.load(out / "trajectory.npz")["x_d"]
+    assert x_d.max() > 55                                     # the task itself goes further
+    rec = play(out / "Hybrid" / "reference_001.txt", 1, tmp_path / "rec_001.csv")
+    assert main(["trial", "update", str(out), str(rec)]) == 0
+    assert "No reference was clamped" not in (out / "report.md").read_text()
+    assert "clamped to the stroke limit" in (out / "report.md").read_text()
+    nxt = np.loadtxt(out / "Hybrid" / "reference_002.txt")
+    assert nxt.max() <= 50.0 and np.max(np.abs(np.diff(nxt))) <= 600.0 * TS + 1e-5
+
+
+def test_start_refuses_an_existing_folder_and_update_a_folder_that_is_not_one(two_trials, tmp_path, capsys):
+    before = folder_digest(two_trials / "trials")
+    assert main(["trial", "start", str(TRIAL_SCENARIO), "--out", str(two_trials / "trials")] + sets(ONLINE)) == 1
+    assert "already holds a trial (Hybrid: 2 trials, learning)" in capsys.readouterr().err
+    assert folder_digest(two_trials / "trials") == before
+    assert main(["trial", "update", str(tmp_path), str(two_trials / "rec_001.csv")]) == 1
+    assert "not a trial folder" in capsys.readouterr().err
+
+
+def test_trial_scenarios_are_checked_and_need_no_plant(tmp_path):
+    resolved = scenario.load(TRIAL_SCENARIO)
+    assert resolved["plant"] is None
+    assert resolved["trial"]["recording"]["x"] == {"name": "pos", "unit": "m", "scale": 1e6}
+    assert resolved["trial"]["lead_in"] == resolved["trial"]["trigger_window"] == 0.005
+    for bad, key in ((['trial.recording.x={name="pos", unit="furlong"}'], "trial.recording.x.unit"),
+                     (["trial.limits.stroke=[10.0, 0.0]"], "trial.limits.stroke"),
+                     (["trial.limits.speed=3.0"], "trial.limits.speed"),
+                     (['trial.recording.q="z"'], "trial.recording.q"),
+                     (['trial.recording.x={name="v", unit="V"}'], "trial.recording.x.scale")):
+        with pytest.raises(ScenarioError, match=key.replace(".", r"\.")):
+            scenario.load(TRIAL_SCENARIO, bad)
+    with pytest.raises(ScenarioError, match="names no plant FMU: use `reflearn trial`"):
+        run_scenario(resolved, file=TRIAL_SCENARIO, quiet=True)
