@@ -117,7 +117,8 @@ def test_hybrid_trials_from_csv_recordings_match_reflearn_run(run_reference, tmp
     want = run_reference
     assert len(got) == len(want) == 10
     rel = [abs(a / b - 1) for a, b in zip(got, want)]
-    print("e_rms per iteration, trial vs run [um]:", [f"{a:.5g}/{b:.5g}" for a, b in zip(got, want)])
+    with capsys.disabled():
+        print("\ne_rms per iteration, trial / run [um]:", ", ".join(f"{a:.5g}/{b:.5g}" for a, b in zip(got, want)))
     assert max(rel) < 0.05, rel
     assert got[-1] < want[0] / 10          # it learnt: down to the noise floor
     report = (tmp_path / "trials" / "report.md").read_text()
@@ -128,9 +129,12 @@ def test_hybrid_trials_from_csv_recordings_match_reflearn_run(run_reference, tmp
     assert "expects the recording of trial 11" in capsys.readouterr().out
 
 
-def test_the_same_loop_through_mat_recordings(run_reference, tmp_path):
-    got = trial_loop(tmp_path, ".mat", MAT_COLUMNS, trials=4)
+def test_the_same_loop_through_mat_recordings(run_reference, tmp_path, capsys):
+    got = trial_loop(tmp_path, ".mat", MAT_COLUMNS)
     rel = [abs(a / b - 1) for a, b in zip(got, run_reference)]
+    with capsys.disabled():
+        print("\ne_rms per iteration, .mat trial / run [um]:", ", ".join(f"{a:.5g}/{b:.5g}"
+                                                                       for a, b in zip(got, run_reference)))
     assert max(rel) < 0.05, rel
 
 
@@ -324,3 +328,24 @@ def test_trial_scenarios_are_checked_and_need_no_plant(tmp_path):
             scenario.load(TRIAL_SCENARIO, bad)
     with pytest.raises(ScenarioError, match="names no plant FMU: use `reflearn trial`"):
         run_scenario(resolved, file=TRIAL_SCENARIO, quiet=True)
+
+
+def test_without_a_recorded_set_point_the_offset_must_be_known(fmus, tmp_path, capsys):
+    """Position alone cannot tell the trigger offset from the loop's lag: measured on this stage, matching x
+    to x_d put the offset 32 recorder samples (1.6 ms) early, and the learner then learnt to lead by that."""
+    position_only = ['trial.recording={time={name="t"}, x={name="pos", unit="m"}}']
+    with pytest.raises(ScenarioError, match=r"trial\.recording\.x_r: missing: the recorded set point is needed"):
+        scenario.load(TRIAL_SCENARIO, position_only)
+    known = ['trial.recording={time={name="t"}, x={name="pos", unit="m"}, offset=%r}' % (LATE * TS / 2)]
+    out = tmp_path / "trials"
+    assert main(["trial", "start", str(TRIAL_SCENARIO), "--out", str(out)] + sets(ONLINE + known)) == 0
+    ref = tmp_path / "ref"
+    assert main(["trial", "start", str(TRIAL_SCENARIO), "--out", str(ref)] + sets(ONLINE)) == 0
+    for j in (1, 2):
+        for d in (out, ref):
+            assert main(["trial", "update", str(d), str(play(d / "Hybrid" / f"reference_{j:03d}.txt", j,
+                                                             tmp_path / f"{d.name}_{j}.csv"))]) == 0
+    a, b = (json.loads((d / "metrics.json").read_text())["methods"]["Hybrid"] for d in (out, ref))
+    assert [t["aligned_on"] for t in a["trials"]] == ["trial.recording.offset"] * 2
+    assert [t["lag_samples"] for t in b["trials"]] == [LATE, LATE]
+    assert np.allclose([i["e_rms"] for i in a["iterations"]], [i["e_rms"] for i in b["iterations"]], rtol=1e-9)

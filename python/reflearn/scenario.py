@@ -180,13 +180,16 @@ def _check_trial(file, trial: dict) -> dict:
     """[trial]'s nested tables: the recording's columns with their units, and the stage's limits."""
     rec, out = dict(trial["recording"]), {}
     sample_time = rec.pop("sample_time", 0.0)
+    offset = rec.pop("offset", None)
+    if offset is not None and (isinstance(offset, bool) or not isinstance(offset, NUM)):
+        raise ScenarioError(file, "trial.recording.offset", f"expected a number [s], got {offset!r}")
     if isinstance(sample_time, bool) or not isinstance(sample_time, NUM) or sample_time < 0:
         raise ScenarioError(file, "trial.recording.sample_time", f"expected a number >= 0 [s], got {sample_time!r}")
     for sig, entry in rec.items():
         key = f"trial.recording.{sig}"
         if sig not in RECORDED_SIGNALS:
             raise ScenarioError(file, key, f"unknown signal (expected one of: {', '.join(RECORDED_SIGNALS)}, "
-                                "sample_time)")
+                                "sample_time, offset)")
         entry = {"name": entry} if isinstance(entry, str) else entry
         if not isinstance(entry, dict) or set(entry) - {"name", "unit", "scale"} or not isinstance(
                 entry.get("name"), str) or not entry["name"]:
@@ -204,7 +207,16 @@ def _check_trial(file, trial: dict) -> dict:
         raise ScenarioError(file, "trial.recording.x", "missing: the column of the measured position")
     if "time" not in out and not sample_time:
         raise ScenarioError(file, "trial.recording.sample_time", "required when the recording has no time column")
+    if "x_r" not in out and offset is None:
+        raise ScenarioError(file, "trial.recording.x_r", "missing: the recorded set point is needed to estimate the "
+                            "trigger offset (the position alone cannot tell the offset from the closed loop's lag, and "
+                            "the learner would learn the difference); map it, or give trial.recording.offset, the "
+                            "known offset [s] of the recorder's start after the wave generator's")
+    if "x_r" in out and offset is not None:
+        raise ScenarioError(file, "trial.recording.offset", "give either a recorded set point x_r (the offset is "
+                            "estimated) or a fixed offset, not both")
     out["sample_time"] = float(sample_time)
+    out["offset"] = None if offset is None else float(offset)
     trial["recording"] = out
     limits = dict(trial["limits"])
     for key in limits:

@@ -13,9 +13,11 @@ Alignment (`align`): the recorder and the wave generator are started by separate
 the recording may start before or after the table. The offset is the lag, in recording
 samples, at which the recording best matches the table sampled on the recording's grid
 (least squares over the overlap: the cross-correlation normalised by the overlapping energy,
-computed for every lag by FFT). With a recorded set point (`x_r`) the match is exact; with the
-position alone it is matched against x_d, so the closed loop's lag counts into the offset
-where x does not track x_d yet (the first trials of a learner that starts from x_r = x_d).
+computed for every lag by FFT) of the recorded set point (`x_r`): the match is exact. The
+position alone cannot tell the trigger offset from the closed loop's lag (x lags x_r), and a
+learner fed a recording shifted by that lag learns a reference that makes the stage lead by it
+while the measured e_rms falls: so a scenario without a recorded set point gives the known
+offset (trial.recording.offset, e.g. 0 where the wave generator triggers the recorder).
 Offsets are whole recording samples: a recorder and a wave generator on one controller run on
 one clock. The recording is then resampled (linear interpolation) at the reference's sample
 instants.
@@ -187,7 +189,7 @@ class Alignment:
     recording's first sample (positive: the recorder started after the wave generator)."""
     lag: int                   # recording samples
     offset: float              # s
-    channel: str               # "x_r" or "x"
+    channel: str               # "x_r" (matched), or "fixed" (trial.recording.offset)
     residual_rms: float        # um, of the matched channel at that lag
 
 
@@ -228,11 +230,14 @@ def mismatch(expected: np.ndarray, recorded: np.ndarray, min_overlap: int) -> tu
     return lags, np.maximum(msd, 0.0)
 
 
-def align(rec: Recording, table: np.ndarray, x_d_table: np.ndarray, table_step: float, window: float) -> Alignment:
-    """Estimate the trigger offset of `rec` against the played `table` [um] (or, without a
-    recorded set point, its position against x_d), refusing one beyond +-window [s]."""
-    channel = "x_r" if "x_r" in rec.signals else "x"
-    expected = on_recording_grid(table if channel == "x_r" else x_d_table, table_step, rec.sample_time)
+def align(rec: Recording, table: np.ndarray, table_step: float, window: float,
+          fixed: float | None = None) -> Alignment:
+    """Estimate the trigger offset of `rec` against the played `table` [um] from its recorded set
+    point, refusing one beyond +-window [s]; `fixed`: a known offset [s] instead."""
+    if fixed is not None:
+        return Alignment(int(round(fixed / rec.sample_time)), float(fixed), "fixed", float("nan"))
+    channel = "x_r"
+    expected = on_recording_grid(table, table_step, rec.sample_time)
     recorded = rec.signals[channel]
     lags, msd = mismatch(expected, recorded, max(3, min(len(expected), len(recorded)) // 2))
     best = int(np.argmin(msd))

@@ -180,7 +180,7 @@ def _update(folder: TrialFolder, meta: dict, path: Path, method: str | None) -> 
         if used["sha256"] == rec.sha256:
             raise TrialError(f"{path}: the same file as the recording of trial {used['trial']} ({used['file']}); {expects}")
     recording.check_length(rec, (len(played) - 1) * ts)
-    al = _align_to_this_trial(folder, name, k, rec, table, x_d, trial, expects)
+    al = _align_to_this_trial(folder, name, k, rec, table, trial, expects)
     recording.check_saturation(rec, al, table.values, ts, trial["saturation_time"])
     sig = recording.resample(rec, al, table.core_times())
     _check_positions_are_new(folder, name, k, rec, sig, expects)
@@ -226,7 +226,7 @@ def _update(folder: TrialFolder, meta: dict, path: Path, method: str | None) -> 
     write_signals(folder.method_dir(name) / "final_reference.csv",
                   {"time": t, "x_r": best_x_r, "u_ff": np.zeros_like(t)})
     info = {"trial": k, "file": str(path.resolve()), "sha256": rec.sha256, "data_sha256": data_sha,
-            "offset_s": al.offset, "lag_samples": al.lag, "aligned_on": rec.columns[al.channel],
+            "offset_s": al.offset, "lag_samples": al.lag, "aligned_on": _aligned_on(rec, al),
             "recording_sample_time": rec.sample_time, "match_rms_um": al.residual_rms,
             "next_clamped": where.to_json(), "next_reference": str(paths[0].relative_to(folder.root))}
     entry["iterations"].append(m)
@@ -247,7 +247,7 @@ def _update(folder: TrialFolder, meta: dict, path: Path, method: str | None) -> 
     side = "after" if al.offset >= 0 else "before"
     _say(f"{name} trial {k}: e_rms {m['e_rms']:.4g} um, e_max {m['e_max']:.4g} um, e_raver {m['e_raver']:.4g} %  "
          f"(trigger offset {al.offset * 1e3:+.4g} ms: the recorder started {side} the wave generator; aligned on "
-         f"{rec.columns[al.channel]!r})")
+         f"{_aligned_on(rec, al)!r})")
     if status == "learning":
         _say(f"next: play {paths[0]} ({where.describe()})")
         return 0
@@ -258,12 +258,12 @@ def _update(folder: TrialFolder, meta: dict, path: Path, method: str | None) -> 
     return STOPPED
 
 
-def _align_to_this_trial(folder, name, k, rec, table, x_d, trial, expects) -> recording.Alignment:
+def _align_to_this_trial(folder, name, k, rec, table, trial, expects) -> recording.Alignment:
     """The trigger offset of a recording of trial k. With a recorded set point, the set point must
     be trial k's reference; one that is an older trial's reference is refused as such."""
     ts = trial["sample_time"]
     try:
-        al, failed = recording.align(rec, table.values, _full(x_d, table), ts, trial["trigger_window"]), None
+        al, failed = recording.align(rec, table.values, ts, trial["trigger_window"], trial["recording"]["offset"]), None
     except recording.RecordingError as e:
         al, failed = None, e
     if "x_r" not in rec.signals:
@@ -280,7 +280,7 @@ def _align_to_this_trial(folder, name, k, rec, table, x_d, trial, expects) -> re
         signals = run.read_iteration(name, j)
         old.values = _full(signals["x_r"], old)
         try:
-            al_j = recording.align(rec, old.values, old.values, ts, trial["trigger_window"])
+            al_j = recording.align(rec, old.values, ts, trial["trigger_window"])
         except recording.RecordingError:
             continue
         if al_j.residual_rms <= tol:
@@ -296,6 +296,10 @@ def _align_to_this_trial(folder, name, k, rec, table, x_d, trial, expects) -> re
     raise rec.error("x_r", f"the set point recorded differs from the reference of trial {k} by {al.residual_rms:.4g} "
                     f"um rms (more than {tol:.3g} um) at the best trigger offset {al.offset * 1e3:+.4g} ms: not a "
                     "recording of this reference")
+
+
+def _aligned_on(rec, al) -> str:
+    return "trial.recording.offset" if al.channel == "fixed" else rec.columns[al.channel]
 
 
 def _check_positions_are_new(folder, name, k, rec, sig, expects):
@@ -441,16 +445,16 @@ def excitation_data(resolved: dict, root, log=print) -> tuple[dict, list[dict]]:
         table.values = _full(core, table)
         rec = recording.read(rec_path, trial["recording"])
         recording.check_length(rec, (len(core) - 1) * ts)
-        al = recording.align(rec, table.values, table.values, ts, meta["trial"]["trigger_window"])
+        al = recording.align(rec, table.values, ts, meta["trial"]["trigger_window"], trial["recording"]["offset"])
         recording.check_saturation(rec, al, table.values, ts, trial["saturation_time"])
         sig = recording.resample(rec, al, table.core_times())
         data["x"].append(sig["x"])
         data["x_r"].append(core)
         used.append({"seed": e["seed"], "file": str(rec_path), "sha256": rec.sha256,
                      "data_sha256": recording.data_digest(sig), "offset_s": al.offset,
-                     "aligned_on": rec.columns[al.channel]})
+                     "aligned_on": _aligned_on(rec, al)})
         log(f"  recording of seed {e['seed']}: {rec_path.name}, trigger offset {al.offset * 1e3:+.4g} ms "
-            f"(aligned on {rec.columns[al.channel]!r})")
+            f"(aligned on {_aligned_on(rec, al)!r})")
     return data, used
 
 
