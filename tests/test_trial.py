@@ -1,30 +1,30 @@
 """`reflearn trial`: learning on a real stage from recorded files.
 
 "The hardware" is the bundled PiezoStage FMU run outside reflearn's master, by fmpy's
-simulate_fmu with an input table read from the wave-generator file that reflearn wrote. Its
-recording is written the way a vendor's data recorder might: other column names, position in
-metres, twice the sample rate (sample and hold), started 37 recorder samples after the wave
-generator, a few header lines, ';' as delimiter; or as a .mat file in other units.
+simulate_fmu with an input table read from the wave-generator file that reflearn wrote
+(scripts/simulated_stage.py, the stage of docs/trial.md's worked example). Its recording is
+written the way a vendor's data recorder might: other column names, position in metres, twice
+the sample rate (sample and hold), started 37 recorder samples after the wave generator, a few
+header lines, ';' as delimiter; or as a .mat file in other units.
 """
 import json
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import simulate_fmu
-from scipy.io import savemat
-
-from reflearn import fmubuild, scenario
+from reflearn import scenario
 from reflearn.cli import main
 from reflearn.master import run_scenario
 from reflearn.scenario import ScenarioError
 from reflearn.trial.state import folder_digest
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "scripts"))
+from simulated_stage import LATE, TS, play  # noqa: E402  (the worked example's stage, docs/trial.md)
+
 TRIAL_SCENARIO = REPO / "scenarios" / "trial_hybrid.toml"
-TS = 1e-4
-LATE = 37          # recorder samples (at twice the rate) between the wave generator's start and the recorder's
 # the same shortened task and DNN settings in `reflearn run scenarios/hybrid.toml` and in the trials
 SHORT = ["trajectory.duration=0.5", "dnn.train_seeds=[1, 2]", "dnn.train_duration=1.0", "dnn.epochs=10",
          "dnn.patience=5"]
@@ -34,45 +34,6 @@ MAT_COLUMNS = ['trial.recording.time={name="tt", unit="ms"}', 'trial.recording.x
 
 def sets(overrides):
     return [a for o in overrides for a in ("--set", o)]
-
-
-def play(table_txt, seed, out, late=LATE, ratio=2, parameters=None, edit=None, fmt=None):
-    """Play a wave-generator table on the simulated stage and write what its data recorder would.
-
-    The table (one value per line, um) is the FMU's input; noise_seed = seed, as `reflearn run`
-    gives iteration `seed`. The recorder samples at `ratio` x the rate (holding each sample) and
-    starts `late` of its samples after the table (negative: before, the stage at rest at the first
-    value). `edit(columns)` may spoil the columns (um, V, s) before they are written."""
-    table_values = np.loadtxt(table_txt)
-    n = len(table_values)
-    values = np.concatenate([table_values, np.full(400, table_values[-1])])   # the generator holds its last value
-    t = np.arange(len(values)) * TS
-    table = np.zeros(len(values), dtype=[("time", float), ("x_r", float), ("u_ff", float), ("d", float)])
-    table["time"], table["x_r"] = t, values
-    res = simulate_fmu(str(fmubuild.bundled_fmu("PiezoStage", 2)), stop_time=t[-1], step_size=TS, output_interval=TS,
-                       input=table, output=["x", "u"], start_values={"noise_seed": seed, **(parameters or {})})
-    cols = {"target": values, "pos": res["x"], "volt": res["u"]}
-    cols = {k: np.repeat(v, ratio) for k, v in cols.items()}
-    if late >= 0:
-        cols = {k: v[late:] for k, v in cols.items()}
-    else:   # the recorder started first: the stage rests at the first set point (noise of another seed)
-        rest = values[0] + 0.002 * np.random.default_rng(seed + 10_000).standard_normal(-late)
-        cols = {k: np.concatenate([np.full(-late, v[0]) if k != "pos" else rest, v]) for k, v in cols.items()}
-    cols = {k: v[:ratio * n] for k, v in cols.items()}    # it records as long as the table lasts
-    cols["t"] = np.arange(len(cols["pos"])) * TS / ratio
-    if edit:
-        edit(cols)
-    out = Path(out)
-    if (fmt or out.suffix) == ".mat":
-        savemat(out, {"tt": cols["t"] * 1e3, "xpos": cols["pos"] * 1e3, "xset": cols["target"] * 1e-3,
-                      "drive": cols["volt"], "header": "simulated data recorder"}, oned_as="column")
-    else:
-        lines = ["# data recorder export (simulated PiezoStage)", f"# sample rate {ratio / TS:g} Hz",
-                 "# axis 1, units: s; m; m; V", "t;target;pos;volt"]
-        lines += [f"{a:.8f};{b * 1e-6:.12e};{c * 1e-6:.12e};{d:.9g}"
-                  for a, b, c, d in zip(cols["t"], cols["target"], cols["pos"], cols["volt"])]
-        out.write_text("\n".join(lines) + "\n")
-    return out
 
 
 def hybrid_run_e_rms(workdir: Path) -> list[float]:

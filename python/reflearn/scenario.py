@@ -181,9 +181,9 @@ def _check_trial(file, trial: dict) -> dict:
     rec, out = dict(trial["recording"]), {}
     sample_time = rec.pop("sample_time", 0.0)
     offset = rec.pop("offset", None)
-    if offset is not None and (isinstance(offset, bool) or not isinstance(offset, NUM)):
+    if offset is not None and (isinstance(offset, bool) or not isinstance(offset, NUM) or not abs(offset) < float("inf")):
         raise ScenarioError(file, "trial.recording.offset", f"expected a number [s], got {offset!r}")
-    if isinstance(sample_time, bool) or not isinstance(sample_time, NUM) or sample_time < 0:
+    if isinstance(sample_time, bool) or not isinstance(sample_time, NUM) or not 0 <= sample_time < float("inf"):
         raise ScenarioError(file, "trial.recording.sample_time", f"expected a number >= 0 [s], got {sample_time!r}")
     for sig, entry in rec.items():
         key = f"trial.recording.{sig}"
@@ -196,10 +196,10 @@ def _check_trial(file, trial: dict) -> dict:
             raise ScenarioError(file, key, "expected a column name or a table {name = \"...\", unit = \"...\"}")
         units = TIME_UNITS if sig == "time" else {"V": 1.0} if sig == "u" else {**LENGTH_UNITS, "V": None}
         unit = entry.get("unit", {"time": "s", "u": "V"}.get(sig, "um"))
-        if unit not in units:
+        if not isinstance(unit, str) or unit not in units:
             raise ScenarioError(file, key + ".unit", f"expected one of {', '.join(units)}, got {unit!r}")
         scale = entry.get("scale", units[unit])
-        if scale is None or isinstance(scale, bool) or not isinstance(scale, NUM) or scale == 0:
+        if scale is None or isinstance(scale, bool) or not isinstance(scale, NUM) or not 0 < abs(scale) < float("inf"):
             raise ScenarioError(file, key + ".scale", "a position in V needs scale = um per V (a non-zero number)"
                                 if unit == "V" else f"expected a non-zero number, got {scale!r}")
         out[sig] = {"name": entry["name"], "unit": unit, "scale": float(scale)}
@@ -225,16 +225,20 @@ def _check_trial(file, trial: dict) -> dict:
     for key in ("stroke",):
         v = limits.get(key)
         if not (isinstance(v, list) and len(v) == 2 and all(isinstance(a, NUM) and not isinstance(a, bool) for a in v)
-                and v[0] < v[1]):
+                and -float("inf") < v[0] < v[1] < float("inf")):
             raise ScenarioError(file, f"trial.limits.{key}", f"expected [low, high] with low < high, got {v!r}")
         limits[key] = [float(v[0]), float(v[1])]
     rate = limits.get("max_rate")
-    if isinstance(rate, bool) or not isinstance(rate, NUM) or rate <= 0:
+    if isinstance(rate, bool) or not isinstance(rate, NUM) or not 0 < rate < float("inf"):
         raise ScenarioError(file, "trial.limits.max_rate", f"expected a positive number [um/s], got {rate!r}")
     limits["max_rate"] = float(rate)
     trial["limits"] = limits
-    if trial["sample_time"] <= 0:
-        raise ScenarioError(file, "trial.sample_time", "must be positive")
+    if not 0 < trial["sample_time"] < float("inf"):
+        raise ScenarioError(file, "trial.sample_time", "must be a positive number of seconds")
+    for key in ("table_resolution", "table_um_per_volt", "trigger_window", "lead_in", "lead_out", "max_growth",
+                "saturation_time"):
+        if not abs(trial[key]) < float("inf"):
+            raise ScenarioError(file, f"trial.{key}", f"expected a finite number, got {trial[key]!r}")
     if trial["table_unit"] == "V" and not trial["table_um_per_volt"]:
         raise ScenarioError(file, "trial.table_um_per_volt", "required when table_unit = 'V'")
     for key in ("lead_in", "lead_out"):
