@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import scenario
-from ..components import Command, IterationRecord, LearningStopped
+from ..components import IterationRecord, LearningStopped
 from ..metrics import tracking_metrics
 from ..results import atomic_write_text, write_json, write_npz, write_signals
 from ..scenario import ScenarioError
@@ -84,7 +84,7 @@ def start(scenario_path, out, model=None, overrides=()) -> int:
         learner = make_learner(method, ts, scenario_path)
         command = learner.start(t, x_d, generator.generate(t, x_d))
         first_refs[method["name"]] = (learner, command)
-    run = folder.run_folder(resolved["run"]["signals"])
+    folder.root.mkdir(parents=True, exist_ok=True)
     write_npz(folder.root / "trajectory.npz", {"t": t, "x_d": x_d})
     write_json(folder.root / "scenario.json", resolved)
     lines = []
@@ -493,4 +493,4 @@ def command(args) -> int:
         return 1
 
 
-__all__ = ["start", "update", "status", "excite", "excitation_data", "Command"]
+__all__ = ["start", "update", "status", "excite", "excitation_data"]
