@@ -9,6 +9,8 @@
   reflearn export RUN_DIR --reference {csv,mat,fmu} | --system {ssp,osp} | --learner fmu | --system {ssp,osp} --learner
   reflearn export MODEL --generator fmu
   reflearn sweep SCENARIO --grid K=V1,V2 [--random K=DIST] [--workers W | --scheduler ADDR]
+  reflearn trial start SCENARIO --out DIR | update DIR RECORDING | status DIR | excite SCENARIO --out DIR
+  reflearn train SCENARIO --from-recordings DIR   the DNN from the recordings of `trial excite`'s tables
 """
 from __future__ import annotations
 
@@ -79,6 +81,21 @@ def _cmd_train(args):
     from .export.generator import export_generator
     from .wiring import train_models
     resolved = scenario.load(args.scenario, list(args.set))
+    if args.from_recordings:
+        if "trial" not in resolved:
+            raise scenario.ScenarioError(args.scenario, "trial", "--from-recordings needs a [trial] section (the "
+                                         "recordings' columns, units and the stage's limits)")
+        from .trial.recording import RecordingError
+        from .trial.state import TrialError
+        from .trial.training import train_from_recordings
+        try:
+            paths = train_from_recordings(resolved, args.from_recordings, force=args.force)
+        except (RecordingError, TrialError) as e:
+            print(f"reflearn train: error: {e}", file=sys.stderr)
+            return 1
+        for path in paths:
+            print(path)
+        return 0
     models = train_models(resolved, force=args.force, file=args.scenario)
     if not models:
         raise ModelError(f"{args.scenario}: no method with generator = 'dnn' or 'forward_dnn'")
@@ -87,6 +104,11 @@ def _cmd_train(args):
         if kind == "inverse":     # the same generator as a C FMU, for hosts that are not our master
             print(export_generator(model_dir, model_dir / "generator.fmu"))
     return 0
+
+
+def _cmd_trial(args):
+    from .trial.session import command
+    return command(args)
 
 
 def _pairs(items, what, convert=str):
@@ -203,11 +225,13 @@ def _run_commands(sub) -> None:
     p.add_argument("scenario")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--force", action="store_true", help="retrain even if a matching model exists")
+    p.add_argument("--from-recordings", metavar="DIR", help="train from the recordings of `reflearn trial excite`'s "
+                                                            "tables in DIR (DIR/recordings/) instead of a plant FMU")
     p.set_defaults(func=_cmd_train)
 
 
 def _tool_commands(sub) -> None:
-    """validate, bench, export, sweep: the tools around the run."""
+    """validate, bench, export, sweep, trial: the tools around the run."""
     p = sub.add_parser("validate", help="check whether a vendor plant FMU can be driven by the learners")
     p.add_argument("fmu")
     p.add_argument("--map", action="append", default=[], metavar="SIGNAL=NAME", help="e.g. --map x_r=setpoint")
@@ -246,6 +270,11 @@ def _tool_commands(sub) -> None:
     from .tools.sweep import add_arguments as _sweep_arguments
     _sweep_arguments(p)
     p.set_defaults(func=_cmd_sweep)
+    p = sub.add_parser("trial", help="learn on a real stage trial by trial from recorded files "
+                                     "(start | update | status | excite)")
+    from .trial.session import add_arguments as _trial_arguments
+    _trial_arguments(p)
+    p.set_defaults(func=_cmd_trial)
 
 
 def main(argv=None) -> int:

@@ -75,12 +75,20 @@ def ensure_model(resolved: dict, method: dict, plant, force=False, log=None, kin
 
 def train_model(cfg: dict, plant, model_dir: Path, key: dict, log, drive: str = "x_r") -> Path:
     """Collect data on `plant`, train, and write the model folder; returns it."""
-    from .train import train       # deferred: imports torch
     t0 = time.perf_counter()
     log(f"reflearn: training the DNN into {model_dir} ({len(cfg['train_seeds'])} runs of {cfg['train_duration']} s)")
     data = collect(plant, cfg["train_seeds"], cfg["train_duration"], log, drive=drive)
+    return fit_and_save(cfg, data, plant.step, model_dir, key, log, drive, time.perf_counter() - t0)
+
+
+def fit_and_save(cfg: dict, data: dict, sample_time: float, model_dir: Path, key: dict, log, drive: str = "x_r",
+                 collect_seconds: float = 0.0, extra: dict | None = None) -> Path:
+    """Train on collected data ({"x": [...], "x_r": [...]}, from the plant or from recordings)
+    and write the model folder; `extra` goes into model.json. Returns the folder."""
+    from .train import train       # deferred: imports torch
     t1 = time.perf_counter()
-    _, network, history = train(data, plant.step, tuple(cfg["hidden"]), cfg["epochs"], cfg["batch_size"],
+    t0 = t1 - collect_seconds
+    _, network, history = train(data, sample_time, tuple(cfg["hidden"]), cfg["epochs"], cfg["batch_size"],
                                 cfg["learning_rate"], cfg["patience"], cfg["seed"], log=log)
     t2 = time.perf_counter()
     model_dir.mkdir(parents=True, exist_ok=True)
@@ -91,12 +99,12 @@ def train_model(cfg: dict, plant, model_dir: Path, key: dict, log, drive: str = 
              **{f"x_r_{i}": r for i, r in enumerate(data["x_r"])})
     atomic_write_bytes(model_dir / "training_data.npz", buf.getvalue())
     save_figure(loss_figure(history), model_dir / "training_loss.png")
-    meta = {"format": FORMAT, "key": key, "sample_time": plant.step, "features": feature_names(),
+    meta = {"format": FORMAT, "key": key, "sample_time": sample_time, "features": feature_names(),
             "feature_units": FEATURE_UNITS, "output": drive, "output_unit": "um" if drive == "x_r" else "V",
             "derivative_cutoff_hz": DERIVATIVE_CUTOFF, "lookahead": LOOKAHEAD, "training_data_sha256": data_hash(data),
             "train_seeds": cfg["train_seeds"], "hidden": cfg["hidden"], "epochs_run": len(history["train"]),
             "best_val_loss": history["best_val"], "device": history["device"],
-            "seconds": {"collect": t1 - t0, "train": t2 - t1}}
+            "seconds": {"collect": t1 - t0, "train": t2 - t1}, **(extra or {})}
     write_json(model_dir / "model.json", meta)      # last: a folder with model.json is complete
     log(f"reflearn: DNN trained in {t2 - t1:.1f} s ({meta['epochs_run']} epochs, data {t1 - t0:.1f} s)")
     return model_dir
