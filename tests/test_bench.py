@@ -6,7 +6,7 @@ import sys
 
 def test_bench_json_has_every_figure(fmus, in_tmp):
     proc = subprocess.run([sys.executable, "-m", "reflearn.cli", "bench", "--steps", "3000", "--repeat", "2",
-                           "--hybrid-duration", "0.3", "--json"], capture_output=True, text=True, cwd=in_tmp)
+                           "--hybrid-duration", "0.3", "--learner-samples", "2000", "--json"], capture_output=True, text=True, cwd=in_tmp)
     assert proc.returncode == 0, proc.stderr[-2000:]
     r = json.loads(proc.stdout)
     assert r["machine"]["cores"] >= 1 and r["peak_memory_mib"] > 0
@@ -21,3 +21,8 @@ def test_bench_json_has_every_figure(fmus, in_tmp):
     assert h["iterations"] == 10 and h["samples"] == 3000
     for key in ("data_collection_seconds", "dnn_training_seconds", "dnn_inference_seconds", "iterations_seconds"):
         assert h[key] >= 0
+    lf = r["learner_fmu"]
+    assert lf["repetitions"] == 5 and lf["samples"] >= 2000 and set(lf["gaps"]) == {"0", "100"}
+    for g in lf["gaps"].values():
+        assert 0 < g["median_us"] <= g["p99_us"] <= g["worst_with_boundary_us"]
+        assert max(g["worst_inside_us"], g["worst_boundary_us"]) == g["worst_with_boundary_us"]

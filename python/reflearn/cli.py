@@ -148,7 +148,7 @@ def _cmd_bench(args):
     import json
     from .tools.bench import format_bench, run_bench
     log = (lambda *_: None) if args.json else (lambda m: print(m, file=sys.stderr, flush=True))
-    result = run_bench(args.steps, args.repeat, args.hybrid_duration, log=log)
+    result = run_bench(args.steps, args.repeat, args.hybrid_duration, args.learner_samples, log=log)
     print(json.dumps(result, indent=2) if args.json else format_bench(result))
     return 0
 
@@ -245,6 +245,8 @@ def _tool_commands(sub) -> None:
     p.add_argument("--steps", type=int, default=100_000)
     p.add_argument("--repeat", type=int, default=5)
     p.add_argument("--hybrid-duration", type=float, default=10.0, help="trajectory of the end-to-end hybrid run [s]")
+    p.add_argument("--learner-samples", type=int, default=20_000,
+                   help="samples per repetition of the learner FMU's doStep timing")
     p.add_argument("--json", action="store_true", help="the results as JSON on stdout")
     p.set_defaults(func=_cmd_bench)
     p = sub.add_parser("export", help="a run's learned reference as CSV, .mat or player FMU, or the replay "

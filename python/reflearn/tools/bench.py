@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from fmpy import read_model_description
 
 from ..fmi import build as fmubuild
 from ..roles import Command, IterationRecord
@@ -33,12 +34,14 @@ from .. import scenario
 from ..dnn.store import ensure_model
 from ..fmi.archive import safe_extract
 from ..fmi.isolation import IsolatedFmu
+from ..learn.fmu_learner import write_table
 from ..learn.rbfnn import RbfnnLearner
 from ..master import run_scenario
 from ..results import RunFolder
 from ..wiring import make_plant
 
 DRIVER_SOURCE = Path(__file__).parents[1] / "fmi" / "c" / "driver.c"
+TIMER_SOURCE = Path(__file__).parents[1] / "fmi" / "c" / "step_timer.c"
 
 
 def machine() -> dict:
@@ -67,16 +70,15 @@ def _timed(fn, repeat: int) -> list[float]:
     return out
 
 
-def _driver(tmp: Path) -> Path:
-    exe = tmp / "driver"
+def _compile(tmp: Path, source: Path, name: str) -> Path:
+    exe = tmp / name
     cmd = ["gcc", "-O2", "-std=c99", "-D_DEFAULT_SOURCE", f"-I{fmubuild.FMI_HEADERS}",
-           f"-I{DRIVER_SOURCE.parent}", str(DRIVER_SOURCE), "-o", str(exe), "-ldl", "-lm"]
+           f"-I{source.parent}", str(source), "-o", str(exe), "-ldl", "-lm"]
     subprocess.run(cmd, check=True, capture_output=True, text=True)
     return exe
 
 
 def bench_fmu(fmu: Path, steps: int, repeat: int, tmp: Path, driver: Path, log) -> dict:
-    from fmpy import read_model_description, simulate_fmu
     md = read_model_description(str(fmu))
     vr = {v.name: v.valueReference for v in md.modelVariables}
     h = 1e-4
@@ -108,6 +110,21 @@ def bench_fmu(fmu: Path, steps: int, repeat: int, tmp: Path, driver: Path, log) 
                                              steps)
     iso.close()
     agree = bool(np.array_equal(fast["x"], slow["x"]) and np.array_equal(fast["x"], isolated["x"]))
+    rows.update(_bench_iteration(fmu, comp, t, x_r, repeat, steps, tmp, log))
+    rows.update(_bench_other_hosts(fmu, t, x_r, repeat, steps, log))
+    floor = rows["a_c_driver"]["median_us"]
+    for r in rows.values():
+        if "median_us" in r:
+            r["ratio_to_a"] = r["median_us"] / floor
+    comp.close()
+    slow_comp.close()
+    return {"loops": rows, "fast_and_per_step_paths_agree": agree}
+
+
+def _bench_iteration(fmu: Path, comp, t, x_r, repeat: int, steps: int, tmp: Path, log) -> dict:
+    """(c), (c'): one full learning iteration, results as .npz and as CSV."""
+    rows = {}
+    h = float(t[1] - t[0])
     log(f"  {fmu.name}: (c) one learning iteration")
     learner = RbfnnLearner(sample_time=h)
     learner.guard.patience = 10 ** 9
@@ -123,6 +140,14 @@ def bench_fmu(fmu: Path, steps: int, repeat: int, tmp: Path, driver: Path, log) 
             cmd = learner.update(IterationRecord(1, t, x_r, cmd.x_r, None, x, m))
             folder.write_metrics({"bench": m})
         rows[row] = _stats(_timed(iteration, repeat), steps)
+    return rows
+
+
+def _bench_other_hosts(fmu: Path, t, x_r, repeat: int, steps: int, log) -> dict:
+    """(d) fmpy.simulate_fmu and (e) libcosim on the same input."""
+    from fmpy import simulate_fmu
+    rows = {}
+    h = float(t[1] - t[0])
     log(f"  {fmu.name}: (d) fmpy.simulate_fmu")
     table = np.array(list(zip(t, x_r)), dtype=[("time", float), ("x_r", float)])
     def fmpy_run():   # fmpy prints "missing input" warnings for the unconnected inputs: keep stdout clean
@@ -136,13 +161,39 @@ def bench_fmu(fmu: Path, steps: int, repeat: int, tmp: Path, driver: Path, log) 
         rows["e_libcosim"] = _stats(_timed(lambda: run_libcosim(fmu, {"x_r": x_r[:n_e]}, ["x"], h), 1), n_e)
     except ImportError as e:
         rows["e_libcosim"] = {"error": str(e)}
-    floor = rows["a_c_driver"]["median_us"]
-    for r in rows.values():
-        if "median_us" in r:
-            r["ratio_to_a"] = r["median_us"] / floor
-    comp.close()
-    slow_comp.close()
-    return {"loops": rows, "fast_and_per_step_paths_agree": agree}
+    return rows
+
+
+def bench_learner_fmu(samples: int, repetitions: int, gaps, tmp: Path, log) -> dict:
+    """The C learner FMU's doStep, timed one by one in C (fmi/c/step_timer.c) over `repetitions`
+    repetitions of a task of `samples` samples (a 5 Hz sine over the stroke), for each gap: the median step, the worst
+    step inside a repetition, and the worst step of a whole repetition with its boundary (the
+    update: in the step after the last sample with gap = 0, spread over the gap otherwise)."""
+    fmu = fmubuild.fmu_path("ReferenceLearner", 2)
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    ts = 1e-4
+    t = np.arange(samples) * ts
+    x_d = 30 + 20 * np.sin(2 * np.pi * 5 * t)
+    unz = tmp / "learner"
+    safe_extract(fmu, unz)
+    (unz / "resources").mkdir(exist_ok=True)
+    write_table(unz / "resources" / "x_d.csv", t, x_d, "x_d")
+    exe = _compile(tmp, TIMER_SOURCE, "step_timer")
+    lib = unz / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
+    out = {"samples": len(t), "repetitions": repetitions, "gaps": {}}
+    for gap in gaps:
+        log(f"  ReferenceLearner: {repetitions} repetitions of {len(t)} samples, gap {gap}")
+        args = [str(exe), str(lib), md.guid, (unz / "resources").as_uri(), str(len(t)), str(repetitions), str(gap),
+                *(str(vr[n]) for n in ("Ts", "period", "gap", "x", "x_r")), repr(ts)]
+        ns = np.array(subprocess.run(args, check=True, capture_output=True, text=True).stdout.split(), float)
+        cycle = ns.reshape(repetitions, len(t) + gap) / 1e3           # us, one row per repetition
+        inside = cycle[:, :len(t) - 1]                                 # before the step recording the last sample
+        boundary = cycle[:, len(t) - 1:]                               # that step and the gap: the update's steps
+        out["gaps"][str(gap)] = {"median_us": float(np.median(cycle)), "p99_us": float(np.percentile(cycle, 99)),
+                                 "worst_inside_us": float(inside.max()), "worst_boundary_us": float(boundary.max()),
+                                 "worst_with_boundary_us": float(cycle.max())}
+    return out
 
 
 def bench_hybrid(duration: float, tmp: Path, log) -> dict:
@@ -167,15 +218,18 @@ def bench_hybrid(duration: float, tmp: Path, log) -> dict:
             "run_wall_seconds": t2 - t1, "final_e_rms": entry["iterations"][-1]["e_rms"]}
 
 
-def run_bench(steps: int = 100_000, repeat: int = 5, hybrid_duration: float = 10.0, log=print) -> dict:
+def run_bench(steps: int = 100_000, repeat: int = 5, hybrid_duration: float = 10.0, learner_samples: int = 20_000,
+              log=print) -> dict:
     fmubuild.build_all(log=lambda *_: None)
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        driver = _driver(tmp)
+        driver = _compile(tmp, DRIVER_SOURCE, "driver")
         result = {"machine": machine(), "steps": steps, "repeat": repeat, "fmus": {}}
         for name in ("PiezoStage", "Passthrough"):
             log(f"bench: {name}")
             result["fmus"][name] = bench_fmu(fmubuild.fmu_path(name, 2), steps, repeat, tmp, driver, log)
+        log("bench: the C learner FMU")
+        result["learner_fmu"] = bench_learner_fmu(learner_samples, 5, (0, 100), tmp, log)
         log("bench: 10-iteration hybrid run")
         result["hybrid_run"] = bench_hybrid(hybrid_duration, tmp, log)
     result["peak_memory_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -194,6 +248,14 @@ def format_bench(r: dict) -> str:
             else:
                 lines.append(f"| {loop} | {s.get('error')} | | | |")
         lines += [f"fast and per-step paths agree: {fr['fast_and_per_step_paths_agree']}", ""]
+    lf = r["learner_fmu"]
+    lines += [f"Learner FMU (ReferenceLearner, FMI 2.0, RBFNN), {lf['repetitions']} repetitions of {lf['samples']} "
+              "samples, one doStep timed in C", "| gap | median us/step | p99 | worst inside a repetition | "
+              "worst update step (the boundary and the gap) |", "|---|---|---|---|---|"]
+    for gap, g in lf["gaps"].items():
+        lines.append(f"| {gap} | {g['median_us']:.3f} | {g['p99_us']:.3f} | {g['worst_inside_us']:.1f} | "
+                     f"{g['worst_boundary_us']:.1f} |")
+    lines.append("")
     h = r["hybrid_run"]
     lines += [f"Hybrid run, {h['iterations']} iterations over {h['trajectory_seconds']:g} s ({h['samples']} samples):",
               f"  model ready {h['model_ready_seconds']:.2f} s (data collection {h['data_collection_seconds']:.2f} s and "
