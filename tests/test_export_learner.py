@@ -61,9 +61,13 @@ learner_options = {{ alpha = 880.0, K = 0.04 }}
 METHOD = "Online-RBFNN"
 
 
-def _run(root, out, params=""):
+def _run(root, out, params="", vendor=False):
     path = root / f"{out}.toml"
-    path.write_text(SCENARIO.format(out=out, params=params))
+    text = SCENARIO.format(out=out, params=params)
+    if vendor:      # the same stage in metres, with other names
+        text = text.replace('fmu = "bundled:PiezoStage"', 'fmu = "bundled:VendorStage"').replace(
+            "\n[trajectory]", '\n[plant.map]\nx_r = "setpoint"\nx = "position"\n[trajectory]')
+    path.write_text(text)
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(root)
         return run_scenario(scenario.load(str(path)), quiet=True).resolve()
@@ -81,11 +85,17 @@ def memoryless_run(fmus, tmp_path_factory):
     return _run(tmp_path_factory.mktemp("run0"), "r0", "bw_Ad = 0.0, creep_ratio = 0.0, noise_rms = 0.0")
 
 
+@pytest.fixture(scope="module")
+def vendor_run(fmus, tmp_path_factory):
+    """The memoryless run on the VendorStage variant (setpoint, position in m)."""
+    return _run(tmp_path_factory.mktemp("runv"), "rv", "bw_Ad = 0.0, creep_ratio = 0.0, noise_rms = 0.0", vendor=True)
+
+
 def _master_e_rms(run_dir):
     return [i["e_rms"] for i in json.loads((run_dir / "metrics.json").read_text())["methods"][METHOD]["iterations"]]
 
 
-def _cosim_e_rms(ex, run_dir):
+def _cosim_e_rms(ex, run_dir, plant_x="x", per_um=1.0):
     """Step a libcosim execution of the learning system through the run's iterations; e_rms per
     repetition from the plant's x (sample 0, not observable before the first step, from the
     run), and the learner's own e_rms_last at each repetition's end."""
@@ -101,9 +111,9 @@ def _cosim_e_rms(ex, run_dir):
     own = []
     for k in range(P * N):
         assert ex.step(), f"libcosim step {k} failed"
-        x[k + 1] = obs.last_real_values(ip, [vq["x"]])[0]
+        x[k + 1] = obs.last_real_values(ip, [vq[plant_x]])[0] / per_um
         if (k + 1) % P == 0:
-            own.append(obs.last_real_values(il, [vl["e_rms_last"]])[0])
+            own.append(obs.last_real_values(il, [vl["e_rms_last"]])[0] / per_um)
     x[0] = sig["x"][0]
     ours = [tracking_metrics(x[j * P:(j + 1) * P], sig["x_d"])["e_rms"] for j in range(N)]
     return np.array(ours), np.array(own)
@@ -221,3 +231,56 @@ def test_cli_exports_the_learner_and_the_learning_system(run_dir, in_tmp, capsys
     assert main(["export", str(run_dir), "--learner", "--method", "PID"]) == 1
     assert "has no online learner" in capsys.readouterr().err
     assert main(["export", str(run_dir), "--learner", "--reference", "csv"]) == 2
+
+
+def test_a_stage_in_metres_needs_no_unit_conversion_in_the_loop(vendor_run, in_tmp):
+    """VendorStage (m): the exported learner works in the stage's unit (scale = 1e6 um/m, tables
+    in m), so the SSP has no LinearTransformation, which fmpy ignores: libcosim and fmpy run it
+    as they run the stage in um."""
+    from fmpy.ssp.simulation import simulate_ssp
+    ssp = system_export.export_learning_system(vendor_run, "ssp", in_tmp / "learning.ssp")
+    with zipfile.ZipFile(ssp) as z:
+        ssd = z.read("SystemStructure.ssd").decode()
+        with zipfile.ZipFile(__import__("io").BytesIO(z.read("resources/ReferenceLearner.fmu"))) as lz:
+            table = lz.read("resources/x_d.csv").decode().splitlines()
+            md = lz.read("modelDescription.xml").decode()
+    assert "LinearTransformation" not in ssd
+    assert 'name="scale"' in md and "1000000.0" in md
+    sig = RunFolder(vendor_run).read_iteration(METHOD, 1)
+    assert abs(float(table[1].split(",")[1]) - sig["x_d"][0] * 1e-6) < 1e-15        # the task in metres
+    ours, own = _cosim_e_rms(_libcosim_ssp(ssp), vendor_run, "position", 1e-6)
+    master = np.array(_master_e_rms(vendor_run))
+    assert np.all(np.abs(ours / master - 1) < 1e-5), (ours, master)
+    assert np.all(np.abs(own / ours - 1) < 1e-9)
+    P = len(sig["x_d"])
+    res = simulate_ssp(str(ssp), stop_time=4 * P * 1e-4 - 0.5e-4, step_size=1e-4,
+                       parameter_set=system_export.ssp_parameter_set(ssp))
+    x = np.concatenate([[sig["x"][0]], res["plant.position"] * 1e6])[: 4 * P]
+    fm = np.array([tracking_metrics(x[j * P:(j + 1) * P], sig["x_d"])["e_rms"] for j in range(4)])
+    assert np.all(np.abs(fm / master - 1) < 0.01), (fm, master)
+
+
+def test_hybrid_as_one_component_under_libcosim(small_model, in_tmp):
+    """Hybrid: the exported learner starts from the DNN's x_r_off (the run's iteration 1), and
+    libcosim's first repetition is the master's iteration 1. After it the hysteresis carried
+    over (no reset) costs more than for the online method, since the error left is small:
+    measured 1 s x 3 with the small test DNN: 2.4x and 1.9x the master's e_rms in repetitions
+    2 and 3, still falling (the standard 2 s x 10 run: see the README)."""
+    from conftest import SMALL_DNN
+    _, _, model_dir, _ = small_model
+    path = in_tmp / "h.toml"
+    path.write_text(SMALL_DNN.format(iters=3) + f"[[method]]\nname='{METHOD}'\ngenerator='dnn'\nmodel='{model_dir}'\n"
+                    "learner='rbfnn'\n")
+    root = run_scenario(scenario.load(str(path)), quiet=True).resolve()
+    fmu = lx.export_learner(root, in_tmp / "hybrid.fmu")
+    sig = RunFolder(root).read_iteration(METHOD, 1)
+    with zipfile.ZipFile(fmu) as z:
+        rows = z.read("resources/x_init.csv").decode().splitlines()[1:]
+    x_init = np.array([float(r.split(",")[1]) for r in rows])
+    assert np.max(np.abs(x_init - sig["x_r"])) < 1e-9 and np.max(np.abs(x_init - sig["x_d"])) > 0.05
+    ssp = system_export.export_learning_system(root, "ssp", in_tmp / "hybrid.ssp")
+    ours, _ = _cosim_e_rms(_libcosim_ssp(ssp), root)
+    master = np.array(_master_e_rms(root))
+    assert abs(ours[0] / master[0] - 1) < 1e-6      # measured 1.3e-7: the 12-digit CSV of x_r_off and x(0)
+    assert np.all(np.diff(ours) < 0) and ours[-1] < 0.2 * ours[0], (ours, master)
+    assert np.all(ours[1:] / master[1:] < 4), (ours, master)

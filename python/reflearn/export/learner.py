@@ -43,6 +43,14 @@ class LearnerTask:
     x_d: np.ndarray              # [um]
     parameters: dict             # FMU parameter name -> value
     iterations: int              # repetitions the run made of this method
+    unit: str = "um"             # the unit of the FMU's x, x_d, x_r and tables
+    per_um: float = 1.0          # that unit per um (1e-6 for m): the FMU's `scale` is 1 / per_um
+
+    def in_unit(self, unit: str, per_um: float) -> "LearnerTask":
+        """The same task with the FMU's signals in a stage's own unit (e.g. m): no unit
+        conversion is then needed on the connections, which fmpy's SSP runner ignores."""
+        return LearnerTask(self.start, self.x_d, {**self.parameters, "scale": 1.0 / per_um}, self.iterations,
+                           unit, per_um)
 
 
 def learner_parameters(method: dict, step: float, period: int) -> dict:
@@ -114,9 +122,10 @@ def table_bytes(t: np.ndarray, values: np.ndarray, name: str) -> bytes:
     return ("\n".join(rows) + "\n").encode()
 
 
-def _description_editor(parameters: dict, fmi_version: int, stop_time: float, model_description: str):
-    """modelDescription.xml edited as XML: parameter start values, the position unit um,
-    the DefaultExperiment (and FMI 3's fixedInternalStepSize)."""
+def _description_editor(parameters: dict, fmi_version: int, stop_time: float, model_description: str,
+                        unit: str = POSITION_UNIT, unit_factor: float = 1e-6):
+    """modelDescription.xml edited as XML: parameter start values, the position unit (`unit`,
+    `unit_factor` metres), the DefaultExperiment (and FMI 3's fixedInternalStepSize)."""
     step = float(parameters["Ts"])
 
     def fmt(value, kind: str) -> str:
@@ -139,9 +148,9 @@ def _description_editor(parameters: dict, fmi_version: int, stop_time: float, mo
         if units is None:
             units = ET.Element("UnitDefinitions")
             root.insert(list(root).index(root.find("DefaultExperiment")), units)
-        if not any(u.get("name") == POSITION_UNIT for u in units):
-            u = ET.SubElement(units, "Unit", name=POSITION_UNIT)
-            ET.SubElement(u, "BaseUnit", m="1", factor="1e-06")
+        if not any(u.get("name") == unit for u in units):
+            u = ET.SubElement(units, "Unit", name=unit)
+            ET.SubElement(u, "BaseUnit", m="1", factor=repr(float(unit_factor)))
         found = set()
         for var in root.find("ModelVariables"):
             if fmi_version == 2:
@@ -150,7 +159,7 @@ def _description_editor(parameters: dict, fmi_version: int, stop_time: float, mo
             else:
                 name, typed, kind = var.get("name"), var, var.tag
             if name in ("x", "x_d", "x_r", "e_rms_last"):
-                typed.set("unit", POSITION_UNIT)
+                typed.set("unit", unit)
             if name in parameters:
                 if var.get("causality") != "parameter":
                     raise ExportError(f"{model_description}: {name!r} is not a parameter")
@@ -189,6 +198,8 @@ def write_learner(task: LearnerTask, out, fmi_version: int = 2, repetitions: int
     template = fmubuild.fmu_path(LEARNER, fmi_version)
     t = task.start.t - task.start.t[0]
     n = len(t) * (repetitions or task.iterations)
-    tables = {X_D_TABLE: table_bytes(t, task.x_d, "x_d"), X_INIT_TABLE: table_bytes(t, task.start.x_r, "x_init")}
-    edit = _description_editor(task.parameters, fmi_version, n * task.start.step, f"{template.name}/modelDescription.xml")
+    k = task.per_um
+    tables = {X_D_TABLE: table_bytes(t, task.x_d * k, "x_d"), X_INIT_TABLE: table_bytes(t, task.start.x_r * k, "x_init")}
+    edit = _description_editor(task.parameters, fmi_version, n * task.start.step, f"{template.name}/modelDescription.xml",
+                               task.unit, 1e-6 / k)
     return fmubuild.repack(template, Path(out), tables, edit)

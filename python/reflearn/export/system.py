@@ -203,15 +203,27 @@ def ssp_parameter_set(ssp: str | Path):
 LEARNING_KINDS = ("ssp", "osp")
 
 
-def _learning_links(wiring: Wiring) -> list:
-    """[(from element, from connector, to element, to connector, factor, (from unit, to unit))]."""
+def _learning_links(task, wiring: Wiring) -> list:
+    """[(from element, from connector, to element, to connector, factor, (from unit, to unit))];
+    the learner's positions are in task.unit (task.per_um of it per um)."""
     variables = {v.name: v for v in wiring.plant_md.modelVariables}
     unit = lambda name: declared_unit(variables[name])
-    links = [("learner", sig, "plant", var, scale, ("um" if sig == "x_r" else "V", unit(var)))
-             for sig, var, scale in wiring.links]
+    links = [("learner", sig, "plant", var, scale / (task.per_um if sig == "x_r" else 1.0),
+              (task.unit if sig == "x_r" else "V", unit(var))) for sig, var, scale in wiring.links]
     x_var = wiring.outputs[0][0]
-    links.append(("plant", x_var, "learner", "x", 1.0 / wiring.x_scale, (unit(x_var), "um")))
+    links.append(("plant", x_var, "learner", "x", task.per_um / wiring.x_scale, (unit(x_var), task.unit)))
     return links
+
+
+def _learner_in_plant_units(task, wiring: Wiring):
+    """The learner in the plant's own position unit where x_r and x share one (VendorStage: m),
+    so that no connection needs a unit conversion; else the task as it is (um)."""
+    variables = {v.name: v for v in wiring.plant_md.modelVariables}
+    xr = next((var, scale) for sig, var, scale in wiring.links if sig == "x_r")
+    x_unit = declared_unit(variables[wiring.outputs[0][0]])
+    if xr[1] != 1.0 and xr[1] == wiring.x_scale and x_unit and declared_unit(variables[xr[0]]) == x_unit:
+        return task.in_unit(x_unit, wiring.x_scale)
+    return task
 
 
 def learning_system_description(task, wiring: Wiring, learner_source: str, plant_source: str,
@@ -225,7 +237,7 @@ def learning_system_description(task, wiring: Wiring, learner_source: str, plant
     conn = lambda name, kind, u, typ="Real": (
         f'          <ssd:Connector name={quoteattr(name)} kind="{kind}">'
         f'<ssc:{typ}{" unit=" + quoteattr(u) if u else ""}/></ssd:Connector>')
-    links = _learning_links(wiring)
+    links = _learning_links(task, wiring)
     stop = len(kept.t) * repetitions * kept.step
     lines = ['<?xml version="1.0" encoding="UTF-8"?>',
              '<ssd:SystemStructureDescription xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"',
@@ -237,9 +249,9 @@ def learning_system_description(task, wiring: Wiring, learner_source: str, plant
              f'  <ssd:System name="learning" description={quoteattr(f"{kept.method}: the learner FMU and the plant in a loop, {repetitions} repetitions of {len(kept.t)} samples from the run iteration 1 reference")}>',
              "    <ssd:Elements>",
              f'      <ssd:Component name="learner" type="application/x-fmu-sharedlibrary" source="{learner_source}">',
-             "        <ssd:Connectors>", conn("x", "input", "um")]
-    lines += [conn(sig, "output", "um" if sig == "x_r" else "V") for sig, _, _ in wiring.links]
-    lines += [conn("e_rms_last", "output", "um"), conn("repetition", "output", None, "Integer"),
+             "        <ssd:Connectors>", conn("x", "input", task.unit)]
+    lines += [conn(sig, "output", task.unit if sig == "x_r" else "V") for sig, _, _ in wiring.links]
+    lines += [conn("e_rms_last", "output", task.unit), conn("repetition", "output", None, "Integer"),
               "        </ssd:Connectors>", "      </ssd:Component>",
               f'      <ssd:Component name="plant" type="application/x-fmu-sharedlibrary" source="{plant_source}">',
               "        <ssd:Connectors>"]
@@ -289,7 +301,7 @@ def learning_osp_description(task, wiring: Wiring, learner_source: str, plant_so
     lines += [f"        <InitialValue variable={quoteattr(n)}>{_param_element(variables[n], v, 'x').replace('x:', '')}</InitialValue>"
               for n, v in kept.parameters.items()]
     lines += ["      </InitialValues>", "    </Simulator>", "  </Simulators>", "  <Connections>"]
-    for a, ac, b, bc, factor, _ in _learning_links(wiring):
+    for a, ac, b, bc, factor, _ in _learning_links(task, wiring):
         if factor != 1.0:
             raise ExportError(f"{wiring.plant_path.name}: {a}.{ac} -> {b}.{bc} needs a factor of {factor:g}, which "
                               "this OSP export does not write; use --system ssp")
@@ -314,6 +326,7 @@ def export_learning_system(run_dir, kind: str = "ssp", out=None, method: str | N
     task = learner_task(run_dir, method)
     reps = int(repetitions or task.iterations)
     wiring = _wiring(task.start)
+    task = _learner_in_plant_units(task, wiring)
     plant_name = wiring.plant_md.coSimulation.modelIdentifier + ".fmu"
     if plant_name == LEARNER + ".fmu":
         plant_name = "plant_" + plant_name
