@@ -63,8 +63,16 @@ def write_signals(path: Path, columns: dict[str, np.ndarray]) -> None:
 
 
 def read_signals(path: Path) -> dict[str, np.ndarray]:
+    """Columns of a signals file as float arrays: a CSV with a header line (write_signals), or
+    an .npz (write_npz, read with allow_pickle=False). OSError / ValueError when unreadable."""
+    path = Path(path)
+    if path.suffix == ".npz":
+        with np.load(path, allow_pickle=False) as z:
+            return {k: np.atleast_1d(np.asarray(z[k], dtype=float)) for k in z.files}
     data = np.genfromtxt(path, delimiter=",", names=True)
-    return {n: np.asarray(data[n]) for n in data.dtype.names}
+    if data.dtype.names is None:
+        raise ValueError(f"{path}: no header line with column names")
+    return {n: np.atleast_1d(np.asarray(data[n], dtype=float)) for n in data.dtype.names}
 
 
 def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
@@ -101,10 +109,7 @@ class RunFolder:
 
     def read_iteration(self, method: str, j: int) -> dict[str, np.ndarray]:
         path = self.iteration_csv(method, j)
-        if path.exists():
-            return read_signals(path)
-        with np.load(path.with_suffix(".npz"), allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+        return read_signals(path if path.exists() else path.with_suffix(".npz"))
 
     def write_metrics(self, metrics: dict) -> None:
         write_json(self.root / "metrics.json", metrics)

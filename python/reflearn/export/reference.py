@@ -20,7 +20,7 @@ import numpy as np
 
 from ..fmi import build as fmubuild
 from ..master import noise_seed_for
-from ..results import safe_name
+from ..results import read_signals, safe_name
 from ..wiring import resolve_fmu
 
 UNITS = {"time": "s", "x_r": "um", "u_ff": "V"}
@@ -64,11 +64,7 @@ def read_json(path: Path) -> dict:
 
 def _read_columns(path: Path) -> dict[str, np.ndarray]:
     try:
-        if path.suffix == ".npz":
-            with np.load(path, allow_pickle=False) as z:
-                return {k: np.asarray(z[k], dtype=float) for k in z.files}
-        data = np.genfromtxt(path, delimiter=",", names=True)
-        return {n: np.atleast_1d(np.asarray(data[n], dtype=float)) for n in data.dtype.names}
+        return read_signals(path)
     except (OSError, ValueError, TypeError) as e:
         raise ExportError(f"{path}: cannot be read as signals: {e}") from None
 

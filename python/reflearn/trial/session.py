@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -158,9 +159,7 @@ def update(root, recording_path, method: str | None = None) -> int:
 def _update(folder: TrialFolder, meta: dict, path: Path, method: str | None) -> int:
     resolved = meta["scenario"]
     trial = resolved["trial"]
-    ts = trial["sample_time"]
     name = _pick_method(meta, method, folder.root)
-    spec = next(m for m in resolved["method"] if m["name"] == name)
     state = folder.state(name)
     k = state["trials_done"] + 1
     expects = f"{folder.root} expects the recording of trial {k} of {name} (play {folder.reference_stem(name, k)}.txt)"
@@ -169,17 +168,29 @@ def _update(folder: TrialFolder, meta: dict, path: Path, method: str | None) -> 
                          f"({state['message']}); its last reference is the best so far: "
                          f"{folder.reference_stem(name, k)}.txt. Start again with `reflearn trial start`")
     arrays = folder.arrays(name, state)
-    t, x_d = folder.trajectory()
-    lead_in, lead_out = int(round(trial["lead_in"] / ts)), int(round(trial["lead_out"] / ts))
-    table = tables.Table(np.array([]), lead_in, lead_out, ts)
+    ts = trial["sample_time"]
+    table = tables.Table(np.array([]), int(round(trial["lead_in"] / ts)), int(round(trial["lead_out"] / ts)), ts)
     table.values = _full(arrays["x_r_next"], table)
-    played = table.core
+    rec, al, sig, data_sha = _checked_recording(folder, name, k, path, state, table, trial, expects)
+    spec = next(m for m in resolved["method"] if m["name"] == name)
+    t, x_d = folder.trajectory()
+    m = tracking_metrics(sig["x"], x_d)
+    outcome = _learn(spec, resolved, state, arrays, k, t, x_d, table.core, sig["x"], m, path, rec)
+    recorded = {"trial": k, "file": str(path.resolve()), "sha256": rec.sha256, "data_sha256": data_sha}
+    paths, where = _record_trial(folder, resolved, name, state, arrays, outcome, recorded, al, rec, t, x_d,
+                                 table.core, sig["x"], m)
+    return _say_outcome(name, k, m, al, rec, outcome, paths, where)
 
+
+def _checked_recording(folder, name, k, path, state, table, trial, expects):
+    """The recording of trial k, read, checked (new, long enough, aligned, not saturated, not an
+    older trial's) and resampled onto the reference's samples: (rec, alignment, signals, digest)."""
     rec = recording.read(path, trial["recording"])
     for used in state["recordings"]:
         if used["sha256"] == rec.sha256:
             raise TrialError(f"{path}: the same file as the recording of trial {used['trial']} ({used['file']}); {expects}")
-    recording.check_length(rec, (len(played) - 1) * ts)
+    ts = trial["sample_time"]
+    recording.check_length(rec, (len(table.core) - 1) * ts)
     al = _align_to_this_trial(folder, name, k, rec, table, trial, expects)
     recording.check_saturation(rec, al, table.values, ts, trial["saturation_time"])
     sig = recording.resample(rec, al, table.core_times())
@@ -188,73 +199,87 @@ def _update(folder: TrialFolder, meta: dict, path: Path, method: str | None) -> 
     for used in state["recordings"]:
         if used["data_sha256"] == data_sha:
             raise TrialError(f"{path}: the same data as the recording of trial {used['trial']} ({used['file']}); {expects}")
+    return rec, al, sig, data_sha
 
-    x = sig["x"]
-    m = tracking_metrics(x, x_d)
-    entry = state["entry"]
-    best = state["best"]
-    learner = make_learner(spec, ts, "trial.json")
+
+@dataclass
+class _Outcome:
+    status: str            # learning, stopped or converged
+    message: str
+    next_x_r: np.ndarray   # the reference to play next
+    best: dict             # {"trial", "e_rms"}
+    best_x_r: np.ndarray
+    learner: object
+
+
+def _learn(spec, resolved, state, arrays, k, t, x_d, played, x, m, path, rec) -> _Outcome:
+    """The next reference after trial k: the learner's update, or the best so far when the error
+    grew beyond trial.max_growth or the learner stopped, or this one when it converged."""
+    trial = resolved["trial"]
+    learner = make_learner(spec, trial["sample_time"], "trial.json")
     learner.set_state(learner_state(state, arrays))
-    status, message = "learning", ""
-    best_x_r = arrays["best_x_r"]
+    best, best_x_r = state["best"], arrays["best_x_r"]
     if best is None or m["e_rms"] < best["e_rms"]:
         best, best_x_r = {"trial": k, "e_rms": m["e_rms"]}, played
     threshold = resolved["run"]["threshold"]
     kept = f"the next reference is the best so far, of trial {best['trial']} (e_rms {best['e_rms']:.4g} um)"
     if state["best"] is not None and m["e_rms"] > trial["max_growth"] * state["best"]["e_rms"]:
-        status = "stopped"
         message = (f"{path}: column {rec.columns['x']!r}: e_rms {m['e_rms']:.4g} um in trial {k} grew beyond "
                    f"{trial['max_growth']:g} x the best so far ({state['best']['e_rms']:.4g} um, trial "
                    f"{state['best']['trial']}, trial.max_growth); {kept}")
-        nxt = best_x_r
-    elif threshold > 0 and m["e_rms"] < threshold:
-        status = "converged"
+        return _Outcome("stopped", message, best_x_r, best, best_x_r, learner)
+    if threshold > 0 and m["e_rms"] < threshold:
         message = f"e_rms {m['e_rms']:.4g} um below the threshold {threshold:g} um in trial {k}; kept this reference"
-        nxt = played
-    else:
-        try:
-            nxt = learner.update(IterationRecord(k, t, x_d, played, None, x, m)).x_r
-        except LearningStopped as e:
-            status = "stopped"
-            message = f"{path}: column {rec.columns['x']!r}: {e}; {kept}"
-            nxt = best_x_r
+        return _Outcome("converged", message, played, best, best_x_r, learner)
+    try:
+        nxt = learner.update(IterationRecord(k, t, x_d, played, None, x, m)).x_r
+    except LearningStopped as e:
+        return _Outcome("stopped", f"{path}: column {rec.columns['x']!r}: {e}; {kept}", best_x_r, best, best_x_r,
+                        learner)
+    return _Outcome("learning", "", nxt, best, best_x_r, learner)
 
-    run = folder.run_folder(resolved["run"]["signals"])
-    run.write_iteration(name, k, t, x_d, played, None, x)
-    next_table, where, paths = _write_reference(folder, resolved, name, k + 1, nxt,
-                                                f"after trial {k}" if status == "learning" else message)
+
+def _record_trial(folder, resolved, name, state, arrays, o: _Outcome, recorded, al, rec, t, x_d, played, x, m):
+    """Trial k into DIR: its signals, the next reference, the final reference, then the state
+    (atomically, last), metrics.json and the report. Returns the next reference's files."""
+    k = recorded["trial"]
+    folder.run_folder(resolved["run"]["signals"]).write_iteration(name, k, t, x_d, played, None, x)
+    next_table, where, paths = _write_reference(folder, resolved, name, k + 1, o.next_x_r,
+                                                f"after trial {k}" if o.status == "learning" else o.message)
     write_signals(folder.method_dir(name) / "final_reference.csv",
-                  {"time": t, "x_r": best_x_r, "u_ff": np.zeros_like(t)})
-    info = {"trial": k, "file": str(path.resolve()), "sha256": rec.sha256, "data_sha256": data_sha,
-            "offset_s": al.offset, "lag_samples": al.lag, "aligned_on": _aligned_on(rec, al),
+                  {"time": t, "x_r": o.best_x_r, "u_ff": np.zeros_like(t)})
+    info = {**recorded, "offset_s": al.offset, "lag_samples": al.lag, "aligned_on": _aligned_on(rec, al),
             "recording_sample_time": rec.sample_time, "match_rms_um": al.residual_rms,
             "next_clamped": where.to_json(), "next_reference": str(paths[0].relative_to(folder.root))}
+    entry = state["entry"]
     entry["iterations"].append(m)
     entry["trials"].append(info)
-    entry["final_iteration"] = best["trial"]
-    entry["status"] = {"learning": "running", "stopped": "stopped", "converged": "converged"}[status]
-    if message:
-        entry["message"] = message
-    new_state = {**state, "trials_done": k, "status": status, "message": message, "best": best,
-                 "recordings": state["recordings"] + [{"trial": k, "file": str(path.resolve()), "sha256": rec.sha256,
-                                                       "data_sha256": data_sha}],
-                 "entry": entry, "next_clamped": where.to_json()}
+    entry["final_iteration"] = o.best["trial"]
+    entry["status"] = {"learning": "running", "stopped": "stopped", "converged": "converged"}[o.status]
+    if o.message:
+        entry["message"] = o.message
+    new_state = {**state, "trials_done": k, "status": o.status, "message": o.message, "best": o.best,
+                 "recordings": state["recordings"] + [recorded], "entry": entry, "next_clamped": where.to_json()}
     new_state.pop("learner", None)
-    folder.commit(name, new_state, {"x_r_next": next_table.core, "best_x_r": best_x_r},
-                  learner.state() if status == "learning" else learner_state(state, arrays))
+    folder.commit(name, new_state, {"x_r_next": next_table.core, "best_x_r": o.best_x_r},
+                  o.learner.state() if o.status == "learning" else learner_state(state, arrays))
     _write_metrics(folder, resolved)
     _write_report(folder, resolved)
+    return paths, where
+
+
+def _say_outcome(name, k, m, al, rec, o: _Outcome, paths, where) -> int:
     side = "after" if al.offset >= 0 else "before"
     _say(f"{name} trial {k}: e_rms {m['e_rms']:.4g} um, e_max {m['e_max']:.4g} um, e_raver {m['e_raver']:.4g} %  "
          f"(trigger offset {al.offset * 1e3:+.4g} ms: the recorder started {side} the wave generator; aligned on "
          f"{_aligned_on(rec, al)!r})")
-    if status == "learning":
+    if o.status == "learning":
         _say(f"next: play {paths[0]} ({where.describe()})")
         return 0
-    if status == "converged":
-        _say(f"{name} converged: {message}; {paths[0]} is the same reference")
+    if o.status == "converged":
+        _say(f"{name} converged: {o.message}; {paths[0]} is the same reference")
         return 0
-    print(f"reflearn trial update: {message}: play {paths[0]}", file=sys.stderr)
+    print(f"reflearn trial update: {o.message}: play {paths[0]}", file=sys.stderr)
     return STOPPED
 
 
