@@ -1,0 +1,54 @@
+"""e_rms per repetition of a run's learning system under libcosim (learner FMU + plant FMU, no
+reflearn code in the loop) beside the run's own iterations in our master.
+
+    .venv/bin/reflearn run scenarios/hybrid.toml
+    .venv/bin/python scripts/cosim_vs_master.py results/hybrid Hybrid
+"""
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from libcosimpy.CosimExecution import CosimExecution
+from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+from libcosimpy.CosimObserver import CosimObserver
+
+from reflearn.export import system as system_export
+from reflearn.metrics import tracking_metrics
+from reflearn.results import RunFolder
+
+
+def cosim_e_rms(run_dir: Path, method: str) -> list[float]:
+    log_output_level(CosimLogLevel.ERROR)
+    with tempfile.TemporaryDirectory() as tmp:
+        ssp = system_export.export_learning_system(run_dir, "ssp", Path(tmp) / "loop.ssp", method=method)
+        ex = CosimExecution.from_ssp_file(str(ssp))
+        plant = ex.slave_index_from_instance_name("plant")
+        vr = {v.name.decode(): v.reference for v in ex.slave_variables(plant)}
+        obs = CosimObserver.create_last_value()
+        ex.add_observer(observer=obs)
+        sig = RunFolder(run_dir).read_iteration(method, 1)
+        n_rep = len(json.loads((run_dir / "metrics.json").read_text())["methods"][method]["iterations"])
+        period = len(sig["x_d"])
+        x = np.empty(period * n_rep + 1)
+        x[0] = sig["x"][0]          # the plant's output at t = 0, before libcosim's first step
+        for k in range(period * n_rep):
+            ex.step()
+            x[k + 1] = obs.last_real_values(plant, [vr["x"]])[0]
+    return [tracking_metrics(x[j * period:(j + 1) * period], sig["x_d"])["e_rms"] for j in range(n_rep)]
+
+
+def main(run_dir: str, method: str) -> None:
+    root = Path(run_dir)
+    master = [i["e_rms"] for i in json.loads((root / "metrics.json").read_text())["methods"][method]["iterations"]]
+    cosim = cosim_e_rms(root, method)
+    print("| repetition | " + " | ".join(str(j + 1) for j in range(len(master))) + " |")
+    print("|---" * (len(master) + 1) + "|")
+    print("| master e_rms [um] | " + " | ".join(f"{v:.4g}" for v in master) + " |")
+    print("| libcosim e_rms [um] | " + " | ".join(f"{v:.4g}" for v in cosim) + " |")
+    print("| ratio | " + " | ".join(f"{a / b:.3f}" for a, b in zip(cosim, master)) + " |")
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:3])
