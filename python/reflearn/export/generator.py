@@ -2,12 +2,12 @@
 the model's network (network.npz, reflearn.dnn.network) goes into resources/weights.bin."""
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 import numpy as np
 
 from ..fmi import build as fmubuild
+from ..fmi.description import editor
 from ..dnn.generator import read_meta
 from ..dnn.network import ModelError, Network
 from .reference import ExportError
@@ -64,13 +64,9 @@ def load_network(model_dir) -> Network:
 
 
 def _generator_description(sample_time: float, fmi_version: int):
-    def edit(xml: str) -> str:
-        xml = re.sub(r'(<DefaultExperiment [^>]*stepSize=")[^"]*"', rf'\g<1>{sample_time!r}"', xml)
-        xml = re.sub(r'(name="Ts"[^\n]*? start=")[^"]*"', rf'\g<1>{sample_time!r}"', xml)
-        if fmi_version == 3:
-            xml = re.sub(r'fixedInternalStepSize="[^"]*"', f'fixedInternalStepSize="{sample_time!r}"', xml)
-        return xml
-    return edit
+    """Ts and the DefaultExperiment's step: the network's sample time."""
+    return editor(fmi_version, f"{GENERATOR} modelDescription.xml", starts={"Ts": sample_time},
+                  experiment={"stepSize": sample_time}, fixed_step=sample_time)
 
 
 def export_generator(model_dir, out=None, fmi_version: int = 2) -> Path:

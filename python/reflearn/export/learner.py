@@ -11,14 +11,13 @@ connection), or by setting `scale` in the host.
 """
 from __future__ import annotations
 
-import math
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..fmi import build as fmubuild
+from ..fmi.description import DescriptionError, editor
 from ..results import safe_name
 from .reference import ExportError, Kept, load_reference, read_json
 
@@ -124,57 +123,19 @@ def table_bytes(t: np.ndarray, values: np.ndarray, name: str) -> bytes:
 
 def _description_editor(parameters: dict, fmi_version: int, stop_time: float, model_description: str,
                         unit: str = POSITION_UNIT, unit_factor: float = 1e-6):
-    """modelDescription.xml edited as XML: parameter start values, the position unit (`unit`,
-    `unit_factor` metres), the DefaultExperiment (and FMI 3's fixedInternalStepSize)."""
+    """modelDescription.xml edited as XML (fmi.description): parameter start values, the position
+    unit (`unit`, `unit_factor` metres), the DefaultExperiment (and FMI 3's fixedInternalStepSize)."""
     step = float(parameters["Ts"])
+    edit = editor(fmi_version, model_description, starts=parameters, causality="parameter",
+                  units={n: unit for n in ("x", "x_d", "x_r", "e_rms_last")}, unit_defs={unit: unit_factor},
+                  experiment={"startTime": 0.0, "stopTime": stop_time, "stepSize": step}, fixed_step=step)
 
-    def fmt(value, kind: str) -> str:
-        if kind in ("Integer", "Int32", "Enumeration"):
-            if float(value) != int(value):
-                raise ExportError(f"learner parameter value {value!r} is not an integer")
-            return str(int(value))
-        if kind == "Boolean":
-            return str(bool(value)).lower()
-        if kind == "String":
-            return str(value)
-        v = float(value)
-        if not math.isfinite(v):
-            raise ExportError(f"learner parameter value {value!r} is not finite")
-        return repr(v)
-
-    def edit(xml: str) -> str:
-        root = ET.fromstring(xml)
-        units = root.find("UnitDefinitions")
-        if units is None:
-            units = ET.Element("UnitDefinitions")
-            root.insert(list(root).index(root.find("DefaultExperiment")), units)
-        if not any(u.get("name") == unit for u in units):
-            u = ET.SubElement(units, "Unit", name=unit)
-            ET.SubElement(u, "BaseUnit", m="1", factor=repr(float(unit_factor)))
-        found = set()
-        for var in root.find("ModelVariables"):
-            if fmi_version == 2:
-                name, typed = var.get("name"), next(iter(var))
-                kind = typed.tag
-            else:
-                name, typed, kind = var.get("name"), var, var.tag
-            if name in ("x", "x_d", "x_r", "e_rms_last"):
-                typed.set("unit", unit)
-            if name in parameters:
-                if var.get("causality") != "parameter":
-                    raise ExportError(f"{model_description}: {name!r} is not a parameter")
-                typed.set("start", fmt(parameters[name], kind))
-                found.add(name)
-        missing = set(parameters) - found
-        if missing:
-            raise ExportError(f"{model_description}: no parameter {', '.join(sorted(missing))}")
-        exp = root.find("DefaultExperiment")
-        exp.attrib.update(startTime="0.0", stopTime=repr(float(stop_time)), stepSize=repr(step))
-        if fmi_version == 3:
-            root.find("CoSimulation").set("fixedInternalStepSize", repr(step))
-        ET.indent(root, "  ")
-        return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
-    return edit
+    def checked(xml: str) -> str:
+        try:
+            return edit(xml)
+        except DescriptionError as e:
+            raise ExportError(str(e)) from None
+    return checked
 
 
 def default_learner_out(task: LearnerTask, fmi_version: int) -> Path:

@@ -12,13 +12,13 @@ Units everywhere: time in s, x_r in um, u_ff in V (the master's signal units).
 from __future__ import annotations
 
 import json
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..fmi import build as fmubuild
+from ..fmi.description import editor
 from ..master import noise_seed_for
 from ..results import read_signals, safe_name
 from ..wiring import resolve_fmu
@@ -192,13 +192,9 @@ def write_mat(kept: Kept, out: Path) -> Path:
 # ---- the reference-player FMU ----
 
 def _default_experiment(kept: Kept, fmi_version: int):
-    def edit(xml: str) -> str:
-        xml = re.sub(r"<DefaultExperiment [^>]*/>", f'<DefaultExperiment startTime="{float(kept.t[0])!r}" '
-                     f'stopTime="{float(kept.t[-1])!r}" stepSize="{kept.step!r}"/>', xml)
-        if fmi_version == 3:
-            xml = re.sub(r'fixedInternalStepSize="[^"]*"', f'fixedInternalStepSize="{kept.step!r}"', xml)
-        return xml
-    return edit
+    """The player's DefaultExperiment spans the reference, at its step."""
+    return editor(fmi_version, f"{PLAYER} modelDescription.xml", fixed_step=kept.step,
+                  experiment={"startTime": kept.t[0], "stopTime": kept.t[-1], "stepSize": kept.step})
 
 
 def player_fmu(kept: Kept, out: Path, fmi_version: int = 2) -> Path:

@@ -3,6 +3,7 @@ the reference-player FMU, the run's plant FMU, their connections, parameters and
 as an OSP system structure, for fmpy's SSP support, libcosim and other SSP tools."""
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,11 +53,8 @@ def _wiring(kept: Kept) -> Wiring:
 
 def _param_element(var, value, ns: str) -> str:
     """<ns:Real value=.../> or Integer / Boolean, by the FMU variable's type."""
-    if var.type in ("Integer", "Enumeration"):
-        return f'<{ns}:Integer value="{int(value)}"/>'
-    if var.type == "Boolean":
-        return f'<{ns}:Boolean value="{str(bool(value)).lower()}"/>'
-    return f'<{ns}:Real value="{float(value)!r}"/>'
+    tag, text = _typed_value(var.type, value)
+    return f'<{ns}:{tag} value="{text}"/>'
 
 
 def _unit_xml(md, used: set) -> list[str]:
@@ -121,26 +119,56 @@ def system_description(kept: Kept, wiring: Wiring, player_source: str, plant_sou
     return "\n".join(lines)
 
 
+def _osp_xml(start: float, step: float, simulators: list, connections: list) -> str:
+    """OspSystemStructure.xml (libcosim), built as an XML tree.
+
+    simulators: [(name, source, {variable: (fmpy type, value)})]; connections: [(sim, var, sim, var)]."""
+    root = ET.Element("OspSystemStructure", xmlns="http://opensimulationplatform.com/MSMI/OSPSystemStructure",
+                      version="0.1")
+    ET.SubElement(root, "StartTime").text = repr(float(start))
+    ET.SubElement(root, "BaseStepSize").text = repr(float(step))
+    ET.SubElement(root, "Algorithm").text = "fixedStep"
+    sims = ET.SubElement(root, "Simulators")
+    for name, source, initial in simulators:
+        sim = ET.SubElement(sims, "Simulator", name=name, source=source)
+        if initial:
+            values = ET.SubElement(sim, "InitialValues")
+            for var, (typ, value) in initial.items():
+                tag, text = _typed_value(typ, value)
+                ET.SubElement(ET.SubElement(values, "InitialValue", variable=var), tag, value=text)
+    conns = ET.SubElement(root, "Connections")
+    for a, av, b, bv in connections:
+        c = ET.SubElement(conns, "VariableConnection")
+        ET.SubElement(c, "Variable", simulator=a, name=av)
+        ET.SubElement(c, "Variable", simulator=b, name=bv)
+    ET.indent(root, "  ")
+    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+
+
+def _typed_value(typ: str, value) -> tuple[str, str]:
+    """(SSP / OSP element name, value text) of a parameter value by the FMU variable's type."""
+    if typ in ("Integer", "Enumeration"):
+        return "Integer", str(int(value))
+    if typ == "Boolean":
+        return "Boolean", str(bool(value)).lower()
+    return "Real", repr(float(value))
+
+
+def _unit_free(links, plant_name: str) -> None:
+    for a, av, b, bv, factor in links:
+        if factor != 1.0:
+            raise ExportError(f"{plant_name}: {a}.{av} -> {b}.{bv} needs a factor of {factor:g}, which this OSP "
+                              "export does not write; use --system ssp")
+
+
 def osp_description(kept: Kept, wiring: Wiring, player_source: str, plant_source: str) -> str:
     """OspSystemStructure.xml for libcosim (OSP): the same system as the SSP archive."""
     variables = {v.name: v for v in wiring.plant_md.modelVariables}
-    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
-             '<OspSystemStructure xmlns="http://opensimulationplatform.com/MSMI/OSPSystemStructure" version="0.1">',
-             f"  <StartTime>{float(kept.t[0])!r}</StartTime>", f"  <BaseStepSize>{kept.step!r}</BaseStepSize>",
-             "  <Algorithm>fixedStep</Algorithm>",
-             "  <Simulators>", f'    <Simulator name="player" source="{player_source}"/>',
-             f'    <Simulator name="plant" source="{plant_source}">', "      <InitialValues>"]
-    lines += [f"        <InitialValue variable={quoteattr(n)}>{_param_element(variables[n], v, 'x').replace('x:', '')}</InitialValue>"
-              for n, v in kept.parameters.items()]
-    lines += ["      </InitialValues>", "    </Simulator>", "  </Simulators>", "  <Connections>"]
-    for sig, var, scale in wiring.links:
-        if scale != 1.0:
-            raise ExportError(f"{wiring.plant_path.name}: {sig} -> {var} needs a scale of {scale:g}, which this OSP "
-                              "export does not write; use --system ssp")
-        lines.append(f'    <VariableConnection><Variable simulator="player" name="{sig}"/>'
-                     f"<Variable simulator=\"plant\" name={quoteattr(var)}/></VariableConnection>")
-    lines += ["  </Connections>", "</OspSystemStructure>", ""]
-    return "\n".join(lines)
+    links = [("player", sig, "plant", var, scale) for sig, var, scale in wiring.links]
+    _unit_free(links, wiring.plant_path.name)
+    initial = {n: (variables[n].type, v) for n, v in kept.parameters.items()}
+    return _osp_xml(kept.t[0], kept.step, [("player", player_source, {}), ("plant", plant_source, initial)],
+                    [link[:4] for link in links])
 
 
 def export_system(run_dir, kind: str = "ssp", out=None, iteration: int | None = None,
@@ -292,23 +320,11 @@ def learning_osp_description(task, wiring: Wiring, learner_source: str, plant_so
     """OspSystemStructure.xml for libcosim: the same loop as the SSP archive."""
     kept = task.start
     variables = {v.name: v for v in wiring.plant_md.modelVariables}
-    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
-             '<OspSystemStructure xmlns="http://opensimulationplatform.com/MSMI/OSPSystemStructure" version="0.1">',
-             "  <StartTime>0.0</StartTime>", f"  <BaseStepSize>{kept.step!r}</BaseStepSize>",
-             "  <Algorithm>fixedStep</Algorithm>",
-             "  <Simulators>", f'    <Simulator name="learner" source="{learner_source}"/>',
-             f'    <Simulator name="plant" source="{plant_source}">', "      <InitialValues>"]
-    lines += [f"        <InitialValue variable={quoteattr(n)}>{_param_element(variables[n], v, 'x').replace('x:', '')}</InitialValue>"
-              for n, v in kept.parameters.items()]
-    lines += ["      </InitialValues>", "    </Simulator>", "  </Simulators>", "  <Connections>"]
-    for a, ac, b, bc, factor, _ in _learning_links(task, wiring):
-        if factor != 1.0:
-            raise ExportError(f"{wiring.plant_path.name}: {a}.{ac} -> {b}.{bc} needs a factor of {factor:g}, which "
-                              "this OSP export does not write; use --system ssp")
-        lines.append(f"    <VariableConnection><Variable simulator=\"{a}\" name={quoteattr(ac)}/>"
-                     f"<Variable simulator=\"{b}\" name={quoteattr(bc)}/></VariableConnection>")
-    lines += ["  </Connections>", "</OspSystemStructure>", ""]
-    return "\n".join(lines)
+    links = [link[:5] for link in _learning_links(task, wiring)]
+    _unit_free(links, wiring.plant_path.name)
+    initial = {n: (variables[n].type, v) for n, v in kept.parameters.items()}
+    return _osp_xml(0.0, kept.step, [("learner", learner_source, {}), ("plant", plant_source, initial)],
+                    [link[:4] for link in links])
 
 
 def export_learning_system(run_dir, kind: str = "ssp", out=None, method: str | None = None,

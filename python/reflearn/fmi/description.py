@@ -1,0 +1,82 @@
+"""Editing a built FMU's modelDescription.xml as an XML tree (ElementTree), never as text:
+start values of variables, their units and unit definitions, the DefaultExperiment and FMI 3's
+fixedInternalStepSize. Used by the exports that fill our template FMUs (fmi.build.repack)."""
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+
+
+class DescriptionError(ValueError):
+    """A requested edit the description does not allow (no such variable, a value of the wrong type)."""
+
+
+def _format(value, kind: str) -> str:
+    if kind in ("Integer", "Int32", "Enumeration"):
+        if float(value) != int(value):
+            raise DescriptionError(f"value {value!r} is not an integer")
+        return str(int(value))
+    if kind == "Boolean":
+        return str(bool(value)).lower()
+    if kind == "String":
+        return str(value)
+    v = float(value)
+    if not math.isfinite(v):
+        raise DescriptionError(f"value {value!r} is not finite")
+    return repr(v)
+
+
+def _typed(var, fmi_version: int):
+    """The element that carries start / unit: FMI 2's type child, FMI 3's variable itself."""
+    return (next(iter(var)), next(iter(var)).tag) if fmi_version == 2 else (var, var.tag)
+
+
+def editor(fmi_version: int, where: str, *, starts: dict | None = None, causality: str | None = None,
+           units: dict | None = None, unit_defs: dict | None = None, experiment: dict | None = None,
+           fixed_step: float | None = None):
+    """A function xml -> xml that applies the edits; `where` names the description in errors.
+
+    starts: variable -> start value (formatted by the variable's type; with `causality`, every
+    one must have it). units: variable -> unit name; unit_defs: unit name -> factor to metres
+    (added to UnitDefinitions when missing). experiment: DefaultExperiment attributes."""
+    starts, units, unit_defs = dict(starts or {}), dict(units or {}), dict(unit_defs or {})
+
+    def edit(xml: str) -> str:
+        root = ET.fromstring(xml)
+        if unit_defs:
+            defs = root.find("UnitDefinitions")
+            if defs is None:
+                defs = ET.Element("UnitDefinitions")      # the schema's order: before all of these
+                after = [e for e in root if e.tag in ("TypeDefinitions", "LogCategories", "DefaultExperiment",
+                                                      "VendorAnnotations", "ModelVariables")]
+                root.insert(list(root).index(after[0]), defs)
+            for name, factor in unit_defs.items():
+                if not any(u.get("name") == name for u in defs):
+                    ET.SubElement(ET.SubElement(defs, "Unit", name=name), "BaseUnit", m="1", factor=repr(float(factor)))
+        found = set()
+        for var in root.find("ModelVariables"):
+            name = var.get("name")
+            typed, kind = _typed(var, fmi_version)
+            if name in units:
+                typed.set("unit", units[name])
+            if name in starts:
+                if causality and var.get("causality") != causality:
+                    raise DescriptionError(f"{where}: {name!r} is not a {causality}")
+                try:
+                    typed.set("start", _format(starts[name], kind))
+                except DescriptionError as e:
+                    raise DescriptionError(f"{where}: {name}: {e}") from None
+                found.add(name)
+        missing = set(starts) - found
+        if missing:
+            raise DescriptionError(f"{where}: no variable {', '.join(sorted(missing))}")
+        if experiment:
+            exp = root.find("DefaultExperiment")
+            if exp is None:
+                exp = ET.SubElement(root, "DefaultExperiment")
+            exp.attrib.update({k: repr(float(v)) for k, v in experiment.items()})
+        if fixed_step is not None and fmi_version == 3:
+            root.find("CoSimulation").set("fixedInternalStepSize", repr(float(fixed_step)))
+        ET.indent(root, "  ")
+        return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+    return edit
