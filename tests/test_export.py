@@ -173,8 +173,13 @@ def test_ssp_archive_is_well_formed(run_dir, kept, in_tmp):
     assert set(comps) == {"player", "plant"}
     links = {(c.startElement, c.startConnector, c.endElement, c.endConnector) for c in ssd.system.connections}
     assert links == {("player", "x_r", "plant", "x_r"), ("player", "u_ff", "plant", "u_ff")}
-    assert '<ssd:Connector name="x_r" kind="output"><ssc:Real unit="um"/>' in ssd_text
-    assert '<ssd:Connector name="u_ff" kind="input"><ssc:Real unit="V"/>' in ssd_text
+    import xml.etree.ElementTree as ET
+    ns = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+          "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon"}
+    root = ET.fromstring(ssd_text)
+    unit = {(c.get("name"), c.get("kind")): c.find("ssc:Real", ns).get("unit")
+            for c in root.iterfind(".//ssd:Connector", ns)}
+    assert unit[("x_r", "output")] == "um" and unit[("u_ff", "input")] == "V"
     assert {u.name for u in ssd.units} == {"um", "V"}
     assert [(p.name, p.value) for p in system_export.ssp_parameter_set(ssp).parameters] == [("plant.noise_seed", "3")]
 

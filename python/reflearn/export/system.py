@@ -5,9 +5,8 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from xml.sax.saxutils import quoteattr
 
 from .reference import PLAYER, UNITS, ExportError, Kept, default_out, load_reference, plant_fmu, player_fmu
 from ..fmi.component import FmuError, VariableMap, connect_signal, declared_unit
@@ -51,72 +50,106 @@ def _wiring(kept: Kept) -> Wiring:
     return Wiring(path, md, links, outputs, outs[0].scale)
 
 
-def _param_element(var, value, ns: str) -> str:
-    """<ns:Real value=.../> or Integer / Boolean, by the FMU variable's type."""
-    tag, text = _typed_value(var.type, value)
-    return f'<{ns}:{tag} value="{text}"/>'
+NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+      "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+      "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+      "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations"}
+for _prefix, _uri in NS.items():
+    ET.register_namespace(_prefix, _uri)
 
 
-def _unit_xml(md, used: set) -> list[str]:
+def _q(tag: str) -> str:
+    """'ssd:Component' -> ElementTree's '{uri}Component'."""
+    prefix, name = tag.split(":")
+    return f"{{{NS[prefix]}}}{name}"
+
+
+@dataclass
+class SspComponent:
+    name: str
+    source: str                    # path of the FMU inside the archive
+    connectors: list               # [(name, "input" | "output", unit or None, "Real" | "Integer")]
+    parameters: dict = field(default_factory=dict)   # variable -> (fmpy type, value)
+    parameter_set: str = "parameters"
+
+
+def _ssp_units(md, used: set, extra: dict) -> list:
+    """[(unit name, BaseUnit attributes)] for the units the connectors use: the plant's
+    definitions, then `extra` (name -> factor to metres) for those it lacks."""
     out = []
     for u in md.unitDefinitions:
         if u.name in used and u.baseUnit is not None:
             b = u.baseUnit
-            attrs = " ".join(f'{k}="{getattr(b, k)}"' for k in ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
-                             if getattr(b, k, 0))
+            attrs = {k: str(getattr(b, k)) for k in ("kg", "m", "s", "A", "K", "mol", "cd", "rad") if getattr(b, k, 0)}
             if b.factor != 1.0:
-                attrs += f' factor="{b.factor!r}"'
-            out.append(f"    <ssc:Unit name={quoteattr(u.name)}><ssc:BaseUnit {attrs}/></ssc:Unit>")
+                attrs["factor"] = repr(b.factor)
+            out.append((u.name, attrs))
+    have = {name for name, _ in out}
+    out += [(n, {"m": "1", "factor": repr(float(f))}) for n, f in extra.items() if n in used and n not in have]
     return out
+
+
+def _ssd_xml(name: str, system: str, description: str, components: list, connections: list, units: list,
+             start: float, stop: float, step: float) -> str:
+    """SystemStructure.ssd (SSP 1.0), built as an XML tree: components with connectors and
+    parameter bindings, connections (a LinearTransformation where the factor is not 1), units
+    and a DefaultExperiment with the OSP fixed-step annotation (libcosim's base step)."""
+    root = ET.Element(_q("ssd:SystemStructureDescription"), version="1.0", name=name, generationTool="reflearn export")
+    sys_el = ET.SubElement(root, _q("ssd:System"), name=system, description=description)
+    elements = ET.SubElement(sys_el, _q("ssd:Elements"))
+    for c in components:
+        comp = ET.SubElement(elements, _q("ssd:Component"), name=c.name, type="application/x-fmu-sharedlibrary",
+                             source=c.source)
+        conns = ET.SubElement(comp, _q("ssd:Connectors"))
+        for cname, kind, unit, typ in c.connectors:
+            ET.SubElement(ET.SubElement(conns, _q("ssd:Connector"), name=cname, kind=kind), _q(f"ssc:{typ}"),
+                          **({"unit": unit} if unit else {}))
+        if c.parameters:
+            pv = ET.SubElement(ET.SubElement(ET.SubElement(comp, _q("ssd:ParameterBindings")),
+                                             _q("ssd:ParameterBinding")), _q("ssd:ParameterValues"))
+            params = ET.SubElement(ET.SubElement(pv, _q("ssv:ParameterSet"), version="1.0", name=c.parameter_set),
+                                   _q("ssv:Parameters"))
+            for var, (typ, value) in c.parameters.items():
+                tag, text = _typed_value(typ, value)
+                ET.SubElement(ET.SubElement(params, _q("ssv:Parameter"), name=var), _q(f"ssv:{tag}"), value=text)
+    conn_el = ET.SubElement(sys_el, _q("ssd:Connections"))
+    for a, ac, b, bc, factor in connections:
+        link = ET.SubElement(conn_el, _q("ssd:Connection"), startElement=a, startConnector=ac, endElement=b,
+                             endConnector=bc)
+        if factor != 1.0:
+            ET.SubElement(link, _q("ssc:LinearTransformation"), factor=repr(float(factor)))
+    units_el = ET.SubElement(root, _q("ssd:Units"))
+    for uname, attrs in units:
+        ET.SubElement(ET.SubElement(units_el, _q("ssc:Unit"), name=uname), _q("ssc:BaseUnit"), **attrs)
+    exp = ET.SubElement(root, _q("ssd:DefaultExperiment"), startTime=repr(float(start)), stopTime=repr(float(stop)))
+    ann = ET.SubElement(ET.SubElement(exp, _q("ssd:Annotations")), _q("ssc:Annotation"), type="com.opensimulationplatform")
+    ET.SubElement(ET.SubElement(ann, _q("osp:Algorithm")), _q("osp:FixedStepAlgorithm"), baseStepSize=repr(float(step)))
+    ET.indent(root, "  ")
+    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+
+
+def _plant_component(wiring: Wiring, source: str, parameters: dict, parameter_set: str) -> SspComponent:
+    variables = {v.name: v for v in wiring.plant_md.modelVariables}
+    connectors = [(var, "input", declared_unit(variables[var]), "Real") for _, var, _ in wiring.links]
+    connectors += [(var, "output", u, "Real") for var, u in wiring.outputs]
+    return SspComponent("plant", source, connectors, {n: (variables[n].type, v) for n, v in parameters.items()},
+                        parameter_set)
+
+
+def _used_units(components: list) -> set:
+    return {u for c in components for _, _, u, _ in c.connectors if u}
 
 
 def system_description(kept: Kept, wiring: Wiring, player_source: str, plant_source: str) -> str:
     """SystemStructure.ssd (SSP 1.0): components player and plant, the plant's parameters of
     the exported iteration, connections x_r (and u_ff) with their units."""
-    variables = {v.name: v for v in wiring.plant_md.modelVariables}
-    unit = lambda name: declared_unit(variables[name])
-    conn = lambda name, kind, u: (f'          <ssd:Connector name={quoteattr(name)} kind="{kind}">'
-                                  f'<ssc:Real{" unit=" + quoteattr(u) if u else ""}/></ssd:Connector>')
-    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
-             '<ssd:SystemStructureDescription xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"',
-             '    xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"',
-             '    xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"',
-             '    xmlns:osp="http://opensimulationplatform.com/SSP/OSPAnnotations"',
-             f'    version="1.0" name={quoteattr(safe_name(kept.run_dir.name) + "_replay")} '
-             'generationTool="reflearn export">',
-             f'  <ssd:System name="replay" description={quoteattr(f"{kept.method}, iteration {kept.iteration}: the learned reference replayed to the closed loop")}>',
-             "    <ssd:Elements>",
-             f'      <ssd:Component name="player" type="application/x-fmu-sharedlibrary" source="{player_source}">',
-             "        <ssd:Connectors>"]
-    lines += [conn(sig, "output", UNITS[sig]) for sig, _, _ in wiring.links]
-    lines += ["        </ssd:Connectors>", "      </ssd:Component>",
-              f'      <ssd:Component name="plant" type="application/x-fmu-sharedlibrary" source="{plant_source}">',
-              "        <ssd:Connectors>"]
-    lines += [conn(var, "input", unit(var)) for _, var, _ in wiring.links]
-    lines += [conn(var, "output", u) for var, u in wiring.outputs]
-    lines.append("        </ssd:Connectors>")
-    if kept.parameters:
-        lines += ["        <ssd:ParameterBindings>", "          <ssd:ParameterBinding>", "            <ssd:ParameterValues>",
-                  f'              <ssv:ParameterSet version="1.0" name="iteration_{kept.iteration}">',
-                  "                <ssv:Parameters>"]
-        lines += [f"                  <ssv:Parameter name={quoteattr(n)}>{_param_element(variables[n], v, 'ssv')}</ssv:Parameter>"
-                  for n, v in kept.parameters.items()]
-        lines += ["                </ssv:Parameters>", "              </ssv:ParameterSet>",
-                  "            </ssd:ParameterValues>", "          </ssd:ParameterBinding>", "        </ssd:ParameterBindings>"]
-    lines += ["      </ssd:Component>", "    </ssd:Elements>", "    <ssd:Connections>"]
-    for sig, var, scale in wiring.links:
-        head = f'      <ssd:Connection startElement="player" startConnector="{sig}" endElement="plant" endConnector={quoteattr(var)}'
-        lines.append(head + "/>" if scale == 1.0 else
-                     head + f'><ssc:LinearTransformation factor="{scale!r}"/></ssd:Connection>')
-    lines += ["    </ssd:Connections>", "  </ssd:System>", "  <ssd:Units>"]
-    used = {UNITS[s] for s, _, _ in wiring.links} | {unit(v) for _, v, _ in wiring.links} | {u for _, u in wiring.outputs}
-    lines += _unit_xml(wiring.plant_md, used - {None})
-    lines += ["  </ssd:Units>",
-              f'  <ssd:DefaultExperiment startTime="{float(kept.t[0])!r}" stopTime="{float(kept.t[-1])!r}">',
-              '    <ssd:Annotations><ssc:Annotation type="com.opensimulationplatform"><osp:Algorithm>'
-              f'<osp:FixedStepAlgorithm baseStepSize="{kept.step!r}"/></osp:Algorithm></ssc:Annotation></ssd:Annotations>',
-              "  </ssd:DefaultExperiment>", "</ssd:SystemStructureDescription>", ""]
-    return "\n".join(lines)
+    player = SspComponent("player", player_source, [(sig, "output", UNITS[sig], "Real") for sig, _, _ in wiring.links])
+    plant = _plant_component(wiring, plant_source, kept.parameters, f"iteration_{kept.iteration}")
+    components = [player, plant]
+    return _ssd_xml(safe_name(kept.run_dir.name) + "_replay", "replay",
+                    f"{kept.method}, iteration {kept.iteration}: the learned reference replayed to the closed loop",
+                    components, [("player", sig, "plant", var, scale) for sig, var, scale in wiring.links],
+                    _ssp_units(wiring.plant_md, _used_units(components), {}), kept.t[0], kept.t[-1], kept.step)
 
 
 def _osp_xml(start: float, step: float, simulators: list, connections: list) -> str:
@@ -260,60 +293,17 @@ def learning_system_description(task, wiring: Wiring, learner_source: str, plant
     plant's parameters of the run's iteration 1, the units, and a DefaultExperiment over
     `repetitions` repetitions of the task (time runs on, the plant is not reset)."""
     kept = task.start
-    variables = {v.name: v for v in wiring.plant_md.modelVariables}
-    unit = lambda name: declared_unit(variables[name])
-    conn = lambda name, kind, u, typ="Real": (
-        f'          <ssd:Connector name={quoteattr(name)} kind="{kind}">'
-        f'<ssc:{typ}{" unit=" + quoteattr(u) if u else ""}/></ssd:Connector>')
-    links = _learning_links(task, wiring)
-    stop = len(kept.t) * repetitions * kept.step
-    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
-             '<ssd:SystemStructureDescription xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"',
-             '    xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"',
-             '    xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"',
-             '    xmlns:osp="http://opensimulationplatform.com/SSP/OSPAnnotations"',
-             f'    version="1.0" name={quoteattr(safe_name(kept.run_dir.name) + "_learning")} '
-             'generationTool="reflearn export">',
-             f'  <ssd:System name="learning" description={quoteattr(f"{kept.method}: the learner FMU and the plant in a loop, {repetitions} repetitions of {len(kept.t)} samples from the run iteration 1 reference")}>',
-             "    <ssd:Elements>",
-             f'      <ssd:Component name="learner" type="application/x-fmu-sharedlibrary" source="{learner_source}">',
-             "        <ssd:Connectors>", conn("x", "input", task.unit)]
-    lines += [conn(sig, "output", task.unit if sig == "x_r" else "V") for sig, _, _ in wiring.links]
-    lines += [conn("e_rms_last", "output", task.unit), conn("repetition", "output", None, "Integer"),
-              "        </ssd:Connectors>", "      </ssd:Component>",
-              f'      <ssd:Component name="plant" type="application/x-fmu-sharedlibrary" source="{plant_source}">',
-              "        <ssd:Connectors>"]
-    lines += [conn(var, "input", unit(var)) for _, var, _ in wiring.links]
-    lines += [conn(var, "output", u) for var, u in wiring.outputs]
-    lines.append("        </ssd:Connectors>")
-    params = kept.parameters
-    if params:
-        lines += ["        <ssd:ParameterBindings>", "          <ssd:ParameterBinding>", "            <ssd:ParameterValues>",
-                  '              <ssv:ParameterSet version="1.0" name="iteration_1">',
-                  "                <ssv:Parameters>"]
-        lines += [f"                  <ssv:Parameter name={quoteattr(n)}>{_param_element(variables[n], v, 'ssv')}</ssv:Parameter>"
-                  for n, v in params.items()]
-        lines += ["                </ssv:Parameters>", "              </ssv:ParameterSet>",
-                  "            </ssd:ParameterValues>", "          </ssd:ParameterBinding>", "        </ssd:ParameterBindings>"]
-    lines += ["      </ssd:Component>", "    </ssd:Elements>", "    <ssd:Connections>"]
-    for a, ac, b, bc, factor, _ in links:
-        head = (f'      <ssd:Connection startElement="{a}" startConnector={quoteattr(ac)} '
-                f'endElement="{b}" endConnector={quoteattr(bc)}')
-        lines.append(head + "/>" if factor == 1.0 else
-                     head + f'><ssc:LinearTransformation factor="{factor!r}"/></ssd:Connection>')
-    lines += ["    </ssd:Connections>", "  </ssd:System>", "  <ssd:Units>"]
-    used = {u for *_, us in links for u in us} | {u for _, u in wiring.outputs}
-    um = '    <ssc:Unit name="um"><ssc:BaseUnit m="1" factor="1e-06"/></ssc:Unit>'
-    plant_units = _unit_xml(wiring.plant_md, used - {None})
-    if not any('name="um"' in u for u in plant_units):
-        plant_units.insert(0, um)
-    lines += plant_units
-    lines += ["  </ssd:Units>",
-              f'  <ssd:DefaultExperiment startTime="0.0" stopTime="{float(stop)!r}">',
-              '    <ssd:Annotations><ssc:Annotation type="com.opensimulationplatform"><osp:Algorithm>'
-              f'<osp:FixedStepAlgorithm baseStepSize="{kept.step!r}"/></osp:Algorithm></ssc:Annotation></ssd:Annotations>',
-              "  </ssd:DefaultExperiment>", "</ssd:SystemStructureDescription>", ""]
-    return "\n".join(lines)
+    connectors = [("x", "input", task.unit, "Real")]
+    connectors += [(sig, "output", task.unit if sig == "x_r" else "V", "Real") for sig, _, _ in wiring.links]
+    connectors += [("e_rms_last", "output", task.unit, "Real"), ("repetition", "output", None, "Integer")]
+    components = [SspComponent("learner", learner_source, connectors),
+                  _plant_component(wiring, plant_source, kept.parameters, "iteration_1")]
+    links = [link[:5] for link in _learning_links(task, wiring)]
+    return _ssd_xml(safe_name(kept.run_dir.name) + "_learning", "learning",
+                    f"{kept.method}: the learner FMU and the plant in a loop, {repetitions} repetitions of "
+                    f"{len(kept.t)} samples from the run iteration 1 reference", components, links,
+                    _ssp_units(wiring.plant_md, _used_units(components), {"um": 1e-6}), 0.0,
+                    len(kept.t) * repetitions * kept.step, kept.step)
 
 
 def learning_osp_description(task, wiring: Wiring, learner_source: str, plant_source: str) -> str:
