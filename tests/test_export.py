@@ -294,3 +294,19 @@ def test_player_rejects_a_bad_table(run_dir, in_tmp, capfd):
         simulate_fmu(str(bad))
     out = capfd.readouterr()
     assert "row 2 is at t = 0.0001 s, expected 0.00015 s" in out.out + out.err
+
+
+def test_exports_leave_no_temporary_files_and_honour_the_umask(run_dir, in_tmp):
+    import os
+    import stat
+    out = in_tmp / "exports"
+    old = os.umask(0o027)
+    try:
+        files = [export.export_reference(run_dir, "csv", out / "r.csv"), export.export_reference(run_dir, "mat", out / "r.mat"),
+                 export.export_reference(run_dir, "fmu", out / "r.fmu"),
+                 system_export.export_system(run_dir, "ssp", out / "r.ssp")]
+    finally:
+        os.umask(old)
+    left = sorted(p.name for p in out.iterdir())
+    assert left == ["r.csv", "r.csv.json", "r.fmu", "r.mat", "r.ssp"], left
+    assert all(stat.S_IMODE(f.stat().st_mode) == 0o640 for f in files)

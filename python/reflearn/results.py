@@ -12,6 +12,7 @@ results/<run>/
 """
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
@@ -28,23 +29,38 @@ def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode())
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write a file so that a reader sees the old or the new one, never half of it."""
+def _umask() -> int:
+    mask = os.umask(0)          # the only way to read it: set and restore
+    os.umask(mask)
+    return mask
+
+
+@contextlib.contextmanager
+def atomic_output(path: Path):
+    """The one way this package replaces a file: yields a temporary path beside `path` (hidden,
+    `.NAME.*.tmp`, which `--resume` cleans up after a kill) to write; when the block ends
+    without an error it becomes `path` (a reader sees the old or the new file, never half of
+    it, with the umask's mode), otherwise it is removed."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
     try:
-        with os.fdopen(fd, "wb") as f:
+        yield Path(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())     # what open() gives a new file; mkstemp gives 0600
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write a file so that a reader sees the old or the new one, never half of it."""
+    with atomic_output(path) as tmp:
+        with open(tmp, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
 
 
 def write_json(path: Path, data) -> None:

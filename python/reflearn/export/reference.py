@@ -20,7 +20,7 @@ import numpy as np
 from ..fmi import build as fmubuild
 from ..fmi.description import editor
 from ..master import noise_seed_for
-from ..results import read_signals, safe_name
+from ..results import atomic_output, atomic_write_text, read_signals, safe_name
 from ..wiring import resolve_fmu
 
 UNITS = {"time": "s", "x_r": "um", "u_ff": "V"}
@@ -159,15 +159,18 @@ def write_csv(kept: Kept, out: Path) -> Path:
     """time,x_r,u_ff (the plant's input names; units s, um, V), rows with 17 significant digits
     (exact float64): fmpy.util.read_csv and `fmpy simulate --input-file` read it as it is.
     Units and provenance go beside it, in OUT.json."""
-    lines = ["time,x_r,u_ff"]
-    lines += [f"{a!r},{b!r},{c!r}" for a, b, c in zip(kept.t.tolist(), kept.x_r.tolist(), kept.u_ff.tolist())]
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text("\n".join(lines) + "\n")
-    out.with_name(out.name + ".json").write_text(json.dumps(
+    atomic_write_text(out, _csv_text(kept))
+    atomic_write_text(out.with_name(out.name + ".json"), json.dumps(
         {"units": UNITS, "run": str(kept.run_dir), "method": kept.method, "iteration": kept.iteration,
          "sample_time_s": kept.step, "hold": "sample and hold: row k from t_k to t_k+1"}, indent=2) + "\n")
     return out
+
+
+def _csv_text(kept: Kept) -> str:
+    lines = ["time,x_r,u_ff"]
+    lines += [f"{a!r},{b!r},{c!r}" for a, b, c in zip(kept.t.tolist(), kept.x_r.tolist(), kept.u_ff.tolist())]
+    return "\n".join(lines) + "\n"
 
 
 def write_mat(kept: Kept, out: Path) -> Path:
@@ -184,8 +187,8 @@ def write_mat(kept: Kept, out: Path) -> Path:
                  "hold": "sample and hold: x_r(t) = x_r(k) for t_k <= t < t_k+1"},
     }
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    savemat(out, data, do_compression=True, oned_as="column")
+    with atomic_output(out) as tmp:
+        savemat(tmp, data, do_compression=True, oned_as="column")
     return out
 
 
@@ -202,13 +205,7 @@ def player_fmu(kept: Kept, out: Path, fmi_version: int = 2) -> Path:
     and a DefaultExperiment that spans it."""
     fmubuild.build_all(log=lambda *_: None)
     template = fmubuild.fmu_path(PLAYER, fmi_version)
-    table = Path(out).with_name(Path(out).name + ".table.tmp")
-    try:
-        write_csv(kept, table)
-        data = table.read_bytes()
-    finally:
-        table.unlink(missing_ok=True)
-    return fmubuild.repack(template, out, {TABLE: data}, _default_experiment(kept, fmi_version))
+    return fmubuild.repack(template, out, {TABLE: _csv_text(kept).encode()}, _default_experiment(kept, fmi_version))
 
 
 def default_out(kept: Kept, suffix: str) -> Path:

@@ -3,6 +3,7 @@ the reference-player FMU, the run's plant FMU, their connections, parameters and
 as an OSP system structure, for fmpy's SSP support, libcosim and other SSP tools."""
 from __future__ import annotations
 
+import tempfile
 import xml.etree.ElementTree as ET
 import zipfile
 from dataclasses import dataclass, field
@@ -10,7 +11,7 @@ from pathlib import Path
 
 from .reference import PLAYER, UNITS, ExportError, Kept, default_out, load_reference, plant_fmu, player_fmu
 from ..fmi.component import FmuError, VariableMap, connect_signal, declared_unit
-from ..results import safe_name
+from ..results import atomic_output, atomic_write_bytes, atomic_write_text, safe_name
 
 SYSTEM_KINDS = ("ssp", "osp")
 
@@ -204,6 +205,27 @@ def osp_description(kept: Kept, wiring: Wiring, player_source: str, plant_source
                     [link[:4] for link in links])
 
 
+def _write_system(kind: str, out: Path, component: str, write_component, plant_path: Path, plant_name: str,
+                  osp_xml, ssd_xml) -> Path:
+    """A two-FMU system on disk. kind "osp": the folder `out` with OspSystemStructure.xml and the
+    FMUs (returns the XML file); "ssp": the archive `out` (SystemStructure.ssd, resources/*.fmu),
+    written atomically. write_component(path) writes the non-plant FMU (COMPONENT.fmu);
+    osp_xml / ssd_xml(component source, plant source) give the descriptions."""
+    comp_name = component + ".fmu"
+    if kind == "osp":
+        write_component(out / comp_name)
+        atomic_write_bytes(out / plant_name, plant_path.read_bytes())
+        atomic_write_text(out / "OspSystemStructure.xml", osp_xml(comp_name, plant_name))
+        return out / "OspSystemStructure.xml"
+    with tempfile.TemporaryDirectory() as tmp, atomic_output(out) as partial:
+        write_component(Path(tmp) / comp_name)
+        with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
+            z.writestr("SystemStructure.ssd", ssd_xml(f"resources/{comp_name}", f"resources/{plant_name}"))
+            z.write(Path(tmp) / comp_name, f"resources/{comp_name}")
+            z.write(plant_path, f"resources/{plant_name}")
+    return out
+
+
 def export_system(run_dir, kind: str = "ssp", out=None, iteration: int | None = None,
                   method: str | None = None) -> Path:
     """The player FMU (FMI 2.0) with the reference, wired to the run's plant FMU (FMI 2.0).
@@ -219,28 +241,9 @@ def export_system(run_dir, kind: str = "ssp", out=None, iteration: int | None = 
     if plant_name == PLAYER + ".fmu":
         plant_name = "plant_" + plant_name
     out = Path(out) if out else default_out(kept, ".ssp" if kind == "ssp" else "_osp")
-    if kind == "osp":
-        out.mkdir(parents=True, exist_ok=True)
-        player_fmu(kept, out / (PLAYER + ".fmu"), 2)
-        (out / plant_name).write_bytes(wiring.plant_path.read_bytes())
-        xml = out / "OspSystemStructure.xml"
-        xml.write_text(osp_description(kept, wiring, PLAYER + ".fmu", plant_name))
-        return xml
-    out.parent.mkdir(parents=True, exist_ok=True)
-    player = out.with_name(out.name + ".player.tmp")
-    partial = out.with_name(out.name + ".part")
-    try:
-        player_fmu(kept, player, 2)
-        ssd = system_description(kept, wiring, f"resources/{PLAYER}.fmu", f"resources/{plant_name}")
-        with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
-            z.writestr("SystemStructure.ssd", ssd)
-            z.write(player, f"resources/{PLAYER}.fmu")
-            z.write(wiring.plant_path, f"resources/{plant_name}")
-        partial.replace(out)
-    finally:
-        player.unlink(missing_ok=True)
-        partial.unlink(missing_ok=True)
-    return out
+    return _write_system(kind, out, PLAYER, lambda path: player_fmu(kept, path, 2), wiring.plant_path, plant_name,
+                         lambda a, b: osp_description(kept, wiring, a, b),
+                         lambda a, b: system_description(kept, wiring, a, b))
 
 
 def ssp_parameter_set(ssp: str | Path):
@@ -338,25 +341,6 @@ def export_learning_system(run_dir, kind: str = "ssp", out=None, method: str | N
         plant_name = "plant_" + plant_name
     base = task.start.run_dir / "export" / f"{safe_name(task.start.method)}_learning"
     out = Path(out) if out else Path(str(base) + (".ssp" if kind == "ssp" else "_osp"))
-    if kind == "osp":
-        out.mkdir(parents=True, exist_ok=True)
-        write_learner(task, out / (LEARNER + ".fmu"), 2, reps)
-        (out / plant_name).write_bytes(wiring.plant_path.read_bytes())
-        xml = out / "OspSystemStructure.xml"
-        xml.write_text(learning_osp_description(task, wiring, LEARNER + ".fmu", plant_name))
-        return xml
-    out.parent.mkdir(parents=True, exist_ok=True)
-    learner = out.with_name(out.name + ".learner.tmp")
-    partial = out.with_name(out.name + ".part")
-    try:
-        write_learner(task, learner, 2, reps)
-        ssd = learning_system_description(task, wiring, f"resources/{LEARNER}.fmu", f"resources/{plant_name}", reps)
-        with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
-            z.writestr("SystemStructure.ssd", ssd)
-            z.write(learner, f"resources/{LEARNER}.fmu")
-            z.write(wiring.plant_path, f"resources/{plant_name}")
-        partial.replace(out)
-    finally:
-        learner.unlink(missing_ok=True)
-        partial.unlink(missing_ok=True)
-    return out
+    return _write_system(kind, out, LEARNER, lambda path: write_learner(task, path, 2, reps), wiring.plant_path,
+                         plant_name, lambda a, b: learning_osp_description(task, wiring, a, b),
+                         lambda a, b: learning_system_description(task, wiring, a, b, reps))

@@ -10,7 +10,6 @@ An FMU is rebuilt only when one of its inputs is newer than the archive.
 from __future__ import annotations
 
 import hashlib
-import os
 import shutil
 import subprocess
 import tempfile
@@ -22,6 +21,8 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import fmpy
+
+from ..results import atomic_output
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
 FMU_SOURCE_DIR = REPO_ROOT / "fmus"
@@ -341,15 +342,12 @@ def build_fmu(spec: ModelSpec, fmi_version: int, out_dir: Path, targets: list[st
             bindir = stage / "binaries" / folder
             bindir.mkdir(parents=True)
             _compile([src / f for f in c_files], [src, FMI_HEADERS], compiler, bindir / (spec.name + suffix))
-        out.parent.mkdir(parents=True, exist_ok=True)
-        partial = out.with_suffix(f".fmu.{os.getpid()}.part")   # unique: two processes may build at once
-        with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
+        with atomic_output(out) as partial, zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
             for p in sorted(stage.rglob("*")):
                 if p.is_file():   # fixed timestamps: the same sources give the same bytes (and sha256)
                     info = zipfile.ZipInfo(p.relative_to(stage).as_posix(), date_time=(1980, 1, 1, 0, 0, 0))
                     info.external_attr = 0o644 << 16
                     z.writestr(info, p.read_bytes(), zipfile.ZIP_DEFLATED)
-        partial.replace(out)
     return out
 
 
@@ -408,10 +406,8 @@ def build_stepper(force: bool = False, log=print) -> Path | None:
     if shutil.which("gcc") is None:
         log("reflearn build: gcc not found: the master steps FMUs from Python (slower)")
         return None
-    STEPPER_LIB.parent.mkdir(parents=True, exist_ok=True)
-    tmp = STEPPER_LIB.with_suffix(f".so.{os.getpid()}.part")
-    _compile([STEPPER_SOURCE], [], "gcc", tmp)
-    tmp.replace(STEPPER_LIB)
+    with atomic_output(STEPPER_LIB) as tmp:
+        _compile([STEPPER_SOURCE], [], "gcc", tmp)
     log(f"{STEPPER_LIB.name}: built")
     return STEPPER_LIB
 
@@ -428,10 +424,9 @@ def repack(fmu: Path, out: Path, resources: dict[str, bytes], edit_description=N
     edit_description: optional function modelDescription.xml text -> text (e.g. the
     DefaultExperiment of the data put in the resources). Written atomically."""
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    partial = out.with_name(out.name + ".part")
     added = {f"resources/{name}": data for name, data in resources.items()}
-    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as dst:
+    with atomic_output(out) as partial, zipfile.ZipFile(fmu) as src, \
+            zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as dst:
         for info in src.infolist():
             if info.filename in added:
                 continue
@@ -441,5 +436,4 @@ def repack(fmu: Path, out: Path, resources: dict[str, bytes], edit_description=N
             dst.writestr(info, data)
         for name, data in added.items():
             dst.writestr(name, data)
-    partial.replace(out)
     return out

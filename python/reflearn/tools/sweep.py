@@ -70,7 +70,7 @@ import numpy as np
 
 from .. import scenario
 from ..report import save_figure as _save
-from ..results import atomic_write_text, write_json
+from ..results import atomic_output, atomic_write_text, write_json
 from ..scenario import ScenarioError
 from ..dnn.store import ensure_model, model_key
 from ..fmi import build as fmubuild
@@ -390,9 +390,8 @@ def write_table(rows: list[dict], out: Path) -> list[Path]:
                                 else int(v) for v in vals])
         else:
             data[c] = pa.array(["" if v is None else str(v) for v in vals])
-    tmp = out / ".sweep.parquet.tmp"
-    pq.write_table(pa.table(data), tmp)
-    tmp.replace(out / "sweep.parquet")
+    with atomic_output(out / "sweep.parquet") as tmp:
+        pq.write_table(pa.table(data), tmp)
     return paths + [out / "sweep.parquet"]
 
 
