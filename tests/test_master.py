@@ -157,3 +157,11 @@ def test_run_exits_1_when_a_method_failed(in_tmp):
     proc = reflearn("run", str(SCEN / "baseline_pid.toml"), "--quiet", "--set", f'plant.fmu="{fmu}"',
                     "--set", "trajectory.duration=0.3", cwd=in_tmp)
     assert proc.returncode == 1 and "NaN or Inf" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_the_key_table_in_scenarios_readme_is_the_schema():
+    from reflearn.scenario import key_table
+    text = (REPO / "scenarios" / "README.md").read_text()
+    start = text.index("-->\n", text.index("<!-- keys:")) + 4
+    assert text[start:text.index("\n<!-- end of keys -->")] == key_table()
+    assert "`method[].learner_fmu`" in key_table() and "`trial.sample_time`" in key_table()

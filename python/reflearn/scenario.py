@@ -48,10 +48,11 @@ SCHEMA = {
                          "(real sensor noise does not repeat; identical noise would be learnt as if it were signal)"),
     },
     "plant": {
-        "fmu": F((str,), "bundled:PiezoStage", doc="'bundled:NAME' or a path to a vendor FMU"),
+        "fmu": F((str,), "bundled:PiezoStage", doc="bundled:PiezoStage, bundled:VendorStage, or a path to a vendor FMU"),
         "fmi_version": F((int,), 2, choices=(2, 3), doc="which bundled FMU to use"),
         "step": F(NUM, 0.0, doc="communication step [s] (0: the FMU's DefaultExperiment stepSize)", min=0),
-        "map": F((dict,), {}, doc="our signal -> FMU variable name, or {name, scale}"),
+        "map": F((dict,), {}, doc="our signal (x_r, x, u_ff, d, x_true, u) -> FMU variable name, or {name, scale} "
+                 "with value_fmu = value_ours * scale; without a scale the declared unit gives it"),
         "parameters": F((dict,), {}, doc="FMU parameter name -> value"),
         "isolate": F((str,), "auto", choices=("auto", "on", "off"),
                      doc="run the plant FMU in a child process (auto: for every FMU that is not bundled)"),
@@ -73,7 +74,8 @@ SCHEMA = {
         "name": F((str,), required=True, doc="label in tables and plots"),
         "generator": F((str,), "identity", choices=("identity", "dnn", "forward_dnn", "fmu"),
                        doc="offline generator: x_r = x_d, the DNN, the Forward-DNN feedforward, or a generator FMU"),
-        "model": F((str,), "", doc="DNN model folder (generator = 'dnn'); trained first if absent"),
+        "model": F((str,), "", doc="DNN model folder (generator = 'dnn'; default models/dnn-HASH); trained first "
+                   "if absent"),
         "reuse_model": F((bool,), False, doc="use `model` even if it was trained on another plant or data set "
                          "(robustness studies); the mismatch is written to metrics.json"),
         "generator_fmu": F((str,), "", doc="generator FMU path (generator = 'fmu')"),
@@ -81,7 +83,8 @@ SCHEMA = {
                      doc="online learner between iterations; fmu: the C learner FMU (learner_fmu)"),
         "learner_fmu": F((str,), "bundled:ReferenceLearner", doc="learner = fmu: the learner FMU (path or "
                          "bundled:NAME); learner_options are its parameters, method = rbfnn, ilc_reference or ilc_uff"),
-        "learner_options": F((dict,), {}, doc="hyper-parameters of the learner (see its docs)"),
+        "learner_options": F((dict,), {}, doc="keyword arguments of RbfnnLearner / IlcLearner; for learner = fmu "
+                             "the FMU's parameters (fmus/ReferenceLearner/README.md)"),
         "parameters": F((dict,), {}, doc="plant parameters for this method only"),
         "iterations": F((int,), 0, doc="iterations for this method (0: run.iterations)", min=0),
     }],
@@ -115,7 +118,8 @@ SCHEMA = {
         "saturation_time": F(NUM, 0.001, doc="a recorded signal flat at its extreme this long while the reference "
                              "moves counts as saturated [s]", min=0),
         "recording": F((dict,), required=True, doc="the recording's columns (or .mat variables): x (required), x_r, u, "
-                       "time, each a name or {name, unit, scale}; sample_time [s] when there is no time column"),
+                       "time, each a name or {name, unit, scale}; sample_time [s] when there is no time column; "
+                       "offset [s]: a known trigger offset, where no set point is recorded"),
         "limits": F((dict,), required=True, doc="stroke = [low, high] [um], max_rate [um/s]: a reference never "
                     "leaves them"),
     },
@@ -371,3 +375,31 @@ def load(path: str | Path, overrides: list[str] = ()) -> dict:
 
 def digest(resolved: dict) -> str:
     return hashlib.sha256(json.dumps(resolved, sort_keys=True).encode()).hexdigest()
+
+
+def _show(value) -> str:
+    if isinstance(value, str):
+        return f'`"{value}"`' if value else '`""`'
+    if isinstance(value, bool):
+        return f"`{str(value).lower()}`"
+    return f"`{json.dumps(value)}`".replace('{"', "{").replace('": ', " = ").replace(', "', ", ")
+
+
+def key_table() -> str:
+    """Every scenario key with its type, default, allowed values and description, as the
+    markdown table scenarios/README.md shows (generated from SCHEMA; a test keeps them equal)."""
+    rows = ["| key | type | default | allowed | what |", "|---|---|---|---|---|"]
+    for section, fields in SCHEMA.items():
+        many = isinstance(fields, list)
+        for key, f in (fields[0] if many else fields).items():
+            types = "number" if set(f.types) == {int, float} else " or ".join(
+                {int: "integer", float: "number", str: "string", bool: "boolean", dict: "table", list: "array"}[t]
+                for t in f.types)
+            allowed = ", ".join(_show(c) for c in f.choices) if f.choices else (f">= {f.min:g}" if f.min is not None else "")
+            rows.append(f"| `{section}{'[]' if many else ''}.{key}` | {types} | "
+                        f"{'required' if f.required else _show(f.default)} | {allowed} | {f.doc.replace('|', '/')} |")
+    return "\n".join(rows)
+
+
+if __name__ == "__main__":      # `python -m reflearn.scenario`: the key table of scenarios/README.md
+    print(key_table())
