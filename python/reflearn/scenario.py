@@ -181,6 +181,44 @@ def _check_map(file, table: dict) -> dict:
     return out
 
 
+def _check_recorded_signal(file, sig: str, entry) -> dict:
+    """One [trial.recording] column: {name, unit, scale} (scale: to our unit)."""
+    key = f"trial.recording.{sig}"
+    if sig not in RECORDED_SIGNALS:
+        raise ScenarioError(file, key, f"unknown signal (expected one of: {', '.join(RECORDED_SIGNALS)}, "
+                            "sample_time, offset)")
+    entry = {"name": entry} if isinstance(entry, str) else entry
+    if not isinstance(entry, dict) or set(entry) - {"name", "unit", "scale"} or not isinstance(
+            entry.get("name"), str) or not entry["name"]:
+        raise ScenarioError(file, key, "expected a column name or a table {name = \"...\", unit = \"...\"}")
+    units = TIME_UNITS if sig == "time" else {"V": 1.0} if sig == "u" else {**LENGTH_UNITS, "V": None}
+    unit = entry.get("unit", {"time": "s", "u": "V"}.get(sig, "um"))
+    if not isinstance(unit, str) or unit not in units:
+        raise ScenarioError(file, key + ".unit", f"expected one of {', '.join(units)}, got {unit!r}")
+    scale = entry.get("scale", units[unit])
+    if scale is None or isinstance(scale, bool) or not isinstance(scale, NUM) or not 0 < abs(scale) < float("inf"):
+        raise ScenarioError(file, key + ".scale", "a position in V needs scale = um per V (a non-zero number)"
+                            if unit == "V" else f"expected a non-zero number, got {scale!r}")
+    return {"name": entry["name"], "unit": unit, "scale": float(scale)}
+
+
+def _check_limits(file, limits: dict) -> dict:
+    """[trial.limits]: stroke = [low, high] [um] and max_rate [um/s]."""
+    for key in limits:
+        if key not in ("stroke", "max_rate"):
+            raise ScenarioError(file, f"trial.limits.{key}", "unknown key (expected stroke, max_rate)")
+    v = limits.get("stroke")
+    if not (isinstance(v, list) and len(v) == 2 and all(isinstance(a, NUM) and not isinstance(a, bool) for a in v)
+            and -float("inf") < v[0] < v[1] < float("inf")):
+        raise ScenarioError(file, "trial.limits.stroke", f"expected [low, high] with low < high, got {v!r}")
+    limits["stroke"] = [float(v[0]), float(v[1])]
+    rate = limits.get("max_rate")
+    if isinstance(rate, bool) or not isinstance(rate, NUM) or not 0 < rate < float("inf"):
+        raise ScenarioError(file, "trial.limits.max_rate", f"expected a positive number [um/s], got {rate!r}")
+    limits["max_rate"] = float(rate)
+    return limits
+
+
 def _check_trial(file, trial: dict) -> dict:
     """[trial]'s nested tables: the recording's columns with their units, and the stage's limits."""
     rec, out = dict(trial["recording"]), {}
@@ -191,23 +229,7 @@ def _check_trial(file, trial: dict) -> dict:
     if isinstance(sample_time, bool) or not isinstance(sample_time, NUM) or not 0 <= sample_time < float("inf"):
         raise ScenarioError(file, "trial.recording.sample_time", f"expected a number >= 0 [s], got {sample_time!r}")
     for sig, entry in rec.items():
-        key = f"trial.recording.{sig}"
-        if sig not in RECORDED_SIGNALS:
-            raise ScenarioError(file, key, f"unknown signal (expected one of: {', '.join(RECORDED_SIGNALS)}, "
-                                "sample_time, offset)")
-        entry = {"name": entry} if isinstance(entry, str) else entry
-        if not isinstance(entry, dict) or set(entry) - {"name", "unit", "scale"} or not isinstance(
-                entry.get("name"), str) or not entry["name"]:
-            raise ScenarioError(file, key, "expected a column name or a table {name = \"...\", unit = \"...\"}")
-        units = TIME_UNITS if sig == "time" else {"V": 1.0} if sig == "u" else {**LENGTH_UNITS, "V": None}
-        unit = entry.get("unit", {"time": "s", "u": "V"}.get(sig, "um"))
-        if not isinstance(unit, str) or unit not in units:
-            raise ScenarioError(file, key + ".unit", f"expected one of {', '.join(units)}, got {unit!r}")
-        scale = entry.get("scale", units[unit])
-        if scale is None or isinstance(scale, bool) or not isinstance(scale, NUM) or not 0 < abs(scale) < float("inf"):
-            raise ScenarioError(file, key + ".scale", "a position in V needs scale = um per V (a non-zero number)"
-                                if unit == "V" else f"expected a non-zero number, got {scale!r}")
-        out[sig] = {"name": entry["name"], "unit": unit, "scale": float(scale)}
+        out[sig] = _check_recorded_signal(file, sig, entry)
     if "x" not in out:
         raise ScenarioError(file, "trial.recording.x", "missing: the column of the measured position")
     if "time" not in out and not sample_time:
@@ -223,21 +245,7 @@ def _check_trial(file, trial: dict) -> dict:
     out["sample_time"] = float(sample_time)
     out["offset"] = None if offset is None else float(offset)
     trial["recording"] = out
-    limits = dict(trial["limits"])
-    for key in limits:
-        if key not in ("stroke", "max_rate"):
-            raise ScenarioError(file, f"trial.limits.{key}", "unknown key (expected stroke, max_rate)")
-    for key in ("stroke",):
-        v = limits.get(key)
-        if not (isinstance(v, list) and len(v) == 2 and all(isinstance(a, NUM) and not isinstance(a, bool) for a in v)
-                and -float("inf") < v[0] < v[1] < float("inf")):
-            raise ScenarioError(file, f"trial.limits.{key}", f"expected [low, high] with low < high, got {v!r}")
-        limits[key] = [float(v[0]), float(v[1])]
-    rate = limits.get("max_rate")
-    if isinstance(rate, bool) or not isinstance(rate, NUM) or not 0 < rate < float("inf"):
-        raise ScenarioError(file, "trial.limits.max_rate", f"expected a positive number [um/s], got {rate!r}")
-    limits["max_rate"] = float(rate)
-    trial["limits"] = limits
+    trial["limits"] = _check_limits(file, dict(trial["limits"]))
     if not 0 < trial["sample_time"] < float("inf"):
         raise ScenarioError(file, "trial.sample_time", "must be a positive number of seconds")
     for key in ("table_resolution", "table_um_per_volt", "trigger_window", "lead_in", "lead_out", "max_growth",
