@@ -1,2 +1,2 @@
 """Hosting FMUs: the FMU component the master steps (C inner loop), crash isolation in a child
-process, safe archive extraction, building our FMUs from fmus/, and the libcosim host."""
+process, safe archive extraction, building our FMUs from fmus/, editing built descriptions, libcosim."""

@@ -1,2 +1,2 @@
-"""The online learners of the method: per-point RBFNN (Eq. 22), P-type ILC, their divergence
-guard and the zero-phase filters they share; each takes an iteration and returns the next command."""
+"""The online learners of the method: per-point RBFNN (Eq. 22), P-type ILC, the C learner FMU behind
+the same interface, their divergence guard and zero-phase filters; each maps an iteration to the next command."""

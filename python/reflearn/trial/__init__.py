@@ -1,4 +1,5 @@
-"""Learning on a real stage, trial by trial, from recorded files (`reflearn trial`).
+"""Learning on a real stage, trial by trial, from recorded files (`reflearn trial`): recordings read
+and aligned, reference tables written within the stage's limits, the trial folder's state.
 
 A stage whose controller cannot host an FMU offers a wave generator (a table of set points)
 and a data recorder (the measured position afterwards). This subpackage closes the learning
@@ -13,4 +14,5 @@ loop through those files:
 - state: the trial folder: which trial comes next, the learner's state, the recordings
   already used; written atomically, refusing duplicates and old recordings.
 - session: the commands `trial start | update | status | excite`.
+- training: the offline DNN from the recordings of `trial excite`'s tables.
 """
