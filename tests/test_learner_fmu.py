@@ -442,7 +442,7 @@ def test_bad_parameters_give_errors_with_a_message(learner, task, tmp_path):
     _expect_error(h, lambda: h.init(Ts=TS), "the time column must advance by Ts")
     h.close()
     h = Host(fmu, tmp_path, tab, name="step").init(Ts=TS)
-    _expect_error(h, lambda: h.s.doStep(0.0, 1.5 * TS), "not a whole multiple of the sample time")
+    _expect_error(h, lambda: h.s.doStep(0.0, 0.0), "communication step 0 s: it must be > 0")
     h.close()
 
 

@@ -194,10 +194,12 @@ def test_illegal_calls_return_errors_with_a_message(fmus):
     s.enterInitializationMode()
     s.exitInitializationMode()
     with pytest.raises(FMICallException):
-        s.doStep(0.0, 1.5 * TS)                            # not a multiple of Ts
+        s.doStep(0.0, -TS)                                 # not > 0
+    with pytest.raises(FMICallException):
+        s.doStep(TS, TS)                                   # not where the FMU is
     with pytest.raises(FMICallException):
         s.setReal([vr["Ts"]], [2e-4])                      # fixed parameter after initialisation
-    s.doStep(0.0, 10 * TS)                                 # whole multiples are fine
+    s.doStep(0.0, 10 * TS)                                 # any h > 0 is fine
     s.terminate()
     s.freeInstance()
 

@@ -207,7 +207,7 @@ static fmi2Status no_status(fmi2Component c, const char *fn) {
 }
 fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *v) { (void)s; (void)v; return no_status(c, "fmi2GetStatus"); }
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *v) {
-    if (c && s == fmi2LastSuccessfulTime) { *v = current_time(INST); return fmi2OK; }
+    if (c && s == fmi2LastSuccessfulTime) { *v = communication_time(INST); return fmi2OK; }
     return no_status(c, "fmi2GetRealStatus");
 }
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *v) { (void)s; (void)v; return no_status(c, "fmi2GetIntegerStatus"); }

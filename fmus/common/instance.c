@@ -108,8 +108,10 @@ double current_time(const Instance *inst) {
     return inst->s.start_time + (double)inst->s.sample * model_sample_time(inst);
 }
 
+double communication_time(const Instance *inst) { return inst->s.time; }
+
 Status get_value(Instance *inst, unsigned vr, VarType type, double *value) {
-    if (vr == VR_TIME) { *value = current_time(inst); return RS_OK; }
+    if (vr == VR_TIME) { *value = communication_time(inst); return RS_OK; }
     if (!lookup(inst, vr, type)) return RS_ERROR;
     *value = inst->s.values[vr] * VARIABLES[vr].scale;
     return RS_OK;
@@ -194,6 +196,7 @@ static Status prepare(Instance *inst) {
 
 Status enter_initialization(Instance *inst, double start_time) {
     inst->s.start_time = start_time;
+    inst->s.time = start_time;
     inst->s.sample = 0;
     inst->s.state = ST_INITIALIZATION;
     return RS_OK;
@@ -213,19 +216,18 @@ Status exit_initialization(Instance *inst) {
 
 Status do_step(Instance *inst, double t, double h) {
     double ts = model_sample_time(inst);
-    double now = current_time(inst);
+    double now = inst->s.time;
     if (fabs(t - now) > 1e-9 * fmax(1.0, fabs(now)) + 1e-3 * ts) {
         logf_(inst, RS_ERROR, "doStep at t = %.12g, but the FMU is at t = %.12g", t, now);
         return RS_ERROR;
     }
-    double n_real = h / ts;
-    int64_t n = (int64_t)llround(n_real);
-    if (n < 1 || fabs(n_real - (double)n) > 1e-6) {
-        logf_(inst, RS_ERROR, "communication step %.12g s is not a whole multiple of the sample time %.12g s", h, ts);
+    if (!(h > 0) || !isfinite(h)) {
+        logf_(inst, RS_ERROR, "communication step %.12g s: it must be > 0", h);
         return RS_ERROR;
     }
     if (prepare(inst) != RS_OK) return RS_ERROR;
-    for (int64_t i = 0; i < n; i++) {
+    double end = t + h, tol = 1e-6 * ts;   /* a sample at end (within rounding) belongs to this step */
+    while (current_time(inst) + ts <= end + tol) {
         const char *err = model_sample(inst);
         if (err) {
             logf_(inst, RS_ERROR, "t = %.9g s: %s", current_time(inst), err);
@@ -234,6 +236,7 @@ Status do_step(Instance *inst, double t, double h) {
         }
         inst->s.sample++;
     }
+    inst->s.time = end;
     return RS_OK;
 }
 

@@ -30,6 +30,7 @@ typedef struct {
     ModelState model;
     int64_t sample;      /* samples done since start time */
     double start_time;
+    double time;         /* the host's communication time (the controller keeps its own clock: sample) */
     int dirty;           /* a parameter changed: model_prepare() before the next sample */
     InstanceState state;
 } Snapshot;
@@ -71,9 +72,11 @@ const char *string_value(const Instance *inst, unsigned vr);
 
 Status enter_initialization(Instance *inst, double start_time);
 Status exit_initialization(Instance *inst);
+/* Any h > 0: runs every sample whose time falls in (t, t+h]; the outputs are those of the last one. */
 Status do_step(Instance *inst, double t, double h);
 Status terminate(Instance *inst);
-double current_time(const Instance *inst);
+double current_time(const Instance *inst);        /* the sample clock: start + samples done * Ts */
+double communication_time(const Instance *inst);  /* where the host's last doStep ended */
 
 /* FMU state snapshots, shared by both APIs; NULL / RS_ERROR with a log message on failure.
  * A snapshot is the Snapshot block followed by the model's extra state (MODEL_HOOKS). */

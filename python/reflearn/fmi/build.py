@@ -41,6 +41,11 @@ PLATFORMS = {  # (fmi version, target) -> (binaries folder, compiler, suffix)
 }
 
 
+# Every model is sampled at its Ts (fmus/common/instance.c do_step); said in each model description.
+STEP_NOTE = (" Sampled at Ts with its own clock: a doStep of any h > 0 runs every sample whose time falls"
+             " in (t, t+h]; the outputs are those of the last one.")
+
+
 class BuildError(RuntimeError):
     pass
 
@@ -233,7 +238,7 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
     used = {v.unit for v in spec.variables if v.unit}
     outputs = [v for v in spec.variables if v.causality == "output"]
     head = (f'<?xml version="1.0" encoding="UTF-8"?>\n<fmiModelDescription fmiVersion="{fmi_version}.0" '
-            f"modelName={quoteattr(spec.name)} description={quoteattr(spec.description)} "
+            f"modelName={quoteattr(spec.name)} description={quoteattr(spec.description + STEP_NOTE)} "
             f"author={quoteattr(spec.author)} version={quoteattr(spec.version)} generationTool=\"reflearn build\" ")
     if fmi_version == 2:
         lines = [head + f'guid="{spec.guid}" variableNamingConvention="structured" numberOfEventIndicators="0">']
