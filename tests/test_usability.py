@@ -1,7 +1,17 @@
 """What a user of another FMI host trips over first (issue 16), on the real built FMUs."""
+import hashlib
+import re
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
 import numpy as np
 import pytest
 from fmpy import simulate_fmu
+
+from reflearn.fmi import build as fmubuild
 
 TS = 1e-4
 PARAMS = {"x_r": 10.0, "dist_amp": 0.5, "dist_freq": 170.0}   # a step and a sampled disturbance
@@ -47,3 +57,59 @@ def test_libcosim_at_1_ms(fmus):
     params = {k: v for k, v in PARAMS.items() if k != "x_r"}
     theirs = run_libcosim(fmus[2], {"x_r": np.full(n, 10.0)}, ["x", "u"], 1e-3, parameters=params)
     assert np.array_equal(theirs["x"][1:], aligned["x"][10::10]) and np.array_equal(theirs["u"][1:], aligned["u"][10::10])
+
+
+# --- item 3: only the FMI functions are exported ---------------------------------------------
+
+def _exported(binary: Path) -> set[str]:
+    """The names a shared library exports: nm -D (ELF) or the PE export table (objdump -p)."""
+    if binary.suffix == ".so":
+        out = subprocess.run(["nm", "-D", "--defined-only", str(binary)], capture_output=True, text=True, check=True)
+        return {line.split()[-1] for line in out.stdout.splitlines() if line.strip()}
+    objdump = shutil.which("x86_64-w64-mingw32-objdump")
+    if objdump is None:
+        pytest.skip("x86_64-w64-mingw32-objdump not installed")
+    dump = subprocess.run([objdump, "-p", str(binary)], capture_output=True, text=True, check=True).stdout
+    table = dump.split("[Ordinal/Name Pointer] Table", 1)[1].split("\n\n", 1)[0]
+    return set(re.findall(r"\]\s+(\S+)", table))
+
+
+def test_only_fmi_functions_are_exported(fmus, tmp_path):
+    binaries = 0
+    for fmu in sorted(fmubuild.DEFAULT_OUT_DIR.glob("*.fmu")):
+        version = 3 if fmu.stem.endswith("fmi3") else 2
+        with zipfile.ZipFile(fmu) as z:
+            members = [n for n in z.namelist() if n.startswith("binaries/")]
+            z.extractall(tmp_path / fmu.stem, members)
+        for member in members:
+            names = _exported(tmp_path / fmu.stem / member)
+            assert names and all(n.startswith(f"fmi{version}") for n in names), (fmu.name, member, names)
+            assert f"fmi{version}DoStep" in names
+            binaries += 1
+    assert binaries >= 12
+    assert _exported(fmubuild.STEPPER_LIB) == {"run_fmi2", "run_fmi3"}
+
+
+def test_two_of_our_fmus_in_one_process_loaded_rtld_global(fmus, tmp_path):
+    """The bug of issue 16: PiezoStage loaded RTLD_GLOBAL made Passthrough run the wrong model."""
+    with zipfile.ZipFile(fmus[2]) as z:
+        so = Path(z.extract("binaries/linux64/PiezoStage.so", tmp_path))
+    passthrough = fmubuild.fmu_path("Passthrough", 2)
+    code = (f"import ctypes; ctypes.CDLL({str(so)!r}, mode=ctypes.RTLD_GLOBAL)\n"
+            "from fmpy import simulate_fmu\n"
+            f"r = simulate_fmu({str(passthrough)!r}, stop_time=0.001, output_interval=1e-4, start_values={{'x_r': 3.0}})\n"
+            "print(r['x'][-1])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert float(out.split()[-1]) == 3.0
+
+
+# --- item 2: the same sources give the same FMU bytes ------------------------------------------
+
+def test_rebuilding_gives_the_same_bytes(fmus, tmp_path):
+    spec = fmubuild.load_spec(fmubuild.FMU_SOURCE_DIR / "PiezoStage")
+    targets = ["linux64"] + (["win64"] if fmubuild.have_cross_compiler() else [])
+    shas = {hashlib.sha256(fmubuild.build_fmu(spec, 2, tmp_path / d, targets).read_bytes()).hexdigest()
+            for d in ("a", "b")}
+    assert len(shas) == 1
+    if targets == ["linux64", "win64"]:
+        assert shas == {hashlib.sha256(fmus[2].read_bytes()).hexdigest()}   # and the bundled one

@@ -10,6 +10,12 @@
 #include <stdint.h>
 #include "variables.h"   /* generated: N_VARS, VR_*, VARIABLES[], ModelState via config.h */
 
+/* Nothing declared here is exported from the binary, however it is compiled (fmpy compile
+ * too): only the fmi2* / fmi3* functions are, so two of our FMUs in one process never mix. */
+#if defined(__GNUC__) && !defined(_WIN32)
+#pragma GCC visibility push(hidden)
+#endif
+
 typedef enum {
     ST_INSTANTIATED    = 1 << 0,
     ST_INITIALIZATION  = 1 << 1,
@@ -107,5 +113,9 @@ void model_input_set(Instance *inst, unsigned vr);             /* after an input
 #endif
 
 #define V(inst, name) ((inst)->s.values[VR_##name])
+
+#if defined(__GNUC__) && !defined(_WIN32)
+#pragma GCC visibility pop
+#endif
 
 #endif

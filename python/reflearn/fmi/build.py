@@ -311,11 +311,15 @@ def fmu_path(name: str, fmi_version: int, out_dir: Path = DEFAULT_OUT_DIR) -> Pa
 
 
 def _compile(sources: list[Path], include_dirs: list[Path], compiler: str, output: Path) -> None:
-    cmd = [compiler, "-shared", "-O2", "-std=c99", "-D_DEFAULT_SOURCE", "-Wall"]
+    # Only the FMI functions are exported (hidden by default, the FMI headers mark theirs);
+    # reproducible: no debug info, no build paths, no PE timestamp.
+    cmd = [compiler, "-shared", "-O2", "-std=c99", "-D_DEFAULT_SOURCE", "-Wall", "-s", "-fvisibility=hidden",
+           f"-ffile-prefix-map={Path(sources[0]).parent}=."]
     if compiler == "gcc":
         cmd += ["-fPIC"]
     else:  # mingw: static runtime so the DLL needs nothing beside it
-        cmd += ["-static-libgcc", "-DFMI3_Export=__declspec(dllexport)"]
+        cmd += ["-static-libgcc", "-DFMI3_Export=__declspec(dllexport)", "-Wl,--no-insert-timestamp",
+                "-Wl,--disable-auto-image-base"]   # its auto base hashes the (temporary) output path
     cmd += [f"-I{d}" for d in include_dirs] + [str(s) for s in sources] + ["-o", str(output), "-lm"]
     result = subprocess.run(cmd, capture_output=True, text=True)
     if result.returncode != 0:
