@@ -1,5 +1,6 @@
 """What a user of another FMI host trips over first (issue 16), on the real built FMUs."""
 import hashlib
+import json
 import re
 import shutil
 import subprocess
@@ -113,3 +114,33 @@ def test_rebuilding_gives_the_same_bytes(fmus, tmp_path):
     assert len(shas) == 1
     if targets == ["linux64", "win64"]:
         assert shas == {hashlib.sha256(fmus[2].read_bytes()).hexdigest()}   # and the bundled one
+
+
+def _rezip(src: Path, out: Path, edit=lambda name, data: data) -> Path:
+    """The same members in another order, other times and no compression: other archive bytes."""
+    with zipfile.ZipFile(src) as z, zipfile.ZipFile(out, "w", zipfile.ZIP_STORED) as o:
+        for info in reversed(z.infolist()):
+            o.writestr(zipfile.ZipInfo(info.filename, date_time=(2020, 5, 6, 7, 8, 10)), edit(info.filename, z.read(info)))
+    return out
+
+
+def test_dnn_model_key_follows_the_plants_behaviour_not_its_bytes(fmus, tmp_path):
+    from types import SimpleNamespace
+    from reflearn.dnn.network import ModelError
+    from reflearn.dnn.store import ensure_model, model_key
+    resolved = {"dnn": {"epochs": 1}}
+    plant = lambda path, **p: SimpleNamespace(path=path, parameters={"k": 1.0, **p}, step=TS)
+    repacked = _rezip(fmus[2], tmp_path / "repacked.fmu")
+    assert repacked.read_bytes() != fmus[2].read_bytes()
+    key = model_key(resolved, plant(fmus[2]))
+    assert model_key(resolved, plant(repacked)) == key and "plant_sources_sha256" in key
+    patched = _rezip(fmus[2], tmp_path / "patched.fmu",
+                     lambda n, d: d.replace(b"S.y = measure(inst);", b"S.y = 2 * measure(inst);") if n == "sources/model.c" else d)
+    model_dir = tmp_path / "m"
+    model_dir.mkdir()
+    (model_dir / "model.json").write_text(json.dumps({"key": key}))
+    assert ensure_model(resolved, {"model": str(model_dir)}, plant(repacked)).path == model_dir
+    with pytest.raises(ModelError, match=r"trained on a different plant_sources_sha256 \(the plant's C sources\);"):
+        ensure_model(resolved, {"model": str(model_dir)}, plant(patched))
+    with pytest.raises(ModelError, match=r"plant_parameters.k \(1.0 -> 1.2\)"):
+        ensure_model(resolved, {"model": str(model_dir)}, plant(fmus[2], k=1.2))

@@ -1,5 +1,6 @@
 """Trained models on disk: a folder per model, keyed on what it was trained for, trained when
-absent and refused when stale (a different plant, its parameters, sample time or [dnn] section).
+absent and refused when stale (a different plant, its parameters, sample time or [dnn] section; the plant is what
+defines its behaviour, `plant_identity`, not its archive's bytes).
 
 A folder holds model.json (the key, features, units, training figures), network.npz (the
 network: reflearn.dnn.network), model.onnx (derived from it, for onnxruntime), training_data.npz
@@ -11,6 +12,7 @@ import io
 import json
 import sys
 import time
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,16 +34,54 @@ class StoredModel:
     mismatch: list[str] = field(default_factory=list)   # key fields that differ (reuse_model = true)
 
 
-def _fmu_digest(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+def _members_digest(z: zipfile.ZipFile, prefix: str) -> str | None:
+    names = sorted(n for n in z.namelist() if n.startswith(prefix) and not n.endswith("/"))
+    if not names:
+        return None
+    h = hashlib.sha256()
+    for n in names:
+        h.update(n.encode() + b"\0" + hashlib.sha256(z.read(n)).digest())
+    return h.hexdigest()
+
+
+def plant_identity(path: Path) -> dict:
+    """What defines the plant FMU's behaviour, not its archive's bytes (which a rebuild with
+    another compiler, zip tool or timestamp changes): its modelDescription.xml and its C
+    sources; an FMU without sources is its binaries."""
+    with zipfile.ZipFile(path) as z:
+        ident = {"plant_model_description_sha256": hashlib.sha256(z.read("modelDescription.xml")).hexdigest()}
+        sources = _members_digest(z, "sources/")
+        if sources:
+            ident["plant_sources_sha256"] = sources
+        else:
+            ident["plant_binaries_sha256"] = _members_digest(z, "binaries/")
+    return ident
 
 
 def model_key(resolved: dict, plant, kind: str = "inverse") -> dict:
-    key = {"kind": kind, "plant_fmu_sha256": _fmu_digest(plant.path), "plant_parameters": plant.parameters,
+    key = {"kind": kind, **plant_identity(plant.path), "plant_parameters": plant.parameters,
            "sample_time": plant.step, "dnn": resolved["dnn"]}
     if kind == "inverse":      # keep the keys of models trained before Forward-DNN existed
         del key["kind"]
     return key
+
+
+def _what_changed(key: dict, old: dict) -> str:
+    """e.g. "plant_sources_sha256 (the plant's C sources), plant_parameters.k (1.0 -> 1.2)"."""
+    meaning = {"plant_model_description_sha256": "the plant's modelDescription.xml",
+               "plant_sources_sha256": "the plant's C sources", "plant_binaries_sha256": "the plant's binaries"}
+    out = []
+    for k in sorted(set(key) | set(old)):
+        a, b = old.get(k), key.get(k)
+        if a == b:
+            continue
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += [f"{k}.{n} ({a.get(n)!r} -> {b.get(n)!r})" for n in sorted(set(a) | set(b)) if a.get(n) != b.get(n)]
+        elif k.endswith("_sha256"):
+            out.append(f"{k} ({meaning[k]})" if k in meaning else k)
+        else:
+            out.append(k if isinstance(a, (dict, list)) or isinstance(b, (dict, list)) else f"{k} ({a!r} -> {b!r})")
+    return ", ".join(out)
 
 
 def default_model_dir(key: dict) -> Path:
@@ -64,11 +104,12 @@ def ensure_model(resolved: dict, method: dict, plant, force=False, log=None, kin
         old = json.loads(meta.read_text()).get("key") or {}
         if old == key:
             return StoredModel(model_dir)
-        changed = [k for k in key if key[k] != old.get(k)]
+        changed = [k for k in sorted(set(key) | set(old)) if key.get(k) != old.get(k)]
+        what = _what_changed(key, old) or "setup"
         if method.get("reuse_model"):
-            log(f"reflearn: using {model_dir} although it was trained on a different {', '.join(changed)} (reuse_model)")
+            log(f"reflearn: using {model_dir} although it was trained on a different {what} (reuse_model)")
             return StoredModel(model_dir, changed)
-        raise ModelError(f"{model_dir}: trained on a different {', '.join(changed) or 'setup'}; "
+        raise ModelError(f"{model_dir}: trained on a different {what}; "
                          f"retrain with `reflearn train SCENARIO --force` or remove the folder")
     return StoredModel(train_model(resolved["dnn"], plant, model_dir, key, log, KINDS[kind]))
 
