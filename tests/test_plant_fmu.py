@@ -146,6 +146,24 @@ def _slave(fmu):
     return s, vr
 
 
+def test_plant_outputs_have_no_direct_feedthrough(fmus):
+    """ModelStructure says x, x_true, u depend on no input: setting x_r must not move them before a doStep."""
+    assert [u.dependencies for u in read_model_description(str(fmus[2])).outputs] == [[], [], []]
+    s, vr = _slave(fmus[2])
+    s.instantiate()
+    s.setupExperiment(startTime=0)
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    s.doStep(0.0, 10 * TS)
+    before = s.getReal([vr["x"], vr["u"]])
+    s.setReal([vr["x_r"]], [50.0])
+    assert s.getReal([vr["x"], vr["u"]]) == before
+    s.doStep(10 * TS, TS)
+    assert s.getReal([vr["u"]]) != before[1:]
+    s.terminate()
+    s.freeInstance()
+
+
 def test_get_set_and_serialize_state_round_trip(fmus):
     s, vr = _slave(fmus[2])
     s.instantiate()

@@ -144,3 +144,22 @@ def test_dnn_model_key_follows_the_plants_behaviour_not_its_bytes(fmus, tmp_path
         ensure_model(resolved, {"model": str(model_dir)}, plant(patched))
     with pytest.raises(ModelError, match=r"plant_parameters.k \(1.0 -> 1.2\)"):
         ensure_model(resolved, {"model": str(model_dir)}, plant(fmus[2], k=1.2))
+
+
+# --- item 7: what a tool reads from the model description ----------------------------------
+
+def test_model_descriptions_say_dependencies_log_categories_and_documentation(fmus):
+    import xml.etree.ElementTree as ET
+    for fmu in sorted(fmubuild.DEFAULT_OUT_DIR.glob("*.fmu")):
+        with zipfile.ZipFile(fmu) as z:
+            root = ET.fromstring(z.read("modelDescription.xml"))
+            html = z.read("documentation/index.html").decode()
+        assert root.get("author") and "any h > 0" in root.get("description"), fmu.name
+        cats = {c.get("name") for c in root.iter("Category")}
+        assert cats == {"logEvents", "logStatusError"}, fmu.name
+        outputs = root.findall("ModelStructure/Outputs/Unknown") + root.findall("ModelStructure/Output")
+        assert outputs and all(u.get("dependencies") is not None for u in outputs), fmu.name
+        variables = [v for v in root.iter() if v.get("causality") in ("input", "output", "parameter")]
+        assert all(v.get("description") for v in variables), fmu.name
+        assert all(f"<td>{v.get('name')}</td>" in html for v in variables), fmu.name
+

@@ -42,8 +42,16 @@ PLATFORMS = {  # (fmi version, target) -> (binaries folder, compiler, suffix)
 
 
 # Every model is sampled at its Ts (fmus/common/instance.c do_step); said in each model description.
-STEP_NOTE = (" Sampled at Ts with its own clock: a doStep of any h > 0 runs every sample whose time falls"
+STEP_NOTE = ("Sampled at Ts with its own clock: a doStep of any h > 0 runs every sample whose time falls"
              " in (t, t+h]; the outputs are those of the last one.")
+
+# The categories fmus/common logs under (instance.c logf_); fmi2SetDebugLogging turns logEvents on.
+LOG_CATEGORIES = [("logEvents", "calls and what the model did (only with debug logging on)"),
+                  ("logStatusError", "errors: the call returned fmi2Error / fmi3Error")]
+
+
+def full_description(spec) -> str:
+    return f"{spec.description.rstrip('.')}. {STEP_NOTE}"
 
 
 class BuildError(RuntimeError):
@@ -107,6 +115,8 @@ def _variable(path: Path, vr: int, v: dict, units: dict) -> Variable:
     depends_on = v.get("depends_on")
     if depends_on is not None and causality != "output":
         raise BuildError(f"{path}: variable {v['name']}: depends_on is for outputs")
+    if not v.get("description"):
+        raise BuildError(f"{path}: variable {v.get('name')}: no description")
     var = Variable(
         name=v["name"], vr=vr, causality=causality, variability=variability, type=vtype,
         unit=v.get("unit"), start=start, min=v.get("min"), max=v.get("max"),
@@ -145,6 +155,9 @@ def load_spec(folder: Path) -> ModelSpec:
                          author=base.author, version=base.version, start_time=base.start_time,
                          stop_time=base.stop_time, step_size=base.step_size, units=units,
                          variables=base.variables, guid=guid, extra_inputs=[path])
+    for field_ in ("description", "author", "version"):
+        if not model.get(field_):
+            raise BuildError(f"{path}: [model] {field_} is missing")
     variables = [_variable(path, i, v, data["units"]) for i, v in enumerate(data["variable"], start=1)]
     names = {v.name: v for v in variables}
     for v in variables:
@@ -234,11 +247,16 @@ def _value_attributes(v, tag: str, real_tag: str, int_tag: str) -> str:
     return attrs
 
 
+def _log_categories() -> list[str]:
+    return (["  <LogCategories>"] + [f"    <Category name={quoteattr(n)} description={quoteattr(d)}/>" for n, d in LOG_CATEGORIES]
+            + ["  </LogCategories>"])
+
+
 def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]) -> str:
     used = {v.unit for v in spec.variables if v.unit}
     outputs = [v for v in spec.variables if v.causality == "output"]
     head = (f'<?xml version="1.0" encoding="UTF-8"?>\n<fmiModelDescription fmiVersion="{fmi_version}.0" '
-            f"modelName={quoteattr(spec.name)} description={quoteattr(spec.description + STEP_NOTE)} "
+            f"modelName={quoteattr(spec.name)} description={quoteattr(full_description(spec))} "
             f"author={quoteattr(spec.author)} version={quoteattr(spec.version)} generationTool=\"reflearn build\" ")
     if fmi_version == 2:
         lines = [head + f'guid="{spec.guid}" variableNamingConvention="structured" numberOfEventIndicators="0">']
@@ -249,7 +267,7 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
         lines += [f'      <File name="{f}"/>' for f in source_files]
         lines.append("    </SourceFiles>")
         lines.append("  </CoSimulation>")
-        lines += _unit_definitions(spec, used)
+        lines += _unit_definitions(spec, used) + _log_categories()
         lines.append(f'  <DefaultExperiment startTime="{spec.start_time}" stopTime="{spec.stop_time}" stepSize="{spec.step_size}"/>')
         lines.append("  <ModelVariables>")
         index = {}
@@ -272,7 +290,7 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
         lines.append(f'  <CoSimulation modelIdentifier="{spec.name}" canHandleVariableCommunicationStepSize="true" '
                      'canGetAndSetFMUState="true" canSerializeFMUState="true" hasEventMode="false" '
                      f'fixedInternalStepSize="{spec.step_size}"/>')
-        lines += _unit_definitions(spec, used)
+        lines += _unit_definitions(spec, used) + _log_categories()
         lines.append(f'  <DefaultExperiment startTime="{spec.start_time}" stopTime="{spec.stop_time}" stepSize="{spec.step_size}"/>')
         lines.append("  <ModelVariables>")
         lines.append('    <Float64 name="time" valueReference="0" causality="independent" variability="continuous" '
@@ -293,6 +311,22 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
         lines.append("  </ModelStructure>")
     lines.append("</fmiModelDescription>")
     return "\n".join(lines) + "\n"
+
+
+def documentation_html(spec: ModelSpec) -> str:
+    """documentation/index.html, the entry point the FMI standard names: the model's description,
+    its variables with units and ranges, and its README (also shipped as index.md)."""
+    from html import escape
+    rows = "".join(f"<tr><td>{escape(v.name)}</td><td>{v.causality}</td><td>{escape(v.unit or '')}</td>"
+                   f"<td>{escape(str(_exposed(v, 'start') if v.type != 'string' else v.start))}</td>"
+                   f"<td>{escape(str(_exposed(v, 'min')))} .. {escape(str(_exposed(v, 'max')))}</td>"
+                   f"<td>{escape(v.description)}</td></tr>\n" for v in spec.variables)
+    readme = spec.folder / "README.md"
+    text = f"<h2>README</h2>\n<pre>{escape(readme.read_text())}</pre>\n" if readme.exists() else ""
+    return (f'<!DOCTYPE html>\n<html><head><meta charset="utf-8"><title>{escape(spec.name)}</title></head><body>\n'
+            f"<h1>{escape(spec.name)} {escape(spec.version)}</h1>\n<p>{escape(full_description(spec))}</p>\n"
+            "<table><tr><th>name</th><th>causality</th><th>unit</th><th>start</th><th>range</th><th>description</th></tr>\n"
+            f"{rows}</table>\n{text}</body></html>\n")
 
 
 def build_description(spec: ModelSpec, source_files: list[str]) -> str:
@@ -341,9 +375,10 @@ def build_fmu(spec: ModelSpec, fmi_version: int, out_dir: Path, targets: list[st
         (stage / "modelDescription.xml").write_text(model_description(spec, fmi_version, c_files))
         if fmi_version == 3:
             (src / "buildDescription.xml").write_text(build_description(spec, c_files))
+        (stage / "documentation").mkdir()
+        (stage / "documentation" / "index.html").write_text(documentation_html(spec))
         readme = spec.folder / "README.md"
         if readme.exists():
-            (stage / "documentation").mkdir()
             shutil.copy(readme, stage / "documentation" / "index.md")
         for target in targets:
             folder, compiler, suffix = PLATFORMS[(fmi_version, target)]
