@@ -289,3 +289,37 @@ def test_player_rejects_a_bad_table(run_dir, in_tmp, capfd):
         simulate_fmu(str(bad))
     out = capfd.readouterr()
     assert "row 2 is at t = 0.0001 s, expected 0.00015 s" in out.out + out.err
+
+
+def test_exports_carry_what_reproduces_the_run(run_dir, kept, in_tmp):
+    """From the exported files alone (sidecar json, .mat info): the plant, its sha256, its parameters
+    and noise seed of that iteration, and the replay gives the run's e_rms."""
+    import hashlib
+    from scipy.io import loadmat
+    csv = export.export_reference(run_dir, "csv", in_tmp / "ref.csv")
+    meta = json.loads(csv.with_name("ref.csv.json").read_text())
+    assert meta["noise_seed"] == 3 and meta["plant_parameters"] == {"noise_seed": 3}
+    assert meta["plant_fmu_sha256"] == hashlib.sha256(open(meta["plant_fmu"], "rb").read()).hexdigest()
+    info = loadmat(export.export_reference(run_dir, "mat", in_tmp / "ref.mat"), squeeze_me=True)["info"]
+    assert int(info["noise_seed"]) == 3 and str(info["plant_fmu_sha256"]) == meta["plant_fmu_sha256"]
+    assert int(info["plant_parameters"].item()["noise_seed"]) == 3
+    table = np.genfromtxt(csv, delimiter=",", names=True)
+    res = simulate_fmu(meta["plant_fmu"], input=table, start_values=meta["plant_parameters"], output=["x"],
+                       stop_time=float(table["time"][-1]), output_interval=meta["sample_time_s"])
+    _check_replay(res["x"], run_dir, kept)
+
+
+def test_exports_leave_no_temporary_files_and_honour_the_umask(run_dir, in_tmp, capsys):
+    import os
+    from reflearn.cli import main
+    old = os.umask(0o027)
+    try:
+        for fmt in ("csv", "mat", "fmu"):
+            assert main(["export", str(run_dir), "--reference", fmt, "--out", str(in_tmp / f"ref.{fmt}"), "--json"]) == 0
+            assert json.loads(capsys.readouterr().out)["path"] == str(in_tmp / f"ref.{fmt}")
+        system_export.export_system(run_dir, "ssp", in_tmp / "replay.ssp")
+    finally:
+        os.umask(old)
+    files = sorted(p.name for p in in_tmp.iterdir())
+    assert files == ["ref.csv", "ref.csv.json", "ref.fmu", "ref.mat", "replay.ssp"]
+    assert {oct(p.stat().st_mode & 0o777) for p in in_tmp.iterdir()} == {oct(0o640)}

@@ -1,4 +1,5 @@
 """What a user of another FMI host trips over first (issue 16), on the real built FMUs."""
+import argparse
 import hashlib
 import json
 import re
@@ -163,3 +164,45 @@ def test_model_descriptions_say_dependencies_log_categories_and_documentation(fm
         assert all(v.get("description") for v in variables), fmu.name
         assert all(f"<td>{v.get('name')}</td>" in html for v in variables), fmu.name
 
+
+
+# --- item 7: the command line ----------------------------------------------------------------
+
+def _parsers(parser, path="reflearn"):
+    yield path, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _parsers(sub, f"{path} {name}")
+
+
+def test_every_option_has_help_and_there_is_a_version(capsys):
+    from reflearn import __version__
+    from reflearn.cli import main, make_parser
+    missing = [f"{path} {a.option_strings or a.dest}" for path, p in _parsers(make_parser()) for a in p._actions
+               if not a.help and not isinstance(a, argparse._SubParsersAction)]
+    assert missing == []
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"reflearn {__version__}"
+
+
+def test_info_json(fmus, capsys):
+    from reflearn.cli import main
+    assert main(["info", str(fmus[2]), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["step"] == TS and info["model"] == "PiezoStage"
+    assert {"signal": "x_r", "variable": "x_r", "causality": "input", "scale": 1.0} in info["signals"]
+    assert any(p["name"] == "noise_rms" and p["unit"] == "um" and p["description"] for p in info["parameters"])
+
+
+def test_validate_takes_a_step_where_the_fmu_has_none(fmus, tmp_path, capsys):
+    from reflearn.cli import main
+    bare = fmubuild.repack(fmus[2], tmp_path / "NoStep.fmu", {},
+                           lambda md: md.replace(' stepSize="0.0001"', "", 1))
+    assert main(["validate", str(bare), "--json"]) == 1
+    checks = {c["name"]: c for c in json.loads(capsys.readouterr().out)["checks"]}
+    assert checks["step size"]["status"] == "fail" and "--step SECONDS" in checks["step size"]["fix"]
+    assert main(["validate", str(bare), "--step", "1e-4", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["behaviour"]["sample_time"] == TS and "\nstep = 0.0001\n" in rep["snippet"]

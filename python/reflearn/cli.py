@@ -18,8 +18,14 @@ from __future__ import annotations
 # `reflearn build` should not wait for torch, matplotlib, dask or onnxruntime to load).
 
 import argparse
+import json
 import sys
 from pathlib import Path
+
+from . import __version__
+from .scenario import SCENARIO_HELP, SET_HELP
+
+MAP_HELP = "our signal (x_r, x, u_ff, d) -> the FMU's variable, e.g. --map x_r=setpoint (repeatable)"
 
 
 def _cmd_build(args):
@@ -40,22 +46,27 @@ def _cmd_info(args):
         return 2
     comp = FmuComponent(resolve_fmu(args.fmu, args.fmi_version), VariableMap(names), required=("x_r", "x"))
     md = comp.md
+    info = {"fmu": str(comp.path), "fmi_version": md.fmiVersion, "model": md.modelName, "step": comp.step,
+            "signals": [{"signal": m.signal, "variable": m.variable, "causality": m.causality, "scale": m.scale}
+                        for m in list(comp.inputs.values()) + list(comp.outputs.values())],
+            "parameters": [{"name": v.name, "start": v.start, "unit": declared_unit(v), "description": v.description}
+                           for v in md.modelVariables if v.causality == "parameter"]}
+    comp.close()
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
     print(f"{comp.path.name}: FMI {md.fmiVersion} co-simulation, model {md.modelName!r}, "
           f"step {comp.step:g} s (DefaultExperiment)")
     print("Signals the master connects (ours -> FMU variable, scale):")
-    for m in list(comp.inputs.values()) + list(comp.outputs.values()):
-        print(f"  {m.signal:7s} -> {m.variable:12s} {m.causality:7s} scale {m.scale:g}")
+    for m in info["signals"]:
+        print(f"  {m['signal']:7s} -> {m['variable']:12s} {m['causality']:7s} scale {m['scale']:g}")
     print("Parameters:")
-    for v in md.modelVariables:
-        if v.causality == "parameter":
-            unit = declared_unit(v) or ""
-            print(f"  {v.name:14s} = {str(v.start):>24s} {unit:10s} {v.description or ''}")
-    comp.close()
+    for v in info["parameters"]:
+        print(f"  {v['name']:14s} = {str(v['start']):>24s} {v['unit'] or '':10s} {v['description'] or ''}")
     return 0
 
 
 def _cmd_run(args):
-    import json
     from . import scenario
     from .master import run_scenario
     from .report import markdown_table
@@ -125,7 +136,6 @@ def _pairs(items, what, convert=str):
 
 
 def _cmd_validate(args):
-    import json
     from .tools.validate import format_report, validate
     try:
         names, scales = _pairs(args.map, "map"), _pairs(args.scale, "scale", float)
@@ -139,13 +149,12 @@ def _cmd_validate(args):
             names.setdefault(sig, entry["name"])
             if "scale" in entry:
                 scales.setdefault(sig, entry["scale"])
-    rep = validate(args.fmu, names, scales, timeout=args.timeout)
+    rep = validate(args.fmu, names, scales, timeout=args.timeout, step=args.step)
     print(json.dumps(rep.to_json(), indent=2) if args.json else format_report(rep))
     return 0 if rep.ok else 1
 
 
 def _cmd_bench(args):
-    import json
     from .tools.bench import format_bench, run_bench
     log = (lambda *_: None) if args.json else (lambda m: print(m, file=sys.stderr, flush=True))
     result = run_bench(args.steps, args.repeat, args.hybrid_duration, log=log)
@@ -172,18 +181,17 @@ def _cmd_export(args):
             else:
                 path = export_learner(args.run_dir, args.out, args.method, args.fmi_version, args.repetitions)
             task = learner_task(args.run_dir, args.method)
-            print(f"{path}  ({task.start.method}: learner from iteration 1, e_rms {task.start.e_rms:.4g} um, "
-                  f"{args.repetitions or task.iterations} repetitions of {len(task.start.t)} samples)")
-            return 0
+            reps = args.repetitions or task.iterations
+            return _exported(args, path, f"{task.start.method}: learner from iteration 1, e_rms {task.start.e_rms:.4g} "
+                             f"um, {reps} repetitions of {len(task.start.t)} samples", method=task.start.method,
+                             iteration=1, e_rms=task.start.e_rms, repetitions=reps)
         if not (args.generator or args.reference or args.system):
             print("reflearn export: error: one of --generator, --reference, --system, --learner is required",
                   file=sys.stderr)
             return 2
         if args.generator:
             from .export.generator import export_generator
-            path = export_generator(args.run_dir, args.out, args.fmi_version)
-            print(path)
-            return 0
+            return _exported(args, export_generator(args.run_dir, args.out, args.fmi_version), "")
         if args.reference:
             path = export_reference(args.run_dir, args.reference, args.out, args.iteration, args.method,
                                     args.fmi_version)
@@ -193,7 +201,16 @@ def _cmd_export(args):
     except ExportError as e:
         print(f"reflearn export: error: {e}", file=sys.stderr)
         return 1
-    print(f"{path}  ({kept.method}, iteration {kept.iteration}, e_rms {kept.e_rms:.4g} um)")
+    return _exported(args, path, f"{kept.method}, iteration {kept.iteration}, e_rms {kept.e_rms:.4g} um",
+                     method=kept.method, iteration=kept.iteration, e_rms=kept.e_rms)
+
+
+def _exported(args, path, summary: str, **fields) -> int:
+    """What `reflearn export` wrote: one line, or with --json an object."""
+    if args.json:
+        print(json.dumps({"path": str(path), **fields}, indent=2))
+    else:
+        print(f"{path}  ({summary})" if summary else path)
     return 0
 
 
@@ -205,25 +222,25 @@ def _cmd_sweep(args):
 def _run_commands(sub) -> None:
     """build, info, run, train: the commands of the run itself."""
     p = sub.add_parser("build", help="build the FMUs under fmus/ (skips what is up to date)")
-    p.add_argument("--force", action="store_true")
+    p.add_argument("--force", action="store_true", help="rebuild even what is up to date")
     p.add_argument("--out", help="output folder (default build/fmus)")
     p.set_defaults(func=_cmd_build)
     p = sub.add_parser("info", help="show a plant FMU's interface the way the master sees it")
     p.add_argument("fmu", help="FMU path or bundled:NAME")
-    p.add_argument("--fmi-version", type=int, default=2, choices=(2, 3))
-    p.add_argument("--map", action="append", default=[], metavar="SIGNAL=NAME")
+    p.add_argument("--fmi-version", type=int, default=2, choices=(2, 3), help="of a bundled FMU (default 2)")
+    p.add_argument("--map", action="append", default=[], metavar="SIGNAL=NAME", help=MAP_HELP)
+    p.add_argument("--json", action="store_true", help="the interface as JSON")
     p.set_defaults(func=_cmd_info)
     p = sub.add_parser("run", help="run a scenario file")
-    p.add_argument("scenario")
+    p.add_argument("scenario", help=SCENARIO_HELP)
     p.add_argument("--out", help="output folder (default results/NAME)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a scenario key, e.g. --set run.iterations=3")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--resume", metavar="DIR", help="continue an interrupted run in DIR from its last finished iteration")
     p.set_defaults(func=_cmd_run)
     p = sub.add_parser("train", help="collect training data, train and export the scenario's DNN")
-    p.add_argument("scenario")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("scenario", help=SCENARIO_HELP)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     p.add_argument("--force", action="store_true", help="retrain even if a matching model exists")
     p.add_argument("--from-recordings", metavar="DIR", help="train from the recordings of `reflearn trial excite`'s "
                                                             "tables in DIR (DIR/recordings/) instead of a plant FMU")
@@ -233,17 +250,19 @@ def _run_commands(sub) -> None:
 def _tool_commands(sub) -> None:
     """validate, bench, export, sweep, trial: the tools around the run."""
     p = sub.add_parser("validate", help="check whether a vendor plant FMU can be driven by the learners")
-    p.add_argument("fmu")
-    p.add_argument("--map", action="append", default=[], metavar="SIGNAL=NAME", help="e.g. --map x_r=setpoint")
+    p.add_argument("fmu", help="the vendor's FMU file")
+    p.add_argument("--map", action="append", default=[], metavar="SIGNAL=NAME", help=MAP_HELP)
     p.add_argument("--scale", action="append", default=[], metavar="SIGNAL=FACTOR",
                    help="value_fmu = value_ours * FACTOR, where the FMU declares no convertible unit")
     p.add_argument("--scenario", help="take the variable map from a scenario file")
     p.add_argument("--json", action="store_true", help="the report as JSON")
     p.add_argument("--timeout", type=float, default=60.0, help="seconds for the behaviour checks")
+    p.add_argument("--step", type=float, metavar="SECONDS",
+                   help="communication step (default: the DefaultExperiment stepSize; needed without one)")
     p.set_defaults(func=_cmd_validate)
     p = sub.add_parser("bench", help="measure the cost per step of the master against a C driver and others")
-    p.add_argument("--steps", type=int, default=100_000)
-    p.add_argument("--repeat", type=int, default=5)
+    p.add_argument("--steps", type=int, default=100_000, help="steps per measured loop (default 100000)")
+    p.add_argument("--repeat", type=int, default=5, help="repeats of each loop; the median is reported (default 5)")
     p.add_argument("--hybrid-duration", type=float, default=10.0, help="trajectory of the end-to-end hybrid run [s]")
     p.add_argument("--json", action="store_true", help="the results as JSON on stdout")
     p.set_defaults(func=_cmd_bench)
@@ -265,6 +284,7 @@ def _tool_commands(sub) -> None:
     p.add_argument("--method", help="default: the method with the lowest kept e_rms")
     p.add_argument("--fmi-version", type=int, default=2, choices=(2, 3), help="of an exported FMU")
     p.add_argument("--out", help="output file (default RUN_DIR/export/METHOD_iter_NNN.EXT)")
+    p.add_argument("--json", action="store_true", help="what was written, as JSON on stdout")
     p.set_defaults(func=_cmd_export)
     p = sub.add_parser("sweep", help="run a scenario over a grid or a seeded sample of overrides, on Dask")
     from .tools.sweep import add_arguments as _sweep_arguments
@@ -277,12 +297,17 @@ def _tool_commands(sub) -> None:
     p.set_defaults(func=_cmd_trial)
 
 
-def main(argv=None) -> int:
+def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="reflearn", description=__doc__.split("\n")[0])
+    parser.add_argument("--version", action="version", version=f"reflearn {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     _run_commands(sub)
     _tool_commands(sub)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = make_parser().parse_args(argv)
     from .dnn.network import ModelError
     from .fmi.component import FmuError
     from .scenario import ScenarioError

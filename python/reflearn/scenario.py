@@ -34,6 +34,9 @@ class F:
 
 
 NUM = (int, float)
+# help texts of the options every command that reads a scenario has
+SET_HELP = "override a scenario key with a TOML value, e.g. --set run.iterations=3 (repeatable)"
+SCENARIO_HELP = "a scenario file (TOML; keys in scenarios/README.md)"
 
 SCHEMA = {
     "run": {

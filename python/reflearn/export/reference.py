@@ -11,6 +11,8 @@ Units everywhere: time in s, x_r in um, u_ff in V (the master's signal units).
 """
 from __future__ import annotations
 
+import hashlib
+import io
 import json
 import re
 from dataclasses import dataclass, field
@@ -20,7 +22,7 @@ import numpy as np
 
 from ..fmi import build as fmubuild
 from ..master import noise_seed_for
-from ..results import safe_name
+from ..results import atomic_write_bytes, atomic_write_text, safe_name, write_json
 from ..wiring import resolve_fmu
 
 UNITS = {"time": "s", "x_r": "um", "u_ff": "V"}
@@ -159,38 +161,52 @@ def _plant_description(plant: dict):
 
 # ---- CSV and .mat ----
 
+def provenance(kept: Kept) -> dict:
+    """What reproduces the run's iteration when the reference is replayed: the plant FMU (path and
+    sha256), its parameters of that iteration with the noise seed, the sample time and the e_rms."""
+    fmu = plant_fmu(kept.plant)
+    out = {"method": kept.method, "iteration": kept.iteration, "final_iteration": kept.final_iteration,
+           "e_rms_um": kept.e_rms, "sample_time_s": kept.step, "noise_seed": kept.parameters.get("noise_seed"),
+           "plant_parameters": dict(kept.parameters), "plant_fmu": str(fmu),
+           "plant_fmu_sha256": hashlib.sha256(fmu.read_bytes()).hexdigest()}
+    return {k: v for k, v in out.items() if v is not None}
+
+
+def csv_text(kept: Kept) -> str:
+    lines = ["time,x_r,u_ff"]
+    lines += [f"{a!r},{b!r},{c!r}" for a, b, c in zip(kept.t.tolist(), kept.x_r.tolist(), kept.u_ff.tolist())]
+    return "\n".join(lines) + "\n"
+
+
 def write_csv(kept: Kept, out: Path) -> Path:
     """time,x_r,u_ff (the plant's input names; units s, um, V), rows with 17 significant digits
     (exact float64): fmpy.util.read_csv and `fmpy simulate --input-file` read it as it is.
     Units and provenance go beside it, in OUT.json."""
-    lines = ["time,x_r,u_ff"]
-    lines += [f"{a!r},{b!r},{c!r}" for a, b, c in zip(kept.t.tolist(), kept.x_r.tolist(), kept.u_ff.tolist())]
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text("\n".join(lines) + "\n")
-    out.with_name(out.name + ".json").write_text(json.dumps(
-        {"units": UNITS, "run": str(kept.run_dir), "method": kept.method, "iteration": kept.iteration,
-         "sample_time_s": kept.step, "hold": "sample and hold: row k from t_k to t_k+1"}, indent=2) + "\n")
+    atomic_write_text(out, csv_text(kept))
+    write_json(out.with_name(out.name + ".json"),
+               {"units": UNITS, "run": str(kept.run_dir), **provenance(kept),
+                "hold": "sample and hold: row k from t_k to t_k+1"})
     return out
 
 
 def write_mat(kept: Kept, out: Path) -> Path:
     """MATLAB: column vectors time [s], x_r [um], u_ff [V]; Ts [s]; `reference` = [time x_r u_ff]
-    for a From Workspace block; `units` and `info` structs saying what is what."""
+    for a From Workspace block; `units` and `info` structs saying what is what (`info` also holds
+    what reproduces the run: plant FMU and sha256, plant_parameters, noise_seed)."""
     from scipy.io import savemat
     col = lambda a: np.asarray(a, dtype=float).reshape(-1, 1)
     data = {
         "time": col(kept.t), "x_r": col(kept.x_r), "u_ff": col(kept.u_ff), "Ts": float(kept.step),
         "reference": np.column_stack([kept.t, kept.x_r, kept.u_ff]).astype(float),
         "units": {"time": "s", "x_r": "um", "u_ff": "V", "Ts": "s", "reference": "[s, um, V]"},
-        "info": {"run": kept.run_dir.name, "method": kept.method, "iteration": kept.iteration,
-                 "final_iteration": kept.final_iteration, "e_rms_um": kept.e_rms,
+        "info": {"run": kept.run_dir.name, **provenance(kept),
                  "hold": "sample and hold: x_r(t) = x_r(k) for t_k <= t < t_k+1"},
     }
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    savemat(out, data, do_compression=True, oned_as="column")
-    return out
+    buf = io.BytesIO()
+    savemat(buf, data, do_compression=True, oned_as="column")
+    atomic_write_bytes(Path(out), buf.getvalue())
+    return Path(out)
 
 
 # ---- the reference-player FMU ----
@@ -210,13 +226,7 @@ def player_fmu(kept: Kept, out: Path, fmi_version: int = 2) -> Path:
     and a DefaultExperiment that spans it."""
     fmubuild.build_all(log=lambda *_: None)
     template = fmubuild.fmu_path(PLAYER, fmi_version)
-    table = Path(out).with_name(Path(out).name + ".table.tmp")
-    try:
-        write_csv(kept, table)
-        data = table.read_bytes()
-    finally:
-        table.unlink(missing_ok=True)
-    return fmubuild.repack(template, out, {TABLE: data}, _default_experiment(kept, fmi_version))
+    return fmubuild.repack(template, out, {TABLE: csv_text(kept).encode()}, _default_experiment(kept, fmi_version))
 
 
 def default_out(kept: Kept, suffix: str) -> Path:

@@ -4,7 +4,7 @@ A vendor's binary may crash, hang or call exit(); in this process that only ends
 process. Progress goes to stderr one phase a line (so the parent can say where it died);
 the result is one JSON object on stdout.
 
-    python -m reflearn.tools.probe FMU --map SIGNAL=NAME ... [--scale SIGNAL=FACTOR ...]
+    python -m reflearn.tools.probe FMU --map SIGNAL=NAME ... [--scale SIGNAL=FACTOR ...] [--step SECONDS]
 """
 from __future__ import annotations
 
@@ -21,9 +21,9 @@ def phase(name: str) -> None:
     print(f"phase: {name}", file=sys.stderr, flush=True)
 
 
-def probe(path: str, names: dict, scales: dict) -> dict:
+def probe(path: str, names: dict, scales: dict, step: float | None = None) -> dict:
     phase("instantiate and initialise")
-    comp = FmuComponent(path, VariableMap(names, scales), inputs=("x_r",), outputs=("x",))
+    comp = FmuComponent(path, VariableMap(names, scales), inputs=("x_r",), outputs=("x",), step=step)
     ts = comp.step
     n = int(round(0.2 / ts))            # 0.2 s runs
     step_amp = 1.0                      # um
@@ -66,11 +66,12 @@ def main(argv=None):
     p.add_argument("fmu")
     p.add_argument("--map", action="append", default=[])
     p.add_argument("--scale", action="append", default=[])
+    p.add_argument("--step", type=float)
     a = p.parse_args(argv)
     names = dict(m.split("=", 1) for m in a.map)
     scales = {k: float(v) for k, v in (s.split("=", 1) for s in a.scale)}
     try:
-        print(json.dumps(probe(a.fmu, names, scales)))
+        print(json.dumps(probe(a.fmu, names, scales, a.step)))
     except Exception as e:      # a clean failure, reported as such
         print(json.dumps({"error": f"{type(e).__name__}: {e}"}))
     return 0

@@ -495,7 +495,7 @@ def write_summary(rows: list[dict], cases: list[dict], out: Path, name: str) -> 
 # ---------------- command line ----------------
 def add_arguments(p) -> None:
     """The `reflearn sweep` arguments on an argparse parser."""
-    p.add_argument("scenario")
+    p.add_argument("scenario", help=scenario.SCENARIO_HELP)
     p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
                    help="vary KEY over these values (TOML values, no commas); several --grid: their product")
     p.add_argument("--random", action="append", default=[], metavar="KEY=DIST",

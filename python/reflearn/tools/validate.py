@@ -131,8 +131,19 @@ def _interface_checks(rep: Report, md, varmap: VariableMap, fmu_name: str) -> di
     return found
 
 
-def _behaviour(rep: Report, path: Path, found: dict, timeout: float) -> None:
-    args = [sys.executable, "-m", "reflearn.tools.probe", str(path)]
+def _step_check(rep: Report, md, step: float | None) -> None:
+    default = md.defaultExperiment.stepSize if md.defaultExperiment else None
+    if step is not None and not step > 0:
+        rep.add("step size", FAIL, f"--step {step:g}: it must be > 0", "give the communication step in seconds")
+    elif step is None and default is None:
+        rep.add("step size", FAIL, "the FMU has no DefaultExperiment stepSize",
+                "give the communication step with --step SECONDS (plant.step in a scenario)")
+    else:
+        rep.add("step size", PASS, f"{step:g} s (--step)" if step is not None else f"{float(default):g} s (DefaultExperiment)")
+
+
+def _behaviour(rep: Report, path: Path, found: dict, timeout: float, step: float | None = None) -> None:
+    args = [sys.executable, "-m", "reflearn.tools.probe", str(path)] + (["--step", repr(step)] if step else [])
     for sig, m in found.items():
         args += ["--map", f"{sig}={m.variable}", "--scale", f"{sig}={m.scale!r}"]
     try:
@@ -157,7 +168,7 @@ def _behaviour(rep: Report, path: Path, found: dict, timeout: float) -> None:
         rep.add("finite outputs", FAIL, res["error"].split(": ", 2)[-1], "report it to the vendor")
         return
     if "error" in res:
-        rep.add("behaviour", FAIL, f"during '{last}': {res['error']}", "see the FMU's log above")
+        rep.add("behaviour", FAIL, f"during '{last}': {res['error']}", _fmu_log(proc.stderr))
         return
     rep.behaviour = res
     if not res["finite"]:
@@ -191,6 +202,14 @@ def _behaviour(rep: Report, path: Path, found: dict, timeout: float) -> None:
             f"noise {res['noise_rms'] * 1e3:.2g} nm rms")
 
 
+def _fmu_log(stderr: str) -> str:
+    """The fix for a failed behaviour check: what the FMU logged in the probe (its last lines)."""
+    lines = [line for line in (stderr or "").splitlines() if line.strip() and not line.startswith("phase: ")]
+    if not lines:
+        return "the FMU logged nothing; run it with fmpy (`fmpy simulate FMU --debug-logging`) to see its log"
+    return "the FMU's log ends: " + " | ".join(lines[-3:])
+
+
 def _last_phase(stderr) -> str:
     if isinstance(stderr, bytes):
         stderr = stderr.decode(errors="replace")
@@ -198,7 +217,8 @@ def _last_phase(stderr) -> str:
     return phases[-1] if phases else "start"
 
 
-def validate(path: str | Path, names: dict | None = None, scales: dict | None = None, timeout: float = 60.0) -> Report:
+def validate(path: str | Path, names: dict | None = None, scales: dict | None = None, timeout: float = 60.0,
+             step: float | None = None) -> Report:
     path = Path(path)
     rep = Report(fmu=str(path))
     varmap = VariableMap(names or {}, scales or {})
@@ -208,8 +228,10 @@ def validate(path: str | Path, names: dict | None = None, scales: dict | None = 
     try:
         md = _description_checks(rep, path, unzipped)
         found = _interface_checks(rep, md, varmap, path.name) if md is not None else {}
+        if md is not None:
+            _step_check(rep, md, step)
         if rep.ok:
-            _behaviour(rep, path, found, timeout)
+            _behaviour(rep, path, found, timeout, step)
     finally:
         shutil.rmtree(unzipped, ignore_errors=True)
     if rep.ok:
@@ -221,6 +243,8 @@ def validate(path: str | Path, names: dict | None = None, scales: dict | None = 
             scale = varmap.scales.get(sig)
             lines.append(f'{sig} = {{ name = "{m.variable}", scale = {scale!r} }}' if scale else f'{sig} = "{m.variable}"')
         lines += ["", "[[method]]", 'name = "Online-RBFNN"', 'learner = "rbfnn"']
+        if step is not None:
+            lines.insert(lines.index("[plant.map]") - 1, f"step = {step!r}")
         rep.snippet = "\n".join(lines) + "\n"
     return rep
 
