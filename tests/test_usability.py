@@ -206,3 +206,28 @@ def test_validate_takes_a_step_where_the_fmu_has_none(fmus, tmp_path, capsys):
     assert main(["validate", str(bare), "--step", "1e-4", "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["behaviour"]["sample_time"] == TS and "\nstep = 0.0001\n" in rep["snippet"]
+
+
+# --- item 8: a stepper that cannot load is an error ----------------------------------------
+
+def test_a_stepper_that_cannot_be_built_is_an_error_not_a_fallback(fmus, monkeypatch):
+    from reflearn.fmi import component
+    from reflearn.fmi.component import FmuComponent, FmuError
+
+    def broken(**_):
+        raise fmubuild.BuildError("compiling libreflearn_stepper.so with gcc failed:\nstepper.c:1: error")
+    monkeypatch.setattr(component, "_STEPPER", [])
+    monkeypatch.setattr(component, "build_stepper", broken)
+    comp = FmuComponent(fmus[2])
+    with pytest.raises(FmuError, match=r"^the C stepper \(stepper.c\) cannot be built or loaded: compiling "
+                                       r"libreflearn_stepper.so with gcc failed:; install gcc"):
+        comp.simulate({"x_r": np.zeros(10)})
+    comp.close()
+    monkeypatch.setattr(component, "build_stepper", lambda **_: None)
+    comp = FmuComponent(fmus[2])
+    with pytest.raises(FmuError, match="cannot be built or loaded: gcc not found"):
+        comp.simulate({"x_r": np.zeros(10)})
+    comp.close()
+    slow = FmuComponent(fmus[2], per_step=True)      # asked for: the Python loop
+    assert len(slow.simulate({"x_r": np.zeros(10)})["x"]) == 10
+    slow.close()

@@ -450,7 +450,7 @@ def build_stepper(force: bool = False, log=print) -> Path | None:
     if not force and STEPPER_LIB.exists() and STEPPER_LIB.stat().st_mtime >= STEPPER_SOURCE.stat().st_mtime:
         return STEPPER_LIB
     if shutil.which("gcc") is None:
-        log("reflearn build: gcc not found: the master steps FMUs from Python (slower)")
+        log("reflearn build: gcc not found: no C stepper, so the master cannot step FMUs")
         return None
     STEPPER_LIB.parent.mkdir(parents=True, exist_ok=True)
     tmp = STEPPER_LIB.with_suffix(f".so.{os.getpid()}.part")

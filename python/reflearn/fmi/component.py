@@ -18,7 +18,7 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 
 from .archive import UnsafeArchive, check_archive, safe_extract
-from .build import build_stepper
+from .build import STEPPER_SOURCE, build_stepper
 
 # factors to our units: value_ours = value_fmu * factor
 UNIT_FACTORS = {
@@ -112,21 +112,24 @@ _STEPPER = []
 
 
 def _stepper():
-    """The C stepper library, built on first use; None where it cannot be built."""
+    """The C stepper library, built on first use. One that cannot be built or loaded is an
+    error (FmuError), never a silent fall back to the per-step Python loop (25x slower)."""
     if not _STEPPER:
-        lib = None
         try:
             path = build_stepper(log=lambda *_: None)
-            if path is not None:
-                lib = ctypes.CDLL(str(path))
-                for f in (lib.run_fmi2, lib.run_fmi3):
-                    f.restype = ctypes.c_int
-                    f.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p,
-                                  ctypes.c_size_t, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
-                                  ctypes.c_double, ctypes.c_void_p, ctypes.c_void_p]
-        except Exception:   # no compiler, or a failed build: the Python loop does the same
-            lib = None
-        _STEPPER.append(lib)
+            if path is None:
+                raise FmuError("gcc not found")
+            lib = ctypes.CDLL(str(path))
+            for f in (lib.run_fmi2, lib.run_fmi3):
+                f.restype = ctypes.c_int
+                f.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p,
+                              ctypes.c_size_t, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
+                              ctypes.c_double, ctypes.c_void_p, ctypes.c_void_p]
+            _STEPPER.append(lib)
+        except Exception as e:
+            msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise FmuError(f"the C stepper ({STEPPER_SOURCE.name}) cannot be built or loaded: {msg}; "
+                           "install gcc and run `reflearn build`") from None
     return _STEPPER[0]
 
 
