@@ -2,6 +2,7 @@
 import argparse
 import hashlib
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -231,3 +232,32 @@ def test_a_stepper_that_cannot_be_built_is_an_error_not_a_fallback(fmus, monkeyp
     slow = FmuComponent(fmus[2], per_step=True)      # asked for: the Python loop
     assert len(slow.simulate({"x_r": np.zeros(10)})["x"]) == 10
     slow.close()
+
+
+# --- item 8: a non-editable install works away from the checkout ---------------------------
+
+def test_pip_install_non_editable_runs_hybrid_away_from_the_checkout(fmus, tmp_path):
+    """`pip install .` (here --no-deps --no-build-isolation: the test venv has the dependencies)
+    builds the FMUs and the stepper into reflearn/_data; the run finds them there, not in a checkout."""
+    src, target, work = tmp_path / "src", tmp_path / "site", tmp_path / "work"
+    for name in ("fmus", "python"):
+        shutil.copytree(fmubuild.REPO_ROOT / name, src / name, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+    for name in ("pyproject.toml", "setup.py", "README.md"):
+        shutil.copy(fmubuild.REPO_ROOT / name, src / name)
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
+                    "--target", str(target), str(src)], check=True, capture_output=True)
+    shutil.rmtree(src)
+    work.mkdir()
+    code = ("import sys, reflearn.cli as c; from reflearn.fmi import build as b\n"
+            "print(c.__file__, b.INSTALLED, b.bundled_fmu(), b.STEPPER_LIB, flush=True)\n"
+            f"sys.exit(c.main(['run', {str(fmubuild.REPO_ROOT / 'scenarios/hybrid.toml')!r}, '--quiet', '--out', 'r',"
+            " '--set', 'run.iterations=2', '--set', 'trajectory.duration=0.3', '--set', 'dnn.train_seeds=[1]',"
+            " '--set', 'dnn.train_duration=0.3', '--set', 'dnn.epochs=2']))")
+    env = {**os.environ, "PYTHONPATH": str(target)}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=work, env=env, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    module, installed, fmu, stepper = proc.stdout.split()[:4]
+    data = target / "reflearn" / "_data"
+    assert module.startswith(str(target)) and installed == "True"
+    assert fmu == str(data / "build/fmus/PiezoStage_fmi2.fmu") and stepper == str(data / "build/lib/libreflearn_stepper.so")
+    assert json.loads((work / "r/metrics.json").read_text())["methods"]["Hybrid"]["final_iteration"] >= 1

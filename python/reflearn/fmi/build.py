@@ -24,8 +24,13 @@ from xml.sax.saxutils import quoteattr
 import fmpy
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
-FMU_SOURCE_DIR = REPO_ROOT / "fmus"
-DEFAULT_OUT_DIR = REPO_ROOT / "build" / "fmus"
+# In a checkout the FMUs build from fmus/ into build/; an installed package (`pip install .`)
+# carries the sources and the FMUs and stepper built at install time in reflearn/_data (setup.py).
+INSTALLED_DATA = Path(__file__).resolve().parents[1] / "_data"
+INSTALLED = not (REPO_ROOT / "fmus" / "common").is_dir() and (INSTALLED_DATA / "fmus").is_dir()
+_ROOT = INSTALLED_DATA if INSTALLED else REPO_ROOT
+FMU_SOURCE_DIR = _ROOT / "fmus"
+DEFAULT_OUT_DIR = _ROOT / "build" / "fmus"
 COMMON_DIR = FMU_SOURCE_DIR / "common"
 FMI_HEADERS = Path(fmpy.__file__).parent / "c-code"
 
@@ -411,15 +416,19 @@ def _inputs(spec: ModelSpec) -> list[Path]:
     return spec.sources + [spec.folder / "README.md"] + [COMMON_DIR / f for f in COMMON_SOURCES[2] + COMMON_SOURCES[3] + COMMON_HEADERS] + [Path(__file__)]
 
 
-def build_all(out_dir: Path = DEFAULT_OUT_DIR, force: bool = False, log=print, win64: bool | None = None) -> list[Path]:
-    """Build every model folder into FMI 2 and FMI 3 FMUs; returns the FMU paths."""
+def build_all(out_dir: Path = DEFAULT_OUT_DIR, force: bool = False, log=print, win64: bool | None = None,
+              stepper_lib: Path | None = None) -> list[Path]:
+    """Build every model folder into FMI 2 and FMI 3 FMUs; returns the FMU paths.
+    An installed package's FMUs (built at install time) are used as they are unless forced."""
+    if INSTALLED and not force and Path(out_dir) == DEFAULT_OUT_DIR:
+        return sorted(Path(out_dir).glob("*.fmu"))
     if win64 is None:
         win64 = have_cross_compiler()
     targets = ["linux64"] + (["win64"] if win64 else [])
     if not win64:
         log("reflearn build: x86_64-w64-mingw32-gcc not found: skipping the win64 binaries "
             "(apt-get install gcc-mingw-w64-x86-64 to add them)")
-    build_stepper(force=force, log=log)
+    build_stepper(force=force, log=log, lib=stepper_lib or STEPPER_LIB)
     built = []
     for folder in model_folders():
         spec = load_spec(folder)
@@ -442,22 +451,22 @@ def _has_targets(fmu: Path, version: int, targets: list[str]) -> bool:
 
 
 STEPPER_SOURCE = Path(__file__).parent / "c" / "stepper.c"
-STEPPER_LIB = REPO_ROOT / "build" / "lib" / "libreflearn_stepper.so"
+STEPPER_LIB = _ROOT / "build" / "lib" / "libreflearn_stepper.so"
 
 
-def build_stepper(force: bool = False, log=print) -> Path | None:
+def build_stepper(force: bool = False, log=print, lib: Path = STEPPER_LIB) -> Path | None:
     """The master's C inner loop (reflearn/c/stepper.c) as a shared library; None without gcc."""
-    if not force and STEPPER_LIB.exists() and STEPPER_LIB.stat().st_mtime >= STEPPER_SOURCE.stat().st_mtime:
-        return STEPPER_LIB
+    if lib.exists() and (INSTALLED or lib.stat().st_mtime >= STEPPER_SOURCE.stat().st_mtime) and not force:
+        return lib
     if shutil.which("gcc") is None:
         log("reflearn build: gcc not found: no C stepper, so the master cannot step FMUs")
         return None
-    STEPPER_LIB.parent.mkdir(parents=True, exist_ok=True)
-    tmp = STEPPER_LIB.with_suffix(f".so.{os.getpid()}.part")
+    lib.parent.mkdir(parents=True, exist_ok=True)
+    tmp = lib.with_suffix(f".so.{os.getpid()}.part")
     _compile([STEPPER_SOURCE], [], "gcc", tmp)
-    tmp.replace(STEPPER_LIB)
-    log(f"{STEPPER_LIB.name}: built")
-    return STEPPER_LIB
+    tmp.replace(lib)
+    log(f"{lib.name}: built")
+    return lib
 
 
 def bundled_fmu(name: str = "PiezoStage", fmi_version: int = 2) -> Path:
