@@ -323,3 +323,31 @@ def test_exports_leave_no_temporary_files_and_honour_the_umask(run_dir, in_tmp, 
     files = sorted(p.name for p in in_tmp.iterdir())
     assert files == ["ref.csv", "ref.csv.json", "ref.fmu", "ref.mat", "replay.ssp"]
     assert {oct(p.stat().st_mode & 0o777) for p in in_tmp.iterdir()} == {oct(0o640)}
+
+
+@pytest.fixture(scope="module")
+def vendor_run(fmus, tmp_path_factory):
+    """scenarios/vendor_swap.toml over 0.3 s: the plant in metres (setpoint / position), a factor 1e-6."""
+    root = tmp_path_factory.mktemp("vendor")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(root)
+        resolved = scenario.load(str(REPO / "scenarios/vendor_swap.toml"), ['run.out="v"', "trajectory.duration=0.3"])
+        return run_scenario(resolved, quiet=True).resolve()
+
+
+def test_vendor_ssp_runs_under_libcosim_and_fmpy_refuses_it_as_the_readme_says(vendor_run, in_tmp):
+    """libcosim applies the SSD's LinearTransformation: the run to 1e-9 um. fmpy's SSP runner
+    does not: the player's um reach the plant's metre input, which refuses them as out of range."""
+    from fmpy.ssp.simulation import simulate_ssp
+    from libcosimpy.CosimExecution import CosimExecution
+    kept = export.load_reference(vendor_run)
+    ssp = system_export.export_system(vendor_run, "ssp", in_tmp / "vendor.ssp")
+    ex = CosimExecution.from_ssp_file(str(ssp))
+    iq = ex.slave_index_from_instance_name("plant")
+    vq = {v.name.decode(): v.reference for v in ex.slave_variables(iq)}
+    x_m = _observe(ex, iq, vq["position"], len(kept.t))
+    sig = kept_iteration(vendor_run, kept)
+    assert np.max(np.abs(x_m[1:] * 1e6 - sig["x"][1:])) < 1e-9
+    with pytest.raises(Exception, match="fmi2SetReal failed"):
+        simulate_ssp(str(ssp), stop_time=float(kept.t[-1]), step_size=kept.step,
+                     parameter_set=system_export.ssp_parameter_set(ssp))
