@@ -16,6 +16,7 @@ from fmpy import extract, read_model_description  # noqa: E402
 from fmpy.fmi2 import FMU2Slave  # noqa: E402
 
 MO_DIR = Path(__file__).resolve().parents[1] / "modelica"
+MSL_SUBSET = Path(__file__).resolve().parent / "msl_subset"   # the MSL classes ReflearnStage uses (rumoca has no MSL)
 TS = 1e-4          # controller sample time (model.toml default)
 T_END = 0.1        # 1000 samples
 N = int(round(T_END / TS))
@@ -40,7 +41,7 @@ def fmu_path():
 
 @pytest.fixture(scope="module")
 def session():
-    return rm.Session(roots=[str(MO_DIR)])
+    return rm.Session(roots=[str(MO_DIR), str(MSL_SUBSET)])
 
 
 def reference(t):
@@ -160,3 +161,71 @@ def test_step_reaches_target(session):
     assert np.max(x) < 12.0                             # a moderate overshoot only
     assert np.max(np.abs(mo["h"])) < 0.33 / (0.025 + 0.008)
     assert mo["u"][-1] == pytest.approx(x[-1] + mo["h"][-1], abs=0.3)  # static balance (creep share aside)
+
+
+# ---- modelica/ReflearnStage: the library to wire in a diagram ----
+
+LIBRARY = MO_DIR / "ReflearnStage" / "package.mo"
+
+
+def library_classes(text: str, prefix: str = "ReflearnStage") -> list[str]:
+    """Full names of the blocks and models of a one-file package (nesting by package ... end NAME;)."""
+    import re
+    stack, out = [], []
+    for line in text.splitlines():
+        m = re.match(r"\s*(?:partial\s+)?(package|block|model|function|connector)\s+(\w+)\b(?!\s*=)", line)
+        if m:
+            stack.append(m.group(2))
+            if m.group(1) in ("block", "model") and not line.lstrip().startswith("partial"):
+                out.append(".".join(stack))
+        elif stack and re.match(rf"\s*end\s+{stack[-1]}\s*;", line):
+            stack.pop()
+    return [n for n in out if n.startswith(prefix)]
+
+
+def unresolved(session, path: Path) -> dict:
+    """Every block and model compiled on its own: rumoca's validate() checks syntax only, and an
+    undefined name in a class that no example uses would pass it."""
+    bad = {}
+    for name in library_classes(path.read_text()):
+        try:
+            session.load(str(path), model=name)
+        except Exception as e:     # rumoca.CompileError: unresolved type / component references
+            bad[name] = str(e).splitlines()[0]
+    return bad
+
+
+def test_library_resolves_every_name_and_the_check_catches_a_typo(session, tmp_path):
+    names = library_classes(LIBRARY.read_text())
+    assert {"ReflearnStage.Servo", "ReflearnStage.Stage", "ReflearnStage.Examples.StepAndSine"} <= set(names)
+    assert unresolved(session, LIBRARY) == {}
+    typo = tmp_path / "ReflearnStage" / "package.mo"
+    typo.parent.mkdir()
+    typo.write_text(LIBRARY.read_text().replace(
+        "  package Examples", "  block Unused\n    Modelica.Blocks.Interfaces.RealOutptu y;\n  equation\n"
+        "    y = undefinedName;\n  end Unused;\n\n  package Examples", 1))
+    assert rm.validate(str(typo)) == []          # syntax: fine
+    bad = unresolved(rm.Session(roots=[str(tmp_path), str(MSL_SUBSET)]), typo)
+    assert list(bad) == ["ReflearnStage.Unused"] and "RealOutptu" in bad["ReflearnStage.Unused"]
+
+
+def test_library_has_units_connectors_documentation_and_an_experiment():
+    import re
+    text = LIBRARY.read_text()
+    blocks = re.findall(r"\n  block (\w+)(.*?)\n  end \1;", text, re.S)
+    assert {b for b, _ in blocks} == {"Servo", "Stage"}
+    for name, body in blocks:
+        assert "annotation(Documentation(info" in body, name
+        for decl in re.findall(r"^\s*(?:parameter Real|Modelica\.Blocks\.Interfaces\.Real\w+) \w+[^;]*;", body, re.M):
+            assert "unit = " in decl, (name, decl)
+    assert "uses(Modelica(version = \"4.0.0\"))" in text
+    assert re.search(r"experiment\(StartTime = 0, StopTime = 0\.1, Interval = 1e-4", text)
+
+
+def test_library_example_matches_fmu(session, fmu_path):
+    """Examples.StepAndSine (Servo and Stage wired with connect()) against the FMU with the same input."""
+    m = session.load(str(LIBRARY), model="ReflearnStage.Examples.StepAndSine")
+    res = m.simulate(t=(0.0, T_END), dt=TS, config=rm.SimConfig(**SIM_CONFIG))
+    mo = at_samples(res, ["stage.x", "servo.u", "servo.r_s"])
+    assert np.max(np.abs(mo["servo.r_s"] - reference(np.arange(N + 1) * TS))) < 1e-9
+    compare({"x": mo["stage.x"], "u": mo["servo.u"]}, run_fmu(fmu_path, mo["servo.r_s"]))
