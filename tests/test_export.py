@@ -195,8 +195,7 @@ def test_ssp_runs_under_fmpy_like_our_master(run_dir, kept, in_tmp):
     from fmpy.ssp.simulation import simulate_ssp
     ssp = system_export.export_system(run_dir, "ssp", in_tmp / "replay.ssp")
     n = len(kept.t)
-    res = simulate_ssp(str(ssp), stop_time=float(kept.t[-1]), step_size=kept.step,
-                       parameter_set=system_export.ssp_parameter_set(ssp))
+    res = simulate_ssp(str(ssp), stop_time=float(kept.t[-1]), step_size=kept.step)   # no parameter_set needed
     # fmpy's row k holds the values after the step from t_k; its connectors start at 0, so
     # the plant sees x_r = 0 instead of x_r(t_0) during the first step only
     x = np.concatenate([[np.nan], res["plant.x"][: n - 1]])
@@ -335,19 +334,38 @@ def vendor_run(fmus, tmp_path_factory):
         return run_scenario(resolved, quiet=True).resolve()
 
 
-def test_vendor_ssp_runs_under_libcosim_and_fmpy_refuses_it_as_the_readme_says(vendor_run, in_tmp):
-    """libcosim applies the SSD's LinearTransformation: the run to 1e-9 um. fmpy's SSP runner
-    does not: the player's um reach the plant's metre input, which refuses them as out of range."""
+def test_vendor_systems_run_under_libcosim_and_fmpy_like_our_master(vendor_run, in_tmp):
+    """A plant in metres: the exported system carries the reference in the plant's units and the run's
+    parameters as the plant copy's start values, so fmpy (which applies neither the SSD's
+    LinearTransformation nor its parameter bindings) runs it as libcosim does, without parameter_set."""
     from fmpy.ssp.simulation import simulate_ssp
     from libcosimpy.CosimExecution import CosimExecution
     kept = export.load_reference(vendor_run)
     ssp = system_export.export_system(vendor_run, "ssp", in_tmp / "vendor.ssp")
-    ex = CosimExecution.from_ssp_file(str(ssp))
-    iq = ex.slave_index_from_instance_name("plant")
-    vq = {v.name.decode(): v.reference for v in ex.slave_variables(iq)}
-    x_m = _observe(ex, iq, vq["position"], len(kept.t))
-    sig = kept_iteration(vendor_run, kept)
-    assert np.max(np.abs(x_m[1:] * 1e6 - sig["x"][1:])) < 1e-9
-    with pytest.raises(Exception, match="fmi2SetReal failed"):
-        simulate_ssp(str(ssp), stop_time=float(kept.t[-1]), step_size=kept.step,
-                     parameter_set=system_export.ssp_parameter_set(ssp))
+    with zipfile.ZipFile(ssp) as z:
+        assert "LinearTransformation" not in z.read("SystemStructure.ssd").decode()
+    osp = system_export.export_system(vendor_run, "osp", in_tmp / "vendor_osp")
+    sig, n = kept_iteration(vendor_run, kept), len(kept.t)
+    for ex in (CosimExecution.from_ssp_file(str(ssp)), CosimExecution.from_osp_config_file(str(osp.parent))):
+        iq = ex.slave_index_from_instance_name("plant")
+        vq = {v.name.decode(): v.reference for v in ex.slave_variables(iq)}
+        assert np.max(np.abs(_observe(ex, iq, vq["position"], n)[1:] * 1e6 - sig["x"][1:])) < 1e-9
+    res = simulate_ssp(str(ssp), stop_time=float(kept.t[-1]), step_size=kept.step)
+    x = np.concatenate([[np.nan], res["plant.position"][: n - 1] * 1e6])
+    kept_um = export.load_reference(vendor_run)
+    _check_replay(x, vendor_run, kept_um, exact=False)
+    assert np.allclose(res["plant.setpoint"][: n - 1], kept.x_r[1:] * 1e-6, rtol=1e-15, atol=0)
+
+
+def test_ssp_plant_copy_starts_with_the_runs_parameters(run_dir, kept, in_tmp):
+    from fmpy import read_model_description
+    ssp = system_export.export_system(run_dir, "ssp", in_tmp / "replay.ssp")
+    with zipfile.ZipFile(ssp) as z:
+        (in_tmp / "plant.fmu").write_bytes(z.read("resources/PiezoStage.fmu"))
+    starts = {v.name: v.start for v in read_model_description(str(in_tmp / "plant.fmu")).modelVariables}
+    assert kept.parameters == {"noise_seed": 3} and starts["noise_seed"] == "3"
+    with zipfile.ZipFile(ssp) as z:
+        ssd = z.read("SystemStructure.ssd").decode()
+    sha = export.provenance(kept)["plant_fmu_sha256"]
+    assert f'noise_seed="3" plant_fmu_sha256="{sha}"' in ssd
+    assert validate_fmu(str(in_tmp / "plant.fmu")) == []

@@ -221,12 +221,14 @@ def _default_experiment(kept: Kept, fmi_version: int):
     return edit
 
 
-def player_fmu(kept: Kept, out: Path, fmi_version: int = 2) -> Path:
+def player_fmu(kept: Kept, out: Path, fmi_version: int = 2, edit=None) -> Path:
     """The built ReferencePlayer FMU with this reference as its table (resources/reference.csv)
-    and a DefaultExperiment that spans it."""
+    and a DefaultExperiment that spans it; edit: a further change to its modelDescription.xml."""
     fmubuild.build_all(log=lambda *_: None)
     template = fmubuild.fmu_path(PLAYER, fmi_version)
-    return fmubuild.repack(template, out, {TABLE: csv_text(kept).encode()}, _default_experiment(kept, fmi_version))
+    experiment = _default_experiment(kept, fmi_version)
+    return fmubuild.repack(template, out, {TABLE: csv_text(kept).encode()},
+                           experiment if edit is None else (lambda xml: edit(experiment(xml))))
 
 
 def default_out(kept: Kept, suffix: str) -> Path:

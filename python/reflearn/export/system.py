@@ -3,12 +3,16 @@ the reference-player FMU, the run's plant FMU, their connections, parameters and
 as an OSP system structure, for fmpy's SSP support, libcosim and other SSP tools."""
 from __future__ import annotations
 
+import dataclasses
+import re
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-from .reference import PLAYER, UNITS, ExportError, Kept, default_out, load_reference, plant_fmu, player_fmu
+from .reference import (PLAYER, UNITS, ExportError, Kept, default_out, load_reference, plant_fmu, player_fmu,
+                        provenance)
+from ..fmi import build as fmubuild
 from ..fmi.component import FmuError, VariableMap, connect_signal, declared_unit
 from ..results import safe_name
 
@@ -23,6 +27,7 @@ class Wiring:
     links: list            # [(signal, plant variable, scale value_fmu = value_ours * scale)]
     outputs: list          # plant outputs to show: [(variable, unit)]
     x_scale: float = 1.0   # plant x = our x * x_scale
+    player_units: dict = dataclasses.field(default_factory=lambda: dict(UNITS))   # the player's output units
 
 
 def _wiring(kept: Kept) -> Wiring:
@@ -59,7 +64,8 @@ def _param_element(var, value, ns: str) -> str:
     return f'<{ns}:Real value="{float(value)!r}"/>'
 
 
-def _unit_xml(md, used: set) -> list[str]:
+def _unit_xml(md, used: set, ns: str = "ssc:", indent: str = "    ") -> list[str]:
+    """Unit definitions of md's units in `used`, as SSP (ns "ssc:") or FMI (ns "") elements."""
     out = []
     for u in md.unitDefinitions:
         if u.name in used and u.baseUnit is not None:
@@ -68,8 +74,43 @@ def _unit_xml(md, used: set) -> list[str]:
                              if getattr(b, k, 0))
             if b.factor != 1.0:
                 attrs += f' factor="{b.factor!r}"'
-            out.append(f"    <ssc:Unit name={quoteattr(u.name)}><ssc:BaseUnit {attrs}/></ssc:Unit>")
+            out.append(f"{indent}<{ns}Unit name={quoteattr(u.name)}><{ns}BaseUnit {attrs}/></{ns}Unit>")
     return out
+
+
+def in_plant_units(kept: Kept, wiring: Wiring):
+    """The reference in the plant's own units: the player's table scaled and its outputs declared in
+    the plant inputs' units, so that the system needs no unit conversion (fmpy's SSP runner applies
+    none). Returns (kept, wiring, edit of the player's modelDescription.xml)."""
+    variables = {v.name: v for v in wiring.plant_md.modelVariables}
+    scale = {sig: sc for sig, _, sc in wiring.links}
+    units = {sig: declared_unit(variables[var]) for sig, var, _ in wiring.links}
+    kept = dataclasses.replace(kept, x_r=kept.x_r * scale.get("x_r", 1.0), u_ff=kept.u_ff * scale.get("u_ff", 1.0))
+    wiring = dataclasses.replace(wiring, links=[(sig, var, 1.0) for sig, var, _ in wiring.links],
+                                 player_units={**UNITS, **units})
+
+    def edit(xml: str) -> str:
+        for sig, unit in units.items():
+            new = f' unit={quoteattr(unit)}' if unit else ""
+            xml = re.sub(rf'(<ScalarVariable name="{sig}"[^>]*>\s*<Real[^>]*?) unit="[^"]*"', rf"\1{new}", xml)
+        defined = set(re.findall(r'<Unit name="([^"]+)"', xml))
+        extra = _unit_xml(wiring.plant_md, set(units.values()) - defined - {None}, ns="", indent="    ")
+        return xml.replace("</UnitDefinitions>", "".join(e + "\n" for e in extra) + "  </UnitDefinitions>", 1)
+    return kept, wiring, edit
+
+
+def plant_with_start_values(plant: Path, parameters: dict, out: Path) -> Path:
+    """A copy of the plant FMU whose modelDescription.xml has the run's parameters as start values:
+    a host that ignores the SSD's parameter bindings (fmpy) still runs the run's plant."""
+    def edit(xml: str) -> str:
+        for name, value in parameters.items():
+            text = str(int(value)) if float(value).is_integer() and not isinstance(value, float) else repr(float(value))
+            xml, n = re.subn(rf'(<ScalarVariable name={quoteattr(name)}[^>]*>\s*<\w+[^>]*?) start="[^"]*"',
+                             rf'\1 start="{text}"', xml)
+            if n != 1:
+                raise ExportError(f"{plant.name}: modelDescription.xml: no start value of {name!r} to set")
+        return xml
+    return fmubuild.repack(plant, out, {}, edit)
 
 
 def system_description(kept: Kept, wiring: Wiring, player_source: str, plant_source: str) -> str:
@@ -90,7 +131,7 @@ def system_description(kept: Kept, wiring: Wiring, player_source: str, plant_sou
              "    <ssd:Elements>",
              f'      <ssd:Component name="player" type="application/x-fmu-sharedlibrary" source="{player_source}">',
              "        <ssd:Connectors>"]
-    lines += [conn(sig, "output", UNITS[sig]) for sig, _, _ in wiring.links]
+    lines += [conn(sig, "output", wiring.player_units[sig]) for sig, _, _ in wiring.links]
     lines += ["        </ssd:Connectors>", "      </ssd:Component>",
               f'      <ssd:Component name="plant" type="application/x-fmu-sharedlibrary" source="{plant_source}">',
               "        <ssd:Connectors>"]
@@ -111,14 +152,26 @@ def system_description(kept: Kept, wiring: Wiring, player_source: str, plant_sou
         lines.append(head + "/>" if scale == 1.0 else
                      head + f'><ssc:LinearTransformation factor="{scale!r}"/></ssd:Connection>')
     lines += ["    </ssd:Connections>", "  </ssd:System>", "  <ssd:Units>"]
-    used = {UNITS[s] for s, _, _ in wiring.links} | {unit(v) for _, v, _ in wiring.links} | {u for _, u in wiring.outputs}
+    used = ({wiring.player_units[s] for s, _, _ in wiring.links} | {unit(v) for _, v, _ in wiring.links}
+            | {u for _, u in wiring.outputs})
     lines += _unit_xml(wiring.plant_md, used - {None})
     lines += ["  </ssd:Units>",
               f'  <ssd:DefaultExperiment startTime="{float(kept.t[0])!r}" stopTime="{float(kept.t[-1])!r}">',
               '    <ssd:Annotations><ssc:Annotation type="com.opensimulationplatform"><osp:Algorithm>'
               f'<osp:FixedStepAlgorithm baseStepSize="{kept.step!r}"/></osp:Algorithm></ssc:Annotation></ssd:Annotations>',
-              "  </ssd:DefaultExperiment>", "</ssd:SystemStructureDescription>", ""]
+              "  </ssd:DefaultExperiment>"] + _provenance_annotation(kept) + ["</ssd:SystemStructureDescription>", ""]
     return "\n".join(lines)
+
+
+def _provenance_annotation(kept: Kept) -> list[str]:
+    """What the replay reproduces, beside the bindings: the run's plant FMU (its sha256: the copy in
+    the archive differs by its start values only), the noise seed and the iteration's e_rms."""
+    prov = provenance(kept)
+    attrs = " ".join(f"{k}={quoteattr(str(prov[k]))}" for k in ("method", "iteration", "e_rms_um", "noise_seed",
+                                                                  "plant_fmu_sha256") if k in prov)
+    return ['  <ssd:Annotations><ssc:Annotation type="org.reflearn.provenance">'
+            f'<reflearn:Provenance xmlns:reflearn="https://reflearn.invalid/provenance" {attrs}/>'
+            "</ssc:Annotation></ssd:Annotations>"]
 
 
 def osp_description(kept: Kept, wiring: Wiring, player_source: str, plant_source: str) -> str:
@@ -158,27 +211,29 @@ def export_system(run_dir, kind: str = "ssp", out=None, iteration: int | None = 
     if plant_name == PLAYER + ".fmu":
         plant_name = "plant_" + plant_name
     out = Path(out) if out else default_out(kept, ".ssp" if kind == "ssp" else "_osp")
+    kept, wiring, edit = in_plant_units(kept, wiring)
     if kind == "osp":
         out.mkdir(parents=True, exist_ok=True)
-        player_fmu(kept, out / (PLAYER + ".fmu"), 2)
+        player_fmu(kept, out / (PLAYER + ".fmu"), 2, edit)
         (out / plant_name).write_bytes(wiring.plant_path.read_bytes())
         xml = out / "OspSystemStructure.xml"
         xml.write_text(osp_description(kept, wiring, PLAYER + ".fmu", plant_name))
         return xml
     out.parent.mkdir(parents=True, exist_ok=True)
-    player = out.with_name(out.name + ".player.tmp")
+    player, plant = out.with_name(out.name + ".player.tmp"), out.with_name(out.name + ".plant.tmp")
     partial = out.with_name(out.name + ".part")
     try:
-        player_fmu(kept, player, 2)
+        player_fmu(kept, player, 2, edit)
+        plant_with_start_values(wiring.plant_path, kept.parameters, plant)
         ssd = system_description(kept, wiring, f"resources/{PLAYER}.fmu", f"resources/{plant_name}")
         with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
             z.writestr("SystemStructure.ssd", ssd)
             z.write(player, f"resources/{PLAYER}.fmu")
-            z.write(wiring.plant_path, f"resources/{plant_name}")
+            z.write(plant, f"resources/{plant_name}")
         partial.replace(out)
     finally:
-        player.unlink(missing_ok=True)
-        partial.unlink(missing_ok=True)
+        for tmp in (player, plant, partial):
+            tmp.unlink(missing_ok=True)
     return out
 
 
