@@ -200,8 +200,7 @@ def test_ssp_runs_under_fmpy_like_our_master(run_dir, kept, in_tmp):
     from fmpy.ssp.simulation import simulate_ssp
     ssp = system_export.export_system(run_dir, "ssp", in_tmp / "replay.ssp")
     n = len(kept.t)
-    res = simulate_ssp(str(ssp), stop_time=float(kept.t[-1]), step_size=kept.step,
-                       parameter_set=system_export.ssp_parameter_set(ssp))
+    res = simulate_ssp(str(ssp), stop_time=float(kept.t[-1]), step_size=kept.step)   # no parameter_set needed
     # fmpy's row k holds the values after the step from t_k; its connectors start at 0, so
     # the plant sees x_r = 0 instead of x_r(t_0) during the first step only
     x = np.concatenate([[np.nan], res["plant.x"][: n - 1]])
@@ -296,17 +295,82 @@ def test_player_rejects_a_bad_table(run_dir, in_tmp, capfd):
     assert "row 2 is at t = 0.0001 s, expected 0.00015 s" in out.out + out.err
 
 
-def test_exports_leave_no_temporary_files_and_honour_the_umask(run_dir, in_tmp):
+def test_exports_carry_what_reproduces_the_run(run_dir, kept, in_tmp):
+    """From the exported files alone (sidecar json, .mat info): the plant, its sha256, its parameters
+    and noise seed of that iteration, and the replay gives the run's e_rms."""
+    import hashlib
+    from scipy.io import loadmat
+    csv = export.export_reference(run_dir, "csv", in_tmp / "ref.csv")
+    meta = json.loads(csv.with_name("ref.csv.json").read_text())
+    assert meta["noise_seed"] == 3 and meta["plant_parameters"] == {"noise_seed": 3}
+    assert meta["plant_fmu_sha256"] == hashlib.sha256(open(meta["plant_fmu"], "rb").read()).hexdigest()
+    info = loadmat(export.export_reference(run_dir, "mat", in_tmp / "ref.mat"), squeeze_me=True)["info"]
+    assert int(info["noise_seed"]) == 3 and str(info["plant_fmu_sha256"]) == meta["plant_fmu_sha256"]
+    assert int(info["plant_parameters"].item()["noise_seed"]) == 3
+    table = np.genfromtxt(csv, delimiter=",", names=True)
+    res = simulate_fmu(meta["plant_fmu"], input=table, start_values=meta["plant_parameters"], output=["x"],
+                       stop_time=float(table["time"][-1]), output_interval=meta["sample_time_s"])
+    _check_replay(res["x"], run_dir, kept)
+
+
+def test_exports_leave_no_temporary_files_and_honour_the_umask(run_dir, in_tmp, capsys):
     import os
-    import stat
-    out = in_tmp / "exports"
+    from reflearn.cli import main
     old = os.umask(0o027)
     try:
-        files = [export.export_reference(run_dir, "csv", out / "r.csv"), export.export_reference(run_dir, "mat", out / "r.mat"),
-                 export.export_reference(run_dir, "fmu", out / "r.fmu"),
-                 system_export.export_system(run_dir, "ssp", out / "r.ssp")]
+        for fmt in ("csv", "mat", "fmu"):
+            assert main(["export", str(run_dir), "--reference", fmt, "--out", str(in_tmp / f"ref.{fmt}"), "--json"]) == 0
+            assert json.loads(capsys.readouterr().out)["path"] == str(in_tmp / f"ref.{fmt}")
+        system_export.export_system(run_dir, "ssp", in_tmp / "replay.ssp")
     finally:
         os.umask(old)
-    left = sorted(p.name for p in out.iterdir())
-    assert left == ["r.csv", "r.csv.json", "r.fmu", "r.mat", "r.ssp"], left
-    assert all(stat.S_IMODE(f.stat().st_mode) == 0o640 for f in files)
+    files = sorted(p.name for p in in_tmp.iterdir())
+    assert files == ["ref.csv", "ref.csv.json", "ref.fmu", "ref.mat", "replay.ssp"]
+    assert {oct(p.stat().st_mode & 0o777) for p in in_tmp.iterdir()} == {oct(0o640)}
+
+
+@pytest.fixture(scope="module")
+def vendor_run(fmus, tmp_path_factory):
+    """scenarios/vendor_swap.toml over 0.3 s: the plant in metres (setpoint / position), a factor 1e-6."""
+    root = tmp_path_factory.mktemp("vendor")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(root)
+        resolved = scenario.load(str(REPO / "scenarios/vendor_swap.toml"), ['run.out="v"', "trajectory.duration=0.3"])
+        return run_scenario(resolved, quiet=True).resolve()
+
+
+def test_vendor_systems_run_under_libcosim_and_fmpy_like_our_master(vendor_run, in_tmp):
+    """A plant in metres: the exported system carries the reference in the plant's units and the run's
+    parameters as the plant copy's start values, so fmpy (which applies neither the SSD's
+    LinearTransformation nor its parameter bindings) runs it as libcosim does, without parameter_set."""
+    from fmpy.ssp.simulation import simulate_ssp
+    from libcosimpy.CosimExecution import CosimExecution
+    kept = export.load_reference(vendor_run)
+    ssp = system_export.export_system(vendor_run, "ssp", in_tmp / "vendor.ssp")
+    with zipfile.ZipFile(ssp) as z:
+        assert "LinearTransformation" not in z.read("SystemStructure.ssd").decode()
+    osp = system_export.export_system(vendor_run, "osp", in_tmp / "vendor_osp")
+    sig, n = kept_iteration(vendor_run, kept), len(kept.t)
+    for ex in (CosimExecution.from_ssp_file(str(ssp)), CosimExecution.from_osp_config_file(str(osp.parent))):
+        iq = ex.slave_index_from_instance_name("plant")
+        vq = {v.name.decode(): v.reference for v in ex.slave_variables(iq)}
+        assert np.max(np.abs(_observe(ex, iq, vq["position"], n)[1:] * 1e6 - sig["x"][1:])) < 1e-9
+    res = simulate_ssp(str(ssp), stop_time=float(kept.t[-1]), step_size=kept.step)
+    x = np.concatenate([[np.nan], res["plant.position"][: n - 1] * 1e6])
+    kept_um = export.load_reference(vendor_run)
+    _check_replay(x, vendor_run, kept_um, exact=False)
+    assert np.allclose(res["plant.setpoint"][: n - 1], kept.x_r[1:] * 1e-6, rtol=1e-15, atol=0)
+
+
+def test_ssp_plant_copy_starts_with_the_runs_parameters(run_dir, kept, in_tmp):
+    from fmpy import read_model_description
+    ssp = system_export.export_system(run_dir, "ssp", in_tmp / "replay.ssp")
+    with zipfile.ZipFile(ssp) as z:
+        (in_tmp / "plant.fmu").write_bytes(z.read("resources/PiezoStage.fmu"))
+    starts = {v.name: v.start for v in read_model_description(str(in_tmp / "plant.fmu")).modelVariables}
+    assert kept.parameters == {"noise_seed": 3} and starts["noise_seed"] == "3"
+    with zipfile.ZipFile(ssp) as z:
+        ssd = z.read("SystemStructure.ssd").decode()
+    sha = export.provenance(kept)["plant_fmu_sha256"]
+    assert f'noise_seed="3" plant_fmu_sha256="{sha}"' in ssd
+    assert validate_fmu(str(in_tmp / "plant.fmu")) == []

@@ -10,6 +10,12 @@
 #include <stdint.h>
 #include "variables.h"   /* generated: N_VARS, VR_*, VARIABLES[], ModelState via config.h */
 
+/* Nothing declared here is exported from the binary, however it is compiled (fmpy compile
+ * too): only the fmi2* / fmi3* functions are, so two of our FMUs in one process never mix. */
+#if defined(__GNUC__) && !defined(_WIN32)
+#pragma GCC visibility push(hidden)
+#endif
+
 typedef enum {
     ST_INSTANTIATED    = 1 << 0,
     ST_INITIALIZATION  = 1 << 1,
@@ -30,6 +36,7 @@ typedef struct {
     ModelState model;
     int64_t sample;      /* samples done since start time */
     double start_time;
+    double time;         /* the host's communication time (the controller keeps its own clock: sample) */
     int dirty;           /* a parameter changed: model_prepare() before the next sample */
     InstanceState state;
 } Snapshot;
@@ -71,9 +78,11 @@ const char *string_value(const Instance *inst, unsigned vr);
 
 Status enter_initialization(Instance *inst, double start_time);
 Status exit_initialization(Instance *inst);
+/* Any h > 0: runs every sample whose time falls in (t, t+h]; the outputs are those of the last one. */
 Status do_step(Instance *inst, double t, double h);
 Status terminate(Instance *inst);
-double current_time(const Instance *inst);
+double current_time(const Instance *inst);        /* the sample clock: start + samples done * Ts */
+double communication_time(const Instance *inst);  /* where the host's last doStep ended */
 
 /* FMU state snapshots, shared by both APIs; NULL / RS_ERROR with a log message on failure.
  * A snapshot is the Snapshot block followed by the model's extra state (MODEL_HOOKS). */
@@ -104,5 +113,9 @@ void model_input_set(Instance *inst, unsigned vr);             /* after an input
 #endif
 
 #define V(inst, name) ((inst)->s.values[VR_##name])
+
+#if defined(__GNUC__) && !defined(_WIN32)
+#pragma GCC visibility pop
+#endif
 
 #endif

@@ -3,13 +3,17 @@ the reference-player FMU, the run's plant FMU, their connections, parameters and
 as an OSP system structure, for fmpy's SSP support, libcosim and other SSP tools."""
 from __future__ import annotations
 
+import dataclasses
 import tempfile
 import xml.etree.ElementTree as ET
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .reference import PLAYER, UNITS, ExportError, Kept, default_out, load_reference, plant_fmu, player_fmu
+from .reference import (PLAYER, UNITS, ExportError, Kept, default_out, load_reference, plant_fmu, player_fmu,
+                        provenance)
+from ..fmi import build as fmubuild
+from ..fmi.description import DescriptionError, editor
 from ..fmi.component import FmuError, VariableMap, connect_signal, declared_unit
 from ..results import atomic_output, atomic_write_bytes, atomic_write_text, safe_name
 
@@ -24,6 +28,7 @@ class Wiring:
     links: list            # [(signal, plant variable, scale value_fmu = value_ours * scale)]
     outputs: list          # plant outputs to show: [(variable, unit)]
     x_scale: float = 1.0   # plant x = our x * x_scale
+    player_units: dict = field(default_factory=lambda: dict(UNITS))   # the player's output units
 
 
 def _wiring(kept: Kept) -> Wiring:
@@ -54,7 +59,8 @@ def _wiring(kept: Kept) -> Wiring:
 NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
       "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
       "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
-      "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations"}
+      "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+      "reflearn": "https://reflearn.invalid/provenance"}
 for _prefix, _uri in NS.items():
     ET.register_namespace(_prefix, _uri)
 
@@ -74,27 +80,34 @@ class SspComponent:
     parameter_set: str = "parameters"
 
 
-def _ssp_units(md, used: set, extra: dict) -> list:
-    """[(unit name, BaseUnit attributes)] for the units the connectors use: the plant's
-    definitions, then `extra` (name -> factor to metres) for those it lacks."""
-    out = []
+def _base_units(md, used: set) -> dict:
+    """unit name -> BaseUnit attributes, of md's unit definitions in `used`."""
+    out = {}
     for u in md.unitDefinitions:
         if u.name in used and u.baseUnit is not None:
             b = u.baseUnit
             attrs = {k: str(getattr(b, k)) for k in ("kg", "m", "s", "A", "K", "mol", "cd", "rad") if getattr(b, k, 0)}
             if b.factor != 1.0:
                 attrs["factor"] = repr(b.factor)
-            out.append((u.name, attrs))
+            out[u.name] = attrs
+    return out
+
+
+def _ssp_units(md, used: set, extra: dict) -> list:
+    """[(unit name, BaseUnit attributes)] for the units the connectors use: the plant's
+    definitions, then `extra` (name -> factor to metres) for those it lacks."""
+    out = list(_base_units(md, used).items())
     have = {name for name, _ in out}
     out += [(n, {"m": "1", "factor": repr(float(f))}) for n, f in extra.items() if n in used and n not in have]
     return out
 
 
 def _ssd_xml(name: str, system: str, description: str, components: list, connections: list, units: list,
-             start: float, stop: float, step: float) -> str:
+             start: float, stop: float, step: float, provenance: dict | None = None) -> str:
     """SystemStructure.ssd (SSP 1.0), built as an XML tree: components with connectors and
-    parameter bindings, connections (a LinearTransformation where the factor is not 1), units
-    and a DefaultExperiment with the OSP fixed-step annotation (libcosim's base step)."""
+    parameter bindings, connections (a LinearTransformation where the factor is not 1), units,
+    a DefaultExperiment with the OSP fixed-step annotation (libcosim's base step), and an
+    annotation with what reproduces the run (`provenance`)."""
     root = ET.Element(_q("ssd:SystemStructureDescription"), version="1.0", name=name, generationTool="reflearn export")
     sys_el = ET.SubElement(root, _q("ssd:System"), name=system, description=description)
     elements = ET.SubElement(sys_el, _q("ssd:Elements"))
@@ -125,6 +138,10 @@ def _ssd_xml(name: str, system: str, description: str, components: list, connect
     exp = ET.SubElement(root, _q("ssd:DefaultExperiment"), startTime=repr(float(start)), stopTime=repr(float(stop)))
     ann = ET.SubElement(ET.SubElement(exp, _q("ssd:Annotations")), _q("ssc:Annotation"), type="com.opensimulationplatform")
     ET.SubElement(ET.SubElement(ann, _q("osp:Algorithm")), _q("osp:FixedStepAlgorithm"), baseStepSize=repr(float(step)))
+    if provenance:
+        ann = ET.SubElement(ET.SubElement(root, _q("ssd:Annotations")), _q("ssc:Annotation"),
+                            type="org.reflearn.provenance")
+        ET.SubElement(ann, _q("reflearn:Provenance"), **{k: str(v) for k, v in provenance.items()})
     ET.indent(root, "  ")
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 
@@ -144,13 +161,45 @@ def _used_units(components: list) -> set:
 def system_description(kept: Kept, wiring: Wiring, player_source: str, plant_source: str) -> str:
     """SystemStructure.ssd (SSP 1.0): components player and plant, the plant's parameters of
     the exported iteration, connections x_r (and u_ff) with their units."""
-    player = SspComponent("player", player_source, [(sig, "output", UNITS[sig], "Real") for sig, _, _ in wiring.links])
+    player = SspComponent("player", player_source,
+                          [(sig, "output", wiring.player_units[sig], "Real") for sig, _, _ in wiring.links])
     plant = _plant_component(wiring, plant_source, kept.parameters, f"iteration_{kept.iteration}")
     components = [player, plant]
+    prov = {k: v for k, v in provenance(kept).items()
+            if k in ("method", "iteration", "e_rms_um", "noise_seed", "plant_fmu_sha256")}
     return _ssd_xml(safe_name(kept.run_dir.name) + "_replay", "replay",
                     f"{kept.method}, iteration {kept.iteration}: the learned reference replayed to the closed loop",
                     components, [("player", sig, "plant", var, scale) for sig, var, scale in wiring.links],
-                    _ssp_units(wiring.plant_md, _used_units(components), {}), kept.t[0], kept.t[-1], kept.step)
+                    _ssp_units(wiring.plant_md, _used_units(components), {}), kept.t[0], kept.t[-1], kept.step, prov)
+
+
+def in_plant_units(kept: Kept, wiring: Wiring):
+    """The reference in the plant's own units: the player's table scaled and its outputs declared in
+    the plant inputs' units, so that the system needs no unit conversion (fmpy's SSP runner applies
+    none). Returns (kept, wiring, edit of the player's modelDescription.xml)."""
+    variables = {v.name: v for v in wiring.plant_md.modelVariables}
+    scale = {sig: sc for sig, _, sc in wiring.links}
+    units = {sig: declared_unit(variables[var]) for sig, var, _ in wiring.links}
+    kept = dataclasses.replace(kept, x_r=kept.x_r * scale.get("x_r", 1.0), u_ff=kept.u_ff * scale.get("u_ff", 1.0))
+    wiring = dataclasses.replace(wiring, links=[(sig, var, 1.0) for sig, var, _ in wiring.links],
+                                 player_units={**UNITS, **units})
+    declared = {sig: u for sig, u in units.items() if u}
+    edit = editor(2, f"{PLAYER} modelDescription.xml", units=declared,
+                  unit_defs=_base_units(wiring.plant_md, set(declared.values())))
+    return kept, wiring, edit
+
+
+def plant_with_start_values(plant: Path, parameters: dict, out: Path) -> Path:
+    """A copy of the plant FMU whose modelDescription.xml has the run's parameters as start values:
+    a host that ignores the SSD's parameter bindings (fmpy) still runs the run's plant."""
+    edit = editor(2, f"{plant.name}: modelDescription.xml", starts=parameters)
+
+    def checked(xml: str) -> str:
+        try:
+            return edit(xml)
+        except DescriptionError as e:
+            raise ExportError(str(e)) from None
+    return fmubuild.repack(plant, out, {}, checked)
 
 
 def _osp_xml(start: float, step: float, simulators: list, connections: list) -> str:
@@ -205,24 +254,25 @@ def osp_description(kept: Kept, wiring: Wiring, player_source: str, plant_source
                     [link[:4] for link in links])
 
 
-def _write_system(kind: str, out: Path, component: str, write_component, plant_path: Path, plant_name: str,
+def _write_system(kind: str, out: Path, component: str, write_component, write_plant, plant_name: str,
                   osp_xml, ssd_xml) -> Path:
     """A two-FMU system on disk. kind "osp": the folder `out` with OspSystemStructure.xml and the
     FMUs (returns the XML file); "ssp": the archive `out` (SystemStructure.ssd, resources/*.fmu),
-    written atomically. write_component(path) writes the non-plant FMU (COMPONENT.fmu);
-    osp_xml / ssd_xml(component source, plant source) give the descriptions."""
+    written atomically. write_component(path) / write_plant(path) write the two FMUs (COMPONENT.fmu,
+    plant_name); osp_xml / ssd_xml(component source, plant source) give the descriptions."""
     comp_name = component + ".fmu"
     if kind == "osp":
         write_component(out / comp_name)
-        atomic_write_bytes(out / plant_name, plant_path.read_bytes())
+        write_plant(out / plant_name)
         atomic_write_text(out / "OspSystemStructure.xml", osp_xml(comp_name, plant_name))
         return out / "OspSystemStructure.xml"
     with tempfile.TemporaryDirectory() as tmp, atomic_output(out) as partial:
         write_component(Path(tmp) / comp_name)
+        write_plant(Path(tmp) / plant_name)
         with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
             z.writestr("SystemStructure.ssd", ssd_xml(f"resources/{comp_name}", f"resources/{plant_name}"))
             z.write(Path(tmp) / comp_name, f"resources/{comp_name}")
-            z.write(plant_path, f"resources/{plant_name}")
+            z.write(Path(tmp) / plant_name, f"resources/{plant_name}")
     return out
 
 
@@ -241,7 +291,9 @@ def export_system(run_dir, kind: str = "ssp", out=None, iteration: int | None = 
     if plant_name == PLAYER + ".fmu":
         plant_name = "plant_" + plant_name
     out = Path(out) if out else default_out(kept, ".ssp" if kind == "ssp" else "_osp")
-    return _write_system(kind, out, PLAYER, lambda path: player_fmu(kept, path, 2), wiring.plant_path, plant_name,
+    kept, wiring, edit = in_plant_units(kept, wiring)
+    return _write_system(kind, out, PLAYER, lambda path: player_fmu(kept, path, 2, edit),
+                         lambda path: plant_with_start_values(wiring.plant_path, kept.parameters, path), plant_name,
                          lambda a, b: osp_description(kept, wiring, a, b),
                          lambda a, b: system_description(kept, wiring, a, b))
 
@@ -341,6 +393,6 @@ def export_learning_system(run_dir, kind: str = "ssp", out=None, method: str | N
         plant_name = "plant_" + plant_name
     base = task.start.run_dir / "export" / f"{safe_name(task.start.method)}_learning"
     out = Path(out) if out else Path(str(base) + (".ssp" if kind == "ssp" else "_osp"))
-    return _write_system(kind, out, LEARNER, lambda path: write_learner(task, path, 2, reps), wiring.plant_path,
-                         plant_name, lambda a, b: learning_osp_description(task, wiring, a, b),
+    return _write_system(kind, out, LEARNER, lambda path: write_learner(task, path, 2, reps),
+                         lambda path: atomic_write_bytes(path, wiring.plant_path.read_bytes()), plant_name, lambda a, b: learning_osp_description(task, wiring, a, b),
                          lambda a, b: learning_system_description(task, wiring, a, b, reps))

@@ -25,8 +25,13 @@ import fmpy
 from ..results import atomic_output
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
-FMU_SOURCE_DIR = REPO_ROOT / "fmus"
-DEFAULT_OUT_DIR = REPO_ROOT / "build" / "fmus"
+# In a checkout the FMUs build from fmus/ into build/; an installed package (`pip install .`)
+# carries the sources and the FMUs and stepper built at install time in reflearn/_data (setup.py).
+INSTALLED_DATA = Path(__file__).resolve().parents[1] / "_data"
+INSTALLED = not (REPO_ROOT / "fmus" / "common").is_dir() and (INSTALLED_DATA / "fmus").is_dir()
+_ROOT = INSTALLED_DATA if INSTALLED else REPO_ROOT
+FMU_SOURCE_DIR = _ROOT / "fmus"
+DEFAULT_OUT_DIR = _ROOT / "build" / "fmus"
 COMMON_DIR = FMU_SOURCE_DIR / "common"
 FMI_HEADERS = Path(fmpy.__file__).parent / "c-code"
 
@@ -40,6 +45,19 @@ PLATFORMS = {  # (fmi version, target) -> (binaries folder, compiler, suffix)
     (2, "win64"): ("win64", "x86_64-w64-mingw32-gcc", ".dll"),
     (3, "win64"): ("x86_64-windows", "x86_64-w64-mingw32-gcc", ".dll"),
 }
+
+
+# Every model is sampled at its Ts (fmus/common/instance.c do_step); said in each model description.
+STEP_NOTE = ("Sampled at Ts with its own clock: a doStep of any h > 0 runs every sample whose time falls"
+             " in (t, t+h]; the outputs are those of the last one.")
+
+# The categories fmus/common logs under (instance.c logf_); fmi2SetDebugLogging turns logEvents on.
+LOG_CATEGORIES = [("logEvents", "calls and what the model did (only with debug logging on)"),
+                  ("logStatusError", "errors: the call returned fmi2Error / fmi3Error")]
+
+
+def full_description(spec) -> str:
+    return f"{spec.description.rstrip('.')}. {STEP_NOTE}"
 
 
 class BuildError(RuntimeError):
@@ -103,6 +121,8 @@ def _variable(path: Path, vr: int, v: dict, units: dict) -> Variable:
     depends_on = v.get("depends_on")
     if depends_on is not None and causality != "output":
         raise BuildError(f"{path}: variable {v['name']}: depends_on is for outputs")
+    if not v.get("description"):
+        raise BuildError(f"{path}: variable {v.get('name')}: no description")
     var = Variable(
         name=v["name"], vr=vr, causality=causality, variability=variability, type=vtype,
         unit=v.get("unit"), start=start, min=v.get("min"), max=v.get("max"),
@@ -141,6 +161,9 @@ def load_spec(folder: Path) -> ModelSpec:
                          author=base.author, version=base.version, start_time=base.start_time,
                          stop_time=base.stop_time, step_size=base.step_size, units=units,
                          variables=base.variables, guid=guid, extra_inputs=[path])
+    for field_ in ("description", "author", "version"):
+        if not model.get(field_):
+            raise BuildError(f"{path}: [model] {field_} is missing")
     variables = [_variable(path, i, v, data["units"]) for i, v in enumerate(data["variable"], start=1)]
     names = {v.name: v for v in variables}
     for v in variables:
@@ -230,11 +253,16 @@ def _value_attributes(v, tag: str, real_tag: str, int_tag: str) -> str:
     return attrs
 
 
+def _log_categories() -> list[str]:
+    return (["  <LogCategories>"] + [f"    <Category name={quoteattr(n)} description={quoteattr(d)}/>" for n, d in LOG_CATEGORIES]
+            + ["  </LogCategories>"])
+
+
 def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]) -> str:
     used = {v.unit for v in spec.variables if v.unit}
     outputs = [v for v in spec.variables if v.causality == "output"]
     head = (f'<?xml version="1.0" encoding="UTF-8"?>\n<fmiModelDescription fmiVersion="{fmi_version}.0" '
-            f"modelName={quoteattr(spec.name)} description={quoteattr(spec.description)} "
+            f"modelName={quoteattr(spec.name)} description={quoteattr(full_description(spec))} "
             f"author={quoteattr(spec.author)} version={quoteattr(spec.version)} generationTool=\"reflearn build\" ")
     if fmi_version == 2:
         lines = [head + f'guid="{spec.guid}" variableNamingConvention="structured" numberOfEventIndicators="0">']
@@ -245,7 +273,7 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
         lines += [f'      <File name="{f}"/>' for f in source_files]
         lines.append("    </SourceFiles>")
         lines.append("  </CoSimulation>")
-        lines += _unit_definitions(spec, used)
+        lines += _unit_definitions(spec, used) + _log_categories()
         lines.append(f'  <DefaultExperiment startTime="{spec.start_time}" stopTime="{spec.stop_time}" stepSize="{spec.step_size}"/>')
         lines.append("  <ModelVariables>")
         index = {}
@@ -268,7 +296,7 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
         lines.append(f'  <CoSimulation modelIdentifier="{spec.name}" canHandleVariableCommunicationStepSize="true" '
                      'canGetAndSetFMUState="true" canSerializeFMUState="true" hasEventMode="false" '
                      f'fixedInternalStepSize="{spec.step_size}"/>')
-        lines += _unit_definitions(spec, used)
+        lines += _unit_definitions(spec, used) + _log_categories()
         lines.append(f'  <DefaultExperiment startTime="{spec.start_time}" stopTime="{spec.stop_time}" stepSize="{spec.step_size}"/>')
         lines.append("  <ModelVariables>")
         lines.append('    <Float64 name="time" valueReference="0" causality="independent" variability="continuous" '
@@ -291,6 +319,22 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
     return "\n".join(lines) + "\n"
 
 
+def documentation_html(spec: ModelSpec) -> str:
+    """documentation/index.html, the entry point the FMI standard names: the model's description,
+    its variables with units and ranges, and its README (also shipped as index.md)."""
+    from html import escape
+    rows = "".join(f"<tr><td>{escape(v.name)}</td><td>{v.causality}</td><td>{escape(v.unit or '')}</td>"
+                   f"<td>{escape(str(_exposed(v, 'start') if v.type != 'string' else v.start))}</td>"
+                   f"<td>{escape(str(_exposed(v, 'min')))} .. {escape(str(_exposed(v, 'max')))}</td>"
+                   f"<td>{escape(v.description)}</td></tr>\n" for v in spec.variables)
+    readme = spec.folder / "README.md"
+    text = f"<h2>README</h2>\n<pre>{escape(readme.read_text())}</pre>\n" if readme.exists() else ""
+    return (f'<!DOCTYPE html>\n<html><head><meta charset="utf-8"><title>{escape(spec.name)}</title></head><body>\n'
+            f"<h1>{escape(spec.name)} {escape(spec.version)}</h1>\n<p>{escape(full_description(spec))}</p>\n"
+            "<table><tr><th>name</th><th>causality</th><th>unit</th><th>start</th><th>range</th><th>description</th></tr>\n"
+            f"{rows}</table>\n{text}</body></html>\n")
+
+
 def build_description(spec: ModelSpec, source_files: list[str]) -> str:
     files = "\n".join(f'      <SourceFile name="{f}"/>' for f in source_files)
     return ('<?xml version="1.0" encoding="UTF-8"?>\n<fmiBuildDescription fmiVersion="3.0">\n'
@@ -307,11 +351,15 @@ def fmu_path(name: str, fmi_version: int, out_dir: Path = DEFAULT_OUT_DIR) -> Pa
 
 
 def _compile(sources: list[Path], include_dirs: list[Path], compiler: str, output: Path) -> None:
-    cmd = [compiler, "-shared", "-O2", "-std=c99", "-D_DEFAULT_SOURCE", "-Wall"]
+    # Only the FMI functions are exported (hidden by default, the FMI headers mark theirs);
+    # reproducible: no debug info, no build paths, no PE timestamp.
+    cmd = [compiler, "-shared", "-O2", "-std=c99", "-D_DEFAULT_SOURCE", "-Wall", "-s", "-fvisibility=hidden",
+           f"-ffile-prefix-map={Path(sources[0]).parent}=."]
     if compiler == "gcc":
         cmd += ["-fPIC"]
     else:  # mingw: static runtime so the DLL needs nothing beside it
-        cmd += ["-static-libgcc", "-DFMI3_Export=__declspec(dllexport)"]
+        cmd += ["-static-libgcc", "-DFMI3_Export=__declspec(dllexport)", "-Wl,--no-insert-timestamp",
+                "-Wl,--disable-auto-image-base"]   # its auto base hashes the (temporary) output path
     cmd += [f"-I{d}" for d in include_dirs] + [str(s) for s in sources] + ["-o", str(output), "-lm"]
     result = subprocess.run(cmd, capture_output=True, text=True)
     if result.returncode != 0:
@@ -333,9 +381,10 @@ def build_fmu(spec: ModelSpec, fmi_version: int, out_dir: Path, targets: list[st
         (stage / "modelDescription.xml").write_text(model_description(spec, fmi_version, c_files))
         if fmi_version == 3:
             (src / "buildDescription.xml").write_text(build_description(spec, c_files))
+        (stage / "documentation").mkdir()
+        (stage / "documentation" / "index.html").write_text(documentation_html(spec))
         readme = spec.folder / "README.md"
         if readme.exists():
-            (stage / "documentation").mkdir()
             shutil.copy(readme, stage / "documentation" / "index.md")
         for target in targets:
             folder, compiler, suffix = PLATFORMS[(fmi_version, target)]
@@ -365,15 +414,19 @@ def _inputs(spec: ModelSpec) -> list[Path]:
     return spec.sources + [spec.folder / "README.md"] + [COMMON_DIR / f for f in COMMON_SOURCES[2] + COMMON_SOURCES[3] + COMMON_HEADERS] + [Path(__file__)]
 
 
-def build_all(out_dir: Path = DEFAULT_OUT_DIR, force: bool = False, log=print, win64: bool | None = None) -> list[Path]:
-    """Build every model folder into FMI 2 and FMI 3 FMUs; returns the FMU paths."""
+def build_all(out_dir: Path = DEFAULT_OUT_DIR, force: bool = False, log=print, win64: bool | None = None,
+              stepper_lib: Path | None = None) -> list[Path]:
+    """Build every model folder into FMI 2 and FMI 3 FMUs; returns the FMU paths.
+    An installed package's FMUs (built at install time) are used as they are unless forced."""
+    if INSTALLED and not force and Path(out_dir) == DEFAULT_OUT_DIR:
+        return sorted(Path(out_dir).glob("*.fmu"))
     if win64 is None:
         win64 = have_cross_compiler()
     targets = ["linux64"] + (["win64"] if win64 else [])
     if not win64:
         log("reflearn build: x86_64-w64-mingw32-gcc not found: skipping the win64 binaries "
             "(apt-get install gcc-mingw-w64-x86-64 to add them)")
-    build_stepper(force=force, log=log)
+    build_stepper(force=force, log=log, lib=stepper_lib or STEPPER_LIB)
     built = []
     for folder in model_folders():
         spec = load_spec(folder)
@@ -396,20 +449,20 @@ def _has_targets(fmu: Path, version: int, targets: list[str]) -> bool:
 
 
 STEPPER_SOURCE = Path(__file__).parent / "c" / "stepper.c"
-STEPPER_LIB = REPO_ROOT / "build" / "lib" / "libreflearn_stepper.so"
+STEPPER_LIB = _ROOT / "build" / "lib" / "libreflearn_stepper.so"
 
 
-def build_stepper(force: bool = False, log=print) -> Path | None:
+def build_stepper(force: bool = False, log=print, lib: Path = STEPPER_LIB) -> Path | None:
     """The master's C inner loop (reflearn/c/stepper.c) as a shared library; None without gcc."""
-    if not force and STEPPER_LIB.exists() and STEPPER_LIB.stat().st_mtime >= STEPPER_SOURCE.stat().st_mtime:
-        return STEPPER_LIB
+    if lib.exists() and (INSTALLED or lib.stat().st_mtime >= STEPPER_SOURCE.stat().st_mtime) and not force:
+        return lib
     if shutil.which("gcc") is None:
-        log("reflearn build: gcc not found: the master steps FMUs from Python (slower)")
+        log("reflearn build: gcc not found: no C stepper, so the master cannot step FMUs")
         return None
-    with atomic_output(STEPPER_LIB) as tmp:
+    with atomic_output(lib) as tmp:
         _compile([STEPPER_SOURCE], [], "gcc", tmp)
-    log(f"{STEPPER_LIB.name}: built")
-    return STEPPER_LIB
+    log(f"{lib.name}: built")
+    return lib
 
 
 def bundled_fmu(name: str = "PiezoStage", fmi_version: int = 2) -> Path:

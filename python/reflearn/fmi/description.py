@@ -37,8 +37,9 @@ def editor(fmi_version: int, where: str, *, starts: dict | None = None, causalit
     """A function xml -> xml that applies the edits; `where` names the description in errors.
 
     starts: variable -> start value (formatted by the variable's type; with `causality`, every
-    one must have it). units: variable -> unit name; unit_defs: unit name -> factor to metres
-    (added to UnitDefinitions when missing). experiment: DefaultExperiment attributes."""
+    one must have it). units: variable -> unit name; unit_defs: unit name -> factor to metres, or
+    the BaseUnit's attributes (added to UnitDefinitions when missing). experiment:
+    DefaultExperiment attributes."""
     starts, units, unit_defs = dict(starts or {}), dict(units or {}), dict(unit_defs or {})
 
     def edit(xml: str) -> str:
@@ -50,9 +51,10 @@ def editor(fmi_version: int, where: str, *, starts: dict | None = None, causalit
                 after = [e for e in root if e.tag in ("TypeDefinitions", "LogCategories", "DefaultExperiment",
                                                       "VendorAnnotations", "ModelVariables")]
                 root.insert(list(root).index(after[0]), defs)
-            for name, factor in unit_defs.items():
+            for name, base in unit_defs.items():
                 if not any(u.get("name") == name for u in defs):
-                    ET.SubElement(ET.SubElement(defs, "Unit", name=name), "BaseUnit", m="1", factor=repr(float(factor)))
+                    attrs = base if isinstance(base, dict) else {"m": "1", "factor": repr(float(base))}
+                    ET.SubElement(ET.SubElement(defs, "Unit", name=name), "BaseUnit", **attrs)
         found = set()
         for var in root.find("ModelVariables"):
             name = var.get("name")
