@@ -1,8 +1,11 @@
 """Checkpoints: after every iteration a run folder holds what it takes to continue.
 
 checkpoint/run.json          the scenario's digest (its output folder aside) and each FMU's sha256
-checkpoint/<method>.json     iteration done, the method's metrics entry, best iteration, learner scalars
-checkpoint/<method>.npz      the next command (x_r, u_ff), the best command, the learner's arrays
+checkpoint/<method>.json     iteration done, the method's metrics entry, best iteration, learner scalars,
+                             the arrays file it belongs to with its sha256, and a sha256 digest of itself
+checkpoint/<method>/iter_NNN.npz   the next command (x_r, u_ff), the best command, the learner's arrays
+
+A checkpoint that does not match its digests is refused (CheckpointError), never half-used.
 
 Everything is read back as data: JSON, and .npz with allow_pickle=False.
 """
@@ -10,14 +13,20 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import io
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from .roles import Command
-from .results import RunFolder, atomic_write_text, safe_name, write_json, write_npz
+from .results import RunFolder, atomic_write_text, finite_json, safe_name, write_json, write_npz
 from .scenario import ScenarioError
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing a part, unreadable, or does not match its digest: refused, never half-used."""
 
 
 def _flatten(d: dict, prefix="") -> dict:
@@ -46,7 +55,11 @@ def check_identity(folder: RunFolder, identity: dict, file) -> None:
     path = folder.root / "checkpoint" / "run.json"
     if not path.exists():
         raise ScenarioError(file, "--resume", f"{folder.root} has no checkpoint to resume from")
-    old = json.loads(path.read_text())
+    try:
+        old = json.loads(path.read_text(encoding="utf-8"))
+        old["scenario"], old["fmu_sha256"]
+    except (ValueError, OSError, TypeError, KeyError) as e:
+        raise CheckpointError(f"{path}: not a readable checkpoint ({e!r})") from None
     new = json.loads(json.dumps(identity))
     a, b = _flatten(old["scenario"]), _flatten(new["scenario"])
     changed = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
@@ -60,12 +73,20 @@ def check_identity(folder: RunFolder, identity: dict, file) -> None:
 
 def _paths(folder: RunFolder, method: str) -> tuple[Path, Path]:
     base = folder.root / "checkpoint" / safe_name(method)
-    return base.with_suffix(".json"), base.with_suffix(".npz")
+    return base.with_suffix(".json"), base
+
+
+def _digest(meta: dict) -> str:
+    """sha256 of the checkpoint's JSON content (the digest field aside) in canonical form."""
+    body = {k: v for k, v in meta.items() if k != "digest"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, allow_nan=False).encode()).hexdigest()
 
 
 def save(folder: RunFolder, method: str, iteration: int, entry: dict, learner_state: dict, command: Command,
          best) -> None:
-    meta_path, arr_path = _paths(folder, method)
+    """The arrays under a name of their own (<method>/iter_NNN.npz), then the JSON naming them with their
+    sha256 and its own digest; a crash between the two leaves the previous JSON and its arrays intact."""
+    meta_path, arr_dir = _paths(folder, method)
     arrays = {"x_r": command.x_r, "best_x_r": best[2].x_r}
     if command.u_ff is not None:
         arrays["u_ff"] = command.u_ff
@@ -77,19 +98,47 @@ def save(folder: RunFolder, method: str, iteration: int, entry: dict, learner_st
             arrays[f"learner.{k}"] = v
         else:
             scalars[k] = v
+    arr_path = arr_dir / f"iter_{iteration:03d}.npz"
     write_npz(arr_path, arrays)
-    # the JSON is written last: it names the iteration the arrays belong to
-    atomic_write_text(meta_path, json.dumps({"iteration": iteration, "entry": entry, "best": [best[0], best[1]],
-                                             "learner": scalars}, indent=1))
+    meta = {"iteration": iteration, "entry": finite_json(entry), "best": finite_json([best[0], best[1]]),
+            "learner": scalars, "arrays": f"{arr_dir.name}/{arr_path.name}",
+            "arrays_sha256": hashlib.sha256(arr_path.read_bytes()).hexdigest()}
+    meta["digest"] = _digest(meta)
+    atomic_write_text(meta_path, json.dumps(meta, indent=1, allow_nan=False))
+    for old in arr_dir.glob("iter_*.npz"):          # only the arrays the JSON names are kept
+        if old != arr_path:
+            old.unlink(missing_ok=True)
+
+
+def _read_meta(meta_path: Path) -> dict:
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+        ok = isinstance(meta, dict) and meta.get("digest") == _digest(meta)
+    except (ValueError, OSError, TypeError) as e:
+        raise CheckpointError(f"{meta_path}: not a readable checkpoint ({e}); remove the folder to start afresh") \
+            from None
+    if not ok:
+        raise CheckpointError(f"{meta_path}: does not match its digest: the checkpoint was changed or damaged "
+                              "after it was written; remove the folder to start afresh")
+    return meta
 
 
 def load(folder: RunFolder, method: str) -> dict | None:
-    meta_path, arr_path = _paths(folder, method)
-    if not meta_path.exists() or not arr_path.exists():
+    """The method's last checkpoint, checked against its digests; None if it has none;
+    CheckpointError if it is damaged or was changed."""
+    meta_path, arr_dir = _paths(folder, method)
+    if not meta_path.exists():
         return None
-    meta = json.loads(meta_path.read_text())
-    with np.load(arr_path, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
+    meta = _read_meta(meta_path)
+    arr_path = arr_dir.parent / meta["arrays"]
+    try:
+        data = arr_path.read_bytes()
+        if hashlib.sha256(data).hexdigest() != meta["arrays_sha256"]:
+            raise CheckpointError(f"{arr_path}: does not match the sha256 in {meta_path.name}: changed or damaged")
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (OSError, ValueError, zipfile.BadZipFile) as e:
+        raise CheckpointError(f"{arr_path}: not a readable checkpoint ({e})") from None
     state = dict(meta["learner"])
     state.update({k[len("learner."):]: v for k, v in arrays.items() if k.startswith("learner.")})
     return {"iteration": meta["iteration"], "entry": meta["entry"],

@@ -124,6 +124,18 @@ def _pairs(items, what, convert=str):
     return out
 
 
+def _seconds(text: str) -> float:
+    """A time limit: a finite number of seconds, at least 1 (argparse: exit 2 otherwise)."""
+    import math
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not (math.isfinite(value) and 1 <= value <= 86400):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a number of seconds from 1 to 86400")
+    return value
+
+
 def _cmd_validate(args):
     import json
     from .tools.validate import format_report, validate
@@ -239,7 +251,7 @@ def _tool_commands(sub) -> None:
                    help="value_fmu = value_ours * FACTOR, where the FMU declares no convertible unit")
     p.add_argument("--scenario", help="take the variable map from a scenario file")
     p.add_argument("--json", action="store_true", help="the report as JSON")
-    p.add_argument("--timeout", type=float, default=60.0, help="seconds for the behaviour checks")
+    p.add_argument("--timeout", type=_seconds, default=60.0, help="seconds for the behaviour checks")
     p.set_defaults(func=_cmd_validate)
     p = sub.add_parser("bench", help="measure the cost per step of the master against a C driver and others")
     p.add_argument("--steps", type=int, default=100_000)
@@ -277,25 +289,53 @@ def _tool_commands(sub) -> None:
     p.set_defaults(func=_cmd_trial)
 
 
+def _expected_errors() -> tuple:
+    """Every error class that means "this input or this environment cannot be used", not a bug: one line, exit 1."""
+    from .checkpoint import CheckpointError
+    from .dnn.network import ModelError
+    from .export.reference import ExportError
+    from .fmi.archive import UnsafeArchive
+    from .fmi.build import BuildError
+    from .fmi.component import FmuError
+    from .results import FolderBusy
+    from .scenario import ScenarioError
+    from .trial.recording import RecordingError
+    from .trial.state import TrialError
+    return (ScenarioError, CheckpointError, FmuError, UnsafeArchive, ModelError, ExportError, BuildError,
+            FolderBusy, RecordingError, TrialError, OSError, MemoryError)
+
+
+def _one_line(e: BaseException) -> str:
+    text = " ".join(str(e).split()) or type(e).__name__
+    if isinstance(e, MemoryError):
+        return f"out of memory ({text})"
+    if isinstance(e, OSError) and e.filename is not None and str(e.filename) not in text:
+        return f"{e.filename}: {text}"
+    return text
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="reflearn", description=__doc__.split("\n")[0])
+    parser.add_argument("--debug", action="store_true", help="a traceback for every error (for bug reports)")
     sub = parser.add_subparsers(dest="command", required=True)
     _run_commands(sub)
     _tool_commands(sub)
-    args = parser.parse_args(argv)
-    from .dnn.network import ModelError
-    from .fmi.component import FmuError
-    from .scenario import ScenarioError
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv          # anywhere on the line: `reflearn run S --debug` too
+    args = parser.parse_args([a for a in argv if a != "--debug"])
+    args.debug = debug
     try:
         return args.func(args)
-    except (ScenarioError, FmuError, ModelError, FileNotFoundError) as e:
-        print(f"reflearn {args.command}: error: {e}", file=sys.stderr)
-        return 1
     except BrokenPipeError:     # `reflearn info ... | head`
         return 0
     except KeyboardInterrupt:
         print("reflearn: interrupted; finished iterations are on disk", file=sys.stderr)
         return 130
+    except Exception as e:
+        if args.debug or not isinstance(e, _expected_errors()):
+            raise
+        print(f"reflearn {args.command}: error: {_one_line(e)}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

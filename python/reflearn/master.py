@@ -132,8 +132,8 @@ class MethodRun:
                     seconds[-1] = time.perf_counter() - t1     # plant, results and learner
             else:
                 entry["status"] = "done"
-        except LearningStopped as e:
-            entry["status"] = "stopped"
+        except LearningStopped as e:      # nothing ran: a failure (exit 1), not a result
+            entry["status"] = "stopped" if self.best else "failed"
             kept = f"kept the reference of iteration {self.best[0]} (e_rms {self.best[1]['e_rms']:.4g} um)" \
                 if self.best else "nothing ran"
             entry["message"] = f"{e}; {kept}"
@@ -160,9 +160,8 @@ class MethodRun:
 
 
 def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t, x_d, plant: Plant,
-               file, quiet=False, resume=False) -> dict:
-    """Run one method (or continue it from its checkpoint); returns its metrics entry."""
-    saved = checkpoint.load(folder, method["name"]) if resume else None
+               file, quiet=False, saved: dict | None = None) -> dict:
+    """Run one method (or continue it from its checkpoint `saved`); returns its metrics entry."""
     if saved and saved["entry"]["status"] in ("done", "converged", "stopped"):
         metrics["methods"][method["name"]] = saved["entry"]          # finished before the interruption
         folder.write_metrics(metrics)
@@ -171,7 +170,12 @@ def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t
     if saved:
         run.restore(saved)
     else:
-        run.start()
+        try:
+            run.start()
+        except FmuError as e:         # a generator FMU that crashed, hung or gave NaN: this method fails
+            run.entry.update(status="failed", message=f"generator failed: {e}; nothing ran")
+            folder.write_metrics(metrics)
+            return run.entry
     run.loop()
     run.finish()
     return run.entry
@@ -181,19 +185,32 @@ def run_scenario(resolved: dict, file="<scenario>", quiet=False, resume=False) -
     """Run every method of a resolved scenario; returns the run folder.
 
     resume: continue the run in resolved["run"]["out"] from its last finished iteration,
-    after checking that neither the scenario nor an FMU changed."""
+    after checking that neither the scenario nor an FMU changed and that every checkpoint
+    matches its digests (before anything is written). The folder is locked while the run goes on."""
     folder = RunFolder(resolved["run"]["out"], resolved["run"]["signals"])
-    base_plant = make_plant(resolved["plant"], file=file)
+    with folder.lock():
+        base_plant = make_plant(resolved["plant"], file=file)
+        try:
+            _run_methods(resolved, folder, base_plant, file, quiet, resume)
+        finally:
+            base_plant.close()
+    write_report(folder.root)
+    return folder.root
+
+
+def _run_methods(resolved: dict, folder: RunFolder, base_plant: Plant, file, quiet: bool, resume: bool) -> None:
     identity = checkpoint.run_identity(resolved, [base_plant.path] + [
         Path(m["generator_fmu"]) for m in resolved["method"] if m["generator"] == "fmu"])
+    saved = {}
     if resume:
         checkpoint.check_identity(folder, identity, file)
+        saved = {m["name"]: checkpoint.load(folder, m["name"]) for m in resolved["method"]}
         for stale in folder.root.rglob(".*.tmp"):     # writes cut short by the interruption
             stale.unlink(missing_ok=True)
-    else:
+    t, x_d = make_trajectory(resolved["trajectory"], base_plant.step, file)
+    if not resume:
         checkpoint.write_identity(folder, identity)
     write_json(folder.root / "scenario.json", resolved)
-    t, x_d = make_trajectory(resolved["trajectory"], base_plant.step, file)
     noise = {**_start_values(base_plant), **resolved["plant"]["parameters"]}.get("noise_rms")
     metrics = {"name": resolved["run"]["name"], "description": resolved["run"]["description"],
                "scenario_sha256": digest(resolved), "plant": str(base_plant.path.name), "step": base_plant.step,
@@ -201,12 +218,9 @@ def run_scenario(resolved: dict, file="<scenario>", quiet=False, resume=False) -
     folder.write_metrics(metrics)
     for method in resolved["method"]:
         plant = base_plant if not method["parameters"] else make_plant(resolved["plant"], method["parameters"], file)
-        run_method(method, resolved, folder, metrics, t, x_d, plant, file, quiet, resume)
+        run_method(method, resolved, folder, metrics, t, x_d, plant, file, quiet, saved.get(method["name"]))
         if plant is not base_plant:
             plant.close()
-    base_plant.close()
-    write_report(folder.root)
-    return folder.root
 
 
 def noise_seed_for(parameters: dict, variables: dict, j: int) -> int:

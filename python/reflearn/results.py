@@ -12,8 +12,11 @@ results/<run>/
 """
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import io
 import json
+import math
 import os
 import re
 import tempfile
@@ -47,12 +50,46 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         raise
 
 
+def finite_json(data):
+    """data with every NaN or Inf float replaced by None: what JSON can hold (null)."""
+    if isinstance(data, float):
+        return data if math.isfinite(data) else None
+    if isinstance(data, dict):
+        return {k: finite_json(v) for k, v in data.items()}
+    if isinstance(data, (list, tuple)):
+        return [finite_json(v) for v in data]
+    return data
+
+
 def write_json(path: Path, data) -> None:
-    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
+    """JSON as the standard has it: a NaN or Inf is written as null, never as NaN or Infinity."""
+    atomic_write_text(path, json.dumps(finite_json(data), indent=2, sort_keys=False, allow_nan=False) + "\n")
 
 
 def safe_name(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "method"
+    """A name as a folder name: never '.', '..' or a path (scenario.py checks that names stay distinct)."""
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_.") or "method"
+
+
+class FolderBusy(RuntimeError):
+    """Another process holds a folder's lock."""
+
+
+@contextlib.contextmanager
+def exclusive_lock(path: Path, busy: str):
+    """An exclusive lock (flock) on the file `path` while the block runs; a second holder is refused at once
+    with FolderBusy(busy). The lock goes with the process: a killed holder leaves no stale lock."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "ab") as f:
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise FolderBusy(busy) from None
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
 
 def write_signals(path: Path, columns: dict[str, np.ndarray]) -> None:
@@ -80,7 +117,13 @@ class RunFolder:
             raise ValueError(f"signals must be 'csv' or 'npz', got {signals!r}")
         self.root = Path(root)
         self.signals = signals
+        if self.root.exists() and not self.root.is_dir():
+            raise FolderBusy(f"{self.root}: exists and is not a folder")
         self.root.mkdir(parents=True, exist_ok=True)
+
+    def lock(self):
+        """The run folder's lock (.lock): one `reflearn run` writes a folder at a time."""
+        return exclusive_lock(self.root / ".lock", f"{self.root}: another `reflearn run` is writing this folder")
 
     def method_dir(self, method: str) -> Path:
         return self.root / safe_name(method)

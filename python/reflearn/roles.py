@@ -110,5 +110,8 @@ class FmuGenerator:
     def generate(self, t, x_d):
         x_d = np.asarray(x_d, float)
         padded = np.concatenate([x_d, np.repeat(x_d[-1:], self.delay)])
-        x_r = self.component.simulate({"x_d": padded})["x_r"]
+        try:
+            x_r = self.component.simulate({"x_d": padded})["x_r"]
+        finally:
+            self.component.close()      # an isolated generator's child and extraction go now
         return Command(x_r=x_r[self.delay:self.delay + len(x_d)])

@@ -10,6 +10,8 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
+import math
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,15 +33,30 @@ class F:
     choices: tuple | None = None
     doc: str = ""
     min: float | None = None
+    max: float | None = None
+
+    def __post_init__(self):
+        if set(self.types) & {int, float} and self.choices is None and (self.min is None or self.max is None):
+            raise TypeError(f"schema field {self.doc!r}: a numeric field states its range (min and max)")
 
 
 NUM = (int, float)
+SEED = dict(min=0, max=2 ** 32 - 1)
+BIG = 1e6                  # positions [um], speeds [um/s]: far beyond any stage
+MAX_SAMPLES = 10_000_000   # samples of a trajectory (NURBS or CSV): 1000 s at 0.1 ms
+MIN_SAMPLES = 100          # the shortest trajectory the learners take (their zero-phase filters need room)
+MAX_CSV_BYTES = 512 * 1024 ** 2
+MAX_ITERATIONS = 10_000
+MAX_SCENARIO_BYTES = 1_000_000
+BUNDLED = re.compile(r"bundled:[A-Za-z][A-Za-z0-9_]*")
+FOLDER_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9 _.,+()-]*")
+RESERVED = {"checkpoint", "plots", "export", "state", "recordings"}     # folders of a run folder itself
 
 SCHEMA = {
     "run": {
         "name": F((str,), required=True, doc="name of the run; the default output folder is results/NAME"),
-        "iterations": F((int,), 1, doc="iterations N of the same task", min=1),
-        "threshold": F(NUM, 0.0, doc="stop learning when e_rms [um] falls below this (0: never)", min=0),
+        "iterations": F((int,), 1, doc="iterations N of the same task", min=1, max=MAX_ITERATIONS),
+        "threshold": F(NUM, 0.0, doc="stop learning when e_rms [um] falls below this (0: never)", min=0, max=BIG),
         "out": F((str,), "", doc="output folder (default results/NAME, relative to the working directory)"),
         "description": F((str,), "", doc="free text, shown in the report"),
         "signals": F((str,), "csv", choices=("csv", "npz"), doc="per-iteration signal files: CSV (fmpy read_csv) "
@@ -50,23 +67,25 @@ SCHEMA = {
     "plant": {
         "fmu": F((str,), "bundled:PiezoStage", doc="'bundled:NAME' or a path to a vendor FMU"),
         "fmi_version": F((int,), 2, choices=(2, 3), doc="which bundled FMU to use"),
-        "step": F(NUM, 0.0, doc="communication step [s] (0: the FMU's DefaultExperiment stepSize)", min=0),
+        "step": F(NUM, 0.0, doc="communication step [s] (0: the FMU's DefaultExperiment stepSize)", min=0, max=1.0),
         "map": F((dict,), {}, doc="our signal -> FMU variable name, or {name, scale}"),
         "parameters": F((dict,), {}, doc="FMU parameter name -> value"),
         "isolate": F((str,), "auto", choices=("auto", "on", "off"),
                      doc="run the plant FMU in a child process (auto: for every FMU that is not bundled)"),
-        "step_timeout": F(NUM, 10.0, doc="isolated plant: seconds without progress before it counts as hung", min=0),
-        "iteration_timeout": F(NUM, 600.0, doc="isolated plant: seconds one iteration may take", min=0),
+        "step_timeout": F(NUM, 10.0, doc="isolated plant: seconds without progress before it counts as hung", min=0.01, max=86400),
+        "iteration_timeout": F(NUM, 600.0, doc="isolated plant: seconds one iteration may take", min=0.01, max=86400),
+        "memory_limit": F((int,), 4096, doc="isolated plant and generator FMUs: MiB of address space for the child",
+                          min=256, max=1024 ** 2),
     },
     "trajectory": {
         "kind": F((str,), "nurbs", choices=("nurbs", "csv"), doc="random NURBS (Eq. 9) or a CSV file"),
-        "seed": F((int,), 1000, doc="NURBS seed"),
-        "duration": F(NUM, 2.0, doc="NURBS duration [s]", min=0),
-        "low": F(NUM, 0.0, doc="bottom of the range [um]"),
-        "high": F(NUM, 60.0, doc="top of the range [um]"),
-        "max_speed": F(NUM, 1500.0, doc="speed limit of the zero-phase filter [um/s]", min=0),
-        "dt_min": F(NUM, 0.03, doc="shortest control-point spacing [s]", min=0),
-        "dt_max": F(NUM, 0.05, doc="longest control-point spacing [s]", min=0),
+        "seed": F((int,), 1000, doc="NURBS seed", **SEED),
+        "duration": F(NUM, 2.0, doc="NURBS duration [s]", min=0, max=1000),
+        "low": F(NUM, 0.0, doc="bottom of the range [um]", min=-BIG, max=BIG),
+        "high": F(NUM, 60.0, doc="top of the range [um]", min=-BIG, max=BIG),
+        "max_speed": F(NUM, 1500.0, doc="speed limit of the zero-phase filter [um/s]", min=1e-3, max=BIG),
+        "dt_min": F(NUM, 0.03, doc="shortest control-point spacing [s]", min=1e-3, max=10),
+        "dt_max": F(NUM, 0.05, doc="longest control-point spacing [s]", min=1e-3, max=10),
         "file": F((str,), "", doc="CSV file with columns time and x_d (kind = 'csv')"),
     },
     "method": [{
@@ -83,37 +102,37 @@ SCHEMA = {
                          "bundled:NAME); learner_options are its parameters, method = rbfnn, ilc_reference or ilc_uff"),
         "learner_options": F((dict,), {}, doc="hyper-parameters of the learner (see its docs)"),
         "parameters": F((dict,), {}, doc="plant parameters for this method only"),
-        "iterations": F((int,), 0, doc="iterations for this method (0: run.iterations)", min=0),
+        "iterations": F((int,), 0, doc="iterations for this method (0: run.iterations)", min=0, max=MAX_ITERATIONS),
     }],
     "dnn": {
         "train_seeds": F((list,), [1, 2, 3, 4, 5, 6, 7, 8], doc="NURBS seeds of the training runs"),
-        "train_duration": F(NUM, 4.0, doc="duration of each training run [s]", min=0),
+        "train_duration": F(NUM, 4.0, doc="duration of each training run [s]", min=0.3, max=1000),
         "hidden": F((list,), [64, 64, 64], doc="hidden layer sizes"),
-        "epochs": F((int,), 300, doc="maximum epochs", min=1),
-        "batch_size": F((int,), 1024, doc="batch size", min=1),
-        "learning_rate": F(NUM, 1e-3, doc="Adam learning rate", min=0),
-        "patience": F((int,), 30, doc="early-stopping patience [epochs]", min=1),
-        "seed": F((int,), 0, doc="training seed"),
+        "epochs": F((int,), 300, doc="maximum epochs", min=1, max=100_000),
+        "batch_size": F((int,), 1024, doc="batch size", min=1, max=2 ** 24),
+        "learning_rate": F(NUM, 1e-3, doc="Adam learning rate", min=0, max=10),
+        "patience": F((int,), 30, doc="early-stopping patience [epochs]", min=1, max=100_000),
+        "seed": F((int,), 0, doc="training seed", **SEED),
         "open_loop_parameters": F((dict,), {"controller": 3},
                                   doc="plant parameters that switch the servo off, for the Forward-DNN's data"),
     },
     # optional: a real stage driven through its wave generator and data recorder (`reflearn trial`);
     # with it, [plant] may be left out
     "trial": {
-        "sample_time": F(NUM, required=True, doc="sample time of the reference table (the wave generator) [s]", min=0),
+        "sample_time": F(NUM, required=True, doc="sample time of the reference table (the wave generator) [s]", min=1e-9, max=1.0),
         "table_unit": F((str,), "um", choices=("m", "mm", "um", "nm", "V"), doc="unit of the wave-generator table"),
         "table_resolution": F(NUM, 1e-4, doc="the table's values are rounded to this, in table_unit (0: not rounded)",
-                              min=0),
-        "table_um_per_volt": F(NUM, 0.0, doc="um per V of a table in V (table_unit = 'V')", min=0),
-        "trigger_window": F(NUM, 0.005, doc="largest trigger offset between table and recording accepted [s]", min=0),
+                              min=0, max=BIG),
+        "table_um_per_volt": F(NUM, 0.0, doc="um per V of a table in V (table_unit = 'V')", min=0, max=BIG),
+        "trigger_window": F(NUM, 0.005, doc="largest trigger offset between table and recording accepted [s]", min=0, max=10),
         "lead_in": F(NUM, -1.0, doc="rest at the first value before the reference, in the table [s] "
-                     "(negative: trigger_window)"),
+                     "(negative: trigger_window)", min=-1, max=100),
         "lead_out": F(NUM, -1.0, doc="rest at the last value after the reference, in the table [s] "
-                      "(negative: trigger_window)"),
+                      "(negative: trigger_window)", min=-1, max=100),
         "max_growth": F(NUM, 2.0, doc="a trial whose e_rms exceeds this times the best so far stops the method "
-                        "and hands back the best reference", min=1),
+                        "and hands back the best reference", min=1, max=BIG),
         "saturation_time": F(NUM, 0.001, doc="a recorded signal flat at its extreme this long while the reference "
-                             "moves counts as saturated [s]", min=0),
+                             "moves counts as saturated [s]", min=0, max=100),
         "recording": F((dict,), required=True, doc="the recording's columns (or .mat variables): x (required), x_r, u, "
                        "time, each a name or {name, unit, scale}; sample_time [s] when there is no time column"),
         "limits": F((dict,), required=True, doc="stroke = [low, high] [um], max_rate [um/s]: a reference never "
@@ -148,10 +167,16 @@ def _check_table(file, prefix: str, table: dict, schema: dict) -> dict:
             raise ScenarioError(file, name, f"expected {want}, got {value!r}")
         if f.choices is not None and value not in f.choices:
             raise ScenarioError(file, name, f"expected one of {', '.join(map(repr, f.choices))}, got {value!r}")
-        if f.min is not None and value < f.min:
-            raise ScenarioError(file, name, f"must be >= {f.min}, got {value!r}")
+        if set(f.types) & {int, float} and f.choices is None:
+            _check_range(file, name, value, f.min, f.max)
         out[key] = float(value) if f.types == NUM else value
     return out
+
+
+def _check_range(file, key: str, value, low, high) -> None:
+    """The one rule for every number of a scenario: finite and within [low, high]."""
+    if isinstance(value, float) and not math.isfinite(value) or not low <= value <= high:
+        raise ScenarioError(file, key, f"must be a finite number in [{low:.12g}, {high:.12g}], got {value!r}")
 
 
 def _check_map(file, table: dict) -> dict:
@@ -168,9 +193,11 @@ def _check_map(file, table: dict) -> dict:
                 raise ScenarioError(file, key, "expected a variable name or a table {name = \"...\", scale = number}")
             if not isinstance(entry["name"], str):
                 raise ScenarioError(file, key + ".name", f"expected a string, got {entry['name']!r}")
-            if "scale" in entry and (isinstance(entry["scale"], bool) or not isinstance(entry["scale"], NUM)
-                                     or entry["scale"] == 0):
-                raise ScenarioError(file, key + ".scale", f"expected a non-zero number, got {entry['scale']!r}")
+            if "scale" in entry:
+                scale = entry["scale"]
+                if isinstance(scale, bool) or not isinstance(scale, NUM) or scale == 0:
+                    raise ScenarioError(file, key + ".scale", f"expected a non-zero number, got {scale!r}")
+                _check_range(file, key + ".scale", scale, -1e12, 1e12)
             out[sig] = dict(entry)
         else:
             raise ScenarioError(file, key, f"expected a variable name or a table, got {entry!r}")
@@ -252,6 +279,7 @@ def _check_parameters(file, prefix: str, table: dict) -> dict:
     for k, v in table.items():
         if isinstance(v, bool) or not isinstance(v, NUM):
             raise ScenarioError(file, f"{prefix}{k}", f"expected a number, got {v!r}")
+        _check_range(file, f"{prefix}{k}", v, -1e15, 1e15)
     return dict(table)
 
 
@@ -270,9 +298,7 @@ def parse(data: dict, file="<scenario>", base_dir: Path | None = None) -> dict:
                 raise ScenarioError(file, section, "expected one or more [[method]] tables")
             out[section] = [_check_table(file, f"{section}[{i}].", item, schema[0]) if isinstance(item, dict)
                             else _raise(file, f"{section}[{i}]", "expected a table") for i, item in enumerate(items)]
-            names = [m["name"] for m in out[section]]
-            if len(set(names)) != len(names):
-                raise ScenarioError(file, "method.name", f"method names must be unique, got {names}")
+            _check_folder_names(file, [m["name"] for m in out[section]])
         else:
             if section == "trial" and section not in data:
                 continue
@@ -303,6 +329,12 @@ def parse(data: dict, file="<scenario>", base_dir: Path | None = None) -> dict:
     if traj["kind"] == "nurbs" and traj["duration"] < 0.3:
         raise ScenarioError(file, "trajectory.duration", "a NURBS trajectory needs at least 0.3 s "
                             "(0.1 s at rest at each end, and room to move)")
+    _check_folder_names(file, [out["run"]["name"]], "run.name")
+    for key, v in [("plant.fmu", (out["plant"] or {}).get("fmu", ""))] + [
+            (f"method[{i}].learner_fmu", m["learner_fmu"]) for i, m in enumerate(out["method"])]:
+        if v.startswith("bundled:") and not BUNDLED.fullmatch(v):
+            raise ScenarioError(file, key, f"{v!r}: a bundled FMU is named by a bare name (bundled:NAME, letters, "
+                                "digits and _); give a vendor FMU as a path")
     base = Path(base_dir) if base_dir else Path.cwd()
     for holder, key in [(out["plant"] or {"fmu": ""}, "fmu"), (traj, "file")] + [(m, "model") for m in out["method"]] \
             + [(m, "generator_fmu") for m in out["method"]]:
@@ -312,6 +344,23 @@ def parse(data: dict, file="<scenario>", base_dir: Path | None = None) -> dict:
     if not out["run"]["out"]:
         out["run"]["out"] = str(Path("results") / out["run"]["name"])
     return out
+
+
+def _check_folder_names(file, names: list[str], key: str = "method.name") -> None:
+    """Each name becomes a folder (results.safe_name): it must be one, safe, and distinct from the others."""
+    from .results import safe_name
+    seen = {}
+    for name in names:
+        if not FOLDER_NAME.fullmatch(name) or ".." in name or len(name) > 100:
+            raise ScenarioError(file, key, f"{name!r} is not a safe folder name (letters, digits, space and "
+                                "_ . , + ( ) -, starting with a letter or digit, no '..', at most 100 characters)")
+        folder = safe_name(name).lower()
+        if folder in RESERVED and key != "run.name":
+            raise ScenarioError(file, key, f"{name!r} is the name of a folder the run itself writes")
+        if folder in seen:
+            raise ScenarioError(file, key, f"{seen[folder]!r} and {name!r} would share the folder {folder!r}: "
+                                "method names must differ as folder names")
+        seen[folder] = name
 
 
 def _raise(file, key, msg):
@@ -361,9 +410,15 @@ def load(path: str | Path, overrides: list[str] = ()) -> dict:
     if not path.exists():
         raise ScenarioError(path, "(file)", "no such file")
     try:
-        data = tomllib.loads(path.read_text())
+        if not path.is_file() or path.stat().st_size > MAX_SCENARIO_BYTES:
+            raise ScenarioError(path, "(file)", f"not a regular file of at most {MAX_SCENARIO_BYTES} bytes")
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as e:
+        raise ScenarioError(path, "(file)", f"not UTF-8 text ({e.reason} at byte {e.start})") from None
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(path, "(syntax)", f"not valid TOML: {e}") from None
+    except OSError as e:
+        raise ScenarioError(path, "(file)", f"cannot read it ({e.strerror})") from None
     for o in overrides:
         set_override(data, o)
     return parse(data, file=path, base_dir=path.parent)

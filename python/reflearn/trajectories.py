@@ -86,3 +86,26 @@ def _speed_limited(x: np.ndarray, spec: NurbsSpec) -> np.ndarray:
         if np.max(np.abs(np.diff(y))) * fs <= spec.max_speed or cutoff < 0.2:
             return y
         cutoff *= 0.8
+
+
+def resampled(time: np.ndarray, x_d: np.ndarray, step: float, min_samples: int, max_samples: int):
+    """(t, x_d) of a tabulated trajectory on the sample grid, after checking the table: finite values,
+    strictly increasing time, and between min_samples and max_samples samples on the grid.
+    ValueError says what is wrong."""
+    time, x_d = np.atleast_1d(np.asarray(time, float)), np.atleast_1d(np.asarray(x_d, float))
+    if len(time) < 2:
+        raise ValueError(f"has {len(time)} row(s); a trajectory needs at least 2")
+    for name, col in (("time", time), ("x_d", x_d)):
+        bad = np.nonzero(~np.isfinite(col))[0]
+        if len(bad):
+            raise ValueError(f"{name} in data row {bad[0] + 1} is not a finite number")
+    back = np.nonzero(np.diff(time) <= 0)[0]
+    if len(back):
+        raise ValueError(f"time is not strictly increasing at data row {back[0] + 2} "
+                         f"({time[back[0]]:.9g} s, then {time[back[0] + 1]:.9g} s)")
+    n = int(np.floor((time[-1] - time[0]) / step + 0.5)) + 1
+    if not min_samples <= n <= max_samples:
+        raise ValueError(f"spans {time[-1] - time[0]:.6g} s: {n} samples of {step:g} s, expected "
+                         f"{min_samples} to {max_samples}")
+    t = np.arange(n) * step
+    return t, np.interp(t + time[0], time, x_d)

@@ -2,6 +2,7 @@
 method's generator and learner, and the DNN models a scenario needs (`reflearn train`)."""
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -16,12 +17,14 @@ from .learn.ilc import IlcLearner
 from .learn.rbfnn import RbfnnLearner
 from .results import read_signals
 from .roles import FmuGenerator, Generator, IdentityGenerator, Learner, NoLearner, Plant
-from .scenario import ScenarioError
-from .trajectories import NurbsSpec, random_nurbs
+from .scenario import BUNDLED, MAX_CSV_BYTES, MAX_SAMPLES, MIN_SAMPLES, ScenarioError
+from .trajectories import NurbsSpec, random_nurbs, resampled
 
 
 def resolve_fmu(spec: str, fmi_version: int = 2) -> Path:
     if spec.startswith("bundled:"):
+        if not BUNDLED.fullmatch(spec):
+            raise FmuError(f"{spec!r}: a bundled FMU is named by a bare name (bundled:NAME)")
         return fmubuild.bundled_fmu(spec.split(":", 1)[1], fmi_version)
     return Path(spec)
 
@@ -41,10 +44,16 @@ def make_plant(plant: dict | None, extra_parameters: dict | None = None, file="<
     try:
         if isolate:
             return IsolatedFmu(path, VariableMap(names, scales), params, step=plant["step"] or None,
-                               step_timeout=plant["step_timeout"], iteration_timeout=plant["iteration_timeout"])
+                               **_child_limits(plant))
         return FmuComponent(path, VariableMap(names, scales), params, step=plant["step"] or None)
     except FmuError as e:
         raise ScenarioError(file, "plant", str(e)) from None
+
+
+def _child_limits(plant: dict) -> dict:
+    """The watchdog and memory limit of an isolated FMU, from [plant]."""
+    return dict(step_timeout=plant["step_timeout"], iteration_timeout=plant["iteration_timeout"],
+                memory_limit=plant["memory_limit"] * 1024 ** 2)
 
 
 def open_loop_plant(resolved: dict, plant: Plant, file="<scenario>") -> Plant:
@@ -53,19 +62,27 @@ def open_loop_plant(resolved: dict, plant: Plant, file="<scenario>") -> Plant:
 
 
 def make_trajectory(traj: dict, step: float, file="<scenario>") -> tuple[np.ndarray, np.ndarray]:
+    """x_d on the plant's sample grid: a NURBS curve, or a checked CSV table (trajectories.resampled)."""
     if traj["kind"] == "nurbs":
+        n = traj["duration"] / step
+        if not MIN_SAMPLES <= n <= MAX_SAMPLES:
+            raise ScenarioError(file, "trajectory.duration", f"{traj['duration']:g} s at {step:g} s is {n:.6g} "
+                                f"samples, expected {MIN_SAMPLES} to {MAX_SAMPLES}")
         spec = NurbsSpec(seed=traj["seed"], duration=traj["duration"], sample_time=step, low=traj["low"],
                          high=traj["high"], max_speed=traj["max_speed"], dt_min=traj["dt_min"], dt_max=traj["dt_max"])
         return random_nurbs(spec)
     path = Path(traj["file"])
     try:
-        data = read_signals(path)
-    except (OSError, ValueError) as e:
-        raise ScenarioError(file, "trajectory.file", f"cannot read {path}: {e}") from None
-    if "time" not in data or "x_d" not in data:
-        raise ScenarioError(file, "trajectory.file", f"{path} needs columns 'time' and 'x_d'")
-    t = np.arange(0, data["time"][-1] - data["time"][0] + step / 2, step)
-    return t, np.interp(t + data["time"][0], data["time"], data["x_d"])
+        if not path.is_file() or path.stat().st_size > MAX_CSV_BYTES:
+            raise ValueError(f"not a regular file of at most {MAX_CSV_BYTES} bytes")
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")          # an empty or ragged file: a message, not a warning
+            data = read_signals(path)
+        if "time" not in data or "x_d" not in data:
+            raise ValueError("needs columns 'time' and 'x_d'")
+        return resampled(data["time"], data["x_d"], step, MIN_SAMPLES, MAX_SAMPLES)
+    except (OSError, ValueError, UnicodeDecodeError, Warning) as e:
+        raise ScenarioError(file, "trajectory.file", f"{path}: {e}") from None
 
 
 def make_generator(method: dict, resolved: dict, plant: Plant, file) -> tuple[Generator, StoredModel | None]:
@@ -80,8 +97,11 @@ def make_generator(method: dict, resolved: dict, plant: Plant, file) -> tuple[Ge
         stored = ensure_model(resolved, method, open_loop_plant(resolved, plant, file), kind="forward")
         return ForwardDnnGenerator(stored.path), stored
     if kind == "fmu":
-        comp = FmuComponent(method["generator_fmu"], inputs=("x_d",), outputs=("x_r",), required=("x_d", "x_r"),
-                            step=plant.step)
+        try:        # someone else's code: in a child process, as an isolated plant
+            comp = IsolatedFmu(method["generator_fmu"], inputs=("x_d",), outputs=("x_r",), required=("x_d", "x_r"),
+                               step=plant.step, role="generator", **_child_limits(resolved["plant"]))
+        except FmuError as e:
+            raise ScenarioError(file, "method.generator_fmu", f"method {method['name']}: {e}") from None
         return FmuGenerator(comp), None
     raise ScenarioError(file, "method.generator", f"unknown generator {kind!r}")
 

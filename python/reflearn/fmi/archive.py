@@ -6,9 +6,11 @@ total uncompressed size (zip bombs).
 """
 from __future__ import annotations
 
+import shutil
 import stat
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path, PurePosixPath
 
 MAX_TOTAL_BYTES = 2 * 1024 ** 3
@@ -21,6 +23,8 @@ class UnsafeArchive(ValueError):
 def check_archive(path: str | Path, max_total: int = MAX_TOTAL_BYTES) -> list[str]:
     """Raise UnsafeArchive naming the first bad entry; return the entry names."""
     path = Path(path)
+    if not path.is_file() or path.stat().st_size > max_total:
+        raise UnsafeArchive(f"{path}: not a regular file of at most {max_total} bytes")
     try:
         zf = zipfile.ZipFile(path)
     except (zipfile.BadZipFile, OSError) as e:
@@ -55,5 +59,9 @@ def safe_extract(path: str | Path, target: str | Path | None = None) -> Path:
             dest = (root / info.filename).resolve()
             if root not in dest.parents and dest != root:
                 raise UnsafeArchive(f"{path}: entry {info.filename!r} resolves outside the extraction folder")
-        zf.extractall(root)
+        try:
+            zf.extractall(root)
+        except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as e:    # a bad CRC, a size above the declared
+            shutil.rmtree(root, ignore_errors=True)                          # one, a full disk: nothing is left
+            raise UnsafeArchive(f"{path}: cannot be extracted ({e})") from None
     return root

@@ -199,6 +199,8 @@ class FmuInterface:
             bad = np.nonzero((vals < lo) | (vals > hi) | ~np.isfinite(vals))[0]
             if len(bad):
                 k = int(bad[0])
+                if not np.isfinite(vals[k]):
+                    return f"{sig} = {arr[k]:.6g} at t = {k * self.step:.6g} s is not a finite number (NaN or Inf)"
                 return (f"{sig} = {arr[k]:.6g} at t = {k * self.step:.6g} s is outside {m.variable}'s declared "
                         f"range [{lo:g}, {hi:g}] (FMU units)")
         return None
@@ -210,9 +212,9 @@ class FmuComponent(FmuInterface):
 
     def __init__(self, path: str | Path, varmap: VariableMap | None = None, parameters: dict | None = None,
                  inputs=INPUT_SIGNALS, outputs=OUTPUT_SIGNALS, required=("x_r", "x"), step: float | None = None,
-                 instance_name: str = "plant", per_step: bool = False):
+                 instance_name: str = "plant", per_step: bool = False, unzipdir: str | Path | None = None):
         super().__init__(path, varmap, parameters, inputs, outputs, required, step)
-        self._unzipdir = safe_extract(self.path)
+        self._unzipdir = safe_extract(self.path, unzipdir)
         self.instance_name = instance_name
         self._slave = None
         self._needs_reset = False

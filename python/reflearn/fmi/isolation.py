@@ -7,20 +7,60 @@ The child writes the number of steps done to shared memory after every step, so 
 parent can name the last good time when the child dies, and can tell a hang (no progress
 for `step_timeout` seconds, or an iteration over `iteration_timeout`) from a slow run.
 A dead child is replaced by a fresh one at the next call.
+
+Every child that loads an untrusted FMU (this one for the plant and a generator FMU, and the
+`reflearn validate` probe) starts through `limit_child`: an address-space limit (RLIMIT_AS, so
+an FMU that allocates without bound fails in its own process) and a parent-death signal (a
+killed master takes its children with it). The parent creates the extraction folder
+(`extraction_dir`) and removes it whatever the child did; folders left by a master that was
+itself killed are removed by the next one (`sweep_stale`).
 """
 from __future__ import annotations
 
 import ctypes
 import multiprocessing as mp
+import os
+import re
+import resource
+import shutil
 import signal
+import tempfile
 import time
+from pathlib import Path
 
 from .component import FmuComponent, FmuError, FmuInterface
 
 STARTUP_TIMEOUT = 120.0    # s for the child to import Python and open the FMU
+MEMORY_LIMIT = 4 * 1024 ** 3     # bytes of address space for a child (plant.memory_limit)
+PR_SET_PDEATHSIG = 1
+PREFIX = "reflearn_fmu_"
 
 
-def _serve(conn, args: dict, progress):
+def limit_child(memory_limit: int, parent: int) -> None:
+    """In a child, before any FMU code runs: the memory limit, and SIGKILL when the parent dies."""
+    resource.setrlimit(resource.RLIMIT_AS, (memory_limit, memory_limit))
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != parent:      # the parent died before prctl took effect
+        os._exit(1)
+
+
+def extraction_dir() -> Path:
+    """A fresh folder for a child's extracted FMU, named after this (the parent) process."""
+    sweep_stale()
+    return Path(tempfile.mkdtemp(prefix=f"{PREFIX}{os.getpid()}_"))
+
+
+def sweep_stale() -> None:
+    """Remove the extraction folders of parents that no longer run (a SIGKILLed master's)."""
+    for d in Path(tempfile.gettempdir()).glob(f"{PREFIX}*_*"):
+        m = re.fullmatch(rf"{PREFIX}(\d+)_.*", d.name)
+        if m and d.is_dir() and not Path(f"/proc/{m.group(1)}").exists():
+            shutil.rmtree(d, ignore_errors=True)
+
+
+def _serve(conn, args: dict, progress, memory_limit: int, parent: int):
+    limit_child(memory_limit, parent)
     try:
         comp = FmuComponent(**args)
     except Exception as e:
@@ -48,19 +88,23 @@ class IsolatedFmu(FmuInterface):
     is loaded and stepped only in the child (an FmuComponent there)."""
 
     def __init__(self, path, varmap=None, parameters=None, step_timeout: float = 10.0,
-                 iteration_timeout: float = 600.0, **kwargs):
+                 iteration_timeout: float = 600.0, memory_limit: int = MEMORY_LIMIT, role: str = "plant", **kwargs):
         described = {k: v for k, v in kwargs.items() if k in ("inputs", "outputs", "required", "step")}
         super().__init__(path, varmap, parameters, **described)
         self._args = dict(path=path, varmap=varmap, parameters=parameters, **kwargs)
         self.step_timeout, self.iteration_timeout = step_timeout, iteration_timeout
+        self.memory_limit, self.role = int(memory_limit), role
         self._ctx = mp.get_context("spawn")
         self._proc = None
+        self._unzipdir = None
         self._progress = self._ctx.Value(ctypes.c_size_t, 0)
 
     def _spawn(self):
         self._conn, child = self._ctx.Pipe()
-        args = {**self._args, "parameters": self.parameters}
-        self._proc = self._ctx.Process(target=_serve, args=(child, args, self._progress), daemon=True)
+        self._unzipdir = extraction_dir()
+        args = {**self._args, "parameters": self.parameters, "unzipdir": self._unzipdir}
+        self._proc = self._ctx.Process(target=_serve, args=(child, args, self._progress, self.memory_limit,
+                                                            os.getpid()), daemon=True)
         self._proc.start()
         child.close()
         try:
@@ -71,7 +115,7 @@ class IsolatedFmu(FmuInterface):
             self._kill()
             if isinstance(hello, tuple):         # the child could not open the FMU: its message
                 raise FmuError(hello[1])
-            raise FmuError(f"{self.path.name}: the plant process did not start within {STARTUP_TIMEOUT:g} s")
+            raise FmuError(f"{self.path.name}: the {self.role} process did not start within {STARTUP_TIMEOUT:g} s")
 
     def simulate(self, inputs, n=None, overrides=None):
         if self._proc is None or not self._proc.is_alive():
@@ -106,15 +150,18 @@ class IsolatedFmu(FmuInterface):
         code = self._proc.exitcode
         why = (f"was killed by {signal.Signals(-code).name}" if code is not None and code < 0
                else f"ended with exit status {code}")
-        self._proc = None
-        raise FmuError(f"{self.path.name}: the plant process {why}; last good time t = "
-                       f"{self._progress.value * self.step:.6g} s")
+        self._kill()
+        raise FmuError(f"{self.path.name}: the {self.role} process {why} (memory limit "
+                       f"{self.memory_limit // 1024 ** 2} MiB); last good time t = {self._progress.value * self.step:.6g} s")
 
     def _kill(self):
         if self._proc is not None:
             self._proc.kill()
             self._proc.join(2.0)
             self._proc = None
+        if self._unzipdir is not None:
+            shutil.rmtree(self._unzipdir, ignore_errors=True)
+            self._unzipdir = None
 
     def close(self):
         if self._proc is not None and self._proc.is_alive():

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 import numpy as np
@@ -21,9 +22,9 @@ def phase(name: str) -> None:
     print(f"phase: {name}", file=sys.stderr, flush=True)
 
 
-def probe(path: str, names: dict, scales: dict) -> dict:
+def probe(path: str, names: dict, scales: dict, unzipdir: str | None = None) -> dict:
     phase("instantiate and initialise")
-    comp = FmuComponent(path, VariableMap(names, scales), inputs=("x_r",), outputs=("x",))
+    comp = FmuComponent(path, VariableMap(names, scales), inputs=("x_r",), outputs=("x",), unzipdir=unzipdir)
     ts = comp.step
     n = int(round(0.2 / ts))            # 0.2 s runs
     step_amp = 1.0                      # um
@@ -66,13 +67,16 @@ def main(argv=None):
     p.add_argument("fmu")
     p.add_argument("--map", action="append", default=[])
     p.add_argument("--scale", action="append", default=[])
+    p.add_argument("--unzipdir")
     a = p.parse_args(argv)
     names = dict(m.split("=", 1) for m in a.map)
     scales = {k: float(v) for k, v in (s.split("=", 1) for s in a.scale)}
+    out = os.fdopen(os.dup(sys.stdout.fileno()), "w")     # the answer's own channel: an FMU may close stdout
     try:
-        print(json.dumps(probe(a.fmu, names, scales)))
+        res = probe(a.fmu, names, scales, a.unzipdir)
     except Exception as e:      # a clean failure, reported as such
-        print(json.dumps({"error": f"{type(e).__name__}: {e}"}))
+        res = {"error": f"{type(e).__name__}: {e}"}
+    print(json.dumps(res), file=out, flush=True)
     return 0
 
 

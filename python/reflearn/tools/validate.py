@@ -10,11 +10,11 @@ validator. The verdict lists the methods the FMU supports and the scenario snipp
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -23,6 +23,7 @@ from fmpy import read_model_description
 
 from ..fmi.archive import UnsafeArchive, check_archive, safe_extract
 from ..fmi.component import FmuError, VariableMap, connect_signal
+from ..fmi.isolation import MEMORY_LIMIT, extraction_dir, limit_child
 
 PASS, WARN, FAIL = "pass", "warn", "fail"
 METHODS = {  # method -> signals it needs
@@ -67,11 +68,12 @@ def _archive_checks(rep: Report, path: Path) -> Path | None:
         return None
     try:
         names = check_archive(path)
+        unzipped = safe_extract(path, extraction_dir())      # removed again by safe_extract if it fails
     except UnsafeArchive as e:
         rep.add("archive", FAIL, str(e), "ask the vendor for an archive whose entries stay inside the FMU")
         return None
     rep.add("archive", PASS, f"zip with {len(names)} entries, all inside the extraction folder")
-    return safe_extract(path, tempfile.mkdtemp(prefix="reflearn_validate_"))
+    return unzipped
 
 
 def _description_checks(rep: Report, path: Path, unzipped: Path):
@@ -131,12 +133,16 @@ def _interface_checks(rep: Report, md, varmap: VariableMap, fmu_name: str) -> di
     return found
 
 
-def _behaviour(rep: Report, path: Path, found: dict, timeout: float) -> None:
-    args = [sys.executable, "-m", "reflearn.tools.probe", str(path)]
+def _behaviour(rep: Report, path: Path, found: dict, timeout: float, unzipdir: Path) -> None:
+    """The probe in a child started as every untrusted FMU's (isolation.limit_child: memory limit, parent-death
+    signal), with a time limit; it extracts into `unzipdir`, which validate removes."""
+    args = [sys.executable, "-m", "reflearn.tools.probe", str(path), "--unzipdir", str(unzipdir)]
     for sig, m in found.items():
         args += ["--map", f"{sig}={m.variable}", "--scale", f"{sig}={m.scale!r}"]
+    parent = os.getpid()
     try:
-        proc = subprocess.run(args, capture_output=True, text=True, timeout=timeout)
+        proc = subprocess.run(args, capture_output=True, text=True, errors="replace", timeout=timeout,
+                              preexec_fn=lambda: limit_child(MEMORY_LIMIT, parent))
     except subprocess.TimeoutExpired as e:
         last = _last_phase(e.stderr)
         rep.add("behaviour", FAIL, f"no answer within {timeout:g} s during '{last}' (doStep hangs?)",
@@ -209,7 +215,7 @@ def validate(path: str | Path, names: dict | None = None, scales: dict | None = 
         md = _description_checks(rep, path, unzipped)
         found = _interface_checks(rep, md, varmap, path.name) if md is not None else {}
         if rep.ok:
-            _behaviour(rep, path, found, timeout)
+            _behaviour(rep, path, found, timeout, unzipped)
     finally:
         shutil.rmtree(unzipped, ignore_errors=True)
     if rep.ok:

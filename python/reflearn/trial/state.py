@@ -18,14 +18,13 @@ earlier trials are kept. An update holds an exclusive lock (flock on trial.json)
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import hashlib
 import json
 from pathlib import Path
 
 import numpy as np
 
-from ..results import RunFolder, safe_name, write_json, write_npz
+from ..results import FolderBusy, RunFolder, exclusive_lock, safe_name, write_json, write_npz
 
 FORMAT = "reflearn-trial/1"
 
@@ -64,15 +63,12 @@ class TrialFolder:
     @contextlib.contextmanager
     def lock(self):
         """An exclusive lock on the folder for one update (a second one at the same time is refused)."""
-        with open(self.meta_path, "rb") as f:
-            try:
-                fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                raise TrialError(f"{self.root}: another `reflearn trial update` is running on this folder") from None
-            try:
+        self.meta()         # a trial folder, not just any folder
+        try:
+            with exclusive_lock(self.meta_path, ""):
                 yield
-            finally:
-                fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+        except FolderBusy:
+            raise TrialError(f"{self.root}: another `reflearn trial update` is running on this folder") from None
 
     def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
         with np.load(self.root / "trajectory.npz", allow_pickle=False) as z:
