@@ -97,6 +97,8 @@ class MethodRun:
         seed = noise_seed_for(plant.parameters, plant.variables, j) if fresh_noise else None
         self.x = plant.simulate(inputs, overrides=None if seed is None else {"noise_seed": seed})["x"]
         m = tracking_metrics(self.x, self.x_d)
+        if not np.isfinite(m["e_rms"]):
+            raise FmuError(f"{plant.path.name}: x in um overflows (e_rms = {m['e_rms']}): check plant.map.x's scale")
         self.folder.write_iteration(self.name, j, self.t, self.x_d, command.x_r, command.u_ff, self.x)
         self.entry["iterations"].append(m)
         if self.best is None or m["e_rms"] < self.best[1]["e_rms"]:
@@ -142,7 +144,8 @@ class MethodRun:
             kept = f"; kept the reference of iteration {self.best[0]}" if self.best else ""
             entry["message"] = (f"plant failed in iteration {len(entry['iterations']) + 1}: {e}{kept}; "
                                 f"`reflearn run SCENARIO --resume {self.folder.root}` retries from there")
-            print(f"reflearn: {self.name}: {entry['message']}", file=sys.stderr)
+            if not self.quiet:      # `reflearn run` names every failed method once more at the end
+                print(f"reflearn: {self.name}: {entry['message']}", file=sys.stderr)
         finally:
             progress.close()
             self.folder.write_metrics(self.metrics)

@@ -16,7 +16,11 @@ def tracking_metrics(x: np.ndarray, x_d: np.ndarray) -> dict[str, float]:
     x_d = np.asarray(x_d, dtype=float)
     if x.shape != x_d.shape:
         raise ValueError(f"x has shape {x.shape} but x_d has shape {x_d.shape}")
-    e = x - x_d
+    with np.errstate(over="ignore", invalid="ignore"):       # an overflow is an Inf metric, not a warning
+        return _metrics(x - x_d, x_d)
+
+
+def _metrics(e: np.ndarray, x_d: np.ndarray) -> dict:
     mask = np.abs(x_d) >= RAVER_FLOOR * np.max(np.abs(x_d)) if np.any(x_d) else np.zeros_like(x_d, bool)
     raver = float(np.mean(np.abs(e[mask]) / np.abs(x_d[mask])) * 100) if mask.any() else float("nan")
     return {"e_max": float(np.max(np.abs(e))), "e_rms": float(np.sqrt(np.mean(e ** 2))), "e_raver": raver}

@@ -52,7 +52,8 @@ def markdown_table(metrics: dict) -> str:
     lines = ["| method | iteration | e_max [um] | e_rms [um] | e_raver [%] | status |", "|---|---|---|---|---|---|"]
     for name, j, m in final_table(metrics):
         status = metrics["methods"][name].get("status", "")
-        lines.append(f"| {name} | {j} | {m['e_max']:.4g} | {m['e_rms']:.4g} | {m['e_raver']:.4g} | {status} |")
+        e_max, e_rms, e_raver = (f"{m[k]:.4g}" if m[k] is not None else "n/a" for k in ("e_max", "e_rms", "e_raver"))
+        lines.append(f"| {name} | {j} | {e_max} | {e_rms} | {e_raver} | {status} |")
     return "\n".join(lines)
 
 
@@ -96,7 +97,7 @@ def _convergence_figure(metrics: dict, methods: list[str], plots_dir: Path) -> l
         fig.subplots_adjust(wspace=0.35)
         for ax, (key, label) in zip(axes, METRICS):
             for name in methods:
-                vals = [it[key] for it in metrics["methods"][name]["iterations"]]
+                vals = [np.nan if it[key] is None else it[key] for it in metrics["methods"][name]["iterations"]]
                 ax.semilogy(np.arange(1, len(vals) + 1), vals, "o-", ms=3, label=name)
             floor = metrics.get("noise_floor_rms")
             if key == "e_rms" and floor:
@@ -114,8 +115,8 @@ def write_report(root: str | Path) -> Path:
     metrics = folder.read_metrics()
     plots_dir = folder.root / "plots"
     methods = [n for n, m in metrics["methods"].items() if m["iterations"]]
-    images = (_final_iteration_figures(folder, metrics, methods, plots_dir)
-              + _convergence_figure(metrics, methods, plots_dir))
+    images = (_final_iteration_figures(folder, metrics, methods, plots_dir) if methods else []) \
+        + _convergence_figure(metrics, methods, plots_dir)      # no figure of a run where nothing ran
     text = [f"# {metrics['name']}", ""]
     if metrics.get("description"):
         text += [metrics["description"], ""]

@@ -261,12 +261,6 @@ def _check_trial(file, trial: dict) -> dict:
         raise ScenarioError(file, "trial.limits.max_rate", f"expected a positive number [um/s], got {rate!r}")
     limits["max_rate"] = float(rate)
     trial["limits"] = limits
-    if not 0 < trial["sample_time"] < float("inf"):
-        raise ScenarioError(file, "trial.sample_time", "must be a positive number of seconds")
-    for key in ("table_resolution", "table_um_per_volt", "trigger_window", "lead_in", "lead_out", "max_growth",
-                "saturation_time"):
-        if not abs(trial[key]) < float("inf"):
-            raise ScenarioError(file, f"trial.{key}", f"expected a finite number, got {trial[key]!r}")
     if trial["table_unit"] == "V" and not trial["table_um_per_volt"]:
         raise ScenarioError(file, "trial.table_um_per_volt", "required when table_unit = 'V'")
     for key in ("lead_in", "lead_out"):
@@ -330,11 +324,7 @@ def parse(data: dict, file="<scenario>", base_dir: Path | None = None) -> dict:
         raise ScenarioError(file, "trajectory.duration", "a NURBS trajectory needs at least 0.3 s "
                             "(0.1 s at rest at each end, and room to move)")
     _check_folder_names(file, [out["run"]["name"]], "run.name")
-    for key, v in [("plant.fmu", (out["plant"] or {}).get("fmu", ""))] + [
-            (f"method[{i}].learner_fmu", m["learner_fmu"]) for i, m in enumerate(out["method"])]:
-        if v.startswith("bundled:") and not BUNDLED.fullmatch(v):
-            raise ScenarioError(file, key, f"{v!r}: a bundled FMU is named by a bare name (bundled:NAME, letters, "
-                                "digits and _); give a vendor FMU as a path")
+    _check_bundled(file, out)
     base = Path(base_dir) if base_dir else Path.cwd()
     for holder, key in [(out["plant"] or {"fmu": ""}, "fmu"), (traj, "file")] + [(m, "model") for m in out["method"]] \
             + [(m, "generator_fmu") for m in out["method"]]:
@@ -361,6 +351,15 @@ def _check_folder_names(file, names: list[str], key: str = "method.name") -> Non
             raise ScenarioError(file, key, f"{seen[folder]!r} and {name!r} would share the folder {folder!r}: "
                                 "method names must differ as folder names")
         seen[folder] = name
+
+
+def _check_bundled(file, out: dict) -> None:
+    """bundled:NAME names one of our FMUs, never a path (which would escape isolation as if it were ours)."""
+    for key, v in [("plant.fmu", (out["plant"] or {}).get("fmu", ""))] + [
+            (f"method[{i}].learner_fmu", m["learner_fmu"]) for i, m in enumerate(out["method"])]:
+        if v.startswith("bundled:") and not BUNDLED.fullmatch(v):
+            raise ScenarioError(file, key, f"{v!r}: a bundled FMU is named by a bare name (bundled:NAME, letters, "
+                                "digits and _); give a vendor FMU as a path")
 
 
 def _raise(file, key, msg):

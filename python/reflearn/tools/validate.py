@@ -134,8 +134,7 @@ def _interface_checks(rep: Report, md, varmap: VariableMap, fmu_name: str) -> di
 
 
 def _behaviour(rep: Report, path: Path, found: dict, timeout: float, unzipdir: Path) -> None:
-    """The probe in a child started as every untrusted FMU's (isolation.limit_child: memory limit, parent-death
-    signal), with a time limit; it extracts into `unzipdir`, which validate removes."""
+    """The probe in a limited child (isolation.limit_child), time-limited, extracting into unzipdir."""
     args = [sys.executable, "-m", "reflearn.tools.probe", str(path), "--unzipdir", str(unzipdir)]
     for sig, m in found.items():
         args += ["--map", f"{sig}={m.variable}", "--scale", f"{sig}={m.scale!r}"]

@@ -28,6 +28,7 @@ const char *model_sample(Instance *inst) {
         if (fault == 2) { volatile int *p = NULL; *p = 1; }
         if (fault == 3) { for (;;) { } }
         if (fault == 4) exit(3);
+        if (fault == 7 && !malloc(1 << 20)) abort();   /* allocates 1 MiB a step, never freed */
     }
     return NULL;
 }
