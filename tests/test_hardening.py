@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from reflearn.fmi.build import build_folder
+from reflearn.fmi.isolation import PREFIX
 from reflearn.results import RunFolder
 from reflearn.trial.state import folder_digest
 
@@ -340,7 +341,7 @@ def test_4_a_killed_master_takes_its_hung_plant_along_and_its_extraction_goes(en
     while time.time() < deadline and any(_running(k) for k in kids):
         time.sleep(0.1)
     assert not any(_running(k) for k in kids)
-    assert any(n.startswith("reflearn_fmu_") for n in env.leftovers())      # the killed master's, now
+    assert any(n.startswith(PREFIX) for n in env.leftovers())      # the killed master's, for now
     rc, _, err = env.cli("run", env.scenario(BASE + f'[plant]\nfmu = "{broken["SegfaultStage"]}"\n'
                                                     'parameters = { fault = 0 }\n', "ok.toml"), "--out", "ok", "--quiet")
     assert rc == 0, err

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from . import checkpoint
+from .dnn.network import ModelError
 from .fmi.component import FmuError
 from .metrics import tracking_metrics
 from .report import write_report
@@ -175,7 +176,7 @@ def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t
     else:
         try:
             run.start()
-        except FmuError as e:         # a generator FMU that crashed, hung or gave NaN: this method fails
+        except (FmuError, ModelError) as e:     # a generator that crashed, hung or failed: this method fails
             run.entry.update(status="failed", message=f"generator failed: {e}; nothing ran")
             folder.write_metrics(metrics)
             return run.entry

@@ -118,7 +118,7 @@ class RunFolder:
         self.root = Path(root)
         self.signals = signals
         if self.root.exists() and not self.root.is_dir():
-            raise FolderBusy(f"{self.root}: exists and is not a folder")
+            raise NotADirectoryError(f"{self.root}: exists and is not a folder")
         self.root.mkdir(parents=True, exist_ok=True)
 
     def lock(self):

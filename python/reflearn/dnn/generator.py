@@ -42,11 +42,19 @@ class DnnGenerator:
             onnx.checker.check_model(str(onnx_path))      # a model file is data: checked before a session opens
         except Exception as e:      # onnx raises its own ValidationError and protobuf's DecodeError
             raise ModelError(f"{onnx_path}: refused by the ONNX checker: {str(e).splitlines()[0]}") from None
-        self.session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+        try:
+            self.session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+        except Exception as e:      # onnxruntime's own exceptions: a graph it cannot load
+            raise ModelError(f"{onnx_path}: refused by onnxruntime: {' '.join(str(e).split())[:300]}") from None
         self.sample_time = float(self.meta["sample_time"])
 
     def predict(self, feats: np.ndarray) -> np.ndarray:
-        return self.session.run(["x_r"], {"features": np.asarray(feats, np.float64)})[0][:, 0]
+        try:
+            out = self.session.run(["x_r"], {"features": np.asarray(feats, np.float64)})[0]
+        except Exception as e:      # e.g. a graph that asks for more memory than there is
+            raise ModelError(f"{self.model_dir / 'model.onnx'}: failed in onnxruntime: "
+                             f"{' '.join(str(e).split())[:300]}") from None
+        return out[:, 0]
 
     def generate(self, t, x_d) -> Command:
         dt = float(t[1] - t[0])

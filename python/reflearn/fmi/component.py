@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import ctypes
 import shutil
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -106,6 +107,33 @@ def set_values(slave, variables: dict, values: dict, fmi_version: int = 2) -> No
             slave.setString(vr, [str(value)])
         else:
             (slave.setReal if fmi_version == 2 else slave.setFloat64)(vr, [float(value)])
+
+
+def log_message(*args) -> None:
+    """An FMU's log message (FMI 2 and 3 loggers alike: status, category and message last) on stderr, one
+    line; bytes that are not UTF-8 are replaced, never a traceback from inside the callback."""
+    status, message = args[-3], args[-1]
+    label = {0: "OK", 1: "WARNING", 2: "DISCARD", 3: "ERROR", 4: "FATAL", 5: "PENDING"}.get(status, str(status))
+    text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
+    print(f"[{label}] {' '.join(text.split())}", file=sys.stderr, flush=True)
+
+
+_CALLBACKS = []
+
+
+def _fmi2_callbacks():
+    """fmpy's FMI 2 callbacks with log_message as the logger (made once: the FMU keeps the pointer)."""
+    if not _CALLBACKS:
+        from fmpy.fmi2 import (calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free)
+        from fmpy.logging import addLoggerProxy
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(log_message)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(ctypes.byref(cb))
+        _CALLBACKS.append(cb)
+    return _CALLBACKS[0]
 
 
 _STEPPER = []
@@ -226,7 +254,10 @@ class FmuComponent(FmuInterface):
         cls = FMU2Slave if self.fmi_version == 2 else FMU3Slave
         slave = cls(guid=self.md.guid, unzipDirectory=str(self._unzipdir),
                     modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.instance_name)
-        slave.instantiate()
+        if self.fmi_version == 2:
+            slave.instantiate(callbacks=_fmi2_callbacks())
+        else:
+            slave.instantiate(logMessage=log_message)
         return slave
 
     def _set_parameters(self, slave, overrides: dict | None = None) -> None:

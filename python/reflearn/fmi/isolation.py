@@ -33,7 +33,7 @@ from .component import FmuComponent, FmuError, FmuInterface
 STARTUP_TIMEOUT = 120.0    # s for the child to import Python and open the FMU
 MEMORY_LIMIT = 4 * 1024 ** 3     # bytes of address space for a child (plant.memory_limit)
 PR_SET_PDEATHSIG = 1
-PREFIX = "reflearn_fmu_"
+PREFIX = "reflearn_child_"      # <parent pid>_<random>: distinct from safe_extract's own reflearn_fmu_ folders
 
 
 def limit_child(memory_limit: int, parent: int) -> None:

@@ -141,6 +141,7 @@ def _behaviour(rep: Report, path: Path, found: dict, timeout: float, unzipdir: P
     parent = os.getpid()
     try:
         proc = subprocess.run(args, capture_output=True, text=True, errors="replace", timeout=timeout,
+                              env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},     # within the memory limit
                               preexec_fn=lambda: limit_child(MEMORY_LIMIT, parent))
     except subprocess.TimeoutExpired as e:
         last = _last_phase(e.stderr)
@@ -162,7 +163,7 @@ def _behaviour(rep: Report, path: Path, found: dict, timeout: float, unzipdir: P
         rep.add("finite outputs", FAIL, res["error"].split(": ", 2)[-1], "report it to the vendor")
         return
     if "error" in res:
-        rep.add("behaviour", FAIL, f"during '{last}': {res['error']}", "see the FMU's log above")
+        rep.add("behaviour", FAIL, f"during '{last}': {res['error']}", _fmu_log(proc.stderr))
         return
     rep.behaviour = res
     if not res["finite"]:
@@ -194,6 +195,12 @@ def _behaviour(rep: Report, path: Path, found: dict, timeout: float, unzipdir: P
     delay = f"{res['delay_s'] * 1e3:.2f} ms" if res["delay_s"] is not None else "unknown"
     rep.add("measured", PASS, f"sample time {res['sample_time']:g} s, bandwidth about {bw}, delay {delay}, "
             f"noise {res['noise_rms'] * 1e3:.2g} nm rms")
+
+
+def _fmu_log(stderr: str) -> str:
+    """The FMU's last log lines (component.log_message writes them to the probe's stderr), as a hint."""
+    lines = [line for line in (stderr or "").splitlines() if line.startswith("[")][-3:]
+    return "the FMU's log: " + " | ".join(lines) if lines else "the FMU logged nothing (try its own log settings)"
 
 
 def _last_phase(stderr) -> str:
