@@ -37,7 +37,8 @@ name = "PID"
 @pytest.fixture(scope="module")
 def broken(tmp_path_factory):
     out = tmp_path_factory.mktemp("broken")
-    names = ("SegfaultStage", "HangStage", "HogStage", "SegfaultGenerator", "ExitGenerator", "HangGenerator")
+    names = ("SegfaultStage", "HangStage", "HogStage", "StdoutStage", "SegfaultGenerator", "ExitGenerator",
+             "HangGenerator")
     return {name: build_folder(BROKEN / name, out, (2,))[0] for name in names}
 
 
@@ -282,6 +283,17 @@ def test_11_nothing_ran_exits_1_and_metrics_are_json(env):
     assert rc == 1
     one_line(err, "PID", "outside x_r's declared range", "nothing ran")
     assert json.loads((env.root / "n" / "metrics.json").read_text())["methods"]["PID"]["status"] == "failed"
+
+
+def test_11_an_fmu_that_logs_bytes_that_are_not_utf8_and_closes_stdout(env, broken):
+    """validate took the closed stdout for exit(); fmpy's logger callback printed a traceback."""
+    rc, out, err = env.cli("validate", broken["StdoutStage"])
+    assert rc == 0 and "exit" not in out and "Traceback" not in err, out + err
+    rc, out, err = env.cli("run", env.scenario(BASE + f'[plant]\nfmu = "{broken["StdoutStage"]}"\n'), "--quiet",
+                           "--out", "r")
+    assert rc == 0 and "report:" in out
+    one_line(err, "[WARNING] closing stdout \ufffd\ufffd now")
+    assert len(json.loads((env.root / "r" / "metrics.json").read_text())["methods"]["PID"]["iterations"]) == 2
 
 
 # ---- 9: a lock on the run folder ----

@@ -2,9 +2,11 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
 #include "instance.h"
 
 static int runs = 0;   /* shared by all instances: what makes fault 6 non-repeatable */
+static int closed_stdout = 0;
 
 double model_sample_time(const Instance *inst) { return inst->s.values[VR_Ts]; }
 void model_start(Instance *inst) { memset(&inst->s.model, 0, sizeof(ModelState)); }
@@ -29,6 +31,11 @@ const char *model_sample(Instance *inst) {
         if (fault == 3) { for (;;) { } }
         if (fault == 4) exit(3);
         if (fault == 7 && !malloc(1 << 20)) abort();   /* allocates 1 MiB a step, never freed */
+        if (fault == 8 && !closed_stdout) {              /* a log line that is not UTF-8, and stdout closed */
+            logf_(inst, RS_WARNING, "closing stdout \xff\xfe now");
+            close(1);
+            closed_stdout = 1;
+        }
     }
     return NULL;
 }
