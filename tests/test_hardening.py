@@ -52,12 +52,13 @@ class Env:
     def env(self):
         return {**os.environ, "TMPDIR": str(self.tmp)}
 
-    def start(self, *args):
+    def start(self, *args, preexec=None):
         return subprocess.Popen([sys.executable, "-m", "reflearn.cli", *map(str, args)], cwd=self.root,
-                                env=self.env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                env=self.env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=preexec)
 
-    def cli(self, *args, timeout=240):
-        p = self.start(*args)
+    def cli(self, *args, timeout=240, preexec=None):
+        p = self.start(*args, preexec=preexec)
         try:
             out, err = p.communicate(timeout=timeout)
         except subprocess.TimeoutExpired:
@@ -261,6 +262,20 @@ def test_10_an_fmu_with_a_bad_crc_leaves_nothing_extracted(env, fmus):
     rc, out, err = env.cli("validate", bad)
     assert rc == 1 and "cannot be extracted" in out and "Traceback" not in err
     assert env.leftovers() == []
+
+
+def _small_disk():
+    import resource
+    resource.setrlimit(resource.RLIMIT_FSIZE, (600_000, 600_000))     # a file may not grow beyond: a full disk
+
+
+def test_10_a_full_disk_fails_the_method_in_one_line(env):
+    rc, _, err = env.cli("run", env.scenario(BASE.replace("duration = 0.3", "duration = 2.0")), "--quiet",
+                         "--out", "r", preexec=_small_disk)
+    assert rc == 1
+    one_line(err, "PID", "cannot write the results of iteration 1", "File too large", "iter_001.csv", "--resume r")
+    entry = json.loads((env.root / "r" / "metrics.json").read_text())["methods"]["PID"]
+    assert entry["status"] == "failed" and entry["iterations"] == []
 
 
 @pytest.mark.parametrize("value", ["nan", "0", "inf"])

@@ -140,10 +140,11 @@ class MethodRun:
             kept = f"kept the reference of iteration {self.best[0]} (e_rms {self.best[1]['e_rms']:.4g} um)" \
                 if self.best else "nothing ran"
             entry["message"] = f"{e}; {kept}"
-        except FmuError as e:
+        except (FmuError, OSError) as e:        # the plant failed, or its results could not be written (disk full)
             entry["status"] = "failed"
             kept = f"; kept the reference of iteration {self.best[0]}" if self.best else ""
-            entry["message"] = (f"plant failed in iteration {len(entry['iterations']) + 1}: {e}{kept}; "
+            what = "plant failed in" if isinstance(e, FmuError) else "cannot write the results of"
+            entry["message"] = (f"{what} iteration {len(entry['iterations']) + 1}: {e}{kept}; "
                                 f"`reflearn run SCENARIO --resume {self.folder.root}` retries from there")
             if not self.quiet:      # `reflearn run` names every failed method once more at the end
                 print(f"reflearn: {self.name}: {entry['message']}", file=sys.stderr)
