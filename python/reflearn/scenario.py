@@ -246,7 +246,17 @@ def _check_trial(file, trial: dict) -> dict:
     out["sample_time"] = float(sample_time)
     out["offset"] = None if offset is None else float(offset)
     trial["recording"] = out
-    limits = dict(trial["limits"])
+    trial["limits"] = _check_limits(file, dict(trial["limits"]))
+    if trial["table_unit"] == "V" and not trial["table_um_per_volt"]:
+        raise ScenarioError(file, "trial.table_um_per_volt", "required when table_unit = 'V'")
+    for key in ("lead_in", "lead_out"):
+        if trial[key] < 0:
+            trial[key] = trial["trigger_window"]
+    return trial
+
+
+def _check_limits(file, limits: dict) -> dict:
+    """[trial.limits]: the stroke [low, high] and the largest rate a reference may have."""
     for key in limits:
         if key not in ("stroke", "max_rate"):
             raise ScenarioError(file, f"trial.limits.{key}", "unknown key (expected stroke, max_rate)")
@@ -260,13 +270,7 @@ def _check_trial(file, trial: dict) -> dict:
     if isinstance(rate, bool) or not isinstance(rate, NUM) or not 0 < rate < float("inf"):
         raise ScenarioError(file, "trial.limits.max_rate", f"expected a positive number [um/s], got {rate!r}")
     limits["max_rate"] = float(rate)
-    trial["limits"] = limits
-    if trial["table_unit"] == "V" and not trial["table_um_per_volt"]:
-        raise ScenarioError(file, "trial.table_um_per_volt", "required when table_unit = 'V'")
-    for key in ("lead_in", "lead_out"):
-        if trial[key] < 0:
-            trial[key] = trial["trigger_window"]
-    return trial
+    return limits
 
 
 def _check_parameters(file, prefix: str, table: dict) -> dict:

@@ -133,16 +133,22 @@ def _interface_checks(rep: Report, md, varmap: VariableMap, fmu_name: str) -> di
     return found
 
 
-def _behaviour(rep: Report, path: Path, found: dict, timeout: float, unzipdir: Path) -> None:
-    """The probe in a limited child (isolation.limit_child), time-limited, extracting into unzipdir."""
+def _probe_child(path: Path, found: dict, timeout: float, unzipdir: Path) -> subprocess.CompletedProcess:
+    """The probe in a child limited as every untrusted FMU's (isolation.limit_child), time-limited, extracting
+    into unzipdir (which validate removes whatever happens)."""
     args = [sys.executable, "-m", "reflearn.tools.probe", str(path), "--unzipdir", str(unzipdir)]
     for sig, m in found.items():
         args += ["--map", f"{sig}={m.variable}", "--scale", f"{sig}={m.scale!r}"]
     parent = os.getpid()
+    return subprocess.run(args, capture_output=True, text=True, errors="replace", timeout=timeout,
+                          env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},     # within the memory limit
+                          preexec_fn=lambda: limit_child(MEMORY_LIMIT, parent))
+
+
+def _behaviour(rep: Report, path: Path, found: dict, timeout: float, unzipdir: Path) -> None:
+    """The probe's answers on the FMU, judged; the probe runs in _probe_child."""
     try:
-        proc = subprocess.run(args, capture_output=True, text=True, errors="replace", timeout=timeout,
-                              env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},     # within the memory limit
-                              preexec_fn=lambda: limit_child(MEMORY_LIMIT, parent))
+        proc = _probe_child(path, found, timeout, unzipdir)
     except subprocess.TimeoutExpired as e:
         last = _last_phase(e.stderr)
         rep.add("behaviour", FAIL, f"no answer within {timeout:g} s during '{last}' (doStep hangs?)",
