@@ -10,11 +10,11 @@ validator. The verdict lists the methods the FMU supports and the scenario snipp
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -23,6 +23,7 @@ from fmpy import read_model_description
 
 from ..fmi.archive import UnsafeArchive, check_archive, safe_extract
 from ..fmi.component import FmuError, VariableMap, connect_signal
+from ..fmi.isolation import MEMORY_LIMIT, extraction_dir, limit_child
 
 PASS, WARN, FAIL = "pass", "warn", "fail"
 METHODS = {  # method -> signals it needs
@@ -67,11 +68,12 @@ def _archive_checks(rep: Report, path: Path) -> Path | None:
         return None
     try:
         names = check_archive(path)
+        unzipped = safe_extract(path, extraction_dir())      # removed again by safe_extract if it fails
     except UnsafeArchive as e:
         rep.add("archive", FAIL, str(e), "ask the vendor for an archive whose entries stay inside the FMU")
         return None
     rep.add("archive", PASS, f"zip with {len(names)} entries, all inside the extraction folder")
-    return safe_extract(path, tempfile.mkdtemp(prefix="reflearn_validate_"))
+    return unzipped
 
 
 def _description_checks(rep: Report, path: Path, unzipped: Path):
@@ -142,12 +144,24 @@ def _step_check(rep: Report, md, step: float | None) -> None:
         rep.add("step size", PASS, f"{step:g} s (--step)" if step is not None else f"{float(default):g} s (DefaultExperiment)")
 
 
-def _behaviour(rep: Report, path: Path, found: dict, timeout: float, step: float | None = None) -> None:
-    args = [sys.executable, "-m", "reflearn.tools.probe", str(path)] + (["--step", repr(step)] if step else [])
+def _probe_child(path: Path, found: dict, timeout: float, unzipdir: Path,
+                 step: float | None = None) -> subprocess.CompletedProcess:
+    """The probe in a child limited as every untrusted FMU's (isolation.limit_child), time-limited, extracting
+    into unzipdir (which validate removes whatever happens)."""
+    args = [sys.executable, "-m", "reflearn.tools.probe", str(path), "--unzipdir", str(unzipdir)]
+    args += ["--step", repr(step)] if step else []
     for sig, m in found.items():
         args += ["--map", f"{sig}={m.variable}", "--scale", f"{sig}={m.scale!r}"]
+    parent = os.getpid()
+    return subprocess.run(args, capture_output=True, text=True, errors="replace", timeout=timeout,
+                          env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},     # within the memory limit
+                          preexec_fn=lambda: limit_child(MEMORY_LIMIT, parent))
+
+
+def _behaviour(rep: Report, path: Path, found: dict, timeout: float, unzipdir: Path, step: float | None = None) -> None:
+    """The probe's answers on the FMU, judged; the probe runs in _probe_child."""
     try:
-        proc = subprocess.run(args, capture_output=True, text=True, timeout=timeout)
+        proc = _probe_child(path, found, timeout, unzipdir, step)
     except subprocess.TimeoutExpired as e:
         last = _last_phase(e.stderr)
         rep.add("behaviour", FAIL, f"no answer within {timeout:g} s during '{last}' (doStep hangs?)",
@@ -203,11 +217,9 @@ def _behaviour(rep: Report, path: Path, found: dict, timeout: float, step: float
 
 
 def _fmu_log(stderr: str) -> str:
-    """The fix for a failed behaviour check: what the FMU logged in the probe (its last lines)."""
-    lines = [line for line in (stderr or "").splitlines() if line.strip() and not line.startswith("phase: ")]
-    if not lines:
-        return "the FMU logged nothing; run it with fmpy (`fmpy simulate FMU --debug-logging`) to see its log"
-    return "the FMU's log ends: " + " | ".join(lines[-3:])
+    """The FMU's last log lines (component.log_message writes them to the probe's stderr), as a hint."""
+    lines = [line for line in (stderr or "").splitlines() if line.startswith("[")][-3:]
+    return "the FMU's log: " + " | ".join(lines) if lines else "the FMU logged nothing (try its own log settings)"
 
 
 def _last_phase(stderr) -> str:
@@ -231,7 +243,7 @@ def validate(path: str | Path, names: dict | None = None, scales: dict | None = 
         if md is not None:
             _step_check(rep, md, step)
         if rep.ok:
-            _behaviour(rep, path, found, timeout, step)
+            _behaviour(rep, path, found, timeout, unzipped, step)
     finally:
         shutil.rmtree(unzipped, ignore_errors=True)
     if rep.ok:
