@@ -5,6 +5,7 @@
   reflearn run SCENARIO [--out DIR] [--set key=value ...]
   reflearn train SCENARIO                  collect data, train and export the DNN
   reflearn validate FMU [--map S=NAME]     can this vendor FMU be driven by the learners?
+  reflearn identify SCENARIO [--out DIR]  the closed loop as FIR models, Bode plot, bandwidth and delay
   reflearn bench [--steps N] [--repeat R]  cost per step against a C driver, fmpy and libcosim
   reflearn export RUN_DIR --reference {csv,mat,fmu} | --system {ssp,osp} | --learner fmu | --system {ssp,osp} --learner
   reflearn export MODEL --generator fmu
@@ -197,6 +198,16 @@ def _cmd_export(args):
     return 0
 
 
+def _cmd_identify(args):
+    from . import scenario
+    from .tools.identify import format_summary, identify
+    resolved = scenario.load(args.scenario, list(args.set))
+    out = Path(args.out) if args.out else Path("models") / f"ident-{resolved['run']['name']}"
+    print(format_summary(identify(resolved, out, plot=not args.no_plot)))
+    print(f"bode plot: {out / 'bode.png'}" if not args.no_plot else f"models: {out}")
+    return 0
+
+
 def _cmd_sweep(args):
     from .tools.sweep import command
     return command(args)
@@ -241,6 +252,12 @@ def _tool_commands(sub) -> None:
     p.add_argument("--json", action="store_true", help="the report as JSON")
     p.add_argument("--timeout", type=float, default=60.0, help="seconds for the behaviour checks")
     p.set_defaults(func=_cmd_validate)
+    p = sub.add_parser("identify", help="identify the scenario's closed loop (x_r -> x, u_ff -> x) as FIR models")
+    p.add_argument("scenario")
+    p.add_argument("--out", help="output folder (default models/ident-NAME)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="e.g. --set identify.duration=4")
+    p.add_argument("--no-plot", action="store_true", help="skip the Bode plot")
+    p.set_defaults(func=_cmd_identify)
     p = sub.add_parser("bench", help="measure the cost per step of the master against a C driver and others")
     p.add_argument("--steps", type=int, default=100_000)
     p.add_argument("--repeat", type=int, default=5)

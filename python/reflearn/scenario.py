@@ -97,6 +97,16 @@ SCHEMA = {
         "open_loop_parameters": F((dict,), {"controller": 3},
                                   doc="plant parameters that switch the servo off, for the Forward-DNN's data"),
     },
+    # optional: the identification run of `reflearn identify` (tools/identify.py)
+    "identify": {
+        "seed": F((int,), 7, doc="NURBS seed of the excitation's slow part (the stage's working range)"),
+        "duration": F(NUM, 2.0, doc="length of the identification run [s]", min=0.3),
+        "noise_rms": F(NUM, 1.0, doc="RMS of the broadband noise added to x_r [um]", min=0),
+        "noise_cutoff": F(NUM, 2000.0, doc="band edge of that noise [Hz]", min=0),
+        "uff_noise_rms": F(NUM, 1.0, doc="RMS of the noise on u_ff in its run [V] (where u_ff is mapped)", min=0),
+        "n_taps": F((int,), 400, doc="length of the FIR model [samples]", min=2),
+        "gamma": F(NUM, 1e-6, doc="weight of the decaying ridge prior of the least-squares fit", min=0),
+    },
     # optional: a real stage driven through its wave generator and data recorder (`reflearn trial`);
     # with it, [plant] may be left out
     "trial": {
@@ -274,7 +284,7 @@ def parse(data: dict, file="<scenario>", base_dir: Path | None = None) -> dict:
             if len(set(names)) != len(names):
                 raise ScenarioError(file, "method.name", f"method names must be unique, got {names}")
         else:
-            if section == "trial" and section not in data:
+            if section in ("trial", "identify") and section not in data:     # optional sections
                 continue
             table = data.get(section, {})
             if not isinstance(table, dict):

@@ -1,0 +1,4 @@
+"""Linear models of the closed loop identified from one run on the plant: `model` (the FIR model,
+its frequency response, bandwidth, delay, files), `fit` (regularised least squares, and the
+nonparametric frequency response with coherence), `lifted` (the model as a Toeplitz operator:
+FFT products and conjugate gradients, no N x N matrix)."""

@@ -1,0 +1,100 @@
+"""An identified linear model: the FIR impulse response of one channel of the closed loop.
+
+    x(k) = sum_i h[i] u(k - i),  i = 0 .. n_taps - 1
+
+u is x_r [um] (or u_ff [V]), x the measured position [um]; h has shape (n_taps,) in
+um per input unit per sample. Saved as `NAME.npz` (taps and the measured frequency response)
+beside `NAME.json` (sample time [s], units, bandwidth [Hz], delay [samples], fit quality).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class FirModel:
+    taps: np.ndarray            # (n_taps,) impulse response [x unit / u unit]
+    sample_time: float          # [s]
+    input: str = "x_r"
+    output: str = "x"
+    input_unit: str = "um"
+    output_unit: str = "um"
+    info: dict = field(default_factory=dict)      # fit quality, excitation, measured FRF summary
+
+    def response(self, freqs: np.ndarray) -> np.ndarray:
+        """G(e^{j w Ts}) at freqs [Hz], shape like freqs (complex, output unit / input unit)."""
+        z = np.exp(-2j * np.pi * np.outer(np.asarray(freqs, float), np.arange(len(self.taps))) * self.sample_time)
+        return z @ self.taps
+
+    def predict(self, u: np.ndarray) -> np.ndarray:
+        """The model's output [output unit] for input u (N,) from rest at u[0]: G (u - u[0]), shape (N,)."""
+        u = np.asarray(u, float)
+        return np.convolve(u - u[0], self.taps)[:len(u)]
+
+    def on_fft_grid(self, n_fft: int) -> np.ndarray:
+        """G on numpy's rfft grid of length n_fft: (n_fft // 2 + 1,) complex."""
+        return np.fft.rfft(self.taps, n_fft)
+
+    @property
+    def dc_gain(self) -> float:
+        return float(np.sum(self.taps))
+
+    def bandwidth(self, drop_db: float = 3.0) -> float:
+        """First frequency [Hz] where |G| falls `drop_db` below |G(0)| (from the FIR, on a 0.5 Hz grid);
+        nan for a channel that does not pass DC (u_ff against an integrating servo)."""
+        f = np.arange(0.0, 0.5 / self.sample_time, 0.5)
+        mag = np.abs(self.response(f))
+        if mag[0] < 0.1 * mag.max():
+            return float("nan")
+        below = np.nonzero(mag < abs(mag[0]) * 10 ** (-drop_db / 20))[0]
+        if not len(below):
+            return float("nan")
+        i = below[0]          # interpolate between the last sample above and the first below
+        lvl = abs(mag[0]) * 10 ** (-drop_db / 20)
+        return float(f[i - 1] + (f[i] - f[i - 1]) * (mag[i - 1] - lvl) / (mag[i - 1] - mag[i]))
+
+    def rise_bandwidth(self) -> float:
+        """0.35 / t_rise [Hz], t_rise the 10-90 % rise time of the model's step response: the
+        first-order estimate `reflearn validate` reports from a measured step."""
+        if np.isnan(self.bandwidth()):
+            return float("nan")
+        step = np.cumsum(self.taps) / self.dc_gain
+        t10, t90 = (int(np.nonzero(step >= f)[0][0]) for f in (0.1, 0.9))
+        return 0.35 / (max(t90 - t10, 1) * self.sample_time)
+
+    def delay(self, share: float = 0.25) -> int:
+        """Dead time [samples] beyond the zero-order hold: the first tap above `share` of max|h|, less
+        one (a sampled loop answers at the earliest one sample after its input changes)."""
+        first = int(np.nonzero(np.abs(self.taps) > share * np.max(np.abs(self.taps)))[0][0])
+        return max(first - 1, 0)
+
+    def summary(self) -> dict:
+        return {"input": self.input, "output": self.output, "input_unit": self.input_unit,
+                "output_unit": self.output_unit, "sample_time": self.sample_time, "n_taps": len(self.taps),
+                "dc_gain": self.dc_gain, "bandwidth_hz": self.bandwidth(),
+                "rise_bandwidth_hz": self.rise_bandwidth(), "delay_samples": self.delay(),
+                "delay_s": self.delay() * self.sample_time, **self.info}
+
+    def save(self, path: str | Path, frf: dict | None = None) -> Path:
+        """Write PATH.npz (taps, and the measured FRF `frf` = {freqs, response, coherence}) and PATH.json."""
+        path = Path(path).with_suffix("")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(path.with_suffix(".npz"), taps=self.taps, sample_time=self.sample_time, **(frf or {}))
+        path.with_suffix(".json").write_text(json.dumps(self.summary(), indent=2, default=float) + "\n")
+        return path.with_suffix(".npz")
+
+
+def load_model(path: str | Path) -> FirModel:
+    """A model saved by FirModel.save (PATH.npz or PATH.json or PATH)."""
+    path = Path(path).with_suffix("")
+    meta = json.loads(path.with_suffix(".json").read_text())
+    data = np.load(path.with_suffix(".npz"))
+    keep = ("input", "output", "input_unit", "output_unit")
+    info = {k: v for k, v in meta.items() if k not in keep + ("sample_time", "n_taps", "dc_gain", "bandwidth_hz",
+                                                                 "rise_bandwidth_hz", "delay_samples", "delay_s")}
+    return FirModel(np.asarray(data["taps"], float), float(data["sample_time"]), **{k: meta[k] for k in keep},
+                    info=info)
