@@ -76,6 +76,8 @@ class MethodRun:
         if first.u_ff is not None and "u_ff" not in self.plant.inputs:
             raise ScenarioError(self.file, "plant.map.u_ff", f"method {self.name} needs a u_ff input, and the plant has none")
         self.command = self.learner.start(self.t, self.x_d, first)
+        if hasattr(self.learner, "convergence"):      # a model-based learner: |Q(1 - L G)| from its model
+            entry["convergence"] = self.learner.convergence()
 
     def restore(self, saved: dict) -> None:
         """Continue after the checkpointed iteration; the generator is not run again."""

@@ -71,14 +71,19 @@ SCHEMA = {
     },
     "method": [{
         "name": F((str,), required=True, doc="label in tables and plots"),
-        "generator": F((str,), "identity", choices=("identity", "dnn", "forward_dnn", "fmu"),
-                       doc="offline generator: x_r = x_d, the DNN, the Forward-DNN feedforward, or a generator FMU"),
-        "model": F((str,), "", doc="DNN model folder (generator = 'dnn'); trained first if absent"),
+        "generator": F((str,), "identity", choices=("identity", "dnn", "forward_dnn", "fmu", "linear_inverse"),
+                       doc="offline generator: x_r = x_d, the DNN, the Forward-DNN feedforward, a generator FMU, or "
+                           "the identified linear model inverted with preview"),
+        "model": F((str,), "", doc="DNN model folder (generator = 'dnn'; trained first if absent), or the x_r "
+                   "model of `reflearn identify` (generator = 'linear_inverse')"),
+        "generator_options": F((dict,), {}, doc="generator = 'linear_inverse': weight (regularisation, default 0.01)"),
         "reuse_model": F((bool,), False, doc="use `model` even if it was trained on another plant or data set "
                          "(robustness studies); the mismatch is written to metrics.json"),
         "generator_fmu": F((str,), "", doc="generator FMU path (generator = 'fmu')"),
-        "learner": F((str,), "none", choices=("none", "rbfnn", "ilc_uff", "ilc_reference", "fmu"),
-                     doc="online learner between iterations; fmu: the C learner FMU (learner_fmu)"),
+        "learner": F((str,), "none", choices=("none", "rbfnn", "ilc_uff", "ilc_reference", "ilc_filtered",
+                                                 "ilc_norm_optimal", "fmu"),
+                     doc="online learner between iterations; fmu: the C learner FMU (learner_fmu); ilc_filtered and "
+                         "ilc_norm_optimal read an identified model (learner_options.model, from `reflearn identify`)"),
         "learner_fmu": F((str,), "bundled:ReferenceLearner", doc="learner = fmu: the learner FMU (path or "
                          "bundled:NAME); learner_options are its parameters, method = rbfnn, ilc_reference or ilc_uff"),
         "learner_options": F((dict,), {}, doc="hyper-parameters of the learner (see its docs)"),
@@ -314,6 +319,9 @@ def parse(data: dict, file="<scenario>", base_dir: Path | None = None) -> dict:
         raise ScenarioError(file, "trajectory.duration", "a NURBS trajectory needs at least 0.3 s "
                             "(0.1 s at rest at each end, and room to move)")
     base = Path(base_dir) if base_dir else Path.cwd()
+    for m in out["method"]:          # a learner's identified model, relative to the scenario like other paths
+        if isinstance(m["learner_options"].get("model"), str) and m["learner"] != "fmu":
+            m["learner_options"]["model"] = str((base / m["learner_options"]["model"]).resolve())
     for holder, key in [(out["plant"] or {"fmu": ""}, "fmu"), (traj, "file")] + [(m, "model") for m in out["method"]] \
             + [(m, "generator_fmu") for m in out["method"]]:
         v = holder[key]

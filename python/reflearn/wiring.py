@@ -11,8 +11,11 @@ from .dnn.store import StoredModel, ensure_model
 from .fmi import build as fmubuild
 from .fmi.component import FmuComponent, FmuError, VariableMap
 from .fmi.isolation import IsolatedFmu
+from .ident.inverse import LinearInverseGenerator
 from .learn.fmu_learner import FmuLearner
 from .learn.ilc import IlcLearner
+from .learn.ilc_filtered import FilteredIlcLearner
+from .learn.ilc_norm_optimal import NormOptimalIlcLearner
 from .learn.rbfnn import RbfnnLearner
 from .results import read_signals
 from .roles import FmuGenerator, Generator, IdentityGenerator, Learner, NoLearner, Plant
@@ -79,6 +82,12 @@ def make_generator(method: dict, resolved: dict, plant: Plant, file) -> tuple[Ge
     if kind == "forward_dnn":
         stored = ensure_model(resolved, method, open_loop_plant(resolved, plant, file), kind="forward")
         return ForwardDnnGenerator(stored.path), stored
+    if kind == "linear_inverse":
+        try:
+            return LinearInverseGenerator(method["model"], **method["generator_options"]), None
+        except (OSError, ValueError, TypeError) as e:
+            raise ScenarioError(file, "method.model", f"method {method['name']}: {e} (an x_r model of "
+                                "`reflearn identify`)") from None
     if kind == "fmu":
         comp = FmuComponent(method["generator_fmu"], inputs=("x_d",), outputs=("x_r",), required=("x_d", "x_r"),
                             step=plant.step)
@@ -88,7 +97,9 @@ def make_generator(method: dict, resolved: dict, plant: Plant, file) -> tuple[Ge
 
 LEARNERS = {"rbfnn": lambda step, **o: RbfnnLearner(sample_time=step, **o),
             "ilc_uff": lambda step, **o: IlcLearner(target="u_ff", sample_time=step, **o),
-            "ilc_reference": lambda step, **o: IlcLearner(target="x_r", sample_time=step, **o)}
+            "ilc_reference": lambda step, **o: IlcLearner(target="x_r", sample_time=step, **o),
+            "ilc_filtered": lambda step, **o: FilteredIlcLearner(sample_time=step, **o),
+            "ilc_norm_optimal": lambda step, **o: NormOptimalIlcLearner(sample_time=step, **o)}
 
 
 def make_learner(method: dict, step: float, file) -> Learner:
@@ -104,7 +115,7 @@ def make_learner(method: dict, step: float, file) -> Learner:
         raise ScenarioError(file, "method.learner", f"unknown learner {kind!r}")
     try:
         return LEARNERS[kind](step, **opts)
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError, OSError) as e:
         raise ScenarioError(file, "method.learner_options", f"method {method['name']}: {e}") from None
 
 

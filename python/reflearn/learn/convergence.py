@@ -1,0 +1,44 @@
+"""Predicted convergence of a linear learning law: |Q (1 - L G)| over frequency, and its margin to 1.
+
+For a correction c (x_r - x_r^1, or u_ff) learnt as c_{j+1} = Q (c_j - L e_j), e = x - x_d, on a
+loop e_j = G c_j + e_0, the correction converges monotonically in the frequency domain where
+|Q(e^{jw}) (1 - L(e^{jw}) G(e^{jw}))| < 1. With Q on the update only (c_{j+1} = c_j - Q L e_j,
+the P-type learner of learn/ilc.py) the factor is |1 - Q L G|. G is a model (an identified one
+predicts; one identified on another stage checks robustness).
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy import signal
+
+from ..ident.model import FirModel
+
+
+def lowpass_response(freqs: np.ndarray, cutoff: float, sample_time: float, order: int = 2) -> np.ndarray:
+    """|B(f)|^2 of learn.filters.zero_phase_lowpass (Butterworth run forward and backward): real, >= 0."""
+    if cutoff <= 0:
+        return np.ones_like(freqs, dtype=float)
+    sos = signal.butter(order, cutoff, fs=1.0 / sample_time, output="sos")
+    _, h = signal.sosfreqz(sos, worN=np.asarray(freqs, float), fs=1.0 / sample_time)
+    return np.abs(h) ** 2
+
+
+def frequency_grid(sample_time: float, points: int = 2000) -> np.ndarray:
+    """[Hz] from 1 Hz to just below Nyquist, log-spaced, shape (points,)."""
+    return np.logspace(0, np.log10(0.499 / sample_time), points)
+
+
+def factor(plant: FirModel, l_response, q: np.ndarray, freqs: np.ndarray, q_on: str = "correction",
+           leak: np.ndarray | float = 0.0) -> np.ndarray:
+    """|Q (1 - L G - leak)| (q_on = "correction") or |1 - Q L G| (q_on = "update") at freqs [Hz], shape
+    (F,); l_response: freqs -> L(e^{jw}) (complex, shape (F,)); leak: a law that also shrinks the
+    correction by leak * c each iteration (norm-optimal ILC's r term)."""
+    lg = l_response(freqs) * plant.response(freqs) + leak
+    return np.abs(q * (1 - lg)) if q_on == "correction" else np.abs(1 - q * lg)
+
+
+def summary(freqs: np.ndarray, mag: np.ndarray) -> dict:
+    """The number for metrics.json: max |.|, where, margin 1 - max, and whether it predicts convergence."""
+    i = int(np.argmax(mag))
+    return {"max_factor": float(mag[i]), "at_hz": float(freqs[i]), "margin": float(1 - mag[i]),
+            "predicted": "converges" if mag[i] < 1 else "diverges"}

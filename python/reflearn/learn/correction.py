@@ -1,0 +1,86 @@
+"""What the model-based learners share: a correction c learnt on top of the first command,
+
+    c_{j+1} = Q (c_j + step(e_j)),   e = x - x_d [um],
+
+with c = x_r - x_r^1 [um] (target "x_r") or c = u_ff [V] (target "u_ff"), Q the zero-phase
+low-pass of learn.filters (q_cutoff [Hz], 0: none), the divergence guard, and the predicted
+convergence |Q (1 - L G)| of learn.convergence from the identified model (ident.model). A
+subclass gives `step` (the learning filter applied to e, shape (N,) -> (N,)) and
+`l_response` (that filter's frequency response L, for the prediction).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..ident.model import FirModel, load_model
+from ..roles import Command, IterationRecord
+from . import convergence
+from .filters import zero_phase_lowpass
+from .guard import DivergenceGuard
+
+
+class CorrectionLearner:
+    def __init__(self, sample_time: float, model: str | FirModel, target: str = "x_r", q_cutoff: float = 0.0,
+                 patience: int = 3):
+        if target not in ("x_r", "u_ff"):
+            raise ValueError("target must be 'x_r' or 'u_ff'")
+        self.model = model if isinstance(model, FirModel) else load_model(model)
+        if self.model.input != target:
+            raise ValueError(f"the model {model} is of the channel {self.model.input} -> x, the learner's target "
+                             f"is {target}")
+        if abs(self.model.sample_time - sample_time) > 1e-12:
+            raise ValueError(f"model sample time {self.model.sample_time} s, plant {sample_time} s")
+        self.sample_time, self.target, self.q_cutoff = sample_time, target, q_cutoff
+        self.guard = DivergenceGuard(patience)
+
+    def step(self, e: np.ndarray) -> np.ndarray:          # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def l_response(self, freqs: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def start(self, t, x_d, first: Command) -> Command:
+        self.x_d = np.asarray(x_d, float)
+        self.base = Command(np.array(first.x_r, float), None if first.u_ff is None else np.array(first.u_ff, float))
+        self.correction = np.zeros_like(self.x_d)
+        return self.command()
+
+    def command(self) -> Command:
+        """The first command plus the correction, on its channel."""
+        if self.target == "x_r":
+            return Command(self.base.x_r + self.correction, self.base.u_ff)
+        u_ff = self.correction if self.base.u_ff is None else self.base.u_ff + self.correction
+        return Command(self.base.x_r, u_ff)
+
+    def update(self, record: IterationRecord) -> Command:
+        self.guard.check(record.iteration, record.metrics["e_rms"])
+        self.correction = self.bound(zero_phase_lowpass(self.correction + self.step(record.x - record.x_d),
+                                                        self.q_cutoff, self.sample_time))
+        return self.command()
+
+    def bound(self, correction: np.ndarray) -> np.ndarray:
+        """The correction as it may be applied (unbounded here; the constrained learner projects)."""
+        return correction
+
+    def convergence(self, plant: FirModel | None = None) -> dict:
+        """|Q(1 - L G)| with G the learner's model (or `plant`, another stage's model): its summary."""
+        f = convergence.frequency_grid(self.sample_time)
+        q = convergence.lowpass_response(f, self.q_cutoff, self.sample_time)
+        return convergence.summary(f, convergence.factor(plant or self.model, self.l_response, q, f,
+                                                         leak=self.leak(f)))
+
+    def leak(self, freqs: np.ndarray) -> np.ndarray | float:
+        """The share of the correction the law takes off each iteration, by frequency (none here)."""
+        return 0.0
+
+    def state(self) -> dict:
+        s = {"correction": self.correction.copy(), "x_d": self.x_d.copy(), "x_r0": self.base.x_r.copy(),
+             "history": list(self.guard.history)}
+        if self.base.u_ff is not None:
+            s["u_ff0"] = self.base.u_ff.copy()
+        return s
+
+    def set_state(self, state: dict) -> None:
+        self.correction, self.x_d = np.array(state["correction"]), np.array(state["x_d"])
+        self.base = Command(np.array(state["x_r0"]), None if state.get("u_ff0") is None else np.array(state["u_ff0"]))
+        self.guard.history = list(state.get("history", []))
