@@ -21,7 +21,7 @@ from .report import write_report
 from .results import RunFolder, write_json, write_signals
 from .roles import IterationRecord, LearningStopped, Plant
 from .scenario import ScenarioError, digest
-from .wiring import make_generator, make_learner, make_plant, make_trajectory
+from .wiring import ensure_identified, make_generator, make_learner, make_plant, make_trajectory
 
 
 class Progress:
@@ -48,6 +48,9 @@ class Progress:
             self.bar.close()
 
 
+MODEL_LEARNERS = ("ilc_filtered", "ilc_norm_optimal")     # learners that read an identified model
+
+
 class MethodRun:
     """One method of a scenario: its learner, the command of the next iteration, the best so far,
     and its entry in metrics.json; started fresh or from its checkpoint."""
@@ -58,6 +61,9 @@ class MethodRun:
         self.t, self.x_d, self.plant, self.file, self.quiet = t, x_d, plant, file, quiet
         self.name = method["name"]
         self.n_iter = method["iterations"] or resolved["run"]["iterations"]
+        opts = method["learner_options"]
+        if method["learner"] in MODEL_LEARNERS and isinstance(opts.get("model"), str):
+            opts["model"] = ensure_identified(opts["model"], resolved, plant)
         self.learner = make_learner(method, plant.step, file)
         self.best = None            # (iteration, metrics, command)
         self.next_iteration = 1

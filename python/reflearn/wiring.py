@@ -11,6 +11,7 @@ from .dnn.store import StoredModel, ensure_model
 from .fmi import build as fmubuild
 from .fmi.component import FmuComponent, FmuError, VariableMap
 from .fmi.isolation import IsolatedFmu
+from .ident.experiment import identify_plant
 from .ident.inverse import LinearInverseGenerator
 from .learn.fmu_learner import FmuLearner
 from .learn.ilc import IlcLearner
@@ -71,6 +72,15 @@ def make_trajectory(traj: dict, step: float, file="<scenario>") -> tuple[np.ndar
     return t, np.interp(t + data["time"][0], data["time"], data["x_d"])
 
 
+def ensure_identified(model: str, resolved: dict, plant: Plant) -> str:
+    """`model` (an identified model file, PATH[.npz|.json]); identified first on the scenario's plant
+    (with its [identify] options) into PATH's folder when missing, as a missing DNN is trained."""
+    path = Path(model).with_suffix("")
+    if not path.with_suffix(".json").exists():
+        identify_plant(plant, resolved, path.parent)
+    return str(path)
+
+
 def make_generator(method: dict, resolved: dict, plant: Plant, file) -> tuple[Generator, StoredModel | None]:
     """The method's generator, and the model it uses (None for one without a model)."""
     kind = method["generator"]
@@ -84,7 +94,8 @@ def make_generator(method: dict, resolved: dict, plant: Plant, file) -> tuple[Ge
         return ForwardDnnGenerator(stored.path), stored
     if kind == "linear_inverse":
         try:
-            return LinearInverseGenerator(method["model"], **method["generator_options"]), None
+            model = ensure_identified(method["model"], resolved, plant)
+            return LinearInverseGenerator(model, **method["generator_options"]), None
         except (OSError, ValueError, TypeError) as e:
             raise ScenarioError(file, "method.model", f"method {method['name']}: {e} (an x_r model of "
                                 "`reflearn identify`)") from None

@@ -1,0 +1,72 @@
+"""The identification experiment on a plant: one run with x_r = a NURBS trajectory plus band-limited
+noise, and (where u_ff is mapped) one with noise on u_ff; each gives an FIR model (ident.fit) and
+the measured FRF with coherence, saved to a folder (`x_r.npz/.json`, `u_ff.npz/.json`,
+`identify.json`). `reflearn identify` (tools/identify.py) and the run layer (a method whose
+model is missing) both call `identify_plant`."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from scipy import signal
+
+from ..scenario import SCHEMA
+from ..trajectories import NurbsSpec, random_nurbs
+from .fit import fit_fir, measured_response
+from .model import FirModel
+
+DEFAULTS = {key: f.default for key, f in SCHEMA["identify"].items()}
+
+
+def excitation(n: int, step: float, rms: float, cutoff: float, seed: int) -> np.ndarray:
+    """Band-limited white noise (4th-order Butterworth up to `cutoff` [Hz]) of `rms`, shape (n,)."""
+    noise = np.random.default_rng(seed).standard_normal(n)
+    cutoff = min(cutoff, 0.45 / step)
+    band = signal.sosfilt(signal.butter(4, cutoff, fs=1.0 / step, output="sos"), noise)
+    return rms * band / np.std(band)
+
+
+def identify_channel(plant, base: dict, channel: str, probe: np.ndarray, opts: dict,
+                     known: FirModel | None = None) -> tuple[FirModel, dict]:
+    """One run with `probe` added to input `channel`; FIR model and measured FRF of channel -> x.
+    `known`: the model of the x_r channel, whose response to base["x_r"] is taken off x first."""
+    inputs = {k: np.array(v, float) for k, v in base.items()}
+    inputs[channel] = inputs.get(channel, np.zeros_like(probe)) + probe
+    x = plant.simulate(inputs)["x"]
+    if known is not None:
+        x = x - known.predict(inputs["x_r"])
+    u = inputs[channel]
+    taps = fit_fir(u, x, int(opts["n_taps"]), gamma=opts["gamma"])
+    frf = measured_response(u, x, plant.step)
+    model = FirModel(taps, plant.step, input=channel, input_unit="um" if channel == "x_r" else "V")
+    pred = model.predict(u) + x[0]
+    model.info = {"fit_rms": float(np.sqrt(np.mean((x - pred) ** 2))), "excitation_rms": float(np.std(probe)),
+                  "samples": len(u), "coherence_median_to_bw": _median_coherence(frf, model)}
+    return model, frf
+
+
+def _median_coherence(frf: dict, model: FirModel) -> float:
+    top = model.bandwidth()
+    band = (frf["freqs"] > 0) & (frf["freqs"] <= (2 * top if np.isfinite(top) else 1000.0))
+    return float(np.median(frf["coherence"][band]))
+
+
+def identify_plant(plant, resolved: dict, out: Path) -> tuple[dict, dict]:
+    """Identify `plant` with `resolved`'s [identify] options (defaults where absent) on its
+    trajectory range; writes the models to `out`; returns ({channel: (model, frf)}, summary)."""
+    opts = {**DEFAULTS, **resolved.get("identify", {})}
+    traj = resolved["trajectory"]
+    t, x_nurbs = random_nurbs(NurbsSpec(seed=int(opts["seed"]), duration=opts["duration"], sample_time=plant.step,
+                                        low=traj["low"], high=traj["high"], max_speed=traj["max_speed"]))
+    n = len(t)
+    models = {"x_r": identify_channel(plant, {"x_r": x_nurbs}, "x_r",
+                                      excitation(n, plant.step, opts["noise_rms"], opts["noise_cutoff"], 1), opts)}
+    if "u_ff" in plant.inputs:
+        models["u_ff"] = identify_channel(plant, {"x_r": x_nurbs}, "u_ff",
+                                          excitation(n, plant.step, opts["uff_noise_rms"], opts["noise_cutoff"], 2),
+                                          opts, known=models["x_r"][0])
+    out.mkdir(parents=True, exist_ok=True)
+    summary = {ch: {**m.summary(), "file": str(m.save(out / ch, frf))} for ch, (m, frf) in models.items()}
+    (out / "identify.json").write_text(json.dumps({"options": opts, "channels": summary}, indent=2, default=float))
+    return models, summary
