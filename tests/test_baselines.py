@@ -82,7 +82,7 @@ def test_filtered_ilc_through_u_ff_converges_where_p_type_does_not(nominal, tmp_
     out, _ = nominal
     methods = _run([{"name": "P", "learner": "ilc_uff", "learner_options": {"gain": 0.8, "lead": 2, "patience": 10}},
                     {"name": "F", "learner": "ilc_filtered", "learner_options": {
-                        "model": str(out / "u_ff"), "target": "u_ff", "gain": 1.0, "beta": 1e-4}}], tmp_path, 5)
+                        "model": str(out / "u_ff"), "target": "u_ff", "gain": 1.0, "beta": 1e-3}}], tmp_path, 5)
     p, f = _errors(methods["P"]), _errors(methods["F"])
     assert all(b < a for a, b in zip(f, f[1:]))         # monotonic (slow: |G| of u_ff -> x is small below 20 Hz)
     assert min(p) > 0.97 * p[0]                          # P-type through u_ff: fought by the integrator

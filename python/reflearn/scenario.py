@@ -108,7 +108,11 @@ SCHEMA = {
         "duration": F(NUM, 2.0, doc="length of the identification run [s]", min=0.3),
         "noise_rms": F(NUM, 1.0, doc="RMS of the broadband noise added to x_r [um]", min=0),
         "noise_cutoff": F(NUM, 2000.0, doc="band edge of that noise [Hz]", min=0),
-        "uff_noise_rms": F(NUM, 1.0, doc="RMS of the noise on u_ff in its run [V] (where u_ff is mapped)", min=0),
+        "uff_noise_rms": F(NUM, 1.0, doc="RMS of the broadband noise on u_ff in its run [V] (where u_ff is mapped)",
+                           min=0),
+        "uff_low_rms": F(NUM, 10.0, doc="RMS of the added low-frequency noise on u_ff [V]: the integrating servo "
+                         "passes little of u_ff below its bandwidth, so that band needs more excitation", min=0),
+        "uff_low_cutoff": F(NUM, 30.0, doc="band edge of that low-frequency noise [Hz]", min=0),
         "n_taps": F((int,), 400, doc="length of the FIR model [samples]", min=2),
         "gamma": F(NUM, 1e-6, doc="weight of the decaying ridge prior of the least-squares fit", min=0),
     },

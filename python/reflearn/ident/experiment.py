@@ -20,7 +20,10 @@ DEFAULTS = {key: f.default for key, f in SCHEMA["identify"].items()}
 
 
 def excitation(n: int, step: float, rms: float, cutoff: float, seed: int) -> np.ndarray:
-    """Band-limited white noise (4th-order Butterworth up to `cutoff` [Hz]) of `rms`, shape (n,)."""
+    """Band-limited white noise (4th-order Butterworth up to `cutoff` [Hz]) of `rms`, shape (n,);
+    zeros for rms = 0."""
+    if rms <= 0:
+        return np.zeros(n)
     noise = np.random.default_rng(seed).standard_normal(n)
     cutoff = min(cutoff, 0.45 / step)
     band = signal.sosfilt(signal.butter(4, cutoff, fs=1.0 / step, output="sos"), noise)
@@ -63,9 +66,9 @@ def identify_plant(plant, resolved: dict, out: Path) -> tuple[dict, dict]:
     models = {"x_r": identify_channel(plant, {"x_r": x_nurbs}, "x_r",
                                       excitation(n, plant.step, opts["noise_rms"], opts["noise_cutoff"], 1), opts)}
     if "u_ff" in plant.inputs:
-        models["u_ff"] = identify_channel(plant, {"x_r": x_nurbs}, "u_ff",
-                                          excitation(n, plant.step, opts["uff_noise_rms"], opts["noise_cutoff"], 2),
-                                          opts, known=models["x_r"][0])
+        probe = excitation(n, plant.step, opts["uff_noise_rms"], opts["noise_cutoff"], 2) + excitation(
+            n, plant.step, opts["uff_low_rms"], opts["uff_low_cutoff"], 3)
+        models["u_ff"] = identify_channel(plant, {"x_r": x_nurbs}, "u_ff", probe, opts, known=models["x_r"][0])
     out.mkdir(parents=True, exist_ok=True)
     summary = {ch: {**m.summary(), "file": str(m.save(out / ch, frf))} for ch, (m, frf) in models.items()}
     (out / "identify.json").write_text(json.dumps({"options": opts, "channels": summary}, indent=2, default=float))
