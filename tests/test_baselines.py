@@ -123,3 +123,44 @@ def test_linear_inverse_generator_beats_the_pid(nominal, tmp_path):
     methods = _run([{"name": "PID"}, {"name": "LI", "generator": "linear_inverse", "model": str(out / "x_r")}],
                    tmp_path, 1)
     assert _errors(methods["LI"])[0] < 0.3 * _errors(methods["PID"])[0]
+
+
+def _loop(learner, plant, t, x_d, iterations, bounds=None):
+    """Trials on the plant; with `bounds`, every commanded x_r is checked and then clipped to them
+    (Bounds.repair): the "clip the unconstrained ILC" baseline. Returns (e_rms per trial, worst
+    violation of a commanded x_r [um])."""
+    from reflearn.metrics import tracking_metrics
+    from reflearn.roles import Command, IterationRecord
+    command, errors, worst = learner.start(t, x_d, Command(x_d.copy())), [], 0.0
+    for j in range(1, iterations + 1):
+        worst = max(worst, bounds.violation(command.x_r))
+        x_r = bounds.repair(command.x_r)
+        x = plant.simulate({"x_r": x_r})["x"]
+        m = tracking_metrics(x, x_d)
+        errors.append(m["e_rms"])
+        command = learner.update(IterationRecord(j, t, x_d, x_r, None, x, m))
+    return errors, worst
+
+
+def test_constrained_ilc_stays_inside_its_bounds_and_beats_clipping(nominal):
+    from reflearn.fmi.component import FmuComponent, VariableMap
+    from reflearn.fmi import build as fmubuild
+    from reflearn.learn.bounds import Bounds
+    from reflearn.learn.ilc_constrained import ConstrainedIlcLearner
+    from reflearn.learn.ilc_norm_optimal import NormOptimalIlcLearner
+    from reflearn.trajectories import NurbsSpec, random_nurbs
+    out, _ = nominal
+    plant = FmuComponent(fmubuild.fmu_path("PiezoStage", 2), VariableMap({}))
+    ts = plant.step
+    t, x_d = random_nurbs(NurbsSpec(seed=1000, duration=0.5, sample_time=ts))
+    rate = 0.95 * np.max(np.abs(np.diff(x_d))) / ts               # [um/s]: active where x_d is fastest
+    bounds = Bounds(np.min(x_d) - 0.2, np.max(x_d) + 0.01, rate * ts)  # active at the peaks and the rest
+    free, _ = _loop(NormOptimalIlcLearner(ts, out / "x_r"), plant, t, x_d, 4, Bounds(-1e9, 1e9, 1e9))
+    clipped, clip_worst = _loop(NormOptimalIlcLearner(ts, out / "x_r"), plant, t, x_d, 4, bounds)
+    constrained, worst = _loop(ConstrainedIlcLearner(ts, out / "x_r", bounds.low, bounds.high, rate),
+                               plant, t, x_d, 4, bounds)
+    plant.close()
+    assert clip_worst > 0.0                          # the bounds are active: the free ILC leaves them
+    assert worst < 1e-12                             # the constrained one never does (to rounding of diff)
+    assert constrained[-1] <= clipped[-1] * 1.001
+    assert free[-1] < constrained[-1]                # and the bounds cost accuracy (they are real)

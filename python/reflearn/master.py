@@ -48,7 +48,7 @@ class Progress:
             self.bar.close()
 
 
-MODEL_LEARNERS = ("ilc_filtered", "ilc_norm_optimal")     # learners that read an identified model
+MODEL_LEARNERS = ("ilc_filtered", "ilc_norm_optimal", "ilc_constrained")     # learners that read an identified model
 
 
 class MethodRun:

@@ -81,9 +81,10 @@ SCHEMA = {
                          "(robustness studies); the mismatch is written to metrics.json"),
         "generator_fmu": F((str,), "", doc="generator FMU path (generator = 'fmu')"),
         "learner": F((str,), "none", choices=("none", "rbfnn", "ilc_uff", "ilc_reference", "ilc_filtered",
-                                                 "ilc_norm_optimal", "fmu"),
-                     doc="online learner between iterations; fmu: the C learner FMU (learner_fmu); ilc_filtered and "
-                         "ilc_norm_optimal read an identified model (learner_options.model, from `reflearn identify`)"),
+                                                 "ilc_norm_optimal", "ilc_constrained", "fmu"),
+                     doc="online learner between iterations; fmu: the C learner FMU (learner_fmu); ilc_filtered, "
+                         "ilc_norm_optimal and ilc_constrained (low, high [um], max_rate [um/s]) read an identified "
+                         "model (learner_options.model, from `reflearn identify`)"),
         "learner_fmu": F((str,), "bundled:ReferenceLearner", doc="learner = fmu: the learner FMU (path or "
                          "bundled:NAME); learner_options are its parameters, method = rbfnn, ilc_reference or ilc_uff"),
         "learner_options": F((dict,), {}, doc="hyper-parameters of the learner (see its docs)"),

@@ -15,6 +15,7 @@ from .ident.experiment import identify_plant
 from .ident.inverse import LinearInverseGenerator
 from .learn.fmu_learner import FmuLearner
 from .learn.ilc import IlcLearner
+from .learn.ilc_constrained import ConstrainedIlcLearner
 from .learn.ilc_filtered import FilteredIlcLearner
 from .learn.ilc_norm_optimal import NormOptimalIlcLearner
 from .learn.rbfnn import RbfnnLearner
@@ -110,7 +111,8 @@ LEARNERS = {"rbfnn": lambda step, **o: RbfnnLearner(sample_time=step, **o),
             "ilc_uff": lambda step, **o: IlcLearner(target="u_ff", sample_time=step, **o),
             "ilc_reference": lambda step, **o: IlcLearner(target="x_r", sample_time=step, **o),
             "ilc_filtered": lambda step, **o: FilteredIlcLearner(sample_time=step, **o),
-            "ilc_norm_optimal": lambda step, **o: NormOptimalIlcLearner(sample_time=step, **o)}
+            "ilc_norm_optimal": lambda step, **o: NormOptimalIlcLearner(sample_time=step, **o),
+            "ilc_constrained": lambda step, **o: ConstrainedIlcLearner(sample_time=step, **o)}
 
 
 def make_learner(method: dict, step: float, file) -> Learner:

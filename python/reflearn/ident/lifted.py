@@ -26,11 +26,16 @@ class LiftedModel:
         """G' y (G' = J G J for a Toeplitz G, J the reversal): the time-reversed filter, shape (N,)."""
         return self.apply(np.asarray(y, float)[::-1])[::-1]
 
-    def solve(self, rhs: np.ndarray, weight: float, rtol: float = 1e-8, maxiter: int = 500) -> np.ndarray:
-        """u with (G'G + weight I) u = rhs, by conjugate gradients (the matrix is symmetric positive
-        definite for weight > 0); raises RuntimeError if CG does not reach rtol."""
-        op = LinearOperator((self.n, self.n), matvec=lambda v: self.adjoint(self.apply(v)) + weight * v, dtype=float)
-        u, info = cg(op, rhs, rtol=rtol, maxiter=maxiter)
+    def solve(self, rhs: np.ndarray, weight: float, rtol: float = 1e-8, maxiter: int = 500, extra=None,
+              x0: np.ndarray | None = None) -> np.ndarray:
+        """u with (G'G + weight I + E) u = rhs, by conjugate gradients (symmetric positive definite for
+        weight > 0 and E positive semi-definite); `extra`: v -> E v (none: E = 0), `x0` a warm
+        start; raises RuntimeError if CG does not reach rtol."""
+        def matvec(v):
+            out = self.adjoint(self.apply(v)) + weight * v
+            return out if extra is None else out + extra(v)
+        op = LinearOperator((self.n, self.n), matvec=matvec, dtype=float)
+        u, info = cg(op, rhs, x0=x0, rtol=rtol, maxiter=maxiter)
         if info != 0:
             raise RuntimeError(f"conjugate gradients did not converge in {maxiter} iterations (info {info})")
         return u
