@@ -76,6 +76,8 @@ def test_norm_optimal_converges_fast_and_monotonically(nominal, tmp_path):
     assert all(b <= a * 1.1 + 0.5e-3 for a, b in zip(e, e[1:]))    # non-increasing within the 2 nm noise
     assert e[-1] < 2 * 2e-3                                          # within 2x the noise floor
     assert methods["NO"]["convergence"]["predicted"] == "converges"
+    assert (tmp_path / "run" / "plots" / "learning_factor.png").exists()
+    assert "NO: predicted to converge" in (tmp_path / "run" / "report.md").read_text()
 
 
 def test_filtered_ilc_through_u_ff_converges_where_p_type_does_not(nominal, tmp_path):

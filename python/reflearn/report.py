@@ -108,6 +108,23 @@ def _convergence_figure(metrics: dict, methods: list[str], plots_dir: Path) -> l
     return images
 
 
+def _learning_factor_figure(metrics: dict, methods: list[str], plots_dir: Path) -> list:
+    """|Q(1 - L G)| over frequency of each model-based learner (metrics.json `convergence`), with 1."""
+    curves = {n: metrics["methods"][n]["convergence"] for n in methods if "factor" in
+              metrics["methods"][n].get("convergence", {})}
+    if not curves:
+        return []
+    fig, ax = plt.subplots(figsize=(7, 3.8))
+    for name, c in curves.items():
+        ax.loglog(c["freqs_hz"], c["factor"], label=f"{name} (margin {c['margin']:.2f})")
+    ax.axhline(1.0, color="gray", ls=":")
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("|Q(1 - L G)|")
+    ax.legend(fontsize=7)
+    return [("Predicted convergence from the identified model: |Q(1 - L G)| < 1",
+             _save(fig, plots_dir / "learning_factor.png"))]
+
+
 def write_report(root: str | Path) -> Path:
     """report.md with its plots, from a run folder's metrics.json and iteration files."""
     folder = RunFolder(root)
@@ -115,7 +132,7 @@ def write_report(root: str | Path) -> Path:
     plots_dir = folder.root / "plots"
     methods = [n for n, m in metrics["methods"].items() if m["iterations"]]
     images = (_final_iteration_figures(folder, metrics, methods, plots_dir)
-              + _convergence_figure(metrics, methods, plots_dir))
+              + _convergence_figure(metrics, methods, plots_dir) + _learning_factor_figure(metrics, methods, plots_dir))
     text = [f"# {metrics['name']}", ""]
     if metrics.get("description"):
         text += [metrics["description"], ""]
@@ -127,6 +144,10 @@ def write_report(root: str | Path) -> Path:
     for name, m in metrics["methods"].items():
         if m.get("message"):
             text.append(f"- {name}: {m['message']}")
+        if m.get("convergence"):
+            c = m["convergence"]
+            text.append(f"- {name}: predicted to {c['predicted'][:-1]} (max |Q(1 - L G)| {c['max_factor']:.3g} at "
+                        f"{c['at_hz']:.0f} Hz, margin {c['margin']:.3g})")
     if len(methods) and any(len(metrics["methods"][n]["iterations"]) > 1 for n in methods):
         text += ["", "## Per iteration", "", "| method | " + " | ".join(str(j + 1) for j in range(
             max(len(metrics["methods"][n]["iterations"]) for n in methods))) + " |"]

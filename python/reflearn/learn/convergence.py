@@ -37,8 +37,11 @@ def factor(plant: FirModel, l_response, q: np.ndarray, freqs: np.ndarray, q_on: 
     return np.abs(q * (1 - lg)) if q_on == "correction" else np.abs(1 - q * lg)
 
 
-def summary(freqs: np.ndarray, mag: np.ndarray) -> dict:
-    """The number for metrics.json: max |.|, where, margin 1 - max, and whether it predicts convergence."""
+def summary(freqs: np.ndarray, mag: np.ndarray, points: int = 200) -> dict:
+    """For metrics.json: max |.|, where [Hz], margin 1 - max, whether it predicts convergence, and the
+    curve at `points` of the frequencies (freqs_hz, factor) for the report's plot."""
     i = int(np.argmax(mag))
+    keep = np.unique(np.linspace(0, len(freqs) - 1, points).astype(int))
     return {"max_factor": float(mag[i]), "at_hz": float(freqs[i]), "margin": float(1 - mag[i]),
-            "predicted": "converges" if mag[i] < 1 else "diverges"}
+            "predicted": "converges" if mag[i] < 1 else "diverges",
+            "freqs_hz": freqs[keep].tolist(), "factor": mag[keep].tolist()}
