@@ -63,7 +63,10 @@ class CorrectionLearner:
         return correction
 
     def convergence(self, plant: FirModel | None = None) -> dict:
-        """|Q(1 - L G)| with G the learner's model (or `plant`, another stage's model): its summary."""
+        """|Q(1 - L G)| with G the learner's model (or `plant`, another stage's model of the same channel):
+        its summary."""
+        if plant is not None and plant.input != self.target:
+            raise ValueError(f"a model of {plant.input} -> x cannot predict a learner of {self.target}")
         f = convergence.frequency_grid(self.sample_time)
         q = convergence.lowpass_response(f, self.q_cutoff, self.sample_time)
         return convergence.summary(f, convergence.factor(plant or self.model, self.l_response, q, f,
