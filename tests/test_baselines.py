@@ -77,6 +77,8 @@ def test_norm_optimal_converges_fast_and_monotonically(nominal, tmp_path):
     assert e[-1] < 2 * 2e-3                                          # within 2x the noise floor
     assert methods["NO"]["convergence"]["predicted"] == "converges"
     assert (tmp_path / "run" / "plots" / "learning_factor.png").exists()
+    last = methods["NO"]["iterations"][-1]
+    assert last["e_rms_true"] < 0.8 * last["e_rms"]          # at the floor the measured error is mostly noise
     assert "NO: predicted to converge" in (tmp_path / "run" / "report.md").read_text()
 
 

@@ -103,8 +103,11 @@ class MethodRun:
             raise LearningStopped(f"iteration {j}: {violation}")
         fresh_noise = self.resolved["run"]["fresh_noise"] and "noise_seed" in plant.variables
         seed = noise_seed_for(plant.parameters, plant.variables, j) if fresh_noise else None
-        self.x = plant.simulate(inputs, overrides=None if seed is None else {"noise_seed": seed})["x"]
+        out = plant.simulate(inputs, overrides=None if seed is None else {"noise_seed": seed})
+        self.x = out["x"]
         m = tracking_metrics(self.x, self.x_d)
+        if "x_true" in out:      # the noise-free position, for the record only: learners see x
+            m.update({f"{k}_true": v for k, v in tracking_metrics(out["x_true"], self.x_d).items()})
         self.folder.write_iteration(self.name, j, self.t, self.x_d, command.x_r, command.u_ff, self.x)
         self.entry["iterations"].append(m)
         if self.best is None or m["e_rms"] < self.best[1]["e_rms"]:
