@@ -22,7 +22,7 @@ from .report import write_report
 from .results import RunFolder, write_json, write_signals
 from .roles import IterationRecord, LearningStopped, Plant
 from .scenario import ScenarioError, digest
-from .wiring import make_generator, make_learner, make_plant, make_trajectory
+from .wiring import ensure_identified, make_generator, make_learner, make_plant, make_trajectory
 
 
 class Progress:
@@ -49,6 +49,9 @@ class Progress:
             self.bar.close()
 
 
+MODEL_LEARNERS = ("ilc_filtered", "ilc_norm_optimal", "ilc_constrained")     # learners that read an identified model
+
+
 class MethodRun:
     """One method of a scenario: its learner, the command of the next iteration, the best so far,
     and its entry in metrics.json; started fresh or from its checkpoint."""
@@ -59,6 +62,9 @@ class MethodRun:
         self.t, self.x_d, self.plant, self.file, self.quiet = t, x_d, plant, file, quiet
         self.name = method["name"]
         self.n_iter = method["iterations"] or resolved["run"]["iterations"]
+        opts = method["learner_options"]
+        if method["learner"] in MODEL_LEARNERS and isinstance(opts.get("model"), str):
+            opts["model"] = ensure_identified(opts["model"], resolved, plant)
         self.learner = make_learner(method, plant.step, file)
         self.best = None            # (iteration, metrics, command)
         self.next_iteration = 1
@@ -77,6 +83,8 @@ class MethodRun:
         if first.u_ff is not None and "u_ff" not in self.plant.inputs:
             raise ScenarioError(self.file, "plant.map.u_ff", f"method {self.name} needs a u_ff input, and the plant has none")
         self.command = self.learner.start(self.t, self.x_d, first)
+        if hasattr(self.learner, "convergence"):      # a model-based learner: |Q(1 - L G)| from its model
+            entry["convergence"] = self.learner.convergence()
 
     def restore(self, saved: dict) -> None:
         """Continue after the checkpointed iteration; the generator is not run again."""
@@ -96,10 +104,13 @@ class MethodRun:
             raise LearningStopped(f"iteration {j}: {violation}")
         fresh_noise = self.resolved["run"]["fresh_noise"] and "noise_seed" in plant.variables
         seed = noise_seed_for(plant.parameters, plant.variables, j) if fresh_noise else None
-        self.x = plant.simulate(inputs, overrides=None if seed is None else {"noise_seed": seed})["x"]
+        out = plant.simulate(inputs, overrides=None if seed is None else {"noise_seed": seed})
+        self.x = out["x"]
         m = tracking_metrics(self.x, self.x_d)
         if not np.isfinite(m["e_rms"]):
             raise FmuError(f"{plant.path.name}: x in um overflows (e_rms = {m['e_rms']}): check plant.map.x's scale")
+        if "x_true" in out:      # the noise-free position, for the record only: learners see x
+            m.update({f"{k}_true": v for k, v in tracking_metrics(out["x_true"], self.x_d).items()})
         self.folder.write_iteration(self.name, j, self.t, self.x_d, command.x_r, command.u_ff, self.x)
         self.entry["iterations"].append(m)
         if self.best is None or m["e_rms"] < self.best[1]["e_rms"]:

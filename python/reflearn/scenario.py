@@ -94,15 +94,20 @@ SCHEMA = {
     },
     "method": [{
         "name": F((str,), required=True, doc="label in tables and plots"),
-        "generator": F((str,), "identity", choices=("identity", "dnn", "forward_dnn", "fmu"),
-                       doc="offline generator: x_r = x_d, the DNN, the Forward-DNN feedforward, or a generator FMU"),
-        "model": F((str,), "", doc="DNN model folder (generator = 'dnn'; default models/dnn-HASH); trained first "
-                   "if absent"),
+        "generator": F((str,), "identity", choices=("identity", "dnn", "forward_dnn", "fmu", "linear_inverse"),
+                       doc="offline generator: x_r = x_d, the DNN, the Forward-DNN feedforward, a generator FMU, or "
+                           "the identified linear model inverted with preview"),
+        "model": F((str,), "", doc="DNN model folder (generator = 'dnn'; default models/dnn-HASH; trained first if absent), or the x_r "
+                   "model of `reflearn identify` (generator = 'linear_inverse')"),
+        "generator_options": F((dict,), {}, doc="generator = 'linear_inverse': weight (regularisation, default 0.01)"),
         "reuse_model": F((bool,), False, doc="use `model` even if it was trained on another plant or data set "
                          "(robustness studies); the mismatch is written to metrics.json"),
         "generator_fmu": F((str,), "", doc="generator FMU path (generator = 'fmu')"),
-        "learner": F((str,), "none", choices=("none", "rbfnn", "ilc_uff", "ilc_reference", "fmu"),
-                     doc="online learner between iterations; fmu: the C learner FMU (learner_fmu)"),
+        "learner": F((str,), "none", choices=("none", "rbfnn", "ilc_uff", "ilc_reference", "ilc_filtered",
+                                                 "ilc_norm_optimal", "ilc_constrained", "fmu"),
+                     doc="online learner between iterations; fmu: the C learner FMU (learner_fmu); ilc_filtered, "
+                         "ilc_norm_optimal and ilc_constrained (low, high [um], max_rate [um/s]) read an identified "
+                         "model (learner_options.model, from `reflearn identify`)"),
         "learner_fmu": F((str,), "bundled:ReferenceLearner", doc="learner = fmu: the learner FMU (path or "
                          "bundled:NAME); learner_options are its parameters, method = rbfnn, ilc_reference or ilc_uff"),
         "learner_options": F((dict,), {}, doc="keyword arguments of RbfnnLearner / IlcLearner; for learner = fmu "
@@ -121,6 +126,20 @@ SCHEMA = {
         "seed": F((int,), 0, doc="training seed", **SEED),
         "open_loop_parameters": F((dict,), {"controller": 3},
                                   doc="plant parameters that switch the servo off, for the Forward-DNN's data"),
+    },
+    # optional: the identification run of `reflearn identify` (tools/identify.py)
+    "identify": {
+        "seed": F((int,), 7, doc="NURBS seed of the excitation's slow part (the stage's working range)", **SEED),
+        "duration": F(NUM, 2.0, doc="length of the identification run [s]", min=0.3, max=1000.0),
+        "noise_rms": F(NUM, 1.0, doc="RMS of the broadband noise added to x_r [um]", min=0, max=BIG),
+        "noise_cutoff": F(NUM, 2000.0, doc="band edge of that noise [Hz]", min=0, max=BIG),
+        "uff_noise_rms": F(NUM, 1.0, doc="RMS of the broadband noise on u_ff in its run [V] (where u_ff is mapped)",
+                           min=0, max=BIG),
+        "uff_low_rms": F(NUM, 10.0, doc="RMS of the added low-frequency noise on u_ff [V]: the integrating servo "
+                         "passes little of u_ff below its bandwidth, so that band needs more excitation", min=0, max=BIG),
+        "uff_low_cutoff": F(NUM, 30.0, doc="band edge of that low-frequency noise [Hz]", min=0, max=BIG),
+        "n_taps": F((int,), 400, doc="length of the FIR model [samples]", min=2, max=100_000),
+        "gamma": F(NUM, 1e-6, doc="weight of the decaying ridge prior of the least-squares fit", min=0, max=BIG),
     },
     # optional: a real stage driven through its wave generator and data recorder (`reflearn trial`);
     # with it, [plant] may be left out
@@ -309,7 +328,7 @@ def parse(data: dict, file="<scenario>", base_dir: Path | None = None) -> dict:
                             else _raise(file, f"{section}[{i}]", "expected a table") for i, item in enumerate(items)]
             _check_folder_names(file, [m["name"] for m in out[section]])
         else:
-            if section == "trial" and section not in data:
+            if section == "trial" and section not in data:     # optional: a real stage instead of [plant]
                 continue
             table = data.get(section, {})
             if not isinstance(table, dict):
@@ -341,6 +360,9 @@ def parse(data: dict, file="<scenario>", base_dir: Path | None = None) -> dict:
     _check_folder_names(file, [out["run"]["name"]], "run.name")
     _check_bundled(file, out)
     base = Path(base_dir) if base_dir else Path.cwd()
+    for m in out["method"]:          # a learner's identified model, relative to the scenario like other paths
+        if isinstance(m["learner_options"].get("model"), str) and m["learner"] != "fmu":
+            m["learner_options"]["model"] = str((base / m["learner_options"]["model"]).resolve())
     for holder, key in [(out["plant"] or {"fmu": ""}, "fmu"), (traj, "file")] + [(m, "model") for m in out["method"]] \
             + [(m, "generator_fmu") for m in out["method"]]:
         v = holder[key]

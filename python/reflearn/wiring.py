@@ -12,8 +12,13 @@ from .dnn.store import StoredModel, ensure_model
 from .fmi import build as fmubuild
 from .fmi.component import FmuComponent, FmuError, VariableMap
 from .fmi.isolation import IsolatedFmu
+from .ident.experiment import identify_plant
+from .ident.inverse import LinearInverseGenerator
 from .learn.fmu_learner import FmuLearner
 from .learn.ilc import IlcLearner
+from .learn.ilc_constrained import ConstrainedIlcLearner
+from .learn.ilc_filtered import FilteredIlcLearner
+from .learn.ilc_norm_optimal import NormOptimalIlcLearner
 from .learn.rbfnn import RbfnnLearner
 from .results import read_signals
 from .roles import FmuGenerator, Generator, IdentityGenerator, Learner, NoLearner, Plant
@@ -85,6 +90,15 @@ def make_trajectory(traj: dict, step: float, file="<scenario>") -> tuple[np.ndar
         raise ScenarioError(file, "trajectory.file", f"{path}: {e}") from None
 
 
+def ensure_identified(model: str, resolved: dict, plant: Plant) -> str:
+    """`model` (an identified model file, PATH[.npz|.json]); identified first on the scenario's plant
+    (with its [identify] options) into PATH's folder when missing, as a missing DNN is trained."""
+    path = Path(model).with_suffix("")
+    if not path.with_suffix(".json").exists():
+        identify_plant(plant, resolved, path.parent)
+    return str(path)
+
+
 def make_generator(method: dict, resolved: dict, plant: Plant, file) -> tuple[Generator, StoredModel | None]:
     """The method's generator, and the model it uses (None for one without a model)."""
     kind = method["generator"]
@@ -96,6 +110,13 @@ def make_generator(method: dict, resolved: dict, plant: Plant, file) -> tuple[Ge
     if kind == "forward_dnn":
         stored = ensure_model(resolved, method, open_loop_plant(resolved, plant, file), kind="forward")
         return ForwardDnnGenerator(stored.path), stored
+    if kind == "linear_inverse":
+        try:
+            model = ensure_identified(method["model"], resolved, plant)
+            return LinearInverseGenerator(model, **method["generator_options"]), None
+        except (OSError, ValueError, TypeError) as e:
+            raise ScenarioError(file, "method.model", f"method {method['name']}: {e} (an x_r model of "
+                                "`reflearn identify`)") from None
     if kind == "fmu":
         try:        # someone else's code: in a child process, as an isolated plant
             comp = IsolatedFmu(method["generator_fmu"], inputs=("x_d",), outputs=("x_r",), required=("x_d", "x_r"),
@@ -108,7 +129,10 @@ def make_generator(method: dict, resolved: dict, plant: Plant, file) -> tuple[Ge
 
 LEARNERS = {"rbfnn": lambda step, **o: RbfnnLearner(sample_time=step, **o),
             "ilc_uff": lambda step, **o: IlcLearner(target="u_ff", sample_time=step, **o),
-            "ilc_reference": lambda step, **o: IlcLearner(target="x_r", sample_time=step, **o)}
+            "ilc_reference": lambda step, **o: IlcLearner(target="x_r", sample_time=step, **o),
+            "ilc_filtered": lambda step, **o: FilteredIlcLearner(sample_time=step, **o),
+            "ilc_norm_optimal": lambda step, **o: NormOptimalIlcLearner(sample_time=step, **o),
+            "ilc_constrained": lambda step, **o: ConstrainedIlcLearner(sample_time=step, **o)}
 
 
 def make_learner(method: dict, step: float, file) -> Learner:
@@ -124,7 +148,7 @@ def make_learner(method: dict, step: float, file) -> Learner:
         raise ScenarioError(file, "method.learner", f"unknown learner {kind!r}")
     try:
         return LEARNERS[kind](step, **opts)
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError, OSError) as e:
         raise ScenarioError(file, "method.learner_options", f"method {method['name']}: {e}") from None
 
 
