@@ -10,22 +10,11 @@ stage with another stiffness): whether the design, made on its own model, still 
 """
 import sys
 
-import numpy as np
-
 from reflearn import scenario
 from reflearn.ident.model import load_model
 from reflearn.learn import convergence as cv
 from reflearn.master import MODEL_LEARNERS
 from reflearn.wiring import make_learner
-
-
-def p_type_factor(options: dict, model, ts: float) -> dict:
-    """|1 - Q L G| of learn/ilc.py's law, L = gain z^lead, Q its zero-phase low-pass."""
-    gain, lead = options.get("gain", 0.8), options.get("lead", 2)
-    f = cv.frequency_grid(ts)
-    q = cv.lowpass_response(f, options.get("q_cutoff", 0.0), ts)
-    law = lambda fr: gain * np.exp(2j * np.pi * fr * lead * ts)     # noqa: E731
-    return cv.summary(f, cv.factor(model, law, q, f, q_on="update"))
 
 
 def main(argv):
@@ -37,7 +26,7 @@ def main(argv):
             if method["learner"] in MODEL_LEARNERS and target == g.input:
                 c = make_learner(method, g.sample_time, argv[0]).convergence(g)
             elif method["learner"] == "ilc_reference":
-                c = p_type_factor(method["learner_options"], g, g.sample_time)
+                c = cv.p_type_factor(method["learner_options"], g, g.sample_time)
             else:
                 continue
             print(f"{method['name']} on {path} (bandwidth {g.bandwidth():.1f} Hz): max {c['max_factor']:.3f} at "

@@ -137,3 +137,20 @@ def test_exit_codes(fmus, tmp_path):
     assert subprocess.run(cli + [str(tmp_path / "none.fmu")], capture_output=True).returncode == 1
     assert subprocess.run(cli + [str(fmus[3]), "--map", "x_r"], capture_output=True).returncode == 2
     assert subprocess.run(cli, capture_output=True).returncode == 2
+
+
+def test_validate_identify_predicts_which_learners_converge(fmus, tmp_path):
+    """--identify: the loop x_r -> x identified in a child process, and |Q(1 - L G)| of each design;
+    on the bundled stage P-type ILC is predicted to diverge at the 2 kHz resonance (its late drift
+    in Table 4) and the model-based designs to converge, as the runs do (tests/test_baselines.py)."""
+    proc = subprocess.run([sys.executable, "-m", "reflearn.cli", "validate", str(fmus[2]), "--identify", "--json"],
+                          capture_output=True, text=True, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rep = json.loads(proc.stdout)
+    check = next(c for c in rep["checks"] if c["name"] == "identification")
+    assert check["status"] == "pass"
+    ident = rep["identified"]
+    assert 80 < ident["bandwidth_hz"] < 120 and ident["delay_samples"] == 1
+    verdicts = {label.split(" (")[0]: p["predicted"] for label, p in ident["predicted"].items()}
+    assert verdicts["P-type ILC on x_r"] == "diverges"
+    assert verdicts["norm-optimal ILC"] == "converges" and verdicts["filtered ILC, model inverse"] == "converges"

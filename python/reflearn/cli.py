@@ -162,7 +162,7 @@ def _cmd_validate(args):
             names.setdefault(sig, entry["name"])
             if "scale" in entry:
                 scales.setdefault(sig, entry["scale"])
-    rep = validate(args.fmu, names, scales, timeout=args.timeout, step=args.step)
+    rep = validate(args.fmu, names, scales, timeout=args.timeout, step=args.step, identify=args.identify)
     print(json.dumps(rep.to_json(), indent=2) if args.json else format_report(rep))
     return 0 if rep.ok else 1
 
@@ -282,6 +282,8 @@ def _tool_commands(sub) -> None:
     p.add_argument("--timeout", type=_seconds, default=60.0, help="seconds for the behaviour checks")
     p.add_argument("--step", type=float, metavar="SECONDS",
                    help="communication step (default: the DefaultExperiment stepSize; needed without one)")
+    p.add_argument("--identify", action="store_true",
+                   help="also identify the loop x_r -> x (a 2 s run) and predict which learners converge on it")
     p.set_defaults(func=_cmd_validate)
     p = sub.add_parser("identify", help="identify the scenario's closed loop (x_r -> x, u_ff -> x) as FIR models")
     p.add_argument("scenario", help=SCENARIO_HELP)

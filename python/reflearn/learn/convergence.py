@@ -45,3 +45,13 @@ def summary(freqs: np.ndarray, mag: np.ndarray, points: int = 200) -> dict:
     return {"max_factor": float(mag[i]), "at_hz": float(freqs[i]), "margin": float(1 - mag[i]),
             "predicted": "converges" if mag[i] < 1 else "diverges",
             "freqs_hz": freqs[keep].tolist(), "factor": mag[keep].tolist()}
+
+
+def p_type_factor(options: dict, model: FirModel, sample_time: float) -> dict:
+    """summary() of |1 - Q L G| for learn/ilc.py's P-type law, L = gain z^lead, Q its zero-phase
+    low-pass on the update (options: gain, lead, q_cutoff, as ilc_reference's learner_options)."""
+    gain, lead = options.get("gain", 0.8), options.get("lead", 2)
+    f = frequency_grid(sample_time)
+    q = lowpass_response(f, options.get("q_cutoff", 0.0), sample_time)
+    law = lambda fr: gain * np.exp(2j * np.pi * fr * lead * sample_time)     # noqa: E731
+    return summary(f, factor(model, law, q, f, q_on="update"))

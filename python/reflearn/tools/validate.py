@@ -15,6 +15,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -23,7 +24,12 @@ from fmpy import read_model_description
 
 from ..fmi.archive import UnsafeArchive, check_archive, safe_extract
 from ..fmi.component import FmuError, VariableMap, connect_signal
-from ..fmi.isolation import MEMORY_LIMIT, extraction_dir, limit_child
+from .. import scenario
+from ..fmi.isolation import MEMORY_LIMIT, IsolatedFmu, extraction_dir, limit_child
+from ..ident.experiment import identify_plant
+from ..learn.convergence import p_type_factor
+from ..scenario import ScenarioError
+from ..wiring import make_learner
 
 PASS, WARN, FAIL = "pass", "warn", "fail"
 METHODS = {  # method -> signals it needs
@@ -45,6 +51,7 @@ class Report:
     fmu: str
     checks: list = field(default_factory=list)
     behaviour: dict = field(default_factory=dict)
+    identified: dict = field(default_factory=dict)     # --identify: the x_r -> x model and the predictions
     methods: list = field(default_factory=list)
     snippet: str = ""
 
@@ -59,7 +66,8 @@ class Report:
 
     def to_json(self) -> dict:
         return {"fmu": self.fmu, "driveable": self.ok, "checks": [asdict(c) for c in self.checks],
-                "behaviour": self.behaviour, "methods": self.methods, "snippet": self.snippet}
+                "behaviour": self.behaviour, "identified": self.identified, "methods": self.methods,
+                "snippet": self.snippet}
 
 
 def _archive_checks(rep: Report, path: Path) -> Path | None:
@@ -229,8 +237,44 @@ def _last_phase(stderr) -> str:
     return phases[-1] if phases else "start"
 
 
+# the learner designs validate --identify predicts for: (label, learner, learner_options)
+PREDICTED = [("P-type ILC on x_r (ilc_reference, gain 0.8, lead 2)", "ilc_reference", {}),
+             ("filtered ILC, gain 0.8 + lead 2, Q 500 Hz (ilc_filtered, l = lead)", "ilc_filtered",
+              {"l": "lead", "gain": 0.8, "lead": 2, "q_cutoff": 500.0}),
+             ("filtered ILC, model inverse (ilc_filtered, defaults)", "ilc_filtered", {}),
+             ("norm-optimal ILC (ilc_norm_optimal)", "ilc_norm_optimal", {})]
+
+
+def _predictions(rep: Report, path: Path, found: dict, step: float | None, timeout: float) -> None:
+    """Identify the FMU's loop x_r -> x (in a child process, as every check that runs its code) and
+    predict which learners converge on it: max |Q(1 - L G)| of each design in PREDICTED."""
+    defaults = scenario.parse({"run": {"name": "validate"}})
+    varmap = VariableMap({s: m.variable for s, m in found.items()}, {s: m.scale for s, m in found.items()})
+    plant = IsolatedFmu(path, varmap, inputs=("x_r",), outputs=("x",), step=step, iteration_timeout=timeout)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            models, _ = identify_plant(plant, defaults, Path(tmp))
+            g = models["x_r"][0]
+            rep.identified = {**g.summary(), "predicted": {}}
+            for label, kind, opts in PREDICTED:
+                if kind == "ilc_reference":
+                    c = p_type_factor(opts, g, g.sample_time)
+                else:
+                    method = {"name": label, "learner": kind, "learner_options": {**opts, "model": str(Path(tmp) / "x_r")}}
+                    c = make_learner(method, g.sample_time, "validate").convergence(g)
+                rep.identified["predicted"][label] = {k: c[k] for k in ("max_factor", "at_hz", "predicted")}
+    except (FmuError, ScenarioError, ValueError) as e:
+        rep.add("identification", FAIL, f"the identification run failed: {e}", "run `reflearn identify` with a scenario")
+        return
+    finally:
+        plant.close()
+    rep.add("identification", PASS, f"x_r -> x: bandwidth {g.bandwidth():.1f} Hz, delay {g.delay()} samples, "
+            f"DC gain {g.dc_gain:.3f}; " + "; ".join(f"{k}: {v['predicted']} (max {v['max_factor']:.2f} at "
+                                                     f"{v['at_hz']:.0f} Hz)" for k, v in rep.identified["predicted"].items()))
+
+
 def validate(path: str | Path, names: dict | None = None, scales: dict | None = None, timeout: float = 60.0,
-             step: float | None = None) -> Report:
+             step: float | None = None, identify: bool = False) -> Report:
     path = Path(path)
     rep = Report(fmu=str(path))
     varmap = VariableMap(names or {}, scales or {})
@@ -244,6 +288,8 @@ def validate(path: str | Path, names: dict | None = None, scales: dict | None = 
             _step_check(rep, md, step)
         if rep.ok:
             _behaviour(rep, path, found, timeout, unzipped, step)
+        if rep.ok and identify:
+            _predictions(rep, path, found, step, timeout)
     finally:
         shutil.rmtree(unzipped, ignore_errors=True)
     if rep.ok:
