@@ -82,6 +82,20 @@ def _digest(meta: dict) -> str:
     return hashlib.sha256(json.dumps(body, sort_keys=True, allow_nan=False).encode()).hexdigest()
 
 
+def split_learner_state(learner_state: dict) -> tuple[dict, dict]:
+    """A learner's state() as (arrays, scalars): its arrays under "learner.NAME" for an .npz, the rest
+    for JSON; join_learner_state is the inverse."""
+    arrays = {f"learner.{k}": v for k, v in learner_state.items() if isinstance(v, np.ndarray)}
+    return arrays, {k: v for k, v in learner_state.items() if not isinstance(v, np.ndarray)}
+
+
+def join_learner_state(scalars: dict, arrays: dict) -> dict:
+    """The learner's state (for its set_state) from the JSON scalars and the .npz arrays."""
+    out = dict(scalars)
+    out.update({k[len("learner."):]: v for k, v in arrays.items() if k.startswith("learner.")})
+    return out
+
+
 def save(folder: RunFolder, method: str, iteration: int, entry: dict, learner_state: dict, command: Command,
          best) -> None:
     """The arrays under a name of their own (<method>/iter_NNN.npz), then the JSON naming them with their
@@ -92,12 +106,8 @@ def save(folder: RunFolder, method: str, iteration: int, entry: dict, learner_st
         arrays["u_ff"] = command.u_ff
     if best[2].u_ff is not None:
         arrays["best_u_ff"] = best[2].u_ff
-    scalars = {}
-    for k, v in learner_state.items():
-        if isinstance(v, np.ndarray):
-            arrays[f"learner.{k}"] = v
-        else:
-            scalars[k] = v
+    learner_arrays, scalars = split_learner_state(learner_state)
+    arrays.update(learner_arrays)
     arr_path = arr_dir / f"iter_{iteration:03d}.npz"
     write_npz(arr_path, arrays)
     meta = {"iteration": iteration, "entry": finite_json(entry), "best": finite_json([best[0], best[1]]),
@@ -139,8 +149,7 @@ def load(folder: RunFolder, method: str) -> dict | None:
             arrays = {k: z[k] for k in z.files}
     except (OSError, ValueError, zipfile.BadZipFile) as e:
         raise CheckpointError(f"{arr_path}: not a readable checkpoint ({e})") from None
-    state = dict(meta["learner"])
-    state.update({k[len("learner."):]: v for k, v in arrays.items() if k.startswith("learner.")})
+    state = join_learner_state(meta["learner"], arrays)
     return {"iteration": meta["iteration"], "entry": meta["entry"],
             "command": Command(arrays["x_r"], arrays.get("u_ff")),
             "best": (meta["best"][0], meta["best"][1], Command(arrays["best_x_r"], arrays.get("best_u_ff"))),

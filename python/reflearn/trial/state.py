@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..checkpoint import join_learner_state, split_learner_state
 from ..results import FolderBusy, RunFolder, exclusive_lock, safe_name, write_json, write_npz
 
 FORMAT = "reflearn-trial/1"
@@ -97,13 +98,8 @@ class TrialFolder:
 
     def commit(self, method: str, state: dict, arrays: dict[str, np.ndarray], learner_state: dict) -> None:
         """Write the arrays of state['trials_done'] and then, atomically, state.json naming them."""
-        arrays = dict(arrays)
-        scalars = {}
-        for k, v in learner_state.items():
-            if isinstance(v, np.ndarray):
-                arrays[f"learner.{k}"] = v
-            else:
-                scalars[k] = v
+        learner_arrays, scalars = split_learner_state(learner_state)
+        arrays = {**arrays, **learner_arrays}
         rel = f"state/trial_{state['trials_done']:03d}.npz"
         path = self.method_dir(method) / rel
         write_npz(path, arrays)
@@ -114,9 +110,7 @@ class TrialFolder:
 
 def learner_state(state: dict, arrays: dict[str, np.ndarray]) -> dict:
     """The learner's state (for its set_state) from state.json's scalars and the arrays file."""
-    out = dict(state.get("learner", {}))
-    out.update({k[len("learner."):]: v for k, v in arrays.items() if k.startswith("learner.")})
-    return out
+    return join_learner_state(state.get("learner", {}), arrays)
 
 
 def folder_digest(root: str | Path) -> dict[str, str]:
