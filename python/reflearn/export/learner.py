@@ -18,6 +18,7 @@ import numpy as np
 
 from ..fmi import build as fmubuild
 from ..fmi.description import DescriptionError, editor
+from ..learn.fmu_learner import METHODS, table_bytes
 from ..results import safe_name
 from .reference import ExportError, Kept, load_reference, read_json
 
@@ -27,7 +28,6 @@ POSITION_UNIT = "um"
 
 # scenario learner -> FMU `method`
 FMU_METHOD = {"rbfnn": 0, "ilc_reference": 1, "ilc_uff": 2}
-_FMU_METHOD_NAMES = {"rbfnn": 0, "ilc_x_r": 1, "ilc_reference": 1, "ilc_u_ff": 2, "ilc_uff": 2}
 # Python learner option -> FMU parameter (reflearn.learn.rbfnn.RbfnnLearner, reflearn.learn.ilc.IlcLearner)
 RBFNN_OPTIONS = {n: n for n in ("alpha", "K", "Q", "gain", "nodes", "spacing", "width", "cutoff", "init_rate",
                                 "init_tol", "init_max_epochs", "patience")}
@@ -58,9 +58,9 @@ def learner_parameters(method: dict, step: float, period: int) -> dict:
     params = {"Ts": float(step), "period": int(period), "gap": 0, "scale": 1.0}
     if kind == "fmu":                 # learner_options are the FMU's own parameters already
         if opts.get("method") is not None and isinstance(opts["method"], str):
-            if opts["method"] not in _FMU_METHOD_NAMES:
+            if opts["method"] not in METHODS:
                 raise ExportError(f"method {method.get('name')!r}: learner FMU method {opts['method']!r} unknown")
-            opts["method"] = _FMU_METHOD_NAMES[opts["method"]]
+            opts["method"] = METHODS[opts["method"]]
         return {**params, "method": 0, **opts}
     if kind not in FMU_METHOD:
         raise ExportError(f"method {method.get('name')!r} has learner {kind!r}: only rbfnn, ilc_reference, "
@@ -113,12 +113,6 @@ def learner_task(run_dir, method: str | None = None) -> LearnerTask:
     metrics = read_json(run_dir / "metrics.json")
     iterations = len(metrics["methods"][method]["iterations"])
     return LearnerTask(start, np.asarray(start.x_d, float), params, iterations)
-
-
-def table_bytes(t: np.ndarray, values: np.ndarray, name: str) -> bytes:
-    """A learner table (fmus/ReferenceLearner/README.md): `time,NAME`, full float64 precision."""
-    rows = [f"time,{name}"] + [f"{float(a)!r},{float(b)!r}" for a, b in zip(t, values)]
-    return ("\n".join(rows) + "\n").encode()
 
 
 def _description_editor(parameters: dict, fmi_version: int, stop_time: float, model_description: str,

@@ -26,20 +26,23 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from fmpy import extract, read_model_description
+from fmpy import read_model_description
 
+from ..fmi.archive import safe_extract
 from ..fmi.component import set_values
 from ..roles import Command, IterationRecord, LearningStopped
 
 METHODS = {"rbfnn": 0, "ilc_x_r": 1, "ilc_reference": 1, "ilc_u_ff": 2, "ilc_uff": 2}
 
 
+def table_bytes(t: np.ndarray, values: np.ndarray, name: str) -> bytes:
+    """A learner table (fmus/ReferenceLearner/README.md): `time,NAME`, one row per sample, full float64 precision."""
+    rows = [f"time,{name}"] + [f"{float(a)!r},{float(b)!r}" for a, b in zip(t, values)]
+    return ("\n".join(rows) + "\n").encode()
+
+
 def write_table(path: Path, t: np.ndarray, values: np.ndarray, name: str) -> None:
-    """A learner table: header, one row `time,value` per sample (values with full precision)."""
-    with open(path, "w") as f:
-        f.write(f"time,{name}\n")
-        for ti, v in zip(t, values):
-            f.write(f"{float(ti)!r},{float(v)!r}\n")
+    Path(path).write_bytes(table_bytes(t, values, name))
 
 
 _LOGGER6 = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p,
@@ -96,7 +99,6 @@ class FmuLearner:
         self.log: list[str] = []
         self._slave = None
         self._dir = None
-        self._saved_state = None
 
     # ---- FMU plumbing ----
     def _logger(self, *args):
@@ -115,10 +117,6 @@ class FmuLearner:
             self._slave.instantiate(callbacks=self._callbacks)
         else:
             self._slave.instantiate(logMessage=self._logger)
-
-    def _check(self, status_ok: bool, what: str):
-        if not status_ok:
-            raise RuntimeError(f"{self.path.name}: {what} failed: " + ("; ".join(self.log[-3:]) or "no message"))
 
     def _call(self, fn, *args, what=""):
         try:
@@ -173,8 +171,7 @@ class FmuLearner:
         """A private copy of the FMU with the task's tables, instantiated and initialised."""
         self.close()
         self.x_d, self.x_init, self.u_ff = x_d, x_init, u_ff
-        self._dir = Path(tempfile.mkdtemp(prefix="reflearn_learner_"))
-        extract(str(self.path), str(self._dir))
+        self._dir = safe_extract(self.path, tempfile.mkdtemp(prefix="reflearn_learner_"))    # archive checks first
         res = self._dir / "resources"
         res.mkdir(exist_ok=True)
         tt = np.arange(len(self.x_d)) * self.sample_time
