@@ -5,13 +5,12 @@ generator FMU's weights (reflearn.export.generator.weights_bytes), and the store
 model folder, network.npz (save / load: plain arrays, read with allow_pickle=False)."""
 from __future__ import annotations
 
-import io
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..results import atomic_write_bytes
+from ..results import atomic_write_bytes, write_npz
 from .features import LOOKAHEAD
 
 FILE = "network.npz"
@@ -49,10 +48,8 @@ class Network:
                   "y_scale": np.float64(self.y_scale)}
         for i, (W, b) in enumerate(self.layers):
             arrays[f"W{i}"], arrays[f"b{i}"] = W, b
-        buf = io.BytesIO()
-        np.savez(buf, **{k: np.asarray(v, np.float64) for k, v in arrays.items()})
         path = Path(model_dir) / FILE
-        atomic_write_bytes(path, buf.getvalue())
+        write_npz(path, {k: np.asarray(v, np.float64) for k, v in arrays.items()})
         return path
 
     @classmethod

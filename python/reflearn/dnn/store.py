@@ -8,7 +8,6 @@ and training_loss.png."""
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import sys
 import time
@@ -19,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..report import loss_figure, save_figure
-from ..results import atomic_write_bytes, write_json
+from ..results import write_json, write_npz
 from .data import collect, data_hash
 from .features import DERIVATIVE_CUTOFF, FEATURE_UNITS, LOOKAHEAD, feature_names
 from .generator import FORMAT
@@ -135,10 +134,9 @@ def fit_and_save(cfg: dict, data: dict, sample_time: float, model_dir: Path, key
     model_dir.mkdir(parents=True, exist_ok=True)
     network.save(model_dir)
     network.to_onnx(model_dir / "model.onnx")
-    buf = io.BytesIO()
-    np.savez(buf, seeds=np.array(cfg["train_seeds"]), **{f"x_{i}": x for i, x in enumerate(data["x"])},
-             **{f"x_r_{i}": r for i, r in enumerate(data["x_r"])})
-    atomic_write_bytes(model_dir / "training_data.npz", buf.getvalue())
+    write_npz(model_dir / "training_data.npz", {"seeds": np.array(cfg["train_seeds"]),
+                                                 **{f"x_{i}": x for i, x in enumerate(data["x"])},
+                                                 **{f"x_r_{i}": r for i, r in enumerate(data["x_r"])}})
     save_figure(loss_figure(history), model_dir / "training_loss.png")
     meta = {"format": FORMAT, "key": key, "sample_time": sample_time, "features": feature_names(),
             "feature_units": FEATURE_UNITS, "output": drive, "output_unit": "um" if drive == "x_r" else "V",
