@@ -310,3 +310,19 @@ def test_without_a_recorded_set_point_the_offset_must_be_known(fmus, tmp_path, c
     assert [t["aligned_on"] for t in a["trials"]] == ["trial.recording.offset"] * 2
     assert [t["lag_samples"] for t in b["trials"]] == [LATE, LATE]
     assert np.allclose([i["e_rms"] for i in a["iterations"]], [i["e_rms"] for i in b["iterations"]], rtol=1e-9)
+
+
+def test_a_generator_fmu_runs_isolated_on_a_real_stage_too(fmus, tmp_path):
+    """generator = "fmu" in a trial scenario: a crash in the vendor's generator is one line and exit 1
+    (the FMU runs in a child process, as in `reflearn run`), and no trial folder is started."""
+    import subprocess
+    import sys
+    from reflearn.fmi.build import build_folder
+    gen = build_folder(REPO / "tests" / "broken_fmus" / "SegfaultGenerator", tmp_path / "fmus", (2,))[0]
+    out = tmp_path / "trials"
+    proc = subprocess.run([sys.executable, "-m", "reflearn.cli", "trial", "start", str(TRIAL_SCENARIO), "--out", str(out)]
+                          + sets(ONLINE + ['method.generator="fmu"', f'method.generator_fmu="{gen}"']),
+                          capture_output=True, text=True, cwd=tmp_path)
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert "killed by SIGSEGV" in proc.stderr and proc.stderr.strip().count("\n") == 0
+    assert not list(out.rglob("reference_*.txt"))

@@ -22,7 +22,7 @@ from .learn.ilc_norm_optimal import NormOptimalIlcLearner
 from .learn.rbfnn import RbfnnLearner
 from .results import read_signals
 from .roles import FmuGenerator, Generator, IdentityGenerator, Learner, NoLearner, Plant
-from .scenario import BUNDLED, MAX_CSV_BYTES, MAX_SAMPLES, MIN_SAMPLES, ScenarioError
+from .scenario import BUNDLED, MAX_CSV_BYTES, MAX_SAMPLES, MIN_SAMPLES, SCHEMA, ScenarioError
 from .trajectories import NurbsSpec, random_nurbs, resampled
 
 
@@ -59,6 +59,18 @@ def _child_limits(plant: dict) -> dict:
     """The watchdog and memory limit of an isolated FMU, from [plant]."""
     return dict(step_timeout=plant["step_timeout"], iteration_timeout=plant["iteration_timeout"],
                 memory_limit=plant["memory_limit"] * 1024 ** 2)
+
+
+def generator_fmu(method: dict, step: float, plant: dict | None, file) -> FmuGenerator:
+    """The method's generator FMU, someone else's code: in a child process, as an isolated plant, with
+    [plant]'s watchdog and memory limit (their defaults where there is no plant: a real stage)."""
+    limits = _child_limits(plant if plant is not None else {k: f.default for k, f in SCHEMA["plant"].items()})
+    try:
+        comp = IsolatedFmu(method["generator_fmu"], inputs=("x_d",), outputs=("x_r",), required=("x_d", "x_r"),
+                           step=step, role="generator", **limits)
+    except FmuError as e:
+        raise ScenarioError(file, "method.generator_fmu", f"method {method['name']}: {e}") from None
+    return FmuGenerator(comp)
 
 
 def open_loop_plant(resolved: dict, plant: Plant, file="<scenario>") -> Plant:
@@ -118,12 +130,7 @@ def make_generator(method: dict, resolved: dict, plant: Plant, file) -> tuple[Ge
             raise ScenarioError(file, "method.model", f"method {method['name']}: {e} (an x_r model of "
                                 "`reflearn identify`)") from None
     if kind == "fmu":
-        try:        # someone else's code: in a child process, as an isolated plant
-            comp = IsolatedFmu(method["generator_fmu"], inputs=("x_d",), outputs=("x_r",), required=("x_d", "x_r"),
-                               step=plant.step, role="generator", **_child_limits(resolved["plant"]))
-        except FmuError as e:
-            raise ScenarioError(file, "method.generator_fmu", f"method {method['name']}: {e}") from None
-        return FmuGenerator(comp), None
+        return generator_fmu(method, plant.step, resolved["plant"], file), None
     raise ScenarioError(file, "method.generator", f"unknown generator {kind!r}")
 
 

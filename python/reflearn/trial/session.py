@@ -22,14 +22,13 @@ import numpy as np
 
 from .. import scenario
 from ..dnn.generator import DnnGenerator
-from ..fmi.component import FmuComponent
 from ..report import write_report
-from ..roles import FmuGenerator, IdentityGenerator, IterationRecord, LearningStopped
+from ..roles import IdentityGenerator, IterationRecord, LearningStopped
 from ..metrics import tracking_metrics
 from ..results import atomic_write_text, write_json, write_npz, write_signals
 from ..scenario import ScenarioError
 from ..trajectories import NurbsSpec, random_nurbs
-from ..wiring import make_learner, make_trajectory
+from ..wiring import generator_fmu, make_learner, make_trajectory
 from . import limits, recording, tables
 from .state import FORMAT, TrialError, TrialFolder, learner_state
 
@@ -128,8 +127,7 @@ def _generator(method, model, ts, file, i):
         return IdentityGenerator()
     if method["generator"] == "dnn":
         return DnnGenerator(_model_dir(method, model, file, i))
-    return FmuGenerator(FmuComponent(method["generator_fmu"], inputs=("x_d",), outputs=("x_r",),
-                                     required=("x_d", "x_r"), step=ts))
+    return generator_fmu(method, ts, None, file)
 
 
 # ---------------- update ----------------
