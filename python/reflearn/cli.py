@@ -320,14 +320,49 @@ def _tool_commands(sub) -> None:
     p.add_argument("--json", action="store_true", help="what was written, as JSON on stdout")
     p.set_defaults(func=_cmd_export)
     p = sub.add_parser("sweep", help="run a scenario over a grid or a seeded sample of overrides, on Dask")
-    from .tools.sweep import add_arguments as _sweep_arguments
     _sweep_arguments(p)
     p.set_defaults(func=_cmd_sweep)
     p = sub.add_parser("trial", help="learn on a real stage trial by trial from recorded files "
                                      "(start | update | status | excite)")
-    from .trial.session import add_arguments as _trial_arguments
     _trial_arguments(p)
     p.set_defaults(func=_cmd_trial)
+
+
+def _sweep_arguments(p) -> None:
+    """The `reflearn sweep` arguments on an argparse parser."""
+    p.add_argument("scenario", help=SCENARIO_HELP)
+    p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                   help="vary KEY over these values (TOML values, no commas); several --grid: their product")
+    p.add_argument("--random", action="append", default=[], metavar="KEY=DIST",
+                   help="draw KEY from uniform(a,b), loguniform(a,b), normal(mu,sigma), randint(a,b) "
+                        "or choice(v1,v2,...), once per sample")
+    p.add_argument("--samples", type=int, help="random samples per grid point (default 10 with --random)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random samples")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a key in every case")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, help="LocalCluster worker processes (default: the usable cores)")
+    g.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
+    p.add_argument("--out", help="output folder (default results/sweep_NAME)")
+
+
+def _trial_arguments(p) -> None:
+    """The `reflearn trial` subcommands on an argparse parser."""
+    sub = p.add_subparsers(dest="trial_command", required=True)
+    q = sub.add_parser("start", help="write the first reference and the learner's state into DIR")
+    q.add_argument("scenario", help=SCENARIO_HELP)
+    q.add_argument("--out", required=True, metavar="DIR", help="the trial folder to write")
+    q.add_argument("--model", help="the DNN model folder (from `reflearn train --from-recordings`) for generator 'dnn'")
+    q.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
+    q = sub.add_parser("update", help="learn from one recorded trial and write the next reference")
+    q.add_argument("dir", metavar="DIR", help="the trial folder (from `reflearn trial start`)")
+    q.add_argument("recording", metavar="RECORDING", help="the recorded trial: CSV (or other text) or .mat")
+    q.add_argument("--method", help="which method's trial this is (when DIR holds several)")
+    q = sub.add_parser("status", help="where the trials in DIR stand, and what to play next")
+    q.add_argument("dir", metavar="DIR", help="the trial folder (from `reflearn trial start`)")
+    q = sub.add_parser("excite", help="write the DNN's excitation references (x_r = x_d) as wave-generator tables")
+    q.add_argument("scenario", help=SCENARIO_HELP)
+    q.add_argument("--out", required=True, metavar="DIR", help="the trial folder to write")
+    q.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
 
 
 def _expected_errors() -> tuple:

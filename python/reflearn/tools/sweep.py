@@ -492,23 +492,6 @@ def write_summary(rows: list[dict], cases: list[dict], out: Path, name: str) -> 
 
 
 # ---------------- command line ----------------
-def add_arguments(p) -> None:
-    """The `reflearn sweep` arguments on an argparse parser."""
-    p.add_argument("scenario", help=scenario.SCENARIO_HELP)
-    p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
-                   help="vary KEY over these values (TOML values, no commas); several --grid: their product")
-    p.add_argument("--random", action="append", default=[], metavar="KEY=DIST",
-                   help="draw KEY from uniform(a,b), loguniform(a,b), normal(mu,sigma), randint(a,b) "
-                        "or choice(v1,v2,...), once per sample")
-    p.add_argument("--samples", type=int, help="random samples per grid point (default 10 with --random)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random samples")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a key in every case")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--workers", type=int, help="LocalCluster worker processes (default: the usable cores)")
-    g.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
-    p.add_argument("--out", help="output folder (default results/sweep_NAME)")
-
-
 def command(args) -> int:
     """Run the sweep of parsed arguments; prints the summary. Exit status 1 if a case failed."""
     res = run_sweep(args.scenario, args.grid, args.random, args.samples, args.seed, args.set,
@@ -517,20 +500,3 @@ def command(args) -> int:
     for p in res["paths"]:
         print(p)
     return 1 if res["failed"] else 0
-
-
-def main(argv=None) -> int:
-    """`python -m reflearn.tools.sweep ...`: the same as `reflearn sweep ...`."""
-    import argparse
-    p = argparse.ArgumentParser(prog="reflearn sweep", description=__doc__.split("\n")[0])
-    add_arguments(p)
-    args = p.parse_args(argv)
-    try:
-        return command(args)
-    except ScenarioError as e:
-        print(f"reflearn sweep: error: {e}", file=sys.stderr)
-        return 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

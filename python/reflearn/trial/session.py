@@ -481,25 +481,6 @@ def excitation_data(resolved: dict, root, log=print) -> tuple[dict, list[dict]]:
 
 # ---------------- the CLI ----------------
 
-def add_arguments(p) -> None:
-    sub = p.add_subparsers(dest="trial_command", required=True)
-    q = sub.add_parser("start", help="write the first reference and the learner's state into DIR")
-    q.add_argument("scenario", help=scenario.SCENARIO_HELP)
-    q.add_argument("--out", required=True, metavar="DIR", help="the trial folder to write")
-    q.add_argument("--model", help="the DNN model folder (from `reflearn train --from-recordings`) for generator 'dnn'")
-    q.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=scenario.SET_HELP)
-    q = sub.add_parser("update", help="learn from one recorded trial and write the next reference")
-    q.add_argument("dir", metavar="DIR", help="the trial folder (from `reflearn trial start`)")
-    q.add_argument("recording", metavar="RECORDING", help="the recorded trial: CSV (or other text) or .mat")
-    q.add_argument("--method", help="which method's trial this is (when DIR holds several)")
-    q = sub.add_parser("status", help="where the trials in DIR stand, and what to play next")
-    q.add_argument("dir", metavar="DIR", help="the trial folder (from `reflearn trial start`)")
-    q = sub.add_parser("excite", help="write the DNN's excitation references (x_r = x_d) as wave-generator tables")
-    q.add_argument("scenario", help=scenario.SCENARIO_HELP)
-    q.add_argument("--out", required=True, metavar="DIR", help="the trial folder to write")
-    q.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=scenario.SET_HELP)
-
-
 def command(args) -> int:
     try:
         if args.trial_command == "start":
