@@ -137,7 +137,7 @@ def test_dnn_model_key_follows_the_plants_behaviour_not_its_bytes(fmus, tmp_path
     key = model_key(resolved, plant(fmus[2]))
     assert model_key(resolved, plant(repacked)) == key and "plant_sources_sha256" in key
     patched = _rezip(fmus[2], tmp_path / "patched.fmu",
-                     lambda n, d: d.replace(b"S.y = measure(inst);", b"S.y = 2 * measure(inst);") if n == "sources/model.c" else d)
+                     lambda n, d: d.replace(b"S.y = axis_measure(&S, &p);", b"S.y = 2 * axis_measure(&S, &p);") if n == "sources/model.c" else d)
     model_dir = tmp_path / "m"
     model_dir.mkdir()
     (model_dir / "model.json").write_text(json.dumps({"key": key}))

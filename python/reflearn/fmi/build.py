@@ -3,7 +3,8 @@
 A model folder holds ``model.toml`` (interface and parameters), ``config.h`` (its state
 struct) and ``model.c`` (physics). This module generates ``variables.h`` and the FMI 2 /
 FMI 3 model descriptions from ``model.toml``, compiles the model with the shared FMI
-plumbing in ``fmus/common`` against the FMI headers shipped in the fmpy wheel, and zips
+plumbing in ``fmus/common`` (and the files of it that ``[model] common`` lists, e.g. the
+piezo axis shared by PiezoStage and XYStage) against the FMI headers shipped in the fmpy wheel, and zips
 each FMU with its sources so that ``fmpy compile`` can rebuild it elsewhere.
 An FMU is rebuilt only when one of its inputs is newer than the archive.
 """
@@ -95,6 +96,7 @@ class ModelSpec:
     variables: list[Variable]
     guid: str
     extra_inputs: list = field(default_factory=list)
+    common: list = field(default_factory=list)   # files of fmus/common this model uses beyond the FMI plumbing
 
     @property
     def sources(self) -> list[Path]:
@@ -160,7 +162,7 @@ def load_spec(folder: Path) -> ModelSpec:
         return ModelSpec(folder=base.folder, name=model["name"], description=model.get("description", base.description),
                          author=base.author, version=base.version, start_time=base.start_time,
                          stop_time=base.stop_time, step_size=base.step_size, units=units,
-                         variables=base.variables, guid=guid, extra_inputs=[path])
+                         variables=base.variables, guid=guid, extra_inputs=[path], common=base.common)
     for field_ in ("description", "author", "version"):
         if not model.get(field_):
             raise BuildError(f"{path}: [model] {field_} is missing")
@@ -171,10 +173,15 @@ def load_spec(folder: Path) -> ModelSpec:
             if d not in names or names[d].causality != "input":
                 raise BuildError(f"{path}: variable {v.name}: depends_on {d!r} is not an input")
     guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, hashlib.sha256(raw).hexdigest())) + "}"
+    common = list(model.get("common", []))
+    for name in common:
+        if not (COMMON_DIR / name).is_file() or name in COMMON_SOURCES[2] + COMMON_SOURCES[3] + COMMON_HEADERS:
+            raise BuildError(f"{path}: [model] common: {name!r} is not a model file of {COMMON_DIR}")
     return ModelSpec(folder=folder, name=model["name"], description=model.get("description", ""),
                      author=model.get("author", ""), version=model.get("version", "1.0"),
                      start_time=model.get("start_time", 0.0), stop_time=model["stop_time"],
-                     step_size=model["step_size"], units=data["units"], variables=variables, guid=guid)
+                     step_size=model["step_size"], units=data["units"], variables=variables, guid=guid,
+                     common=common)
 
 
 def _num(x: float) -> str:
@@ -375,9 +382,9 @@ def build_fmu(spec: ModelSpec, fmi_version: int, out_dir: Path, targets: list[st
         (src / "variables.h").write_text(variables_header(spec))
         for f in ("model.c", "config.h"):
             shutil.copy(spec.folder / f, src / f)
-        for f in COMMON_SOURCES[fmi_version] + COMMON_HEADERS:
+        for f in COMMON_SOURCES[fmi_version] + COMMON_HEADERS + spec.common:
             shutil.copy(COMMON_DIR / f, src / f)
-        c_files = ["model.c"] + COMMON_SOURCES[fmi_version]
+        c_files = ["model.c"] + COMMON_SOURCES[fmi_version] + [f for f in spec.common if f.endswith(".c")]
         (stage / "modelDescription.xml").write_text(model_description(spec, fmi_version, c_files))
         if fmi_version == 3:
             (src / "buildDescription.xml").write_text(build_description(spec, c_files))
@@ -411,7 +418,8 @@ def model_folders(root: Path = FMU_SOURCE_DIR) -> list[Path]:
 
 
 def _inputs(spec: ModelSpec) -> list[Path]:
-    return spec.sources + [spec.folder / "README.md"] + [COMMON_DIR / f for f in COMMON_SOURCES[2] + COMMON_SOURCES[3] + COMMON_HEADERS] + [Path(__file__)]
+    common = COMMON_SOURCES[2] + COMMON_SOURCES[3] + COMMON_HEADERS + spec.common
+    return spec.sources + [spec.folder / "README.md"] + [COMMON_DIR / f for f in common] + [Path(__file__)]
 
 
 def build_all(out_dir: Path = DEFAULT_OUT_DIR, force: bool = False, log=print, win64: bool | None = None,
