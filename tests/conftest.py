@@ -1,5 +1,6 @@
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from reflearn.fmi import build as fmubuild
@@ -80,3 +81,88 @@ def fmi_names(version: int, functions) -> list[str]:
     """FMI function names as exported: fmi2Instantiate / fmi3InstantiateCoSimulation, ..."""
     return [f"fmi{version}" + ("InstantiateCoSimulation" if version == 3 and f == "Instantiate" else f)
             for f in functions]
+
+
+class FmuStepper:
+    """One instance of a real FMU (FMI 2 or 3 co-simulation) stepped through fmpy, one communication step
+    of `step` seconds at a time: parameters and the first inputs are set in initialisation mode, then
+    inputs[k] is set before the step from t_k and the outputs are read after it (at t_{k+1})."""
+
+    def __init__(self, path, params=None, start_inputs=None, step=1e-4):
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+        from fmpy.fmi3 import FMU3Slave
+        md = read_model_description(str(path))
+        self.v3 = md.fmiVersion.startswith("3")
+        self.variables = {v.name: v for v in md.modelVariables}
+        self.vr = {n: v.valueReference for n, v in self.variables.items()}
+        self.step, self.k = step, 0
+        cls = FMU3Slave if self.v3 else FMU2Slave
+        self.slave = cls(guid=md.guid, unzipDirectory=extract(str(path)),
+                         modelIdentifier=md.coSimulation.modelIdentifier, instanceName="test")
+        self.slave.instantiate()
+        if self.v3:
+            self.slave.enterInitializationMode(startTime=0.0)
+        else:
+            self.slave.setupExperiment(startTime=0.0)
+            self.slave.enterInitializationMode()
+        for name, value in {**(params or {}), **(start_inputs or {})}.items():
+            self.set(name, value)
+        self.slave.exitInitializationMode()
+        self._set = self.slave.setFloat64 if self.v3 else self.slave.setReal
+        self._get = self.slave.getFloat64 if self.v3 else self.slave.getReal
+
+    def set(self, name, value):
+        if self.variables[name].type in ("Integer", "Int32"):
+            (self.slave.setInt32 if self.v3 else self.slave.setInteger)([self.vr[name]], [int(value)])
+        else:
+            (self.slave.setFloat64 if self.v3 else self.slave.setReal)([self.vr[name]], [float(value)])
+
+    def get(self, names):
+        return self._get([self.vr[n] for n in names])
+
+    def run(self, inputs, outputs, n=None):
+        """inputs: name -> array (or scalar, held); the outputs after each of n steps: name -> array."""
+        n = n if n is not None else len(np.atleast_1d(next(iter(inputs.values()))))
+        names = list(inputs)
+        vrs = [self.vr[m] for m in names]
+        cols = np.column_stack([np.broadcast_to(np.asarray(inputs[m], float), (n,)) for m in names]) if names else None
+        ovr = [self.vr[m] for m in outputs]
+        out = np.empty((n, len(outputs)))
+        for i in range(n):
+            if names:
+                self._set(vrs, list(cols[i]))
+            self.slave.doStep(self.k * self.step, self.step)
+            self.k += 1
+            out[i] = self._get(ovr)
+        return {m: out[:, j] for j, m in enumerate(outputs)}
+
+    def get_state(self):
+        return self.slave.getFMUState() if self.v3 else self.slave.getFMUstate()
+
+    def set_state(self, state, k):
+        (self.slave.setFMUState if self.v3 else self.slave.setFMUstate)(state)
+        self.k = k
+
+    def serialize(self, state) -> bytes:
+        return self.slave.serializeFMUState(state) if self.v3 else self.slave.serializeFMUstate(state)
+
+    def deserialize(self, blob: bytes):
+        return self.slave.deserializeFMUState(blob) if self.v3 else self.slave.deSerializeFMUstate(blob)
+
+    def free_state(self, state):
+        (self.slave.freeFMUState if self.v3 else self.slave.freeFMUstate)(state)
+
+    def close(self):
+        self.slave.terminate()
+        self.slave.freeInstance()
+
+
+def step_fmu(path, inputs, outputs, params=None, n=None, step=1e-4):
+    """Run a fresh instance of the FMU over the inputs (FmuStepper.run); the first samples are the start inputs."""
+    first = {k: float(np.atleast_1d(np.asarray(v, float))[0]) for k, v in inputs.items()}
+    s = FmuStepper(path, params, first, step)
+    try:
+        return s.run(inputs, outputs, n)
+    finally:
+        s.close()

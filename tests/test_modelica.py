@@ -197,7 +197,8 @@ def unresolved(session, path: Path) -> dict:
 
 def test_library_resolves_every_name_and_the_check_catches_a_typo(session, tmp_path):
     names = library_classes(LIBRARY.read_text())
-    assert {"ReflearnStage.Servo", "ReflearnStage.Stage", "ReflearnStage.Examples.StepAndSine"} <= set(names)
+    assert {"ReflearnStage.Servo", "ReflearnStage.Stage", "ReflearnStage.Examples.StepAndSine", "ReflearnStage.CoupledStage",
+            "ReflearnStage.Coupling", "ReflearnStage.XYStage", "ReflearnStage.Examples.XYStepAndSine"} <= set(names)
     assert unresolved(session, LIBRARY) == {}
     typo = tmp_path / "ReflearnStage" / "package.mo"
     typo.parent.mkdir()
@@ -212,8 +213,8 @@ def test_library_resolves_every_name_and_the_check_catches_a_typo(session, tmp_p
 def test_library_has_units_connectors_documentation_and_an_experiment():
     import re
     text = LIBRARY.read_text()
-    blocks = re.findall(r"\n  block (\w+)(.*?)\n  end \1;", text, re.S)
-    assert {b for b, _ in blocks} == {"Servo", "Stage"}
+    blocks = re.findall(r"\n  (?:partial )?block (\w+)(.*?)\n  end \1;", text, re.S)
+    assert {b for b, _ in blocks} == {"Servo", "PartialStage", "Stage", "CoupledStage", "Coupling", "XYStage"}
     for name, body in blocks:
         assert "annotation(Documentation(info" in body, name
         for decl in re.findall(r"^\s*(?:parameter Real|Modelica\.Blocks\.Interfaces\.Real\w+) \w+[^;]*;", body, re.M):
@@ -229,3 +230,44 @@ def test_library_example_matches_fmu(session, fmu_path):
     mo = at_samples(res, ["stage.x", "servo.u", "servo.r_s"])
     assert np.max(np.abs(mo["servo.r_s"] - reference(np.arange(N + 1) * TS))) < 1e-9
     compare({"x": mo["stage.x"], "u": mo["servo.u"]}, run_fmu(fmu_path, mo["servo.r_s"]))
+
+
+# ---- ReflearnStage.XYStage: the twin of fmus/XYStage ----
+
+@pytest.fixture(scope="module")
+def xy_fmu_path(fmu_path):
+    from reflearn.fmi.build import fmu_path as path_of
+    return path_of("XYStage", 2)     # built beside PiezoStage by the fmu_path fixture
+
+
+# Modelica modifiers of Examples.XYStepAndSine's XYStage -> the FMU's parameters
+XY_CASES = {
+    "defaults": ("", {}),
+    "decoupled": ("k_xy = 0, k_yx = 0, m_xy = 0, m_yx = 0", {"k_xy": 0.0, "k_yx": 0.0, "m_xy": 0.0, "m_yx": 0.0}),
+    "strong-coupling-and-axis-parameters": (
+        "k_yx = 0.1, m_xy = -0.05, m_yx = 0.2, servoY(Kp = 0.02), stageY(k = 1.2), servoX(delay_samples = 2)",
+        {"k_yx": 0.1, "m_xy": -0.05, "m_yx": 0.2, "Kp_y": 0.02, "k_y": 1.2, "delay_samples_x": 2}),
+}
+
+
+@pytest.mark.parametrize("case", XY_CASES.values(), ids=XY_CASES.keys())
+def test_library_xy_example_matches_fmu(session, xy_fmu_path, case):
+    """Examples.XYStepAndSine (two Servos, two CoupledStages and the Coupling) against the XYStage FMU with
+    the same inputs, noise off: both axes' x and u to 1e-6, and the coupling moves them by far more."""
+    from conftest import step_fmu
+    modifier, params = case
+    src = f"model XYRun\n  extends ReflearnStage.Examples.XYStepAndSine(stage({modifier}));\nend XYRun;\n"
+    m = session.load(str(LIBRARY), model="ReflearnStage.Examples.XYStepAndSine")   # loads() resolves only loaded classes
+    if modifier:
+        m = session.loads(src, model="XYRun", filename="XYRun.mo")
+    res = m.simulate(t=(0.0, T_END), dt=TS, config=rm.SimConfig(**SIM_CONFIG))
+    names = ["stage.x", "stage.y", "stage.servoX.u", "stage.servoY.u", "stage.servoX.r_s", "stage.servoY.r_s"]
+    mo = at_samples(res, names)
+    inputs = {"x_r": mo["stage.servoX.r_s"][:N], "y_r": mo["stage.servoY.r_s"][:N]}
+    quiet = {"noise_rms_x": 0.0, "noise_rms_y": 0.0}
+    fmu = step_fmu(xy_fmu_path, inputs, ["x", "y", "u_x", "u_y"], {**quiet, **params})
+    for axis in ("x", "y"):
+        compare({"x": mo[f"stage.{axis}"], "u": mo[f"stage.servo{axis.upper()}.u"]}, (fmu[axis], fmu[f"u_{axis}"]))
+    if params != XY_CASES["decoupled"][1]:
+        off = step_fmu(xy_fmu_path, inputs, ["x", "y"], {**quiet, **params, **XY_CASES["decoupled"][1]})
+        assert max(np.max(np.abs(off[a] - fmu[a])) for a in "xy") > 1000 * X_TOL

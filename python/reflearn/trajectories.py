@@ -36,7 +36,7 @@ class NurbsSpec:
 
 
 def _nurbs_curve(points: np.ndarray, weights: np.ndarray, n_eval: int, degree: int = 3) -> np.ndarray:
-    """Evaluate a clamped, uniform-knot NURBS curve of 2-D control points."""
+    """Evaluate a clamped, uniform-knot NURBS curve of d-D control points (d = 2: (t, x); 3: (t, x, y))."""
     from scipy.interpolate import BSpline
     n = len(points)
     inner = np.linspace(0, 1, n - degree + 1)
@@ -44,7 +44,7 @@ def _nurbs_curve(points: np.ndarray, weights: np.ndarray, n_eval: int, degree: i
     u = np.linspace(0, 1, n_eval)
     homogeneous = np.column_stack([points * weights[:, None], weights])
     curve = BSpline(knots, homogeneous, degree)(u)
-    return curve[:, :2] / curve[:, 2:3]
+    return curve[:, :-1] / curve[:, -1:]
 
 
 def random_nurbs(spec: NurbsSpec = NurbsSpec()) -> tuple[np.ndarray, np.ndarray]:
@@ -63,18 +63,26 @@ def random_nurbs(spec: NurbsSpec = NurbsSpec()) -> tuple[np.ndarray, np.ndarray]
     xs[:2] = xs[-2:] = xs.min()                     # rest at the bottom at both ends
     weights = rng.uniform(0.5, 1.5, len(ts))
     curve = _nurbs_curve(np.column_stack([ts, xs]), weights, 20 * len(ts) + 1000)
-    n_move = int(round(moving / spec.sample_time))
+    return t, rest_shaped(curve[:, 0], curve[:, 1], spec, spec.low, spec.high)
+
+
+def rest_shaped(tc: np.ndarray, vc: np.ndarray, spec, low: float, high: float) -> np.ndarray:
+    """One coordinate vc(tc) of a NURBS curve (tc from 0 over the moving time) on the sample grid of
+    spec (duration, sample_time, rest, max_speed, cutoff): at rest for spec.rest at each end, speed
+    limited, mapped to [low, high] and starting exactly at rest at `low`."""
+    n_samples = int(round(spec.duration / spec.sample_time))
+    n_move = int(round((spec.duration - 2 * spec.rest) / spec.sample_time))
     tm = np.arange(n_move) * spec.sample_time
-    xm = np.interp(tm, curve[:, 0], curve[:, 1])
+    xm = np.interp(tm, tc, vc)
     lo = xm.min()
     x = np.full(n_samples, lo)
     i0 = int(round(spec.rest / spec.sample_time))
     x[i0:i0 + n_move] = xm
     x = _speed_limited(x, spec)
-    x = spec.low + (x - x.min()) * (spec.high - spec.low) / (x.max() - x.min())
+    x = low + (x - x.min()) * (high - low) / (x.max() - x.min())
     x = _speed_limited(x, spec)
-    x -= x[0] - spec.low                            # start exactly at rest at `low`
-    return t, x
+    x -= x[0] - low                                 # start exactly at rest at `low`
+    return x
 
 
 def _speed_limited(x: np.ndarray, spec: NurbsSpec) -> np.ndarray:
