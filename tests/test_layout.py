@@ -44,3 +44,16 @@ def test_no_function_is_over_60_lines():
             for path, _, tree in _modules() for n in ast.walk(tree)
             if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)) and n.end_lineno - n.lineno + 1 > 60]
     assert not long, long
+
+
+def test_no_tracked_file_carries_merge_conflict_markers():
+    """scenarios/README.md once shipped with a merge's <<<<<<< / ======= / >>>>>>> lines in it."""
+    import re
+    import subprocess
+    repo = PKG.parents[1]
+    files = subprocess.run(["git", "ls-files"], cwd=repo, capture_output=True, text=True, check=True).stdout.split()
+    marker = re.compile(r"^(<{7}|={7}|>{7})( |$)", re.M)
+    hits = [f for f in files if (repo / f).is_file() and (repo / f).suffix in
+            {".py", ".md", ".toml", ".c", ".h", ".mo", ".sh", ".txt", ".xml", ".cfg"} and
+            marker.search((repo / f).read_text(errors="replace"))]
+    assert not hits, hits
