@@ -129,7 +129,8 @@ def fit_and_save(cfg: dict, data: dict, sample_time: float, model_dir: Path, key
     t1 = time.perf_counter()
     t0 = t1 - collect_seconds
     _, network, history = train(data, sample_time, tuple(cfg["hidden"]), cfg["epochs"], cfg["batch_size"],
-                                cfg["learning_rate"], cfg["patience"], cfg["seed"], log=log)
+                                cfg["learning_rate"], cfg["patience"], cfg["seed"],
+                                schedule=cfg["schedule"], log=log)
     t2 = time.perf_counter()
     model_dir.mkdir(parents=True, exist_ok=True)
     network.save(model_dir)

@@ -1,7 +1,14 @@
 """Training the DNN in torch: an MLP (tanh) predicting the residual x_r(k) - x(k) from the 27
-features, Adam with early stopping on a validation split. The paper's Table 2 was not
-extracted, so the size (3 x 64) is ours, chosen by measurement."""
+features, Adam on a one-cycle learning-rate schedule (or, schedule = "constant", a fixed rate
+with early stopping), keeping the weights of the epoch with the lowest validation loss. The
+paper's Table 2 was not extracted, so the size (3 x 64) is ours, chosen by measurement.
+
+Why one cycle: with a constant rate the validation loss stops improving after about 30 epochs
+and early stopping waits `patience` more; the one-cycle schedule (warm-up to the peak rate,
+then annealing) reaches the same loss in 12 epochs on the bundled stage (README "Speed")."""
 from __future__ import annotations
+
+import contextlib
 
 import numpy as np
 
@@ -18,7 +25,7 @@ def _mlp(torch, n_in: int, hidden):
     return torch.nn.Sequential(*layers)
 
 
-def _epoch(torch, net, opt, Xt, yt, tr_t, batch_size: int) -> float:
+def _epoch(torch, net, opt, Xt, yt, tr_t, batch_size: int, scheduler=None) -> float:
     net.train()
     perm = tr_t[torch.randperm(len(tr_t), device=tr_t.device)]
     total = 0.0
@@ -28,13 +35,32 @@ def _epoch(torch, net, opt, Xt, yt, tr_t, batch_size: int) -> float:
         loss = torch.mean((net(Xt[b]) - yt[b]) ** 2)
         loss.backward()
         opt.step()
+        if scheduler is not None:
+            scheduler.step()
         total += loss.item() * len(b)
     return total / len(perm)
 
 
+@contextlib.contextmanager
+def _one_thread(torch):
+    """One CPU thread while training: this net's small matrix products gain little from a second
+    one, and when anything else shares the cores the threads' spin-waits made training 20-45x
+    slower (README "Speed")."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
 def train(data: dict, sample_time: float, hidden=(64, 64, 64), epochs=300, batch_size=1024, learning_rate=1e-3,
-          patience=30, seed=0, stride=2, log=print):
-    """Fit the MLP to data from dnn.data.collect; returns (torch net, Network, history)."""
+          patience=30, seed=0, stride=2, schedule="one_cycle", log=print):
+    """Fit the MLP to data from dnn.data.collect; returns (torch net, Network, history).
+
+    schedule "one_cycle": `epochs` is the length of the schedule, `learning_rate` its peak;
+    "constant": Adam at `learning_rate` for at most `epochs`. Both stop after `patience` epochs
+    without a better validation loss."""
     import torch       # deferred: torch is needed only while training (inference is onnxruntime)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -50,24 +76,28 @@ def train(data: dict, sample_time: float, hidden=(64, 64, 64), epochs=300, batch
     yt = torch.tensor(y / y_scale, dtype=torch.float32, device=device)[:, None]
     net = _mlp(torch, X.shape[1], hidden).to(device)
     opt = torch.optim.Adam(net.parameters(), lr=learning_rate)
+    steps = -(-len(tr) // batch_size)
+    scheduler = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=learning_rate, total_steps=epochs * steps) \
+        if schedule == "one_cycle" else None
     best, best_state, wait, history = float("inf"), None, 0, {"train": [], "val": []}
-    tr_t = torch.tensor(tr, device=device)
-    for epoch in range(1, epochs + 1):
-        history["train"].append(_epoch(torch, net, opt, Xt, yt, tr_t, batch_size))
-        net.eval()
-        with torch.no_grad():
-            vloss = float(torch.mean((net(Xt[val]) - yt[val]) ** 2))
-        history["val"].append(vloss)
-        if vloss < best * (1 - 1e-4):
-            best, wait = vloss, 0
-            best_state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
-        else:
-            wait += 1
-        if epoch % 10 == 0 or epoch == 1:
-            log(f"  epoch {epoch}: train {history['train'][-1]:.3e} val {vloss:.3e}")
-        if wait >= patience:
-            log(f"  early stop at epoch {epoch} (best val {best:.3e})")
-            break
+    tr_t, val_t = torch.tensor(tr, device=device), torch.tensor(val, device=device)
+    with _one_thread(torch):
+        for epoch in range(1, epochs + 1):
+            history["train"].append(_epoch(torch, net, opt, Xt, yt, tr_t, batch_size, scheduler))
+            net.eval()
+            with torch.no_grad():
+                vloss = float(torch.mean((net(Xt[val_t]) - yt[val_t]) ** 2))
+            history["val"].append(vloss)
+            if vloss < best * (1 - 1e-4):
+                best, wait = vloss, 0
+                best_state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
+            else:
+                wait += 1
+            if epoch % 10 == 0 or epoch == 1:
+                log(f"  epoch {epoch}: train {history['train'][-1]:.3e} val {vloss:.3e}")
+            if wait >= patience:
+                log(f"  early stop at epoch {epoch} (best val {best:.3e})")
+                break
     net.load_state_dict(best_state)
     layers = [(m.weight.detach().cpu().numpy().astype(np.float64), m.bias.detach().cpu().numpy().astype(np.float64))
               for m in net if isinstance(m, torch.nn.Linear)]
