@@ -8,6 +8,7 @@ its learner gives up; the best reference so far is kept either way.
 """
 from __future__ import annotations
 
+import copy
 import sys
 import time
 from pathlib import Path
@@ -19,7 +20,7 @@ from .dnn.network import ModelError
 from .fmi.component import FmuError
 from .metrics import tracking_metrics
 from .report import write_report
-from .results import RunFolder, write_json, write_signals
+from .results import BackgroundWrites, RunFolder, write_json, write_signals
 from .roles import IterationRecord, LearningStopped, Plant
 from .scenario import ScenarioError, digest
 from .wiring import ensure_identified, make_generator, make_learner, make_plant, make_trajectory
@@ -68,6 +69,11 @@ class MethodRun:
         self.learner = make_learner(method, plant.step, file)
         self.best = None            # (iteration, metrics, command)
         self.next_iteration = 1
+        self.writes = BackgroundWrites()     # checkpoints, written while the plant runs the next iteration
+
+    def _timed(self, part: str, t0: float) -> None:
+        """Seconds of one part of an iteration (plant, metrics, write, learner, checkpoint): README "Speed"."""
+        self.entry.setdefault("iteration_parts", {}).setdefault(part, []).append(time.perf_counter() - t0)
 
     def start(self) -> None:
         """Generator and learner.start: the command of iteration 1."""
@@ -104,26 +110,38 @@ class MethodRun:
             raise LearningStopped(f"iteration {j}: {violation}")
         fresh_noise = self.resolved["run"]["fresh_noise"] and "noise_seed" in plant.variables
         seed = noise_seed_for(plant.parameters, plant.variables, j) if fresh_noise else None
+        t0 = time.perf_counter()
         out = plant.simulate(inputs, overrides=None if seed is None else {"noise_seed": seed})
+        self._timed("plant", t0)
+        self.writes.check()         # the previous iteration's checkpoint was written (or raise why not)
+        t0 = time.perf_counter()
         self.x = out["x"]
         m = tracking_metrics(self.x, self.x_d)
         if not np.isfinite(m["e_rms"]):
             raise FmuError(f"{plant.path.name}: x in um overflows (e_rms = {m['e_rms']}): check plant.map.x's scale")
         if "x_true" in out:      # the noise-free position, for the record only: learners see x
             m.update({f"{k}_true": v for k, v in tracking_metrics(out["x_true"], self.x_d).items()})
+        self._timed("metrics", t0)
+        t0 = time.perf_counter()
         self.folder.write_iteration(self.name, j, self.t, self.x_d, command.x_r, command.u_ff, self.x)
         self.entry["iterations"].append(m)
         if self.best is None or m["e_rms"] < self.best[1]["e_rms"]:
             self.best = (j, m, command)
         self.entry["final_iteration"] = self.best[0]
         self.folder.write_metrics(self.metrics)
+        self._timed("write", t0)
         return m
 
     def learn(self, j: int, m: dict) -> None:
         """The learner's next command from iteration j, then the checkpoint."""
         c = self.command
+        t0 = time.perf_counter()
         self.command = self.learner.update(IterationRecord(j, self.t, self.x_d, c.x_r, c.u_ff, self.x, m))
-        checkpoint.save(self.folder, self.name, j, self.entry, self.learner.state(), self.command, self.best)
+        self._timed("learner", t0)
+        t0 = time.perf_counter()
+        self.writes.submit(checkpoint.save, self.folder, self.name, j, *copy.deepcopy(
+            (self.entry, self.learner.state(), self.command, self.best)))
+        self._timed("checkpoint", t0)
 
     def loop(self) -> None:
         """Iterations until done, converged, stopped by the learner or failed by the plant."""
@@ -161,10 +179,23 @@ class MethodRun:
                 print(f"reflearn: {self.name}: {entry['message']}", file=sys.stderr)
         finally:
             progress.close()
+            self._settle_writes()
             self.folder.write_metrics(self.metrics)
+
+    def _settle_writes(self) -> None:
+        """Wait for the checkpoints still being written; one that could not be fails the method."""
+        try:
+            self.writes.wait()
+        except OSError as e:
+            self.entry["status"] = "failed"
+            self.entry["message"] = (f"cannot write a checkpoint: {e}; `reflearn run SCENARIO --resume "
+                                     f"{self.folder.root}` retries from the last one written")
+            if not self.quiet:
+                print(f"reflearn: {self.name}: {self.entry['message']}", file=sys.stderr)
 
     def finish(self) -> None:
         """The best reference as final_reference.csv, and the final checkpoint."""
+        self.writes.close()
         if self.best is None:
             return
         j, m, cmd = self.best

@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import io
 import json
 import math
 import os
 import re
 import tempfile
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -130,10 +131,61 @@ def read_signals(path: Path) -> dict[str, np.ndarray]:
 
 
 def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    """numpy .npz, atomically (read back with allow_pickle=False)."""
-    buf = io.BytesIO()
-    np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
-    atomic_write_bytes(path, buf.getvalue())
+    """numpy .npz, atomically (read back with allow_pickle=False). Written straight into the file:
+    through a BytesIO it took 2.5x as long (`reflearn bench`, parts of an iteration)."""
+    with atomic_output(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()})
+            f.flush()
+            os.fsync(f.fileno())
+
+
+class BackgroundWrites:
+    """Writes on one background thread, in the order submitted, so that they overlap the work that
+    follows (the plant's C loop releases the GIL). After the first failure the later ones are
+    skipped (a checkpoint is never written after one that failed); check() and wait() raise it.
+    What is submitted must not change afterwards: pass copies."""
+
+    def __init__(self):
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="reflearn-writes")
+        self._pending = []
+        self._error: BaseException | None = None
+        self._lock = threading.Lock()
+
+    def submit(self, fn, *args) -> None:
+        self.check()
+        self._pending = [f for f in self._pending if not f.done()]
+        self._pending.append(self._pool.submit(self._run, fn, args))
+
+    def _run(self, fn, args) -> None:
+        with self._lock:
+            if self._error is not None:
+                return
+        try:
+            fn(*args)
+        except BaseException as e:
+            with self._lock:
+                self._error = e
+
+    def check(self) -> None:
+        """Raise the first failure so far, if any (without waiting); it stays: later writes are skipped."""
+        with self._lock:
+            error = self._error
+        if error is not None:
+            raise error
+
+    def wait(self) -> None:
+        """Block until everything submitted is written; raise the first failure."""
+        for f in self._pending:
+            f.result()
+        self._pending = []
+        self.check()
+
+    def close(self) -> None:
+        try:
+            self.wait()
+        finally:
+            self._pool.shutdown()
 
 
 class RunFolder:

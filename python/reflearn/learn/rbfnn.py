@@ -36,7 +36,7 @@ import numpy as np
 
 from ..roles import Command, IterationRecord
 from .guard import DivergenceGuard
-from .filters import smooth_derivative, zero_phase_lowpass
+from .filters import zero_phase_lowpass
 
 
 class RbfnnLearner:
@@ -103,9 +103,10 @@ class RbfnnLearner:
         return Command(self.reference(), self.u_ff)
 
     def sliding_error(self, record: IterationRecord) -> np.ndarray:
-        e = record.x - record.x_d
-        de = smooth_derivative(e, self.cutoff, self.sample_time)
-        return de + self.alpha * zero_phase_lowpass(e, self.cutoff, self.sample_time)
+        """eps = e' + alpha e (Eq. 17) of the low-passed error: differencing raw 2 nm sensor noise at
+        10 kHz gives ~30 um/s of noise, and a causal filter would add phase lag."""
+        e = zero_phase_lowpass(record.x - record.x_d, self.cutoff, self.sample_time)
+        return np.gradient(e, self.sample_time) + self.alpha * e
 
     def update(self, record: IterationRecord) -> Command:
         self.guard.check(record.iteration, record.metrics["e_rms"])
