@@ -170,7 +170,7 @@ def _cmd_validate(args):
 def _cmd_bench(args):
     from .tools.bench import format_bench, run_bench
     log = (lambda *_: None) if args.json else (lambda m: print(m, file=sys.stderr, flush=True))
-    result = run_bench(args.steps, args.repeat, args.hybrid_duration, args.learner_samples, log=log)
+    result = run_bench(args.steps, args.repeat, args.learner_samples, args.long_durations, args.set, log=log)
     print(json.dumps(result, indent=2) if args.json else format_bench(result))
     return 0
 
@@ -294,7 +294,10 @@ def _tool_commands(sub) -> None:
     p = sub.add_parser("bench", help="measure the cost per step of the master against a C driver and others")
     p.add_argument("--steps", type=int, default=100_000, help="steps per measured loop (default 100000)")
     p.add_argument("--repeat", type=int, default=5, help="repeats of each loop; the median is reported (default 5)")
-    p.add_argument("--hybrid-duration", type=float, default=10.0, help="trajectory of the end-to-end hybrid run [s]")
+    p.add_argument("--long-durations", type=lambda v: [float(d) for d in v.split(",")], default=[2.0, 10.0, 60.0],
+                   metavar="S,S,...", help="trajectories [s] of the main job's long runs (default 2,10,60)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario key in every job the bench runs (e.g. smaller training)")
     p.add_argument("--learner-samples", type=int, default=20_000,
                    help="samples per repetition of the learner FMU's doStep timing")
     p.add_argument("--json", action="store_true", help="the results as JSON on stdout")

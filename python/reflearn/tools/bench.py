@@ -4,16 +4,16 @@ For the bundled plant FMU and the pass-through FMU (FMI 2.0 co-simulation, 1 inp
 output, the same input sequence), per step: (a) a C driver compiled here that calls the
 FMU's functions in a loop (the floor), (b) the master stepping the plant (C inner loop),
 (b') the master's per-step Python path, (b'') the master with the plant isolated in a child
-process, (c) one full learning iteration (plant, RBFNN
-update, metrics, results written as .npz; and (c') the same with CSV results), (d) fmpy.simulate_fmu with an input table, (e) libcosim
-through libcosimpy. Medians of the repeats, with min and max, and the ratio to (a). Then
-one 10-iteration hybrid run end to end, split into its parts.
+process, (d) fmpy.simulate_fmu with an input table, (e) libcosim through libcosimpy. Medians of
+the repeats, with min and max, and the ratio to (a). Then the C learner FMU's doStep, and then
+what a user waits for (tools/bench_jobs.py): the main job cold and warm, DNN training on two
+stages, and the main job over long trajectories, where (c), the full learning iteration of the
+real master, is split into its parts and set against (a).
 """
 from __future__ import annotations
 
 import contextlib
 import io
-import json
 import os
 import platform
 import resource
@@ -27,18 +27,11 @@ import numpy as np
 from fmpy import read_model_description
 
 from ..fmi import build as fmubuild
-from ..roles import Command, IterationRecord
-from ..fmi.component import FmuComponent
-from ..metrics import tracking_metrics
-from .. import scenario
-from ..dnn.store import ensure_model
 from ..fmi.archive import safe_extract
+from ..fmi.component import FmuComponent
 from ..fmi.isolation import IsolatedFmu
 from ..learn.fmu_learner import write_table
-from ..learn.rbfnn import RbfnnLearner
-from ..master import run_scenario
-from ..results import RunFolder
-from ..wiring import make_plant
+from . import bench_jobs
 
 DRIVER_SOURCE = Path(__file__).parents[1] / "fmi" / "c" / "driver.c"
 TIMER_SOURCE = Path(__file__).parents[1] / "fmi" / "c" / "step_timer.c"
@@ -110,7 +103,6 @@ def bench_fmu(fmu: Path, steps: int, repeat: int, tmp: Path, driver: Path, log) 
                                              steps)
     iso.close()
     agree = bool(np.array_equal(fast["x"], slow["x"]) and np.array_equal(fast["x"], isolated["x"]))
-    rows.update(_bench_iteration(fmu, comp, t, x_r, repeat, steps, tmp, log))
     rows.update(_bench_other_hosts(fmu, t, x_r, repeat, steps, log))
     floor = rows["a_c_driver"]["median_us"]
     for r in rows.values():
@@ -119,28 +111,6 @@ def bench_fmu(fmu: Path, steps: int, repeat: int, tmp: Path, driver: Path, log) 
     comp.close()
     slow_comp.close()
     return {"loops": rows, "fast_and_per_step_paths_agree": agree}
-
-
-def _bench_iteration(fmu: Path, comp, t, x_r, repeat: int, steps: int, tmp: Path, log) -> dict:
-    """(c), (c'): one full learning iteration, results as .npz and as CSV."""
-    rows = {}
-    h = float(t[1] - t[0])
-    log(f"  {fmu.name}: (c) one learning iteration")
-    learner = RbfnnLearner(sample_time=h)
-    learner.guard.patience = 10 ** 9
-    for signals, row in (("npz", "c_learning_iteration"), ("csv", "c_learning_iteration_csv_results")):
-        folder = RunFolder(tmp / f"iter_{fmu.stem}_{signals}", signals)
-        cmd = learner.start(t, x_r, Command(x_r.copy()))
-
-        def iteration():
-            nonlocal cmd
-            x = comp.simulate({"x_r": cmd.x_r})["x"]
-            m = tracking_metrics(x, x_r)
-            folder.write_iteration("bench", 1, t, x_r, cmd.x_r, None, x)
-            cmd = learner.update(IterationRecord(1, t, x_r, cmd.x_r, None, x, m))
-            folder.write_metrics({"bench": m})
-        rows[row] = _stats(_timed(iteration, repeat), steps)
-    return rows
 
 
 def _bench_other_hosts(fmu: Path, t, x_r, repeat: int, steps: int, log) -> dict:
@@ -196,30 +166,8 @@ def bench_learner_fmu(samples: int, repetitions: int, gaps, tmp: Path, log) -> d
     return out
 
 
-def bench_hybrid(duration: float, tmp: Path, log) -> dict:
-    path = Path(__file__).resolve().parents[3] / "scenarios" / "hybrid.toml"
-    over = [f'run.out="{tmp / "hybrid"}"', f"trajectory.duration={duration}", 'run.signals="npz"']
-    resolved = scenario.load(path, over)
-    resolved["method"] = [m for m in resolved["method"] if m["name"] == "Hybrid"]
-    t0 = time.perf_counter()
-    plant = make_plant(resolved["plant"])
-    model_dir = ensure_model(resolved, resolved["method"][0], plant, log=log).path
-    meta = json.loads((model_dir / "model.json").read_text())
-    t1 = time.perf_counter()
-    root = run_scenario(resolved, quiet=True)
-    t2 = time.perf_counter()
-    metrics = json.loads((root / "metrics.json").read_text())
-    entry = metrics["methods"]["Hybrid"]
-    return {"trajectory_seconds": duration, "samples": metrics["samples"], "iterations": len(entry["iterations"]),
-            "model_ready_seconds": t1 - t0, "model": str(model_dir),
-            "data_collection_seconds": meta["seconds"]["collect"], "dnn_training_seconds": meta["seconds"]["train"],
-            "dnn_inference_seconds": entry["generator_seconds"],
-            "iterations_seconds": sum(entry.get("iteration_seconds", [])),
-            "run_wall_seconds": t2 - t1, "final_e_rms": entry["iterations"][-1]["e_rms"]}
-
-
-def run_bench(steps: int = 100_000, repeat: int = 5, hybrid_duration: float = 10.0, learner_samples: int = 20_000,
-              log=print) -> dict:
+def run_bench(steps: int = 100_000, repeat: int = 5, learner_samples: int = 20_000, long_durations=(2.0, 10.0, 60.0),
+              job_sets=(), log=print) -> dict:
     fmubuild.build_all(log=lambda *_: None)
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -230,8 +178,11 @@ def run_bench(steps: int = 100_000, repeat: int = 5, hybrid_duration: float = 10
             result["fmus"][name] = bench_fmu(fmubuild.fmu_path(name, 2), steps, repeat, tmp, driver, log)
         log("bench: the C learner FMU")
         result["learner_fmu"] = bench_learner_fmu(learner_samples, 5, (0, 100), tmp, log)
-        log("bench: 10-iteration hybrid run")
-        result["hybrid_run"] = bench_hybrid(hybrid_duration, tmp, log)
+        log("bench: what a user waits for (each a `reflearn run` in a child process)")
+        floor = result["fmus"]["PiezoStage"]["loops"]["a_c_driver"]["median_us"]
+        result["jobs"] = {"main_job": bench_jobs.main_job(tmp, job_sets, log),
+                          "training": bench_jobs.training(tmp, job_sets, log),
+                          "long_trajectories": bench_jobs.long_trajectories(tmp, long_durations, floor, job_sets, log)}
     result["peak_memory_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return result
 
@@ -256,11 +207,6 @@ def format_bench(r: dict) -> str:
         lines.append(f"| {gap} | {g['median_us']:.3f} | {g['p99_us']:.3f} | {g['worst_inside_us']:.1f} | "
                      f"{g['worst_boundary_us']:.1f} |")
     lines.append("")
-    h = r["hybrid_run"]
-    lines += [f"Hybrid run, {h['iterations']} iterations over {h['trajectory_seconds']:g} s ({h['samples']} samples):",
-              f"  model ready {h['model_ready_seconds']:.2f} s (data collection {h['data_collection_seconds']:.2f} s and "
-              f"training {h['dnn_training_seconds']:.2f} s when it was trained), DNN inference "
-              f"{h['dnn_inference_seconds']:.3f} s, iterations {h['iterations_seconds']:.2f} s, whole run "
-              f"{h['run_wall_seconds']:.2f} s",
-              f"Peak memory (whole bench process): {r['peak_memory_mib']:.0f} MiB"]
+    lines += bench_jobs.format_jobs(r["jobs"])
+    lines.append(f"Peak memory (whole bench process): {r['peak_memory_mib']:.0f} MiB")
     return "\n".join(lines)
