@@ -45,8 +45,8 @@ def small_model(fmus, tmp_path_factory):
     path = root / "s.toml"
     path.write_text(SMALL_DNN.format(iters=1) + "[[method]]\nname='dnn'\ngenerator='dnn'\nmodel='m'\n")
     resolved = scenario.load(path)
-    plant = make_plant(resolved["plant"])
-    model_dir = ensure_model(resolved, resolved["method"][0], plant, log=lambda *_: None).path
+    plant = make_plant(resolved.plant)
+    model_dir = ensure_model(resolved, resolved.methods[0], plant, log=lambda *_: None).path
     return resolved, plant, model_dir, path
 
 

@@ -146,17 +146,18 @@ def test_learner_fmu_carries_the_task_the_start_and_the_settings(run_dir, in_tmp
 
 
 def test_learner_parameters_from_the_scenarios_learner():
-    rb = lx.learner_parameters({"name": "a", "learner": "rbfnn", "learner_options": {"Q": None, "nodes": 5}}, 1e-4, 10)
+    M = lambda **fields: scenario.MethodSpec(**fields)  # noqa: E731 - a [[method]] as resolved
+    rb = lx.learner_parameters(M(**{"name": "a", "learner": "rbfnn", "learner_options": {"Q": None, "nodes": 5}}), 1e-4, 10)
     assert rb == {"Ts": 1e-4, "period": 10, "gap": 0, "scale": 1.0, "method": 0, "Q": 0.0, "nodes": 5}
-    ilc = lx.learner_parameters({"name": "b", "learner": "ilc_reference",
-                                 "learner_options": {"gain": 0.5, "lead": 3, "q_cutoff": 500.0}}, 1e-4, 10)
+    ilc = lx.learner_parameters(M(**{"name": "b", "learner": "ilc_reference",
+                                 "learner_options": {"gain": 0.5, "lead": 3, "q_cutoff": 500.0}}), 1e-4, 10)
     assert ilc["method"] == 1 and (ilc["ilc_gain"], ilc["ilc_lead"], ilc["ilc_q_cutoff"]) == (0.5, 3, 500.0)
-    assert lx.learner_parameters({"name": "c", "learner": "fmu",
-                                  "learner_options": {"method": "ilc_u_ff"}}, 1e-4, 10)["method"] == 2
+    assert lx.learner_parameters(M(**{"name": "c", "learner": "fmu",
+                                  "learner_options": {"method": "ilc_u_ff"}}), 1e-4, 10)["method"] == 2
     with pytest.raises(ExportError, match="learner option 'bogus'"):
-        lx.learner_parameters({"name": "d", "learner": "rbfnn", "learner_options": {"bogus": 1}}, 1e-4, 10)
+        lx.learner_parameters(M(**{"name": "d", "learner": "rbfnn", "learner_options": {"bogus": 1}}), 1e-4, 10)
     with pytest.raises(ExportError, match="has learner 'none'"):
-        lx.learner_parameters({"name": "e", "learner": "none"}, 1e-4, 10)
+        lx.learner_parameters(M(**{"name": "e", "learner": "none"}), 1e-4, 10)
 
 
 def test_a_method_without_learner_is_refused(run_dir, in_tmp):

@@ -1,4 +1,5 @@
 """The learners on the real plant FMU: RBFNN online learning, ILC, safety, the DNN generator."""
+import dataclasses
 import json
 import warnings
 
@@ -117,9 +118,9 @@ def test_training_is_reproducible(small_model):
 
 def test_a_changed_plant_refuses_the_stale_model(small_model):
     resolved, _, model_dir, _ = small_model
-    changed = make_plant({**resolved["plant"], "parameters": {"k": 1.1}})
+    changed = make_plant(dataclasses.replace(resolved.plant, parameters={"k": 1.1}))
     with pytest.raises(ModelError, match="plant_parameters"):
-        ensure_model(resolved, resolved["method"][0], changed)
+        ensure_model(resolved, resolved.methods[0], changed)
 
 
 def test_dnn_generator_cuts_the_error(small_model, in_tmp):

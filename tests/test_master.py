@@ -165,3 +165,39 @@ def test_the_key_table_in_scenarios_readme_is_the_schema():
     start = text.index("-->\n", text.index("<!-- keys:")) + 4
     assert text[start:text.index("\n<!-- end of keys -->")] == key_table()
     assert "`method[].learner_fmu`" in key_table() and "`trial.sample_time`" in key_table()
+
+
+# sha256 of each bundled scenario as resolved, computed on main before the scenario became typed objects
+# (scenario.digest, with this checkout's path as "<repo>" where a resolved path holds it): run folders,
+# checkpoints, sweeps and cached models compare these digests, so the objects must serialise exactly as the
+# dicts did
+BUNDLED_DIGESTS = {
+    "baseline_pid.toml": "691eb77c1a007887b572873170748735a9bb4f89a763a38c413e4bf672dbee44",
+    "baselines_table3.toml": "161191ca0fc12a57428d639088e8795d58d3d55031f302b79533b352b0598a9e",
+    "baselines_table4.toml": "27890b0796127bf069e853ba7ac585dd1885812e198a8e7fae8a033ddb18be25",
+    "hybrid.toml": "45b2a7ef5ef8e65d4bbbfa2863d727794e584c4d5b06dbca9295a6cba5fe3be1",
+    "hybrid_vs_ilc_table4.toml": "88b3eb2a2cf337440e4b4976bca7eeaa8a9e0e2a311df72ea76df9d3164e00d3",
+    "identify.toml": "8f7ddfa205bee3cd7f785c8dc1bc2cbd4379364efd49119181d63f8764e5accb",
+    "offline_table3.toml": "9d3926b0f03bce6f15544f7accdf9f163b68cf2650e312c7be8381248cc12ddd",
+    "online.toml": "72bc88afdcfdef9cd53aa2cc4d270d533f33e58fd6a8bad6151db82bf088246d",
+    "robustness_sweep.toml": "32710e863f8496f301567a7960be6cc45687b45c512434e96220e7b0b420c2a6",
+    "trial_hybrid.toml": "53300574746fe79ddc874e39bead4231079dd1f0b872879cf96fbafd82cd002e",
+    "vendor_swap.toml": "328f16d3172c5d7ea242df2acdd017682febe39bbf9300c3367e6fff42291a8e",
+}
+
+
+@pytest.mark.parametrize("name", sorted(BUNDLED_DIGESTS))
+def test_a_resolved_scenario_serialises_as_it_did(name):
+    """The typed scenario's to_dict is the dict scenario.json held, and reads back to the same object."""
+    import dataclasses
+    import hashlib
+    resolved = scenario.load(SCEN / name)
+    data = resolved.to_dict()
+    text = json.dumps(data, sort_keys=True)
+    assert hashlib.sha256(text.replace(str(REPO), "<repo>").encode()).hexdigest() == BUNDLED_DIGESTS[name]
+    if str(REPO) not in text:
+        assert scenario.digest(resolved) == BUNDLED_DIGESTS[name]
+    back = scenario.Scenario.from_dict(json.loads(json.dumps(data)))
+    assert back == resolved and back.to_dict() == data and scenario.digest(back) == scenario.digest(resolved)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        resolved.run.iterations = 2

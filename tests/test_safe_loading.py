@@ -32,7 +32,7 @@ def test_fuzzed_scenario_tables_resolve_or_raise_scenario_error(doc):
     except ScenarioError as e:
         assert str(e).startswith("fuzz.toml: ")
         return
-    assert resolved["run"]["iterations"] >= 1 and resolved["method"]
+    assert resolved.run.iterations >= 1 and resolved.methods
 
 
 @FUZZ

@@ -277,9 +277,9 @@ def test_start_refuses_an_existing_folder_and_update_a_folder_that_is_not_one(tw
 
 def test_trial_scenarios_are_checked_and_need_no_plant(tmp_path):
     resolved = scenario.load(TRIAL_SCENARIO)
-    assert resolved["plant"] is None
-    assert resolved["trial"]["recording"]["x"] == {"name": "pos", "unit": "m", "scale": 1e6}
-    assert resolved["trial"]["lead_in"] == resolved["trial"]["trigger_window"] == 0.005
+    assert resolved.plant is None
+    assert resolved.trial.recording.columns["x"] == scenario.RecordedColumn(name="pos", unit="m", scale=1e6)
+    assert resolved.trial.lead_in == resolved.trial.trigger_window == 0.005
     for bad, key in ((['trial.recording.x={name="pos", unit="furlong"}'], "trial.recording.x.unit"),
                      (["trial.limits.stroke=[10.0, 0.0]"], "trial.limits.stroke"),
                      (["trial.limits.speed=3.0"], "trial.limits.speed"),

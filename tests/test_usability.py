@@ -130,7 +130,9 @@ def test_dnn_model_key_follows_the_plants_behaviour_not_its_bytes(fmus, tmp_path
     from types import SimpleNamespace
     from reflearn.dnn.network import ModelError
     from reflearn.dnn.store import ensure_model, model_key
-    resolved = {"dnn": {"epochs": 1}}
+    from reflearn.scenario import MethodSpec, parse
+    resolved = parse({"run": {"name": "t"}, "dnn": {"epochs": 1}})
+    stored = MethodSpec(name="m", model=str(tmp_path / "m"))
     plant = lambda path, **p: SimpleNamespace(path=path, parameters={"k": 1.0, **p}, step=TS)
     repacked = _rezip(fmus[2], tmp_path / "repacked.fmu")
     assert repacked.read_bytes() != fmus[2].read_bytes()
@@ -141,11 +143,11 @@ def test_dnn_model_key_follows_the_plants_behaviour_not_its_bytes(fmus, tmp_path
     model_dir = tmp_path / "m"
     model_dir.mkdir()
     (model_dir / "model.json").write_text(json.dumps({"key": key}))
-    assert ensure_model(resolved, {"model": str(model_dir)}, plant(repacked)).path == model_dir
+    assert ensure_model(resolved, stored, plant(repacked)).path == model_dir
     with pytest.raises(ModelError, match=r"trained on a different plant_sources_sha256 \(the plant's C sources\);"):
-        ensure_model(resolved, {"model": str(model_dir)}, plant(patched))
+        ensure_model(resolved, stored, plant(patched))
     with pytest.raises(ModelError, match=r"plant_parameters.k \(1.0 -> 1.2\)"):
-        ensure_model(resolved, {"model": str(model_dir)}, plant(fmus[2], k=1.2))
+        ensure_model(resolved, stored, plant(fmus[2], k=1.2))
 
 
 # --- item 7: what a tool reads from the model description ----------------------------------

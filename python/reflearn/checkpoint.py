@@ -11,7 +11,6 @@ Everything is read back as data: JSON, and .npz with allow_pickle=False.
 """
 from __future__ import annotations
 
-import copy
 import hashlib
 import io
 import json
@@ -22,7 +21,7 @@ import numpy as np
 
 from .roles import Command
 from .results import RunFolder, atomic_write_text, finite_json, safe_name, write_json, write_npz
-from .scenario import ScenarioError
+from .scenario import Scenario, ScenarioError
 
 
 class CheckpointError(ValueError):
@@ -40,8 +39,8 @@ def _flatten(d: dict, prefix="") -> dict:
     return out
 
 
-def run_identity(resolved: dict, fmus: list[Path]) -> dict:
-    scen = copy.deepcopy(resolved)
+def run_identity(resolved: Scenario, fmus: list[Path]) -> dict:
+    scen = resolved.to_dict()
     scen["run"].pop("out", None)
     return {"scenario": scen, "fmu_sha256": {str(p.name): hashlib.sha256(Path(p).read_bytes()).hexdigest()
                                              for p in fmus}}

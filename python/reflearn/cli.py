@@ -94,7 +94,7 @@ def _cmd_train(args):
     from .wiring import train_models
     resolved = scenario.load(args.scenario, list(args.set))
     if args.from_recordings:
-        if "trial" not in resolved:
+        if resolved.trial is None:
             raise scenario.ScenarioError(args.scenario, "trial", "--from-recordings needs a [trial] section (the "
                                          "recordings' columns, units and the stage's limits)")
         from .trial.recording import RecordingError
@@ -158,10 +158,10 @@ def _cmd_validate(args):
     if args.scenario:
         from . import scenario
         resolved = scenario.load(args.scenario)
-        for sig, entry in resolved["plant"]["map"].items():
-            names.setdefault(sig, entry["name"])
-            if "scale" in entry:
-                scales.setdefault(sig, entry["scale"])
+        for sig, entry in resolved.plant.map.items():
+            names.setdefault(sig, entry.name)
+            if entry.scale is not None:
+                scales.setdefault(sig, entry.scale)
     rep = validate(args.fmu, names, scales, timeout=args.timeout, step=args.step, identify=args.identify)
     print(json.dumps(rep.to_json(), indent=2) if args.json else format_report(rep))
     return 0 if rep.ok else 1
@@ -231,7 +231,7 @@ def _cmd_identify(args):
     from . import scenario
     from .tools.identify import format_summary, identify
     resolved = scenario.load(args.scenario, list(args.set))
-    out = Path(args.out) if args.out else Path("models") / f"ident-{resolved['run']['name']}"
+    out = Path(args.out) if args.out else Path("models") / f"ident-{resolved.run.name}"
     print(format_summary(identify(resolved, out, plot=not args.no_plot)))
     print(f"bode plot: {out / 'bode.png'}" if not args.no_plot else f"models: {out}")
     return 0

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +22,7 @@ from .metrics import tracking_metrics
 from .report import write_report
 from .results import RunFolder, write_json, write_signals
 from .roles import IterationRecord, LearningStopped, Plant
-from .scenario import ScenarioError, digest
+from .scenario import MethodSpec, Scenario, ScenarioError, digest
 from .wiring import ensure_identified, make_generator, make_learner, make_plant, make_trajectory
 
 
@@ -56,15 +57,15 @@ class MethodRun:
     """One method of a scenario: its learner, the command of the next iteration, the best so far,
     and its entry in metrics.json; started fresh or from its checkpoint."""
 
-    def __init__(self, method: dict, resolved: dict, folder: RunFolder, metrics: dict, t, x_d, plant: Plant,
-                 file, quiet=False):
+    def __init__(self, method: MethodSpec, resolved: Scenario, folder: RunFolder, metrics: dict, t, x_d,
+                 plant: Plant, file, quiet=False):
+        opts = method.learner_options
+        if method.learner in MODEL_LEARNERS and isinstance(opts.get("model"), str):
+            method = replace(method, learner_options={**opts, "model": ensure_identified(opts["model"], resolved, plant)})
         self.method, self.resolved, self.folder, self.metrics = method, resolved, folder, metrics
         self.t, self.x_d, self.plant, self.file, self.quiet = t, x_d, plant, file, quiet
-        self.name = method["name"]
-        self.n_iter = method["iterations"] or resolved["run"]["iterations"]
-        opts = method["learner_options"]
-        if method["learner"] in MODEL_LEARNERS and isinstance(opts.get("model"), str):
-            opts["model"] = ensure_identified(opts["model"], resolved, plant)
+        self.name = method.name
+        self.n_iter = method.iterations or resolved.run.iterations
         self.learner = make_learner(method, plant.step, file)
         self.best = None            # (iteration, metrics, command)
         self.next_iteration = 1
@@ -102,7 +103,7 @@ class MethodRun:
         violation = plant.range_violation(inputs)
         if violation:
             raise LearningStopped(f"iteration {j}: {violation}")
-        fresh_noise = self.resolved["run"]["fresh_noise"] and "noise_seed" in plant.variables
+        fresh_noise = self.resolved.run.fresh_noise and "noise_seed" in plant.variables
         seed = noise_seed_for(plant.parameters, plant.variables, j) if fresh_noise else None
         out = plant.simulate(inputs, overrides=None if seed is None else {"noise_seed": seed})
         self.x = out["x"]
@@ -127,7 +128,7 @@ class MethodRun:
 
     def loop(self) -> None:
         """Iterations until done, converged, stopped by the learner or failed by the plant."""
-        entry, threshold = self.entry, self.resolved["run"]["threshold"]
+        entry, threshold = self.entry, self.resolved.run.threshold
         progress = Progress(self.n_iter, self.name, self.quiet)
         try:
             for j in range(self.next_iteration, self.n_iter + 1):
@@ -175,11 +176,11 @@ class MethodRun:
                             cmd, self.best)
 
 
-def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t, x_d, plant: Plant,
+def run_method(method: MethodSpec, resolved: Scenario, folder: RunFolder, metrics: dict, t, x_d, plant: Plant,
                file, quiet=False, saved: dict | None = None) -> dict:
     """Run one method (or continue it from its checkpoint `saved`); returns its metrics entry."""
     if saved and saved["entry"]["status"] in ("done", "converged", "stopped"):
-        metrics["methods"][method["name"]] = saved["entry"]          # finished before the interruption
+        metrics["methods"][method.name] = saved["entry"]          # finished before the interruption
         folder.write_metrics(metrics)
         return saved["entry"]
     run = MethodRun(method, resolved, folder, metrics, t, x_d, plant, file, quiet)
@@ -197,15 +198,15 @@ def run_method(method: dict, resolved: dict, folder: RunFolder, metrics: dict, t
     return run.entry
 
 
-def run_scenario(resolved: dict, file="<scenario>", quiet=False, resume=False) -> Path:
+def run_scenario(resolved: Scenario, file="<scenario>", quiet=False, resume=False) -> Path:
     """Run every method of a resolved scenario; returns the run folder.
 
-    resume: continue the run in resolved["run"]["out"] from its last finished iteration,
+    resume: continue the run in resolved.run.out from its last finished iteration,
     after checking that neither the scenario nor an FMU changed and that every checkpoint
     matches its digests (before anything is written). The folder is locked while the run goes on."""
-    folder = RunFolder(resolved["run"]["out"], resolved["run"]["signals"])
+    folder = RunFolder(resolved.run.out, resolved.run.signals)
     with folder.lock():
-        base_plant = make_plant(resolved["plant"], file=file)
+        base_plant = make_plant(resolved.plant, file=file)
         try:
             _run_methods(resolved, folder, base_plant, file, quiet, resume)
         finally:
@@ -214,27 +215,27 @@ def run_scenario(resolved: dict, file="<scenario>", quiet=False, resume=False) -
     return folder.root
 
 
-def _run_methods(resolved: dict, folder: RunFolder, base_plant: Plant, file, quiet: bool, resume: bool) -> None:
+def _run_methods(resolved: Scenario, folder: RunFolder, base_plant: Plant, file, quiet: bool, resume: bool) -> None:
     identity = checkpoint.run_identity(resolved, [base_plant.path] + [
-        Path(m["generator_fmu"]) for m in resolved["method"] if m["generator"] == "fmu"])
+        Path(m.generator_fmu) for m in resolved.methods if m.generator == "fmu"])
     saved = {}
     if resume:
         checkpoint.check_identity(folder, identity, file)
-        saved = {m["name"]: checkpoint.load(folder, m["name"]) for m in resolved["method"]}
+        saved = {m.name: checkpoint.load(folder, m.name) for m in resolved.methods}
         for stale in folder.root.rglob(".*.tmp"):     # writes cut short by the interruption
             stale.unlink(missing_ok=True)
-    t, x_d = make_trajectory(resolved["trajectory"], base_plant.step, file)
+    t, x_d = make_trajectory(resolved.trajectory, base_plant.step, file)
     if not resume:
         checkpoint.write_identity(folder, identity)
-    write_json(folder.root / "scenario.json", resolved)
-    noise = {**_start_values(base_plant), **resolved["plant"]["parameters"]}.get("noise_rms")
-    metrics = {"name": resolved["run"]["name"], "description": resolved["run"]["description"],
+    write_json(folder.root / "scenario.json", resolved.to_dict())
+    noise = {**_start_values(base_plant), **resolved.plant.parameters}.get("noise_rms")
+    metrics = {"name": resolved.run.name, "description": resolved.run.description,
                "scenario_sha256": digest(resolved), "plant": str(base_plant.path.name), "step": base_plant.step,
                "samples": len(t), "noise_floor_rms": noise, "methods": {}}
     folder.write_metrics(metrics)
-    for method in resolved["method"]:
-        plant = base_plant if not method["parameters"] else make_plant(resolved["plant"], method["parameters"], file)
-        run_method(method, resolved, folder, metrics, t, x_d, plant, file, quiet, saved.get(method["name"]))
+    for method in resolved.methods:
+        plant = base_plant if not method.parameters else make_plant(resolved.plant, method.parameters, file)
+        run_method(method, resolved, folder, metrics, t, x_d, plant, file, quiet, saved.get(method.name))
         if plant is not base_plant:
             plant.close()
 

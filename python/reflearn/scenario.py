@@ -4,6 +4,17 @@ A scenario is data: it is parsed with tomllib, never evaluated, and names no cod
 import. Every key is checked; an unknown key, a missing field or a wrong type gives one
 ScenarioError naming the file, the key and what was expected. Paths are resolved
 relative to the scenario file. See scenarios/README.md for every key.
+
+`load` / `parse` return a frozen `Scenario`: `.run`, `.plant` (None for a real stage),
+`.trajectory`, `.methods` (a tuple, one per [[method]]), `.dnn`, `.identify` and `.trial`
+(None without [trial]), each a frozen dataclass whose fields are its section's keys
+(RunSpec, PlantSpec, ...; plant.map entries are MapEntry, [trial.recording] a RecordingSpec,
+[trial.limits] Limits; the other free-form tables, parameters and options, stay dicts).
+Each key is declared once, as a field of its section's dataclass with its schema entry F
+in the field's metadata; SCHEMA (what parse checks) and key_table (scenarios/README.md)
+are derived from them. A changed scenario is a new object (dataclasses.replace).
+`Scenario.to_dict()` is the resolved table that scenario.json holds and `digest` hashes
+(the same bytes as when the scenario was a dict); `Scenario.from_dict` reads it back.
 """
 from __future__ import annotations
 
@@ -13,7 +24,7 @@ import json
 import math
 import re
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -55,116 +66,313 @@ BUNDLED = re.compile(r"bundled:[A-Za-z][A-Za-z0-9_]*")
 FOLDER_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9 _.,+()-]*")
 RESERVED = {"checkpoint", "plots", "export", "state", "recordings"}     # folders of a run folder itself
 
-SCHEMA = {
-    "run": {
-        "name": F((str,), required=True, doc="name of the run; the default output folder is results/NAME"),
-        "iterations": F((int,), 1, doc="iterations N of the same task", min=1, max=MAX_ITERATIONS),
-        "threshold": F(NUM, 0.0, doc="stop learning when e_rms [um] falls below this (0: never)", min=0, max=BIG),
-        "out": F((str,), "", doc="output folder (default results/NAME, relative to the working directory)"),
-        "description": F((str,), "", doc="free text, shown in the report"),
-        "signals": F((str,), "csv", choices=("csv", "npz"), doc="per-iteration signal files: CSV (fmpy read_csv) "
-                     "or numpy .npz (faster for long trajectories)"),
-        "fresh_noise": F((bool,), True, doc="give a plant with a noise_seed parameter a new seed each iteration "
-                         "(real sensor noise does not repeat; identical noise would be learnt as if it were signal)"),
-    },
-    "plant": {
-        "fmu": F((str,), "bundled:PiezoStage", doc="bundled:PiezoStage, bundled:VendorStage, or a path to a vendor FMU"),
-        "fmi_version": F((int,), 2, choices=(2, 3), doc="which bundled FMU to use"),
-        "step": F(NUM, 0.0, doc="communication step [s] (0: the FMU's DefaultExperiment stepSize)", min=0, max=1.0),
-        "map": F((dict,), {}, doc="our signal (x_r, x, u_ff, d, x_true, u) -> FMU variable name, or {name, scale} "
-                 "with value_fmu = value_ours * scale; without a scale the declared unit gives it"),
-        "parameters": F((dict,), {}, doc="FMU parameter name -> value"),
-        "isolate": F((str,), "auto", choices=("auto", "on", "off"),
-                     doc="run the plant FMU in a child process (auto: for every FMU that is not bundled)"),
-        "step_timeout": F(NUM, 10.0, doc="isolated plant: seconds without progress before it counts as hung", min=0.01, max=86400),
-        "iteration_timeout": F(NUM, 600.0, doc="isolated plant: seconds one iteration may take", min=0.01, max=86400),
-        "memory_limit": F((int,), 4096, doc="isolated plant and generator FMUs: MiB of address space for the child",
-                          min=256, max=1024 ** 2),
-    },
-    "trajectory": {
-        "kind": F((str,), "nurbs", choices=("nurbs", "csv"), doc="random NURBS (Eq. 9) or a CSV file"),
-        "seed": F((int,), 1000, doc="NURBS seed", **SEED),
-        "duration": F(NUM, 2.0, doc="NURBS duration [s]", min=0, max=1000),
-        "low": F(NUM, 0.0, doc="bottom of the range [um]", min=-BIG, max=BIG),
-        "high": F(NUM, 60.0, doc="top of the range [um]", min=-BIG, max=BIG),
-        "max_speed": F(NUM, 1500.0, doc="speed limit of the zero-phase filter [um/s]", min=1e-3, max=BIG),
-        "dt_min": F(NUM, 0.03, doc="shortest control-point spacing [s]", min=1e-3, max=10),
-        "dt_max": F(NUM, 0.05, doc="longest control-point spacing [s]", min=1e-3, max=10),
-        "file": F((str,), "", doc="CSV file with columns time and x_d (kind = 'csv')"),
-    },
-    "method": [{
-        "name": F((str,), required=True, doc="label in tables and plots"),
-        "generator": F((str,), "identity", choices=("identity", "dnn", "forward_dnn", "fmu", "linear_inverse"),
-                       doc="offline generator: x_r = x_d, the DNN, the Forward-DNN feedforward, a generator FMU, or "
-                           "the identified linear model inverted with preview"),
-        "model": F((str,), "", doc="DNN model folder (generator = 'dnn'; default models/dnn-HASH; trained first if absent), or the x_r "
-                   "model of `reflearn identify` (generator = 'linear_inverse')"),
-        "generator_options": F((dict,), {}, doc="generator = 'linear_inverse': weight (regularisation, default 0.01)"),
-        "reuse_model": F((bool,), False, doc="use `model` even if it was trained on another plant or data set "
-                         "(robustness studies); the mismatch is written to metrics.json"),
-        "generator_fmu": F((str,), "", doc="generator FMU path (generator = 'fmu')"),
-        "learner": F((str,), "none", choices=("none", "rbfnn", "ilc_uff", "ilc_reference", "ilc_filtered",
-                                                 "ilc_norm_optimal", "ilc_constrained", "fmu"),
-                     doc="online learner between iterations; fmu: the C learner FMU (learner_fmu); ilc_filtered, "
-                         "ilc_norm_optimal and ilc_constrained (low, high [um], max_rate [um/s]) read an identified "
-                         "model (learner_options.model, from `reflearn identify`)"),
-        "learner_fmu": F((str,), "bundled:ReferenceLearner", doc="learner = fmu: the learner FMU (path or "
-                         "bundled:NAME); learner_options are its parameters, method = rbfnn, ilc_reference or ilc_uff"),
-        "learner_options": F((dict,), {}, doc="keyword arguments of RbfnnLearner / IlcLearner; for learner = fmu "
-                             "the FMU's parameters (fmus/ReferenceLearner/README.md)"),
-        "parameters": F((dict,), {}, doc="plant parameters for this method only"),
-        "iterations": F((int,), 0, doc="iterations for this method (0: run.iterations)", min=0, max=MAX_ITERATIONS),
-    }],
-    "dnn": {
-        "train_seeds": F((list,), [1, 2, 3, 4, 5, 6, 7, 8], doc="NURBS seeds of the training runs"),
-        "train_duration": F(NUM, 4.0, doc="duration of each training run [s]", min=0.3, max=1000),
-        "hidden": F((list,), [64, 64, 64], doc="hidden layer sizes"),
-        "epochs": F((int,), 300, doc="maximum epochs", min=1, max=100_000),
-        "batch_size": F((int,), 1024, doc="batch size", min=1, max=2 ** 24),
-        "learning_rate": F(NUM, 1e-3, doc="Adam learning rate", min=0, max=10),
-        "patience": F((int,), 30, doc="early-stopping patience [epochs]", min=1, max=100_000),
-        "seed": F((int,), 0, doc="training seed", **SEED),
-        "open_loop_parameters": F((dict,), {"controller": 3},
-                                  doc="plant parameters that switch the servo off, for the Forward-DNN's data"),
-    },
-    # optional: the identification run of `reflearn identify` (tools/identify.py)
-    "identify": {
-        "seed": F((int,), 7, doc="NURBS seed of the excitation's slow part (the stage's working range)", **SEED),
-        "duration": F(NUM, 2.0, doc="length of the identification run [s]", min=0.3, max=1000.0),
-        "noise_rms": F(NUM, 1.0, doc="RMS of the broadband noise added to x_r [um]", min=0, max=BIG),
-        "noise_cutoff": F(NUM, 2000.0, doc="band edge of that noise [Hz]", min=0, max=BIG),
-        "uff_noise_rms": F(NUM, 1.0, doc="RMS of the broadband noise on u_ff in its run [V] (where u_ff is mapped)",
-                           min=0, max=BIG),
-        "uff_low_rms": F(NUM, 10.0, doc="RMS of the added low-frequency noise on u_ff [V]: the integrating servo "
-                         "passes little of u_ff below its bandwidth, so that band needs more excitation", min=0, max=BIG),
-        "uff_low_cutoff": F(NUM, 30.0, doc="band edge of that low-frequency noise [Hz]", min=0, max=BIG),
-        "n_taps": F((int,), 400, doc="length of the FIR model [samples]", min=2, max=100_000),
-        "gamma": F(NUM, 1e-6, doc="weight of the decaying ridge prior of the least-squares fit", min=0, max=BIG),
-    },
-    # optional: a real stage driven through its wave generator and data recorder (`reflearn trial`);
-    # with it, [plant] may be left out
-    "trial": {
-        "sample_time": F(NUM, required=True, doc="sample time of the reference table (the wave generator) [s]", min=1e-9, max=1.0),
-        "table_unit": F((str,), "um", choices=("m", "mm", "um", "nm", "V"), doc="unit of the wave-generator table"),
-        "table_resolution": F(NUM, 1e-4, doc="the table's values are rounded to this, in table_unit (0: not rounded)",
-                              min=0, max=BIG),
-        "table_um_per_volt": F(NUM, 0.0, doc="um per V of a table in V (table_unit = 'V')", min=0, max=BIG),
-        "trigger_window": F(NUM, 0.005, doc="largest trigger offset between table and recording accepted [s]", min=0, max=10),
-        "lead_in": F(NUM, -1.0, doc="rest at the first value before the reference, in the table [s] "
-                     "(negative: trigger_window)", min=-1, max=100),
-        "lead_out": F(NUM, -1.0, doc="rest at the last value after the reference, in the table [s] "
-                      "(negative: trigger_window)", min=-1, max=100),
-        "max_growth": F(NUM, 2.0, doc="a trial whose e_rms exceeds this times the best so far stops the method "
-                        "and hands back the best reference", min=1, max=BIG),
-        "saturation_time": F(NUM, 0.001, doc="a recorded signal flat at its extreme this long while the reference "
-                             "moves counts as saturated [s]", min=0, max=100),
-        "recording": F((dict,), required=True, doc="the recording's columns (or .mat variables): x (required), x_r, u, "
-                       "time, each a name or {name, unit, scale}; sample_time [s] when there is no time column; "
-                       "offset [s]: a known trigger offset, where no set point is recorded"),
-        "limits": F((dict,), required=True, doc="stroke = [low, high] [um], max_rate [um/s]: a reference never "
-                    "leaves them"),
-    },
-}
+# ---------------- the schema: one dataclass per section, one field per key ----------------
+# Each key is declared once, as a field of its section's dataclass: its Python type (the annotation),
+# and in the field's metadata its schema entry F (default, range, choices, doc). SCHEMA, the checks of
+# parse, the key table of scenarios/README.md and the objects parse returns all come from these.
+
+TOML_TYPES = {"str": (str,), "int": (int,), "float": NUM, "bool": (bool,), "dict": (dict,), "tuple": (list,)}
+
+
+def key(default: Any = None, *, required: bool = False, toml: tuple | None = None, **schema):
+    """A scenario key as a dataclass field: its F (types from the annotation, or `toml` where the
+    resolved value is an object made from a TOML table) in the field's metadata."""
+    meta = {"key": dict(default=default, required=required, toml=toml, **schema)}
+    if required:
+        return field(metadata=meta)
+    return field(default_factory=lambda: _frozen(copy.deepcopy(default)), metadata=meta)
+
+
+def _frozen(value):
+    """A TOML list as the tuple a frozen section holds (scenario.json writes it back as a list)."""
+    return tuple(value) if isinstance(value, list) else value
+
+
+def section(cls):
+    """A frozen, keyword-only dataclass whose fields are keys; `cls.KEYS` is {key: F}."""
+    cls = dataclass(frozen=True, kw_only=True)(cls)
+    keys = {}
+    for f in fields(cls):
+        spec = dict(f.metadata["key"])
+        types = spec.pop("toml") or TOML_TYPES[str(f.type).split("[")[0]]
+        keys[f.name] = F(types, **spec)
+    cls.KEYS = keys
+    return cls
+
+
+class _Spec:
+    """to_dict / from_dict of a section: the resolved table, in the schema's key order."""
+
+    def to_dict(self) -> dict:
+        return {name: _plain(getattr(self, name)) for name in self.KEYS}
+
+    @classmethod
+    def from_dict(cls, table: dict, file="<scenario>", prefix: str = ""):
+        """A section from a resolved table (parse's, or scenario.json read back): keys it lacks get
+        their defaults (a run folder written before a key existed), keys it has no more are ignored."""
+        values = {}
+        for name, f in cls.KEYS.items():
+            if name in table:
+                values[name] = cls._value(name, table[name])
+            elif f.required:
+                raise ScenarioError(file, f"{prefix}{name}", f"missing (required: {f.doc})")
+        return cls(**values)
+
+    @classmethod
+    def _value(cls, name: str, value):
+        return _frozen(copy.deepcopy(value))
+
+
+def _plain(value):
+    """A section's value as JSON data: tuples as lists, objects as their tables."""
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if hasattr(value, "to_dict"):
+        return value.to_dict()
+    return value
+
+
+@dataclass(frozen=True)
+class MapEntry:
+    """plant.map.SIGNAL: the FMU variable, and value_fmu = value_ours * scale (None: its declared unit)."""
+    name: str
+    scale: float | None = None
+
+    def to_dict(self) -> dict:
+        return {"name": self.name} if self.scale is None else {"name": self.name, "scale": self.scale}
+
+
+@dataclass(frozen=True)
+class RecordedColumn:
+    """trial.recording.SIGNAL: a column (or .mat variable), its unit, and the factor to ours."""
+    name: str
+    unit: str
+    scale: float
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "unit": self.unit, "scale": self.scale}
+
+
+@dataclass(frozen=True)
+class RecordingSpec:
+    """[trial.recording] resolved: the columns by our signal (x, x_r, u, time), the sample time
+    when there is no time column (0 otherwise), and a known trigger offset [s] (None: estimated)."""
+    columns: dict[str, RecordedColumn]
+    sample_time: float = 0.0
+    offset: float | None = None
+
+    def to_dict(self) -> dict:
+        return {**{sig: c.to_dict() for sig, c in self.columns.items()}, "sample_time": self.sample_time,
+                "offset": self.offset}
+
+    @classmethod
+    def from_dict(cls, table: dict) -> RecordingSpec:
+        return cls({sig: RecordedColumn(**e) for sig, e in table.items() if sig not in ("sample_time", "offset")},
+                   table.get("sample_time", 0.0), table.get("offset"))
+
+
+@dataclass(frozen=True)
+class Limits:
+    """[trial.limits]: stroke = (low, high) [um] and max_rate [um/s]."""
+    stroke: tuple[float, float]
+    max_rate: float
+
+    def to_dict(self) -> dict:
+        return {"stroke": list(self.stroke), "max_rate": self.max_rate}
+
+
+@section
+class RunSpec(_Spec):
+    name: str = key(required=True, doc="name of the run; the default output folder is results/NAME")
+    iterations: int = key(1, doc="iterations N of the same task", min=1, max=MAX_ITERATIONS)
+    threshold: float = key(0.0, doc="stop learning when e_rms [um] falls below this (0: never)", min=0, max=BIG)
+    out: str = key("", doc="output folder (default results/NAME, relative to the working directory)")
+    description: str = key("", doc="free text, shown in the report")
+    signals: str = key("csv", choices=("csv", "npz"), doc="per-iteration signal files: CSV (fmpy read_csv) "
+                       "or numpy .npz (faster for long trajectories)")
+    fresh_noise: bool = key(True, doc="give a plant with a noise_seed parameter a new seed each iteration "
+                            "(real sensor noise does not repeat; identical noise would be learnt as if it were signal)")
+
+
+@section
+class PlantSpec(_Spec):
+    fmu: str = key("bundled:PiezoStage", doc="bundled:PiezoStage, bundled:VendorStage, or a path to a vendor FMU")
+    fmi_version: int = key(2, choices=(2, 3), doc="which bundled FMU to use")
+    step: float = key(0.0, doc="communication step [s] (0: the FMU's DefaultExperiment stepSize)", min=0, max=1.0)
+    map: dict[str, MapEntry] = key({}, doc="our signal (x_r, x, u_ff, d, x_true, u) -> FMU variable name, or "
+                                   "{name, scale} with value_fmu = value_ours * scale; without a scale the declared "
+                                   "unit gives it")
+    parameters: dict = key({}, doc="FMU parameter name -> value")
+    isolate: str = key("auto", choices=("auto", "on", "off"),
+                       doc="run the plant FMU in a child process (auto: for every FMU that is not bundled)")
+    step_timeout: float = key(10.0, doc="isolated plant: seconds without progress before it counts as hung",
+                              min=0.01, max=86400)
+    iteration_timeout: float = key(600.0, doc="isolated plant: seconds one iteration may take", min=0.01, max=86400)
+    memory_limit: int = key(4096, doc="isolated plant and generator FMUs: MiB of address space for the child",
+                            min=256, max=1024 ** 2)
+
+    @classmethod
+    def _value(cls, name: str, value):
+        if name == "map":
+            return {sig: MapEntry(e["name"], e.get("scale")) for sig, e in value.items()}
+        return super()._value(name, value)
+
+
+@section
+class TrajectorySpec(_Spec):
+    kind: str = key("nurbs", choices=("nurbs", "csv"), doc="random NURBS (Eq. 9) or a CSV file")
+    seed: int = key(1000, doc="NURBS seed", **SEED)
+    duration: float = key(2.0, doc="NURBS duration [s]", min=0, max=1000)
+    low: float = key(0.0, doc="bottom of the range [um]", min=-BIG, max=BIG)
+    high: float = key(60.0, doc="top of the range [um]", min=-BIG, max=BIG)
+    max_speed: float = key(1500.0, doc="speed limit of the zero-phase filter [um/s]", min=1e-3, max=BIG)
+    dt_min: float = key(0.03, doc="shortest control-point spacing [s]", min=1e-3, max=10)
+    dt_max: float = key(0.05, doc="longest control-point spacing [s]", min=1e-3, max=10)
+    file: str = key("", doc="CSV file with columns time and x_d (kind = 'csv')")
+
+
+@section
+class MethodSpec(_Spec):
+    name: str = key(required=True, doc="label in tables and plots")
+    generator: str = key("identity", choices=("identity", "dnn", "forward_dnn", "fmu", "linear_inverse"),
+                         doc="offline generator: x_r = x_d, the DNN, the Forward-DNN feedforward, a generator FMU, or "
+                             "the identified linear model inverted with preview")
+    model: str = key("", doc="DNN model folder (generator = 'dnn'; default models/dnn-HASH; trained first if absent), "
+                     "or the x_r model of `reflearn identify` (generator = 'linear_inverse')")
+    generator_options: dict = key({}, doc="generator = 'linear_inverse': weight (regularisation, default 0.01)")
+    reuse_model: bool = key(False, doc="use `model` even if it was trained on another plant or data set "
+                            "(robustness studies); the mismatch is written to metrics.json")
+    generator_fmu: str = key("", doc="generator FMU path (generator = 'fmu')")
+    learner: str = key("none", choices=("none", "rbfnn", "ilc_uff", "ilc_reference", "ilc_filtered",
+                                        "ilc_norm_optimal", "ilc_constrained", "fmu"),
+                       doc="online learner between iterations; fmu: the C learner FMU (learner_fmu); ilc_filtered, "
+                           "ilc_norm_optimal and ilc_constrained (low, high [um], max_rate [um/s]) read an identified "
+                           "model (learner_options.model, from `reflearn identify`)")
+    learner_fmu: str = key("bundled:ReferenceLearner", doc="learner = fmu: the learner FMU (path or "
+                           "bundled:NAME); learner_options are its parameters, method = rbfnn, ilc_reference or ilc_uff")
+    learner_options: dict = key({}, doc="keyword arguments of RbfnnLearner / IlcLearner; for learner = fmu "
+                                "the FMU's parameters (fmus/ReferenceLearner/README.md)")
+    parameters: dict = key({}, doc="plant parameters for this method only")
+    iterations: int = key(0, doc="iterations for this method (0: run.iterations)", min=0, max=MAX_ITERATIONS)
+
+
+@section
+class DnnSpec(_Spec):
+    train_seeds: tuple[int, ...] = key([1, 2, 3, 4, 5, 6, 7, 8], doc="NURBS seeds of the training runs")
+    train_duration: float = key(4.0, doc="duration of each training run [s]", min=0.3, max=1000)
+    hidden: tuple[int, ...] = key([64, 64, 64], doc="hidden layer sizes")
+    epochs: int = key(300, doc="maximum epochs", min=1, max=100_000)
+    batch_size: int = key(1024, doc="batch size", min=1, max=2 ** 24)
+    learning_rate: float = key(1e-3, doc="Adam learning rate", min=0, max=10)
+    patience: int = key(30, doc="early-stopping patience [epochs]", min=1, max=100_000)
+    seed: int = key(0, doc="training seed", **SEED)
+    open_loop_parameters: dict = key({"controller": 3},
+                                     doc="plant parameters that switch the servo off, for the Forward-DNN's data")
+
+
+@section
+class IdentifySpec(_Spec):
+    """Optional: the identification run of `reflearn identify` (tools/identify.py)."""
+    seed: int = key(7, doc="NURBS seed of the excitation's slow part (the stage's working range)", **SEED)
+    duration: float = key(2.0, doc="length of the identification run [s]", min=0.3, max=1000.0)
+    noise_rms: float = key(1.0, doc="RMS of the broadband noise added to x_r [um]", min=0, max=BIG)
+    noise_cutoff: float = key(2000.0, doc="band edge of that noise [Hz]", min=0, max=BIG)
+    uff_noise_rms: float = key(1.0, doc="RMS of the broadband noise on u_ff in its run [V] (where u_ff is mapped)",
+                               min=0, max=BIG)
+    uff_low_rms: float = key(10.0, doc="RMS of the added low-frequency noise on u_ff [V]: the integrating servo "
+                             "passes little of u_ff below its bandwidth, so that band needs more excitation",
+                             min=0, max=BIG)
+    uff_low_cutoff: float = key(30.0, doc="band edge of that low-frequency noise [Hz]", min=0, max=BIG)
+    n_taps: int = key(400, doc="length of the FIR model [samples]", min=2, max=100_000)
+    gamma: float = key(1e-6, doc="weight of the decaying ridge prior of the least-squares fit", min=0, max=BIG)
+
+
+@section
+class TrialSpec(_Spec):
+    """Optional: a real stage driven through its wave generator and data recorder (`reflearn trial`);
+    with it, [plant] may be left out."""
+    sample_time: float = key(required=True, doc="sample time of the reference table (the wave generator) [s]",
+                             min=1e-9, max=1.0)
+    table_unit: str = key("um", choices=("m", "mm", "um", "nm", "V"), doc="unit of the wave-generator table")
+    table_resolution: float = key(1e-4, doc="the table's values are rounded to this, in table_unit (0: not rounded)",
+                                  min=0, max=BIG)
+    table_um_per_volt: float = key(0.0, doc="um per V of a table in V (table_unit = 'V')", min=0, max=BIG)
+    trigger_window: float = key(0.005, doc="largest trigger offset between table and recording accepted [s]",
+                                min=0, max=10)
+    lead_in: float = key(-1.0, doc="rest at the first value before the reference, in the table [s] "
+                         "(negative: trigger_window)", min=-1, max=100)
+    lead_out: float = key(-1.0, doc="rest at the last value after the reference, in the table [s] "
+                          "(negative: trigger_window)", min=-1, max=100)
+    max_growth: float = key(2.0, doc="a trial whose e_rms exceeds this times the best so far stops the method "
+                            "and hands back the best reference", min=1, max=BIG)
+    saturation_time: float = key(0.001, doc="a recorded signal flat at its extreme this long while the reference "
+                                 "moves counts as saturated [s]", min=0, max=100)
+    recording: RecordingSpec = key(required=True, toml=(dict,), doc="the recording's columns (or .mat variables): "
+                                   "x (required), x_r, u, time, each a name or {name, unit, scale}; sample_time [s] "
+                                   "when there is no time column; offset [s]: a known trigger offset, where no set "
+                                   "point is recorded")
+    limits: Limits = key(required=True, toml=(dict,), doc="stroke = [low, high] [um], max_rate [um/s]: a reference "
+                         "never leaves them")
+
+    @classmethod
+    def _value(cls, name: str, value):
+        if name == "recording":
+            return RecordingSpec.from_dict(value)
+        if name == "limits":
+            return Limits(tuple(value["stroke"]), value["max_rate"])
+        return super()._value(name, value)
+
+
+# the file's sections: [section] -> (the Scenario's attribute, its dataclass); [[method]] is a list
+SECTIONS = {"run": ("run", RunSpec), "plant": ("plant", PlantSpec), "trajectory": ("trajectory", TrajectorySpec),
+            "method": ("methods", MethodSpec), "dnn": ("dnn", DnnSpec), "identify": ("identify", IdentifySpec),
+            "trial": ("trial", TrialSpec)}
+SCHEMA = {name: [cls.KEYS] if name == "method" else cls.KEYS for name, (_, cls) in SECTIONS.items()}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A resolved scenario (scenario.parse / load): every key checked and every default filled in.
+    plant is None for a real stage ([trial] without [plant]); trial is None without [trial].
+    to_dict() is the table scenario.json holds and digest() hashes; from_dict reads it back."""
+    run: RunSpec
+    plant: PlantSpec | None
+    trajectory: TrajectorySpec
+    methods: tuple[MethodSpec, ...]
+    dnn: DnnSpec
+    identify: IdentifySpec
+    trial: TrialSpec | None = None
+
+    def to_dict(self) -> dict:
+        out = {}
+        for name, (attr, _) in SECTIONS.items():
+            value = getattr(self, attr)
+            if name == "trial" and value is None:
+                continue
+            out[name] = [m.to_dict() for m in value] if name == "method" else None if value is None else value.to_dict()
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict, file="<scenario>") -> Scenario:
+        """A scenario from its resolved table (parse's, or a run folder's scenario.json / trial.json),
+        without checking it again: a key it lacks gets its default (older run folders)."""
+        values = {}
+        for name, (attr, spec) in SECTIONS.items():
+            table = data.get(name, [] if name == "method" else None if name in ("plant", "trial") else {})
+            if name == "method":
+                values[attr] = tuple(spec.from_dict(m, file, f"method[{i}].") for i, m in enumerate(table))
+            else:
+                values[attr] = None if table is None else spec.from_dict(table, file, f"{name}.")
+        return cls(**values)
+
+    def method(self, name: str) -> MethodSpec:
+        return next(m for m in self.methods if m.name == name)
+
+    def digest(self) -> str:
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+
 
 # units a recording or a table may use, as factors to ours (um for positions, s for time, V for voltages)
 LENGTH_UNITS = {"m": 1e6, "mm": 1e3, "um": 1.0, "nm": 1e-3}
@@ -311,8 +519,13 @@ def _check_parameters(file, prefix: str, table: dict) -> dict:
     return dict(table)
 
 
-def parse(data: dict, file="<scenario>", base_dir: Path | None = None) -> dict:
+def parse(data: dict, file="<scenario>", base_dir: Path | None = None) -> Scenario:
     """Check a scenario table and fill in every default; returns the resolved scenario."""
+    return Scenario.from_dict(_resolve(data, file, base_dir), file)
+
+
+def _resolve(data: dict, file, base_dir: Path | None) -> dict:
+    """The checks of parse on the raw table; returns the resolved table (Scenario.to_dict's form)."""
     for key in data:
         if key not in SCHEMA:
             raise ScenarioError(file, key, f"unknown section (expected one of: {', '.join(SCHEMA)})")
@@ -441,7 +654,7 @@ def _assign(table: dict, parts: list[str], value, file, key) -> None:
     table[parts[-1]] = value
 
 
-def load(path: str | Path, overrides: list[str] = ()) -> dict:
+def load(path: str | Path, overrides: list[str] = ()) -> Scenario:
     path = Path(path)
     if not path.exists():
         raise ScenarioError(path, "(file)", "no such file")
@@ -460,8 +673,9 @@ def load(path: str | Path, overrides: list[str] = ()) -> dict:
     return parse(data, file=path, base_dir=path.parent)
 
 
-def digest(resolved: dict) -> str:
-    return hashlib.sha256(json.dumps(resolved, sort_keys=True).encode()).hexdigest()
+def digest(resolved: Scenario) -> str:
+    """sha256 of the resolved scenario (its to_dict, keys sorted): what run folders, checkpoints and sweeps compare."""
+    return resolved.digest()
 
 
 def _show(value) -> str:

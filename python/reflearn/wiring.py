@@ -22,7 +22,8 @@ from .learn.ilc_norm_optimal import NormOptimalIlcLearner
 from .learn.rbfnn import RbfnnLearner
 from .results import read_signals
 from .roles import FmuGenerator, Generator, IdentityGenerator, Learner, NoLearner, Plant
-from .scenario import BUNDLED, MAX_CSV_BYTES, MAX_SAMPLES, MIN_SAMPLES, SCHEMA, ScenarioError
+from .scenario import (BUNDLED, MAX_CSV_BYTES, MAX_SAMPLES, MIN_SAMPLES, MethodSpec, PlantSpec, Scenario,
+                       ScenarioError, TrajectorySpec)
 from .trajectories import NurbsSpec, random_nurbs, resampled
 
 
@@ -34,61 +35,60 @@ def resolve_fmu(spec: str, fmi_version: int = 2) -> Path:
     return Path(spec)
 
 
-def make_plant(plant: dict | None, extra_parameters: dict | None = None, file="<scenario>") -> Plant:
+def make_plant(plant: PlantSpec | None, extra_parameters: dict | None = None, file="<scenario>") -> Plant:
     """The scenario's plant FMU with its map and parameters; in a child process (IsolatedFmu)
     when plant.isolate says so ("auto": every FMU that is not bundled)."""
     if plant is None:
         raise ScenarioError(file, "plant", "this scenario drives a real stage through [trial] and names no plant "
                             "FMU: use `reflearn trial`, or add a [plant] section to simulate the stage")
-    names = {sig: e["name"] for sig, e in plant["map"].items()}
-    scales = {sig: e["scale"] for sig, e in plant["map"].items() if "scale" in e}
-    params = {**plant["parameters"], **(extra_parameters or {})}
-    path = resolve_fmu(plant["fmu"], plant["fmi_version"])
-    isolate = plant.get("isolate", "auto") == "on" or (plant.get("isolate", "auto") == "auto"
-                                                        and not plant["fmu"].startswith("bundled:"))
+    names = {sig: e.name for sig, e in plant.map.items()}
+    scales = {sig: e.scale for sig, e in plant.map.items() if e.scale is not None}
+    params = {**plant.parameters, **(extra_parameters or {})}
+    path = resolve_fmu(plant.fmu, plant.fmi_version)
+    isolate = plant.isolate == "on" or (plant.isolate == "auto" and not plant.fmu.startswith("bundled:"))
     try:
         if isolate:
-            return IsolatedFmu(path, VariableMap(names, scales), params, step=plant["step"] or None,
+            return IsolatedFmu(path, VariableMap(names, scales), params, step=plant.step or None,
                                **_child_limits(plant))
-        return FmuComponent(path, VariableMap(names, scales), params, step=plant["step"] or None)
+        return FmuComponent(path, VariableMap(names, scales), params, step=plant.step or None)
     except FmuError as e:
         raise ScenarioError(file, "plant", str(e)) from None
 
 
-def _child_limits(plant: dict) -> dict:
+def _child_limits(plant: PlantSpec) -> dict:
     """The watchdog and memory limit of an isolated FMU, from [plant]."""
-    return dict(step_timeout=plant["step_timeout"], iteration_timeout=plant["iteration_timeout"],
-                memory_limit=plant["memory_limit"] * 1024 ** 2)
+    return dict(step_timeout=plant.step_timeout, iteration_timeout=plant.iteration_timeout,
+                memory_limit=plant.memory_limit * 1024 ** 2)
 
 
-def generator_fmu(method: dict, step: float, plant: dict | None, file) -> FmuGenerator:
+def generator_fmu(method: MethodSpec, step: float, plant: PlantSpec | None, file) -> FmuGenerator:
     """The method's generator FMU, someone else's code: in a child process, as an isolated plant, with
     [plant]'s watchdog and memory limit (their defaults where there is no plant: a real stage)."""
-    limits = _child_limits(plant if plant is not None else {k: f.default for k, f in SCHEMA["plant"].items()})
+    limits = _child_limits(plant if plant is not None else PlantSpec())
     try:
-        comp = IsolatedFmu(method["generator_fmu"], inputs=("x_d",), outputs=("x_r",), required=("x_d", "x_r"),
+        comp = IsolatedFmu(method.generator_fmu, inputs=("x_d",), outputs=("x_r",), required=("x_d", "x_r"),
                            step=step, role="generator", **limits)
     except FmuError as e:
-        raise ScenarioError(file, "method.generator_fmu", f"method {method['name']}: {e}") from None
+        raise ScenarioError(file, "method.generator_fmu", f"method {method.name}: {e}") from None
     return FmuGenerator(comp)
 
 
-def open_loop_plant(resolved: dict, plant: Plant, file="<scenario>") -> Plant:
+def open_loop_plant(resolved: Scenario, plant: Plant, file="<scenario>") -> Plant:
     """The same stage with its servo off (dnn.open_loop_parameters): the Forward-DNN's data."""
-    return make_plant(resolved["plant"], {**plant.parameters, **resolved["dnn"]["open_loop_parameters"]}, file)
+    return make_plant(resolved.plant, {**plant.parameters, **resolved.dnn.open_loop_parameters}, file)
 
 
-def make_trajectory(traj: dict, step: float, file="<scenario>") -> tuple[np.ndarray, np.ndarray]:
+def make_trajectory(traj: TrajectorySpec, step: float, file="<scenario>") -> tuple[np.ndarray, np.ndarray]:
     """x_d on the plant's sample grid: a NURBS curve, or a checked CSV table (trajectories.resampled)."""
-    if traj["kind"] == "nurbs":
-        n = traj["duration"] / step
+    if traj.kind == "nurbs":
+        n = traj.duration / step
         if not MIN_SAMPLES <= n <= MAX_SAMPLES:
-            raise ScenarioError(file, "trajectory.duration", f"{traj['duration']:g} s at {step:g} s is {n:.6g} "
+            raise ScenarioError(file, "trajectory.duration", f"{traj.duration:g} s at {step:g} s is {n:.6g} "
                                 f"samples, expected {MIN_SAMPLES} to {MAX_SAMPLES}")
-        spec = NurbsSpec(seed=traj["seed"], duration=traj["duration"], sample_time=step, low=traj["low"],
-                         high=traj["high"], max_speed=traj["max_speed"], dt_min=traj["dt_min"], dt_max=traj["dt_max"])
+        spec = NurbsSpec(seed=traj.seed, duration=traj.duration, sample_time=step, low=traj.low,
+                         high=traj.high, max_speed=traj.max_speed, dt_min=traj.dt_min, dt_max=traj.dt_max)
         return random_nurbs(spec)
-    path = Path(traj["file"])
+    path = Path(traj.file)
     try:
         if not path.is_file() or path.stat().st_size > MAX_CSV_BYTES:
             raise ValueError(f"not a regular file of at most {MAX_CSV_BYTES} bytes")
@@ -102,7 +102,7 @@ def make_trajectory(traj: dict, step: float, file="<scenario>") -> tuple[np.ndar
         raise ScenarioError(file, "trajectory.file", f"{path}: {e}") from None
 
 
-def ensure_identified(model: str, resolved: dict, plant: Plant) -> str:
+def ensure_identified(model: str, resolved: Scenario, plant: Plant) -> str:
     """`model` (an identified model file, PATH[.npz|.json]); identified first on the scenario's plant
     (with its [identify] options) into PATH's folder when missing, as a missing DNN is trained."""
     path = Path(model).with_suffix("")
@@ -111,9 +111,9 @@ def ensure_identified(model: str, resolved: dict, plant: Plant) -> str:
     return str(path)
 
 
-def make_generator(method: dict, resolved: dict, plant: Plant, file) -> tuple[Generator, StoredModel | None]:
+def make_generator(method: MethodSpec, resolved: Scenario, plant: Plant, file) -> tuple[Generator, StoredModel | None]:
     """The method's generator, and the model it uses (None for one without a model)."""
-    kind = method["generator"]
+    kind = method.generator
     if kind == "identity":
         return IdentityGenerator(), None
     if kind == "dnn":
@@ -124,13 +124,13 @@ def make_generator(method: dict, resolved: dict, plant: Plant, file) -> tuple[Ge
         return ForwardDnnGenerator(stored.path), stored
     if kind == "linear_inverse":
         try:
-            model = ensure_identified(method["model"], resolved, plant)
-            return LinearInverseGenerator(model, **method["generator_options"]), None
+            model = ensure_identified(method.model, resolved, plant)
+            return LinearInverseGenerator(model, **method.generator_options), None
         except (OSError, ValueError, TypeError) as e:
-            raise ScenarioError(file, "method.model", f"method {method['name']}: {e} (an x_r model of "
+            raise ScenarioError(file, "method.model", f"method {method.name}: {e} (an x_r model of "
                                 "`reflearn identify`)") from None
     if kind == "fmu":
-        return generator_fmu(method, plant.step, resolved["plant"], file), None
+        return generator_fmu(method, plant.step, resolved.plant, file), None
     raise ScenarioError(file, "method.generator", f"unknown generator {kind!r}")
 
 
@@ -142,33 +142,33 @@ LEARNERS = {"rbfnn": lambda step, **o: RbfnnLearner(sample_time=step, **o),
             "ilc_constrained": lambda step, **o: ConstrainedIlcLearner(sample_time=step, **o)}
 
 
-def make_learner(method: dict, step: float, file) -> Learner:
-    kind, opts = method["learner"], dict(method["learner_options"])
+def make_learner(method: MethodSpec, step: float, file) -> Learner:
+    kind, opts = method.learner, dict(method.learner_options)
     if kind == "none":
         return NoLearner()
     if kind == "fmu":         # the C learner FMU, the same code a Simulink or libcosim host runs
         try:
-            return FmuLearner(resolve_fmu(method["learner_fmu"]), step, **opts)
+            return FmuLearner(resolve_fmu(method.learner_fmu), step, **opts)
         except (KeyError, ValueError, OSError) as e:
-            raise ScenarioError(file, "method.learner_fmu", f"method {method['name']}: {e}") from None
+            raise ScenarioError(file, "method.learner_fmu", f"method {method.name}: {e}") from None
     if kind not in LEARNERS:
         raise ScenarioError(file, "method.learner", f"unknown learner {kind!r}")
     try:
         return LEARNERS[kind](step, **opts)
     except (TypeError, ValueError, OSError) as e:
-        raise ScenarioError(file, "method.learner_options", f"method {method['name']}: {e}") from None
+        raise ScenarioError(file, "method.learner_options", f"method {method.name}: {e}") from None
 
 
-def train_models(resolved: dict, force=False, file="<scenario>") -> list[tuple[str, Path]]:
+def train_models(resolved: Scenario, force=False, file="<scenario>") -> list[tuple[str, Path]]:
     """Train (or find) every DNN the scenario's methods use: [(kind, model folder)], kind
     "inverse" (generator = "dnn") or "forward" (generator = "forward_dnn")."""
     out = []
-    plant = make_plant(resolved["plant"], file=file)
-    for method in resolved["method"]:
-        if method["generator"] not in ("dnn", "forward_dnn"):
+    plant = make_plant(resolved.plant, file=file)
+    for method in resolved.methods:
+        if method.generator not in ("dnn", "forward_dnn"):
             continue
-        p = make_plant(resolved["plant"], method["parameters"], file) if method["parameters"] else plant
-        if method["generator"] == "dnn":
+        p = make_plant(resolved.plant, method.parameters, file) if method.parameters else plant
+        if method.generator == "dnn":
             out.append(("inverse", ensure_model(resolved, method, p, force=force).path))
         else:
             fwd = open_loop_plant(resolved, p, file)

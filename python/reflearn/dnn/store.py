@@ -57,9 +57,11 @@ def plant_identity(path: Path) -> dict:
     return ident
 
 
-def model_key(resolved: dict, plant, kind: str = "inverse") -> dict:
+def model_key(resolved, plant, kind: str = "inverse") -> dict:
+    """What a model is trained for: the plant's identity and parameters, its sample time and the
+    scenario's [dnn] (resolved: a scenario.Scenario, from the run layer above)."""
     key = {"kind": kind, **plant_identity(plant.path), "plant_parameters": plant.parameters,
-           "sample_time": plant.step, "dnn": resolved["dnn"]}
+           "sample_time": plant.step, "dnn": resolved.dnn.to_dict()}
     if kind == "inverse":      # keep the keys of models trained before Forward-DNN existed
         del key["kind"]
     return key
@@ -88,16 +90,17 @@ def default_model_dir(key: dict) -> Path:
     return Path("models") / f"{'dnn' if 'kind' not in key else 'fwd'}-{digest}"
 
 
-def ensure_model(resolved: dict, method: dict, plant, force=False, log=None, kind: str = "inverse") -> StoredModel:
+def ensure_model(resolved, method, plant, force=False, log=None, kind: str = "inverse") -> StoredModel:
     """The scenario's model folder for `plant`, trained first when absent; a stale one is refused
-    (or, with the method's reuse_model, used and its mismatch reported).
+    (or, with the method's reuse_model, used and its mismatch reported). resolved and method: the
+    scenario.Scenario and its scenario.MethodSpec (the run layer's objects, read by attribute).
 
     kind = "inverse": the closed loop's inverse (x -> x_r, the Offline-DNN); kind = "forward":
     the open-loop stage's inverse (x -> u, the Forward-DNN of [27]): `plant` must then be the
     stage with the servo off (`dnn.open_loop_parameters`), which the caller builds."""
     log = log or (lambda m: print(m, file=sys.stderr, flush=True))
     key = json.loads(json.dumps(model_key(resolved, plant, kind)))     # as it reads back from JSON
-    model_dir = Path(method["model"]) if method.get("model") else default_model_dir(key)
+    model_dir = Path(method.model) if method.model else default_model_dir(key)
     meta = model_dir / "model.json"
     if meta.exists() and not force:
         old = json.loads(meta.read_text()).get("key") or {}
@@ -105,43 +108,44 @@ def ensure_model(resolved: dict, method: dict, plant, force=False, log=None, kin
             return StoredModel(model_dir)
         changed = [k for k in sorted(set(key) | set(old)) if key.get(k) != old.get(k)]
         what = _what_changed(key, old) or "setup"
-        if method.get("reuse_model"):
+        if method.reuse_model:
             log(f"reflearn: using {model_dir} although it was trained on a different {what} (reuse_model)")
             return StoredModel(model_dir, changed)
         raise ModelError(f"{model_dir}: trained on a different {what}; "
                          f"retrain with `reflearn train SCENARIO --force` or remove the folder")
-    return StoredModel(train_model(resolved["dnn"], plant, model_dir, key, log, KINDS[kind]))
+    return StoredModel(train_model(resolved.dnn, plant, model_dir, key, log, KINDS[kind]))
 
 
-def train_model(cfg: dict, plant, model_dir: Path, key: dict, log, drive: str = "x_r") -> Path:
-    """Collect data on `plant`, train, and write the model folder; returns it."""
+def train_model(cfg, plant, model_dir: Path, key: dict, log, drive: str = "x_r") -> Path:
+    """Collect data on `plant`, train, and write the model folder; returns it (cfg: the [dnn] section,
+    a scenario.DnnSpec)."""
     t0 = time.perf_counter()
-    log(f"reflearn: training the DNN into {model_dir} ({len(cfg['train_seeds'])} runs of {cfg['train_duration']} s)")
-    data = collect(plant, cfg["train_seeds"], cfg["train_duration"], log, drive=drive)
+    log(f"reflearn: training the DNN into {model_dir} ({len(cfg.train_seeds)} runs of {cfg.train_duration} s)")
+    data = collect(plant, list(cfg.train_seeds), cfg.train_duration, log, drive=drive)
     return fit_and_save(cfg, data, plant.step, model_dir, key, log, drive, time.perf_counter() - t0)
 
 
-def fit_and_save(cfg: dict, data: dict, sample_time: float, model_dir: Path, key: dict, log, drive: str = "x_r",
+def fit_and_save(cfg, data: dict, sample_time: float, model_dir: Path, key: dict, log, drive: str = "x_r",
                  collect_seconds: float = 0.0, extra: dict | None = None) -> Path:
     """Train on collected data ({"x": [...], "x_r": [...]}, from the plant or from recordings)
     and write the model folder; `extra` goes into model.json. Returns the folder."""
     from .train import train       # deferred: imports torch
     t1 = time.perf_counter()
     t0 = t1 - collect_seconds
-    _, network, history = train(data, sample_time, tuple(cfg["hidden"]), cfg["epochs"], cfg["batch_size"],
-                                cfg["learning_rate"], cfg["patience"], cfg["seed"], log=log)
+    _, network, history = train(data, sample_time, tuple(cfg.hidden), cfg.epochs, cfg.batch_size,
+                                cfg.learning_rate, cfg.patience, cfg.seed, log=log)
     t2 = time.perf_counter()
     model_dir.mkdir(parents=True, exist_ok=True)
     network.save(model_dir)
     network.to_onnx(model_dir / "model.onnx")
-    write_npz(model_dir / "training_data.npz", {"seeds": np.array(cfg["train_seeds"]),
+    write_npz(model_dir / "training_data.npz", {"seeds": np.array(cfg.train_seeds),
                                                  **{f"x_{i}": x for i, x in enumerate(data["x"])},
                                                  **{f"x_r_{i}": r for i, r in enumerate(data["x_r"])}})
     save_figure(loss_figure(history), model_dir / "training_loss.png")
     meta = {"format": FORMAT, "key": key, "sample_time": sample_time, "features": feature_names(),
             "feature_units": FEATURE_UNITS, "output": drive, "output_unit": "um" if drive == "x_r" else "V",
             "derivative_cutoff_hz": DERIVATIVE_CUTOFF, "lookahead": LOOKAHEAD, "training_data_sha256": data_hash(data),
-            "train_seeds": cfg["train_seeds"], "hidden": cfg["hidden"], "epochs_run": len(history["train"]),
+            "train_seeds": list(cfg.train_seeds), "hidden": list(cfg.hidden), "epochs_run": len(history["train"]),
             "best_val_loss": history["best_val"], "device": history["device"],
             "seconds": {"collect": t1 - t0, "train": t2 - t1}, **(extra or {})}
     write_json(model_dir / "model.json", meta)      # last: a folder with model.json is complete

@@ -20,7 +20,8 @@ from ..fmi import build as fmubuild
 from ..fmi.description import DescriptionError, editor
 from ..learn.fmu_learner import METHODS, table_bytes
 from ..results import safe_name
-from .reference import ExportError, Kept, load_reference, read_json
+from ..scenario import MethodSpec, Scenario
+from .reference import ExportError, Kept, load_reference, read_json, read_scenario
 
 LEARNER = "ReferenceLearner"
 X_D_TABLE, X_INIT_TABLE = "x_d.csv", "x_init.csv"   # the learner's tables under resources/
@@ -52,24 +53,24 @@ class LearnerTask:
                            unit, per_um)
 
 
-def learner_parameters(method: dict, step: float, period: int) -> dict:
+def learner_parameters(method: MethodSpec, step: float, period: int) -> dict:
     """The FMU parameters equivalent to a scenario method's learner (as scenario.json has it)."""
-    kind, opts = method.get("learner", "none"), dict(method.get("learner_options") or {})
+    kind, opts = method.learner, dict(method.learner_options)
     params = {"Ts": float(step), "period": int(period), "gap": 0, "scale": 1.0}
     if kind == "fmu":                 # learner_options are the FMU's own parameters already
         if opts.get("method") is not None and isinstance(opts["method"], str):
             if opts["method"] not in METHODS:
-                raise ExportError(f"method {method.get('name')!r}: learner FMU method {opts['method']!r} unknown")
+                raise ExportError(f"method {method.name!r}: learner FMU method {opts['method']!r} unknown")
             opts["method"] = METHODS[opts["method"]]
         return {**params, "method": 0, **opts}
     if kind not in FMU_METHOD:
-        raise ExportError(f"method {method.get('name')!r} has learner {kind!r}: only rbfnn, ilc_reference, "
+        raise ExportError(f"method {method.name!r} has learner {kind!r}: only rbfnn, ilc_reference, "
                           "ilc_uff (or fmu) have a learner FMU form")
     table = RBFNN_OPTIONS if kind == "rbfnn" else ILC_OPTIONS
     params["method"] = FMU_METHOD[kind]
     for name, value in opts.items():
         if name not in table:
-            raise ExportError(f"method {method.get('name')!r}: learner option {name!r} has no learner FMU parameter "
+            raise ExportError(f"method {method.name!r}: learner option {name!r} has no learner FMU parameter "
                               f"(known: {', '.join(table)})")
         if value is None:
             if name == "Q":
@@ -80,15 +81,15 @@ def learner_parameters(method: dict, step: float, period: int) -> dict:
     return params
 
 
-def _methods_with_learner(scenario: dict) -> dict:
-    return {m["name"]: m for m in scenario.get("method", []) if m.get("learner", "none") in (*FMU_METHOD, "fmu")}
+def _methods_with_learner(scenario: Scenario) -> dict[str, MethodSpec]:
+    return {m.name: m for m in scenario.methods if m.learner in (*FMU_METHOD, "fmu")}
 
 
 def learner_task(run_dir, method: str | None = None) -> LearnerTask:
     """The learning method of a finished run (default: the one with a learner and the lowest
     kept e_rms), read as data: iteration 1's x_r and x_d, the settings from scenario.json."""
     run_dir = Path(run_dir)
-    scenario = read_json(run_dir / "scenario.json")
+    scenario = read_scenario(run_dir)
     learners = _methods_with_learner(scenario)
     if method is None:
         metrics = read_json(run_dir / "metrics.json")
@@ -99,11 +100,11 @@ def learner_task(run_dir, method: str | None = None) -> LearnerTask:
                               "ilc_uff, fmu) finished an iteration")
         method = min(done, key=lambda n: done[n]["iterations"][done[n]["final_iteration"] - 1]["e_rms"])
     elif method not in learners:
-        names = {m["name"] for m in scenario.get("method", [])}
+        names = {m.name for m in scenario.methods}
         if method not in names:
             raise ExportError(f"{run_dir / 'scenario.json'}: no method {method!r} (methods: {', '.join(sorted(names))})")
         raise ExportError(f"{run_dir / 'scenario.json'}: method {method!r} has no online learner "
-                          f"(learner = {next(m for m in scenario['method'] if m['name'] == method).get('learner')!r})")
+                          f"(learner = {scenario.method(method).learner!r})")
     start = load_reference(run_dir, 1, method)
     if start.x_d is None:
         raise ExportError(f"{start.source}: no column 'x_d' (the task the learner repeats)")

@@ -23,6 +23,7 @@ from ..fmi import build as fmubuild
 from ..fmi.description import editor
 from ..master import noise_seed_for
 from ..results import atomic_write_bytes, atomic_write_text, read_signals, safe_name, write_json
+from ..scenario import PlantSpec, RunSpec, Scenario, ScenarioError
 from ..wiring import resolve_fmu
 
 UNITS = {"time": "s", "x_r": "um", "u_ff": "V"}
@@ -48,7 +49,7 @@ class Kept:
     x_d: np.ndarray | None
     e_rms: float                  # of this iteration, as the run measured it [um]
     step: float                   # [s]
-    plant: dict                   # the scenario's [plant] as resolved
+    plant: PlantSpec              # the scenario's [plant] as resolved
     parameters: dict = field(default_factory=dict)   # plant parameters of this iteration (noise seed included)
     source: Path | None = None    # the file the reference was read from
 
@@ -62,6 +63,18 @@ def read_json(path: Path) -> dict:
         return json.loads(path.read_text())
     except (OSError, ValueError) as e:
         raise ExportError(f"{path}: cannot be read as JSON: {e}") from None
+
+
+def read_scenario(run_dir: Path) -> Scenario:
+    """A run folder's scenario.json as the resolved scenario it was written from."""
+    path = run_dir / "scenario.json"
+    data = read_json(path)
+    try:
+        return Scenario.from_dict(data, path)
+    except ScenarioError as e:
+        raise ExportError(str(e)) from None
+    except (TypeError, KeyError, AttributeError, ValueError) as e:
+        raise ExportError(f"{path}: not a resolved scenario ({e!r})") from None
 
 
 def _read_columns(path: Path) -> dict[str, np.ndarray]:
@@ -92,7 +105,7 @@ def load_reference(run_dir: str | Path, iteration: int | None = None, method: st
         raise ExportError(f"{run_dir}: not a folder")
     mpath = run_dir / "metrics.json"
     metrics = read_json(mpath)
-    scenario = read_json(run_dir / "scenario.json")
+    scenario = read_scenario(run_dir)
     name = _choose_method(metrics, method, mpath)
     entry = metrics["methods"][name]
     final = int(entry["final_iteration"])
@@ -117,40 +130,40 @@ def load_reference(run_dir: str | Path, iteration: int | None = None, method: st
     step = float(metrics.get("step") or np.median(np.diff(t)))
     if np.max(np.abs(np.diff(t) - step)) > 1e-6 * step + 1e-12 * np.max(np.abs(t)):
         raise ExportError(f"{source}: the time column is not uniformly spaced at {step:g} s")
-    methods = {m["name"]: m for m in scenario.get("method", [])}
-    if "plant" not in scenario or name not in methods:
+    methods = {m.name: m for m in scenario.methods}
+    if scenario.plant is None or name not in methods:
         raise ExportError(f"{run_dir / 'scenario.json'}: no [plant] or no method {name!r}")
-    plant = scenario["plant"]
-    params = {**plant.get("parameters", {}), **methods[name].get("parameters", {})}
+    plant = scenario.plant
+    params = {**plant.parameters, **methods[name].parameters}
     return Kept(run_dir, name, j, final, t, cols["x_r"], u_ff, cols.get("x_d"),
                 float(entry["iterations"][j - 1]["e_rms"]), step, plant,
-                _replay_parameters(plant, params, scenario.get("run", {}), j), source)
+                _replay_parameters(plant, params, scenario.run, j), source)
 
 
-def _replay_parameters(plant: dict, params: dict, run: dict, j: int) -> dict:
+def _replay_parameters(plant: PlantSpec, params: dict, run: RunSpec, j: int) -> dict:
     """The plant's parameters in iteration j, with the master's noise seed (base + j - 1)."""
     md = _plant_description(plant)
     variables = {v.name: v for v in md.modelVariables}
     out = dict(params)
-    if run.get("fresh_noise", True) and "noise_seed" in variables:
+    if run.fresh_noise and "noise_seed" in variables:
         out["noise_seed"] = noise_seed_for(params, variables, j)
     return out
 
 
 # ---- the plant the run used ----
 
-def plant_fmu(plant: dict, fmi_version: int | None = None) -> Path:
+def plant_fmu(plant: PlantSpec, fmi_version: int | None = None) -> Path:
     """The run's plant FMU; a bundled plant in the FMI version asked for."""
-    spec = plant["fmu"]
+    spec = plant.fmu
     if spec.startswith("bundled:"):
-        return resolve_fmu(spec, fmi_version or plant.get("fmi_version", 2))
+        return resolve_fmu(spec, fmi_version or plant.fmi_version)
     path = Path(spec)
     if not path.exists():
         raise ExportError(f"the run's plant FMU {path} is not found")
     return path
 
 
-def _plant_description(plant: dict):
+def _plant_description(plant: PlantSpec):
     from fmpy import read_model_description
     return read_model_description(str(plant_fmu(plant)), validate=False)
 

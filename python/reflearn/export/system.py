@@ -38,8 +38,8 @@ def _wiring(kept: Kept) -> Wiring:
     if md.fmiVersion != "2.0":
         raise ExportError(f"{path}: FMI {md.fmiVersion}; a system for fmpy's SSP support and libcosim needs FMI 2.0")
     variables = {v.name: v for v in md.modelVariables}
-    m = kept.plant.get("map", {})
-    vmap = VariableMap({s: e["name"] for s, e in m.items()}, {s: e["scale"] for s, e in m.items() if "scale" in e})
+    m = kept.plant.map
+    vmap = VariableMap({s: e.name for s, e in m.items()}, {s: e.scale for s, e in m.items() if e.scale is not None})
     links = []
     try:
         for sig, required in (("x_r", True), ("u_ff", False)):

@@ -27,9 +27,10 @@ def excitation(n: int, step: float, rms: float, cutoff: float, seed: int) -> np.
     return rms * band / np.std(band)
 
 
-def identify_channel(plant, base: dict, channel: str, probe: np.ndarray, opts: dict,
+def identify_channel(plant, base: dict, channel: str, probe: np.ndarray, opts,
                      known: FirModel | None = None) -> tuple[FirModel, dict]:
-    """One run with `probe` added to input `channel`; FIR model and measured FRF of channel -> x.
+    """One run with `probe` added to input `channel`; FIR model and measured FRF of channel -> x
+    (opts: the scenario's [identify], its n_taps and gamma).
     `known`: the model of the x_r channel, whose response to base["x_r"] is taken off x first."""
     inputs = {k: np.array(v, float) for k, v in base.items()}
     inputs[channel] = inputs.get(channel, np.zeros_like(probe)) + probe
@@ -37,7 +38,7 @@ def identify_channel(plant, base: dict, channel: str, probe: np.ndarray, opts: d
     if known is not None:
         x = x - known.predict(inputs["x_r"])
     u = inputs[channel]
-    taps = fit_fir(u, x, int(opts["n_taps"]), gamma=opts["gamma"])
+    taps = fit_fir(u, x, int(opts.n_taps), gamma=opts.gamma)
     frf = measured_response(u, x, plant.step)
     model = FirModel(taps, plant.step, input=channel, input_unit="um" if channel == "x_r" else "V")
     pred = model.predict(u) + x[0]
@@ -52,21 +53,21 @@ def _median_coherence(frf: dict, model: FirModel) -> float:
     return float(np.median(frf["coherence"][band]))
 
 
-def identify_plant(plant, resolved: dict, out: Path) -> tuple[dict, dict]:
-    """Identify `plant` with `resolved`'s [identify] options (scenario.parse fills its defaults) on
-    its trajectory range; writes the models to `out`; returns ({channel: (model, frf)}, summary)."""
-    opts = dict(resolved["identify"])
-    traj = resolved["trajectory"]
-    t, x_nurbs = random_nurbs(NurbsSpec(seed=int(opts["seed"]), duration=opts["duration"], sample_time=plant.step,
-                                        low=traj["low"], high=traj["high"], max_speed=traj["max_speed"]))
+def identify_plant(plant, resolved, out: Path) -> tuple[dict, dict]:
+    """Identify `plant` with the [identify] options of `resolved` (a scenario.Scenario: parse fills their
+    defaults) on its trajectory range; writes the models to `out`; returns ({channel: (model, frf)}, summary)."""
+    opts = resolved.identify
+    traj = resolved.trajectory
+    t, x_nurbs = random_nurbs(NurbsSpec(seed=int(opts.seed), duration=opts.duration, sample_time=plant.step,
+                                        low=traj.low, high=traj.high, max_speed=traj.max_speed))
     n = len(t)
     models = {"x_r": identify_channel(plant, {"x_r": x_nurbs}, "x_r",
-                                      excitation(n, plant.step, opts["noise_rms"], opts["noise_cutoff"], 1), opts)}
+                                      excitation(n, plant.step, opts.noise_rms, opts.noise_cutoff, 1), opts)}
     if "u_ff" in plant.inputs:
-        probe = excitation(n, plant.step, opts["uff_noise_rms"], opts["noise_cutoff"], 2) + excitation(
-            n, plant.step, opts["uff_low_rms"], opts["uff_low_cutoff"], 3)
+        probe = excitation(n, plant.step, opts.uff_noise_rms, opts.noise_cutoff, 2) + excitation(
+            n, plant.step, opts.uff_low_rms, opts.uff_low_cutoff, 3)
         models["u_ff"] = identify_channel(plant, {"x_r": x_nurbs}, "u_ff", probe, opts, known=models["x_r"][0])
     out.mkdir(parents=True, exist_ok=True)
     summary = {ch: {**m.summary(), "file": str(m.save(out / ch, frf))} for ch, (m, frf) in models.items()}
-    atomic_write_text(out / "identify.json", json.dumps({"options": opts, "channels": summary}, indent=2, default=float))
+    atomic_write_text(out / "identify.json", json.dumps({"options": opts.to_dict(), "channels": summary}, indent=2, default=float))
     return models, summary

@@ -21,6 +21,7 @@ import statistics
 import subprocess
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -200,10 +201,10 @@ def bench_hybrid(duration: float, tmp: Path, log) -> dict:
     path = Path(__file__).resolve().parents[3] / "scenarios" / "hybrid.toml"
     over = [f'run.out="{tmp / "hybrid"}"', f"trajectory.duration={duration}", 'run.signals="npz"']
     resolved = scenario.load(path, over)
-    resolved["method"] = [m for m in resolved["method"] if m["name"] == "Hybrid"]
+    resolved = replace(resolved, methods=tuple(m for m in resolved.methods if m.name == "Hybrid"))
     t0 = time.perf_counter()
-    plant = make_plant(resolved["plant"])
-    model_dir = ensure_model(resolved, resolved["method"][0], plant, log=log).path
+    plant = make_plant(resolved.plant)
+    model_dir = ensure_model(resolved, resolved.methods[0], plant, log=log).path
     meta = json.loads((model_dir / "model.json").read_text())
     t1 = time.perf_counter()
     root = run_scenario(resolved, quiet=True)

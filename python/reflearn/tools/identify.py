@@ -15,11 +15,12 @@ import numpy as np
 
 from ..ident.experiment import identify_plant
 from ..report import save_figure
+from ..scenario import Scenario
 from ..wiring import make_plant
 
-def identify(resolved: dict, out: Path, plot: bool = True) -> dict:
+def identify(resolved: Scenario, out: Path, plot: bool = True) -> dict:
     """Run the identification of `resolved`'s plant; writes the models (and bode.png) to `out`."""
-    plant = make_plant(resolved["plant"])
+    plant = make_plant(resolved.plant)
     try:
         models, summary = identify_plant(plant, resolved, out)
     finally:

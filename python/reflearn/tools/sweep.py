@@ -193,11 +193,11 @@ def expand(grid: list[str] = (), random: list[str] = (), samples: int | None = N
 
 
 # ---------------- running one case (a Dask task) ----------------
-def _resolve(scenario_path: str, overrides: list[str], case_dir: str) -> dict:
+def _resolve(scenario_path: str, overrides: list[str], case_dir: str) -> scenario.Scenario:
     return scenario.load(scenario_path, [*overrides, f"run.out={json.dumps(str(case_dir))}"])
 
 
-def is_finished(case_dir: str | Path, resolved: dict) -> bool:
+def is_finished(case_dir: str | Path, resolved: scenario.Scenario) -> bool:
     """Does case_dir hold a finished run of exactly this resolved scenario?"""
     case_dir = Path(case_dir)
     try:
@@ -206,7 +206,7 @@ def is_finished(case_dir: str | Path, resolved: dict) -> bool:
         return False
     entries = metrics.get("methods", {})
     return (metrics.get("scenario_sha256") == scenario.digest(resolved) and (case_dir / "report.md").exists()
-            and all(m["name"] in entries and entries[m["name"]].get("status") != "running" for m in resolved["method"]))
+            and all(m.name in entries and entries[m.name].get("status") != "running" for m in resolved.methods))
 
 
 def run_case(scenario_path: str, overrides: list[str], case_dir: str) -> dict:
@@ -235,20 +235,20 @@ def prepare(scenario_path: str, base: list[str]) -> list[str]:
     fmubuild.build_all(log=lambda *_: None)
     resolved = scenario.load(scenario_path, list(base))
     notes = []
-    for method in resolved["method"]:
-        if method["generator"] not in ("dnn", "forward_dnn") or not method["model"]:
+    for method in resolved.methods:
+        if method.generator not in ("dnn", "forward_dnn") or not method.model:
             continue
-        kind = "inverse" if method["generator"] == "dnn" else "forward"
-        plant = make_plant(resolved["plant"], method["parameters"], file=scenario_path)
+        kind = "inverse" if method.generator == "dnn" else "forward"
+        plant = make_plant(resolved.plant, method.parameters, file=scenario_path)
         if kind == "forward":
             plant = open_loop_plant(resolved, plant, scenario_path)
-        meta = Path(method["model"]) / "model.json"
+        meta = Path(method.model) / "model.json"
         if not meta.exists():
             ensure_model(resolved, method, plant, kind=kind, log=lambda *_: None)
-            notes.append(f"trained {method['model']} on the unswept scenario")
+            notes.append(f"trained {method.model} on the unswept scenario")
         elif kind == "inverse" and json.loads(meta.read_text()).get("key") != json.loads(
                 json.dumps(model_key(resolved, plant))):
-            notes.append(f"warning: {method['model']} was not trained on the unswept scenario; the cases use it "
+            notes.append(f"warning: {method.model} was not trained on the unswept scenario; the cases use it "
                          "as it is (remove it to retrain)")
         plant.close()
     return list(dict.fromkeys(notes))
@@ -284,7 +284,7 @@ def run_sweep(scenario_path, grid=(), random=(), samples=None, seed=0, base=(), 
     scenario_path = str(Path(scenario_path).resolve())
     base = list(base)
     nominal = scenario.load(scenario_path, base)            # checks the file and the --set keys
-    out = Path(out or Path("results") / f"sweep_{nominal['run']['name']}").resolve()
+    out = Path(out or Path("results") / f"sweep_{nominal.run.name}").resolve()
     cases = expand(grid, random, samples, seed, base)
     for c in cases:
         c["dir"] = str(out / "cases" / c["id"])
@@ -331,7 +331,7 @@ def run_sweep(scenario_path, grid=(), random=(), samples=None, seed=0, base=(), 
                                                "error": results[c["id"]]["error"]} for c in cases]})
     paths = write_table(rows, out)
     paths += write_plots(rows, histories, [k for k in cases[0]["varied"]], out)
-    paths.append(write_summary(rows, cases, out, nominal["run"]["name"]))
+    paths.append(write_summary(rows, cases, out, nominal.run.name))
     return {"out": out, "cases": cases, "rows": rows, "paths": paths,
             "ran": [c["id"] for c in todo if not results[c["id"]].get("skipped")],
             "skipped": [i for i, r in results.items() if r.get("skipped")],

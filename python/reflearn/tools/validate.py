@@ -260,7 +260,8 @@ def _predictions(rep: Report, path: Path, found: dict, step: float | None, timeo
                 if kind == "ilc_reference":
                     c = p_type_factor(opts, g, g.sample_time)
                 else:
-                    method = {"name": label, "learner": kind, "learner_options": {**opts, "model": str(Path(tmp) / "x_r")}}
+                    method = scenario.MethodSpec(name=label, learner=kind,
+                                                 learner_options={**opts, "model": str(Path(tmp) / "x_r")})
                     c = make_learner(method, g.sample_time, "validate").convergence(g)
                 rep.identified["predicted"][label] = {k: c[k] for k in ("max_factor", "at_hz", "predicted")}
     except (FmuError, ScenarioError, ValueError) as e:

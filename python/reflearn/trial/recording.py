@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..scenario import RecordingSpec
+
 SIGNAL_ORDER = ("time", "x", "x_r", "u")
 
 
@@ -65,20 +67,20 @@ class Recording:
 
 # ---------------- reading ----------------
 
-def read(path: str | Path, spec: dict) -> Recording:
+def read(path: str | Path, spec: RecordingSpec) -> Recording:
     """Read a recording as data (CSV / text or .mat) with the columns and units of `spec`
     (a resolved [trial.recording]); checks NaN, Inf, empty cells and the time column."""
     path = Path(path)
     if not path.is_file():
         raise RecordingError(path, None, "no such file")
     raw = path.read_bytes()
-    wanted = {sig: spec[sig] for sig in SIGNAL_ORDER if sig in spec}
+    wanted = {sig: spec.columns[sig] for sig in SIGNAL_ORDER if sig in spec.columns}
     if raw[:128].lstrip().startswith(b"MATLAB") or path.suffix.lower() == ".mat":
         values, locate = _read_mat(path, wanted)
     else:
         values, locate = _read_text(path, raw, wanted)
-    rec = Recording(path, {}, {sig: e["name"] for sig, e in wanted.items()}, 0.0,
-                    hashlib.sha256(raw).hexdigest(), locate, {sig: (e["unit"], e["scale"]) for sig, e in wanted.items()})
+    rec = Recording(path, {}, {sig: e.name for sig, e in wanted.items()}, 0.0,
+                    hashlib.sha256(raw).hexdigest(), locate, {sig: (e.unit, e.scale) for sig, e in wanted.items()})
     n = None
     for sig, v in values.items():
         bad = ~np.isfinite(v)
@@ -88,13 +90,13 @@ def read(path: str | Path, spec: dict) -> Recording:
         if n is not None and len(v) != n:
             raise rec.error(sig, f"{len(v)} samples, but {rec.columns['x']!r} has {n}")
         n = len(v)
-        rec.signals[sig] = v * wanted[sig]["scale"]
+        rec.signals[sig] = v * wanted[sig].scale
     if n is None or n < 3:
         raise rec.error("x", f"{n or 0} samples: not a recording")
     if "time" in rec.signals:
         rec.sample_time = _check_time(rec)
     else:
-        rec.sample_time = float(spec["sample_time"])
+        rec.sample_time = float(spec.sample_time)
     return rec
 
 
@@ -108,7 +110,7 @@ def _read_text(path: Path, raw: bytes, wanted: dict) -> tuple[dict, list]:
     except UnicodeDecodeError:
         text = raw.decode("latin-1")
     lines = text.splitlines()
-    names = [e["name"] for e in wanted.values()]
+    names = [e.name for e in wanted.values()]
     header, delimiter = None, None
     for i, line in enumerate(lines[:200]):
         for d in (",", ";", "\t", None):
@@ -131,14 +133,14 @@ def _read_text(path: Path, raw: bytes, wanted: dict) -> tuple[dict, list]:
             continue
         cells = _split(s, delimiter) if s else []
         for sig, e in wanted.items():
-            j = index[e["name"]]
+            j = index[e.name]
             cell = cells[j] if j < len(cells) else ""
             if not cell:
-                raise RecordingError(path, e["name"], f"no value at line {lineno}: a gap in the recording")
+                raise RecordingError(path, e.name, f"no value at line {lineno}: a gap in the recording")
             try:
                 cols[sig].append(float(cell))
             except ValueError:
-                raise RecordingError(path, e["name"], f"{cell[:40]!r} at line {lineno} is not a number") from None
+                raise RecordingError(path, e.name, f"{cell[:40]!r} at line {lineno} is not a number") from None
         locate.append(f"line {lineno}")
     return {sig: np.asarray(v, float) for sig, v in cols.items()}, locate
 
@@ -155,12 +157,12 @@ def _read_mat(path: Path, wanted: dict) -> tuple[dict, list]:
             from None
     out = {}
     for sig, e in wanted.items():
-        if e["name"] not in data:
+        if e.name not in data:
             found = ", ".join(k for k in data if not k.startswith("__")) or "none"
-            raise RecordingError(path, e["name"], f"no such variable (variables: {found})")
-        v = data[e["name"]]
+            raise RecordingError(path, e.name, f"no such variable (variables: {found})")
+        v = data[e.name]
         if not isinstance(v, np.ndarray) or v.dtype.kind not in "fiub" or (v.ndim > 1 and min(v.shape) > 1):
-            raise RecordingError(path, e["name"], "not a numeric vector")
+            raise RecordingError(path, e.name, "not a numeric vector")
         out[sig] = np.asarray(v, float).ravel()
     n = max(len(v) for v in out.values())
     return out, [f"sample {i + 1}" for i in range(n)]

@@ -26,7 +26,7 @@ from ..report import write_report
 from ..roles import IdentityGenerator, IterationRecord, LearningStopped
 from ..metrics import tracking_metrics
 from ..results import atomic_write_text, write_json, write_npz, write_signals
-from ..scenario import ScenarioError
+from ..scenario import Scenario, ScenarioError, TrialSpec
 from ..trajectories import NurbsSpec, random_nurbs
 from ..wiring import generator_fmu, make_learner, make_trajectory
 from . import limits, recording, tables
@@ -41,18 +41,17 @@ def _say(msg: str) -> None:
     print(msg, flush=True)
 
 
-def load_trial_scenario(path, overrides=()) -> dict:
+def load_trial_scenario(path, overrides=()) -> Scenario:
     resolved = scenario.load(path, list(overrides))
-    if "trial" not in resolved:
+    if resolved.trial is None:
         raise ScenarioError(path, "trial", "missing section [trial]: `reflearn trial` needs the stage's sample time, "
                             "recording columns and limits")
     return resolved
 
 
-def _prepare(resolved: dict, x_r: np.ndarray) -> tuple[tables.Table, list[str], limits.Clamped]:
-    trial = resolved["trial"]
-    lim = trial["limits"]
-    clamped, where = limits.clamp(x_r, trial["sample_time"], lim["stroke"], lim["max_rate"])
+def _prepare(resolved: Scenario, x_r: np.ndarray) -> tuple[tables.Table, list[str], limits.Clamped]:
+    trial = resolved.trial
+    clamped, where = limits.clamp(x_r, trial.sample_time, trial.limits.stroke, trial.limits.max_rate)
     table, text = tables.make_table(clamped, trial)
     return table, text, where
 
@@ -60,7 +59,7 @@ def _prepare(resolved: dict, x_r: np.ndarray) -> tuple[tables.Table, list[str], 
 def _write_reference(folder: TrialFolder, resolved, method: str, trial_no: int, x_r: np.ndarray, note: str):
     table, text, where = _prepare(resolved, x_r)
     stem = folder.reference_stem(method, trial_no)
-    paths = tables.write(stem.parent, stem.name, table, text, resolved["trial"],
+    paths = tables.write(stem.parent, stem.name, table, text, resolved.trial,
                          {"method": method, "trial": trial_no, "note": note, "clamped": where.describe()})
     return table, where, paths
 
@@ -69,35 +68,34 @@ def _write_reference(folder: TrialFolder, resolved, method: str, trial_no: int, 
 
 def start(scenario_path, out, model=None, overrides=()) -> int:
     resolved = load_trial_scenario(scenario_path, overrides)
-    trial = resolved["trial"]
-    ts = trial["sample_time"]
+    ts = resolved.trial.sample_time
     folder = TrialFolder(out)
     if folder.exists():
         raise TrialError(f"{folder.root}: already holds a trial ({_where_text(folder)}): "
                          "go on with `reflearn trial update`, or start in another --out")
-    t, x_d = make_trajectory(resolved["trajectory"], ts, scenario_path)
+    t, x_d = make_trajectory(resolved.trajectory, ts, scenario_path)
     first_refs = {}
-    for i, method in enumerate(resolved["method"]):
-        if method["generator"] not in TRIAL_GENERATORS:
-            raise ScenarioError(scenario_path, f"method[{i}].generator", f"{method['generator']!r}: a stage driven "
+    for i, method in enumerate(resolved.methods):
+        if method.generator not in TRIAL_GENERATORS:
+            raise ScenarioError(scenario_path, f"method[{i}].generator", f"{method.generator!r}: a stage driven "
                                 "through its wave generator takes x_r only (generator identity, dnn or fmu)")
-        if method["learner"] == "ilc_uff":
+        if method.learner == "ilc_uff":
             raise ScenarioError(scenario_path, f"method[{i}].learner", "ilc_uff needs a u_ff input: a stage driven "
                                 "through its wave generator takes x_r only")
         generator = _generator(method, model, ts, scenario_path, i)
         learner = make_learner(method, ts, scenario_path)
         command = learner.start(t, x_d, generator.generate(t, x_d))
-        first_refs[method["name"]] = (learner, command)
+        first_refs[method.name] = (learner, command)
     folder.root.mkdir(parents=True, exist_ok=True)
     write_npz(folder.root / "trajectory.npz", {"t": t, "x_d": x_d})
-    write_json(folder.root / "scenario.json", resolved)
+    write_json(folder.root / "scenario.json", resolved.to_dict())
     lines = []
-    for method in resolved["method"]:
-        name = method["name"]
+    for method in resolved.methods:
+        name = method.name
         learner, command = first_refs[name]
         table, where, paths = _write_reference(folder, resolved, name, 1, command.x_r, "first reference")
         entry = {"iterations": [], "status": "running", "trials": []}
-        if method["generator"] == "dnn":
+        if method.generator == "dnn":
             entry["model"] = str(Path(_model_dir(method, model, scenario_path, 0)).resolve())
         state = {"method": name, "trials_done": 0, "status": "learning", "message": "", "best": None,
                  "recordings": [], "entry": entry, "next_clamped": where.to_json()}
@@ -105,8 +103,9 @@ def start(scenario_path, out, model=None, overrides=()) -> int:
         lines.append(f"{name}: play {paths[0]} ({len(table.values)} samples at {1 / ts:g} Hz, "
                      f"{table.lead_in} lead-in, {table.lead_out} lead-out; {where.describe()})")
     _write_metrics(folder, resolved)
-    write_json(folder.meta_path, {"format": FORMAT, "scenario": resolved, "scenario_sha256": scenario.digest(resolved),
-                                  "sample_time": ts, "samples": len(t), "methods": [m["name"] for m in resolved["method"]]})
+    write_json(folder.meta_path, {"format": FORMAT, "scenario": resolved.to_dict(),
+                                  "scenario_sha256": scenario.digest(resolved), "sample_time": ts, "samples": len(t),
+                                  "methods": [m.name for m in resolved.methods]})
     for line in lines:
         _say(line)
     _say(f"then: reflearn trial update {folder.root} RECORDING" + ("" if len(lines) == 1 else " --method NAME"))
@@ -114,7 +113,7 @@ def start(scenario_path, out, model=None, overrides=()) -> int:
 
 
 def _model_dir(method, model, file, i):
-    d = model or method["model"]
+    d = model or method.model
     if not d:
         raise ScenarioError(file, f"method[{i}].model", "generator 'dnn' on a real stage needs its model: train it with "
                             "`reflearn train SCENARIO --from-recordings DIR` and give it with --model DIR/model "
@@ -123,9 +122,9 @@ def _model_dir(method, model, file, i):
 
 
 def _generator(method, model, ts, file, i):
-    if method["generator"] == "identity":
+    if method.generator == "identity":
         return IdentityGenerator()
-    if method["generator"] == "dnn":
+    if method.generator == "dnn":
         return DnnGenerator(_model_dir(method, model, file, i))
     return generator_fmu(method, ts, None, file)
 
@@ -155,8 +154,8 @@ def update(root, recording_path, method: str | None = None) -> int:
 
 
 def _update(folder: TrialFolder, meta: dict, path: Path, method: str | None) -> int:
-    resolved = meta["scenario"]
-    trial = resolved["trial"]
+    resolved = Scenario.from_dict(meta["scenario"], folder.meta_path)
+    trial = resolved.trial
     name = _pick_method(meta, method, folder.root)
     state = folder.state(name)
     k = state["trials_done"] + 1
@@ -166,11 +165,11 @@ def _update(folder: TrialFolder, meta: dict, path: Path, method: str | None) -> 
                          f"({state['message']}); its last reference is the best so far: "
                          f"{folder.reference_stem(name, k)}.txt. Start again with `reflearn trial start`")
     arrays = folder.arrays(name, state)
-    ts = trial["sample_time"]
-    table = tables.Table(np.array([]), int(round(trial["lead_in"] / ts)), int(round(trial["lead_out"] / ts)), ts)
+    ts = trial.sample_time
+    table = tables.Table(np.array([]), int(round(trial.lead_in / ts)), int(round(trial.lead_out / ts)), ts)
     table.values = _full(arrays["x_r_next"], table)
     rec, al, sig, data_sha = _checked_recording(folder, name, k, path, state, table, trial, expects)
-    spec = next(m for m in resolved["method"] if m["name"] == name)
+    spec = resolved.method(name)
     t, x_d = folder.trajectory()
     m = tracking_metrics(sig["x"], x_d)
     outcome = _learn(spec, resolved, state, arrays, k, t, x_d, table.core, sig["x"], m, path, rec)
@@ -183,14 +182,14 @@ def _update(folder: TrialFolder, meta: dict, path: Path, method: str | None) -> 
 def _checked_recording(folder, name, k, path, state, table, trial, expects):
     """The recording of trial k, read, checked (new, long enough, aligned, not saturated, not an
     older trial's) and resampled onto the reference's samples: (rec, alignment, signals, digest)."""
-    rec = recording.read(path, trial["recording"])
+    rec = recording.read(path, trial.recording)
     for used in state["recordings"]:
         if used["sha256"] == rec.sha256:
             raise TrialError(f"{path}: the same file as the recording of trial {used['trial']} ({used['file']}); {expects}")
-    ts = trial["sample_time"]
+    ts = trial.sample_time
     recording.check_length(rec, (len(table.core) - 1) * ts)
     al = _align_to_this_trial(folder, name, k, rec, table, trial, expects)
-    recording.check_saturation(rec, al, table.values, ts, trial["saturation_time"])
+    recording.check_saturation(rec, al, table.values, ts, trial.saturation_time)
     sig = recording.resample(rec, al, table.core_times())
     _check_positions_are_new(folder, name, k, rec, sig, expects)
     data_sha = recording.data_digest(sig)
@@ -213,17 +212,17 @@ class _Outcome:
 def _learn(spec, resolved, state, arrays, k, t, x_d, played, x, m, path, rec) -> _Outcome:
     """The next reference after trial k: the learner's update, or the best so far when the error
     grew beyond trial.max_growth or the learner stopped, or this one when it converged."""
-    trial = resolved["trial"]
-    learner = make_learner(spec, trial["sample_time"], "trial.json")
+    trial = resolved.trial
+    learner = make_learner(spec, trial.sample_time, "trial.json")
     learner.set_state(learner_state(state, arrays))
     best, best_x_r = state["best"], arrays["best_x_r"]
     if best is None or m["e_rms"] < best["e_rms"]:
         best, best_x_r = {"trial": k, "e_rms": m["e_rms"]}, played
-    threshold = resolved["run"]["threshold"]
+    threshold = resolved.run.threshold
     kept = f"the next reference is the best so far, of trial {best['trial']} (e_rms {best['e_rms']:.4g} um)"
-    if state["best"] is not None and m["e_rms"] > trial["max_growth"] * state["best"]["e_rms"]:
+    if state["best"] is not None and m["e_rms"] > trial.max_growth * state["best"]["e_rms"]:
         message = (f"{path}: column {rec.columns['x']!r}: e_rms {m['e_rms']:.4g} um in trial {k} grew beyond "
-                   f"{trial['max_growth']:g} x the best so far ({state['best']['e_rms']:.4g} um, trial "
+                   f"{trial.max_growth:g} x the best so far ({state['best']['e_rms']:.4g} um, trial "
                    f"{state['best']['trial']}, trial.max_growth); {kept}")
         return _Outcome("stopped", message, best_x_r, best, best_x_r, learner)
     if threshold > 0 and m["e_rms"] < threshold:
@@ -241,7 +240,7 @@ def _record_trial(folder, resolved, name, state, arrays, o: _Outcome, recorded, 
     """Trial k into DIR: its signals, the next reference, the final reference, then the state
     (atomically, last), metrics.json and the report. Returns the next reference's files."""
     k = recorded["trial"]
-    folder.run_folder(resolved["run"]["signals"]).write_iteration(name, k, t, x_d, played, None, x)
+    folder.run_folder(resolved.run.signals).write_iteration(name, k, t, x_d, played, None, x)
     next_table, where, paths = _write_reference(folder, resolved, name, k + 1, o.next_x_r,
                                                 f"after trial {k}" if o.status == "learning" else o.message)
     write_signals(folder.method_dir(name) / "final_reference.csv",
@@ -284,16 +283,16 @@ def _say_outcome(name, k, m, al, rec, o: _Outcome, paths, where) -> int:
 def _align_to_this_trial(folder, name, k, rec, table, trial, expects) -> recording.Alignment:
     """The trigger offset of a recording of trial k. With a recorded set point, the set point must
     be trial k's reference; one that is an older trial's reference is refused as such."""
-    ts = trial["sample_time"]
+    ts = trial.sample_time
     try:
-        al, failed = recording.align(rec, table.values, ts, trial["trigger_window"], trial["recording"]["offset"]), None
+        al, failed = recording.align(rec, table.values, ts, trial.trigger_window, trial.recording.offset), None
     except recording.RecordingError as e:
         al, failed = None, e
     if "x_r" not in rec.signals:
         if failed:
             raise failed
         return al
-    res_um = trial["table_resolution"] * tables.um_per_unit(trial)
+    res_um = trial.table_resolution * tables.um_per_unit(trial)
     tol = max(10 * res_um, 1e-6 * float(np.ptp(table.values)), 1e-9)
     if al is not None and al.residual_rms <= tol:
         return al
@@ -303,7 +302,7 @@ def _align_to_this_trial(folder, name, k, rec, table, trial, expects) -> recordi
         signals = run.read_iteration(name, j)
         old.values = _full(signals["x_r"], old)
         try:
-            al_j = recording.align(rec, old.values, ts, trial["trigger_window"])
+            al_j = recording.align(rec, old.values, ts, trial.trigger_window)
         except recording.RecordingError:
             continue
         if al_j.residual_rms <= tol:
@@ -336,32 +335,32 @@ def _check_positions_are_new(folder, name, k, rec, sig, expects):
 
 # ---------------- metrics, report, status ----------------
 
-def _write_metrics(folder: TrialFolder, resolved: dict) -> None:
+def _write_metrics(folder: TrialFolder, resolved: Scenario) -> None:
     methods = {}
-    for m in resolved["method"]:
-        methods[m["name"]] = folder.state(m["name"])["entry"]
+    for m in resolved.methods:
+        methods[m.name] = folder.state(m.name)["entry"]
     folder.run_folder().write_metrics({
-        "name": resolved["run"]["name"], "description": resolved["run"]["description"],
+        "name": resolved.run.name, "description": resolved.run.description,
         "scenario_sha256": scenario.digest(resolved), "plant": "a real stage (trials from recordings)",
-        "step": resolved["trial"]["sample_time"], "samples": int(len(folder.trajectory()[0])),
+        "step": resolved.trial.sample_time, "samples": int(len(folder.trajectory()[0])),
         "noise_floor_rms": None, "methods": methods})
 
 
-def _write_report(folder: TrialFolder, resolved: dict) -> None:
+def _write_report(folder: TrialFolder, resolved: Scenario) -> None:
     path = write_report(folder.root)
     lines = ["", "## Trials", "",
              "| method | trial | recording | trigger offset [ms] | aligned on | e_rms [um] | next reference |",
              "|---|---|---|---|---|---|---|"]
     notes = []
-    for m in resolved["method"]:
-        entry = folder.state(m["name"])["entry"]
+    for m in resolved.methods:
+        entry = folder.state(m.name)["entry"]
         for info, it in zip(entry["trials"], entry["iterations"]):
             clamped = limits.Clamped(info["next_clamped"]["stroke"], info["next_clamped"]["rate"],
                                      info["next_clamped"]["max_change_um"])
-            lines.append(f"| {m['name']} | {info['trial']} | {Path(info['file']).name} | {info['offset_s'] * 1e3:+.4g} | "
+            lines.append(f"| {m.name} | {info['trial']} | {Path(info['file']).name} | {info['offset_s'] * 1e3:+.4g} | "
                          f"{info['aligned_on']} | {it['e_rms']:.4g} | {info['next_reference']} |")
             if clamped.any:
-                notes.append(f"- {m['name']}, reference after trial {info['trial']}: {clamped.describe()}")
+                notes.append(f"- {m.name}, reference after trial {info['trial']}: {clamped.describe()}")
     lines += [""] + (notes or ["No reference was clamped to the stage's limits."]) + [""]
     atomic_write_text(path, path.read_text() + "\n".join(lines))
 
@@ -378,10 +377,11 @@ def _where_text(folder: TrialFolder) -> str:
 def status(root) -> int:
     folder = TrialFolder(root)
     meta = folder.meta()
-    trial = meta["scenario"]["trial"]
-    _say(f"{folder.root}: {meta['scenario']['run']['name']}, reference of {meta['samples']} samples at "
-         f"{1 / meta['sample_time']:g} Hz, lead-in {trial['lead_in'] * 1e3:g} ms, trigger window "
-         f"+-{trial['trigger_window'] * 1e3:g} ms")
+    resolved = Scenario.from_dict(meta["scenario"], folder.meta_path)
+    trial = resolved.trial
+    _say(f"{folder.root}: {resolved.run.name}, reference of {meta['samples']} samples at "
+         f"{1 / meta['sample_time']:g} Hz, lead-in {trial.lead_in * 1e3:g} ms, trigger window "
+         f"+-{trial.trigger_window * 1e3:g} ms")
     for name in meta["methods"]:
         st = folder.state(name)
         k = st["trials_done"]
@@ -410,24 +410,24 @@ def status(root) -> int:
 def excite(scenario_path, out, overrides=()) -> int:
     """The excitation tables of [dnn] (NURBS seeds, durations; x_r = x_d) in OUT, and excite.json."""
     resolved = load_trial_scenario(scenario_path, overrides)
-    trial, cfg = resolved["trial"], resolved["dnn"]
-    ts = trial["sample_time"]
+    trial, cfg = resolved.trial, resolved.dnn
+    ts = trial.sample_time
     out = Path(out)
     if (out / "excite.json").exists():
         raise TrialError(f"{out}: already holds excitation tables (excite.json): use another --out")
     entries, arrays = [], {}
-    for seed in cfg["train_seeds"]:
-        _, x = random_nurbs(NurbsSpec(seed=int(seed), duration=cfg["train_duration"], sample_time=ts))
+    for seed in cfg.train_seeds:
+        _, x = random_nurbs(NurbsSpec(seed=int(seed), duration=cfg.train_duration, sample_time=ts))
         table, text, where = _prepare(resolved, x)
         stem = f"seed_{int(seed):04d}"
         paths = tables.write(out, stem, table, text, trial, {"seed": int(seed), "clamped": where.describe()})
         arrays[f"x_r_{int(seed)}"] = table.core
         entries.append({"seed": int(seed), "table": paths[0].name, "recording": f"recordings/{stem}.csv",
                         "clamped": where.to_json()})
-        _say(f"{paths[0]}: NURBS seed {seed}, {cfg['train_duration']:g} s ({where.describe()})")
+        _say(f"{paths[0]}: NURBS seed {seed}, {cfg.train_duration:g} s ({where.describe()})")
     write_npz(out / "excite.npz", arrays)
     write_json(out / "excite.json", {"format": EXCITE_FORMAT, "scenario_sha256": scenario.digest(resolved),
-                                     "sample_time": ts, "duration": cfg["train_duration"], "trial": trial,
+                                     "sample_time": ts, "duration": cfg.train_duration, "trial": trial.to_dict(),
                                      "tables": entries})
     (out / "recordings").mkdir(exist_ok=True)
     _say(f"play each table, save its recording as {out / 'recordings'}/seed_NNNN.csv (or .mat), then: "
@@ -435,7 +435,7 @@ def excite(scenario_path, out, overrides=()) -> int:
     return 0
 
 
-def excitation_data(resolved: dict, root, log=print) -> tuple[dict, list[dict]]:
+def excitation_data(resolved: Scenario, root, log=print) -> tuple[dict, list[dict]]:
     """The DNN's training data from the recordings of `trial excite`'s tables: ({"x": [...], "x_r": [...]}
     on the reference's sample grid, and one record per recording: seed, file, sha256, trigger offset)."""
     root = Path(root)
@@ -445,12 +445,13 @@ def excitation_data(resolved: dict, root, log=print) -> tuple[dict, list[dict]]:
     meta = json.loads(path.read_text())
     if meta.get("format") != EXCITE_FORMAT:
         raise TrialError(f"{path}: format {meta.get('format')!r}, expected {EXCITE_FORMAT!r}")
-    trial = resolved["trial"]
-    if "trial" not in resolved or abs(meta["sample_time"] - trial["sample_time"]) > 1e-15:
+    trial = resolved.trial
+    if trial is None or abs(meta["sample_time"] - trial.sample_time) > 1e-15:
         raise TrialError(f"{path}: tables at sample time {meta['sample_time']} s, the scenario's trial.sample_time is "
-                         f"{trial['sample_time']} s")
+                         f"{trial.sample_time} s")
     ts = meta["sample_time"]
-    lead_in, lead_out = int(round(meta["trial"]["lead_in"] / ts)), int(round(meta["trial"]["lead_out"] / ts))
+    tabled = TrialSpec.from_dict(meta["trial"], path, "trial.")      # [trial] as the tables were written
+    lead_in, lead_out = int(round(tabled.lead_in / ts)), int(round(tabled.lead_out / ts))
     with np.load(root / "excite.npz", allow_pickle=False) as z:
         cores = {k: np.array(z[k]) for k in z.files}
     data, used = {"x": [], "x_r": []}, []
@@ -464,10 +465,10 @@ def excitation_data(resolved: dict, root, log=print) -> tuple[dict, list[dict]]:
         core = cores[f"x_r_{e['seed']}"]
         table = tables.Table(np.array([]), lead_in, lead_out, ts)
         table.values = _full(core, table)
-        rec = recording.read(rec_path, trial["recording"])
+        rec = recording.read(rec_path, trial.recording)
         recording.check_length(rec, (len(core) - 1) * ts)
-        al = recording.align(rec, table.values, ts, meta["trial"]["trigger_window"], trial["recording"]["offset"])
-        recording.check_saturation(rec, al, table.values, ts, trial["saturation_time"])
+        al = recording.align(rec, table.values, ts, tabled.trigger_window, trial.recording.offset)
+        recording.check_saturation(rec, al, table.values, ts, trial.saturation_time)
         sig = recording.resample(rec, al, table.core_times())
         data["x"].append(sig["x"])
         data["x_r"].append(core)

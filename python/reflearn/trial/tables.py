@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..results import atomic_write_bytes, atomic_write_text
-from ..scenario import LENGTH_UNITS
+from ..scenario import LENGTH_UNITS, TrialSpec
 
 SUFFIXES = (".txt", ".csv", ".mat")
 
@@ -44,8 +44,8 @@ class Table:
         return (self.lead_in + np.arange(len(self.core))) * self.sample_time
 
 
-def um_per_unit(trial: dict) -> float:
-    return trial["table_um_per_volt"] if trial["table_unit"] == "V" else LENGTH_UNITS[trial["table_unit"]]
+def um_per_unit(trial: TrialSpec) -> float:
+    return trial.table_um_per_volt if trial.table_unit == "V" else LENGTH_UNITS[trial.table_unit]
 
 
 def _format(values: np.ndarray, resolution: float) -> list[str]:
@@ -56,15 +56,15 @@ def _format(values: np.ndarray, resolution: float) -> list[str]:
     return [f"{v:.{decimals}f}" for v in q]
 
 
-def make_table(x_r: np.ndarray, trial: dict) -> tuple[Table, list[str]]:
+def make_table(x_r: np.ndarray, trial: TrialSpec) -> tuple[Table, list[str]]:
     """The table of reference x_r [um] (already within the stage's limits): its values in um
     as the stage will read them, and their text in the table unit."""
-    ts = trial["sample_time"]
-    lead_in, lead_out = int(round(trial["lead_in"] / ts)), int(round(trial["lead_out"] / ts))
+    ts = trial.sample_time
+    lead_in, lead_out = int(round(trial.lead_in / ts)), int(round(trial.lead_out / ts))
     full = np.concatenate([np.repeat(x_r[:1], lead_in), x_r, np.repeat(x_r[-1:], lead_out)])
     f = um_per_unit(trial)
-    res = trial["table_resolution"]
-    lo, hi = trial["limits"]["stroke"]
+    res = trial.table_resolution
+    lo, hi = trial.limits.stroke
     scaled = full / f
     if res > 0:   # rounding must not step outside the stroke
         scaled = np.clip(scaled, math.ceil(lo / f / res - 1e-9) * res, math.floor(hi / f / res + 1e-9) * res)
@@ -73,10 +73,10 @@ def make_table(x_r: np.ndarray, trial: dict) -> tuple[Table, list[str]]:
     return Table(values, lead_in, lead_out, ts), text
 
 
-def write(folder: Path, stem: str, table: Table, text: list[str], trial: dict, info: dict) -> list[Path]:
+def write(folder: Path, stem: str, table: Table, text: list[str], trial: TrialSpec, info: dict) -> list[Path]:
     """STEM.txt, STEM.csv and STEM.mat in folder; returns their paths."""
     from scipy.io import savemat
-    unit = trial["table_unit"]
+    unit = trial.table_unit
     ts = table.sample_time
     t = np.arange(len(text)) * ts
     folder = Path(folder)
