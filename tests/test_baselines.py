@@ -59,11 +59,11 @@ def _run(methods, tmp, iterations, duration=0.5):
     raw = {"run": {"name": "b", "iterations": iterations, "out": str(tmp / "run")},
            "trajectory": {"duration": duration}, "method": methods}
     root = run_scenario(scenario.parse(raw), quiet=True)
-    return RunFolder(root).read_metrics()["methods"]
+    return RunFolder(root).read_metrics().methods
 
 
 def _errors(entry):
-    return [m["e_rms"] for m in entry["iterations"]]
+    return [m.e_rms for m in entry.iterations]
 
 
 def test_norm_optimal_converges_fast_and_monotonically(nominal, tmp_path):
@@ -75,10 +75,10 @@ def test_norm_optimal_converges_fast_and_monotonically(nominal, tmp_path):
     assert e[2] <= 0.10 * pid
     assert all(b <= a * 1.1 + 0.5e-3 for a, b in zip(e, e[1:]))    # non-increasing within the 2 nm noise
     assert e[-1] < 2 * 2e-3                                          # within 2x the noise floor
-    assert methods["NO"]["convergence"]["predicted"] == "converges"
+    assert methods["NO"].convergence["predicted"] == "converges"
     assert (tmp_path / "run" / "plots" / "learning_factor.png").exists()
-    last = methods["NO"]["iterations"][-1]
-    assert last["e_rms_true"] < 0.8 * last["e_rms"]          # at the floor the measured error is mostly noise
+    last = methods["NO"].iterations[-1]
+    assert last.true.e_rms < 0.8 * last.e_rms          # at the floor the measured error is mostly noise
     assert "NO: predicted to converge" in (tmp_path / "run" / "report.md").read_text()
 
 
@@ -102,7 +102,7 @@ def test_predicted_convergence_agrees_with_the_runs(nominal, tmp_path, options):
     out, _ = nominal
     methods = _run([{"name": "F", "learner": "ilc_filtered",
                      "learner_options": {"model": str(out / "x_r"), "patience": 10, **options}}], tmp_path, 4)
-    predicted = methods["F"]["convergence"]["predicted"]
+    predicted = methods["F"].convergence["predicted"]
     e = _errors(methods["F"])
     assert predicted == ("converges" if options["gain"] < 2 else "diverges")
     assert (e[-1] < 0.5 * e[0]) == (predicted == "converges")

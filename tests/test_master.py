@@ -131,6 +131,10 @@ def test_every_shipped_scenario_runs(fmus, in_tmp, path):
         assert m["iterations"], name
         assert all(np.isfinite(it["e_rms"]) for it in m["iterations"])
     assert (root / "report.md").exists()
+    # the result objects read metrics.json and write back the same table, key order included
+    read = RunFolder(root).read_metrics()
+    assert json.dumps(read.to_json()) == json.dumps(metrics)
+    assert all(m.kept() is m.iterations[m.kept_iteration() - 1] for m in read.methods.values())
 
 
 @pytest.mark.parametrize("assignment,words", [("method=3", "expected SECTION.KEY=VALUE"),

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .roles import Command
-from .results import RunFolder, atomic_write_text, finite_json, safe_name, write_json, write_npz
+from .results import MethodResult, RunFolder, atomic_write_text, finite_json, safe_name, write_json, write_npz
 from .scenario import Scenario, ScenarioError
 
 
@@ -95,7 +95,7 @@ def join_learner_state(scalars: dict, arrays: dict) -> dict:
     return out
 
 
-def save(folder: RunFolder, method: str, iteration: int, entry: dict, learner_state: dict, command: Command,
+def save(folder: RunFolder, method: str, iteration: int, entry: MethodResult, learner_state: dict, command: Command,
          best) -> None:
     """The arrays under a name of their own (<method>/iter_NNN.npz), then the JSON naming them with their
     sha256 and its own digest; a crash between the two leaves the previous JSON and its arrays intact."""
@@ -109,7 +109,7 @@ def save(folder: RunFolder, method: str, iteration: int, entry: dict, learner_st
     arrays.update(learner_arrays)
     arr_path = arr_dir / f"iter_{iteration:03d}.npz"
     write_npz(arr_path, arrays)
-    meta = {"iteration": iteration, "entry": finite_json(entry), "best": finite_json([best[0], best[1]]),
+    meta = {"iteration": iteration, "entry": finite_json(entry.to_json()), "best": finite_json([best[0], best[1]]),
             "learner": scalars, "arrays": f"{arr_dir.name}/{arr_path.name}",
             "arrays_sha256": hashlib.sha256(arr_path.read_bytes()).hexdigest()}
     meta["digest"] = _digest(meta)
@@ -149,7 +149,7 @@ def load(folder: RunFolder, method: str) -> dict | None:
     except (OSError, ValueError, zipfile.BadZipFile) as e:
         raise CheckpointError(f"{arr_path}: not a readable checkpoint ({e})") from None
     state = join_learner_state(meta["learner"], arrays)
-    return {"iteration": meta["iteration"], "entry": meta["entry"],
+    return {"iteration": meta["iteration"], "entry": MethodResult.from_json(meta["entry"]),
             "command": Command(arrays["x_r"], arrays.get("u_ff")),
             "best": (meta["best"][0], meta["best"][1], Command(arrays["best_x_r"], arrays.get("best_u_ff"))),
             "learner": state}

@@ -81,9 +81,9 @@ def _cmd_run(args):
     metrics = RunFolder(root).read_metrics()
     print(markdown_table(metrics))
     print(f"report: {root / 'report.md'}")
-    failed = [n for n, m in metrics["methods"].items() if m.get("status") == "failed"]
+    failed = [n for n, m in metrics.methods.items() if m.status == "failed"]
     for n in failed:
-        print(f"reflearn run: {n}: {metrics['methods'][n].get('message', 'failed')}", file=sys.stderr)
+        print(f"reflearn run: {n}: {metrics.methods[n].message or 'failed'}", file=sys.stderr)
     return 1 if failed else 0
 
 

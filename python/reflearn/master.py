@@ -20,7 +20,7 @@ from .dnn.network import ModelError
 from .fmi.component import FmuError
 from .metrics import tracking_metrics
 from .report import write_report
-from .results import RunFolder, write_json, write_signals
+from .results import IterationMetrics, MethodResult, RunFolder, RunMetrics, write_json, write_signals
 from .roles import IterationRecord, LearningStopped, Plant
 from .scenario import MethodSpec, Scenario, ScenarioError, digest
 from .wiring import ensure_identified, make_generator, make_learner, make_plant, make_trajectory
@@ -57,7 +57,7 @@ class MethodRun:
     """One method of a scenario: its learner, the command of the next iteration, the best so far,
     and its entry in metrics.json; started fresh or from its checkpoint."""
 
-    def __init__(self, method: MethodSpec, resolved: Scenario, folder: RunFolder, metrics: dict, t, x_d,
+    def __init__(self, method: MethodSpec, resolved: Scenario, folder: RunFolder, metrics: RunMetrics, t, x_d,
                  plant: Plant, file, quiet=False):
         opts = method.learner_options
         if method.learner in MODEL_LEARNERS and isinstance(opts.get("model"), str):
@@ -72,24 +72,24 @@ class MethodRun:
 
     def start(self) -> None:
         """Generator and learner.start: the command of iteration 1."""
-        entry = self.entry = self.metrics["methods"].setdefault(self.name, {"iterations": [], "status": "running"})
+        entry = self.entry = self.metrics.methods.setdefault(self.name, MethodResult())
         generator, stored = make_generator(self.method, self.resolved, self.plant, self.file)
         if stored is not None:
-            entry["model"] = str(Path(stored.path).resolve())
+            entry.model = str(Path(stored.path).resolve())
             if stored.mismatch:
-                entry["model_mismatch"] = stored.mismatch
+                entry.model_mismatch = stored.mismatch
         t0 = time.perf_counter()
         first = generator.generate(self.t, self.x_d)
-        entry["generator_seconds"] = time.perf_counter() - t0
+        entry.generator_seconds = time.perf_counter() - t0
         if first.u_ff is not None and "u_ff" not in self.plant.inputs:
             raise ScenarioError(self.file, "plant.map.u_ff", f"method {self.name} needs a u_ff input, and the plant has none")
         self.command = self.learner.start(self.t, self.x_d, first)
         if hasattr(self.learner, "convergence"):      # a model-based learner: |Q(1 - L G)| from its model
-            entry["convergence"] = self.learner.convergence()
+            entry.convergence = self.learner.convergence()
 
     def restore(self, saved: dict) -> None:
         """Continue after the checkpointed iteration; the generator is not run again."""
-        self.entry = self.metrics["methods"][self.name] = saved["entry"]
+        self.entry = self.metrics.methods[self.name] = saved["entry"]
         self.learner.set_state(saved["learner"])
         self.command, self.best = saved["command"], saved["best"]
         self.next_iteration = saved["iteration"] + 1
@@ -110,13 +110,14 @@ class MethodRun:
         m = tracking_metrics(self.x, self.x_d)
         if not np.isfinite(m["e_rms"]):
             raise FmuError(f"{plant.path.name}: x in um overflows (e_rms = {m['e_rms']}): check plant.map.x's scale")
-        if "x_true" in out:      # the noise-free position, for the record only: learners see x
-            m.update({f"{k}_true": v for k, v in tracking_metrics(out["x_true"], self.x_d).items()})
+        true = tracking_metrics(out["x_true"], self.x_d) if "x_true" in out else None
+        if true is not None:      # the noise-free position, for the record only: learners see x
+            m.update({f"{k}_true": v for k, v in true.items()})
         self.folder.write_iteration(self.name, j, self.t, self.x_d, command.x_r, command.u_ff, self.x)
-        self.entry["iterations"].append(m)
+        self.entry.iterations.append(IterationMetrics.from_tracking(m, true))
         if self.best is None or m["e_rms"] < self.best[1]["e_rms"]:
             self.best = (j, m, command)
-        self.entry["final_iteration"] = self.best[0]
+        self.entry.final_iteration = self.best[0]
         self.folder.write_metrics(self.metrics)
         return m
 
@@ -134,32 +135,34 @@ class MethodRun:
             for j in range(self.next_iteration, self.n_iter + 1):
                 t1 = time.perf_counter()
                 m = self.iterate(j)
-                seconds = entry.setdefault("iteration_seconds", [])
+                if entry.iteration_seconds is None:
+                    entry.iteration_seconds = []
+                seconds = entry.iteration_seconds
                 seconds.append(time.perf_counter() - t1)
                 progress.update(j, m, seconds[-1])
                 if threshold > 0 and m["e_rms"] < threshold:
-                    entry["status"] = "converged"
-                    entry["message"] = f"e_rms {m['e_rms']:.4g} um below the threshold {threshold:g} um at iteration {j}"
-                    entry["final_iteration"], self.best = j, (j, m, self.command)
+                    entry.status = "converged"
+                    entry.message = f"e_rms {m['e_rms']:.4g} um below the threshold {threshold:g} um at iteration {j}"
+                    entry.final_iteration, self.best = j, (j, m, self.command)
                     break
                 if j < self.n_iter:
                     self.learn(j, m)
                     seconds[-1] = time.perf_counter() - t1     # plant, results and learner
             else:
-                entry["status"] = "done"
+                entry.status = "done"
         except LearningStopped as e:      # nothing ran: a failure (exit 1), not a result
-            entry["status"] = "stopped" if self.best else "failed"
+            entry.status = "stopped" if self.best else "failed"
             kept = f"kept the reference of iteration {self.best[0]} (e_rms {self.best[1]['e_rms']:.4g} um)" \
                 if self.best else "nothing ran"
-            entry["message"] = f"{e}; {kept}"
+            entry.message = f"{e}; {kept}"
         except (FmuError, OSError) as e:        # the plant failed, or its results could not be written (disk full)
-            entry["status"] = "failed"
+            entry.status = "failed"
             kept = f"; kept the reference of iteration {self.best[0]}" if self.best else ""
             what = "plant failed in" if isinstance(e, FmuError) else "cannot write the results of"
-            entry["message"] = (f"{what} iteration {len(entry['iterations']) + 1}: {e}{kept}; "
-                                f"`reflearn run SCENARIO --resume {self.folder.root}` retries from there")
+            entry.message = (f"{what} iteration {len(entry.iterations) + 1}: {e}{kept}; "
+                             f"`reflearn run SCENARIO --resume {self.folder.root}` retries from there")
             if not self.quiet:      # `reflearn run` names every failed method once more at the end
-                print(f"reflearn: {self.name}: {entry['message']}", file=sys.stderr)
+                print(f"reflearn: {self.name}: {entry.message}", file=sys.stderr)
         finally:
             progress.close()
             self.folder.write_metrics(self.metrics)
@@ -171,16 +174,16 @@ class MethodRun:
         j, m, cmd = self.best
         write_signals(self.folder.method_dir(self.name) / "final_reference.csv",
                       {"time": self.t, "x_r": cmd.x_r, "u_ff": np.zeros_like(self.t) if cmd.u_ff is None else cmd.u_ff})
-        if self.entry["status"] != "failed":     # a failed iteration is retried on resume from the last checkpoint
-            checkpoint.save(self.folder, self.name, len(self.entry["iterations"]), self.entry, self.learner.state(),
+        if self.entry.status != "failed":     # a failed iteration is retried on resume from the last checkpoint
+            checkpoint.save(self.folder, self.name, len(self.entry.iterations), self.entry, self.learner.state(),
                             cmd, self.best)
 
 
-def run_method(method: MethodSpec, resolved: Scenario, folder: RunFolder, metrics: dict, t, x_d, plant: Plant,
-               file, quiet=False, saved: dict | None = None) -> dict:
+def run_method(method: MethodSpec, resolved: Scenario, folder: RunFolder, metrics: RunMetrics, t, x_d,
+               plant: Plant, file, quiet=False, saved: dict | None = None) -> MethodResult:
     """Run one method (or continue it from its checkpoint `saved`); returns its metrics entry."""
-    if saved and saved["entry"]["status"] in ("done", "converged", "stopped"):
-        metrics["methods"][method.name] = saved["entry"]          # finished before the interruption
+    if saved and saved["entry"].status in ("done", "converged", "stopped"):
+        metrics.methods[method.name] = saved["entry"]          # finished before the interruption
         folder.write_metrics(metrics)
         return saved["entry"]
     run = MethodRun(method, resolved, folder, metrics, t, x_d, plant, file, quiet)
@@ -190,7 +193,7 @@ def run_method(method: MethodSpec, resolved: Scenario, folder: RunFolder, metric
         try:
             run.start()
         except (FmuError, ModelError) as e:     # a generator that crashed, hung or failed: this method fails
-            run.entry.update(status="failed", message=f"generator failed: {e}; nothing ran")
+            run.entry.status, run.entry.message = "failed", f"generator failed: {e}; nothing ran"
             folder.write_metrics(metrics)
             return run.entry
     run.loop()
@@ -229,9 +232,9 @@ def _run_methods(resolved: Scenario, folder: RunFolder, base_plant: Plant, file,
         checkpoint.write_identity(folder, identity)
     write_json(folder.root / "scenario.json", resolved.to_dict())
     noise = {**_start_values(base_plant), **resolved.plant.parameters}.get("noise_rms")
-    metrics = {"name": resolved.run.name, "description": resolved.run.description,
-               "scenario_sha256": digest(resolved), "plant": str(base_plant.path.name), "step": base_plant.step,
-               "samples": len(t), "noise_floor_rms": noise, "methods": {}}
+    metrics = RunMetrics(name=resolved.run.name, description=resolved.run.description,
+                         scenario_sha256=digest(resolved), plant=str(base_plant.path.name), step=base_plant.step,
+                         samples=len(t), noise_floor_rms=noise)
     folder.write_metrics(metrics)
     for method in resolved.methods:
         plant = base_plant if not method.parameters else make_plant(resolved.plant, method.parameters, file)

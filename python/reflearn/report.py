@@ -10,7 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .results import RunFolder, atomic_write_bytes, atomic_write_text, safe_name  # noqa: E402
+from .results import (IterationMetrics, RunFolder, RunMetrics, atomic_write_bytes, atomic_write_text,  # noqa: E402
+                      safe_name)
 
 METRICS = (("e_max", "e_max [um]"), ("e_rms", "e_rms [um]"), ("e_raver", "e_raver [%]"))
 
@@ -39,32 +40,27 @@ def _save(fig, path: Path) -> str:
     return f"plots/{save_figure(fig, path).name}"
 
 
-def final_table(metrics: dict) -> list[tuple[str, int, dict]]:
-    rows = []
-    for name, m in metrics["methods"].items():
-        if m["iterations"]:
-            final = m.get("final_iteration") or len(m["iterations"])
-            rows.append((name, final, m["iterations"][final - 1]))
-    return rows
+def final_table(metrics: RunMetrics) -> list[tuple[str, int, IterationMetrics]]:
+    """(method, kept iteration, its metrics) of each method that ran an iteration."""
+    return [(name, m.kept_iteration(), m.kept()) for name, m in metrics.methods.items() if m.iterations]
 
 
-def markdown_table(metrics: dict) -> str:
+def markdown_table(metrics: RunMetrics) -> str:
     lines = ["| method | iteration | e_max [um] | e_rms [um] | e_raver [%] | status |", "|---|---|---|---|---|---|"]
     for name, j, m in final_table(metrics):
-        status = metrics["methods"][name].get("status", "")
-        e_max, e_rms, e_raver = (f"{m[k]:.4g}" if m[k] is not None else "n/a" for k in ("e_max", "e_rms", "e_raver"))
+        status = metrics.methods[name].status
+        e_max, e_rms, e_raver = (f"{v:.4g}" if v is not None else "n/a" for v in (m.e_max, m.e_rms, m.e_raver))
         lines.append(f"| {name} | {j} | {e_max} | {e_rms} | {e_raver} | {status} |")
     return "\n".join(lines)
 
 
-def _final_iteration_figures(folder: RunFolder, metrics: dict, methods: list[str], plots_dir: Path) -> list:
+def _final_iteration_figures(folder: RunFolder, metrics: RunMetrics, methods: list[str], plots_dir: Path) -> list:
     """Trajectory and zoom (Fig. 9), error over time (Fig. 10 / 11a): the final iteration of each method."""
     images = []
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 6))
     fig_e, ax_e = plt.subplots(figsize=(9, 3.5))
     for k, name in enumerate(methods):
-        m = metrics["methods"][name]
-        sig = folder.read_iteration(name, m.get("final_iteration") or len(m["iterations"]))
+        sig = folder.read_iteration(name, metrics.methods[name].kept_iteration())
         t = sig["time"]
         if k == 0:
             ax1.plot(t, sig["x_d"], "k-", lw=1.2, label="x_d")
@@ -89,17 +85,17 @@ def _final_iteration_figures(folder: RunFolder, metrics: dict, methods: list[str
     return images
 
 
-def _convergence_figure(metrics: dict, methods: list[str], plots_dir: Path) -> list:
+def _convergence_figure(metrics: RunMetrics, methods: list[str], plots_dir: Path) -> list:
     """e_max, e_rms, e_raver over iterations (Figs. 11b, 12), where some method ran more than one."""
     images = []
-    if any(len(metrics["methods"][n]["iterations"]) > 1 for n in methods):
+    if any(len(metrics.methods[n].iterations) > 1 for n in methods):
         fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
         fig.subplots_adjust(wspace=0.35)
         for ax, (key, label) in zip(axes, METRICS):
             for name in methods:
-                vals = [np.nan if it[key] is None else it[key] for it in metrics["methods"][name]["iterations"]]
+                vals = [np.nan if getattr(it, key) is None else getattr(it, key) for it in metrics.methods[name].iterations]
                 ax.semilogy(np.arange(1, len(vals) + 1), vals, "o-", ms=3, label=name)
-            floor = metrics.get("noise_floor_rms")
+            floor = metrics.noise_floor_rms
             if key == "e_rms" and floor:
                 ax.axhline(floor, color="gray", ls=":", label="noise floor")
             ax.set_xlabel("iteration")
@@ -109,10 +105,10 @@ def _convergence_figure(metrics: dict, methods: list[str], plots_dir: Path) -> l
     return images
 
 
-def _learning_factor_figure(metrics: dict, methods: list[str], plots_dir: Path) -> list:
+def _learning_factor_figure(metrics: RunMetrics, methods: list[str], plots_dir: Path) -> list:
     """|Q(1 - L G)| over frequency of each model-based learner (metrics.json `convergence`), with 1."""
-    curves = {n: metrics["methods"][n]["convergence"] for n in methods if "factor" in
-              metrics["methods"][n].get("convergence", {})}
+    curves = {n: metrics.methods[n].convergence for n in methods if "factor" in
+              (metrics.methods[n].convergence or {})}
     if not curves:
         return []
     fig, ax = plt.subplots(figsize=(7, 3.8))
@@ -131,30 +127,30 @@ def write_report(root: str | Path) -> Path:
     folder = RunFolder(root)
     metrics = folder.read_metrics()
     plots_dir = folder.root / "plots"
-    methods = [n for n, m in metrics["methods"].items() if m["iterations"]]
+    methods = [n for n, m in metrics.methods.items() if m.iterations]
     images = (_final_iteration_figures(folder, metrics, methods, plots_dir) if methods else []) \
         + _convergence_figure(metrics, methods, plots_dir) + _learning_factor_figure(metrics, methods, plots_dir)
-    text = [f"# {metrics['name']}", ""]
-    if metrics.get("description"):
-        text += [metrics["description"], ""]
-    text += [f"Plant: `{metrics['plant']}`, sample time {metrics['step']:g} s, "
-             f"{metrics['samples']} samples per iteration.", ""]
-    if metrics.get("noise_floor_rms"):
-        text += [f"Sensor-noise floor of e_rms (the noise_rms parameter): {metrics['noise_floor_rms']:.4g} um.", ""]
+    text = [f"# {metrics.name}", ""]
+    if metrics.description:
+        text += [metrics.description, ""]
+    text += [f"Plant: `{metrics.plant}`, sample time {metrics.step:g} s, "
+             f"{metrics.samples} samples per iteration.", ""]
+    if metrics.noise_floor_rms:
+        text += [f"Sensor-noise floor of e_rms (the noise_rms parameter): {metrics.noise_floor_rms:.4g} um.", ""]
     text += ["## Final iteration of each method", "", markdown_table(metrics), ""]
-    for name, m in metrics["methods"].items():
-        if m.get("message"):
-            text.append(f"- {name}: {m['message']}")
-        if m.get("convergence"):
-            c = m["convergence"]
+    for name, m in metrics.methods.items():
+        if m.message:
+            text.append(f"- {name}: {m.message}")
+        if m.convergence:
+            c = m.convergence
             text.append(f"- {name}: predicted to {c['predicted'][:-1]} (max |Q(1 - L G)| {c['max_factor']:.3g} at "
                         f"{c['at_hz']:.0f} Hz, margin {c['margin']:.3g})")
-    if len(methods) and any(len(metrics["methods"][n]["iterations"]) > 1 for n in methods):
-        text += ["", "## Per iteration", "", "| method | " + " | ".join(str(j + 1) for j in range(
-            max(len(metrics["methods"][n]["iterations"]) for n in methods))) + " |"]
-        text.append("|---" * (1 + max(len(metrics["methods"][n]["iterations"]) for n in methods)) + "|")
+    if len(methods) and any(len(metrics.methods[n].iterations) > 1 for n in methods):
+        n_max = max(len(metrics.methods[n].iterations) for n in methods)
+        text += ["", "## Per iteration", "", "| method | " + " | ".join(str(j + 1) for j in range(n_max)) + " |"]
+        text.append("|---" * (1 + n_max) + "|")
         for name in methods:
-            text.append(f"| {name} e_rms | " + " | ".join(f"{it['e_rms']:.4g}" for it in metrics["methods"][name]["iterations"]) + " |")
+            text.append(f"| {name} e_rms | " + " | ".join(f"{it.e_rms:.4g}" for it in metrics.methods[name].iterations) + " |")
     text.append("")
     for caption, rel in images:
         text += [f"![{caption}]({rel})", ""]

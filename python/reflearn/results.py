@@ -2,7 +2,8 @@
 
 results/<run>/
   scenario.json              the scenario as resolved (every default filled in)
-  metrics.json               every metric of every finished iteration and method
+  metrics.json               every metric of every finished iteration and method (RunMetrics below:
+                             RunFolder.read_metrics / write_metrics)
   <method>/iter_NNN.csv      per-sample signals (time, x_d, x_r, u_ff, x), fmpy.util.read_csv reads it
                              (run.signals = "csv", the default), or
   <method>/iter_NNN.npz      the same columns as float64 arrays (run.signals = "npz": numpy.load with
@@ -13,6 +14,7 @@ results/<run>/
 from __future__ import annotations
 
 import contextlib
+import copy
 import fcntl
 import io
 import json
@@ -20,6 +22,7 @@ import math
 import os
 import re
 import tempfile
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -136,6 +139,124 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+# ---------------- metrics.json as objects ----------------
+# metrics.json: {name, description, scenario_sha256, plant, step, samples, noise_floor_rms, methods: {NAME:
+# {iterations: [{e_max, e_rms, e_raver[, e_max_true, e_rms_true, e_raver_true]}], status, [trials,] [model,
+# model_mismatch,] [generator_seconds,] [convergence,] [final_iteration,] [iteration_seconds,] [message]}}}.
+# The master writes it through these objects and every reader reads it through them; to_json gives the file's
+# tables (a NaN or Inf is written as null and reads back as None), keys another version wrote are kept.
+
+STATUSES = ("running", "done", "converged", "stopped", "failed")
+_TRACKING = ("e_max", "e_rms", "e_raver")
+
+
+@dataclass
+class IterationMetrics:
+    """One iteration's tracking error, Eqs. 39-42: e_max and e_rms [um], e_raver [%] (None: not finite
+    when written), and `true`: the same of the noise-free x_true where the plant has one (the record only:
+    learners see x)."""
+    e_max: float | None
+    e_rms: float | None
+    e_raver: float | None
+    true: IterationMetrics | None = None
+
+    @classmethod
+    def from_tracking(cls, m: dict, true: dict | None = None) -> IterationMetrics:
+        """From metrics.tracking_metrics of x (and of x_true)."""
+        return cls(m["e_max"], m["e_rms"], m["e_raver"], None if true is None else cls.from_tracking(true))
+
+    def to_json(self) -> dict:
+        out = {k: getattr(self, k) for k in _TRACKING}
+        if self.true is not None:
+            out.update({f"{k}_true": getattr(self.true, k) for k in _TRACKING})
+        return out
+
+    @classmethod
+    def from_json(cls, data: dict) -> IterationMetrics:
+        true = None
+        if any(f"{k}_true" in data for k in _TRACKING):
+            true = cls(*(data.get(f"{k}_true") for k in _TRACKING))
+        return cls(*(data.get(k) for k in _TRACKING), true)
+
+
+@dataclass
+class MethodResult:
+    """One method's entry in metrics.json: its iterations, status (STATUSES) and the note on it."""
+    iterations: list[IterationMetrics] = field(default_factory=list)
+    status: str = "running"
+    trials: list[dict] | None = None          # `reflearn trial`: one record per recorded trial
+    model: str | None = None                  # the model folder its generator used
+    model_mismatch: list[str] | None = None   # the key fields that differ (reuse_model = true)
+    generator_seconds: float | None = None
+    convergence: dict | None = None           # |Q(1 - L G)| of a model-based learner (learn.convergence)
+    final_iteration: int | None = None        # the kept iteration (best or converged)
+    iteration_seconds: list[float] | None = None
+    message: str | None = None                # why it stopped or failed
+    extra: dict = field(default_factory=dict)   # keys of another version, kept as they are
+
+    def kept_iteration(self) -> int:
+        """The kept iteration (final_iteration; the last one where it is not set), 0 when none ran."""
+        return self.final_iteration or len(self.iterations)
+
+    def kept(self) -> IterationMetrics | None:
+        return self.iterations[self.kept_iteration() - 1] if self.iterations else None
+
+    def to_json(self) -> dict:
+        out = {"iterations": [it.to_json() for it in self.iterations], "status": self.status}
+        for name in _METHOD_OPTIONAL:
+            if getattr(self, name) is not None:
+                out[name] = copy.deepcopy(getattr(self, name))
+        return {**out, **copy.deepcopy(self.extra)}
+
+    @classmethod
+    def from_json(cls, data: dict) -> MethodResult:
+        known = {"iterations", "status", *_METHOD_OPTIONAL}
+        return cls([IterationMetrics.from_json(it) for it in data.get("iterations", [])], data.get("status", ""),
+                   **{k: copy.deepcopy(data[k]) for k in _METHOD_OPTIONAL if k in data},
+                   extra={k: copy.deepcopy(v) for k, v in data.items() if k not in known})
+
+
+_METHOD_OPTIONAL = ("trials", "model", "model_mismatch", "generator_seconds", "convergence", "final_iteration",
+                    "iteration_seconds", "message")
+
+
+@dataclass
+class RunMetrics:
+    """metrics.json of a run folder: the run, its plant and sample grid, and each method's result."""
+    name: str = ""
+    description: str = ""
+    scenario_sha256: str = ""
+    plant: str = ""                   # the plant FMU's file name (or "a real stage ...")
+    step: float | None = None         # sample time [s]
+    samples: int = 0                  # samples per iteration
+    noise_floor_rms: float | None = None   # the plant's noise_rms parameter [um], where it has one
+    methods: dict[str, MethodResult] = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        out = {k: getattr(self, k) for k in _RUN_FIELDS}
+        out["methods"] = {n: m.to_json() for n, m in self.methods.items()}
+        return {**out, **copy.deepcopy(self.extra)}
+
+    @classmethod
+    def from_json(cls, data: dict) -> RunMetrics:
+        """ValueError when `data` is not the table of a metrics.json."""
+        try:
+            return cls(**{k: data[k] for k in _RUN_FIELDS if k in data},
+                       methods={n: MethodResult.from_json(m) for n, m in (data.get("methods") or {}).items()},
+                       extra={k: copy.deepcopy(v) for k, v in data.items() if k not in (*_RUN_FIELDS, "methods")})
+        except (TypeError, AttributeError, KeyError) as e:
+            raise ValueError(f"not the table of a metrics.json ({e!r})") from None
+
+
+def read_metrics(root: str | Path) -> RunMetrics:
+    """A run folder's metrics.json as a RunMetrics; OSError / ValueError when it is missing or not one."""
+    return RunMetrics.from_json(json.loads((Path(root) / "metrics.json").read_text()))
+
+
+_RUN_FIELDS = ("name", "description", "scenario_sha256", "plant", "step", "samples", "noise_floor_rms")
+
+
 class RunFolder:
     def __init__(self, root: str | Path, signals: str = "csv"):
         if signals not in ("csv", "npz"):
@@ -171,8 +292,10 @@ class RunFolder:
         path = self.iteration_csv(method, j)
         return read_signals(path if path.exists() else path.with_suffix(".npz"))
 
-    def write_metrics(self, metrics: dict) -> None:
-        write_json(self.root / "metrics.json", metrics)
+    def write_metrics(self, metrics: RunMetrics | dict) -> None:
+        """metrics.json: a RunMetrics (or any JSON table)."""
+        write_json(self.root / "metrics.json", metrics.to_json() if isinstance(metrics, RunMetrics) else metrics)
 
-    def read_metrics(self) -> dict:
-        return json.loads((self.root / "metrics.json").read_text())
+    def read_metrics(self) -> RunMetrics:
+        """metrics.json as a RunMetrics; OSError / ValueError when it is missing or not one."""
+        return read_metrics(self.root)

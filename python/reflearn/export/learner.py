@@ -21,7 +21,7 @@ from ..fmi.description import DescriptionError, editor
 from ..learn.fmu_learner import METHODS, table_bytes
 from ..results import safe_name
 from ..scenario import MethodSpec, Scenario
-from .reference import ExportError, Kept, load_reference, read_json, read_scenario
+from .reference import ExportError, Kept, load_reference, read_run_metrics, read_scenario
 
 LEARNER = "ReferenceLearner"
 X_D_TABLE, X_INIT_TABLE = "x_d.csv", "x_init.csv"   # the learner's tables under resources/
@@ -92,13 +92,12 @@ def learner_task(run_dir, method: str | None = None) -> LearnerTask:
     scenario = read_scenario(run_dir)
     learners = _methods_with_learner(scenario)
     if method is None:
-        metrics = read_json(run_dir / "metrics.json")
-        done = {n: e for n, e in (metrics.get("methods") or {}).items()
-                if n in learners and e.get("final_iteration") and e.get("iterations")}
+        metrics = read_run_metrics(run_dir)
+        done = {n: e for n, e in metrics.methods.items() if n in learners and e.final_iteration and e.iterations}
         if not done:
             raise ExportError(f"{run_dir / 'scenario.json'}: no method with an online learner (rbfnn, ilc_reference, "
                               "ilc_uff, fmu) finished an iteration")
-        method = min(done, key=lambda n: done[n]["iterations"][done[n]["final_iteration"] - 1]["e_rms"])
+        method = min(done, key=lambda n: done[n].kept().e_rms)
     elif method not in learners:
         names = {m.name for m in scenario.methods}
         if method not in names:
@@ -111,8 +110,7 @@ def learner_task(run_dir, method: str | None = None) -> LearnerTask:
     params = learner_parameters(learners[method], start.step, len(start.t))
     if params.get("method") == 2 and np.any(start.u_ff != 0):
         raise ExportError(f"{start.source}: the learner FMU's u_ff form starts from u_ff = 0")
-    metrics = read_json(run_dir / "metrics.json")
-    iterations = len(metrics["methods"][method]["iterations"])
+    iterations = len(read_run_metrics(run_dir).methods[method].iterations)
     return LearnerTask(start, np.asarray(start.x_d, float), params, iterations)
 
 

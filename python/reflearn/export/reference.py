@@ -22,7 +22,7 @@ import numpy as np
 from ..fmi import build as fmubuild
 from ..fmi.description import editor
 from ..master import noise_seed_for
-from ..results import atomic_write_bytes, atomic_write_text, read_signals, safe_name, write_json
+from ..results import RunMetrics, atomic_write_bytes, atomic_write_text, read_signals, safe_name, write_json
 from ..scenario import PlantSpec, RunSpec, Scenario, ScenarioError
 from ..wiring import resolve_fmu
 
@@ -65,6 +65,16 @@ def read_json(path: Path) -> dict:
         raise ExportError(f"{path}: cannot be read as JSON: {e}") from None
 
 
+def read_run_metrics(run_dir: Path) -> RunMetrics:
+    """A run folder's metrics.json as a RunMetrics."""
+    path = run_dir / "metrics.json"
+    data = read_json(path)
+    try:
+        return RunMetrics.from_json(data)
+    except ValueError as e:
+        raise ExportError(f"{path}: not the metrics of a run ({e})") from None
+
+
 def read_scenario(run_dir: Path) -> Scenario:
     """A run folder's scenario.json as the resolved scenario it was written from."""
     path = run_dir / "scenario.json"
@@ -84,9 +94,9 @@ def _read_columns(path: Path) -> dict[str, np.ndarray]:
         raise ExportError(f"{path}: cannot be read as signals: {e}") from None
 
 
-def _choose_method(metrics: dict, method: str | None, path: Path) -> str:
-    methods = metrics.get("methods") or {}
-    kept = {n: e for n, e in methods.items() if e.get("final_iteration") and e.get("iterations")}
+def _choose_method(metrics: RunMetrics, method: str | None, path: Path) -> str:
+    methods = metrics.methods
+    kept = {n: e for n, e in methods.items() if e.final_iteration and e.iterations}
     if method is not None:
         if method not in methods:
             raise ExportError(f"{path}: no method {method!r} (methods: {', '.join(methods) or 'none'})")
@@ -95,7 +105,7 @@ def _choose_method(metrics: dict, method: str | None, path: Path) -> str:
         return method
     if not kept:
         raise ExportError(f"{path}: no method finished an iteration")
-    return min(kept, key=lambda n: kept[n]["iterations"][kept[n]["final_iteration"] - 1]["e_rms"])
+    return min(kept, key=lambda n: kept[n].kept().e_rms)
 
 
 def load_reference(run_dir: str | Path, iteration: int | None = None, method: str | None = None) -> Kept:
@@ -104,14 +114,14 @@ def load_reference(run_dir: str | Path, iteration: int | None = None, method: st
     if not run_dir.is_dir():
         raise ExportError(f"{run_dir}: not a folder")
     mpath = run_dir / "metrics.json"
-    metrics = read_json(mpath)
+    metrics = read_run_metrics(run_dir)
     scenario = read_scenario(run_dir)
     name = _choose_method(metrics, method, mpath)
-    entry = metrics["methods"][name]
-    final = int(entry["final_iteration"])
+    entry = metrics.methods[name]
+    final = int(entry.final_iteration)
     j = final if iteration is None else int(iteration)
-    if not 1 <= j <= len(entry["iterations"]):
-        raise ExportError(f"{mpath}: method {name!r} has iterations 1..{len(entry['iterations'])}, not {j}")
+    if not 1 <= j <= len(entry.iterations):
+        raise ExportError(f"{mpath}: method {name!r} has iterations 1..{len(entry.iterations)}, not {j}")
     folder = run_dir / safe_name(name)
     candidates = [folder / f"iter_{j:03d}.csv", folder / f"iter_{j:03d}.npz"]
     if j == final:
@@ -127,7 +137,7 @@ def load_reference(run_dir: str | Path, iteration: int | None = None, method: st
     u_ff = cols.get("u_ff", np.zeros_like(t))
     if len(t) < 2 or not (len(cols["x_r"]) == len(u_ff) == len(t)) or not np.all(np.isfinite(cols["x_r"])):
         raise ExportError(f"{source}: needs at least two rows of finite time, x_r, u_ff")
-    step = float(metrics.get("step") or np.median(np.diff(t)))
+    step = float(metrics.step or np.median(np.diff(t)))
     if np.max(np.abs(np.diff(t) - step)) > 1e-6 * step + 1e-12 * np.max(np.abs(t)):
         raise ExportError(f"{source}: the time column is not uniformly spaced at {step:g} s")
     methods = {m.name: m for m in scenario.methods}
@@ -136,7 +146,7 @@ def load_reference(run_dir: str | Path, iteration: int | None = None, method: st
     plant = scenario.plant
     params = {**plant.parameters, **methods[name].parameters}
     return Kept(run_dir, name, j, final, t, cols["x_r"], u_ff, cols.get("x_d"),
-                float(entry["iterations"][j - 1]["e_rms"]), step, plant,
+                float(entry.iterations[j - 1].e_rms), step, plant,
                 _replay_parameters(plant, params, scenario.run, j), source)
 
 

@@ -209,14 +209,14 @@ def bench_hybrid(duration: float, tmp: Path, log) -> dict:
     t1 = time.perf_counter()
     root = run_scenario(resolved, quiet=True)
     t2 = time.perf_counter()
-    metrics = json.loads((root / "metrics.json").read_text())
-    entry = metrics["methods"]["Hybrid"]
-    return {"trajectory_seconds": duration, "samples": metrics["samples"], "iterations": len(entry["iterations"]),
+    metrics = RunFolder(root).read_metrics()
+    entry = metrics.methods["Hybrid"]
+    return {"trajectory_seconds": duration, "samples": metrics.samples, "iterations": len(entry.iterations),
             "model_ready_seconds": t1 - t0, "model": str(model_dir),
             "data_collection_seconds": meta["seconds"]["collect"], "dnn_training_seconds": meta["seconds"]["train"],
-            "dnn_inference_seconds": entry["generator_seconds"],
-            "iterations_seconds": sum(entry.get("iteration_seconds", [])),
-            "run_wall_seconds": t2 - t1, "final_e_rms": entry["iterations"][-1]["e_rms"]}
+            "dnn_inference_seconds": entry.generator_seconds,
+            "iterations_seconds": sum(entry.iteration_seconds or []),
+            "run_wall_seconds": t2 - t1, "final_e_rms": entry.iterations[-1].e_rms}
 
 
 def run_bench(steps: int = 100_000, repeat: int = 5, hybrid_duration: float = 10.0, learner_samples: int = 20_000,

@@ -70,7 +70,7 @@ import numpy as np
 
 from .. import scenario
 from ..report import save_figure as _save
-from ..results import atomic_output, atomic_write_text, write_json
+from ..results import RunMetrics, atomic_output, atomic_write_text, read_metrics, write_json
 from ..scenario import ScenarioError
 from ..dnn.store import ensure_model, model_key
 from ..fmi import build as fmubuild
@@ -201,12 +201,12 @@ def is_finished(case_dir: str | Path, resolved: scenario.Scenario) -> bool:
     """Does case_dir hold a finished run of exactly this resolved scenario?"""
     case_dir = Path(case_dir)
     try:
-        metrics = json.loads((case_dir / "metrics.json").read_text())
+        metrics = read_metrics(case_dir)
     except (OSError, ValueError):
         return False
-    entries = metrics.get("methods", {})
-    return (metrics.get("scenario_sha256") == scenario.digest(resolved) and (case_dir / "report.md").exists()
-            and all(m.name in entries and entries[m.name].get("status") != "running" for m in resolved.methods))
+    entries = metrics.methods
+    return (metrics.scenario_sha256 == scenario.digest(resolved) and (case_dir / "report.md").exists()
+            and all(m.name in entries and entries[m.name].status != "running" for m in resolved.methods))
 
 
 def run_case(scenario_path: str, overrides: list[str], case_dir: str) -> dict:
@@ -345,19 +345,19 @@ def aggregate(cases: list[dict], results: dict) -> tuple[list[dict], dict]:
     for c in cases:
         error = results[c["id"]]["error"]
         try:
-            metrics = json.loads((Path(c["dir"]) / "metrics.json").read_text())
+            metrics = read_metrics(c["dir"])
         except (OSError, ValueError):
-            metrics = {"methods": {}}
+            metrics = RunMetrics()
         head = {"case": c["id"], **c["varied"]}
-        if not metrics["methods"]:
+        if not metrics.methods:
             rows.append({**head, "method": "", "status": "error", "error": error})
-        for name, entry in metrics["methods"].items():
-            row = {**head, "method": name, "status": entry.get("status", ""), "iterations": len(entry["iterations"]),
-                   "error": error, "message": entry.get("message", "")}
-            if entry["iterations"]:
-                j = entry.get("final_iteration") or len(entry["iterations"])
-                row.update(final_iteration=j, **{k: entry["iterations"][j - 1][k] for k, _ in METRICS})
-                histories.setdefault(name, []).append([it["e_rms"] for it in entry["iterations"]])
+        for name, entry in metrics.methods.items():
+            row = {**head, "method": name, "status": entry.status, "iterations": len(entry.iterations),
+                   "error": error, "message": entry.message or ""}
+            if entry.iterations:
+                kept = entry.kept()
+                row.update(final_iteration=entry.kept_iteration(), **{k: getattr(kept, k) for k, _ in METRICS})
+                histories.setdefault(name, []).append([it.e_rms for it in entry.iterations])
             rows.append(row)
     return rows, histories
 

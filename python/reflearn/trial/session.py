@@ -25,7 +25,7 @@ from ..dnn.generator import DnnGenerator
 from ..report import write_report
 from ..roles import IdentityGenerator, IterationRecord, LearningStopped
 from ..metrics import tracking_metrics
-from ..results import atomic_write_text, write_json, write_npz, write_signals
+from ..results import IterationMetrics, MethodResult, RunMetrics, atomic_write_text, write_json, write_npz, write_signals
 from ..scenario import Scenario, ScenarioError, TrialSpec
 from ..trajectories import NurbsSpec, random_nurbs
 from ..wiring import generator_fmu, make_learner, make_trajectory
@@ -94,11 +94,11 @@ def start(scenario_path, out, model=None, overrides=()) -> int:
         name = method.name
         learner, command = first_refs[name]
         table, where, paths = _write_reference(folder, resolved, name, 1, command.x_r, "first reference")
-        entry = {"iterations": [], "status": "running", "trials": []}
+        entry = MethodResult(trials=[])
         if method.generator == "dnn":
-            entry["model"] = str(Path(_model_dir(method, model, scenario_path, 0)).resolve())
+            entry.model = str(Path(_model_dir(method, model, scenario_path, 0)).resolve())
         state = {"method": name, "trials_done": 0, "status": "learning", "message": "", "best": None,
-                 "recordings": [], "entry": entry, "next_clamped": where.to_json()}
+                 "recordings": [], "entry": entry.to_json(), "next_clamped": where.to_json()}
         folder.commit(name, state, {"x_r_next": table.core, "best_x_r": table.core}, learner.state())
         lines.append(f"{name}: play {paths[0]} ({len(table.values)} samples at {1 / ts:g} Hz, "
                      f"{table.lead_in} lead-in, {table.lead_out} lead-out; {where.describe()})")
@@ -248,15 +248,16 @@ def _record_trial(folder, resolved, name, state, arrays, o: _Outcome, recorded, 
     info = {**recorded, "offset_s": al.offset, "lag_samples": al.lag, "aligned_on": _aligned_on(rec, al),
             "recording_sample_time": rec.sample_time, "match_rms_um": al.residual_rms,
             "next_clamped": where.to_json(), "next_reference": str(paths[0].relative_to(folder.root))}
-    entry = state["entry"]
-    entry["iterations"].append(m)
-    entry["trials"].append(info)
-    entry["final_iteration"] = o.best["trial"]
-    entry["status"] = {"learning": "running", "stopped": "stopped", "converged": "converged"}[o.status]
+    entry = MethodResult.from_json(state["entry"])
+    entry.iterations.append(IterationMetrics.from_tracking(m))
+    entry.trials = (entry.trials or []) + [info]
+    entry.final_iteration = o.best["trial"]
+    entry.status = {"learning": "running", "stopped": "stopped", "converged": "converged"}[o.status]
     if o.message:
-        entry["message"] = o.message
+        entry.message = o.message
     new_state = {**state, "trials_done": k, "status": o.status, "message": o.message, "best": o.best,
-                 "recordings": state["recordings"] + [recorded], "entry": entry, "next_clamped": where.to_json()}
+                 "recordings": state["recordings"] + [recorded], "entry": entry.to_json(),
+                 "next_clamped": where.to_json()}
     new_state.pop("learner", None)
     folder.commit(name, new_state, {"x_r_next": next_table.core, "best_x_r": o.best_x_r},
                   o.learner.state() if o.status == "learning" else learner_state(state, arrays))
@@ -336,14 +337,11 @@ def _check_positions_are_new(folder, name, k, rec, sig, expects):
 # ---------------- metrics, report, status ----------------
 
 def _write_metrics(folder: TrialFolder, resolved: Scenario) -> None:
-    methods = {}
-    for m in resolved.methods:
-        methods[m.name] = folder.state(m.name)["entry"]
-    folder.run_folder().write_metrics({
-        "name": resolved.run.name, "description": resolved.run.description,
-        "scenario_sha256": scenario.digest(resolved), "plant": "a real stage (trials from recordings)",
-        "step": resolved.trial.sample_time, "samples": int(len(folder.trajectory()[0])),
-        "noise_floor_rms": None, "methods": methods})
+    methods = {m.name: MethodResult.from_json(folder.state(m.name)["entry"]) for m in resolved.methods}
+    folder.run_folder().write_metrics(RunMetrics(
+        name=resolved.run.name, description=resolved.run.description, scenario_sha256=scenario.digest(resolved),
+        plant="a real stage (trials from recordings)", step=resolved.trial.sample_time,
+        samples=int(len(folder.trajectory()[0])), noise_floor_rms=None, methods=methods))
 
 
 def _write_report(folder: TrialFolder, resolved: Scenario) -> None:
@@ -353,12 +351,12 @@ def _write_report(folder: TrialFolder, resolved: Scenario) -> None:
              "|---|---|---|---|---|---|---|"]
     notes = []
     for m in resolved.methods:
-        entry = folder.state(m.name)["entry"]
-        for info, it in zip(entry["trials"], entry["iterations"]):
+        entry = MethodResult.from_json(folder.state(m.name)["entry"])
+        for info, it in zip(entry.trials or [], entry.iterations):
             clamped = limits.Clamped(info["next_clamped"]["stroke"], info["next_clamped"]["rate"],
                                      info["next_clamped"]["max_change_um"])
             lines.append(f"| {m.name} | {info['trial']} | {Path(info['file']).name} | {info['offset_s'] * 1e3:+.4g} | "
-                         f"{info['aligned_on']} | {it['e_rms']:.4g} | {info['next_reference']} |")
+                         f"{info['aligned_on']} | {it.e_rms:.4g} | {info['next_reference']} |")
             if clamped.any:
                 notes.append(f"- {m.name}, reference after trial {info['trial']}: {clamped.describe()}")
     lines += [""] + (notes or ["No reference was clamped to the stage's limits."]) + [""]
@@ -386,7 +384,8 @@ def status(root) -> int:
         st = folder.state(name)
         k = st["trials_done"]
         best = st["best"]
-        last = st["entry"]["iterations"][-1]["e_rms"] if st["entry"]["iterations"] else None
+        entry = MethodResult.from_json(st["entry"])
+        last = entry.iterations[-1].e_rms if entry.iterations else None
         line = f"  {name}: {k} trial{'s' if k != 1 else ''} done, {st['status']}"
         if last is not None:
             line += f"; last e_rms {last:.4g} um, best {best['e_rms']:.4g} um (trial {best['trial']})"
