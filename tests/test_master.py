@@ -131,6 +131,10 @@ def test_every_shipped_scenario_runs(fmus, in_tmp, path):
         assert m["iterations"], name
         assert all(np.isfinite(it["e_rms"]) for it in m["iterations"])
     assert (root / "report.md").exists()
+    # the result objects read metrics.json and write back the same table, key order included
+    read = RunFolder(root).read_metrics()
+    assert json.dumps(read.to_json()) == json.dumps(metrics)
+    assert all(m.kept() is m.iterations[m.kept_iteration() - 1] for m in read.methods.values())
 
 
 @pytest.mark.parametrize("assignment,words", [("method=3", "expected SECTION.KEY=VALUE"),
@@ -165,3 +169,39 @@ def test_the_key_table_in_scenarios_readme_is_the_schema():
     start = text.index("-->\n", text.index("<!-- keys:")) + 4
     assert text[start:text.index("\n<!-- end of keys -->")] == key_table()
     assert "`method[].learner_fmu`" in key_table() and "`trial.sample_time`" in key_table()
+
+
+# sha256 of each bundled scenario as resolved, computed on main before the scenario became typed objects
+# (scenario.digest, with this checkout's path as "<repo>" where a resolved path holds it): run folders,
+# checkpoints, sweeps and cached models compare these digests, so the objects must serialise exactly as the
+# dicts did
+BUNDLED_DIGESTS = {
+    "baseline_pid.toml": "c9f1528374a37943a3449ac591ff72034831fadec1dc126b16ce011d595de232",
+    "baselines_table3.toml": "bd16c38ea61dfd3b659aeb31c75b5d9e6c61a0e8f8de4620364abcbaa53d62ce",
+    "baselines_table4.toml": "ca1c7adbecfde7284c752fc45ea2871f181fca2afdf88833b8413831e3544094",
+    "hybrid.toml": "1af00feb2cf34ce860d7265bcbb8a65b05a2d5870d4720ac0b1a7e36d3e77fc8",
+    "hybrid_vs_ilc_table4.toml": "34d43a74b9166bd22f734a8713f5277d419366641f287b2f9e14ebad2889ad1b",
+    "identify.toml": "b0db78f4ca8a72171c8eef33adafd1af7f06d421a1ef6a691e1487c06472b80e",
+    "offline_table3.toml": "12ad00641b2fce5025da4cfa03be83ce8bddf6c803bf55cf3a4d71a60107b5ae",
+    "online.toml": "7a92f21458542effcfe06db8c6428c3d7ec0eb3e792c328bd71b2b13dedb6ac8",
+    "robustness_sweep.toml": "a9616a5816302e48d28a623c297f95eace8e17cd2edb93e29d952a7c8bca23cd",
+    "trial_hybrid.toml": "89ee3663a5f757d1bf3be92d9085c9b3675fb67072fd0e6dab4b56717b963a5d",
+    "vendor_swap.toml": "7525e7c82b03e022047501be0b5beb4139ae8038aff40fb7538299be9d2b4a99",
+}
+
+
+@pytest.mark.parametrize("name", sorted(BUNDLED_DIGESTS))
+def test_a_resolved_scenario_serialises_as_it_did(name):
+    """The typed scenario's to_dict is the dict scenario.json held, and reads back to the same object."""
+    import dataclasses
+    import hashlib
+    resolved = scenario.load(SCEN / name)
+    data = resolved.to_dict()
+    text = json.dumps(data, sort_keys=True)
+    assert hashlib.sha256(text.replace(str(REPO), "<repo>").encode()).hexdigest() == BUNDLED_DIGESTS[name]
+    if str(REPO) not in text:
+        assert scenario.digest(resolved) == BUNDLED_DIGESTS[name]
+    back = scenario.Scenario.from_dict(json.loads(json.dumps(data)))
+    assert back == resolved and back.to_dict() == data and scenario.digest(back) == scenario.digest(resolved)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        resolved.run.iterations = 2

@@ -22,7 +22,8 @@ import numpy as np
 from ..fmi import build as fmubuild
 from ..fmi.description import editor
 from ..master import noise_seed_for
-from ..results import atomic_write_bytes, atomic_write_text, read_signals, safe_name, write_json
+from ..results import RunMetrics, atomic_write_bytes, atomic_write_text, read_signals, safe_name, write_json
+from ..scenario import PlantSpec, RunSpec, Scenario, ScenarioError
 from ..wiring import resolve_fmu
 
 UNITS = {"time": "s", "x_r": "um", "u_ff": "V"}
@@ -48,7 +49,7 @@ class Kept:
     x_d: np.ndarray | None
     e_rms: float                  # of this iteration, as the run measured it [um]
     step: float                   # [s]
-    plant: dict                   # the scenario's [plant] as resolved
+    plant: PlantSpec              # the scenario's [plant] as resolved
     parameters: dict = field(default_factory=dict)   # plant parameters of this iteration (noise seed included)
     source: Path | None = None    # the file the reference was read from
 
@@ -64,6 +65,28 @@ def read_json(path: Path) -> dict:
         raise ExportError(f"{path}: cannot be read as JSON: {e}") from None
 
 
+def read_run_metrics(run_dir: Path) -> RunMetrics:
+    """A run folder's metrics.json as a RunMetrics."""
+    path = run_dir / "metrics.json"
+    data = read_json(path)
+    try:
+        return RunMetrics.from_json(data)
+    except ValueError as e:
+        raise ExportError(f"{path}: not the metrics of a run ({e})") from None
+
+
+def read_scenario(run_dir: Path) -> Scenario:
+    """A run folder's scenario.json as the resolved scenario it was written from."""
+    path = run_dir / "scenario.json"
+    data = read_json(path)
+    try:
+        return Scenario.from_dict(data, path)
+    except ScenarioError as e:
+        raise ExportError(str(e)) from None
+    except (TypeError, KeyError, AttributeError, ValueError) as e:
+        raise ExportError(f"{path}: not a resolved scenario ({e!r})") from None
+
+
 def _read_columns(path: Path) -> dict[str, np.ndarray]:
     try:
         return read_signals(path)
@@ -71,9 +94,9 @@ def _read_columns(path: Path) -> dict[str, np.ndarray]:
         raise ExportError(f"{path}: cannot be read as signals: {e}") from None
 
 
-def _choose_method(metrics: dict, method: str | None, path: Path) -> str:
-    methods = metrics.get("methods") or {}
-    kept = {n: e for n, e in methods.items() if e.get("final_iteration") and e.get("iterations")}
+def _choose_method(metrics: RunMetrics, method: str | None, path: Path) -> str:
+    methods = metrics.methods
+    kept = {n: e for n, e in methods.items() if e.final_iteration and e.iterations}
     if method is not None:
         if method not in methods:
             raise ExportError(f"{path}: no method {method!r} (methods: {', '.join(methods) or 'none'})")
@@ -82,7 +105,7 @@ def _choose_method(metrics: dict, method: str | None, path: Path) -> str:
         return method
     if not kept:
         raise ExportError(f"{path}: no method finished an iteration")
-    return min(kept, key=lambda n: kept[n]["iterations"][kept[n]["final_iteration"] - 1]["e_rms"])
+    return min(kept, key=lambda n: kept[n].kept().e_rms)
 
 
 def load_reference(run_dir: str | Path, iteration: int | None = None, method: str | None = None) -> Kept:
@@ -91,14 +114,14 @@ def load_reference(run_dir: str | Path, iteration: int | None = None, method: st
     if not run_dir.is_dir():
         raise ExportError(f"{run_dir}: not a folder")
     mpath = run_dir / "metrics.json"
-    metrics = read_json(mpath)
-    scenario = read_json(run_dir / "scenario.json")
+    metrics = read_run_metrics(run_dir)
+    scenario = read_scenario(run_dir)
     name = _choose_method(metrics, method, mpath)
-    entry = metrics["methods"][name]
-    final = int(entry["final_iteration"])
+    entry = metrics.methods[name]
+    final = int(entry.final_iteration)
     j = final if iteration is None else int(iteration)
-    if not 1 <= j <= len(entry["iterations"]):
-        raise ExportError(f"{mpath}: method {name!r} has iterations 1..{len(entry['iterations'])}, not {j}")
+    if not 1 <= j <= len(entry.iterations):
+        raise ExportError(f"{mpath}: method {name!r} has iterations 1..{len(entry.iterations)}, not {j}")
     folder = run_dir / safe_name(name)
     candidates = [folder / f"iter_{j:03d}.csv", folder / f"iter_{j:03d}.npz"]
     if j == final:
@@ -114,43 +137,43 @@ def load_reference(run_dir: str | Path, iteration: int | None = None, method: st
     u_ff = cols.get("u_ff", np.zeros_like(t))
     if len(t) < 2 or not (len(cols["x_r"]) == len(u_ff) == len(t)) or not np.all(np.isfinite(cols["x_r"])):
         raise ExportError(f"{source}: needs at least two rows of finite time, x_r, u_ff")
-    step = float(metrics.get("step") or np.median(np.diff(t)))
+    step = float(metrics.step or np.median(np.diff(t)))
     if np.max(np.abs(np.diff(t) - step)) > 1e-6 * step + 1e-12 * np.max(np.abs(t)):
         raise ExportError(f"{source}: the time column is not uniformly spaced at {step:g} s")
-    methods = {m["name"]: m for m in scenario.get("method", [])}
-    if "plant" not in scenario or name not in methods:
+    methods = {m.name: m for m in scenario.methods}
+    if scenario.plant is None or name not in methods:
         raise ExportError(f"{run_dir / 'scenario.json'}: no [plant] or no method {name!r}")
-    plant = scenario["plant"]
-    params = {**plant.get("parameters", {}), **methods[name].get("parameters", {})}
+    plant = scenario.plant
+    params = {**plant.parameters, **methods[name].parameters}
     return Kept(run_dir, name, j, final, t, cols["x_r"], u_ff, cols.get("x_d"),
-                float(entry["iterations"][j - 1]["e_rms"]), step, plant,
-                _replay_parameters(plant, params, scenario.get("run", {}), j), source)
+                float(entry.iterations[j - 1].e_rms), step, plant,
+                _replay_parameters(plant, params, scenario.run, j), source)
 
 
-def _replay_parameters(plant: dict, params: dict, run: dict, j: int) -> dict:
+def _replay_parameters(plant: PlantSpec, params: dict, run: RunSpec, j: int) -> dict:
     """The plant's parameters in iteration j, with the master's noise seed (base + j - 1)."""
     md = _plant_description(plant)
     variables = {v.name: v for v in md.modelVariables}
     out = dict(params)
-    if run.get("fresh_noise", True) and "noise_seed" in variables:
+    if run.fresh_noise and "noise_seed" in variables:
         out["noise_seed"] = noise_seed_for(params, variables, j)
     return out
 
 
 # ---- the plant the run used ----
 
-def plant_fmu(plant: dict, fmi_version: int | None = None) -> Path:
+def plant_fmu(plant: PlantSpec, fmi_version: int | None = None) -> Path:
     """The run's plant FMU; a bundled plant in the FMI version asked for."""
-    spec = plant["fmu"]
+    spec = plant.fmu
     if spec.startswith("bundled:"):
-        return resolve_fmu(spec, fmi_version or plant.get("fmi_version", 2))
+        return resolve_fmu(spec, fmi_version or plant.fmi_version)
     path = Path(spec)
     if not path.exists():
         raise ExportError(f"the run's plant FMU {path} is not found")
     return path
 
 
-def _plant_description(plant: dict):
+def _plant_description(plant: PlantSpec):
     from fmpy import read_model_description
     return read_model_description(str(plant_fmu(plant)), validate=False)
 

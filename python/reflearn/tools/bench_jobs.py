@@ -18,6 +18,8 @@ import sys
 import time
 from pathlib import Path
 
+from ..results import RunMetrics, read_metrics
+
 SCENARIOS = Path(__file__).resolve().parents[3] / "scenarios"
 VENDOR_20KHZ = ['plant.fmu="bundled:VendorStage"', "plant.step=5e-5",
                 'plant.map={x_r="setpoint", x="position", u_ff="voltage_offset", d="disturbance", '
@@ -39,20 +41,15 @@ def run_child(scenario: str, out: str, cwd: Path, sets=()) -> dict:
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode != 0:
         raise RuntimeError(f"bench: {' '.join(args[3:])} exited {proc.returncode}: {log.read_text()[-1500:]}")
-    metrics = json.loads((cwd / out / "metrics.json").read_text())
-    return {"wall_seconds": wall, "peak_memory_mib": usage.ru_maxrss / 1024, "metrics": metrics}
+    return {"wall_seconds": wall, "peak_memory_mib": usage.ru_maxrss / 1024, "metrics": read_metrics(cwd / out)}
 
 
-def _final(metrics: dict, method: str) -> dict:
-    entry = metrics["methods"][method]
-    return entry["iterations"][entry["final_iteration"] - 1]
-
-
-def _model_row(metrics: dict, method: str) -> dict:
-    meta = json.loads((Path(metrics["methods"][method]["model"]) / "model.json").read_text())
-    final = _final(metrics, method)
+def _model_row(metrics: RunMetrics, method: str) -> dict:
+    entry = metrics.methods[method]
+    meta = json.loads((Path(entry.model) / "model.json").read_text())
     return {"training_seconds": meta["seconds"]["train"], "data_seconds": meta["seconds"]["collect"],
-            "epochs": meta["epochs_run"], "device": meta["device"], "e_rms": final["e_rms"], "e_max": final["e_max"]}
+            "epochs": meta["epochs_run"], "device": meta["device"], "e_rms": entry.kept().e_rms,
+            "e_max": entry.kept().e_max}
 
 
 def main_job(tmp: Path, sets=(), log=print) -> dict:
@@ -62,7 +59,7 @@ def main_job(tmp: Path, sets=(), log=print) -> dict:
         log(f"  main job ({kind})")
         r = run_child("hybrid.toml", kind, tmp / "main_job", sets)
         out[kind] = {"wall_seconds": r["wall_seconds"], "peak_memory_mib": r["peak_memory_mib"],
-                     "hybrid_e_rms": _final(r["metrics"], "Hybrid")["e_rms"]}
+                     "hybrid_e_rms": r["metrics"].methods["Hybrid"].kept().e_rms}
     out["training"] = _model_row(r["metrics"], "Hybrid")
     return out
 
@@ -74,8 +71,8 @@ def training(tmp: Path, sets=(), log=print) -> dict:
         log(f"  DNN training: {label}")
         r = run_child("offline_table3.toml", "run", tmp / f"train_{label}", [*stage_sets, 'run.signals="npz"', *sets])
         m = r["metrics"]
-        out[label] = {"samples": m["samples"], "step": m["step"], "wall_seconds": r["wall_seconds"],
-                      "peak_memory_mib": r["peak_memory_mib"], "PID_e_rms": _final(m, "PID")["e_rms"],
+        out[label] = {"samples": m.samples, "step": m.step, "wall_seconds": r["wall_seconds"],
+                      "peak_memory_mib": r["peak_memory_mib"], "PID_e_rms": m.methods["PID"].kept().e_rms,
                       "offline_dnn": _model_row(m, "Offline-DNN"), "forward_dnn": _model_row(m, "Forward-DNN")}
     return out
 
@@ -88,13 +85,13 @@ def long_trajectories(tmp: Path, durations, floor_us: float, sets=(), log=print)
         log(f"  long trajectory: {d:g} s")
         r = run_child("hybrid.toml", f"long_{d:g}", tmp / "main_job",
                       [*sets, f"trajectory.duration={d}", 'run.signals="npz"'])
-        entry = r["metrics"]["methods"]["Hybrid"]
-        n = r["metrics"]["samples"] * len(entry["iterations"])
-        per_sample = sum(entry["iteration_seconds"]) / n * 1e6
-        out[f"{d:g}"] = {"samples": r["metrics"]["samples"], "iterations": len(entry["iterations"]),
+        entry = r["metrics"].methods["Hybrid"]
+        n = r["metrics"].samples * len(entry.iterations)
+        per_sample = sum(entry.iteration_seconds) / n * 1e6
+        out[f"{d:g}"] = {"samples": r["metrics"].samples, "iterations": len(entry.iterations),
                          "wall_seconds": r["wall_seconds"], "peak_memory_mib": r["peak_memory_mib"],
                          "iteration_us_per_sample": per_sample, "iteration_ratio_to_a": per_sample / floor_us,
-                         "parts_us_per_sample": {k: sum(v) / n * 1e6 for k, v in entry["iteration_parts"].items()}}
+                         "parts_us_per_sample": {k: sum(v) / n * 1e6 for k, v in entry.iteration_parts.items()}}
     return out
 
 
