@@ -12,7 +12,7 @@ import pytest
 
 pytest.importorskip("distributed")
 
-from reflearn import scenario  # noqa: E402
+from reflearn import cli, scenario  # noqa: E402
 from reflearn.tools import sweep  # noqa: E402
 from reflearn.master import run_scenario  # noqa: E402
 from reflearn.scenario import ScenarioError  # noqa: E402
@@ -38,7 +38,7 @@ def read_table(path) -> list[dict]:
 def local_sweep(fmus, tmp_path_factory):
     """The sweep of ARGS on a LocalCluster with two workers: (exit status, rows of sweep.csv, out)."""
     out = tmp_path_factory.mktemp("local") / "sweep"
-    rc = sweep.main(ARGS + ["--workers", "2", "--out", str(out)])
+    rc = cli.main(["sweep", *ARGS, "--workers", "2", "--out", str(out)])
     return rc, read_table(out / "sweep.csv"), out
 
 
@@ -158,7 +158,7 @@ def cluster(in_tmp):
 
 def test_scheduler_and_worker_processes_give_the_same_table(local_sweep, cluster, in_tmp):
     cluster.worker(1)
-    rc = sweep.main(ARGS + ["--scheduler", cluster.address, "--out", str(in_tmp / "remote")])
+    rc = cli.main(["sweep", *ARGS, "--scheduler", cluster.address, "--out", str(in_tmp / "remote")])
     assert rc == 1
     assert read_table(in_tmp / "remote" / "sweep.csv") == local_sweep[1]
 
