@@ -166,3 +166,21 @@ def step_fmu(path, inputs, outputs, params=None, n=None, step=1e-4):
         return s.run(inputs, outputs, n)
     finally:
         s.close()
+
+
+def rebuilt_with_fmpy(fmu, tmp_path, name: str):
+    """The FMU rebuilt from the sources inside it by `fmpy compile` (its binaries removed first)."""
+    import shutil
+    import zipfile
+    from fmpy.build import build_platform_binary
+    from reflearn.fmi.archive import safe_extract
+    src = tmp_path / f"unzipped_{name}"
+    safe_extract(fmu, src)
+    shutil.rmtree(src / "binaries")
+    build_platform_binary(src)
+    rebuilt = tmp_path / f"{name}.fmu"
+    with zipfile.ZipFile(rebuilt, "w") as z:
+        for p in src.rglob("*"):
+            if p.is_file():
+                z.write(p, p.relative_to(src).as_posix())
+    return rebuilt

@@ -1,8 +1,6 @@
 """The bundled PiezoStage FMUs, driven for real: FMI conformance, physics, semantics."""
-import shutil
 import sys
 import subprocess
-import zipfile
 
 import numpy as np
 import pytest
@@ -15,7 +13,7 @@ from reflearn.fmi.component import FmuComponent
 from reflearn.metrics import tracking_metrics
 from reflearn.trajectories import NurbsSpec, random_nurbs
 
-from conftest import WIN64, fmi_names, win64_dll_dump
+from conftest import WIN64, fmi_names, rebuilt_with_fmpy, win64_dll_dump
 
 TS = 1e-4
 QUIET = {"noise_rms": 0.0}
@@ -234,16 +232,7 @@ def test_error_messages_reach_the_log(fmus, capfd):
 
 @pytest.mark.parametrize("version", [2, 3])
 def test_fmpy_compile_rebuild_gives_the_same_result(fmus, tmp_path, version):
-    from fmpy.build import build_platform_binary
-    src = tmp_path / "unzipped"
-    safe_extract(fmus[version], src)
-    shutil.rmtree(src / "binaries")
-    build_platform_binary(src)
-    rebuilt = tmp_path / f"rebuilt{version}.fmu"
-    with zipfile.ZipFile(rebuilt, "w") as z:
-        for p in src.rglob("*"):
-            if p.is_file():
-                z.write(p, p.relative_to(src).as_posix())
+    rebuilt = rebuilt_with_fmpy(fmus[version], tmp_path, f"rebuilt{version}")
     t, x_d = random_nurbs(NurbsSpec(seed=6, duration=0.3))
     assert np.array_equal(run(fmus[version], x_d)["x"], run(rebuilt, x_d)["x"])
 

@@ -12,7 +12,7 @@ from fmpy.validation import validate_fmu
 from reflearn import scans
 from reflearn.fmi import build as fmubuild
 
-from conftest import WIN64, FmuStepper, fmi_names, step_fmu, win64_dll_dump
+from conftest import WIN64, FmuStepper, fmi_names, rebuilt_with_fmpy, step_fmu, win64_dll_dump
 
 TS = 1e-4
 DECOUPLED = {"k_xy": 0.0, "k_yx": 0.0, "m_xy": 0.0, "m_yx": 0.0}
@@ -201,19 +201,7 @@ def test_axis_parameter_errors_name_the_axis(xy):
 @pytest.mark.parametrize("version", [2, 3])
 def test_fmpy_compile_rebuild_gives_the_same_result(xy, tmp_path, version):
     """The sources in the FMU (model.c, piezo_axis.h, the FMI plumbing) rebuild it with fmpy compile."""
-    import shutil
-    import zipfile
-    from fmpy.build import build_platform_binary
-    from reflearn.fmi.archive import safe_extract
-    src = tmp_path / "unzipped"
-    safe_extract(xy[version], src)
-    shutil.rmtree(src / "binaries")
-    build_platform_binary(src)
-    rebuilt = tmp_path / f"rebuilt{version}.fmu"
-    with zipfile.ZipFile(rebuilt, "w") as z:
-        for p in src.rglob("*"):
-            if p.is_file():
-                z.write(p, p.relative_to(src).as_posix())
+    rebuilt = rebuilt_with_fmpy(xy[version], tmp_path, f"rebuilt{version}")
     _, inputs = _inputs(seed=14, duration=0.3)
     a, b = step_fmu(xy[version], inputs, XY_OUT), step_fmu(rebuilt, inputs, XY_OUT)
     for name in XY_OUT:

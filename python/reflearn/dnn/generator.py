@@ -27,6 +27,9 @@ def read_meta(model_dir: Path) -> dict:
     return meta
 
 
+CHUNK = 16384       # rows per onnxruntime run: activations of about 4 MB a layer
+
+
 class DnnGenerator:
     """x_d -> x_r_off: the model folder's model.onnx, checked by the onnx checker, in onnxruntime."""
 
@@ -48,13 +51,18 @@ class DnnGenerator:
             raise ModelError(f"{onnx_path}: refused by onnxruntime: {' '.join(str(e).split())[:300]}") from None
         self.sample_time = float(self.meta["sample_time"])
 
-    def predict(self, feats: np.ndarray) -> np.ndarray:
+    def predict(self, feats: np.ndarray, chunk: int = CHUNK) -> np.ndarray:
+        """The network on every row of `feats`, `chunk` rows at a time: each row is independent, and
+        one session run over a 60 s trajectory (600,000 rows) held 1 GB of activations (README "Speed")."""
+        feats = np.asarray(feats, np.float64)
+        out = np.empty(len(feats))
         try:
-            out = self.session.run(["x_r"], {"features": np.asarray(feats, np.float64)})[0]
+            for i in range(0, len(feats), chunk):
+                out[i:i + chunk] = self.session.run(["x_r"], {"features": feats[i:i + chunk]})[0][:, 0]
         except Exception as e:      # e.g. a graph that asks for more memory than there is
             raise ModelError(f"{self.model_dir / 'model.onnx'}: failed in onnxruntime: "
                              f"{' '.join(str(e).split())[:300]}") from None
-        return out[:, 0]
+        return out
 
     def generate(self, t, x_d) -> Command:
         dt = float(t[1] - t[0])

@@ -1,2 +1,2 @@
 """The tools around the method: validate (can a vendor FMU be driven?), its probe child,
-bench (speed against a C driver) and sweep (many runs on Dask)."""
+bench and bench_jobs (speed against a C driver; the jobs a user waits for), sweep (many runs on Dask), identify."""
