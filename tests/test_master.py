@@ -205,3 +205,15 @@ def test_a_resolved_scenario_serialises_as_it_did(name):
     assert back == resolved and back.to_dict() == data and scenario.digest(back) == scenario.digest(resolved)
     with pytest.raises(dataclasses.FrozenInstanceError):
         resolved.run.iterations = 2
+
+
+def test_report_plots_thin_long_signals_but_keep_every_peak():
+    from reflearn.report import _envelope
+    t = np.arange(600_000) * 1e-4
+    y = np.sin(2 * np.pi * 3 * t)
+    y[123_457] = 5.0                       # one spike the plot must still show
+    tt, yy = _envelope(t, y, 20_000)
+    assert len(yy) <= 20_000 and len(tt) == len(yy) and np.all(np.diff(tt) >= 0)
+    assert yy.max() == 5.0 and yy.min() == y.min()
+    short = np.arange(100.0)
+    assert _envelope(short, short)[1] is short

@@ -54,6 +54,21 @@ def markdown_table(metrics: RunMetrics) -> str:
     return "\n".join(lines)
 
 
+PLOT_POINTS = 20_000     # points per line in a plot: more cannot be seen at its width, and cost memory
+
+
+def _envelope(t: np.ndarray, y: np.ndarray, points: int = PLOT_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) thinned to about `points` points for a plot: the min and the max of each block, so
+    that every peak a full line would show is still drawn (a 60 s run has 600,000 samples a line)."""
+    if len(y) <= points:
+        return t, y
+    block = -(-len(y) // (points // 2))
+    n = len(y) // block * block
+    ys = y[:n].reshape(-1, block)
+    ts = t[:n].reshape(-1, block)[:, 0]
+    return np.repeat(ts, 2), np.column_stack([ys.min(1), ys.max(1)]).ravel()
+
+
 def _final_iteration_figures(folder: RunFolder, metrics: RunMetrics, methods: list[str], plots_dir: Path) -> list:
     """Trajectory and zoom (Fig. 9), error over time (Fig. 10 / 11a): the final iteration of each method."""
     images = []
@@ -63,10 +78,10 @@ def _final_iteration_figures(folder: RunFolder, metrics: RunMetrics, methods: li
         sig = folder.read_iteration(name, metrics.methods[name].kept_iteration())
         t = sig["time"]
         if k == 0:
-            ax1.plot(t, sig["x_d"], "k-", lw=1.2, label="x_d")
-        ax1.plot(t, sig["x"], lw=0.8, label=f"x ({name})")
-        ax1.plot(t, sig["x_r"], "--", lw=0.6, label=f"x_r ({name})")
-        ax_e.plot(t, sig["x"] - sig["x_d"], lw=0.7, label=name)
+            ax1.plot(*_envelope(t, sig["x_d"]), "k-", lw=1.2, label="x_d")
+        ax1.plot(*_envelope(t, sig["x"]), lw=0.8, label=f"x ({name})")
+        ax1.plot(*_envelope(t, sig["x_r"]), "--", lw=0.6, label=f"x_r ({name})")
+        ax_e.plot(*_envelope(t, sig["x"] - sig["x_d"]), lw=0.7, label=name)
         lo = int(len(t) * 0.45)
         hi = lo + max(int(len(t) * 0.05), 2)
         if k == 0:

@@ -31,14 +31,25 @@ def features(x: np.ndarray, sample_time: float) -> np.ndarray:
     return _stack_lookahead(np.column_stack([x, d1, d2]), len(x))
 
 
-def desired_features(x_d: np.ndarray, sample_time: float) -> np.ndarray:
-    """(N, 27): the features of a desired trajectory, laid out as features(); x_d held before
-    the start and after the end, derivatives by central differences."""
+def desired_base(x_d: np.ndarray, sample_time: float) -> np.ndarray:
+    """(N + LOOKAHEAD, 3): x_d, x_d', x_d'' with x_d held before the start and after the end,
+    derivatives by central differences; rows k..k+LOOKAHEAD of it are sample k's features."""
     x_d = np.asarray(x_d, float)
     xe = np.concatenate([x_d[:1], x_d, np.repeat(x_d[-1:], LOOKAHEAD + 1)])
     d1 = (xe[2:] - xe[:-2]) / (2 * sample_time)
     d2 = (xe[2:] - 2 * xe[1:-1] + xe[:-2]) / sample_time ** 2
-    return _stack_lookahead(np.column_stack([xe[1:-1], d1, d2]), len(x_d))
+    return np.column_stack([xe[1:-1], d1, d2])
+
+
+def lookahead_rows(base: np.ndarray, start: int, stop: int) -> np.ndarray:
+    """(stop - start, 27): the features of samples start..stop-1 from desired_base's rows, so that
+    a long trajectory's features can be made a block at a time."""
+    return _stack_lookahead(base[start:stop + LOOKAHEAD], stop - start)
+
+
+def desired_features(x_d: np.ndarray, sample_time: float) -> np.ndarray:
+    """(N, 27): the features of a desired trajectory, laid out as features()."""
+    return lookahead_rows(desired_base(x_d, sample_time), 0, len(x_d))
 
 
 def feature_names() -> list[str]:

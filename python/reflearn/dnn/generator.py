@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ..roles import Command
-from .features import desired_features
+from .features import desired_base, lookahead_rows
 from .network import ModelError
 
 FORMAT = "reflearn-dnn/2"         # model.json's format; /2: network.npz replaces weights.pt
@@ -51,24 +51,25 @@ class DnnGenerator:
             raise ModelError(f"{onnx_path}: refused by onnxruntime: {' '.join(str(e).split())[:300]}") from None
         self.sample_time = float(self.meta["sample_time"])
 
-    def predict(self, feats: np.ndarray, chunk: int = CHUNK) -> np.ndarray:
-        """The network on every row of `feats`, `chunk` rows at a time: each row is independent, and
-        one session run over a 60 s trajectory (600,000 rows) held 1 GB of activations (README "Speed")."""
-        feats = np.asarray(feats, np.float64)
-        out = np.empty(len(feats))
+    def predict(self, feats: np.ndarray) -> np.ndarray:
+        """The network on every row of `feats` (N, 27)."""
         try:
-            for i in range(0, len(feats), chunk):
-                out[i:i + chunk] = self.session.run(["x_r"], {"features": feats[i:i + chunk]})[0][:, 0]
+            return self.session.run(["x_r"], {"features": np.asarray(feats, np.float64)})[0][:, 0]
         except Exception as e:      # e.g. a graph that asks for more memory than there is
             raise ModelError(f"{self.model_dir / 'model.onnx'}: failed in onnxruntime: "
                              f"{' '.join(str(e).split())[:300]}") from None
-        return out
 
     def generate(self, t, x_d) -> Command:
         dt = float(t[1] - t[0])
         if abs(dt - self.sample_time) > 1e-12:
             raise ModelError(f"{self.model_dir}: trained at sample time {self.sample_time} s, the plant steps {dt} s")
-        return Command(x_r=self.predict(desired_features(x_d, dt)))
+        # a block of rows at a time (each row is independent): features and activations of a 60 s
+        # trajectory at once (600,000 rows) held 1 GB (README "Speed")
+        base, n = desired_base(x_d, dt), len(x_d)
+        x_r = np.empty(n)
+        for i in range(0, n, CHUNK):
+            x_r[i:i + CHUNK] = self.predict(lookahead_rows(base, i, min(i + CHUNK, n)))
+        return Command(x_r=x_r)
 
 
 class ForwardDnnGenerator(DnnGenerator):
