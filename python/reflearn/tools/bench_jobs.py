@@ -104,7 +104,7 @@ def format_jobs(jobs: dict) -> list[str]:
         lines.append(f"| {kind} | {mj[kind]['wall_seconds']:.2f} | {mj[kind]['peak_memory_mib']:.0f} | "
                      f"{mj[kind]['hybrid_e_rms']:.4g} |")
     lines += ["", "DNN training (scenarios/offline_table3.toml, from scratch):",
-              "| stage | samples | model | train s | epochs | data s | e_rms um | e_max um |", "|---|---|---|---|---|---|---|---|"]
+              "| stage | test samples | model | train s | epochs | data s | e_rms um | e_max um |", "|---|---|---|---|---|---|---|---|"]
     for stage, t in jobs["training"].items():
         for label, key in (("Offline-DNN", "offline_dnn"), ("Forward-DNN", "forward_dnn")):
             m = t[key]
