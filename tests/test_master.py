@@ -217,3 +217,19 @@ def test_report_plots_thin_long_signals_but_keep_every_peak():
     assert yy.max() == 5.0 and yy.min() == y.min()
     short = np.arange(100.0)
     assert _envelope(short, short)[1] is short
+
+
+def test_background_writes_keep_their_order_skip_after_a_failure_and_raise_it_once():
+    from reflearn.results import BackgroundWrites
+    writes, seen = BackgroundWrites(), []
+
+    def fail():
+        raise OSError(28, "No space left on device")
+    writes.submit(time.sleep, 0.5)      # the thread is busy while the others queue up behind it
+    for job in (lambda: seen.append(1), lambda: seen.append(2), fail, lambda: seen.append(4)):
+        writes.submit(job)
+    with pytest.raises(OSError, match="No space left"):
+        writes.wait()
+    writes.wait()           # raised once: the method that handled it can still finish
+    writes.close()
+    assert seen == [1, 2]   # in order, and nothing after the failure

@@ -146,13 +146,14 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
 class BackgroundWrites:
     """Writes on one background thread, in the order submitted, so that they overlap the work that
     follows (the plant's C loop releases the GIL). After the first failure the later ones are
-    skipped (a checkpoint is never written after one that failed); check() and wait() raise it.
+    skipped (a checkpoint is never written after one that failed); check() or wait() raises it once.
     What is submitted must not change afterwards: pass copies."""
 
     def __init__(self):
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="reflearn-writes")
         self._pending = []
         self._error: BaseException | None = None
+        self._reported = False
         self._lock = threading.Lock()
 
     def submit(self, fn, *args) -> None:
@@ -171,9 +172,10 @@ class BackgroundWrites:
                 self._error = e
 
     def check(self) -> None:
-        """Raise the first failure so far, if any (without waiting); it stays: later writes are skipped."""
+        """Raise the first failure, once (without waiting); later writes stay skipped."""
         with self._lock:
-            error = self._error
+            error = None if self._reported else self._error
+            self._reported = self._reported or error is not None
         if error is not None:
             raise error
 
