@@ -12,7 +12,6 @@ Everything is read back as data: JSON, and .npz with allow_pickle=False.
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import zipfile
 from pathlib import Path
@@ -20,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .roles import Command
-from .results import MethodResult, RunFolder, atomic_write_text, finite_json, safe_name, write_json, write_npz
+from .results import DigestMismatch, read_npz, MethodResult, RunFolder, atomic_write_text, finite_json, safe_name, write_json, write_npz
 from .scenario import Scenario, ScenarioError
 
 
@@ -141,11 +140,10 @@ def load(folder: RunFolder, method: str) -> dict | None:
     meta = _read_meta(meta_path)
     arr_path = arr_dir.parent / meta["arrays"]
     try:
-        data = arr_path.read_bytes()
-        if hashlib.sha256(data).hexdigest() != meta["arrays_sha256"]:
-            raise CheckpointError(f"{arr_path}: does not match the sha256 in {meta_path.name}: changed or damaged")
-        with np.load(io.BytesIO(data), allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
+        arrays = read_npz(arr_path, meta["arrays_sha256"])
+    except DigestMismatch:
+        raise CheckpointError(f"{arr_path}: does not match the sha256 in {meta_path.name}: changed or damaged") \
+            from None
     except (OSError, ValueError, zipfile.BadZipFile) as e:
         raise CheckpointError(f"{arr_path}: not a readable checkpoint ({e})") from None
     state = join_learner_state(meta["learner"], arrays)

@@ -16,6 +16,8 @@ from __future__ import annotations
 import contextlib
 import copy
 import fcntl
+import hashlib
+import io
 import json
 import math
 import os
@@ -141,6 +143,20 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
             np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()})
             f.flush()
             os.fsync(f.fileno())
+
+
+class DigestMismatch(ValueError):
+    """A file that does not match the sha256 recorded for it."""
+
+
+def read_npz(path: Path, sha256: str | None = None) -> dict[str, np.ndarray]:
+    """An .npz as arrays (allow_pickle=False), read once: checked against `sha256` first where one
+    is given (DigestMismatch), so that the bytes checked are the bytes loaded."""
+    data = Path(path).read_bytes()
+    if sha256 is not None and hashlib.sha256(data).hexdigest() != sha256:
+        raise DigestMismatch(f"{path}: does not match its recorded sha256")
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
 
 
 class BackgroundWrites:

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..checkpoint import join_learner_state, split_learner_state
-from ..results import FolderBusy, RunFolder, exclusive_lock, safe_name, write_json, write_npz
+from ..results import DigestMismatch, FolderBusy, RunFolder, exclusive_lock, read_npz, safe_name, write_json, write_npz
 
 FORMAT = "reflearn-trial/1"
 
@@ -90,11 +90,11 @@ class TrialFolder:
 
     def arrays(self, method: str, state: dict) -> dict[str, np.ndarray]:
         path = self.method_dir(method) / state["arrays"]
-        data = path.read_bytes()
-        if hashlib.sha256(data).hexdigest() != state["arrays_sha256"]:
-            raise TrialError(f"{path}: does not match the sha256 in state.json: the folder was changed by hand")
-        with np.load(path, allow_pickle=False) as z:
-            return {k: np.array(z[k]) for k in z.files}
+        try:
+            return read_npz(path, state["arrays_sha256"])
+        except DigestMismatch:
+            raise TrialError(f"{path}: does not match the sha256 in state.json: the folder was changed by hand") \
+                from None
 
     def commit(self, method: str, state: dict, arrays: dict[str, np.ndarray], learner_state: dict) -> None:
         """Write the arrays of state['trials_done'] and then, atomically, state.json naming them."""
