@@ -20,16 +20,16 @@ from reflearn.wiring import make_learner
 def main(argv):
     resolved = scenario.load(argv[0])
     models = {path: load_model(path) for path in argv[1:]}
-    for method in resolved["method"]:
+    for method in resolved.methods:
         for path, g in models.items():
-            target = method["learner_options"].get("target", "x_r")
-            if method["learner"] in MODEL_LEARNERS and target == g.input:
+            target = method.learner_options.get("target", "x_r")
+            if method.learner in MODEL_LEARNERS and target == g.input:
                 c = make_learner(method, g.sample_time, argv[0]).convergence(g)
-            elif method["learner"] == "ilc_reference":
-                c = cv.p_type_factor(method["learner_options"], g, g.sample_time)
+            elif method.learner == "ilc_reference":
+                c = cv.p_type_factor(method.learner_options, g, g.sample_time)
             else:
                 continue
-            print(f"{method['name']} on {path} (bandwidth {g.bandwidth():.1f} Hz): max {c['max_factor']:.3f} at "
+            print(f"{method.name} on {path} (bandwidth {g.bandwidth():.1f} Hz): max {c['max_factor']:.3f} at "
                   f"{c['at_hz']:.0f} Hz, predicted to {c['predicted'][:-1]}")
 
 

@@ -168,3 +168,21 @@ def test_constrained_ilc_stays_inside_its_bounds_and_beats_clipping(nominal):
     assert worst < 1e-12                             # the constrained one never does (to rounding of diff)
     assert constrained[-1] <= clipped[-1] * 1.001
     assert free[-1] < constrained[-1]                # and the bounds cost accuracy (they are real)
+
+
+def test_predict_convergence_script_names_each_learner_and_its_verdict(nominal, tmp_path):
+    """scripts/predict_convergence.py (the README's command for the stage table) on the nominal model."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    out, _ = nominal
+    scen = tmp_path / "s.toml"
+    scen.write_text(f"""[run]\nname = "p"\n
+[[method]]\nname = "P"\nlearner = "ilc_reference"\nlearner_options = {{gain = 0.8, lead = 2}}\n
+[[method]]\nname = "NO"\nlearner = "ilc_norm_optimal"\nlearner_options = {{model = "{out / 'x_r'}"}}\n""")
+    script = Path(__file__).resolve().parents[1] / "scripts" / "predict_convergence.py"
+    proc = subprocess.run([sys.executable, str(script), str(scen), str(out / "x_r")], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = proc.stdout.splitlines()
+    assert len(lines) == 2 and lines[0].startswith("P on") and "predicted to diverge" in lines[0]
+    assert lines[1].startswith("NO on") and "predicted to converge" in lines[1]

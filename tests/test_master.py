@@ -209,12 +209,13 @@ def test_a_resolved_scenario_serialises_as_it_did(name):
 
 def test_report_plots_thin_long_signals_but_keep_every_peak():
     from reflearn.report import _envelope
-    t = np.arange(600_000) * 1e-4
-    y = np.sin(2 * np.pi * 3 * t)
-    y[123_457] = 5.0                       # one spike the plot must still show
-    tt, yy = _envelope(t, y, 20_000)
-    assert len(yy) <= 20_000 and len(tt) == len(yy) and np.all(np.diff(tt) >= 0)
-    assert yy.max() == 5.0 and yy.min() == y.min()
+    for n, spike in ((600_000, 123_457), (600_001, 600_000), (40_001, 40_000)):    # the last block short
+        t = np.arange(n) * 1e-4
+        y = np.sin(2 * np.pi * 3 * t)
+        y[spike] = 5.0                     # one spike the plot must still show, the last sample too
+        tt, yy = _envelope(t, y, 20_000)
+        assert len(yy) <= 20_002 and len(tt) == len(yy) and np.all(np.diff(tt) >= 0)
+        assert yy.max() == 5.0 and yy.min() == y.min()
     short = np.arange(100.0)
     assert _envelope(short, short)[1] is short
 

@@ -143,9 +143,18 @@ class MethodRun:
         self.command = self.learner.update(IterationRecord(j, self.t, self.x_d, c.x_r, c.u_ff, self.x, m))
         self._timed("learner", t0)
         t0 = time.perf_counter()
-        self.writes.submit(checkpoint.save, self.folder, self.name, j, *copy.deepcopy(
+        self._timed("checkpoint", t0)     # its place in the copy the checkpoint holds; the time below
+        self.writes.submit(self._write_checkpoint, j, *copy.deepcopy(
             (self.entry, self.learner.state(), self.command, self.best)))
-        self._timed("checkpoint", t0)
+        self.entry.iteration_parts["checkpoint"][-1] = time.perf_counter() - t0
+
+    def _write_checkpoint(self, j: int, entry, learner_state, command, best) -> None:
+        """checkpoint.save on the background thread; a failure names its iteration."""
+        try:
+            checkpoint.save(self.folder, self.name, j, entry, learner_state, command, best)
+        except OSError as e:
+            e.checkpoint = j
+            raise
 
     def loop(self) -> None:
         """Iterations until done, converged, stopped by the learner or failed by the plant."""
@@ -178,8 +187,10 @@ class MethodRun:
         except (FmuError, OSError) as e:        # the plant failed, or its results could not be written (disk full)
             entry.status = "failed"
             kept = f"; kept the reference of iteration {self.best[0]}" if self.best else ""
-            what = "plant failed in" if isinstance(e, FmuError) else "cannot write the results of"
-            entry.message = (f"{what} iteration {len(entry.iterations) + 1}: {e}{kept}; "
+            what = "plant failed in" if isinstance(e, FmuError) else "cannot write the checkpoint of" \
+                if hasattr(e, "checkpoint") else "cannot write the results of"
+            done = getattr(e, "checkpoint", len(entry.iterations) + 1)
+            entry.message = (f"{what} iteration {done}: {e}{kept}; "
                              f"`reflearn run SCENARIO --resume {self.folder.root}` retries from there")
             if not self.quiet:      # `reflearn run` names every failed method once more at the end
                 print(f"reflearn: {self.name}: {entry.message}", file=sys.stderr)
@@ -194,8 +205,9 @@ class MethodRun:
             self.writes.wait()
         except OSError as e:
             self.entry.status = "failed"
-            self.entry.message = (f"cannot write a checkpoint: {e}; `reflearn run SCENARIO --resume "
-                                  f"{self.folder.root}` retries from the last one written")
+            j = getattr(e, "checkpoint", "?")
+            self.entry.message = (f"cannot write the checkpoint of iteration {j}: {e}; `reflearn run SCENARIO "
+                                  f"--resume {self.folder.root}` retries from the last one written")
             if not self.quiet:
                 print(f"reflearn: {self.name}: {self.entry.message}", file=sys.stderr)
 

@@ -63,10 +63,9 @@ def _envelope(t: np.ndarray, y: np.ndarray, points: int = PLOT_POINTS) -> tuple[
     if len(y) <= points:
         return t, y
     block = -(-len(y) // (points // 2))
-    n = len(y) // block * block
-    ys = y[:n].reshape(-1, block)
-    ts = t[:n].reshape(-1, block)[:, 0]
-    return np.repeat(ts, 2), np.column_stack([ys.min(1), ys.max(1)]).ravel()
+    starts = np.arange(0, len(y), block)           # the last block may be shorter
+    low, high = np.minimum.reduceat(y, starts), np.maximum.reduceat(y, starts)
+    return np.repeat(t[starts], 2), np.column_stack([low, high]).ravel()
 
 
 def _final_iteration_figures(folder: RunFolder, metrics: RunMetrics, methods: list[str], plots_dir: Path) -> list:

@@ -37,9 +37,13 @@ def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode())
 
 
+_UMASK_LOCK = threading.Lock()
+
+
 def _umask() -> int:
-    mask = os.umask(0)          # the only way to read it: set and restore
-    os.umask(mask)
+    with _UMASK_LOCK:           # BackgroundWrites' thread writes files too: never leave it at 0 for another
+        mask = os.umask(0)      # the only way to read it: set and restore
+        os.umask(mask)
     return mask
 
 

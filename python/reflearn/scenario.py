@@ -274,6 +274,11 @@ class DnnSpec(_Spec):
     open_loop_parameters: dict = key({"controller": 3},
                                      doc="plant parameters that switch the servo off, for the Forward-DNN's data")
 
+    @classmethod
+    def from_dict(cls, table: dict, file="<scenario>", prefix: str = ""):
+        """A resolved [dnn] read back; one written before `schedule` existed trained at a constant rate."""
+        return super().from_dict({"schedule": "constant", **table}, file, prefix)
+
 
 @section
 class IdentifySpec(_Spec):

@@ -36,7 +36,12 @@ def run_child(scenario: str, out: str, cwd: Path, sets=()) -> dict:
     t0 = time.perf_counter()
     with open(log, "w") as err:
         proc = subprocess.Popen(args, cwd=cwd, stdout=subprocess.DEVNULL, stderr=err)
-        _, status, usage = os.wait4(proc.pid, 0)     # this child's own rusage, not every child's
+        try:        # wait4: the peak RSS of this child (and of the children it reaped), not of earlier jobs
+            _, status, usage = os.wait4(proc.pid, 0)
+        except BaseException:       # interrupted: the job does not outlive the bench
+            proc.kill()
+            proc.wait()
+            raise
     wall = time.perf_counter() - t0
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode != 0:
