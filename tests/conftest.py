@@ -184,3 +184,15 @@ def rebuilt_with_fmpy(fmu, tmp_path, name: str):
             if p.is_file():
                 z.write(p, p.relative_to(src).as_posix())
     return rebuilt
+
+
+def fmpy_start_error(fmu, start_values: dict) -> str:
+    """What fmpy.simulate_fmu prints when the FMU refuses these start values (asserts it fails)."""
+    import subprocess
+    import sys
+    proc = subprocess.run([sys.executable, "-c", (
+        "from fmpy import simulate_fmu\n"
+        f"simulate_fmu(r'{fmu}', stop_time=0.01, start_values={start_values!r}, debug_logging=True)\n")],
+        capture_output=True, text=True)
+    assert proc.returncode != 0
+    return proc.stdout + proc.stderr

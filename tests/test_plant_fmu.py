@@ -1,6 +1,4 @@
 """The bundled PiezoStage FMUs, driven for real: FMI conformance, physics, semantics."""
-import sys
-import subprocess
 
 import numpy as np
 import pytest
@@ -13,7 +11,7 @@ from reflearn.fmi.component import FmuComponent
 from reflearn.metrics import tracking_metrics
 from reflearn.trajectories import NurbsSpec, random_nurbs
 
-from conftest import WIN64, fmi_names, rebuilt_with_fmpy, win64_dll_dump
+from conftest import WIN64, fmi_names, fmpy_start_error, rebuilt_with_fmpy, win64_dll_dump
 
 TS = 1e-4
 QUIET = {"noise_rms": 0.0}
@@ -221,13 +219,7 @@ def test_illegal_calls_return_errors_with_a_message(fmus):
 
 
 def test_error_messages_reach_the_log(fmus, capfd):
-    proc = subprocess.run(
-        [sys.executable, "-c", (
-            "from fmpy import simulate_fmu\n"
-            f"simulate_fmu(r'{fmus[2]}', stop_time=0.01, start_values={{'noise_rms': -1.0}}, debug_logging=True)\n")],
-        capture_output=True, text=True)
-    assert proc.returncode != 0
-    assert "noise_rms = -1 is outside its range" in proc.stdout + proc.stderr
+    assert "noise_rms = -1 is outside its range" in fmpy_start_error(fmus[2], {"noise_rms": -1.0})
 
 
 @pytest.mark.parametrize("version", [2, 3])

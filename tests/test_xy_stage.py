@@ -1,8 +1,6 @@
 """The bundled XYStage FMUs (fmus/XYStage), driven for real through fmpy, and the scan trajectories
 (reflearn.scans): each axis is PiezoStage when decoupled, the coupling shows on the other axis at the
 size fmus/XYStage/README.md documents, the FMU state round-trips, and the scans keep their limits."""
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -12,7 +10,7 @@ from fmpy.validation import validate_fmu
 from reflearn import scans
 from reflearn.fmi import build as fmubuild
 
-from conftest import WIN64, FmuStepper, fmi_names, rebuilt_with_fmpy, step_fmu, win64_dll_dump
+from conftest import WIN64, FmuStepper, fmi_names, fmpy_start_error, rebuilt_with_fmpy, step_fmu, win64_dll_dump
 
 TS = 1e-4
 DECOUPLED = {"k_xy": 0.0, "k_yx": 0.0, "m_xy": 0.0, "m_yx": 0.0}
@@ -190,12 +188,7 @@ def test_get_set_and_serialize_state_bit_identical(xy, version):
 
 
 def test_axis_parameter_errors_name_the_axis(xy):
-    proc = subprocess.run([sys.executable, "-c", (
-        "from fmpy import simulate_fmu\n"
-        f"simulate_fmu(r'{xy[2]}', stop_time=0.01, start_values={{'u_min_y': 200.0}}, debug_logging=True)\n")],
-        capture_output=True, text=True)
-    assert proc.returncode != 0
-    assert "u_min_y must be below u_max_y" in proc.stdout + proc.stderr
+    assert "u_min_y must be below u_max_y" in fmpy_start_error(xy[2], {"u_min_y": 200.0})
 
 
 @pytest.mark.parametrize("version", [2, 3])
