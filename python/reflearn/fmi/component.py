@@ -136,6 +136,14 @@ def _fmi2_callbacks():
     return _CALLBACKS[0]
 
 
+def free_instance(slave) -> None:
+    """fmi2FreeInstance / fmi3FreeInstance of an instance being discarded: an FMU failing in it changes nothing."""
+    try:
+        slave.freeInstance()
+    except Exception:
+        pass
+
+
 _STEPPER = []
 
 
@@ -289,10 +297,7 @@ class FmuComponent(FmuInterface):
 
     def _discard(self):
         if self._slave is not None:
-            try:
-                self._slave.freeInstance()
-            except Exception:
-                pass
+            free_instance(self._slave)
             self._slave = None
 
     def close(self):

@@ -29,7 +29,7 @@ import numpy as np
 from fmpy import read_model_description
 
 from ..fmi.archive import safe_extract
-from ..fmi.component import set_values
+from ..fmi.component import free_instance, set_values
 from ..roles import Command, IterationRecord, LearningStopped
 
 METHODS = {"rbfnn": 0, "ilc_x_r": 1, "ilc_reference": 1, "ilc_u_ff": 2, "ilc_uff": 2}
@@ -240,10 +240,7 @@ class FmuLearner:
 
     def close(self) -> None:
         if self._slave is not None:
-            try:
-                self._slave.freeInstance()
-            except Exception:
-                pass
+            free_instance(self._slave)
             self._slave = None
         if self._dir is not None:
             shutil.rmtree(self._dir, ignore_errors=True)

@@ -1,24 +1,15 @@
 /* The bench's floor: a C program that loads an FMI 2.0 co-simulation binary and steps it
  * through a sine with the master's own loop (stepper.c), timing each repeat.
  *   driver LIB.so GUID STEPS REPEAT H VR_IN VR_OUT  ->  one line of seconds per repeat */
-#include <dlfcn.h>
 #include <math.h>
-#include <stdio.h>
-#include <stdlib.h>
 #include <time.h>
-#include "fmi2Functions.h"
+#include "fmi2_loader.h"
 #include "stepper.c"
-
-static void logger(fmi2ComponentEnvironment e, fmi2String n, fmi2Status s, fmi2String c, fmi2String m, ...) {
-    (void)e; (void)c; fprintf(stderr, "%s [%d]: %s\n", n, s, m);
-}
-
-#define LOAD(name) name##TYPE *name = (name##TYPE *)dlsym(lib, #name); if (!name) { fprintf(stderr, "no %s\n", #name); return 2; }
 
 int main(int argc, char **argv) {
     if (argc != 8) { fprintf(stderr, "usage: driver LIB GUID STEPS REPEAT H VR_IN VR_OUT\n"); return 2; }
-    void *lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
-    if (!lib) { fprintf(stderr, "%s\n", dlerror()); return 2; }
+    void *lib = open_fmu_binary(argv[1]);
+    if (!lib) return 2;
     LOAD(fmi2Instantiate) LOAD(fmi2SetupExperiment) LOAD(fmi2EnterInitializationMode)
     LOAD(fmi2ExitInitializationMode) LOAD(fmi2Reset) LOAD(fmi2FreeInstance)
     LOAD(fmi2SetReal) LOAD(fmi2GetReal) LOAD(fmi2DoStep)

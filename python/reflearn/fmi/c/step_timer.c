@@ -3,22 +3,13 @@
  * FMU's resources) plus GAP samples each, with a one-sample-lag stage (x[k] = x_r[k-1]),
  * and prints the wall time of every fmi2DoStep in nanoseconds, one per line.
  *   step_timer LIB GUID RESOURCE_URI N REPS GAP VR_TS VR_PERIOD VR_GAP VR_X VR_XR TS */
-#include <dlfcn.h>
-#include <stdio.h>
-#include <stdlib.h>
 #include <time.h>
-#include "fmi2Functions.h"
-
-static void logger(fmi2ComponentEnvironment e, fmi2String n, fmi2Status s, fmi2String c, fmi2String m, ...) {
-    (void)e; (void)c; fprintf(stderr, "%s [%d]: %s\n", n, s, m);
-}
-
-#define LOAD(name) name##TYPE *name = (name##TYPE *)dlsym(lib, #name); if (!name) { fprintf(stderr, "no %s\n", #name); return 2; }
+#include "fmi2_loader.h"
 
 int main(int argc, char **argv) {
     if (argc != 13) { fprintf(stderr, "usage: step_timer LIB GUID RESOURCE_URI N REPS GAP VR_TS VR_PERIOD VR_GAP VR_X VR_XR TS\n"); return 2; }
-    void *lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
-    if (!lib) { fprintf(stderr, "%s\n", dlerror()); return 2; }
+    void *lib = open_fmu_binary(argv[1]);
+    if (!lib) return 2;
     LOAD(fmi2Instantiate) LOAD(fmi2SetupExperiment) LOAD(fmi2EnterInitializationMode)
     LOAD(fmi2ExitInitializationMode) LOAD(fmi2FreeInstance) LOAD(fmi2SetReal) LOAD(fmi2GetReal)
     LOAD(fmi2SetInteger) LOAD(fmi2DoStep) LOAD(fmi2Terminate)
