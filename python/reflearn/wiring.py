@@ -35,6 +35,11 @@ def resolve_fmu(spec: str, fmi_version: int = 2) -> Path:
     return Path(spec)
 
 
+# what the run reads from a plant each step: the measured and the noise-free position. The amplifier
+# voltage u is not read: each output read every step costs about a fifth of the loop (`reflearn bench`).
+PLANT_OUTPUTS = ("x", "x_true")
+
+
 def make_plant(plant: PlantSpec | None, extra_parameters: dict | None = None, file="<scenario>") -> Plant:
     """The scenario's plant FMU with its map and parameters; in a child process (IsolatedFmu)
     when plant.isolate says so ("auto": every FMU that is not bundled)."""
@@ -49,8 +54,8 @@ def make_plant(plant: PlantSpec | None, extra_parameters: dict | None = None, fi
     try:
         if isolate:
             return IsolatedFmu(path, VariableMap(names, scales), params, step=plant.step or None,
-                               **_child_limits(plant))
-        return FmuComponent(path, VariableMap(names, scales), params, step=plant.step or None)
+                               outputs=PLANT_OUTPUTS, **_child_limits(plant))
+        return FmuComponent(path, VariableMap(names, scales), params, step=plant.step or None, outputs=PLANT_OUTPUTS)
     except FmuError as e:
         raise ScenarioError(file, "plant", str(e)) from None
 
