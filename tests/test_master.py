@@ -171,8 +171,9 @@ def test_the_key_table_in_scenarios_readme_is_the_schema():
     assert "`method[].learner_fmu`" in key_table() and "`trial.sample_time`" in key_table()
 
 
-# sha256 of each bundled scenario as resolved, computed on main before the scenario became typed objects
-# (scenario.digest, with this checkout's path as "<repo>" where a resolved path holds it): run folders,
+# sha256 of each bundled scenario as resolved (Scenario.digest, with this checkout's path as "<repo>" where
+# a resolved path holds it; the typing left them as the dicts had them, issue 20's [dnn] defaults changed
+# them once more): run folders,
 # checkpoints, sweeps and cached models compare these digests, so the objects must serialise exactly as the
 # dicts did
 BUNDLED_DIGESTS = {
@@ -200,9 +201,9 @@ def test_a_resolved_scenario_serialises_as_it_did(name):
     text = json.dumps(data, sort_keys=True)
     assert hashlib.sha256(text.replace(str(REPO), "<repo>").encode()).hexdigest() == BUNDLED_DIGESTS[name]
     if str(REPO) not in text:
-        assert scenario.digest(resolved) == BUNDLED_DIGESTS[name]
+        assert resolved.digest() == BUNDLED_DIGESTS[name]
     back = scenario.Scenario.from_dict(json.loads(json.dumps(data)))
-    assert back == resolved and back.to_dict() == data and scenario.digest(back) == scenario.digest(resolved)
+    assert back == resolved and back.to_dict() == data and back.digest() == resolved.digest()
     with pytest.raises(dataclasses.FrozenInstanceError):
         resolved.run.iterations = 2
 

@@ -23,7 +23,7 @@ from .metrics import tracking_metrics
 from .report import write_report
 from .results import BackgroundWrites, IterationMetrics, MethodResult, RunFolder, RunMetrics, write_json, write_signals
 from .roles import IterationRecord, LearningStopped, Plant
-from .scenario import MethodSpec, Scenario, ScenarioError, digest
+from .scenario import MethodSpec, Scenario, ScenarioError
 from .wiring import ensure_identified, make_generator, make_learner, make_plant, make_trajectory
 
 
@@ -144,8 +144,9 @@ class MethodRun:
         self._timed("learner", t0)
         t0 = time.perf_counter()
         self._timed("checkpoint", t0)     # its place in the copy the checkpoint holds; the time below
-        self.writes.submit(self._write_checkpoint, j, *copy.deepcopy(
-            (self.entry, self.learner.state(), self.command, self.best)))
+        # only the entry is copied: the master changes it; state() and the commands are snapshots (roles.Learner)
+        self.writes.submit(self._write_checkpoint, j, copy.deepcopy(self.entry), self.learner.state(), self.command,
+                           self.best)
         self.entry.iteration_parts["checkpoint"][-1] = time.perf_counter() - t0
 
     def _write_checkpoint(self, j: int, entry, learner_state, command, best) -> None:
@@ -278,7 +279,7 @@ def _run_methods(resolved: Scenario, folder: RunFolder, base_plant: Plant, file,
     write_json(folder.root / "scenario.json", resolved.to_dict())
     noise = {**_start_values(base_plant), **resolved.plant.parameters}.get("noise_rms")
     metrics = RunMetrics(name=resolved.run.name, description=resolved.run.description,
-                         scenario_sha256=digest(resolved), plant=str(base_plant.path.name), step=base_plant.step,
+                         scenario_sha256=resolved.digest(), plant=str(base_plant.path.name), step=base_plant.step,
                          samples=len(t), noise_floor_rms=noise)
     folder.write_metrics(metrics)
     for method in resolved.methods:

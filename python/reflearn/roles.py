@@ -63,6 +63,10 @@ class Generator(Protocol):
 
 
 class Learner(Protocol):
+    """start and update return a new Command each time (never one changed in place later); state()
+    is a snapshot that nothing the learner does afterwards changes: the master writes both on a
+    background thread without copying them again."""
+
     def start(self, t: np.ndarray, x_d: np.ndarray, first: Command) -> Command: ...
 
     def update(self, record: IterationRecord) -> Command: ...

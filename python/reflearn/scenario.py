@@ -379,6 +379,7 @@ class Scenario:
         return next(m for m in self.methods if m.name == name)
 
     def digest(self) -> str:
+        """sha256 of to_dict() with its keys sorted: what run folders, checkpoints and sweeps compare."""
         return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
 
 
@@ -679,11 +680,6 @@ def load(path: str | Path, overrides: list[str] = ()) -> Scenario:
     for o in overrides:
         set_override(data, o)
     return parse(data, file=path, base_dir=path.parent)
-
-
-def digest(resolved: Scenario) -> str:
-    """sha256 of the resolved scenario (its to_dict, keys sorted): what run folders, checkpoints and sweeps compare."""
-    return resolved.digest()
 
 
 def _show(value) -> str:

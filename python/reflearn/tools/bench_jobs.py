@@ -11,13 +11,13 @@ process, timed by the wall clock, with the child's own peak resident memory (wai
 """
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from ..dnn.generator import read_meta
 from ..results import RunMetrics, read_metrics
 
 SCENARIOS = Path(__file__).resolve().parents[3] / "scenarios"
@@ -51,7 +51,7 @@ def run_child(scenario: str, out: str, cwd: Path, sets=()) -> dict:
 
 def _model_row(metrics: RunMetrics, method: str) -> dict:
     entry = metrics.methods[method]
-    meta = json.loads((Path(entry.model) / "model.json").read_text())
+    meta = read_meta(entry.model)
     return {"training_seconds": meta["seconds"]["train"], "data_seconds": meta["seconds"]["collect"],
             "epochs": meta["epochs_run"], "device": meta["device"], "e_rms": entry.kept().e_rms,
             "e_max": entry.kept().e_max}

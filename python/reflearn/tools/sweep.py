@@ -205,7 +205,7 @@ def is_finished(case_dir: str | Path, resolved: scenario.Scenario) -> bool:
     except (OSError, ValueError):
         return False
     entries = metrics.methods
-    return (metrics.scenario_sha256 == scenario.digest(resolved) and (case_dir / "report.md").exists()
+    return (metrics.scenario_sha256 == resolved.digest() and (case_dir / "report.md").exists()
             and all(m.name in entries and entries[m.name].status != "running" for m in resolved.methods))
 
 

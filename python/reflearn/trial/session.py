@@ -104,7 +104,7 @@ def start(scenario_path, out, model=None, overrides=()) -> int:
                      f"{table.lead_in} lead-in, {table.lead_out} lead-out; {where.describe()})")
     _write_metrics(folder, resolved)
     write_json(folder.meta_path, {"format": FORMAT, "scenario": resolved.to_dict(),
-                                  "scenario_sha256": scenario.digest(resolved), "sample_time": ts, "samples": len(t),
+                                  "scenario_sha256": resolved.digest(), "sample_time": ts, "samples": len(t),
                                   "methods": [m.name for m in resolved.methods]})
     for line in lines:
         _say(line)
@@ -339,7 +339,7 @@ def _check_positions_are_new(folder, name, k, rec, sig, expects):
 def _write_metrics(folder: TrialFolder, resolved: Scenario) -> None:
     methods = {m.name: MethodResult.from_json(folder.state(m.name)["entry"]) for m in resolved.methods}
     folder.run_folder().write_metrics(RunMetrics(
-        name=resolved.run.name, description=resolved.run.description, scenario_sha256=scenario.digest(resolved),
+        name=resolved.run.name, description=resolved.run.description, scenario_sha256=resolved.digest(),
         plant="a real stage (trials from recordings)", step=resolved.trial.sample_time,
         samples=int(len(folder.trajectory()[0])), noise_floor_rms=None, methods=methods))
 
@@ -425,7 +425,7 @@ def excite(scenario_path, out, overrides=()) -> int:
                         "clamped": where.to_json()})
         _say(f"{paths[0]}: NURBS seed {seed}, {cfg.train_duration:g} s ({where.describe()})")
     write_npz(out / "excite.npz", arrays)
-    write_json(out / "excite.json", {"format": EXCITE_FORMAT, "scenario_sha256": scenario.digest(resolved),
+    write_json(out / "excite.json", {"format": EXCITE_FORMAT, "scenario_sha256": resolved.digest(),
                                      "sample_time": ts, "duration": cfg.train_duration, "trial": trial.to_dict(),
                                      "tables": entries})
     (out / "recordings").mkdir(exist_ok=True)
