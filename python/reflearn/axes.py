@@ -66,6 +66,11 @@ class Axes:
             return None
         return a if not self.multi else a[:, i]
 
+    def named_columns(self, **arrays) -> dict[str, np.ndarray]:
+        """{our signal name: that axis's column} of run arrays given by AxisSignals role, axis by axis:
+        named_columns(desired=x_d, reference=x_r) is {x_d, x_r} for one axis, {x_d, x_r, y_d, y_r} for two."""
+        return {getattr(s, role): self.column(a, i) for i, s in enumerate(self.signals) for role, a in arrays.items()}
+
     def stack(self, columns: list) -> np.ndarray | None:
         """The run array from one array per axis (None when every axis has none, zeros for the missing)."""
         if all(c is None for c in columns):

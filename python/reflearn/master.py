@@ -19,7 +19,7 @@ import numpy as np
 from . import checkpoint
 from .dnn.network import ModelError
 from .fmi.component import FmuError
-from .metrics import tracking_metrics
+from .metrics import run_metrics
 from .report import write_report
 from .results import BackgroundWrites, IterationMetrics, MethodResult, RunFolder, RunMetrics, write_json, write_signals
 from .roles import IterationRecord, LearningStopped, Plant
@@ -65,9 +65,9 @@ class MethodRun:
             method = replace(method, learner_options={**opts, "model": ensure_identified(opts["model"], resolved, plant)})
         self.method, self.resolved, self.folder, self.metrics = method, resolved, folder, metrics
         self.t, self.x_d, self.plant, self.file, self.quiet = t, x_d, plant, file, quiet
-        self.name = method.name
+        self.name, self.axes = method.name, resolved.axes
         self.n_iter = method.iterations or resolved.run.iterations
-        self.learner = make_learner(method, plant.step, file)
+        self.learner = make_learner(method, plant.step, file, resolved.axes)
         self.best = None            # (iteration, metrics, command)
         self.next_iteration = 1
         self.writes = BackgroundWrites()     # checkpoints, written while the plant runs the next iteration
@@ -89,8 +89,10 @@ class MethodRun:
         t0 = time.perf_counter()
         first = generator.generate(self.t, self.x_d)
         entry.generator_seconds = time.perf_counter() - t0
-        if first.u_ff is not None and "u_ff" not in self.plant.inputs:
-            raise ScenarioError(self.file, "plant.map.u_ff", f"method {self.name} needs a u_ff input, and the plant has none")
+        for s in self.axes.signals:
+            if first.u_ff is not None and s.feedforward not in self.plant.inputs:
+                raise ScenarioError(self.file, f"plant.map.{s.feedforward}",
+                                    f"method {self.name} needs a {s.feedforward} input, and the plant has none")
         self.command = self.learner.start(self.t, self.x_d, first)
         if hasattr(self.learner, "convergence"):      # a model-based learner: |Q(1 - L G)| from its model
             entry.convergence = self.learner.convergence()
@@ -106,8 +108,12 @@ class MethodRun:
 
     def iterate(self, j: int) -> dict:
         """Run iteration j on the plant, write it, keep the best; returns its metrics."""
-        command, plant = self.command, self.plant
-        inputs = {"x_r": command.x_r} if command.u_ff is None else {"x_r": command.x_r, "u_ff": command.u_ff}
+        command, plant, axes = self.command, self.plant, self.axes
+        inputs = {}
+        for i, s in enumerate(axes.signals):
+            inputs[s.reference] = axes.column(command.x_r, i)
+            if command.u_ff is not None:
+                inputs[s.feedforward] = axes.column(command.u_ff, i)
         violation = plant.range_violation(inputs)
         if violation:
             raise LearningStopped(f"iteration {j}: {violation}")
@@ -118,16 +124,18 @@ class MethodRun:
         self._timed("plant", t0)
         self.writes.check()         # the previous iteration's checkpoint was written (or raise why not)
         t0 = time.perf_counter()
-        self.x = out["x"]
-        m = tracking_metrics(self.x, self.x_d)
+        self.x = axes.stack([out[s.measured] for s in axes.signals])
+        m = run_metrics(axes, self.x, self.x_d)
         if not np.isfinite(m["e_rms"]):
-            raise FmuError(f"{plant.path.name}: x in um overflows (e_rms = {m['e_rms']}): check plant.map.x's scale")
-        true = tracking_metrics(out["x_true"], self.x_d) if "x_true" in out else None
+            raise FmuError(f"{plant.path.name}: {', '.join(axes.names)} in um overflow (e_rms = {m['e_rms']}): "
+                           f"check the scale of plant.map's {', '.join(axes.names)}")
+        has_true = all(s.true in out for s in axes.signals)
+        true = run_metrics(axes, axes.stack([out[s.true] for s in axes.signals]), self.x_d) if has_true else None
         if true is not None:      # the noise-free position, for the record only: learners see x
             m.update({f"{k}_true": v for k, v in true.items()})
         self._timed("metrics", t0)
         t0 = time.perf_counter()
-        self.folder.write_iteration(self.name, j, self.t, self.x_d, command.x_r, command.u_ff, self.x)
+        self.folder.write_iteration(self.name, j, self.t, self.x_d, command.x_r, command.u_ff, self.x, axes)
         self.entry.iterations.append(IterationMetrics.from_tracking(m, true))
         if self.best is None or m["e_rms"] < self.best[1]["e_rms"]:
             self.best = (j, m, command)
@@ -218,8 +226,9 @@ class MethodRun:
         if self.best is None:
             return
         j, m, cmd = self.best
+        u_ff = np.zeros_like(cmd.x_r) if cmd.u_ff is None else cmd.u_ff
         write_signals(self.folder.method_dir(self.name) / "final_reference.csv",
-                      {"time": self.t, "x_r": cmd.x_r, "u_ff": np.zeros_like(self.t) if cmd.u_ff is None else cmd.u_ff})
+                      {"time": self.t, **self.axes.named_columns(reference=cmd.x_r, feedforward=u_ff)})
         if self.entry.status != "failed":     # a failed iteration is retried on resume from the last checkpoint
             checkpoint.save(self.folder, self.name, len(self.entry.iterations), self.entry, self.learner.state(),
                             cmd, self.best)
@@ -255,7 +264,7 @@ def run_scenario(resolved: Scenario, file="<scenario>", quiet=False, resume=Fals
     matches its digests (before anything is written). The folder is locked while the run goes on."""
     folder = RunFolder(resolved.run.out, resolved.run.signals)
     with folder.lock():
-        base_plant = make_plant(resolved.plant, file=file)
+        base_plant = make_plant(resolved.plant, file=file, axes=resolved.axes)
         try:
             _run_methods(resolved, folder, base_plant, file, quiet, resume)
         finally:
@@ -277,16 +286,25 @@ def _run_methods(resolved: Scenario, folder: RunFolder, base_plant: Plant, file,
     if not resume:
         checkpoint.write_identity(folder, identity)
     write_json(folder.root / "scenario.json", resolved.to_dict())
-    noise = {**_start_values(base_plant), **resolved.plant.parameters}.get("noise_rms")
+    noise = noise_floor(resolved.axes, {**_start_values(base_plant), **resolved.plant.parameters})
     metrics = RunMetrics(name=resolved.run.name, description=resolved.run.description,
                          scenario_sha256=resolved.digest(), plant=str(base_plant.path.name), step=base_plant.step,
                          samples=len(t), noise_floor_rms=noise)
     folder.write_metrics(metrics)
     for method in resolved.methods:
-        plant = base_plant if not method.parameters else make_plant(resolved.plant, method.parameters, file)
+        plant = base_plant if not method.parameters else make_plant(resolved.plant, method.parameters, file, resolved.axes)
         run_method(method, resolved, folder, metrics, t, x_d, plant, file, quiet, saved.get(method.name))
         if plant is not base_plant:
             plant.close()
+
+
+def noise_floor(axes, parameters: dict) -> float | None:
+    """The sensor-noise floor of e_rms [um] from the plant's noise_rms parameter (one per axis for several:
+    noise_rms_x, noise_rms_y, whose contour floor is the root of their sum of squares); None without one."""
+    if not axes.multi:
+        return parameters.get("noise_rms")
+    values = [parameters.get(f"noise_rms_{a}") for a in axes.names]
+    return None if None in values else float(np.sqrt(np.sum(np.square(values))))
 
 
 def noise_seed_for(parameters: dict, variables: dict, j: int) -> int:

@@ -24,3 +24,22 @@ def _metrics(e: np.ndarray, x_d: np.ndarray) -> dict:
     mask = np.abs(x_d) >= RAVER_FLOOR * np.max(np.abs(x_d)) if np.any(x_d) else np.zeros_like(x_d, bool)
     raver = float(np.mean(np.abs(e[mask]) / np.abs(x_d[mask])) * 100) if mask.any() else float("nan")
     return {"e_max": float(np.max(np.abs(e))), "e_rms": float(np.sqrt(np.mean(e ** 2))), "e_raver": raver}
+
+
+def contour_metrics(x: np.ndarray, x_d: np.ndarray) -> dict[str, float]:
+    """The 2-D (k-D) contour error of (N, k) positions: e = |p - p_d|, the distance of the measured point
+    from the desired one; e_max, e_rms as above, e_raver relative to |p_d|."""
+    x, x_d = np.asarray(x, dtype=float), np.asarray(x_d, dtype=float)
+    if x.shape != x_d.shape or x.ndim != 2:
+        raise ValueError(f"x has shape {x.shape} but x_d has shape {x_d.shape}, expected the same (N, axes)")
+    with np.errstate(over="ignore", invalid="ignore"):
+        return _metrics(np.linalg.norm(x - x_d, axis=1), np.linalg.norm(x_d, axis=1))
+
+
+def run_metrics(axes, x: np.ndarray, x_d: np.ndarray) -> dict:
+    """The metrics of one iteration of a run on `axes` (reflearn.axes.Axes): tracking_metrics for one
+    axis; for several, the contour error's, with each axis's tracking_metrics under "axes"."""
+    if not axes.multi:
+        return tracking_metrics(x, x_d)
+    return {**contour_metrics(x, x_d),
+            "axes": {a: tracking_metrics(x[:, i], x_d[:, i]) for i, a in enumerate(axes.names)}}

@@ -45,12 +45,30 @@ def final_table(metrics: RunMetrics) -> list[tuple[str, int, IterationMetrics]]:
     return [(name, m.kept_iteration(), m.kept()) for name, m in metrics.methods.items() if m.iterations]
 
 
+def run_axes(metrics: RunMetrics) -> tuple[str, ...]:
+    """The axes of a run with several (from its iterations' per-axis metrics); () for one axis."""
+    for m in metrics.methods.values():
+        if m.iterations and m.iterations[0].axes:
+            return tuple(m.iterations[0].axes)
+    return ()
+
+
+def _num(v) -> str:
+    return f"{v:.4g}" if v is not None else "n/a"
+
+
 def markdown_table(metrics: RunMetrics) -> str:
-    lines = ["| method | iteration | e_max [um] | e_rms [um] | e_raver [%] | status |", "|---|---|---|---|---|---|"]
+    """The kept iteration of each method; for several axes e_max and e_rms are the contour error's
+    (the distance from the desired point), followed by each axis's."""
+    axes = run_axes(metrics)
+    what = "contour " if axes else ""
+    per_axis = "".join(f" e_max {a} | e_rms {a} |" for a in axes)
+    lines = [f"| method | iteration | {what}e_max [um] | {what}e_rms [um] | e_raver [%] |{per_axis} status |",
+             "|---" * (6 + 2 * len(axes)) + "|"]
     for name, j, m in final_table(metrics):
         status = metrics.methods[name].status
-        e_max, e_rms, e_raver = (f"{v:.4g}" if v is not None else "n/a" for v in (m.e_max, m.e_rms, m.e_raver))
-        lines.append(f"| {name} | {j} | {e_max} | {e_rms} | {e_raver} | {status} |")
+        cells = "".join(f" {_num(m.axes[a].e_max)} | {_num(m.axes[a].e_rms)} |" for a in axes) if m.axes else ""
+        lines.append(f"| {name} | {j} | {_num(m.e_max)} | {_num(m.e_rms)} | {_num(m.e_raver)} |{cells} {status} |")
     return "\n".join(lines)
 
 
@@ -99,6 +117,39 @@ def _final_iteration_figures(folder: RunFolder, metrics: RunMetrics, methods: li
     return images
 
 
+def _scan_figures(folder: RunFolder, metrics: RunMetrics, methods: list[str], axes: tuple, plots_dir: Path) -> list:
+    """A scan's final iteration: the path in the X-Y plane with a zoom on its first turn-around, and the
+    error of each axis and the contour error over time."""
+    fig, (ax_xy, ax_zoom) = plt.subplots(1, 2, figsize=(11, 5))
+    fig_e, ax_e = plt.subplots(len(axes) + 1, 1, figsize=(9, 2.4 * (len(axes) + 1)), sharex=True)
+    a, b = axes[0], axes[1]
+    for k, name in enumerate(methods):
+        sig = folder.read_iteration(name, metrics.methods[name].kept_iteration())
+        t = sig["time"]
+        turn = int(np.argmax(sig[f"{a}_d"]))         # the first time the fast axis reaches its far end
+        lo, hi = max(turn - len(t) // 80, 0), min(turn + len(t) // 80, len(t))
+        for ax, sl in ((ax_xy, slice(None)), (ax_zoom, slice(lo, hi))):
+            if k == 0:
+                ax.plot(sig[f"{a}_d"][sl], sig[f"{b}_d"][sl], "k-", lw=1.2, label="desired")
+            ax.plot(sig[a][sl], sig[b][sl], lw=0.7, label=name)
+        errors = [sig[c] - sig[f"{c}_d"] for c in axes]
+        for ax, e in zip(ax_e, errors + [np.sqrt(np.sum(np.square(errors), axis=0))]):
+            ax.plot(*_envelope(t, e), lw=0.7, label=name)
+    for ax, title in ((ax_xy, "path"), (ax_zoom, "zoom on the first turn-around")):
+        ax.set_xlabel(f"{a} [um]")
+        ax.set_ylabel(f"{b} [um]")
+        ax.set_title(title, fontsize=9)
+    ax_xy.set_aspect("equal", adjustable="datalim")
+    ax_xy.legend(fontsize=7)
+    for ax, label in zip(ax_e, [f"e_{c} [um]" for c in axes] + ["contour error [um]"]):
+        ax.set_ylabel(label)
+    ax_e[0].legend(fontsize=7, ncol=3)
+    ax_e[-1].set_xlabel("time [s]")
+    return [("The scan in the X-Y plane (final iteration) and a zoom", _save(fig, plots_dir / "path_xy.png")),
+            ("Tracking error of each axis and contour error over time (final iteration)",
+             _save(fig_e, plots_dir / "error.png"))]
+
+
 def _convergence_figure(metrics: RunMetrics, methods: list[str], plots_dir: Path) -> list:
     """e_max, e_rms, e_raver over iterations (Figs. 11b, 12), where some method ran more than one."""
     images = []
@@ -142,7 +193,10 @@ def write_report(root: str | Path) -> Path:
     metrics = folder.read_metrics()
     plots_dir = folder.root / "plots"
     methods = [n for n, m in metrics.methods.items() if m.iterations]
-    images = (_final_iteration_figures(folder, metrics, methods, plots_dir) if methods else []) \
+    axes = run_axes(metrics)
+    final = _scan_figures(folder, metrics, methods, axes, plots_dir) if axes else \
+        _final_iteration_figures(folder, metrics, methods, plots_dir)
+    images = (final if methods else []) \
         + _convergence_figure(metrics, methods, plots_dir) + _learning_factor_figure(metrics, methods, plots_dir)
     text = [f"# {metrics.name}", ""]
     if metrics.description:
@@ -150,7 +204,9 @@ def write_report(root: str | Path) -> Path:
     text += [f"Plant: `{metrics.plant}`, sample time {metrics.step:g} s, "
              f"{metrics.samples} samples per iteration.", ""]
     if metrics.noise_floor_rms:
-        text += [f"Sensor-noise floor of e_rms (the noise_rms parameter): {metrics.noise_floor_rms:.4g} um.", ""]
+        which = ("the contour error's, from each axis's noise_rms_AXIS parameter (" + ", ".join(axes) + ")") \
+            if axes else "the noise_rms parameter"
+        text += [f"Sensor-noise floor of e_rms ({which}): {metrics.noise_floor_rms:.4g} um.", ""]
     text += ["## Final iteration of each method", "", markdown_table(metrics), ""]
     for name, m in metrics.methods.items():
         if m.message:

@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .axes import SINGLE, Axes
+
 COLUMNS = ("time", "x_d", "x_r", "u_ff", "x")
 
 
@@ -233,16 +235,23 @@ class IterationMetrics:
     e_rms: float | None
     e_raver: float | None
     true: IterationMetrics | None = None
+    axes: dict[str, IterationMetrics] | None = None    # several axes: each axis's (the fields above: the contour's)
 
     @classmethod
     def from_tracking(cls, m: dict, true: dict | None = None) -> IterationMetrics:
-        """From metrics.tracking_metrics of x (and of x_true)."""
-        return cls(m["e_max"], m["e_rms"], m["e_raver"], None if true is None else cls.from_tracking(true))
+        """From metrics.run_metrics of x (and of x_true)."""
+        axes = None
+        if "axes" in m:
+            axes = {a: cls.from_tracking(ma, None if true is None else true["axes"][a]) for a, ma in m["axes"].items()}
+        return cls(m["e_max"], m["e_rms"], m["e_raver"], None if true is None else cls.from_tracking(
+            {k: true[k] for k in _TRACKING}), axes)
 
     def to_json(self) -> dict:
         out = {k: getattr(self, k) for k in _TRACKING}
         if self.true is not None:
             out.update({f"{k}_true": getattr(self.true, k) for k in _TRACKING})
+        if self.axes is not None:
+            out["axes"] = {a: it.to_json() for a, it in self.axes.items()}
         return out
 
     @classmethod
@@ -250,7 +259,8 @@ class IterationMetrics:
         true = None
         if any(f"{k}_true" in data for k in _TRACKING):
             true = cls(*(data.get(f"{k}_true") for k in _TRACKING))
-        return cls(*(data.get(k) for k in _TRACKING), true)
+        axes = {a: cls.from_json(d) for a, d in data["axes"].items()} if isinstance(data.get("axes"), dict) else None
+        return cls(*(data.get(k) for k in _TRACKING), true, axes)
 
 
 @dataclass
@@ -352,9 +362,11 @@ class RunFolder:
     def iteration_csv(self, method: str, j: int) -> Path:
         return self.method_dir(method) / f"iter_{j:03d}.csv"
 
-    def write_iteration(self, method: str, j: int, t, x_d, x_r, u_ff, x) -> Path:
-        u = np.zeros_like(t) if u_ff is None else u_ff
-        columns = dict(zip(COLUMNS, (t, x_d, x_r, u, x)))
+    def write_iteration(self, method: str, j: int, t, x_d, x_r, u_ff, x, axes: Axes = SINGLE) -> Path:
+        """One iteration's signals: COLUMNS for one axis; for several, time and each axis's desired,
+        reference, feedforward and measured columns (x_d, x_r, u_ff_x, x, y_d, y_r, u_ff_y, y)."""
+        u = np.zeros_like(x_r) if u_ff is None else u_ff
+        columns = {"time": t, **axes.named_columns(desired=x_d, reference=x_r, feedforward=u, measured=x)}
         path = self.iteration_csv(method, j)
         if self.signals == "npz":
             path = path.with_suffix(".npz")

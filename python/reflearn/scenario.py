@@ -28,6 +28,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from .axes import SINGLE, XY, Axes, all_signal_names
+
 
 class ScenarioError(ValueError):
     def __init__(self, file, key: str, message: str):
@@ -64,6 +66,7 @@ MAX_ITERATIONS = 10_000
 MAX_SCENARIO_BYTES = 1_000_000
 BUNDLED = re.compile(r"bundled:[A-Za-z][A-Za-z0-9_]*")
 FOLDER_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9 _.,+()-]*")
+SCAN_KINDS = ("raster", "lissajous", "spiral", "nurbs_xy")    # trajectories of two axes (reflearn.scans)
 RESERVED = {"checkpoint", "plots", "export", "state", "recordings"}     # folders of a run folder itself
 
 # ---------------- the schema: one dataclass per section, one field per key ----------------
@@ -201,7 +204,8 @@ class PlantSpec(_Spec):
     fmu: str = key("bundled:PiezoStage", doc="bundled:PiezoStage, bundled:VendorStage, or a path to a vendor FMU")
     fmi_version: int = key(2, choices=(2, 3), doc="which bundled FMU to use")
     step: float = key(0.0, doc="communication step [s] (0: the FMU's DefaultExperiment stepSize)", min=0, max=1.0)
-    map: dict[str, MapEntry] = key({}, doc="our signal (x_r, x, u_ff, d, x_true, u) -> FMU variable name, or "
+    map: dict[str, MapEntry] = key({}, doc="our signal (x_r, x, u_ff, d, x_true, u; for two axes x_r, x, u_ff_x, ..., "
+                                   "y_r, y, u_ff_y, d_y, y_true, u_y) -> FMU variable name, or "
                                    "{name, scale} with value_fmu = value_ours * scale; without a scale the declared "
                                    "unit gives it")
     parameters: dict = key({}, doc="FMU parameter name -> value")
@@ -222,7 +226,9 @@ class PlantSpec(_Spec):
 
 @section
 class TrajectorySpec(_Spec):
-    kind: str = key("nurbs", choices=("nurbs", "csv"), doc="random NURBS (Eq. 9) or a CSV file")
+    kind: str = key("nurbs", choices=("nurbs", "csv") + SCAN_KINDS,
+                    doc="random NURBS (Eq. 9), a CSV file, or a scan of an XY stage (two axes x and y: raster, "
+                        "lissajous, spiral, nurbs_xy; its parameters in trajectory.scan)")
     seed: int = key(1000, doc="NURBS seed", **SEED)
     duration: float = key(2.0, doc="NURBS duration [s]", min=0, max=1000)
     low: float = key(0.0, doc="bottom of the range [um]", min=-BIG, max=BIG)
@@ -231,6 +237,13 @@ class TrajectorySpec(_Spec):
     dt_min: float = key(0.03, doc="shortest control-point spacing [s]", min=1e-3, max=10)
     dt_max: float = key(0.05, doc="longest control-point spacing [s]", min=1e-3, max=10)
     file: str = key("", doc="CSV file with columns time and x_d (kind = 'csv')")
+    scan: dict = key({}, doc="a scan's parameters (the fields of reflearn.scans' RasterSpec, LissajousSpec, "
+                     "SpiralSpec, Nurbs2DSpec; sample_time is the plant's step), e.g. {line_rate = 10, lines = 20}")
+
+    @property
+    def axes(self) -> Axes:
+        """x alone (nurbs, csv), or x and y (a scan)."""
+        return XY if self.kind in SCAN_KINDS else SINGLE
 
 
 @section
@@ -246,10 +259,12 @@ class MethodSpec(_Spec):
                             "(robustness studies); the mismatch is written to metrics.json")
     generator_fmu: str = key("", doc="generator FMU path (generator = 'fmu')")
     learner: str = key("none", choices=("none", "rbfnn", "ilc_uff", "ilc_reference", "ilc_filtered",
-                                        "ilc_norm_optimal", "ilc_constrained", "fmu"),
+                                        "ilc_norm_optimal", "ilc_constrained", "fmu", "ilc_cross"),
                        doc="online learner between iterations; fmu: the C learner FMU (learner_fmu); ilc_filtered, "
                            "ilc_norm_optimal and ilc_constrained (low, high [um], max_rate [um/s]) read an identified "
-                           "model (learner_options.model, from `reflearn identify`)")
+                           "model (learner_options.model, from `reflearn identify`); a scan takes none, rbfnn, ilc_uff, "
+                           "ilc_reference or fmu per axis, or ilc_cross across the axes (learner_options.model: the "
+                           "identified coupled model's folder, identified first when missing)")
     learner_fmu: str = key("bundled:ReferenceLearner", doc="learner = fmu: the learner FMU (path or "
                            "bundled:NAME); learner_options are its parameters, method = rbfnn, ilc_reference or ilc_uff")
     learner_options: dict = key({}, doc="keyword arguments of RbfnnLearner / IlcLearner; for learner = fmu "
@@ -375,6 +390,10 @@ class Scenario:
                 values[attr] = None if table is None else spec.from_dict(table, file, f"{name}.")
         return cls(**values)
 
+    @property
+    def axes(self) -> Axes:
+        return self.trajectory.axes
+
     def method(self, name: str) -> MethodSpec:
         return next(m for m in self.methods if m.name == name)
 
@@ -426,8 +445,8 @@ def _check_map(file, table: dict) -> dict:
     out = {}
     for sig, entry in table.items():
         key = f"plant.map.{sig}"
-        if sig not in ("x_r", "x", "u_ff", "d", "x_true", "u"):
-            raise ScenarioError(file, key, "unknown signal (expected x_r, x, u_ff, d, x_true or u)")
+        if sig not in all_signal_names():
+            raise ScenarioError(file, key, f"unknown signal (expected one of: {', '.join(all_signal_names())})")
         if isinstance(entry, str):
             out[sig] = {"name": entry}
         elif isinstance(entry, dict):
@@ -576,6 +595,8 @@ def _resolve(data: dict, file, base_dir: Path | None) -> dict:
         raise ScenarioError(file, "trajectory.dt_min", "must not exceed trajectory.dt_max")
     if traj["low"] >= traj["high"]:
         raise ScenarioError(file, "trajectory.low", f"must be below trajectory.high ({traj['high']:g})")
+    _check_scan(file, traj)
+    _check_axes(file, traj, out["method"])
     if traj["kind"] == "nurbs" and traj["duration"] < 0.3:
         raise ScenarioError(file, "trajectory.duration", "a NURBS trajectory needs at least 0.3 s "
                             "(0.1 s at rest at each end, and room to move)")
@@ -593,6 +614,47 @@ def _resolve(data: dict, file, base_dir: Path | None) -> dict:
     if not out["run"]["out"]:
         out["run"]["out"] = str(Path("results") / out["run"]["name"])
     return out
+
+
+def _check_scan(file, traj: dict) -> None:
+    """trajectory.scan: the parameters of the scan kind (their values are checked when the scan is made)."""
+    from .scans import SCANS
+    if traj["kind"] not in SCAN_KINDS:
+        if traj["scan"]:
+            raise ScenarioError(file, "trajectory.scan", f"only for a scan (kind = {' or '.join(map(repr, SCAN_KINDS))})")
+        return
+    spec = SCANS[scan_name(traj["kind"])][0]
+    known = [f.name for f in fields(spec) if f.name != "sample_time"]
+    for name in traj["scan"]:
+        if name not in known:
+            raise ScenarioError(file, f"trajectory.scan.{name}", f"unknown parameter of a {traj['kind']} scan "
+                                f"(expected one of: {', '.join(known)})")
+
+
+AXIS_GENERATORS = ("identity", "dnn")                      # generators of a scan: one per axis
+AXIS_LEARNERS = ("none", "rbfnn", "ilc_uff", "ilc_reference", "fmu")   # learners of a scan: one per axis
+CROSS_LEARNERS = ("ilc_cross",)                            # learners across the axes of a scan
+
+
+def _check_axes(file, traj: dict, methods: list[dict]) -> None:
+    """A scan's methods: a generator and a learner per axis, or a learner across the axes; ilc_cross
+    only for a scan."""
+    scan = traj["kind"] in SCAN_KINDS
+    for i, m in enumerate(methods):
+        if scan and m["generator"] not in AXIS_GENERATORS:
+            raise ScenarioError(file, f"method[{i}].generator", f"{m['generator']!r} is single-axis; a scan "
+                                f"({traj['kind']}) takes {' or '.join(map(repr, AXIS_GENERATORS))}, one per axis")
+        if scan and m["learner"] not in AXIS_LEARNERS + CROSS_LEARNERS:
+            raise ScenarioError(file, f"method[{i}].learner", f"{m['learner']!r} is single-axis; a scan takes "
+                                f"{', '.join(map(repr, AXIS_LEARNERS))} (one per axis) or 'ilc_cross' (across the axes)")
+        if not scan and m["learner"] in CROSS_LEARNERS:
+            raise ScenarioError(file, f"method[{i}].learner", f"{m['learner']!r} learns across the axes of a scan "
+                                f"(trajectory.kind = {' or '.join(map(repr, SCAN_KINDS))})")
+
+
+def scan_name(kind: str) -> str:
+    """reflearn.scans' name of a trajectory kind (nurbs_xy: its 2-D NURBS)."""
+    return "nurbs" if kind == "nurbs_xy" else kind
 
 
 def _check_folder_names(file, names: list[str], key: str = "method.name") -> None:

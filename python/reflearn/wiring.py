@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .dnn.generator import DnnGenerator, ForwardDnnGenerator
-from .dnn.store import StoredModel, ensure_model
+from .dnn.store import StoredModel, ensure_axis_models, ensure_model
 from .fmi import build as fmubuild
 from .fmi.component import FmuComponent, FmuError, VariableMap
 from .fmi.isolation import IsolatedFmu
@@ -21,9 +21,12 @@ from .learn.ilc_filtered import FilteredIlcLearner
 from .learn.ilc_norm_optimal import NormOptimalIlcLearner
 from .learn.rbfnn import RbfnnLearner
 from .results import read_signals
+from .axes import SINGLE, Axes
+from .per_axis import PerAxisGenerator, PerAxisLearner
 from .roles import FmuGenerator, Generator, IdentityGenerator, Learner, NoLearner, Plant
-from .scenario import (BUNDLED, MAX_CSV_BYTES, MAX_SAMPLES, MIN_SAMPLES, MethodSpec, PlantSpec, Scenario,
-                       ScenarioError, TrajectorySpec)
+from . import scans
+from .scenario import (BUNDLED, MAX_CSV_BYTES, MAX_SAMPLES, MIN_SAMPLES, SCAN_KINDS, MethodSpec, PlantSpec, Scenario,
+                       ScenarioError, TrajectorySpec, scan_name)
 from .trajectories import NurbsSpec, random_nurbs, resampled
 
 
@@ -35,14 +38,13 @@ def resolve_fmu(spec: str, fmi_version: int = 2) -> Path:
     return Path(spec)
 
 
-# what the run reads from a plant each step: the measured and the noise-free position. The amplifier
-# voltage u is not read: each output read every step costs about a fifth of the loop (`reflearn bench`).
-PLANT_OUTPUTS = ("x", "x_true")
-
-
-def make_plant(plant: PlantSpec | None, extra_parameters: dict | None = None, file="<scenario>") -> Plant:
-    """The scenario's plant FMU with its map and parameters; in a child process (IsolatedFmu)
-    when plant.isolate says so ("auto": every FMU that is not bundled)."""
+def make_plant(plant: PlantSpec | None, extra_parameters: dict | None = None, file="<scenario>",
+               axes: Axes = SINGLE) -> Plant:
+    """The scenario's plant FMU with its map and parameters, connected for `axes` (each axis's reference
+    and measured position required, feedforward and disturbance where the FMU has them); in a child process
+    (IsolatedFmu) when plant.isolate says so ("auto": every FMU that is not bundled). A run reads the
+    measured and the noise-free positions only: each output read every step costs about a fifth of the
+    loop (`reflearn bench`), and the amplifier voltage u is never used."""
     if plant is None:
         raise ScenarioError(file, "plant", "this scenario drives a real stage through [trial] and names no plant "
                             "FMU: use `reflearn trial`, or add a [plant] section to simulate the stage")
@@ -51,11 +53,12 @@ def make_plant(plant: PlantSpec | None, extra_parameters: dict | None = None, fi
     params = {**plant.parameters, **(extra_parameters or {})}
     path = resolve_fmu(plant.fmu, plant.fmi_version)
     isolate = plant.isolate == "on" or (plant.isolate == "auto" and not plant.fmu.startswith("bundled:"))
+    signals = dict(inputs=axes.inputs(), outputs=axes.run_outputs(), required=axes.required())
     try:
         if isolate:
-            return IsolatedFmu(path, VariableMap(names, scales), params, step=plant.step or None,
-                               outputs=PLANT_OUTPUTS, **_child_limits(plant))
-        return FmuComponent(path, VariableMap(names, scales), params, step=plant.step or None, outputs=PLANT_OUTPUTS)
+            return IsolatedFmu(path, VariableMap(names, scales), params, step=plant.step or None, **signals,
+                               **_child_limits(plant))
+        return FmuComponent(path, VariableMap(names, scales), params, step=plant.step or None, **signals)
     except FmuError as e:
         raise ScenarioError(file, "plant", str(e)) from None
 
@@ -80,11 +83,22 @@ def generator_fmu(method: MethodSpec, step: float, plant: PlantSpec | None, file
 
 def open_loop_plant(resolved: Scenario, plant: Plant, file="<scenario>") -> Plant:
     """The same stage with its servo off (dnn.open_loop_parameters): the Forward-DNN's data."""
-    return make_plant(resolved.plant, {**plant.parameters, **resolved.dnn.open_loop_parameters}, file)
+    return make_plant(resolved.plant, {**plant.parameters, **resolved.dnn.open_loop_parameters}, file, resolved.axes)
 
 
 def make_trajectory(traj: TrajectorySpec, step: float, file="<scenario>") -> tuple[np.ndarray, np.ndarray]:
-    """x_d on the plant's sample grid: a NURBS curve, or a checked CSV table (trajectories.resampled)."""
+    """x_d on the plant's sample grid: a NURBS curve, a checked CSV table (trajectories.resampled), or a
+    scan of two axes ((N, 2), reflearn.scans, checked against its limits)."""
+    if traj.kind in SCAN_KINDS:
+        params = {k: tuple(v) if isinstance(v, list) else v for k, v in traj.scan.items()}
+        try:
+            t, xy = scans.scan(scan_name(traj.kind), sample_time=step, **params)
+        except (ValueError, TypeError) as e:
+            raise ScenarioError(file, "trajectory.scan", f"{traj.kind}: {e}") from None
+        if not MIN_SAMPLES <= len(t) <= MAX_SAMPLES:
+            raise ScenarioError(file, "trajectory.scan", f"{len(t)} samples at {step:g} s, expected {MIN_SAMPLES} "
+                                f"to {MAX_SAMPLES}")
+        return t, xy
     if traj.kind == "nurbs":
         n = traj.duration / step
         if not MIN_SAMPLES <= n <= MAX_SAMPLES:
@@ -119,8 +133,11 @@ def ensure_identified(model: str, resolved: Scenario, plant: Plant) -> str:
 def make_generator(method: MethodSpec, resolved: Scenario, plant: Plant, file) -> tuple[Generator, StoredModel | None]:
     """The method's generator, and the model it uses (None for one without a model)."""
     kind = method.generator
-    if kind == "identity":
+    if kind == "identity":          # works on the (N, axes) arrays of a scan as they are
         return IdentityGenerator(), None
+    if kind == "dnn" and resolved.axes.multi:
+        folder, stored = ensure_axis_models(resolved, method, plant, resolved.axes)
+        return PerAxisGenerator(resolved.axes, [DnnGenerator(m.path) for m in stored]), folder
     if kind == "dnn":
         stored = ensure_model(resolved, method, plant)
         return DnnGenerator(stored.path), stored
@@ -147,10 +164,24 @@ LEARNERS = {"rbfnn": lambda step, **o: RbfnnLearner(sample_time=step, **o),
             "ilc_constrained": lambda step, **o: ConstrainedIlcLearner(sample_time=step, **o)}
 
 
-def make_learner(method: MethodSpec, step: float, file) -> Learner:
-    kind, opts = method.learner, dict(method.learner_options)
-    if kind == "none":
+def make_learner(method: MethodSpec, step: float, file, axes: Axes = SINGLE) -> Learner:
+    """The method's learner: one per axis for a scan (PerAxisLearner), or the one across its axes (ilc_cross)."""
+    kind = method.learner
+    if kind == "none":              # keeps (N, axes) commands as they are
         return NoLearner()
+    if kind == "ilc_cross":
+        from .learn.ilc_cross import CrossAxisIlcLearner
+        try:
+            return CrossAxisIlcLearner(step, **method.learner_options)
+        except (TypeError, ValueError, OSError) as e:
+            raise ScenarioError(file, "method.learner_options", f"method {method.name}: {e}") from None
+    if axes.multi:
+        return PerAxisLearner(axes, [_axis_learner(method, step, file) for _ in axes.names])
+    return _axis_learner(method, step, file)
+
+
+def _axis_learner(method: MethodSpec, step: float, file) -> Learner:
+    kind, opts = method.learner, dict(method.learner_options)
     if kind == "fmu":         # the C learner FMU, the same code a Simulink or libcosim host runs
         try:
             return FmuLearner(resolve_fmu(method.learner_fmu), step, **opts)
@@ -168,13 +199,16 @@ def train_models(resolved: Scenario, force=False, file="<scenario>") -> list[tup
     """Train (or find) every DNN the scenario's methods use: [(kind, model folder)], kind
     "inverse" (generator = "dnn") or "forward" (generator = "forward_dnn")."""
     out = []
-    plant = make_plant(resolved.plant, file=file)
+    plant = make_plant(resolved.plant, file=file, axes=resolved.axes)
     for method in resolved.methods:
         if method.generator not in ("dnn", "forward_dnn"):
             continue
-        p = make_plant(resolved.plant, method.parameters, file) if method.parameters else plant
+        p = make_plant(resolved.plant, method.parameters, file, resolved.axes) if method.parameters else plant
         if method.generator == "dnn":
-            out.append(("inverse", ensure_model(resolved, method, p, force=force).path))
+            if resolved.axes.multi:
+                out.append(("inverse per axis", ensure_axis_models(resolved, method, p, resolved.axes, force=force)[0].path))
+            else:
+                out.append(("inverse", ensure_model(resolved, method, p, force=force).path))
         else:
             fwd = open_loop_plant(resolved, p, file)
             out.append(("forward", ensure_model(resolved, method, fwd, force=force, kind="forward").path))

@@ -30,3 +30,18 @@ def data_hash(data: dict) -> str:
         h.update(np.ascontiguousarray(a).tobytes())
         h.update(np.ascontiguousarray(b).tobytes())
     return h.hexdigest()
+
+
+def collect_axes(plant, axes, seeds, duration: float, log=print) -> list[dict]:
+    """Run a multi-axis `plant` in closed loop on 2-D NURBS trajectories (x_r = x_d on every axis at
+    once, reflearn.scans.random_nurbs_2d) and record each axis; one collect()-style table per axis."""
+    from ..scans import Nurbs2DSpec, random_nurbs_2d
+    out = [{"x": [], "x_r": []} for _ in axes.names]
+    for i, seed in enumerate(seeds, 1):
+        t, xy = random_nurbs_2d(Nurbs2DSpec(seed=int(seed), duration=duration, sample_time=plant.step))
+        measured = plant.simulate(axes.named_columns(reference=xy))
+        for k, s in enumerate(axes.signals):
+            out[k]["x"].append(measured[s.measured])
+            out[k]["x_r"].append(xy[:, k])
+        log(f"  collected run {i}/{len(seeds)} (2-D NURBS seed {seed}, {len(t)} samples, all axes)")
+    return out

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..report import loss_figure, save_figure
 from ..results import write_json, write_npz
-from .data import collect, data_hash
+from .data import collect, collect_axes, data_hash
 from .features import DERIVATIVE_CUTOFF, FEATURE_UNITS, LOOKAHEAD, feature_names
 from .generator import FORMAT
 from .network import ModelError
@@ -98,22 +98,59 @@ def ensure_model(resolved, method, plant, force=False, log=None, kind: str = "in
     kind = "inverse": the closed loop's inverse (x -> x_r, the Offline-DNN); kind = "forward":
     the open-loop stage's inverse (x -> u, the Forward-DNN of [27]): `plant` must then be the
     stage with the servo off (`dnn.open_loop_parameters`), which the caller builds."""
-    log = log or (lambda m: print(m, file=sys.stderr, flush=True))
+    log = log or _log
     key = json.loads(json.dumps(model_key(resolved, plant, kind)))     # as it reads back from JSON
     model_dir = Path(method.model) if method.model else default_model_dir(key)
+    found = None if force else _stored(model_dir, key, method, log)
+    return found or StoredModel(train_model(resolved.dnn, plant, model_dir, key, log, KINDS[kind]))
+
+
+def _log(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def _stored(model_dir: Path, key: dict, method, log) -> StoredModel | None:
+    """The model in `model_dir` if it was trained for `key` (or reuse_model says to take it anyway);
+    None when there is none; ModelError when it is stale."""
     meta = model_dir / "model.json"
-    if meta.exists() and not force:
-        old = json.loads(meta.read_text()).get("key") or {}
-        if old == key:
-            return StoredModel(model_dir)
-        changed = [k for k in sorted(set(key) | set(old)) if key.get(k) != old.get(k)]
-        what = _what_changed(key, old) or "setup"
-        if method.reuse_model:
-            log(f"reflearn: using {model_dir} although it was trained on a different {what} (reuse_model)")
-            return StoredModel(model_dir, changed)
-        raise ModelError(f"{model_dir}: trained on a different {what}; "
-                         f"retrain with `reflearn train SCENARIO --force` or remove the folder")
-    return StoredModel(train_model(resolved.dnn, plant, model_dir, key, log, KINDS[kind]))
+    if not meta.exists():
+        return None
+    old = json.loads(meta.read_text()).get("key") or {}
+    if old == key:
+        return StoredModel(model_dir)
+    changed = [k for k in sorted(set(key) | set(old)) if key.get(k) != old.get(k)]
+    what = _what_changed(key, old) or "setup"
+    if method.reuse_model:
+        log(f"reflearn: using {model_dir} although it was trained on a different {what} (reuse_model)")
+        return StoredModel(model_dir, changed)
+    raise ModelError(f"{model_dir}: trained on a different {what}; "
+                     f"retrain with `reflearn train SCENARIO --force` or remove the folder")
+
+
+def ensure_axis_models(resolved, method, plant, axes, force=False, log=None) -> tuple[StoredModel, list[StoredModel]]:
+    """One inverse model per axis of a multi-axis plant (the Offline-DNN of each axis: its own x -> x_r, the
+    other axes' motion a disturbance it sees in its data), trained first when absent from one set of runs
+    on 2-D NURBS trajectories (scans.random_nurbs_2d: both axes move at once, with [dnn]'s seeds and
+    duration). Each key is model_key's with the axis; the models lie in one folder, a model folder per axis
+    (x/, y/): `method.model`, or models/dnn-HASH with the hash of the key and the axes. Returns that folder
+    (with the mismatches of all axes) and the models."""
+    log = log or _log
+    base = model_key(resolved, plant)
+    folder = Path(method.model) if method.model else default_model_dir({**base, "axes": list(axes.names)})
+    keys = [json.loads(json.dumps({**base, "axis": a})) for a in axes.names]
+    dirs = [folder / a for a in axes.names]
+    found = [None if force else _stored(d, k, method, log) for d, k in zip(dirs, keys)]
+    if all(found):
+        return StoredModel(folder, sorted({k for m in found for k in m.mismatch})), found
+    cfg, t0 = resolved.dnn, time.perf_counter()
+    log(f"reflearn: training a DNN per axis ({', '.join(axes.names)}) from {len(cfg.train_seeds)} runs of "
+        f"{cfg.train_duration} s on 2-D NURBS")
+    data = collect_axes(plant, axes, list(cfg.train_seeds), cfg.train_duration, log)
+    seconds = time.perf_counter() - t0
+    models = [f or StoredModel(fit_and_save(cfg, data[i], plant.step, d, k, log, collect_seconds=seconds,
+                                            extra={"axis": axes.names[i]}))
+              for i, (f, d, k) in enumerate(zip(found, dirs, keys))]
+    return StoredModel(folder, sorted({k for m in models for k in m.mismatch})), models
 
 
 def train_model(cfg, plant, model_dir: Path, key: dict, log, drive: str = "x_r") -> Path:
