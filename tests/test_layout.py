@@ -5,7 +5,7 @@ from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[1] / "python" / "reflearn"
 # README.md's table of the package, from the bottom layer up
-LAYERS = [{"roles", "results", "metrics", "trajectories", "scans", "report"}, {"fmi"}, {"ident"}, {"learn"}, {"dnn"},
+LAYERS = [{"roles", "axes", "per_axis", "results", "metrics", "trajectories", "scans", "report"}, {"fmi"}, {"ident"}, {"learn"}, {"dnn"},
           {"scenario", "checkpoint", "wiring", "master"}, {"export", "tools", "trial", "cli"}]
 RANK = {name: i for i, layer in enumerate(LAYERS) for name in layer}
 

@@ -127,8 +127,10 @@ class MethodRun:
         self.x = axes.stack([out[s.measured] for s in axes.signals])
         m = run_metrics(axes, self.x, self.x_d)
         if not np.isfinite(m["e_rms"]):
-            raise FmuError(f"{plant.path.name}: {', '.join(axes.names)} in um overflow (e_rms = {m['e_rms']}): "
-                           f"check the scale of plant.map's {', '.join(axes.names)}")
+            names = " and ".join(axes.names)
+            raise FmuError(f"{plant.path.name}: {names} in um overflow{'' if axes.multi else 's'} (e_rms = "
+                           f"{m['e_rms']}): check plant.map.{axes.names[0]}'s scale" + ("" if not axes.multi else
+                           f" and plant.map.{axes.names[1]}'s"))
         has_true = all(s.true in out for s in axes.signals)
         true = run_metrics(axes, axes.stack([out[s.true] for s in axes.signals]), self.x_d) if has_true else None
         if true is not None:      # the noise-free position, for the record only: learners see x

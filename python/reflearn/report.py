@@ -194,9 +194,9 @@ def write_report(root: str | Path) -> Path:
     plots_dir = folder.root / "plots"
     methods = [n for n, m in metrics.methods.items() if m.iterations]
     axes = run_axes(metrics)
-    final = _scan_figures(folder, metrics, methods, axes, plots_dir) if axes else \
+    final = [] if not methods else _scan_figures(folder, metrics, methods, axes, plots_dir) if axes else \
         _final_iteration_figures(folder, metrics, methods, plots_dir)
-    images = (final if methods else []) \
+    images = final \
         + _convergence_figure(metrics, methods, plots_dir) + _learning_factor_figure(metrics, methods, plots_dir)
     text = [f"# {metrics.name}", ""]
     if metrics.description:

@@ -589,17 +589,8 @@ def _resolve(data: dict, file, base_dir: Path | None) -> dict:
         if m["generator"] == "fmu" and not m["generator_fmu"]:
             raise ScenarioError(file, f"method[{i}].generator_fmu", "required when generator = 'fmu'")
     traj = out["trajectory"]
-    if traj["kind"] == "csv" and not traj["file"]:
-        raise ScenarioError(file, "trajectory.file", "required when kind = 'csv'")
-    if traj["dt_min"] > traj["dt_max"]:
-        raise ScenarioError(file, "trajectory.dt_min", "must not exceed trajectory.dt_max")
-    if traj["low"] >= traj["high"]:
-        raise ScenarioError(file, "trajectory.low", f"must be below trajectory.high ({traj['high']:g})")
-    _check_scan(file, traj)
+    _check_trajectory(file, traj)
     _check_axes(file, traj, out["method"])
-    if traj["kind"] == "nurbs" and traj["duration"] < 0.3:
-        raise ScenarioError(file, "trajectory.duration", "a NURBS trajectory needs at least 0.3 s "
-                            "(0.1 s at rest at each end, and room to move)")
     _check_folder_names(file, [out["run"]["name"]], "run.name")
     _check_bundled(file, out)
     base = Path(base_dir) if base_dir else Path.cwd()
@@ -614,6 +605,19 @@ def _resolve(data: dict, file, base_dir: Path | None) -> dict:
     if not out["run"]["out"]:
         out["run"]["out"] = str(Path("results") / out["run"]["name"])
     return out
+
+
+def _check_trajectory(file, traj: dict) -> None:
+    if traj["kind"] == "csv" and not traj["file"]:
+        raise ScenarioError(file, "trajectory.file", "required when kind = 'csv'")
+    if traj["dt_min"] > traj["dt_max"]:
+        raise ScenarioError(file, "trajectory.dt_min", "must not exceed trajectory.dt_max")
+    if traj["low"] >= traj["high"]:
+        raise ScenarioError(file, "trajectory.low", f"must be below trajectory.high ({traj['high']:g})")
+    _check_scan(file, traj)
+    if traj["kind"] == "nurbs" and traj["duration"] < 0.3:
+        raise ScenarioError(file, "trajectory.duration", "a NURBS trajectory needs at least 0.3 s "
+                            "(0.1 s at rest at each end, and room to move)")
 
 
 def _check_scan(file, traj: dict) -> None:

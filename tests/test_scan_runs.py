@@ -1,0 +1,156 @@
+"""Runs of two axes (issue 18): a raster scan on the real bundled XYStage FMU through `reflearn run`,
+with its per-axis files, metrics (each axis and the contour error), report, learners (Python and the
+C learner FMU, one per axis) and a DNN per axis; and the scenario checks that keep single-axis parts
+out of a scan."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from reflearn import scenario
+from reflearn.metrics import tracking_metrics
+from reflearn.results import read_signals
+from reflearn.scenario import ScenarioError
+
+SCAN = """
+[run]
+name = "scan"
+iterations = {iters}
+[plant]
+fmu = "bundled:XYStage"
+[trajectory]
+kind = "raster"
+scan = {{lines = 4}}
+"""
+
+
+def _write(tmp: Path, text: str) -> Path:
+    path = tmp / "scan.toml"
+    path.write_text(text)
+    return path
+
+
+def _run(path: Path, *args, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "reflearn.cli", "run", str(path), "--quiet", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.parametrize("extra, key, words", [
+    ('[trajectory]\nkind = "raster"\nscan = {linez = 4}\n', "trajectory.scan.linez", "unknown parameter"),
+    ('[trajectory]\nkind = "nurbs"\nscan = {lines = 4}\n', "trajectory.scan", "only for a scan"),
+    ('[trajectory]\nkind = "raster"\n[[method]]\nname = "F"\ngenerator = "forward_dnn"\n', "method[0].generator",
+     "single-axis"),
+    ('[trajectory]\nkind = "raster"\n[[method]]\nname = "N"\nlearner = "ilc_norm_optimal"\n', "method[0].learner",
+     "single-axis"),
+    ('[[method]]\nname = "C"\nlearner = "ilc_cross"\n', "method[0].learner", "across the axes"),
+    ('[plant.map]\nz_r = "x_r"\n', "plant.map.z_r", "unknown signal"),
+])
+def test_a_scan_scenario_refuses_what_does_not_fit_it(tmp_path, extra, key, words):
+    path = _write(tmp_path, '[run]\nname = "s"\n' + extra)
+    with pytest.raises(ScenarioError) as e:
+        scenario.load(path)
+    assert e.value.key == key and words in str(e.value), str(e.value)
+
+
+def test_a_scan_has_two_axes_and_its_plant_map_takes_their_signals(tmp_path):
+    resolved = scenario.load(_write(tmp_path, SCAN.format(iters=1) + '[plant.map]\ny_r = "y_r"\n'))
+    assert resolved.axes.names == ("x", "y")
+    assert scenario.load(_write(tmp_path, '[run]\nname = "s"\n')).axes.names == ("x",)
+
+
+def test_a_bad_scan_parameter_is_named_when_the_scan_is_made(fmus, tmp_path):
+    r = _run(_write(tmp_path, SCAN.format(iters=1).replace("{lines = 4}", "{lines = 4, line_rate = 400.0}")),
+             cwd=tmp_path)
+    assert r.returncode == 2 and "trajectory.scan" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+@pytest.fixture(scope="module")
+def raster_run(fmus, tmp_path_factory):
+    """PID, RBFNN per axis and the C learner FMU per axis on a 4-line raster, 3 iterations."""
+    root = tmp_path_factory.mktemp("scan")
+    text = SCAN.format(iters=3) + """
+[[method]]
+name = "PID"
+iterations = 1
+[[method]]
+name = "RBFNN"
+learner = "rbfnn"
+[[method]]
+name = "RBFNN FMU"
+learner = "fmu"
+"""
+    r = _run(_write(root, text), "--out", "out", cwd=root)
+    assert r.returncode == 0, r.stderr
+    return root / "out", r.stdout
+
+
+def test_iteration_files_have_a_column_per_axis_and_metrics_per_axis_and_contour(raster_run):
+    out, _ = raster_run
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["noise_floor_rms"] == pytest.approx(np.hypot(0.002, 0.002))      # noise_rms_x, noise_rms_y
+    for name, j in (("PID", 1), ("RBFNN", 3)):
+        sig = read_signals(out / name.replace(" ", "_") / f"iter_{j:03d}.csv")
+        assert list(sig) == ["time", "x_d", "x_r", "u_ff_x", "x", "y_d", "y_r", "u_ff_y", "y"]
+        it = m["methods"][name]["iterations"][j - 1]
+        dist = np.hypot(sig["x"] - sig["x_d"], sig["y"] - sig["y_d"])
+        assert it["e_rms"] == pytest.approx(np.sqrt(np.mean(dist ** 2)), rel=1e-9)
+        assert it["e_max"] == pytest.approx(np.max(dist), rel=1e-9)
+        for a in "xy":
+            want = tracking_metrics(sig[a], sig[f"{a}_d"])
+            assert it["axes"][a]["e_rms"] == pytest.approx(want["e_rms"], rel=1e-9)
+            assert "e_rms_true" in it["axes"][a]
+        assert it["e_rms"] >= max(it["axes"][a]["e_rms"] for a in "xy")
+    ref = read_signals(out / "RBFNN" / "final_reference.csv")
+    assert list(ref) == ["time", "x_r", "u_ff_x", "y_r", "u_ff_y"]
+
+
+def test_per_axis_learning_lowers_both_axes_and_the_c_learner_fmu_matches_python(raster_run):
+    out, stdout = raster_run
+    m = json.loads((out / "metrics.json").read_text())["methods"]
+    its = m["RBFNN"]["iterations"]
+    for a in "xy":
+        assert its[2]["axes"][a]["e_rms"] < 0.2 * its[0]["axes"][a]["e_rms"], a
+    assert its[2]["e_rms"] < 0.1 * m["PID"]["iterations"][0]["e_rms"]
+    for a, b in zip(its, m["RBFNN FMU"]["iterations"]):
+        assert b["e_rms"] == pytest.approx(a["e_rms"], rel=1e-6)
+    assert "contour e_rms [um]" in stdout and "e_rms y" in stdout
+
+
+def test_the_report_has_the_xy_path_and_per_axis_columns(raster_run):
+    out, _ = raster_run
+    text = (out / "report.md").read_text()
+    assert "plots/path_xy.png" in text and "plots/error.png" in text
+    assert "| e_max x | e_rms x | e_max y | e_rms y |" in text
+    assert (out / "plots" / "path_xy.png").stat().st_size > 10_000
+
+
+def test_a_dnn_per_axis_is_trained_once_from_2d_runs_and_beats_the_servos(fmus, tmp_path):
+    text = SCAN.format(iters=1) + """
+[dnn]
+train_seeds = [1, 2, 3]
+train_duration = 2.0
+epochs = 8
+[[method]]
+name = "PID"
+[[method]]
+name = "Offline-DNN"
+generator = "dnn"
+model = "m"
+"""
+    r = _run(_write(tmp_path, text), "--out", "out", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    metas = {a: json.loads((tmp_path / "m" / a / "model.json").read_text()) for a in "xy"}
+    assert metas["x"]["axis"] == "x" and metas["y"]["key"]["axis"] == "y"
+    assert metas["x"]["training_data_sha256"] != metas["y"]["training_data_sha256"]
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())["methods"]
+    assert m["Offline-DNN"]["model"] == str((tmp_path / "m").resolve())
+    pid, dnn = m["PID"]["iterations"][0], m["Offline-DNN"]["iterations"][0]
+    assert dnn["e_rms"] < 0.6 * pid["e_rms"]
+    assert dnn["axes"]["x"]["e_rms"] < 0.6 * pid["axes"]["x"]["e_rms"]
+    stamps = [(tmp_path / "m" / a / "network.npz").stat().st_mtime_ns for a in "xy"]
+    again = _run(_write(tmp_path, text), "--out", "again", cwd=tmp_path)      # found, not trained again
+    assert again.returncode == 0, again.stderr
+    assert [(tmp_path / "m" / a / "network.npz").stat().st_mtime_ns for a in "xy"] == stamps
