@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 from scipy import signal
 
+from ..axes import signal_unit
 from ..results import atomic_write_text
 from ..trajectories import NurbsSpec, random_nurbs
 from .fit import fit_fir, measured_response
@@ -28,19 +29,26 @@ def excitation(n: int, step: float, rms: float, cutoff: float, seed: int) -> np.
 
 
 def identify_channel(plant, base: dict, channel: str, probe: np.ndarray, opts,
-                     known: FirModel | None = None) -> tuple[FirModel, dict]:
-    """One run with `probe` added to input `channel`; FIR model and measured FRF of channel -> x
+                     known: FirModel | None = None, output: str = "x") -> tuple[FirModel, dict]:
+    """One run with `probe` added to input `channel`; FIR model and measured FRF of channel -> `output`
     (opts: the scenario's [identify], its n_taps and gamma).
-    `known`: the model of the x_r channel, whose response to base["x_r"] is taken off x first."""
+    `known`: the model of the x_r channel, whose response to base["x_r"] is taken off the output first."""
     inputs = {k: np.array(v, float) for k, v in base.items()}
     inputs[channel] = inputs.get(channel, np.zeros_like(probe)) + probe
-    x = plant.simulate(inputs)["x"]
+    x = plant.simulate(inputs)[output]
     if known is not None:
         x = x - known.predict(inputs["x_r"])
-    u = inputs[channel]
+    return fit_channel(inputs[channel], x, probe, plant.step, opts, channel, output)
+
+
+def fit_channel(u: np.ndarray, x: np.ndarray, probe: np.ndarray, step: float, opts, channel: str,
+                output: str = "x") -> tuple[FirModel, dict]:
+    """The FIR model and measured FRF of input `channel` (u, (N,)) -> `output` (x, (N,)) from one run
+    whose excitation on that input was `probe`; step [s] the sample time."""
     taps = fit_fir(u, x, int(opts.n_taps), gamma=opts.gamma)
-    frf = measured_response(u, x, plant.step)
-    model = FirModel(taps, plant.step, input=channel, input_unit="um" if channel == "x_r" else "V")
+    frf = measured_response(u, x, step)
+    model = FirModel(taps, step, input=channel, output=output, input_unit=signal_unit(channel) or "V",
+                     output_unit=signal_unit(output) or "um")
     pred = model.predict(u) + x[0]
     model.info = {"fit_rms": float(np.sqrt(np.mean((x - pred) ** 2))), "excitation_rms": float(np.std(probe)),
                   "samples": len(u), "coherence_median_to_bw": _median_coherence(frf, model)}

@@ -1,7 +1,11 @@
 """The FIR model over one trial as a lifted operator: the N x N lower-triangular Toeplitz matrix G
 (G[k, i] = h[k - i]) applied through FFTs, never formed, and regularised least squares with it
 solved by conjugate gradients. Memory O(N), each product O(N log N): 100,000 samples cost
-milliseconds per product where a dense G would take 80 GB."""
+milliseconds per product where a dense G would take 80 GB.
+
+LiftedCoupled is the same for a k x k block of FIR models (ident.coupled: the closed loop of a
+multi-axis stage, input axis j's reference -> output axis i's position) on (N, k) arrays: block
+(i, j) is channel [i][j]'s Toeplitz matrix, so G'G couples the axes."""
 from __future__ import annotations
 
 import numpy as np
@@ -10,12 +14,53 @@ from scipy.sparse.linalg import LinearOperator, cg
 from .model import FirModel
 
 
-class LiftedModel:
+def _fft_length(n: int, taps: int) -> int:
+    return int(2 ** np.ceil(np.log2(n + taps)))
+
+
+class _Lifted:
+    """What a lifted operator G over N samples (arrays of shape `shape`) has beside apply/adjoint:
+    the regularised normal equations solved by CG on the flattened vector."""
+    n: int
+    shape: tuple
+
+    def apply(self, u: np.ndarray) -> np.ndarray:       # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def adjoint(self, y: np.ndarray) -> np.ndarray:     # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def solve(self, rhs: np.ndarray, weight: float, rtol: float = 1e-8, maxiter: int = 500, extra=None,
+              x0: np.ndarray | None = None) -> np.ndarray:
+        """u with (G'G + weight I + E) u = rhs, by conjugate gradients (symmetric positive definite for
+        weight > 0 and E positive semi-definite); `extra`: v -> E v (none: E = 0), `x0` a warm
+        start; raises RuntimeError if CG does not reach rtol. u, rhs, x0 and v of `extra` have `shape`."""
+        shape, size = self.shape, int(np.prod(self.shape))
+
+        def matvec(v):
+            v = np.reshape(v, shape)
+            out = self.adjoint(self.apply(v)) + weight * v
+            return (out if extra is None else out + extra(v)).ravel()
+        op = LinearOperator((size, size), matvec=matvec, dtype=float)
+        u, info = cg(op, np.ravel(rhs), x0=None if x0 is None else np.ravel(x0), rtol=rtol, maxiter=maxiter)
+        if info != 0:
+            raise RuntimeError(f"conjugate gradients did not converge in {maxiter} iterations (info {info})")
+        return u.reshape(shape)
+
+    def inverse(self, target: np.ndarray, weight: float) -> np.ndarray:
+        """argmin_u |G u - target|^2 + weight |u - target|^2: a regularised inverse with full preview
+        (the whole target is known), shape of target."""
+        target = np.asarray(target, float)
+        return self.solve(self.adjoint(target) + weight * target, weight)
+
+
+class LiftedModel(_Lifted):
     """y = G u over N samples from rest (u, y of shape (N,)), with G' for the adjoint."""
 
     def __init__(self, model: FirModel, n: int):
         self.n, self.taps = n, np.asarray(model.taps, float)
-        self.n_fft = int(2 ** np.ceil(np.log2(n + len(self.taps))))
+        self.shape = (n,)
+        self.n_fft = _fft_length(n, len(self.taps))
         self.spectrum = np.fft.rfft(self.taps, self.n_fft)
 
     def apply(self, u: np.ndarray) -> np.ndarray:
@@ -26,22 +71,29 @@ class LiftedModel:
         """G' y (G' = J G J for a Toeplitz G, J the reversal): the time-reversed filter, shape (N,)."""
         return self.apply(np.asarray(y, float)[::-1])[::-1]
 
-    def solve(self, rhs: np.ndarray, weight: float, rtol: float = 1e-8, maxiter: int = 500, extra=None,
-              x0: np.ndarray | None = None) -> np.ndarray:
-        """u with (G'G + weight I + E) u = rhs, by conjugate gradients (symmetric positive definite for
-        weight > 0 and E positive semi-definite); `extra`: v -> E v (none: E = 0), `x0` a warm
-        start; raises RuntimeError if CG does not reach rtol."""
-        def matvec(v):
-            out = self.adjoint(self.apply(v)) + weight * v
-            return out if extra is None else out + extra(v)
-        op = LinearOperator((self.n, self.n), matvec=matvec, dtype=float)
-        u, info = cg(op, rhs, x0=x0, rtol=rtol, maxiter=maxiter)
-        if info != 0:
-            raise RuntimeError(f"conjugate gradients did not converge in {maxiter} iterations (info {info})")
-        return u
 
-    def inverse(self, target: np.ndarray, weight: float) -> np.ndarray:
-        """argmin_u |G u - target|^2 + weight |u - target|^2: a regularised inverse with full preview
-        (the whole target is known), shape (N,)."""
-        target = np.asarray(target, float)
-        return self.solve(self.adjoint(target) + weight * target, weight)
+class LiftedCoupled(_Lifted):
+    """y = G u over N samples from rest for a k x k block of FIR models, u and y of shape (N, k):
+    y[:, i] = sum_j G_ij u[:, j], channels[i][j] the FirModel of G_ij."""
+
+    def __init__(self, channels, n: int):
+        self.k = len(channels)
+        if any(len(row) != self.k for row in channels):
+            raise ValueError("the channels must form a square k x k block")
+        self.n, self.shape = n, (n, self.k)
+        self.n_fft = _fft_length(n, max(len(m.taps) for row in channels for m in row))
+        self.spectra = np.array([[np.fft.rfft(np.asarray(m.taps, float), self.n_fft) for m in row]
+                                 for row in channels])               # (k, k, n_fft // 2 + 1)
+
+    def _product(self, u: np.ndarray, transpose: bool) -> np.ndarray:
+        spectrum = np.fft.rfft(np.asarray(u, float), self.n_fft, axis=0)         # (F, k)
+        y = np.einsum("jif,fj->fi" if transpose else "ijf,fj->fi", self.spectra, spectrum)
+        return np.fft.irfft(y, self.n_fft, axis=0)[:self.n]
+
+    def apply(self, u: np.ndarray) -> np.ndarray:
+        """G u, shape (N, k)."""
+        return self._product(u, False)
+
+    def adjoint(self, y: np.ndarray) -> np.ndarray:
+        """G' y: block (j, i) is G_ij' = J G_ij J, shape (N, k)."""
+        return self._product(np.asarray(y, float)[::-1], True)[::-1]

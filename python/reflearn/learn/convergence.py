@@ -32,9 +32,19 @@ def factor(plant: FirModel, l_response, q: np.ndarray, freqs: np.ndarray, q_on: 
            leak: np.ndarray | float = 0.0) -> np.ndarray:
     """|Q (1 - L G - leak)| (q_on = "correction") or |1 - Q L G| (q_on = "update") at freqs [Hz], shape
     (F,); l_response: freqs -> L(e^{jw}) (complex, shape (F,)); leak: a law that also shrinks the
-    correction by leak * c each iteration (norm-optimal ILC's r term)."""
-    lg = l_response(freqs) * plant.response(freqs) + leak
-    return np.abs(q * (1 - lg)) if q_on == "correction" else np.abs(1 - q * lg)
+    correction by leak * c each iteration (norm-optimal ILC's r term).
+
+    A multi-axis plant (ident.coupled: response (F, k, k)) with L and leak (F, k, k): the spectral radius
+    of Q (I - L G - leak) (or I - Q L G) at each frequency, shape (F,)."""
+    g = plant.response(freqs)
+    if g.ndim == 1:
+        lg = l_response(freqs) * g + leak
+        return np.abs(q * (1 - lg)) if q_on == "correction" else np.abs(1 - q * lg)
+    eye = np.eye(g.shape[-1])
+    lg = l_response(freqs) @ g + np.asarray(leak) * (eye if np.ndim(leak) == 0 else 1)
+    qm = np.asarray(q, float)[:, None, None]
+    m = qm * (eye - lg) if q_on == "correction" else eye - qm * lg
+    return np.max(np.abs(np.linalg.eigvals(m)), axis=-1)
 
 
 def summary(freqs: np.ndarray, mag: np.ndarray, points: int = 200) -> dict:

@@ -6,7 +6,9 @@ with c = x_r - x_r^1 [um] (target "x_r") or c = u_ff [V] (target "u_ff"), Q the 
 low-pass of learn.filters (q_cutoff [Hz], 0: none), the divergence guard, and the predicted
 convergence |Q (1 - L G)| of learn.convergence from the identified model (ident.model). A
 subclass gives `step` (the learning filter applied to e, shape (N,) -> (N,)) and
-`l_response` (that filter's frequency response L, for the prediction).
+`l_response` (that filter's frequency response L, for the prediction). The arithmetic is
+elementwise and Q runs along time (axis 0), so a subclass whose model maps (N, k) arrays (the
+cross-axis ILC of learn/ilc_cross.py: read_model, check_model) uses start/update/state as they are.
 """
 from __future__ import annotations
 
@@ -24,14 +26,22 @@ class CorrectionLearner:
                  patience: int = 3):
         if target not in ("x_r", "u_ff"):
             raise ValueError("target must be 'x_r' or 'u_ff'")
-        self.model = model if isinstance(model, FirModel) else load_model(model)
-        if self.model.input != target:
-            raise ValueError(f"the model {model} is of the channel {self.model.input} -> x, the learner's target "
-                             f"is {target}")
+        self.sample_time, self.target, self.q_cutoff = sample_time, target, q_cutoff
+        self.model = self.read_model(model)
+        self.check_model(self.model, None if model is self.model else model)
         if abs(self.model.sample_time - sample_time) > 1e-12:
             raise ValueError(f"model sample time {self.model.sample_time} s, plant {sample_time} s")
-        self.sample_time, self.target, self.q_cutoff = sample_time, target, q_cutoff
         self.guard = DivergenceGuard(patience)
+
+    def read_model(self, model):
+        """The learner's model from what was given: a FirModel or its file."""
+        return model if isinstance(model, FirModel) else load_model(model)
+
+    def check_model(self, model, name=None) -> None:
+        """ValueError unless `model` is of the learner's channel (`name`: how it was given, for the message)."""
+        if model.input != self.target:
+            what = "the model" if name is None else f"the model {name}"
+            raise ValueError(f"{what} is of the channel {model.input} -> x, the learner's target is {self.target}")
 
     def step(self, e: np.ndarray) -> np.ndarray:          # pragma: no cover - abstract
         raise NotImplementedError
@@ -55,7 +65,7 @@ class CorrectionLearner:
     def update(self, record: IterationRecord) -> Command:
         self.guard.check(record.iteration, record.metrics["e_rms"])
         self.correction = self.bound(zero_phase_lowpass(self.correction + self.step(record.x - record.x_d),
-                                                        self.q_cutoff, self.sample_time))
+                                                        self.q_cutoff, self.sample_time, axis=0))
         return self.command()
 
     def bound(self, correction: np.ndarray) -> np.ndarray:
@@ -65,8 +75,8 @@ class CorrectionLearner:
     def convergence(self, plant: FirModel | None = None) -> dict:
         """|Q(1 - L G)| with G the learner's model (or `plant`, another stage's model of the same channel):
         its summary."""
-        if plant is not None and plant.input != self.target:
-            raise ValueError(f"a model of {plant.input} -> x cannot predict a learner of {self.target}")
+        if plant is not None:
+            self.check_model(plant)
         f = convergence.frequency_grid(self.sample_time)
         q = convergence.lowpass_response(f, self.q_cutoff, self.sample_time)
         return convergence.summary(f, convergence.factor(plant or self.model, self.l_response, q, f,

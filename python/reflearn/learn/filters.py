@@ -5,15 +5,16 @@ import numpy as np
 from scipy import signal
 
 
-def zero_phase_lowpass(x: np.ndarray, cutoff: float, sample_time: float, order: int = 2) -> np.ndarray:
-    """Forward-backward Butterworth low-pass (no phase shift); cutoff <= 0 returns x."""
+def zero_phase_lowpass(x: np.ndarray, cutoff: float, sample_time: float, order: int = 2, axis: int = -1) -> np.ndarray:
+    """Forward-backward Butterworth low-pass (no phase shift) along `axis` (0 for an (N, axes) run
+    array: each axis filtered in time); cutoff <= 0 returns x."""
     if cutoff <= 0:
         return np.asarray(x, float)
     nyquist = 0.5 / sample_time
     if cutoff >= nyquist:
         raise ValueError(f"cut-off {cutoff} Hz is at or above the Nyquist frequency {nyquist} Hz")
     sos = signal.butter(order, cutoff, fs=1.0 / sample_time, output="sos")
-    return signal.sosfiltfilt(sos, x)
+    return signal.sosfiltfilt(sos, x, axis=axis)
 
 
 def advance(x: np.ndarray, samples: int) -> np.ndarray:

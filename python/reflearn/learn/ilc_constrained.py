@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..ident.lifted import LiftedModel
 from ..roles import Command
 from .bounds import Bounds, bounded_step
 from .ilc_norm_optimal import NormOptimalIlcLearner
@@ -30,9 +29,7 @@ class ConstrainedIlcLearner(NormOptimalIlcLearner):
         return self.command()
 
     def step(self, e: np.ndarray) -> np.ndarray:
-        if self.lifted is None or self.lifted.n != len(e):
-            self.lifted = LiftedModel(self.model, len(e))
-        return bounded_step(self.lifted, e, self.base.x_r + self.correction, self.bounds, self.s, self.rho,
+        return bounded_step(self.lifted_for(len(e)), e, self.base.x_r + self.correction, self.bounds, self.s, self.rho,
                             self.admm_iterations)
 
     def bound(self, correction: np.ndarray) -> np.ndarray:

@@ -30,18 +30,37 @@ class NormOptimalIlcLearner(CorrectionLearner):
         self.s, self.r, self.rtol = s, r, rtol
         self.lifted = None
 
+    def lift(self, n: int):
+        """The model as a lifted operator over n samples."""
+        return LiftedModel(self.model, n)
+
+    def lifted_for(self, n: int):
+        """lift(n), kept while the trial length stays n."""
+        if self.lifted is None or self.lifted.n != n:
+            self.lifted = self.lift(n)
+        return self.lifted
+
     def step(self, e: np.ndarray) -> np.ndarray:
-        """d of the normal equations above, shape (N,)."""
-        if self.lifted is None or self.lifted.n != len(e):
-            self.lifted = LiftedModel(self.model, len(e))
-        rhs = -self.lifted.adjoint(e) - self.r * self.correction
-        return self.lifted.solve(rhs, self.s + self.r, rtol=self.rtol)
+        """d of the normal equations above, shape of e."""
+        lifted = self.lifted_for(len(e))
+        rhs = -lifted.adjoint(e) - self.r * self.correction
+        return lifted.solve(rhs, self.s + self.r, rtol=self.rtol)
+
+    def _gram_inverse(self, freqs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(G, (G^H G + (s + r) I)^-1) at freqs: (F,) each for a single channel, (F, k, k) for a model
+        whose response is a k x k matrix per frequency (ident.coupled)."""
+        g = self.model.response(freqs)
+        if g.ndim == 1:
+            return g, 1.0 / (np.abs(g) ** 2 + self.s + self.r)
+        gh = np.conj(np.swapaxes(g, -1, -2))
+        return g, np.linalg.inv(gh @ g + (self.s + self.r) * np.eye(g.shape[-1]))
 
     def l_response(self, freqs: np.ndarray) -> np.ndarray:
-        """The long-trial equivalent L = G* / (|G|^2 + s + r) of the model G."""
-        g = self.model.response(freqs)
-        return np.conj(g) / (np.abs(g) ** 2 + self.s + self.r)
+        """The long-trial equivalent L = (G^H G + s + r)^-1 G^H of the model G (G* / (|G|^2 + s + r)
+        for one channel)."""
+        g, inv = self._gram_inverse(freqs)
+        return inv * np.conj(g) if g.ndim == 1 else inv @ np.conj(np.swapaxes(g, -1, -2))
 
     def leak(self, freqs: np.ndarray) -> np.ndarray:
-        """r / (|G|^2 + s + r): the r term's pull of the correction towards 0."""
-        return self.r / (np.abs(self.model.response(freqs)) ** 2 + self.s + self.r)
+        """r (G^H G + s + r)^-1: the r term's pull of the correction towards 0."""
+        return self.r * self._gram_inverse(freqs)[1]
