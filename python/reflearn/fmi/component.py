@@ -27,7 +27,8 @@ UNIT_FACTORS = {
     "um": {"m": 1e6, "mm": 1e3, "um": 1.0, "µm": 1.0, "nm": 1e-3},
     "V": {"V": 1.0, "mV": 1e-3, "kV": 1e3},
 }
-SIGNAL_UNITS = {name: signal_unit(name) for name in all_signal_names() + ("x_d", "y_d")}   # um or V
+# our unit of every signal name, one axis or two (x_r, y_r, y, u_ff_y, d_y, ...: reflearn.axes)
+SIGNAL_UNITS = {n: signal_unit(n) for n in all_signal_names() + ("x_d", "y_d")}
 INPUT_SIGNALS = ("x_r", "u_ff", "d")
 OUTPUT_SIGNALS = ("x", "x_true", "u")
 
