@@ -43,8 +43,6 @@ def _run(path: Path, *args, cwd: Path) -> subprocess.CompletedProcess:
     ('[trajectory]\nkind = "nurbs"\nscan = {lines = 4}\n', "trajectory.scan", "only for a scan"),
     ('[trajectory]\nkind = "raster"\n[[method]]\nname = "F"\ngenerator = "forward_dnn"\n', "method[0].generator",
      "single-axis"),
-    ('[trajectory]\nkind = "raster"\n[[method]]\nname = "N"\nlearner = "ilc_norm_optimal"\n', "method[0].learner",
-     "single-axis"),
     ('[[method]]\nname = "C"\nlearner = "ilc_cross"\n', "method[0].learner", "across the axes"),
     ('[plant.map]\nz_r = "x_r"\n', "plant.map.z_r", "unknown signal"),
 ])

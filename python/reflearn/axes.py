@@ -9,7 +9,7 @@ the order of `Axes.names`; a single-axis run keeps its 1-D arrays.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -98,3 +98,14 @@ def signal_unit(name: str) -> str | None:
     if name not in all_signal_names() + ("x_d", "y_d"):
         return None
     return "V" if name.startswith(("u", "d")) else "um"
+
+
+def single_axis_name(name: str) -> str:
+    """The single-axis name of a per-axis signal (y_r -> x_r, u_ff_y -> u_ff, y -> x): what a single-axis
+    part (a learner, a model's channel) calls it; any other name as it is."""
+    single = axis_signals("x", False)
+    for s in XY.signals:
+        for role in fields(AxisSignals):
+            if getattr(s, role.name) == name and role.name != "axis":
+                return getattr(single, role.name)
+    return name

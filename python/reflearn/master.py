@@ -24,7 +24,7 @@ from .report import write_report
 from .results import BackgroundWrites, IterationMetrics, MethodResult, RunFolder, RunMetrics, write_json, write_signals
 from .roles import IterationRecord, LearningStopped, Plant
 from .scenario import MethodSpec, Scenario, ScenarioError
-from .wiring import ensure_identified, make_generator, make_learner, make_plant, make_trajectory
+from .wiring import MODEL_LEARNERS, ensure_coupled, ensure_identified, make_generator, make_learner, make_plant, make_trajectory
 
 
 class Progress:
@@ -51,9 +51,6 @@ class Progress:
             self.bar.close()
 
 
-MODEL_LEARNERS = ("ilc_filtered", "ilc_norm_optimal", "ilc_constrained")     # learners that read an identified model
-
-
 class MethodRun:
     """One method of a scenario: its learner, the command of the next iteration, the best so far,
     and its entry in metrics.json; started fresh or from its checkpoint."""
@@ -61,8 +58,12 @@ class MethodRun:
     def __init__(self, method: MethodSpec, resolved: Scenario, folder: RunFolder, metrics: RunMetrics, t, x_d,
                  plant: Plant, file, quiet=False):
         opts = method.learner_options
-        if method.learner in MODEL_LEARNERS and isinstance(opts.get("model"), str):
-            method = replace(method, learner_options={**opts, "model": ensure_identified(opts["model"], resolved, plant)})
+        if method.learner in MODEL_LEARNERS + ("ilc_cross",) and isinstance(opts.get("model"), str):
+            if resolved.axes.multi:       # the identified coupled model (per axis: its diagonal channels)
+                ensure_coupled(opts["model"], resolved, plant)
+            else:
+                method = replace(method, learner_options={**opts, "model": ensure_identified(opts["model"], resolved,
+                                                                                             plant)})
         self.method, self.resolved, self.folder, self.metrics = method, resolved, folder, metrics
         self.t, self.x_d, self.plant, self.file, self.quiet = t, x_d, plant, file, quiet
         self.name, self.axes = method.name, resolved.axes

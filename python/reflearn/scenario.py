@@ -262,9 +262,10 @@ class MethodSpec(_Spec):
                                         "ilc_norm_optimal", "ilc_constrained", "fmu", "ilc_cross"),
                        doc="online learner between iterations; fmu: the C learner FMU (learner_fmu); ilc_filtered, "
                            "ilc_norm_optimal and ilc_constrained (low, high [um], max_rate [um/s]) read an identified "
-                           "model (learner_options.model, from `reflearn identify`); a scan takes none, rbfnn, ilc_uff, "
-                           "ilc_reference or fmu per axis, or ilc_cross across the axes (learner_options.model: the "
-                           "identified coupled model's folder, identified first when missing)")
+                           "model (learner_options.model, from `reflearn identify`); a scan takes each of them per axis "
+                           "(the model-based ones read the diagonal channels of an identified coupled model, "
+                           "learner_options.model its folder), or ilc_cross across the axes (the same model; "
+                           "identified first when missing)")
     learner_fmu: str = key("bundled:ReferenceLearner", doc="learner = fmu: the learner FMU (path or "
                            "bundled:NAME); learner_options are its parameters, method = rbfnn, ilc_reference or ilc_uff")
     learner_options: dict = key({}, doc="keyword arguments of RbfnnLearner / IlcLearner; for learner = fmu "
@@ -636,21 +637,17 @@ def _check_scan(file, traj: dict) -> None:
 
 
 AXIS_GENERATORS = ("identity", "dnn")                      # generators of a scan: one per axis
-AXIS_LEARNERS = ("none", "rbfnn", "ilc_uff", "ilc_reference", "fmu")   # learners of a scan: one per axis
 CROSS_LEARNERS = ("ilc_cross",)                            # learners across the axes of a scan
 
 
 def _check_axes(file, traj: dict, methods: list[dict]) -> None:
-    """A scan's methods: a generator and a learner per axis, or a learner across the axes; ilc_cross
-    only for a scan."""
+    """A scan's methods: a generator per axis (every learner works per axis: per_axis.PerAxisLearner);
+    ilc_cross only for a scan."""
     scan = traj["kind"] in SCAN_KINDS
     for i, m in enumerate(methods):
         if scan and m["generator"] not in AXIS_GENERATORS:
             raise ScenarioError(file, f"method[{i}].generator", f"{m['generator']!r} is single-axis; a scan "
                                 f"({traj['kind']}) takes {' or '.join(map(repr, AXIS_GENERATORS))}, one per axis")
-        if scan and m["learner"] not in AXIS_LEARNERS + CROSS_LEARNERS:
-            raise ScenarioError(file, f"method[{i}].learner", f"{m['learner']!r} is single-axis; a scan takes "
-                                f"{', '.join(map(repr, AXIS_LEARNERS))} (one per axis) or 'ilc_cross' (across the axes)")
         if not scan and m["learner"] in CROSS_LEARNERS:
             raise ScenarioError(file, f"method[{i}].learner", f"{m['learner']!r} learns across the axes of a scan "
                                 f"(trajectory.kind = {' or '.join(map(repr, SCAN_KINDS))})")

@@ -3,6 +3,7 @@ method's generator and learner, and the DNN models a scenario needs (`reflearn t
 from __future__ import annotations
 
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -12,10 +13,12 @@ from .dnn.store import StoredModel, ensure_axis_models, ensure_model
 from .fmi import build as fmubuild
 from .fmi.component import FmuComponent, FmuError, VariableMap
 from .fmi.isolation import IsolatedFmu
+from .ident.coupled import FILE as COUPLED_FILE, CoupledModel, identify_coupled
 from .ident.experiment import identify_plant
 from .ident.inverse import LinearInverseGenerator
 from .learn.fmu_learner import FmuLearner
 from .learn.ilc import IlcLearner
+from .learn.ilc_cross import CrossAxisIlcLearner
 from .learn.ilc_constrained import ConstrainedIlcLearner
 from .learn.ilc_filtered import FilteredIlcLearner
 from .learn.ilc_norm_optimal import NormOptimalIlcLearner
@@ -130,6 +133,14 @@ def ensure_identified(model: str, resolved: Scenario, plant: Plant) -> str:
     return str(path)
 
 
+def ensure_coupled(model: str, resolved: Scenario, plant: Plant) -> None:
+    """`model` (the folder of an identified coupled model, ident.coupled), identified first on the scenario's
+    plant (its [identify] options, the trajectory's range) when missing."""
+    if not (Path(model) / COUPLED_FILE).exists():
+        traj = resolved.trajectory
+        identify_coupled(plant, resolved.axes, resolved.identify, traj.low, traj.high, traj.max_speed, model)
+
+
 def make_generator(method: MethodSpec, resolved: Scenario, plant: Plant, file) -> tuple[Generator, StoredModel | None]:
     """The method's generator, and the model it uses (None for one without a model)."""
     kind = method.generator
@@ -156,6 +167,7 @@ def make_generator(method: MethodSpec, resolved: Scenario, plant: Plant, file) -
     raise ScenarioError(file, "method.generator", f"unknown generator {kind!r}")
 
 
+MODEL_LEARNERS = ("ilc_filtered", "ilc_norm_optimal", "ilc_constrained")     # learners that read an identified model
 LEARNERS = {"rbfnn": lambda step, **o: RbfnnLearner(sample_time=step, **o),
             "ilc_uff": lambda step, **o: IlcLearner(target="u_ff", sample_time=step, **o),
             "ilc_reference": lambda step, **o: IlcLearner(target="x_r", sample_time=step, **o),
@@ -170,11 +182,19 @@ def make_learner(method: MethodSpec, step: float, file, axes: Axes = SINGLE) -> 
     if kind == "none":              # keeps (N, axes) commands as they are
         return NoLearner()
     if kind == "ilc_cross":
-        from .learn.ilc_cross import CrossAxisIlcLearner
         try:
             return CrossAxisIlcLearner(step, **method.learner_options)
         except (TypeError, ValueError, OSError) as e:
             raise ScenarioError(file, "method.learner_options", f"method {method.name}: {e}") from None
+    if axes.multi and kind in MODEL_LEARNERS:      # each axis with its own channel of the coupled model
+        try:
+            diagonal = CoupledModel.load(method.learner_options["model"]).diagonal()
+        except (KeyError, TypeError, ValueError, OSError) as e:
+            raise ScenarioError(file, "method.learner_options.model", f"method {method.name}: on a scan, the "
+                                f"folder of an identified coupled model (ident.coupled): {e}") from None
+        return PerAxisLearner(axes, [_axis_learner(replace(method, learner_options={**method.learner_options,
+                                                                                    "model": m}), step, file)
+                                     for m in diagonal])
     if axes.multi:
         return PerAxisLearner(axes, [_axis_learner(method, step, file) for _ in axes.names])
     return _axis_learner(method, step, file)

@@ -17,6 +17,7 @@ import numpy as np
 from ..ident.model import FirModel, load_model
 from ..roles import Command, IterationRecord
 from . import convergence
+from ..axes import single_axis_name
 from .filters import zero_phase_lowpass
 from .guard import DivergenceGuard
 
@@ -39,7 +40,7 @@ class CorrectionLearner:
 
     def check_model(self, model, name=None) -> None:
         """ValueError unless `model` is of the learner's channel (`name`: how it was given, for the message)."""
-        if model.input != self.target:
+        if single_axis_name(model.input) != self.target:      # y_r is axis y's x_r
             what = "the model" if name is None else f"the model {name}"
             raise ValueError(f"{what} is of the channel {model.input} -> x, the learner's target is {self.target}")
 
