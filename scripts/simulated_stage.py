@@ -1,13 +1,16 @@
-"""A stand-in for a real stage's wave generator and data recorder: the bundled PiezoStage FMU.
+"""A stand-in for a real stage's wave generator and data recorder: the bundled PiezoStage FMU, or
+the bundled XYStage FMU for a scan (one wave-generator table and recorder channel per axis).
 
-Plays a wave-generator table written by `reflearn trial start | update | excite` (one value per
-line, um) on the FMU with fmpy.simulate_fmu (outside reflearn's master), and writes what a
-vendor's data recorder might export: columns t [s], target [m] (the set point the controller
-saw), pos [m] (measured position), volt [V]; twice the table's sample rate (each sample held);
-started LATE recorder samples after the wave generator; three header lines; ';' as delimiter.
-With a .mat output: tt [ms], xset [mm], xpos [nm], drive [V].
+Plays the wave-generator tables written by `reflearn trial start | update | excite` (one value per
+line, um; one table per axis) on the FMU with fmpy.simulate_fmu (outside reflearn's master), and
+writes what a vendor's data recorder might export: columns t [s], target [m] (the set point the
+controller saw), pos [m] (measured position), volt [V] (and target_y, pos_y, volt_y for axis y);
+twice the table's sample rate (each sample held); started LATE recorder samples after the wave
+generators (one trigger for all channels); three header lines; ';' as delimiter. With a .mat output:
+tt [ms], xset [mm], xpos [nm], drive [V] (and yset, ypos, drive_y).
 
     python scripts/simulated_stage.py TABLE.txt RECORDING.csv --seed N [--late 37]
+    python scripts/simulated_stage.py TABLE_x.txt TABLE_y.txt RECORDING.csv --seed N     # the XYStage
 
 --seed is the FMU's noise_seed: `reflearn run` gives iteration j the seed j (master.noise_seed_for),
 so trial j played with --seed j is the same experiment as run's iteration j.
@@ -19,66 +22,96 @@ import numpy as np
 from fmpy import simulate_fmu
 from scipy.io import savemat
 
+from reflearn.axes import SINGLE, XY
+
 TS = 1e-4          # the table's sample time (scenarios/trial_hybrid.toml: trial.sample_time)
 LATE = 37          # recorder samples (at twice the rate) between the wave generator's start and the recorder's
+STAGES = {1: ("PiezoStage", SINGLE), 2: ("XYStage", XY)}     # the FMU that plays one table, or one per axis
+# the recorder's channels per axis: CSV columns (set point, position, voltage) and .mat variables
+COLUMNS = [("target", "pos", "volt"), ("target_y", "pos_y", "volt_y")]
+MAT_NAMES = [("xset", "xpos", "drive"), ("yset", "ypos", "drive_y")]
 
 
-def _fmu():
+def _fmu(name="PiezoStage"):
     from reflearn.fmi import build as fmubuild
-    return fmubuild.bundled_fmu("PiezoStage", 2)
+    return fmubuild.bundled_fmu(name, 2)
 
 
 def play(table_txt, seed, out, late=LATE, ratio=2, parameters=None, edit=None, fmt=None):
-    """Play a wave-generator table on the simulated stage and write what its data recorder would.
+    """Play a wave-generator table (or a list of them, one per axis: the XYStage) on the simulated stage
+    and write what its data recorder would.
 
-    The table (one value per line, um) is the FMU's input; noise_seed = seed, as `reflearn run`
+    A table (one value per line, um) is its axis's reference input; noise_seed = seed, as `reflearn run`
     gives iteration `seed`. The recorder samples at `ratio` x the rate (holding each sample) and
-    starts `late` of its samples after the table (negative: before, the stage at rest at the first
+    starts `late` of its samples after the tables (negative: before, the stage at rest at the first
     value). `edit(columns)` may spoil the columns (um, V, s) before they are written."""
-    table_values = np.loadtxt(table_txt)
-    n = len(table_values)
-    values = np.concatenate([table_values, np.full(400, table_values[-1])])   # the generator holds its last value
-    t = np.arange(len(values)) * TS
-    table = np.zeros(len(values), dtype=[("time", float), ("x_r", float), ("u_ff", float), ("d", float)])
-    table["time"], table["x_r"] = t, values
-    res = simulate_fmu(str(_fmu()), stop_time=t[-1], step_size=TS, output_interval=TS,
-                       input=table, output=["x", "u"], start_values={"noise_seed": seed, **(parameters or {})})
-    cols = {"target": values, "pos": res["x"], "volt": res["u"]}
+    paths = list(table_txt) if isinstance(table_txt, (list, tuple)) else [table_txt]
+    stage, axes = STAGES[len(paths)]
+    tables = [np.loadtxt(p) for p in paths]
+    n = len(tables[0])
+    if any(len(v) != n for v in tables):
+        raise ValueError(f"{', '.join(map(str, paths))}: tables of {[len(v) for v in tables]} samples, not one length")
+    values = [np.concatenate([v, np.full(400, v[-1])]) for v in tables]    # each generator holds its last value
+    t = np.arange(len(values[0])) * TS
+    table = np.zeros(len(t), dtype=[("time", float)] + [(name, float) for name in axes.inputs()])
+    table["time"] = t
+    for s, v in zip(axes.signals, values):
+        table[s.reference] = v
+    res = simulate_fmu(str(_fmu(stage)), stop_time=t[-1], step_size=TS, output_interval=TS, input=table,
+                       output=[n for s in axes.signals for n in (s.measured, s.voltage)],
+                       start_values={"noise_seed": seed, **(parameters or {})})
+    cols, rest_at = {}, {}
+    for (target, pos, volt), s, v in zip(COLUMNS, axes.signals, values):
+        cols.update({target: v, pos: res[s.measured], volt: res[s.voltage]})
+        rest_at[pos] = v[0]
     cols = {k: np.repeat(v, ratio) for k, v in cols.items()}
     if late >= 0:
         cols = {k: v[late:] for k, v in cols.items()}
     else:   # the recorder started first: the stage rests at the first set point (noise of another seed)
-        rest = values[0] + 0.002 * np.random.default_rng(seed + 10_000).standard_normal(-late)
-        cols = {k: np.concatenate([np.full(-late, v[0]) if k != "pos" else rest, v]) for k, v in cols.items()}
+        rng = np.random.default_rng(seed + 10_000)
+        cols = {k: np.concatenate([rest_at[k] + 0.002 * rng.standard_normal(-late) if k in rest_at
+                                   else np.full(-late, v[0]), v]) for k, v in cols.items()}
     cols = {k: v[:ratio * n] for k, v in cols.items()}    # it records as long as the table lasts
     cols["t"] = np.arange(len(cols["pos"])) * TS / ratio
     if edit:
         edit(cols)
     out = Path(out)
+    used = COLUMNS[:len(paths)]
     if (fmt or out.suffix) == ".mat":
-        savemat(out, {"tt": cols["t"] * 1e3, "xpos": cols["pos"] * 1e3, "xset": cols["target"] * 1e-3,
-                      "drive": cols["volt"], "header": "simulated data recorder"}, oned_as="column")
+        data = {"tt": cols["t"] * 1e3, "header": "simulated data recorder"}
+        for (target, pos, volt), (mset, mpos, mdrive) in zip(used, MAT_NAMES):
+            data.update({mpos: cols[pos] * 1e3, mset: cols[target] * 1e-3, mdrive: cols[volt]})
+        savemat(out, data, oned_as="column")
     else:
-        lines = ["# data recorder export (simulated PiezoStage)", f"# sample rate {ratio / TS:g} Hz",
-                 "# axis 1, units: s; m; m; V", "t;target;pos;volt"]
-        lines += [f"{a:.8f};{b * 1e-6:.12e};{c * 1e-6:.12e};{d:.9g}"
-                  for a, b, c, d in zip(cols["t"], cols["target"], cols["pos"], cols["volt"])]
+        names = ["t"] + [c for axis in used for c in axis]
+        units = ["s"] + ["m", "m", "V"] * len(used)
+        lines = [f"# data recorder export (simulated {stage})", f"# sample rate {ratio / TS:g} Hz",
+                 f"# {'axis 1' if len(used) == 1 else 'axes 1, 2'}, units: {'; '.join(units)}", ";".join(names)]
+        scale = {"t": None, **{c: 1e-6 for axis in used for c in axis[:2]}, **{axis[2]: None for axis in used}}
+        fmt_cell = {None: lambda v: f"{v:.9g}", 1e-6: lambda v: f"{v * 1e-6:.12e}"}
+        fmt_cell_t = lambda v: f"{v:.8f}"  # noqa: E731
+        rows = zip(*(cols[c] for c in names))
+        lines += [";".join([fmt_cell_t(r[0])] + [fmt_cell[scale[c]](v) for c, v in zip(names[1:], r[1:])])
+                  for r in rows]
         out.write_text("\n".join(lines) + "\n")
     return out
 
 
-
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("table", help="a wave-generator table (.txt, one value per line, um)")
-    p.add_argument("out", help="the recording to write (.csv or .mat)")
+    p.add_argument("files", nargs="+", metavar="TABLE... RECORDING",
+                   help="the wave-generator table (.txt, one value per line, um; two for the XYStage: x then y), "
+                        "then the recording to write (.csv or .mat)")
     p.add_argument("--seed", type=int, default=1, help="the FMU's noise_seed")
     p.add_argument("--late", type=int, default=LATE, help="recorder samples the recorder starts after the table "
                                                           "(negative: before)")
     p.add_argument("--set", action="append", default=[], metavar="PARAMETER=VALUE", help="an FMU parameter")
     a = p.parse_args(argv)
+    if len(a.files) not in (2, 3):
+        p.error("expected TABLE RECORDING (the PiezoStage) or TABLE_X TABLE_Y RECORDING (the XYStage)")
     params = {k: float(v) for k, v in (s.split("=", 1) for s in a.set)}
-    print(play(a.table, a.seed, a.out, late=a.late, parameters=params))
+    tables = a.files[:-1]
+    print(play(tables if len(tables) > 1 else tables[0], a.seed, a.files[-1], late=a.late, parameters=params))
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from .axes import SINGLE, XY, Axes, all_signal_names
+from .axes import SINGLE, XY, Axes, all_signal_names, axis_signals
 
 
 class ScenarioError(ValueError):
@@ -333,7 +333,8 @@ class TrialSpec(_Spec):
     saturation_time: float = key(0.001, doc="a recorded signal flat at its extreme this long while the reference "
                                  "moves counts as saturated [s]", min=0, max=100)
     recording: RecordingSpec = key(required=True, toml=(dict,), doc="the recording's columns (or .mat variables): "
-                                   "x (required), x_r, u, time, each a name or {name, unit, scale}; sample_time [s] "
+                                   "x (required), x_r, u, time, each a name or {name, unit, scale}; for a scan also y "
+                                   "(required), y_r, u_y; sample_time [s] "
                                    "when there is no time column; offset [s]: a known trigger offset, where no set "
                                    "point is recorded")
     limits: Limits = key(required=True, toml=(dict,), doc="stroke = [low, high] [um], max_rate [um/s]: a reference "
@@ -406,7 +407,31 @@ class Scenario:
 LENGTH_UNITS = {"m": 1e6, "mm": 1e3, "um": 1.0, "nm": 1e-3}
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
 RECORDED_SIGNALS = {"x": "measured position", "x_r": "the set point as the controller saw it (exact trigger "
-                    "alignment)", "u": "amplifier voltage (checked for saturation)", "time": "time"}
+                    "alignment)", "u": "amplifier voltage (checked for saturation)", "time": "time",
+                    "y": "measured position of axis y (a scan)", "y_r": "the set point of axis y as the controller "
+                    "saw it", "u_y": "amplifier voltage of axis y"}
+
+
+@dataclass(frozen=True)
+class RecordedAxis:
+    """[trial.recording]'s signals of one axis: measured position, set point, amplifier voltage."""
+    axis: str
+    measured: str
+    reference: str
+    voltage: str
+
+
+def recorded_axes(axes: Axes) -> tuple[RecordedAxis, ...]:
+    """The recording's signals per axis: x, x_r, u for axis x (as for one axis), and axis_signals' names
+    for the others (y, y_r, u_y)."""
+    out = []
+    for i, a in enumerate(axes.names):
+        s = axis_signals(a, True)
+        out.append(RecordedAxis(a, s.measured, s.reference, "u" if i == 0 else s.voltage))
+    return tuple(out)
+
+
+VOLTAGE_SIGNALS = tuple(r.voltage for r in recorded_axes(XY))
 
 
 def _check_table(file, prefix: str, table: dict, schema: dict) -> dict:
@@ -476,8 +501,9 @@ def _check_recorded_signal(file, sig: str, entry) -> dict:
     if not isinstance(entry, dict) or set(entry) - {"name", "unit", "scale"} or not isinstance(
             entry.get("name"), str) or not entry["name"]:
         raise ScenarioError(file, key, "expected a column name or a table {name = \"...\", unit = \"...\"}")
-    units = TIME_UNITS if sig == "time" else {"V": 1.0} if sig == "u" else {**LENGTH_UNITS, "V": None}
-    unit = entry.get("unit", {"time": "s", "u": "V"}.get(sig, "um"))
+    voltage = sig in VOLTAGE_SIGNALS
+    units = TIME_UNITS if sig == "time" else {"V": 1.0} if voltage else {**LENGTH_UNITS, "V": None}
+    unit = entry.get("unit", "s" if sig == "time" else "V" if voltage else "um")
     if not isinstance(unit, str) or unit not in units:
         raise ScenarioError(file, key + ".unit", f"expected one of {', '.join(units)}, got {unit!r}")
     scale = entry.get("scale", units[unit])
@@ -539,6 +565,27 @@ def _check_trial(file, trial: dict) -> dict:
     return trial
 
 
+def _check_recorded_axes(file, rec: dict, axes: Axes, kind: str) -> None:
+    """[trial.recording]'s columns of the trajectory's axes: each axis's measured position, and a set point
+    for every axis or none (one trigger offset for all: the recorder's channels share its trigger); no column
+    of an axis the trajectory does not have."""
+    mine = recorded_axes(axes)
+    theirs = [r for r in recorded_axes(XY) if r.axis not in axes.names]
+    for r in theirs:
+        for sig in (r.measured, r.reference, r.voltage):
+            if sig in rec:
+                raise ScenarioError(file, f"trial.recording.{sig}", f"a column of axis {r.axis}, but the trajectory "
+                                    f"({kind}) has axis {', '.join(axes.names)} only (a scan of two axes: "
+                                    f"trajectory.kind = {' or '.join(map(repr, SCAN_KINDS))})")
+    for r in mine[1:]:
+        if r.measured not in rec:
+            raise ScenarioError(file, f"trial.recording.{r.measured}", f"missing: the column of the measured position "
+                                f"of axis {r.axis} (the trajectory, {kind}, is a scan of axes {', '.join(axes.names)})")
+        if r.reference in rec and mine[0].reference not in rec:
+            raise ScenarioError(file, f"trial.recording.{mine[0].reference}", f"missing: {r.reference} is recorded, "
+                                f"and the trigger offset is estimated from the set points of all axes that have one")
+
+
 def _check_parameters(file, prefix: str, table: dict) -> dict:
     for k, v in table.items():
         if isinstance(v, bool) or not isinstance(v, NUM):
@@ -597,6 +644,9 @@ def _resolve(data: dict, file, base_dir: Path | None) -> dict:
         raise ScenarioError(file, "trajectory.low", f"must be below trajectory.high ({traj['high']:g})")
     _check_scan(file, traj)
     _check_axes(file, traj, out["method"])
+    if "trial" in out:
+        _check_recorded_axes(file, out["trial"]["recording"], XY if traj["kind"] in SCAN_KINDS else SINGLE,
+                             traj["kind"])
     if traj["kind"] == "nurbs" and traj["duration"] < 0.3:
         raise ScenarioError(file, "trajectory.duration", "a NURBS trajectory needs at least 0.3 s "
                             "(0.1 s at rest at each end, and room to move)")

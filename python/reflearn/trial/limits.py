@@ -19,6 +19,7 @@ class Clamped:
     stroke: list = field(default_factory=list)
     rate: list = field(default_factory=list)
     max_change: float = 0.0
+    axes: dict | None = None        # several axes: {axis: its Clamped} (the fields above: all axes together)
 
     @property
     def any(self) -> bool:
@@ -27,6 +28,8 @@ class Clamped:
     def describe(self) -> str:
         if not self.any:
             return "not clamped"
+        if self.axes:
+            return "; ".join(f"{a}: {c.describe()}" for a, c in self.axes.items())
         parts = []
         for name, spans in (("stroke", self.stroke), ("rate", self.rate)):
             if spans:
@@ -35,7 +38,22 @@ class Clamped:
         return f"clamped {' and '.join(parts)} (largest change {self.max_change:.4g} um)"
 
     def to_json(self) -> dict:
-        return {"stroke": self.stroke, "rate": self.rate, "max_change_um": self.max_change}
+        out = {"stroke": self.stroke, "rate": self.rate, "max_change_um": self.max_change}
+        if self.axes:
+            out["axes"] = {a: c.to_json() for a, c in self.axes.items()}
+        return out
+
+    @classmethod
+    def from_json(cls, data: dict) -> Clamped:
+        axes = {a: cls.from_json(d) for a, d in data["axes"].items()} if data.get("axes") else None
+        return cls(data["stroke"], data["rate"], data["max_change_um"], axes)
+
+    @classmethod
+    def joined(cls, per_axis: dict) -> Clamped:
+        """The Clamped of several axes from each axis's."""
+        cs = list(per_axis.values())
+        return cls(sorted(s for c in cs for s in c.stroke), sorted(s for c in cs for s in c.rate),
+                   max(c.max_change for c in cs), dict(per_axis))
 
 
 def _spans(mask: np.ndarray, sample_time: float, t0: float = 0.0) -> list:
@@ -48,8 +66,12 @@ def _spans(mask: np.ndarray, sample_time: float, t0: float = 0.0) -> list:
 
 
 def clamp(x_r: np.ndarray, sample_time: float, stroke: tuple[float, float], max_rate: float,
-          tol: float = 1e-12) -> tuple[np.ndarray, Clamped]:
-    """x_r [um] within stroke [um] and |dx_r/dt| <= max_rate [um/s]; returns (clamped, where)."""
+          tol: float = 1e-12, axes=None) -> tuple[np.ndarray, Clamped]:
+    """x_r [um] within stroke [um] and |dx_r/dt| <= max_rate [um/s]; returns (clamped, where). With
+    several `axes` (reflearn.axes.Axes), x_r is (N, axes) and each axis is clamped to the same limits."""
+    if axes is not None and axes.multi:
+        done = [clamp(axes.column(x_r, i), sample_time, stroke, max_rate, tol) for i in range(len(axes.names))]
+        return axes.stack([c for c, _ in done]), Clamped.joined(dict(zip(axes.names, (w for _, w in done))))
     x = np.asarray(x_r, float)
     lo, hi = stroke
     clipped = np.clip(x, lo, hi)

@@ -3,7 +3,8 @@
 A recording is a CSV (or other delimited text) file or a MATLAB .mat file from a stage's data
 recorder. The scenario's [trial.recording] names its columns (or .mat variables) and their
 units: `x` the measured position (required), `x_r` the set point as the controller saw it,
-`u` the amplifier voltage, `time` (or `sample_time` when there is no time column).
+`u` the amplifier voltage, `time` (or `sample_time` when there is no time column); a scan's axis y
+adds `y` (required), `y_r` and `u_y` (scenario.recorded_axes).
 
 Reading: text is parsed line by line (header lines before the column names are skipped, the
 delimiter is found from the header line), .mat files with scipy.io.loadmat; nothing is
@@ -18,6 +19,8 @@ position alone cannot tell the trigger offset from the closed loop's lag (x lags
 learner fed a recording shifted by that lag learns a reference that makes the stage lead by it
 while the measured e_rms falls: so a scenario without a recorded set point gives the known
 offset (trial.recording.offset, e.g. 0 where the wave generator triggers the recorder).
+A scan's recorder channels share one trigger: its one offset is the lag that best matches the
+set points of all axes together (the sum of their mismatches).
 Offsets are whole recording samples: a recorder and a wave generator on one controller run on
 one clock. The recording is then resampled (linear interpolation) at the reference's sample
 instants.
@@ -31,9 +34,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..scenario import RecordingSpec
+from ..axes import SINGLE, Axes
+from ..scenario import RecordingSpec, recorded_axes
 
-SIGNAL_ORDER = ("time", "x", "x_r", "u")
+SIGNAL_ORDER = ("time", "x", "x_r", "u", "y", "y_r", "u_y")
 
 
 class RecordingError(ValueError):
@@ -191,8 +195,12 @@ class Alignment:
     recording's first sample (positive: the recorder started after the wave generator)."""
     lag: int                   # recording samples
     offset: float              # s
-    channel: str               # "x_r" (matched), or "fixed" (trial.recording.offset)
-    residual_rms: float        # um, of the matched channel at that lag
+    channel: str               # "x_r" (matched; "x_r,y_r" for the set points of two axes), or "fixed"
+    residual_rms: float        # um, of the matched channels at that lag (rms over them)
+
+    @property
+    def channels(self) -> list[str]:
+        return [] if self.channel == "fixed" else self.channel.split(",")
 
 
 def ratio(table_step: float, rec_step: float) -> float:
@@ -233,15 +241,20 @@ def mismatch(expected: np.ndarray, recorded: np.ndarray, min_overlap: int) -> tu
 
 
 def align(rec: Recording, table: np.ndarray, table_step: float, window: float,
-          fixed: float | None = None) -> Alignment:
-    """Estimate the trigger offset of `rec` against the played `table` [um] from its recorded set
-    point, refusing one beyond +-window [s]; `fixed`: a known offset [s] instead."""
+          fixed: float | None = None, axes: Axes = SINGLE) -> Alignment:
+    """Estimate the trigger offset of `rec` against the played `table` [um] ((N, axes) for several
+    axes) from its recorded set points (of every axis that has one), refusing one beyond +-window [s];
+    `fixed`: a known offset [s] instead."""
     if fixed is not None:
         return Alignment(int(round(fixed / rec.sample_time)), float(fixed), "fixed", float("nan"))
-    channel = "x_r"
-    expected = on_recording_grid(table, table_step, rec.sample_time)
-    recorded = rec.signals[channel]
-    lags, msd = mismatch(expected, recorded, max(3, min(len(expected), len(recorded)) // 2))
+    used = [(i, r.reference) for i, r in enumerate(recorded_axes(axes)) if r.reference in rec.signals]
+    channel = used[0][1]
+    lags, msd = None, 0.0
+    for i, sig in used:
+        expected = on_recording_grid(axes.column(table, i), table_step, rec.sample_time)
+        recorded = rec.signals[sig]
+        lags, m = mismatch(expected, recorded, max(3, min(len(expected), len(recorded)) // 2))
+        msd = msd + m / len(used)
     best = int(np.argmin(msd))
     lag = int(lags[best])
     offset = lag * rec.sample_time
@@ -249,7 +262,7 @@ def align(rec: Recording, table: np.ndarray, table_step: float, window: float,
         raise rec.error(channel, f"trigger offset {offset * 1e3:+.4g} ms ({lag:+d} recording samples) is beyond the "
                         f"window of +-{window * 1e3:g} ms (trial.trigger_window): check the recorder's trigger, "
                         "or that this is the recording of this reference")
-    return Alignment(lag, offset, channel, float(math.sqrt(msd[best])))
+    return Alignment(lag, offset, ",".join(sig for _, sig in used), float(math.sqrt(msd[best])))
 
 
 def resample(rec: Recording, alignment: Alignment, times: np.ndarray) -> dict[str, np.ndarray]:
@@ -276,15 +289,21 @@ def check_length(rec: Recording, duration: float) -> None:
 
 
 def check_saturation(rec: Recording, alignment: Alignment, table: np.ndarray, table_step: float,
-                     saturation_time: float) -> None:
-    """Refuse a recorded x or u that sits exactly at its own maximum or minimum for
-    saturation_time [s] or longer while the reference moves: a clipped sensor or amplifier."""
+                     saturation_time: float, axes: Axes = SINGLE) -> None:
+    """Refuse a recorded position or voltage (x, u; per axis for several: y, u_y) that sits exactly at its
+    own maximum or minimum for saturation_time [s] or longer while its axis's reference moves: a clipped
+    sensor or amplifier."""
     if saturation_time <= 0:
         return
+    for i, r in enumerate(recorded_axes(axes)):
+        _check_saturation(rec, alignment, axes.column(table, i), table_step, saturation_time, (r.measured, r.voltage))
+
+
+def _check_saturation(rec, alignment, table, table_step, saturation_time, signals) -> None:
     need = max(3, int(math.ceil(saturation_time / rec.sample_time)))
     expected = on_recording_grid(table, table_step, rec.sample_time)
     span = float(np.ptp(table)) or 1.0
-    for sig in ("x", "u"):
+    for sig in signals:
         v = rec.signals.get(sig)
         if v is None:
             continue

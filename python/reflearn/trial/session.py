@@ -24,9 +24,10 @@ from .. import scenario
 from ..dnn.generator import DnnGenerator
 from ..report import write_report
 from ..roles import IdentityGenerator, IterationRecord, LearningStopped
-from ..metrics import tracking_metrics
+from ..metrics import run_metrics
 from ..results import IterationMetrics, MethodResult, RunMetrics, atomic_write_text, write_json, write_npz, write_signals
-from ..scenario import Scenario, ScenarioError, TrialSpec
+from ..per_axis import PerAxisGenerator
+from ..scenario import Scenario, ScenarioError, TrialSpec, recorded_axes
 from ..trajectories import NurbsSpec, random_nurbs
 from ..wiring import generator_fmu, make_learner, make_trajectory
 from . import limits, recording, tables
@@ -49,19 +50,41 @@ def load_trial_scenario(path, overrides=()) -> Scenario:
     return resolved
 
 
-def _prepare(resolved: Scenario, x_r: np.ndarray) -> tuple[tables.Table, list[str], limits.Clamped]:
+def _prepare(resolved: Scenario, x_r: np.ndarray) -> tuple[tables.Table, list, limits.Clamped]:
+    """The table of reference x_r ((N, axes) for a scan: each axis clamped to [trial.limits])."""
     trial = resolved.trial
-    clamped, where = limits.clamp(x_r, trial.sample_time, trial.limits.stroke, trial.limits.max_rate)
+    clamped, where = limits.clamp(x_r, trial.sample_time, trial.limits.stroke, trial.limits.max_rate,
+                                  axes=resolved.axes)
     table, text = tables.make_table(clamped, trial)
     return table, text, where
 
 
 def _write_reference(folder: TrialFolder, resolved, method: str, trial_no: int, x_r: np.ndarray, note: str):
+    """The reference's tables (one per axis); returns the table, where it was clamped, and the files, the
+    .txt of each axis first."""
     table, text, where = _prepare(resolved, x_r)
     stem = folder.reference_stem(method, trial_no)
     paths = tables.write(stem.parent, stem.name, table, text, resolved.trial,
-                         {"method": method, "trial": trial_no, "note": note, "clamped": where.describe()})
+                         {"method": method, "trial": trial_no, "note": note, "clamped": where.describe()},
+                         resolved.axes)
     return table, where, paths
+
+
+def _play(paths, axes) -> str:
+    """What to play: the table, or each axis's table on its axis's wave generator."""
+    if not axes.multi:
+        return str(paths[0])
+    return " and ".join(f"{p} on axis {a}" for p, a in zip(paths, axes.names))
+
+
+def _positions(sig: dict, axes) -> np.ndarray:
+    """The measured positions of resampled recording signals (or an iteration file's): (N,) or (N, axes)."""
+    return axes.stack([sig[r.measured] for r in recorded_axes(axes)])
+
+
+def _columns(rec, signals) -> str:
+    names = [repr(rec.columns[s]) for s in signals if s in rec.columns]
+    return f"column {names[0]}" if len(names) == 1 else f"columns {', '.join(names)}"
 
 
 # ---------------- start ----------------
@@ -73,6 +96,7 @@ def start(scenario_path, out, model=None, overrides=()) -> int:
     if folder.exists():
         raise TrialError(f"{folder.root}: already holds a trial ({_where_text(folder)}): "
                          "go on with `reflearn trial update`, or start in another --out")
+    axes = resolved.axes
     t, x_d = make_trajectory(resolved.trajectory, ts, scenario_path)
     first_refs = {}
     for i, method in enumerate(resolved.methods):
@@ -82,8 +106,8 @@ def start(scenario_path, out, model=None, overrides=()) -> int:
         if method.learner == "ilc_uff":
             raise ScenarioError(scenario_path, f"method[{i}].learner", "ilc_uff needs a u_ff input: a stage driven "
                                 "through its wave generator takes x_r only")
-        generator = _generator(method, model, ts, scenario_path, i)
-        learner = make_learner(method, ts, scenario_path)
+        generator = _generator(method, model, ts, scenario_path, i, axes)
+        learner = make_learner(method, ts, scenario_path, axes)
         command = learner.start(t, x_d, generator.generate(t, x_d))
         first_refs[method.name] = (learner, command)
     folder.root.mkdir(parents=True, exist_ok=True)
@@ -100,7 +124,7 @@ def start(scenario_path, out, model=None, overrides=()) -> int:
         state = {"method": name, "trials_done": 0, "status": "learning", "message": "", "best": None,
                  "recordings": [], "entry": entry.to_json(), "next_clamped": where.to_json()}
         folder.commit(name, state, {"x_r_next": table.core, "best_x_r": table.core}, learner.state())
-        lines.append(f"{name}: play {paths[0]} ({len(table.values)} samples at {1 / ts:g} Hz, "
+        lines.append(f"{name}: play {_play(paths, axes)} ({len(table.values)} samples at {1 / ts:g} Hz, "
                      f"{table.lead_in} lead-in, {table.lead_out} lead-out; {where.describe()})")
     _write_metrics(folder, resolved)
     write_json(folder.meta_path, {"format": FORMAT, "scenario": resolved.to_dict(),
@@ -112,18 +136,28 @@ def start(scenario_path, out, model=None, overrides=()) -> int:
     return 0
 
 
-def _model_dir(method, model, file, i):
+def _model_dir(method, model, file, i, axes=None):
     d = model or method.model
     if not d:
-        raise ScenarioError(file, f"method[{i}].model", "generator 'dnn' on a real stage needs its model: train it with "
-                            "`reflearn train SCENARIO --from-recordings DIR` and give it with --model DIR/model "
-                            "(or method.model)")
+        how = ("`reflearn train SCENARIO --from-recordings DIR` and give it with --model DIR/model" if not
+               (axes and axes.multi) else "`reflearn train` on a scenario that simulates the stage ([plant]) and give "
+               "its model folder (with a model folder per axis, " + ", ".join(f"{a}/" for a in axes.names) +
+               ") with --model")
+        raise ScenarioError(file, f"method[{i}].model", f"generator 'dnn' on a real stage needs its model: train it "
+                            f"with {how} (or method.model)")
     return d
 
 
-def _generator(method, model, ts, file, i):
-    if method.generator == "identity":
+def _generator(method, model, ts, file, i, axes):
+    if method.generator == "identity":          # works on a scan's (N, axes) as it is
         return IdentityGenerator()
+    if method.generator == "dnn" and axes.multi:
+        d = Path(_model_dir(method, model, file, i, axes))
+        missing = [a for a in axes.names if not (d / a / "model.json").exists()]
+        if missing:
+            raise ScenarioError(file, f"method[{i}].model", f"{d}: no model of axis {', '.join(missing)} "
+                                f"({', '.join(str(d / a) for a in missing)}): a scan's DNN is a model folder per axis")
+        return PerAxisGenerator(axes, [DnnGenerator(d / a) for a in axes.names])
     if method.generator == "dnn":
         return DnnGenerator(_model_dir(method, model, file, i))
     return generator_fmu(method, ts, None, file)
@@ -143,7 +177,7 @@ def _pick_method(meta: dict, method: str | None, root) -> str:
 
 
 def _full(core: np.ndarray, table: tables.Table) -> np.ndarray:
-    return np.concatenate([np.repeat(core[:1], table.lead_in), core, np.repeat(core[-1:], table.lead_out)])
+    return tables.with_leads(core, table.lead_in, table.lead_out)
 
 
 def update(root, recording_path, method: str | None = None) -> int:
@@ -156,30 +190,38 @@ def update(root, recording_path, method: str | None = None) -> int:
 def _update(folder: TrialFolder, meta: dict, path: Path, method: str | None) -> int:
     resolved = Scenario.from_dict(meta["scenario"], folder.meta_path)
     trial = resolved.trial
+    axes = resolved.axes
     name = _pick_method(meta, method, folder.root)
     state = folder.state(name)
     k = state["trials_done"] + 1
-    expects = f"{folder.root} expects the recording of trial {k} of {name} (play {folder.reference_stem(name, k)}.txt)"
+    expects = f"{folder.root} expects the recording of trial {k} of {name} (play {_tables(folder, name, k, axes)})"
     if state["status"] != "learning":
         raise TrialError(f"{folder.root}: {name} has {state['status']} after trial {state['trials_done']} "
                          f"({state['message']}); its last reference is the best so far: "
-                         f"{folder.reference_stem(name, k)}.txt. Start again with `reflearn trial start`")
+                         f"{_tables(folder, name, k, axes)}. Start again with `reflearn trial start`")
     arrays = folder.arrays(name, state)
     ts = trial.sample_time
     table = tables.Table(np.array([]), int(round(trial.lead_in / ts)), int(round(trial.lead_out / ts)), ts)
     table.values = _full(arrays["x_r_next"], table)
-    rec, al, sig, data_sha = _checked_recording(folder, name, k, path, state, table, trial, expects)
+    rec, al, sig, data_sha = _checked_recording(folder, name, k, path, state, table, trial, expects, axes)
     spec = resolved.method(name)
     t, x_d = folder.trajectory()
-    m = tracking_metrics(sig["x"], x_d)
-    outcome = _learn(spec, resolved, state, arrays, k, t, x_d, table.core, sig["x"], m, path, rec)
+    x = _positions(sig, axes)
+    m = run_metrics(axes, x, x_d)
+    outcome = _learn(spec, resolved, state, arrays, k, t, x_d, table.core, x, m, path, rec)
     recorded = {"trial": k, "file": str(path.resolve()), "sha256": rec.sha256, "data_sha256": data_sha}
     paths, where = _record_trial(folder, resolved, name, state, arrays, outcome, recorded, al, rec, t, x_d,
-                                 table.core, sig["x"], m)
-    return _say_outcome(name, k, m, al, rec, outcome, paths, where)
+                                 table.core, x, m)
+    return _say_outcome(name, k, m, al, rec, outcome, paths, where, axes)
 
 
-def _checked_recording(folder, name, k, path, state, table, trial, expects):
+def _tables(folder, name, k, axes) -> str:
+    """The .txt table(s) of trial k, as a message says them."""
+    stem = folder.reference_stem(name, k)
+    return " and ".join(f"{stem.parent / s}.txt" for s in tables.stems(stem.name, axes))
+
+
+def _checked_recording(folder, name, k, path, state, table, trial, expects, axes):
     """The recording of trial k, read, checked (new, long enough, aligned, not saturated, not an
     older trial's) and resampled onto the reference's samples: (rec, alignment, signals, digest)."""
     rec = recording.read(path, trial.recording)
@@ -188,10 +230,10 @@ def _checked_recording(folder, name, k, path, state, table, trial, expects):
             raise TrialError(f"{path}: the same file as the recording of trial {used['trial']} ({used['file']}); {expects}")
     ts = trial.sample_time
     recording.check_length(rec, (len(table.core) - 1) * ts)
-    al = _align_to_this_trial(folder, name, k, rec, table, trial, expects)
-    recording.check_saturation(rec, al, table.values, ts, trial.saturation_time)
+    al = _align_to_this_trial(folder, name, k, rec, table, trial, expects, axes)
+    recording.check_saturation(rec, al, table.values, ts, trial.saturation_time, axes)
     sig = recording.resample(rec, al, table.core_times())
-    _check_positions_are_new(folder, name, k, rec, sig, expects)
+    _check_positions_are_new(folder, name, k, rec, sig, expects, axes)
     data_sha = recording.data_digest(sig)
     for used in state["recordings"]:
         if used["data_sha256"] == data_sha:
@@ -213,7 +255,9 @@ def _learn(spec, resolved, state, arrays, k, t, x_d, played, x, m, path, rec) ->
     """The next reference after trial k: the learner's update, or the best so far when the error
     grew beyond trial.max_growth or the learner stopped, or this one when it converged."""
     trial = resolved.trial
-    learner = make_learner(spec, trial.sample_time, "trial.json")
+    axes = resolved.axes
+    measured = _columns(rec, [r.measured for r in recorded_axes(axes)])
+    learner = make_learner(spec, trial.sample_time, "trial.json", axes)
     learner.set_state(learner_state(state, arrays))
     best, best_x_r = state["best"], arrays["best_x_r"]
     if best is None or m["e_rms"] < best["e_rms"]:
@@ -221,7 +265,7 @@ def _learn(spec, resolved, state, arrays, k, t, x_d, played, x, m, path, rec) ->
     threshold = resolved.run.threshold
     kept = f"the next reference is the best so far, of trial {best['trial']} (e_rms {best['e_rms']:.4g} um)"
     if state["best"] is not None and m["e_rms"] > trial.max_growth * state["best"]["e_rms"]:
-        message = (f"{path}: column {rec.columns['x']!r}: e_rms {m['e_rms']:.4g} um in trial {k} grew beyond "
+        message = (f"{path}: {measured}: {'contour ' if axes.multi else ''}e_rms {m['e_rms']:.4g} um in trial {k} grew beyond "
                    f"{trial.max_growth:g} x the best so far ({state['best']['e_rms']:.4g} um, trial "
                    f"{state['best']['trial']}, trial.max_growth); {kept}")
         return _Outcome("stopped", message, best_x_r, best, best_x_r, learner)
@@ -231,7 +275,7 @@ def _learn(spec, resolved, state, arrays, k, t, x_d, played, x, m, path, rec) ->
     try:
         nxt = learner.update(IterationRecord(k, t, x_d, played, None, x, m)).x_r
     except LearningStopped as e:
-        return _Outcome("stopped", f"{path}: column {rec.columns['x']!r}: {e}; {kept}", best_x_r, best, best_x_r,
+        return _Outcome("stopped", f"{path}: {measured}: {e}; {kept}", best_x_r, best, best_x_r,
                         learner)
     return _Outcome("learning", "", nxt, best, best_x_r, learner)
 
@@ -239,12 +283,12 @@ def _learn(spec, resolved, state, arrays, k, t, x_d, played, x, m, path, rec) ->
 def _record_trial(folder, resolved, name, state, arrays, o: _Outcome, recorded, al, rec, t, x_d, played, x, m):
     """Trial k into DIR: its signals, the next reference, the final reference, then the state
     (atomically, last), metrics.json and the report. Returns the next reference's files."""
-    k = recorded["trial"]
-    folder.run_folder(resolved.run.signals).write_iteration(name, k, t, x_d, played, None, x)
+    k, axes = recorded["trial"], resolved.axes
+    folder.run_folder(resolved.run.signals).write_iteration(name, k, t, x_d, played, None, x, axes)
     next_table, where, paths = _write_reference(folder, resolved, name, k + 1, o.next_x_r,
                                                 f"after trial {k}" if o.status == "learning" else o.message)
     write_signals(folder.method_dir(name) / "final_reference.csv",
-                  {"time": t, "x_r": o.best_x_r, "u_ff": np.zeros_like(t)})
+                  {"time": t, **axes.named_columns(reference=o.best_x_r, feedforward=np.zeros_like(o.best_x_r))})
     info = {**recorded, "offset_s": al.offset, "lag_samples": al.lag, "aligned_on": _aligned_on(rec, al),
             "recording_sample_time": rec.sample_time, "match_rms_um": al.residual_rms,
             "next_clamped": where.to_json(), "next_reference": str(paths[0].relative_to(folder.root))}
@@ -266,27 +310,29 @@ def _record_trial(folder, resolved, name, state, arrays, o: _Outcome, recorded, 
     return paths, where
 
 
-def _say_outcome(name, k, m, al, rec, o: _Outcome, paths, where) -> int:
+def _say_outcome(name, k, m, al, rec, o: _Outcome, paths, where, axes) -> int:
     side = "after" if al.offset >= 0 else "before"
-    _say(f"{name} trial {k}: e_rms {m['e_rms']:.4g} um, e_max {m['e_max']:.4g} um, e_raver {m['e_raver']:.4g} %  "
+    per_axis = "".join(f"; {a}: e_rms {ma['e_rms']:.4g} um" for a, ma in m.get("axes", {}).items())
+    _say(f"{name} trial {k}: {'contour ' if axes.multi else ''}e_rms {m['e_rms']:.4g} um, e_max {m['e_max']:.4g} um, "
+         f"e_raver {m['e_raver']:.4g} %{per_axis}  "
          f"(trigger offset {al.offset * 1e3:+.4g} ms: the recorder started {side} the wave generator; aligned on "
          f"{_aligned_on(rec, al)!r})")
     if o.status == "learning":
-        _say(f"next: play {paths[0]} ({where.describe()})")
+        _say(f"next: play {_play(paths, axes)} ({where.describe()})")
         return 0
     if o.status == "converged":
-        _say(f"{name} converged: {o.message}; {paths[0]} is the same reference")
+        _say(f"{name} converged: {o.message}; {_play(paths, axes)} is the same reference")
         return 0
-    print(f"reflearn trial update: {o.message}: play {paths[0]}", file=sys.stderr)
+    print(f"reflearn trial update: {o.message}: play {_play(paths, axes)}", file=sys.stderr)
     return STOPPED
 
 
-def _align_to_this_trial(folder, name, k, rec, table, trial, expects) -> recording.Alignment:
+def _align_to_this_trial(folder, name, k, rec, table, trial, expects, axes) -> recording.Alignment:
     """The trigger offset of a recording of trial k. With a recorded set point, the set point must
     be trial k's reference; one that is an older trial's reference is refused as such."""
     ts = trial.sample_time
     try:
-        al, failed = recording.align(rec, table.values, ts, trial.trigger_window, trial.recording.offset), None
+        al, failed = recording.align(rec, table.values, ts, trial.trigger_window, trial.recording.offset, axes), None
     except recording.RecordingError as e:
         al, failed = None, e
     if "x_r" not in rec.signals:
@@ -301,19 +347,20 @@ def _align_to_this_trial(folder, name, k, rec, table, trial, expects) -> recordi
     for j in range(k - 1, 0, -1):
         old = tables.Table(np.array([]), table.lead_in, table.lead_out, ts)
         signals = run.read_iteration(name, j)
-        old.values = _full(signals["x_r"], old)
+        old.values = _full(axes.stack([signals[s.reference] for s in axes.signals]), old)
         try:
-            al_j = recording.align(rec, old.values, ts, trial.trigger_window)
+            al_j = recording.align(rec, old.values, ts, trial.trigger_window, axes=axes)
         except recording.RecordingError:
             continue
         if al_j.residual_rms <= tol:
             try:
-                same = np.max(np.abs(recording.resample(rec, al_j, old.core_times())["x"] - signals["x"])) < 1e-6
+                same = np.max(np.abs(_positions(recording.resample(rec, al_j, old.core_times()), axes)
+                                     - _positions(signals, axes))) < 1e-6
             except recording.RecordingError:
                 same = False
             what = (f"the same data as the recording of trial {j}" if same
                     else f"the set point recorded is the reference of trial {j}, an older trial")
-            raise TrialError(f"{rec.path}: column {rec.columns['x_r']!r}: {what}; {expects}")
+            raise TrialError(f"{rec.path}: {_columns(rec, al_j.channels)}: {what}; {expects}")
     if failed:
         raise failed
     raise rec.error("x_r", f"the set point recorded differs from the reference of trial {k} by {al.residual_rms:.4g} "
@@ -322,16 +369,17 @@ def _align_to_this_trial(folder, name, k, rec, table, trial, expects) -> recordi
 
 
 def _aligned_on(rec, al) -> str:
-    return "trial.recording.offset" if al.channel == "fixed" else rec.columns[al.channel]
+    return "trial.recording.offset" if al.channel == "fixed" else ", ".join(rec.columns[c] for c in al.channels)
 
 
-def _check_positions_are_new(folder, name, k, rec, sig, expects):
+def _check_positions_are_new(folder, name, k, rec, sig, expects, axes):
     """Refuse positions identical to an earlier trial's (the same data exported again)."""
     run = folder.run_folder()
+    x = _positions(sig, axes)
     for j in range(k - 1, 0, -1):
-        if np.max(np.abs(sig["x"] - run.read_iteration(name, j)["x"])) < 1e-6:
-            raise TrialError(f"{rec.path}: column {rec.columns['x']!r}: the same positions as trial {j}, an older "
-                             f"trial; {expects}")
+        if np.max(np.abs(x - _positions(run.read_iteration(name, j), axes))) < 1e-6:
+            raise TrialError(f"{rec.path}: {_columns(rec, [r.measured for r in recorded_axes(axes)])}: the same "
+                             f"positions as trial {j}, an older trial; {expects}")
 
 
 # ---------------- metrics, report, status ----------------
@@ -346,17 +394,20 @@ def _write_metrics(folder: TrialFolder, resolved: Scenario) -> None:
 
 def _write_report(folder: TrialFolder, resolved: Scenario) -> None:
     path = write_report(folder.root)
+    names = resolved.axes.names if resolved.axes.multi else ()
+    per_axis = "".join(f" e_rms {a} [um] |" for a in names)
     lines = ["", "## Trials", "",
-             "| method | trial | recording | trigger offset [ms] | aligned on | e_rms [um] | next reference |",
-             "|---|---|---|---|---|---|---|"]
+             f"| method | trial | recording | trigger offset [ms] | aligned on | {'contour ' if names else ''}e_rms [um] |"
+             f"{per_axis} next reference |",
+             "|---" * (7 + len(names)) + "|"]
     notes = []
     for m in resolved.methods:
         entry = MethodResult.from_json(folder.state(m.name)["entry"])
         for info, it in zip(entry.trials or [], entry.iterations):
-            clamped = limits.Clamped(info["next_clamped"]["stroke"], info["next_clamped"]["rate"],
-                                     info["next_clamped"]["max_change_um"])
+            clamped = limits.Clamped.from_json(info["next_clamped"])
+            cells = "".join(f" {it.axes[a].e_rms:.4g} |" for a in names)
             lines.append(f"| {m.name} | {info['trial']} | {Path(info['file']).name} | {info['offset_s'] * 1e3:+.4g} | "
-                         f"{info['aligned_on']} | {it.e_rms:.4g} | {info['next_reference']} |")
+                         f"{info['aligned_on']} | {it.e_rms:.4g} |{cells} {info['next_reference']} |")
             if clamped.any:
                 notes.append(f"- {m.name}, reference after trial {info['trial']}: {clamped.describe()}")
     lines += [""] + (notes or ["No reference was clamped to the stage's limits."]) + [""]
@@ -388,17 +439,20 @@ def status(root) -> int:
         last = entry.iterations[-1].e_rms if entry.iterations else None
         line = f"  {name}: {k} trial{'s' if k != 1 else ''} done, {st['status']}"
         if last is not None:
-            line += f"; last e_rms {last:.4g} um, best {best['e_rms']:.4g} um (trial {best['trial']})"
+            what = "contour e_rms" if resolved.axes.multi else "e_rms"
+            line += f"; last {what} {last:.4g} um, best {best['e_rms']:.4g} um (trial {best['trial']})"
+            if entry.iterations[-1].axes:
+                line += "; last per axis: " + ", ".join(f"{a} {it.e_rms:.4g} um"
+                                                        for a, it in entry.iterations[-1].axes.items())
         _say(line)
-        nxt = folder.reference_stem(name, k + 1)
+        nxt = _tables(folder, name, k + 1, resolved.axes)
         if st["status"] == "learning":
-            _say(f"    expects the recording of trial {k + 1}: play {nxt}.txt, then "
+            _say(f"    expects the recording of trial {k + 1}: play {nxt}, then "
                  f"`reflearn trial update {folder.root} RECORDING{' --method ' + name if len(meta['methods']) > 1 else ''}`")
         else:
             _say(f"    {st['message']}")
-            _say(f"    its best reference: {nxt}.txt (also {folder.method_dir(name) / 'final_reference.csv'})")
-        clamped = limits.Clamped(st["next_clamped"]["stroke"], st["next_clamped"]["rate"],
-                                 st["next_clamped"]["max_change_um"])
+            _say(f"    its best reference: {nxt} (also {folder.method_dir(name) / 'final_reference.csv'})")
+        clamped = limits.Clamped.from_json(st["next_clamped"])
         if clamped.any:
             _say(f"    next reference {clamped.describe()}")
     return 0
@@ -409,6 +463,7 @@ def status(root) -> int:
 def excite(scenario_path, out, overrides=()) -> int:
     """The excitation tables of [dnn] (NURBS seeds, durations; x_r = x_d) in OUT, and excite.json."""
     resolved = load_trial_scenario(scenario_path, overrides)
+    _single_axis_dnn(resolved, scenario_path)
     trial, cfg = resolved.trial, resolved.dnn
     ts = trial.sample_time
     out = Path(out)
@@ -434,6 +489,16 @@ def excite(scenario_path, out, overrides=()) -> int:
     return 0
 
 
+def _single_axis_dnn(resolved: Scenario, file) -> None:
+    """The DNN from recordings is single-axis: a scan's DNN per axis is trained by `reflearn train` on a
+    scenario that simulates the stage."""
+    if resolved.axes.multi:
+        raise ScenarioError(file, "trajectory.kind", f"{resolved.trajectory.kind}: a scan of axes "
+                            f"{', '.join(resolved.axes.names)}; `reflearn trial excite` and `reflearn train "
+                            "--from-recordings` are single-axis: train a scan's DNN per axis with `reflearn train` "
+                            "on a scenario with [plant], and give its model folder (x/, y/) to `trial start --model`")
+
+
 def excitation_data(resolved: Scenario, root, log=print) -> tuple[dict, list[dict]]:
     """The DNN's training data from the recordings of `trial excite`'s tables: ({"x": [...], "x_r": [...]}
     on the reference's sample grid, and one record per recording: seed, file, sha256, trigger offset)."""
@@ -445,6 +510,7 @@ def excitation_data(resolved: Scenario, root, log=print) -> tuple[dict, list[dic
     if meta.get("format") != EXCITE_FORMAT:
         raise TrialError(f"{path}: format {meta.get('format')!r}, expected {EXCITE_FORMAT!r}")
     trial = resolved.trial
+    _single_axis_dnn(resolved, path)
     if trial is None or abs(meta["sample_time"] - trial.sample_time) > 1e-15:
         raise TrialError(f"{path}: tables at sample time {meta['sample_time']} s, the scenario's trial.sample_time is "
                          f"{trial.sample_time} s")
