@@ -78,10 +78,10 @@ def play(table_txt, seed, out, late=LATE, ratio=2, parameters=None, edit=None, f
     out = Path(out)
     used = COLUMNS[:len(paths)]
     if (fmt or out.suffix) == ".mat":
-        data = {"tt": cols["t"] * 1e3, "header": "simulated data recorder"}
+        data = {"tt": cols["t"] * 1e3}
         for (target, pos, volt), (mset, mpos, mdrive) in zip(used, MAT_NAMES):
             data.update({mpos: cols[pos] * 1e3, mset: cols[target] * 1e-3, mdrive: cols[volt]})
-        savemat(out, data, oned_as="column")
+        savemat(out, {**data, "header": "simulated data recorder"}, oned_as="column")
     else:
         names = ["t"] + [c for axis in used for c in axis]
         units = ["s"] + ["m", "m", "V"] * len(used)
