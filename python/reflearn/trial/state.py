@@ -2,14 +2,16 @@
 
 DIR/
   trial.json                    the resolved scenario, sample time, lead samples, methods (written last by start)
-  trajectory.npz                t [s], x_d [um] of the task
+  trajectory.npz                t [s], x_d [um] of the task ((N, 2) for a scan)
   scenario.json, metrics.json, report.md, plots/      as a `reflearn run` folder (reflearn.results.RunFolder)
-  <method>/reference_NNN.{txt,csv,mat}                the reference to play in trial NNN
+  <method>/reference_NNN.{txt,csv,mat}                the reference to play in trial NNN (a scan: one table per
+                                                      axis, reference_NNN_x.*, reference_NNN_y.*)
   <method>/iter_NNN.csv         trial NNN as learnt from: time, x_d, x_r (played), u_ff, x (recorded, resampled)
   <method>/final_reference.csv  the best reference so far
   <method>/state.json           trials done, status, best, recordings used (sha256 of the file and of its data),
                                 the metrics entry, the learner's scalars, and which arrays file holds the rest
-  <method>/state/trial_NNN.npz  after trial NNN: the next reference, the best one, the learner's arrays
+  <method>/state/trial_NNN.npz  after trial NNN: the next reference, the best one, the learner's arrays (a
+                                scan: (N, 2) references; PerAxisLearner's keys x.NAME, y.NAME)
 
 state.json is replaced atomically and last: it names (with its sha256) the arrays file it belongs to, so
 a crash at any point leaves the folder at the previous or the next trial, never between. Arrays files of
