@@ -26,13 +26,19 @@ def cli(*args, cwd):
 def final(root: Path):
     m = json.loads((root / "metrics.json").read_text())
     refs = {name: np.genfromtxt(root / name.replace(", ", "_").replace(" ", "_") / "final_reference.csv",
-                                delimiter=",", names=True)["x_r"] for name in m["methods"]}
+                                delimiter=",", names=True) for name in m["methods"]}
     return {k: v["iterations"] for k, v in m["methods"].items()}, refs
 
 
-@pytest.mark.parametrize("learner", [[], ["--set", 'method.learner="fmu"']], ids=["python", "c_learner_fmu"])
+SCAN = ["--set", 'plant.fmu="bundled:XYStage"', "--set", 'trajectory.kind="raster"', "--set",
+        "trajectory.scan={lines=8}", "--set", "method.parameters={}"]   # online.toml's disturbance is PiezoStage's
+
+
+@pytest.mark.parametrize("learner", [[], ["--set", 'method.learner="fmu"'], SCAN],
+                         ids=["python", "c_learner_fmu", "xy_scan_per_axis"])
 def test_sigkill_in_iteration_3_then_resume_is_bit_identical(fmus, in_tmp, learner):
-    """With the C learner FMU the checkpoint holds its serialized FMU state."""
+    """With the C learner FMU the checkpoint holds its serialized FMU state; on a scan, each axis's
+    learner's state and the (N, 2) commands."""
     sets = SETS + learner
     whole = cli("--out", "whole", *sets, cwd=in_tmp)
     assert whole.wait() == 0, whole.stderr.read()
@@ -54,7 +60,10 @@ def test_sigkill_in_iteration_3_then_resume_is_bit_identical(fmus, in_tmp, learn
     b_metrics, b_refs = final(in_tmp / "cut")
     assert a_metrics == b_metrics
     for k in a_refs:
-        assert np.array_equal(a_refs[k], b_refs[k]), k
+        assert a_refs[k].dtype.names == b_refs[k].dtype.names and len(a_refs[k].dtype.names) == (5 if learner is SCAN
+                                                                                                   else 3)
+        for c in a_refs[k].dtype.names:
+            assert np.array_equal(a_refs[k][c], b_refs[k][c]), (k, c)
 
 
 def test_resume_with_a_changed_scenario_is_refused(fmus, in_tmp):

@@ -62,7 +62,8 @@ def test_a_scan_has_two_axes_and_its_plant_map_takes_their_signals(tmp_path):
 def test_a_bad_scan_parameter_is_named_when_the_scan_is_made(fmus, tmp_path):
     r = _run(_write(tmp_path, SCAN.format(iters=1).replace("{lines = 4}", "{lines = 4, line_rate = 400.0}")),
              cwd=tmp_path)
-    assert r.returncode == 2 and "trajectory.scan" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "trajectory.scan: raster: bandwidth = 50 Hz is below line_rate = 400 Hz" in r.stderr, r.stderr
 
 
 @pytest.fixture(scope="module")
@@ -152,3 +153,31 @@ model = "m"
     again = _run(_write(tmp_path, text), "--out", "again", cwd=tmp_path)      # found, not trained again
     assert again.returncode == 0, again.stderr
     assert [(tmp_path / "m" / a / "network.npz").stat().st_mtime_ns for a in "xy"] == stamps
+
+
+def test_model_based_ilc_per_axis_and_across_axes_identify_the_coupled_loop_first(fmus, tmp_path):
+    """Both read one identified coupled model, identified on the plant when missing: the per-axis ILC
+    each axis's own channel, the cross-axis ILC all four; both converge on the scan."""
+    text = SCAN.format(iters=4) + """
+[identify]
+duration = 1.0
+[[method]]
+name = "ILC per axis"
+learner = "ilc_norm_optimal"
+learner_options = { model = "coupled" }
+[[method]]
+name = "Cross-axis ILC"
+learner = "ilc_cross"
+learner_options = { model = "coupled" }
+"""
+    r = _run(_write(tmp_path, text), "--out", "out", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    coupled = json.loads((tmp_path / "coupled" / "coupled.json").read_text())
+    assert coupled["axes"] == ["x", "y"]
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())["methods"]
+    for name in ("ILC per axis", "Cross-axis ILC"):
+        its = m[name]["iterations"]
+        assert its[3]["e_rms"] < 0.02 * its[0]["e_rms"], name
+        assert m[name]["status"] == "done"
+    assert m["Cross-axis ILC"]["convergence"]["margin"] > 0
+    assert set(m["ILC per axis"]["convergence"]["axes"]) == {"x", "y"}

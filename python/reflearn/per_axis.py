@@ -46,6 +46,16 @@ class PerAxisLearner:
             ax.column(record.u_ff, i), ax.column(record.x, i), record.metrics["axes"][name]))
             for i, (name, lrn) in enumerate(zip(ax.names, self.learners))])
 
+    def convergence(self) -> dict | None:
+        """The predicted convergence of model-based learners (learn.convergence's summary): the worst
+        axis's, with each axis's figures under "axes"; None for learners without a model."""
+        if not all(hasattr(lrn, "convergence") for lrn in self.learners):
+            return None
+        each = {name: lrn.convergence() for name, lrn in zip(self.axes.names, self.learners)}
+        worst = min(each.values(), key=lambda c: c["margin"])
+        keys = ("max_factor", "at_hz", "margin", "predicted")
+        return {**worst, "axes": {name: {k: c[k] for k in keys} for name, c in each.items()}}
+
     def state(self) -> dict:
         return {f"{name}.{k}": v for name, lrn in zip(self.axes.names, self.learners) for k, v in lrn.state().items()}
 

@@ -217,10 +217,12 @@ def write_report(root: str | Path) -> Path:
                         f"{c['at_hz']:.0f} Hz, margin {c['margin']:.3g})")
     if len(methods) and any(len(metrics.methods[n].iterations) > 1 for n in methods):
         n_max = max(len(metrics.methods[n].iterations) for n in methods)
-        text += ["", "## Per iteration", "", "| method | " + " | ".join(str(j + 1) for j in range(n_max)) + " |"]
+        text += ["", "## Per iteration" + (" (contour error)" if axes else ""), "", "| method | " + " | ".join(str(j + 1) for j in range(n_max)) + " |"]
         text.append("|---" * (1 + n_max) + "|")
-        for name in methods:
-            text.append(f"| {name} e_rms | " + " | ".join(f"{it.e_rms:.4g}" for it in metrics.methods[name].iterations) + " |")
+        for key in ("e_rms", "e_max"):        # [um]; a scan's are the contour error's
+            for name in methods:
+                text.append(f"| {name} {key} | " + " | ".join(_num(getattr(it, key)) for it in
+                                                               metrics.methods[name].iterations) + " |")
     text.append("")
     for caption, rel in images:
         text += [f"![{caption}]({rel})", ""]

@@ -97,7 +97,7 @@ def make_trajectory(traj: TrajectorySpec, step: float, file="<scenario>") -> tup
         try:
             t, xy = scans.scan(scan_name(traj.kind), sample_time=step, **params)
         except (ValueError, TypeError) as e:
-            raise ScenarioError(file, "trajectory.scan", f"{traj.kind}: {e}") from None
+            raise ScenarioError(file, "trajectory.scan", str(e)) from None
         if not MIN_SAMPLES <= len(t) <= MAX_SAMPLES:
             raise ScenarioError(file, "trajectory.scan", f"{len(t)} samples at {step:g} s, expected {MIN_SAMPLES} "
                                 f"to {MAX_SAMPLES}")
