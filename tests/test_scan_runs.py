@@ -181,3 +181,62 @@ learner_options = { model = "coupled" }
         assert m[name]["status"] == "done"
     assert m["Cross-axis ILC"]["convergence"]["margin"] > 0
     assert set(m["ILC per axis"]["convergence"]["axes"]) == {"x", "y"}
+
+
+def _slave(path, name, integers=None):
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    md = read_model_description(str(path))
+    vrs = {v.name: v.valueReference for v in md.modelVariables}
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path)), modelIdentifier=md.coSimulation.modelIdentifier,
+                      instanceName=name)
+    slave.instantiate()
+    for k, v in (integers or {}).items():
+        slave.setInteger([vrs[k]], [v])
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    return slave, vrs
+
+
+def test_one_exported_learner_fmu_per_axis_learns_the_scan_in_the_hosts_loop(raster_run, tmp_path):
+    """`reflearn export RUN --learner --axis x|y`: two C learner FMUs (no reflearn code in the loop) and
+    the XYStage FMU stepped together by fmpy as a host would; repetition 1 is the master's iteration 1,
+    and each axis's learner lowers its own axis's error over the repetitions. The raster ends at the
+    top line and starts at the bottom one: between repetitions the host loop gives the stage a `gap`
+    (0.1 s) to go back, where the master resets it instead."""
+    from reflearn.fmi import build as fmubuild
+    out, _ = raster_run
+    paths = {}
+    for a in "xy":
+        r = subprocess.run([sys.executable, "-m", "reflearn.cli", "export", str(out), "--learner", "--method", "RBFNN",
+                            "--axis", a, "--out", str(tmp_path / f"learner_{a}.fmu")], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        paths[a] = tmp_path / f"learner_{a}.fmu"
+    refused = subprocess.run([sys.executable, "-m", "reflearn.cli", "export", str(out), "--learner", "--method",
+                              "RBFNN"], capture_output=True, text=True)
+    assert refused.returncode == 1 and "--axis x or --axis y" in refused.stderr, refused.stderr
+    gap = 1000
+    plant, pv = _slave(fmubuild.bundled_fmu("XYStage", 2), "plant")
+    learners = {a: _slave(paths[a], f"learner_{a}", {"gap": gap}) for a in "xy"}
+    sig = read_signals(out / "RBFNN" / "iter_001.csv")
+    n, reps, ts = len(sig["time"]), 3, float(sig["time"][1] - sig["time"][0])
+    pos = {a: np.empty((n + gap) * reps) for a in "xy"}
+    for k in range((n + gap) * reps - gap):
+        measured = dict(zip("xy", plant.getReal([pv["x"], pv["y"]])))
+        for a, (lrn, lv) in learners.items():
+            pos[a][k] = measured[a]
+            lrn.setReal([lv["x"]], [measured[a]])
+            plant.setReal([pv[f"{a}_r"]], lrn.getReal([lv["x_r"]]))
+        for s in [plant] + [lrn for lrn, _ in learners.values()]:
+            s.doStep(currentCommunicationPoint=k * ts, communicationStepSize=ts)
+    e = {a: [tracking_metrics(pos[a][j * (n + gap):j * (n + gap) + n], sig[f"{a}_d"])["e_rms"] for j in range(reps)]
+         for a in "xy"}
+    master = json.loads((out / "metrics.json").read_text())["methods"]["RBFNN"]["iterations"]
+    for a, (lrn, lv) in learners.items():
+        assert e[a][0] == pytest.approx(master[0]["axes"][a]["e_rms"], rel=1e-3), a
+        assert e[a][2] < 0.3 * e[a][0], (a, e[a])
+        assert lrn.getInteger([lv["repetition"]])[0] == reps
+    for s in [plant] + [lrn for lrn, _ in learners.values()]:
+        s.terminate()
+        s.freeInstance()

@@ -192,8 +192,9 @@ def _cmd_export(args):
             if args.system:
                 path = export_learning_system(args.run_dir, args.system, args.out, args.method, args.repetitions)
             else:
-                path = export_learner(args.run_dir, args.out, args.method, args.fmi_version, args.repetitions)
-            task = learner_task(args.run_dir, args.method)
+                path = export_learner(args.run_dir, args.out, args.method, args.fmi_version, args.repetitions,
+                                      args.axis)
+            task = learner_task(args.run_dir, args.method, None if args.system else args.axis)
             reps = args.repetitions or task.iterations
             return _exported(args, path, f"{task.start.method}: learner from iteration 1, e_rms {task.start.e_rms:.4g} "
                              f"um, {reps} repetitions of {len(task.start.t)} samples", method=task.start.method,
@@ -207,10 +208,10 @@ def _cmd_export(args):
             return _exported(args, export_generator(args.run_dir, args.out, args.fmi_version), "")
         if args.reference:
             path = export_reference(args.run_dir, args.reference, args.out, args.iteration, args.method,
-                                    args.fmi_version)
+                                    args.fmi_version, args.axis)
         else:
             path = export_system(args.run_dir, args.system, args.out, args.iteration, args.method)
-        kept = load_reference(args.run_dir, args.iteration, args.method)
+        kept = load_reference(args.run_dir, args.iteration, args.method, args.axis)
     except ExportError as e:
         print(f"reflearn export: error: {e}", file=sys.stderr)
         return 1
@@ -318,6 +319,7 @@ def _tool_commands(sub) -> None:
                                                    "(default: the run's iterations of the method)")
     p.add_argument("--iteration", type=int, help="default: the kept iteration (metrics.json final_iteration)")
     p.add_argument("--method", help="default: the method with the lowest kept e_rms")
+    p.add_argument("--axis", help="a scan's axis (x or y): --reference and --learner export one axis at a time")
     p.add_argument("--fmi-version", type=int, default=2, choices=(2, 3), help="of an exported FMU")
     p.add_argument("--out", help="output file (default RUN_DIR/export/METHOD_iter_NNN.EXT)")
     p.add_argument("--json", action="store_true", help="what was written, as JSON on stdout")

@@ -85,7 +85,7 @@ def _methods_with_learner(scenario: Scenario) -> dict[str, MethodSpec]:
     return {m.name: m for m in scenario.methods if m.learner in (*FMU_METHOD, "fmu")}
 
 
-def learner_task(run_dir, method: str | None = None) -> LearnerTask:
+def learner_task(run_dir, method: str | None = None, axis: str | None = None) -> LearnerTask:
     """The learning method of a finished run (default: the one with a learner and the lowest
     kept e_rms), read as data: iteration 1's x_r and x_d, the settings from scenario.json."""
     run_dir = Path(run_dir)
@@ -104,7 +104,7 @@ def learner_task(run_dir, method: str | None = None) -> LearnerTask:
             raise ExportError(f"{run_dir / 'scenario.json'}: no method {method!r} (methods: {', '.join(sorted(names))})")
         raise ExportError(f"{run_dir / 'scenario.json'}: method {method!r} has no online learner "
                           f"(learner = {scenario.method(method).learner!r})")
-    start = load_reference(run_dir, 1, method)
+    start = load_reference(run_dir, 1, method, axis)
     if start.x_d is None:
         raise ExportError(f"{start.source}: no column 'x_d' (the task the learner repeats)")
     params = learner_parameters(learners[method], start.step, len(start.t))
@@ -132,18 +132,19 @@ def _description_editor(parameters: dict, fmi_version: int, stop_time: float, mo
 
 
 def default_learner_out(task: LearnerTask, fmi_version: int) -> Path:
-    return task.start.run_dir / "export" / f"{safe_name(task.start.method)}_learner_fmi{fmi_version}.fmu"
+    axis = f"_{task.start.axis}" if task.start.axis else ""
+    return task.start.run_dir / "export" / f"{safe_name(task.start.method)}{axis}_learner_fmi{fmi_version}.fmu"
 
 
 def export_learner(run_dir, out=None, method: str | None = None, fmi_version: int = 2,
-                   repetitions: int | None = None) -> Path:
+                   repetitions: int | None = None, axis: str | None = None) -> Path:
     """The run's learning method as the ReferenceLearner FMU (FMI 2.0 or 3.0 co-simulation):
     resources/x_d.csv and x_init.csv (um), the learner settings as start values, the
     DefaultExperiment over `repetitions` (default: the run's iterations of the method)
     repetitions of the task. Default out: RUN_DIR/export/<method>_learner_fmi<V>.fmu."""
     if fmi_version not in (2, 3):
         raise ExportError(f"FMI version {fmi_version!r}: expected 2 or 3")
-    task = learner_task(run_dir, method)
+    task = learner_task(run_dir, method, axis)
     return write_learner(task, out or default_learner_out(task, fmi_version), fmi_version, repetitions)
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..axes import AxisSignals
 from ..fmi import build as fmubuild
 from ..fmi.description import editor
 from ..master import noise_seed_for
@@ -52,6 +53,7 @@ class Kept:
     plant: PlantSpec              # the scenario's [plant] as resolved
     parameters: dict = field(default_factory=dict)   # plant parameters of this iteration (noise seed included)
     source: Path | None = None    # the file the reference was read from
+    axis: str = ""                # the axis of a scan (x or y); "" for a single-axis run
 
 
 # ---- reading the run folder ----
@@ -108,14 +110,30 @@ def _choose_method(metrics: RunMetrics, method: str | None, path: Path) -> str:
     return min(kept, key=lambda n: kept[n].kept().e_rms)
 
 
-def load_reference(run_dir: str | Path, iteration: int | None = None, method: str | None = None) -> Kept:
-    """The reference of `method` (default: lowest kept e_rms) at `iteration` (default: kept)."""
+def _axis_signals(scenario: Scenario, axis: str | None, path: Path) -> AxisSignals:
+    """The signal names of the axis a scan's export is of (a single-axis run: x's)."""
+    axes = scenario.axes
+    if not axes.multi:
+        if axis not in (None, "x"):
+            raise ExportError(f"{path}: a single-axis run has no axis {axis!r}")
+        return axes.signals[0]
+    if axis not in axes.names:
+        raise ExportError(f"{path}: a scan of the axes {', '.join(axes.names)}: name the axis to export "
+                          f"(--axis {' or --axis '.join(axes.names)})" + ("" if axis is None else f", not {axis!r}"))
+    return axes.signals[axes.names.index(axis)]
+
+
+def load_reference(run_dir: str | Path, iteration: int | None = None, method: str | None = None,
+                   axis: str | None = None) -> Kept:
+    """The reference of `method` (default: lowest kept e_rms) at `iteration` (default: kept); of `axis`
+    for a scan (its reference, feedforward and desired columns as x_r, u_ff, x_d; its own e_rms)."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise ExportError(f"{run_dir}: not a folder")
     mpath = run_dir / "metrics.json"
     metrics = read_run_metrics(run_dir)
     scenario = read_scenario(run_dir)
+    sig = _axis_signals(scenario, axis, run_dir / "scenario.json")
     name = _choose_method(metrics, method, mpath)
     entry = metrics.methods[name]
     final = int(entry.final_iteration)
@@ -130,11 +148,13 @@ def load_reference(run_dir: str | Path, iteration: int | None = None, method: st
     if source is None:
         raise ExportError(f"{candidates[0]}: not found (nor {', '.join(p.name for p in candidates[1:])})")
     cols = _read_columns(source)
-    for c in ("time", "x_r"):
+    for c in ("time", sig.reference):
         if c not in cols:
             raise ExportError(f"{source}: no column {c!r} (columns: {', '.join(cols)})")
     t = cols["time"]
-    u_ff = cols.get("u_ff", np.zeros_like(t))
+    cols = {"time": t, "x_r": cols[sig.reference], "u_ff": cols.get(sig.feedforward, np.zeros_like(t)),
+            "x_d": cols.get(sig.desired)}
+    u_ff = cols["u_ff"]
     if len(t) < 2 or not (len(cols["x_r"]) == len(u_ff) == len(t)) or not np.all(np.isfinite(cols["x_r"])):
         raise ExportError(f"{source}: needs at least two rows of finite time, x_r, u_ff")
     step = float(metrics.step or np.median(np.diff(t)))
@@ -145,9 +165,10 @@ def load_reference(run_dir: str | Path, iteration: int | None = None, method: st
         raise ExportError(f"{run_dir / 'scenario.json'}: no [plant] or no method {name!r}")
     plant = scenario.plant
     params = {**plant.parameters, **methods[name].parameters}
-    return Kept(run_dir, name, j, final, t, cols["x_r"], u_ff, cols.get("x_d"),
-                float(entry.iterations[j - 1].e_rms), step, plant,
-                _replay_parameters(plant, params, scenario.run, j), source)
+    it = entry.iterations[j - 1]
+    e_rms = it.axes[sig.axis].e_rms if scenario.axes.multi and it.axes else it.e_rms
+    return Kept(run_dir, name, j, final, t, cols["x_r"], u_ff, cols["x_d"], float(e_rms), step, plant,
+                _replay_parameters(plant, params, scenario.run, j), source, sig.axis if scenario.axes.multi else "")
 
 
 def _replay_parameters(plant: PlantSpec, params: dict, run: RunSpec, j: int) -> dict:
@@ -247,16 +268,17 @@ def player_fmu(kept: Kept, out: Path, fmi_version: int = 2, edit=None) -> Path:
 
 
 def default_out(kept: Kept, suffix: str) -> Path:
-    return kept.run_dir / "export" / f"{safe_name(kept.method)}_iter_{kept.iteration:03d}{suffix}"
+    axis = f"_{kept.axis}" if kept.axis else ""
+    return kept.run_dir / "export" / f"{safe_name(kept.method)}{axis}_iter_{kept.iteration:03d}{suffix}"
 
 
 def export_reference(run_dir, fmt: str, out=None, iteration: int | None = None, method: str | None = None,
-                     fmi_version: int = 2) -> Path:
+                     fmi_version: int = 2, axis: str | None = None) -> Path:
     """Write the reference as fmt = "csv", "mat" or "fmu"; returns the file written.
     Default out: RUN_DIR/export/<method>_iter_NNN.{csv,mat} or _fmi<V>.fmu."""
     if fmt not in REFERENCE_FORMATS:
         raise ExportError(f"reference format {fmt!r}: expected one of {', '.join(REFERENCE_FORMATS)}")
-    kept = load_reference(run_dir, iteration, method)
+    kept = load_reference(run_dir, iteration, method, axis)
     suffix = {"csv": ".csv", "mat": ".mat", "fmu": f"_fmi{fmi_version}.fmu"}[fmt]
     out = Path(out) if out else default_out(kept, suffix)
     if fmt == "csv":

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .reference import (PLAYER, UNITS, ExportError, Kept, default_out, load_reference, plant_fmu, player_fmu,
+                        read_scenario,
                         provenance)
 from ..fmi import build as fmubuild
 from ..fmi.description import DescriptionError, editor
@@ -276,6 +277,15 @@ def _write_system(kind: str, out: Path, component: str, write_component, write_p
     return out
 
 
+def _refuse_scan(run_dir) -> None:
+    """A system is one player (or learner) and a single-axis plant: a scan's is not built (yet)."""
+    scenario = read_scenario(Path(run_dir))
+    if scenario.axes.multi:
+        raise ExportError(f"{Path(run_dir) / 'scenario.json'}: a scan of the axes {', '.join(scenario.axes.names)}: "
+                          "its replay system (a player or learner per axis wired to the XY plant) is not exported; "
+                          "export each axis's reference or learner with --reference or --learner and --axis")
+
+
 def export_system(run_dir, kind: str = "ssp", out=None, iteration: int | None = None,
                   method: str | None = None) -> Path:
     """The player FMU (FMI 2.0) with the reference, wired to the run's plant FMU (FMI 2.0).
@@ -285,6 +295,7 @@ def export_system(run_dir, kind: str = "ssp", out=None, iteration: int | None = 
     Default out: RUN_DIR/export/<method>_iter_NNN.ssp or <method>_iter_NNN_osp/."""
     if kind not in SYSTEM_KINDS:
         raise ExportError(f"system kind {kind!r}: expected one of {', '.join(SYSTEM_KINDS)}")
+    _refuse_scan(run_dir)
     kept = load_reference(run_dir, iteration, method)
     wiring = _wiring(kept)
     plant_name = wiring.plant_md.coSimulation.modelIdentifier + ".fmu"
@@ -384,6 +395,7 @@ def export_learning_system(run_dir, kind: str = "ssp", out=None, method: str | N
     from .learner import LEARNER, learner_task, write_learner
     if kind not in LEARNING_KINDS:
         raise ExportError(f"system kind {kind!r}: expected one of {', '.join(LEARNING_KINDS)}")
+    _refuse_scan(run_dir)
     task = learner_task(run_dir, method)
     reps = int(repetitions or task.iterations)
     wiring = _wiring(task.start)
