@@ -185,7 +185,7 @@ BUNDLED_DIGESTS = {
     "identify.toml": "a6b2216b4d4cf9acf30dbb542dccbb612321938c39421df9e190ecb966d9e0bd",
     "offline_table3.toml": "cfb914245d96746cb1fe784aa81a178c88e1d054eb22b4466cc150023a22f9ba",
     "online.toml": "88e1d52bcbd3b8e267723d635c0c7c9a13d7ff5c126b3f3d4c38ca43e3b44d98",
-    "raster_xy.toml": "23a76b73711d217bf4eb77bae0e1c75ce067b5c509eecff276c65fb72b90749e",
+    "raster_xy.toml": "8b7d117f2153265a0cbfc412fe3d9599bfb545c564a6f91e270f80109ba511cc",
     "raster_xy_strong_coupling.toml": "50dbe942601b97b9e228561eab3dcd5f92a1098f2f5d420d32f7468eb149ec0b",
     "robustness_sweep.toml": "3a28a96198fb9e344e1f6948297ecdccc8d5d4817b4d61755487b28495037ffe",
     "trial_hybrid.toml": "8345b4adab661b0ddb19bfa22163edf0d96a4d92e2a2c6a9cd460d6f99adfed8",

@@ -32,13 +32,23 @@ def data_hash(data: dict) -> str:
     return h.hexdigest()
 
 
+# The 2-D NURBS of a scan's training runs (reflearn.scans.Nurbs2DSpec fields): a wider band than the
+# spec's defaults (cut-off 20 Hz, control points 30-50 ms apart), so that a raster's 50 Hz turn-arounds
+# lie within the data. Tried on scenarios/raster_xy.toml's Offline-DNN (contour e_rms of its scan):
+# defaults 0.526 um; cut-off 40/60/80/120 Hz with points 10-30 ms apart 0.30-0.34 um; a wider
+# position spread or a higher speed limit changed nothing. Part of the models' key (dnn.store).
+SCAN_TRAINING = {"cutoff": 60.0, "dt_min": 0.015, "dt_max": 0.03}
+
+
 def collect_axes(plant, axes, seeds, duration: float, log=print) -> list[dict]:
     """Run a multi-axis `plant` in closed loop on 2-D NURBS trajectories (x_r = x_d on every axis at
-    once, reflearn.scans.random_nurbs_2d) and record each axis; one collect()-style table per axis."""
+    once, reflearn.scans.random_nurbs_2d with SCAN_TRAINING) and record each axis; one collect()-style
+    table per axis."""
     from ..scans import Nurbs2DSpec, random_nurbs_2d
     out = [{"x": [], "x_r": []} for _ in axes.names]
     for i, seed in enumerate(seeds, 1):
-        t, xy = random_nurbs_2d(Nurbs2DSpec(seed=int(seed), duration=duration, sample_time=plant.step))
+        t, xy = random_nurbs_2d(Nurbs2DSpec(seed=int(seed), duration=duration, sample_time=plant.step,
+                                            **SCAN_TRAINING))
         measured = plant.simulate(axes.named_columns(reference=xy))
         for k, s in enumerate(axes.signals):
             out[k]["x"].append(measured[s.measured])

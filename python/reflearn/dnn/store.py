@@ -19,7 +19,7 @@ import numpy as np
 
 from ..report import loss_figure, save_figure
 from ..results import write_json, write_npz
-from .data import collect, collect_axes, data_hash
+from .data import SCAN_TRAINING, collect, collect_axes, data_hash
 from .features import DERIVATIVE_CUTOFF, FEATURE_UNITS, LOOKAHEAD, feature_names
 from .generator import FORMAT
 from .network import ModelError
@@ -135,7 +135,7 @@ def ensure_axis_models(resolved, method, plant, axes, force=False, log=None) -> 
     (x/, y/): `method.model`, or models/dnn-HASH with the hash of the key and the axes. Returns that folder
     (with the mismatches of all axes) and the models."""
     log = log or _log
-    base = model_key(resolved, plant)
+    base = {**model_key(resolved, plant), "training_runs": SCAN_TRAINING}
     folder = Path(method.model) if method.model else default_model_dir({**base, "axes": list(axes.names)})
     keys = [json.loads(json.dumps({**base, "axis": a})) for a in axes.names]
     dirs = [folder / a for a in axes.names]
