@@ -153,6 +153,10 @@ model = "m"
     again = _run(_write(tmp_path, text), "--out", "again", cwd=tmp_path)      # found, not trained again
     assert again.returncode == 0, again.stderr
     assert [(tmp_path / "m" / a / "network.npz").stat().st_mtime_ns for a in "xy"] == stamps
+    train = subprocess.run([sys.executable, "-m", "reflearn.cli", "train", str(tmp_path / "scan.toml")], cwd=tmp_path,
+                           capture_output=True, text=True, timeout=600)     # found; a generator FMU per axis
+    assert train.returncode == 0, train.stderr
+    assert train.stdout.split() == [str(tmp_path / "m")] + [str(tmp_path / "m" / a / "generator.fmu") for a in "xy"]
 
 
 def test_model_based_ilc_per_axis_and_across_axes_identify_the_coupled_loop_first(fmus, tmp_path):

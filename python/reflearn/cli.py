@@ -111,10 +111,12 @@ def _cmd_train(args):
     models = train_models(resolved, force=args.force, file=args.scenario)
     if not models:
         raise ModelError(f"{args.scenario}: no method with generator = 'dnn' or 'forward_dnn'")
-    for kind, model_dir in models:
+    for kind, model_dir in dict.fromkeys(models):        # a model several methods share: once
         print(model_dir)
-        if kind == "inverse":     # the same generator as a C FMU, for hosts that are not our master
-            print(export_generator(model_dir, model_dir / "generator.fmu"))
+        # the same generator as a C FMU, for hosts that are not our master (a scan's: one per axis)
+        for folder in [model_dir] if kind == "inverse" else [model_dir / a for a in resolved.axes.names] \
+                if kind == "inverse per axis" else []:
+            print(export_generator(folder, folder / "generator.fmu"))
     return 0
 
 
