@@ -176,12 +176,122 @@ def test_recording_columns_are_checked_per_axis(tmp_path, capsys):
         with pytest.raises(ScenarioError, match=key.replace(".", r"\.")) as e:
             scenario.load(file, bad)
         assert words in str(e.value), e.value
-    # a scan's DNN comes per axis from a model folder (x/, y/); excite / train --from-recordings are single-axis
+    # a scan's DNN comes per axis from a model folder (x/, y/)
     dnn = SHORT + ['method.generator="dnn"']
     capsys.readouterr()
     assert main(["trial", "start", str(SCENARIO), "--out", str(tmp_path / "d"), "--model", str(tmp_path)]
                 + sets(dnn)) != 0
     assert "no model of axis x, y" in capsys.readouterr().err
     assert not (tmp_path / "d" / "trial.json").exists()
-    assert main(["trial", "excite", str(SCENARIO), "--out", str(tmp_path / "e")] + sets(SHORT)) != 0
-    assert "single-axis" in capsys.readouterr().err
+
+
+# ---------------- the DNN per axis from recordings: excite -> record -> train --from-recordings ----------------
+
+EXCITE = ["trajectory.scan.lines=4", "dnn.train_seeds=[1,2]", "dnn.train_duration=1.0", "dnn.epochs=8"]
+DNN = ['method.generator="dnn"']          # the scan's method as a Hybrid per axis: DNN + RBFNN
+
+
+def record_seed(exc: Path, seed: int, rec: Path | None = None, **kw) -> Path:
+    """Both tables of an excitation seed played together on the XYStage: one recording (noise seed 1, as
+    collect_axes runs every training trajectory with the plant's noise seed)."""
+    return play([exc / f"seed_{seed:04d}_{a}.txt" for a in ("x", "y")], 1,
+                rec or exc / "recordings" / f"seed_{seed:04d}.csv", **kw)
+
+
+@pytest.fixture(scope="module")
+def excited(fmus, tmp_path_factory):
+    """trial excite -> each seed's two tables on the XYStage -> one recording per seed -> train --from-recordings."""
+    work = tmp_path_factory.mktemp("excite_xy")
+    exc = work / "excite"
+    assert main(["trial", "excite", str(SCENARIO), "--out", str(exc)] + sets(EXCITE)) == 0
+    for seed in (1, 2):
+        record_seed(exc, seed)
+    assert main(["train", str(SCENARIO), "--from-recordings", str(exc)] + sets(EXCITE + DNN)) == 0
+    return exc
+
+
+def first_trials(scen_sets, out: Path, work: Path, extra=(), trials=2) -> list[float]:
+    assert main(["trial", "start", str(SCENARIO), "--out", str(out)] + sets(scen_sets) + list(extra)) == 0
+    for j in range(1, trials + 1):
+        assert main(["trial", "update", str(out), str(play_trial(out, j, work / f"{out.name}_{j:03d}.csv"))]) == 0
+    return [it["e_rms"] for it in json.loads((out / "metrics.json").read_text())["methods"]["RBFNN per axis"]["iterations"]]
+
+
+def test_excite_writes_a_table_per_axis_of_each_seeds_2d_nurbs_within_the_limits(excited):
+    from reflearn.dnn.data import SCAN_TRAINING, training_trajectory
+    resolved = scenario.load(SCENARIO, EXCITE)
+    lo, hi = resolved.trial.limits.stroke
+    rate = resolved.trial.limits.max_rate
+    meta = json.loads((excited / "excite.json").read_text())
+    assert meta["axes"] == ["x", "y"] and meta["training_runs"] == SCAN_TRAINING
+    assert [e["tables"] for e in meta["tables"]] == [[f"seed_{s:04d}_{a}.txt" for a in ("x", "y")] for s in (1, 2)]
+    assert [e["recording"] for e in meta["tables"]] == ["recordings/seed_0001.csv", "recordings/seed_0002.csv"]
+    assert not list(excited.glob("seed_*[0-9].txt"))          # no single-axis table
+    lead = int(round(resolved.trial.lead_in / TS))
+    for seed in (1, 2):
+        _, xy = training_trajectory(seed, 1.0, TS, resolved.axes)   # the data the simulated DNN per axis trains on
+        for i, a in enumerate(("x", "y")):
+            v = np.loadtxt(excited / f"seed_{seed:04d}_{a}.txt")
+            assert lo <= v.min() and v.max() <= hi and np.max(np.abs(np.diff(v))) <= rate * TS + 1e-5
+            core = v[lead:lead + len(xy)]
+            inside = (xy[:, i] > lo + 0.5) & (xy[:, i] < hi - 0.5)
+            assert np.max(np.abs(core - xy[:, i])[inside]) < 1e-4, (seed, a)
+    assert "y_r [um]" in (excited / "seed_0001_y.csv").read_text().splitlines()[0]
+
+
+def test_train_from_recordings_writes_a_model_per_axis_reused_while_its_key_matches(excited, tmp_path, capsys):
+    keys = {}
+    for a in ("x", "y"):
+        meta = json.loads((excited / "model" / a / "model.json").read_text())
+        assert meta["axis"] == a and meta["key"]["axis"] == a and meta["key"]["source"] == "recordings"
+        assert len(meta["key"]["recordings_data_sha256"]) == 2 and [r["seed"] for r in meta["recordings"]] == [1, 2]
+        assert all(r["aligned_on"] == "target, target_y" and abs(r["offset_s"] - LATE * TS / 2) < 1e-12
+                   for r in meta["recordings"])
+        keys[a] = meta["key"]
+    assert {k: v for k, v in keys["x"].items() if k != "axis"} == {k: v for k, v in keys["y"].items() if k != "axis"}
+    # the same recordings again: both models reused, not retrained
+    before = {a: (excited / "model" / a / "model.json").read_bytes() for a in ("x", "y")}
+    capsys.readouterr()
+    assert main(["train", str(SCENARIO), "--from-recordings", str(excited)] + sets(EXCITE + DNN)) == 0
+    assert "training the DNN" not in capsys.readouterr().err
+    assert all((excited / "model" / a / "model.json").read_bytes() == before[a] for a in ("x", "y"))
+    # another recording of seed 2 (other noise): the models are stale, refused, left as they were
+    stale = tmp_path / "stale"
+    shutil.copytree(excited, stale)
+    play([stale / f"seed_0002_{a}.txt" for a in ("x", "y")], 7, stale / "recordings" / "seed_0002.csv")
+    assert main(["train", str(SCENARIO), "--from-recordings", str(stale)] + sets(EXCITE + DNN)) == 1
+    err = capsys.readouterr().err
+    assert f"{stale / 'model' / 'x'}: trained on other recordings" in err and "--force" in err, err
+    assert (stale / "model" / "x" / "model.json").read_bytes() == before["x"]
+
+
+def test_a_recording_without_y_or_tables_of_other_axes_are_refused(excited, tmp_path, capsys):
+    bad = tmp_path / "bad"
+    shutil.copytree(excited, bad, ignore=shutil.ignore_patterns("model"))
+    rec = bad / "recordings" / "seed_0002.csv"
+    rec.write_text(rec.read_text().replace(";pos_y;", ";position_2;"))     # axis y's position under another name
+    capsys.readouterr()
+    assert main(["train", str(SCENARIO), "--from-recordings", str(bad)] + sets(EXCITE + DNN)) == 1
+    err = capsys.readouterr().err
+    last = err.strip().splitlines()[-1]                  # after the log of seed 1's recording
+    assert "Traceback" not in err and last.startswith("reflearn train: error: "), err
+    assert str(rec) in last and "column 'pos_y'" in last and "not found" in last, last
+    assert not (bad / "model").exists()
+    # a single-axis scenario on a scan's tables (and the other way round): refused before training
+    single = REPO / "scenarios" / "trial_hybrid.toml"
+    assert main(["train", str(single), "--from-recordings", str(excited)] + sets(EXCITE[1:])) == 1
+    err = capsys.readouterr().err
+    assert "excite.json: tables of axes x, y" in err and "has axes x" in err, err
+
+
+def test_the_dnn_per_axis_from_recordings_starts_the_hybrid_per_axis_well_below_identity(excited, tmp_path, capsys):
+    """trial start --model DIR/model: a DNN per axis as generator, the RBFNN per axis learning on; its first
+    trial's contour e_rms against the identity generator's first trial on the same raster."""
+    dnn = first_trials(EXCITE + DNN, tmp_path / "dnn", tmp_path, ["--model", str(excited / "model")])
+    identity = first_trials(EXCITE, tmp_path / "identity", tmp_path)
+    with capsys.disabled():
+        print(f"\nraster (4 lines) contour e_rms per trial [um]: DNN per axis + RBFNN {dnn}, identity + RBFNN {identity}")
+    model = json.loads((tmp_path / "dnn" / "metrics.json").read_text())["methods"]["RBFNN per axis"]["model"]
+    assert model == str((excited / "model").resolve())
+    assert dnn[0] < 0.6 * identity[0], (dnn, identity)
+    assert dnn[1] < dnn[0]

@@ -5,6 +5,7 @@ import hashlib
 
 import numpy as np
 
+from ..axes import SINGLE
 from ..trajectories import NurbsSpec, random_nurbs
 
 
@@ -16,7 +17,7 @@ def collect(plant, seeds, duration: float, log=print, drive: str = "x_r") -> dic
     stage's 1 um/V static gain). The targets (key "x_r" either way) are what was fed in."""
     xs, targets = [], []
     for i, seed in enumerate(seeds, 1):
-        t, signal_in = random_nurbs(NurbsSpec(seed=int(seed), duration=duration, sample_time=plant.step))
+        t, signal_in = training_trajectory(seed, duration, plant.step)
         inputs = {drive: signal_in} if drive == "x_r" else {"x_r": np.zeros_like(signal_in), drive: signal_in}
         xs.append(plant.simulate(inputs)["x"])
         targets.append(signal_in)
@@ -40,15 +41,23 @@ def data_hash(data: dict) -> str:
 SCAN_TRAINING = {"cutoff": 60.0, "dt_min": 0.015, "dt_max": 0.03}
 
 
+def training_trajectory(seed, duration: float, sample_time: float, axes=SINGLE) -> tuple[np.ndarray, np.ndarray]:
+    """(t, x) of training run `seed`: the NURBS of Eq. 9 for one axis; for several (N, axes), the 2-D NURBS
+    of reflearn.scans.random_nurbs_2d with SCAN_TRAINING (all axes at once). What collect() and
+    collect_axes() feed the plant and what `reflearn trial excite` writes as a real stage's tables."""
+    if not axes.multi:
+        return random_nurbs(NurbsSpec(seed=int(seed), duration=duration, sample_time=sample_time))
+    from ..scans import Nurbs2DSpec, random_nurbs_2d
+    return random_nurbs_2d(Nurbs2DSpec(seed=int(seed), duration=duration, sample_time=sample_time, **SCAN_TRAINING))
+
+
 def collect_axes(plant, axes, seeds, duration: float, log=print) -> list[dict]:
     """Run a multi-axis `plant` in closed loop on 2-D NURBS trajectories (x_r = x_d on every axis at
     once, reflearn.scans.random_nurbs_2d with SCAN_TRAINING) and record each axis; one collect()-style
     table per axis."""
-    from ..scans import Nurbs2DSpec, random_nurbs_2d
     out = [{"x": [], "x_r": []} for _ in axes.names]
     for i, seed in enumerate(seeds, 1):
-        t, xy = random_nurbs_2d(Nurbs2DSpec(seed=int(seed), duration=duration, sample_time=plant.step,
-                                            **SCAN_TRAINING))
+        t, xy = training_trajectory(seed, duration, plant.step, axes)
         measured = plant.simulate(axes.named_columns(reference=xy))
         for k, s in enumerate(axes.signals):
             out[k]["x"].append(measured[s.measured])

@@ -28,7 +28,7 @@ from ..metrics import run_metrics
 from ..results import IterationMetrics, MethodResult, RunMetrics, atomic_write_text, write_json, write_npz, write_signals
 from ..per_axis import PerAxisGenerator
 from ..scenario import Scenario, ScenarioError, TrialSpec, recorded_axes
-from ..trajectories import NurbsSpec, random_nurbs
+from ..dnn.data import SCAN_TRAINING, training_trajectory
 from ..wiring import generator_fmu, make_learner, make_trajectory
 from . import limits, recording, tables
 from .state import FORMAT, TrialError, TrialFolder, learner_state
@@ -139,12 +139,12 @@ def start(scenario_path, out, model=None, overrides=()) -> int:
 def _model_dir(method, model, file, i, axes=None):
     d = model or method.model
     if not d:
-        how = ("`reflearn train SCENARIO --from-recordings DIR` and give it with --model DIR/model" if not
-               (axes and axes.multi) else "`reflearn train` on a scenario that simulates the stage ([plant]) and give "
-               "its model folder (with a model folder per axis, " + ", ".join(f"{a}/" for a in axes.names) +
-               ") with --model")
-        raise ScenarioError(file, f"method[{i}].model", f"generator 'dnn' on a real stage needs its model: train it "
-                            f"with {how} (or method.model)")
+        per_axis = (" (a model folder per axis: " + ", ".join(f"DIR/model/{a}" for a in axes.names) + ")"
+                    if axes and axes.multi else "")
+        raise ScenarioError(file, f"method[{i}].model", "generator 'dnn' on a real stage needs its model: write the "
+                            "excitation tables with `reflearn trial excite SCENARIO --out DIR`, record them, train with "
+                            f"`reflearn train SCENARIO --from-recordings DIR` and give DIR/model{per_axis} with --model "
+                            "(or method.model)")
     return d
 
 
@@ -156,7 +156,9 @@ def _generator(method, model, ts, file, i, axes):
         missing = [a for a in axes.names if not (d / a / "model.json").exists()]
         if missing:
             raise ScenarioError(file, f"method[{i}].model", f"{d}: no model of axis {', '.join(missing)} "
-                                f"({', '.join(str(d / a) for a in missing)}): a scan's DNN is a model folder per axis")
+                                f"({', '.join(str(d / a) for a in missing)}): a scan's DNN is a model folder per axis, from "
+                                "`reflearn train SCENARIO --from-recordings DIR` (DIR/model) or `reflearn train` on a "
+                                "scenario that simulates the stage")
         return PerAxisGenerator(axes, [DnnGenerator(d / a) for a in axes.names])
     if method.generator == "dnn":
         return DnnGenerator(_model_dir(method, model, file, i))
@@ -461,47 +463,48 @@ def status(root) -> int:
 # ---------------- excitation for the offline DNN ----------------
 
 def excite(scenario_path, out, overrides=()) -> int:
-    """The excitation tables of [dnn] (NURBS seeds, durations; x_r = x_d) in OUT, and excite.json."""
+    """The excitation tables of [dnn] (NURBS seeds, durations; x_r = x_d) in OUT, and excite.json. For a scan,
+    each seed's 2-D NURBS (dnn.data.SCAN_TRAINING, as the simulated DNN per axis trains on) as one table per
+    axis, played together and recorded into one recording."""
     resolved = load_trial_scenario(scenario_path, overrides)
-    _single_axis_dnn(resolved, scenario_path)
-    trial, cfg = resolved.trial, resolved.dnn
+    trial, cfg, axes = resolved.trial, resolved.dnn, resolved.axes
     ts = trial.sample_time
     out = Path(out)
     if (out / "excite.json").exists():
         raise TrialError(f"{out}: already holds excitation tables (excite.json): use another --out")
+    what = "2-D NURBS" if axes.multi else "NURBS"
     entries, arrays = [], {}
     for seed in cfg.train_seeds:
-        _, x = random_nurbs(NurbsSpec(seed=int(seed), duration=cfg.train_duration, sample_time=ts))
+        _, x = training_trajectory(seed, cfg.train_duration, ts, axes)
         table, text, where = _prepare(resolved, x)
         stem = f"seed_{int(seed):04d}"
-        paths = tables.write(out, stem, table, text, trial, {"seed": int(seed), "clamped": where.describe()})
+        paths = tables.write(out, stem, table, text, trial, {"seed": int(seed), "clamped": where.describe()}, axes)
         arrays[f"x_r_{int(seed)}"] = table.core
-        entries.append({"seed": int(seed), "table": paths[0].name, "recording": f"recordings/{stem}.csv",
-                        "clamped": where.to_json()})
-        _say(f"{paths[0]}: NURBS seed {seed}, {cfg.train_duration:g} s ({where.describe()})")
+        entries.append({"seed": int(seed), "tables": [p.name for p in paths[:len(axes.names)]],
+                        "recording": f"recordings/{stem}.csv", "clamped": where.to_json()})
+        _say(f"{_play(paths, axes)}: {what} seed {seed}, {cfg.train_duration:g} s ({where.describe()})")
     write_npz(out / "excite.npz", arrays)
     write_json(out / "excite.json", {"format": EXCITE_FORMAT, "scenario_sha256": resolved.digest(),
                                      "sample_time": ts, "duration": cfg.train_duration, "trial": trial.to_dict(),
-                                     "tables": entries})
+                                     "axes": list(axes.names), **training_runs(axes), "tables": entries})
     (out / "recordings").mkdir(exist_ok=True)
-    _say(f"play each table, save its recording as {out / 'recordings'}/seed_NNNN.csv (or .mat), then: "
+    play = ("each seed's tables together (" + ", ".join(f"seed_NNNN_{a}.txt on axis {a}" for a in axes.names)
+            + ", one trigger), save its one recording with the columns of all axes" if axes.multi
+            else "each table, save its recording")
+    _say(f"play {play} as {out / 'recordings'}/seed_NNNN.csv (or .mat), then: "
          f"reflearn train {scenario_path} --from-recordings {out}")
     return 0
 
 
-def _single_axis_dnn(resolved: Scenario, file) -> None:
-    """The DNN from recordings is single-axis: a scan's DNN per axis is trained by `reflearn train` on a
-    scenario that simulates the stage."""
-    if resolved.axes.multi:
-        raise ScenarioError(file, "trajectory.kind", f"{resolved.trajectory.kind}: a scan of axes "
-                            f"{', '.join(resolved.axes.names)}; `reflearn trial excite` and `reflearn train "
-                            "--from-recordings` are single-axis: train a scan's DNN per axis with `reflearn train` "
-                            "on a scenario with [plant], and give its model folder (x/, y/) to `trial start --model`")
+def training_runs(axes) -> dict:
+    """What a scan's excitation is beyond [dnn] (the 2-D NURBS's band): in excite.json and the models' key."""
+    return {"training_runs": SCAN_TRAINING} if axes.multi else {}
 
 
-def excitation_data(resolved: Scenario, root, log=print) -> tuple[dict, list[dict]]:
-    """The DNN's training data from the recordings of `trial excite`'s tables: ({"x": [...], "x_r": [...]}
-    on the reference's sample grid, and one record per recording: seed, file, sha256, trigger offset)."""
+def excitation_data(resolved: Scenario, root, log=print) -> tuple[list[dict], list[dict]]:
+    """The DNN's training data from the recordings of `trial excite`'s tables: one {"x": [...], "x_r": [...]}
+    per axis, on the reference's sample grid (each recording aligned to its tables with one trigger offset),
+    and one record per recording: seed, file, sha256, trigger offset."""
     root = Path(root)
     path = root / "excite.json"
     if not path.exists():
@@ -509,34 +512,43 @@ def excitation_data(resolved: Scenario, root, log=print) -> tuple[dict, list[dic
     meta = json.loads(path.read_text())
     if meta.get("format") != EXCITE_FORMAT:
         raise TrialError(f"{path}: format {meta.get('format')!r}, expected {EXCITE_FORMAT!r}")
-    trial = resolved.trial
-    _single_axis_dnn(resolved, path)
+    trial, axes = resolved.trial, resolved.axes
     if trial is None or abs(meta["sample_time"] - trial.sample_time) > 1e-15:
         raise TrialError(f"{path}: tables at sample time {meta['sample_time']} s, the scenario's trial.sample_time is "
                          f"{trial.sample_time} s")
+    tabled_axes, runs = meta.get("axes", ["x"]), training_runs(axes).get("training_runs")
+    again = "write its tables with `reflearn trial excite` into another folder"
+    if list(tabled_axes) != list(axes.names):
+        raise TrialError(f"{path}: tables of axes {', '.join(tabled_axes)}; the scenario's trajectory "
+                         f"({resolved.trajectory.kind}) has axes {', '.join(axes.names)}: {again}")
+    if meta.get("training_runs") != runs:
+        raise TrialError(f"{path}: tables of 2-D NURBS with {meta.get('training_runs')}; a scan's training runs are "
+                         f"{runs} (dnn.data.SCAN_TRAINING): {again}")
     ts = meta["sample_time"]
     tabled = TrialSpec.from_dict(meta["trial"], path, "trial.")      # [trial] as the tables were written
     lead_in, lead_out = int(round(tabled.lead_in / ts)), int(round(tabled.lead_out / ts))
     with np.load(root / "excite.npz", allow_pickle=False) as z:
         cores = {k: np.array(z[k]) for k in z.files}
-    data, used = {"x": [], "x_r": []}, []
+    data, used = [{"x": [], "x_r": []} for _ in axes.names], []
     for e in meta["tables"]:
         stem = Path(e["recording"]).stem
+        played = " and ".join(e.get("tables") or [e["table"]])     # excite.json of before scans: "table"
         found = sorted(p for p in (root / "recordings").glob(f"{stem}.*") if not p.name.startswith("."))
         if not found:
-            raise TrialError(f"{root / 'recordings' / stem}.csv: missing: the recording of {e['table']} "
-                             f"(NURBS seed {e['seed']})")
+            raise TrialError(f"{root / 'recordings' / stem}.csv: missing: the recording of {played} "
+                             f"(seed {e['seed']})")
         rec_path = found[0]
         core = cores[f"x_r_{e['seed']}"]
         table = tables.Table(np.array([]), lead_in, lead_out, ts)
         table.values = _full(core, table)
         rec = recording.read(rec_path, trial.recording)
         recording.check_length(rec, (len(core) - 1) * ts)
-        al = recording.align(rec, table.values, ts, tabled.trigger_window, trial.recording.offset)
-        recording.check_saturation(rec, al, table.values, ts, trial.saturation_time)
+        al = recording.align(rec, table.values, ts, tabled.trigger_window, trial.recording.offset, axes)
+        recording.check_saturation(rec, al, table.values, ts, trial.saturation_time, axes)
         sig = recording.resample(rec, al, table.core_times())
-        data["x"].append(sig["x"])
-        data["x_r"].append(core)
+        for k, r in enumerate(recorded_axes(axes)):
+            data[k]["x"].append(sig[r.measured])
+            data[k]["x_r"].append(axes.column(core, k))
         used.append({"seed": e["seed"], "file": str(rec_path), "sha256": rec.sha256,
                      "data_sha256": recording.data_digest(sig), "offset_s": al.offset,
                      "aligned_on": _aligned_on(rec, al)})

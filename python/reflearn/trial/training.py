@@ -1,5 +1,7 @@
 """The offline DNN of a stage that exists only as recordings: trained on the recordings of
-`reflearn trial excite`'s tables (`reflearn train SCENARIO --from-recordings DIR`)."""
+`reflearn trial excite`'s tables (`reflearn train SCENARIO --from-recordings DIR`). A scan's DNN is one
+model per axis (FOLDER/x, FOLDER/y, as dnn.store.ensure_axis_models writes for a simulated stage), each
+trained on its axis's columns of the same recordings."""
 from __future__ import annotations
 
 import json
@@ -10,13 +12,14 @@ from pathlib import Path
 from ..dnn.network import ModelError
 from ..dnn.store import fit_and_save
 from ..scenario import Scenario
-from .session import excitation_data
+from .session import training_runs, excitation_data
 
 
 def train_from_recordings(resolved: Scenario, root, force=False, log=None) -> list[Path]:
     """The DNN of each generator = 'dnn' method, trained on the recordings in ROOT/recordings.
-    The model goes to method.model, or to ROOT/model; one trained on the same recordings and
-    [dnn] settings is reused, one trained on others is refused."""
+    The model goes to method.model, or to ROOT/model (for a scan: a model folder per axis in it, key with
+    "axis"); one trained on the same recordings and [dnn] settings is reused, one trained on others is
+    refused. Returns the model folders (a scan's: the folder of its axes' folders)."""
     log = log or (lambda m: print(m, file=sys.stderr, flush=True))
     methods = [m for m in resolved.methods if m.generator in ("dnn", "forward_dnn")]
     if any(m.generator == "forward_dnn" for m in methods):
@@ -26,20 +29,34 @@ def train_from_recordings(resolved: Scenario, root, force=False, log=None) -> li
         raise ModelError("the scenario has no method with generator = 'dnn'")
     t0 = time.perf_counter()
     data, used = excitation_data(resolved, root, log)
-    ts = resolved.trial.sample_time
-    key = json.loads(json.dumps({"source": "recordings", "recordings_data_sha256": [u["data_sha256"] for u in used],
-                                 "sample_time": ts, "dnn": resolved.dnn.to_dict()}))
+    seconds = time.perf_counter() - t0
+    ts, axes = resolved.trial.sample_time, resolved.axes
+    key = {"source": "recordings", "recordings_data_sha256": [u["data_sha256"] for u in used],
+           "sample_time": ts, "dnn": resolved.dnn.to_dict(), **training_runs(axes)}
     out = []
     for method in methods:
-        model_dir = Path(method.model) if method.model else Path(root) / "model"
-        meta = model_dir / "model.json"
-        if meta.exists() and not force:
-            if json.loads(meta.read_text()).get("key") == key:
-                out.append(model_dir)
-                continue
-            raise ModelError(f"{model_dir}: trained on other recordings or [dnn] settings; retrain with "
-                             "`reflearn train SCENARIO --from-recordings DIR --force` or remove the folder")
-        log(f"reflearn: training the DNN into {model_dir} from {len(used)} recordings in {root}")
-        out.append(fit_and_save(resolved.dnn, data, ts, model_dir, key, log, "x_r", time.perf_counter() - t0,
-                                {"recordings": used}))
+        folder = Path(method.model) if method.model else Path(root) / "model"
+        if axes.multi:
+            models = [(folder / a, json.loads(json.dumps({**key, "axis": a})), {"axis": a}) for a in axes.names]
+        else:
+            models = [(folder, json.loads(json.dumps(key)), {})]
+        todo = [m for m in models if force or not _stored(*m[:2])]
+        for model_dir, k, extra in todo:
+            log(f"reflearn: training the DNN{' of axis ' + extra['axis'] if extra else ''} into {model_dir} from "
+                f"{len(used)} recordings in {root}")
+            i = axes.names.index(extra.get("axis", axes.names[0]))
+            fit_and_save(resolved.dnn, data[i], ts, model_dir, k, log, "x_r", seconds,
+                         {"recordings": used, **extra})
+        out.append(folder)
     return out
+
+
+def _stored(model_dir: Path, key: dict) -> bool:
+    """True when model_dir holds the model of `key`, False when it holds none; refused when stale."""
+    meta = model_dir / "model.json"
+    if not meta.exists():
+        return False
+    if json.loads(meta.read_text()).get("key") == key:
+        return True
+    raise ModelError(f"{model_dir}: trained on other recordings or [dnn] settings; retrain with "
+                     "`reflearn train SCENARIO --from-recordings DIR --force` or remove the folder")
