@@ -173,24 +173,24 @@ def test_the_key_table_in_scenarios_readme_is_the_schema():
 
 # sha256 of each bundled scenario as resolved (Scenario.digest, with this checkout's path as "<repo>" where
 # a resolved path holds it; the typing left them as the dicts had them, issue 20's [dnn] defaults changed
-# them once more): run folders,
+# them once more; a single-axis scenario's table has no trajectory.scan, so issue 18's scans left them): run folders,
 # checkpoints, sweeps and cached models compare these digests, so the objects must serialise exactly as the
 # dicts did
 BUNDLED_DIGESTS = {
-    "baseline_pid.toml": "08682db7e70aa1bdc4cbdc766062d489f331daf17b3d2cf2c4443888c64f0c33",
-    "baselines_table3.toml": "03f07af4ad2708c8b3ab48cd17f50fcc12494a29f88626092b3085bab40928bd",
-    "baselines_table4.toml": "6d78ff66de4f7e8a433e03b9b736a794f1556c8f9a099f75114d1f4955ae656e",
-    "hybrid.toml": "2d088ddc710bf5730f431371ccbf2e86b62e024b38fbe5b973e94cdaa158d0e5",
-    "hybrid_vs_ilc_table4.toml": "f0df2f0f7549dfa486229bd3368e6344938b0012051ebbaef8ab0984964a94df",
-    "identify.toml": "a6b2216b4d4cf9acf30dbb542dccbb612321938c39421df9e190ecb966d9e0bd",
-    "offline_table3.toml": "cfb914245d96746cb1fe784aa81a178c88e1d054eb22b4466cc150023a22f9ba",
-    "online.toml": "88e1d52bcbd3b8e267723d635c0c7c9a13d7ff5c126b3f3d4c38ca43e3b44d98",
+    "baseline_pid.toml": "c9f1528374a37943a3449ac591ff72034831fadec1dc126b16ce011d595de232",
+    "baselines_table3.toml": "bd16c38ea61dfd3b659aeb31c75b5d9e6c61a0e8f8de4620364abcbaa53d62ce",
+    "baselines_table4.toml": "ca1c7adbecfde7284c752fc45ea2871f181fca2afdf88833b8413831e3544094",
+    "hybrid.toml": "1af00feb2cf34ce860d7265bcbb8a65b05a2d5870d4720ac0b1a7e36d3e77fc8",
+    "hybrid_vs_ilc_table4.toml": "34d43a74b9166bd22f734a8713f5277d419366641f287b2f9e14ebad2889ad1b",
+    "identify.toml": "b0db78f4ca8a72171c8eef33adafd1af7f06d421a1ef6a691e1487c06472b80e",
+    "offline_table3.toml": "12ad00641b2fce5025da4cfa03be83ce8bddf6c803bf55cf3a4d71a60107b5ae",
+    "online.toml": "7a92f21458542effcfe06db8c6428c3d7ec0eb3e792c328bd71b2b13dedb6ac8",
     "raster_xy.toml": "8b7d117f2153265a0cbfc412fe3d9599bfb545c564a6f91e270f80109ba511cc",
     "raster_xy_strong_coupling.toml": "50dbe942601b97b9e228561eab3dcd5f92a1098f2f5d420d32f7468eb149ec0b",
-    "robustness_sweep.toml": "3a28a96198fb9e344e1f6948297ecdccc8d5d4817b4d61755487b28495037ffe",
-    "trial_hybrid.toml": "8345b4adab661b0ddb19bfa22163edf0d96a4d92e2a2c6a9cd460d6f99adfed8",
+    "robustness_sweep.toml": "a9616a5816302e48d28a623c297f95eace8e17cd2edb93e29d952a7c8bca23cd",
+    "trial_hybrid.toml": "89ee3663a5f757d1bf3be92d9085c9b3675fb67072fd0e6dab4b56717b963a5d",
     "trial_raster_xy.toml": "5c0492d4fdabf164deb8991177b38f9e8af4db7a1469a0fb4f1ff4c26f7cad35",
-    "vendor_swap.toml": "932a73dc73942ab453f6a030b6d01c29ffb0b8e38a2e0803e910ac8854f6ff13",
+    "vendor_swap.toml": "7525e7c82b03e022047501be0b5beb4139ae8038aff40fb7538299be9d2b4a99",
 }
 
 

@@ -53,10 +53,49 @@ def test_a_scan_scenario_refuses_what_does_not_fit_it(tmp_path, extra, key, word
     assert e.value.key == key and words in str(e.value), str(e.value)
 
 
-def test_a_scan_has_two_axes_and_its_plant_map_takes_their_signals(tmp_path):
+def test_a_scan_has_two_axes_and_each_run_its_own_signal_names(tmp_path):
     resolved = scenario.load(_write(tmp_path, SCAN.format(iters=1) + '[plant.map]\ny_r = "y_r"\n'))
-    assert resolved.axes.names == ("x", "y")
+    assert resolved.axes.names == ("x", "y") and resolved.plant.map["y_r"].name == "y_r"
     assert scenario.load(_write(tmp_path, '[run]\nname = "s"\n')).axes.names == ("x",)
+    with pytest.raises(ScenarioError) as e:         # one axis: the single-axis names only, as before
+        scenario.load(_write(tmp_path, '[run]\nname = "s"\n[plant.map]\ny_r = "y_r"\n'))
+    assert str(e.value).endswith("plant.map.y_r: unknown signal (expected x_r, u_ff, d, x, x_true or u)")
+    with pytest.raises(ScenarioError) as e:         # a scan: per-axis names, not the single-axis u_ff
+        scenario.load(_write(tmp_path, SCAN.format(iters=1) + '[plant.map]\nu_ff = "u_ff_x"\n'))
+    assert e.value.key == "plant.map.u_ff" and "u_ff_y" in str(e.value)
+    limits = SCAN.format(iters=1).replace("{lines = 4}", "{lines = 4, limits = {stroke_z = [0.0, 1.0]}}")
+    with pytest.raises(ScenarioError) as e:
+        scenario.load(_write(tmp_path, limits))
+    assert e.value.key == "trajectory.scan.limits" and "stroke_x" in str(e.value)
+
+
+SWAPPED = """[plant.map]
+x_r = "y_r"
+y_r = "x_r"
+x = "y"
+y = "x"
+x_true = "y_true"
+y_true = "x_true"
+"""
+
+
+def test_the_plant_map_connects_each_axis_to_the_variables_it_names(fmus, tmp_path):
+    """Our x mapped onto the FMU's y axis and back, on a stage whose y servo is off (controller_y = 3: the
+    axis does not follow its reference): the axis that fails is the one mapped onto the FMU's y. A stroke
+    limit the scan breaks is refused before anything runs."""
+    pid = SCAN.format(iters=1).replace("[trajectory]", "[plant.parameters]\ncontroller_y = 3\n[trajectory]") + \
+        '[[method]]\nname = "PID"\n'
+    errors = {}
+    for name, text in (("plain", pid), ("swapped", pid.replace("[trajectory]", SWAPPED + "[trajectory]"))):
+        r = _run(_write(tmp_path, text), "--out", name, cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        it = json.loads((tmp_path / name / "metrics.json").read_text())["methods"]["PID"]["iterations"][0]
+        errors[name] = {a: it["axes"][a]["e_rms"] for a in "xy"}
+    assert errors["plain"]["y"] > 10 * errors["plain"]["x"], errors
+    assert errors["swapped"]["x"] > 10 * errors["swapped"]["y"], errors
+    narrow = pid.replace("{lines = 4}", "{lines = 4, limits = {stroke_x = [-10.0, 50.0]}}")
+    r = _run(_write(tmp_path, narrow), "--out", "narrow", cwd=tmp_path)
+    assert r.returncode == 1 and "outside the stage's stroke_x = (-10.0, 50.0) um" in r.stderr, r.stderr
 
 
 def test_a_bad_scan_parameter_is_named_when_the_scan_is_made(fmus, tmp_path):
@@ -116,6 +155,35 @@ def test_per_axis_learning_lowers_both_axes_and_the_c_learner_fmu_matches_python
     for a, b in zip(its, m["RBFNN FMU"]["iterations"]):
         assert b["e_rms"] == pytest.approx(a["e_rms"], rel=1e-6)
     assert "contour e_rms [um]" in stdout and "e_rms y" in stdout
+
+
+def test_a_scans_reference_is_exported_per_axis_under_that_axiss_names(raster_run, tmp_path):
+    out, _ = raster_run
+    r = subprocess.run([sys.executable, "-m", "reflearn.cli", "export", str(out), "--reference", "csv", "--method",
+                        "RBFNN", "--axis", "y", "--out", str(tmp_path / "y.csv")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    got, kept = read_signals(tmp_path / "y.csv"), read_signals(out / "RBFNN" / "final_reference.csv")
+    assert list(got) == ["time", "y_r", "u_ff_y"]
+    assert np.allclose(got["y_r"], kept["y_r"], rtol=0, atol=1e-9) and not np.allclose(got["y_r"], kept["x_r"])
+    assert json.loads((tmp_path / "y.csv.json").read_text())["units"] == {"time": "s", "y_r": "um", "u_ff_y": "V"}
+
+
+def test_a_learner_fmus_state_file_is_one_per_axis():
+    from reflearn.per_axis import axis_options
+    assert axis_options({"state_file": "out/learned.state", "K": 0.04}, "y") == {"state_file": "out/learned_y.state",
+                                                                                 "K": 0.04}
+    assert axis_options({"K": 0.04}, "x") == {"K": 0.04}
+
+
+def test_validate_checks_each_axis_of_a_scan(fmus, tmp_path):
+    path = _write(tmp_path, SCAN.format(iters=1) + '[plant.map]\ny = "no_such_y"\n')
+    from reflearn.fmi import build as fmubuild
+    r = subprocess.run([sys.executable, "-m", "reflearn.cli", "validate", str(fmubuild.bundled_fmu("XYStage", 2)),
+                        "--scenario", str(path)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 1, r.stdout + r.stderr
+    x_part, y_part = r.stdout.split("== axis y")
+    assert "== axis x" in x_part and "Verdict: can be driven" in x_part
+    assert "no variable 'no_such_y'" in y_part and "cannot be driven" in y_part
 
 
 def test_the_report_has_the_xy_path_and_per_axis_columns(raster_run):

@@ -65,15 +65,12 @@ def test_the_contour_error_falls_over_trials_and_matches_reflearn_run(trials, tm
     over = SHORT + [f"run.iterations={TRIALS}", f'run.out="{tmp_path / "run"}"']
     root = run_scenario(scenario.load(run_file, over), file=run_file, quiet=True)
     want = [it["e_rms"] for it in json.loads((root / "metrics.json").read_text())["methods"]["RBFNN per axis"]["iterations"]]
-    with capsys.disabled():
-        print("\ncontour e_rms per trial / run iteration [um]:", ", ".join(f"{a:.5g}/{b:.5g}" for a, b in zip(got, want)))
-        print("per axis [um]:", {a: [f"{v:.4g}" for v in vs] for a, vs in per_axis.items()})
     assert len(got) == TRIALS
     assert all(b < a for a, b in zip(got, got[1:])), got
     assert got[-1] < got[0] / 10
     for a in ("x", "y"):
         assert per_axis[a][-1] < per_axis[a][0] / 5, (a, per_axis[a])
-    assert max(abs(a / b - 1) for a, b in zip(got, want)) < 0.05
+    assert max(abs(a / b - 1) for a, b in zip(got, want)) < 0.005      # measured: 0.21 %
     assert all(abs(info["offset_s"] - LATE * TS / 2) < 1e-12 and info["aligned_on"] == "target, target_y"
                for info in metrics["trials"])
 

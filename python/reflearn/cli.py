@@ -157,16 +157,34 @@ def _cmd_validate(args):
     except SystemExit as e:
         print(e, file=sys.stderr)
         return 2
+    axes = None
     if args.scenario:
         from . import scenario
         resolved = scenario.load(args.scenario)
+        axes = resolved.axes
         for sig, entry in resolved.plant.map.items():
             names.setdefault(sig, entry.name)
             if entry.scale is not None:
                 scales.setdefault(sig, entry.scale)
-    rep = validate(args.fmu, names, scales, timeout=args.timeout, step=args.step, identify=args.identify)
-    print(json.dumps(rep.to_json(), indent=2) if args.json else format_report(rep))
-    return 0 if rep.ok else 1
+    if axes is None or not axes.multi:
+        rep = validate(args.fmu, names, scales, timeout=args.timeout, step=args.step, identify=args.identify)
+        print(json.dumps(rep.to_json(), indent=2) if args.json else format_report(rep))
+        return 0 if rep.ok else 1
+    # a scan: each axis checked as the validator checks one (its signals as x_r, x, ...; the others at rest)
+    from .axes import axis_signals
+    single, reports = axis_signals("x", False), {}
+    for s in axes.signals:
+        roles = ("reference", "measured", "true", "feedforward", "disturbance", "voltage")
+        axis_names = {getattr(single, r): names.get(getattr(s, r), getattr(s, r)) for r in roles}
+        axis_scales = {getattr(single, r): scales[getattr(s, r)] for r in roles if getattr(s, r) in scales}
+        reports[s.axis] = validate(args.fmu, axis_names, axis_scales, timeout=args.timeout, step=args.step,
+                                   identify=args.identify)
+    if args.json:
+        print(json.dumps({"axes": {a: r.to_json() for a, r in reports.items()}}, indent=2))
+    else:
+        print("\n\n".join(f"== axis {a} (its signals as x_r, x, ...; the other axis at rest) ==\n{format_report(r)}"
+                          for a, r in reports.items()))
+    return 0 if all(r.ok for r in reports.values()) else 1
 
 
 def _cmd_bench(args):

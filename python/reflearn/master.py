@@ -60,7 +60,11 @@ class MethodRun:
         opts = method.learner_options
         if method.learner in MODEL_LEARNERS + ("ilc_cross",) and isinstance(opts.get("model"), str):
             if resolved.axes.multi:       # the identified coupled model (per axis: its diagonal channels)
-                ensure_coupled(opts["model"], resolved, plant)
+                try:
+                    ensure_coupled(opts["model"], resolved, plant, x_d)
+                except (OSError, ValueError, KeyError) as e:
+                    raise ScenarioError(file, "method.learner_options.model", f"method {method.name}: "
+                                        f"{opts['model']}: {e!s} (the folder of an identified coupled model)") from None
             else:
                 method = replace(method, learner_options={**opts, "model": ensure_identified(opts["model"], resolved,
                                                                                              plant)})

@@ -7,6 +7,8 @@ across the axes (learn.ilc_cross) uses the identified coupling instead.
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 from .axes import Axes
 from .roles import Command, IterationRecord
 
@@ -64,3 +66,13 @@ class PerAxisLearner:
             prefix = f"{name}."
             lrn.set_state({k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})
 
+
+
+def axis_options(options: dict, axis: str) -> dict:
+    """A learner's options for one axis of a scan: the same, but a learner FMU's state_file named per axis
+    (learned.state -> learned_x.state, learned_y.state): two learners writing one file would refuse each
+    other's state when it is read back."""
+    if not options.get("state_file"):
+        return dict(options)
+    path = Path(options["state_file"])
+    return {**options, "state_file": str(path.with_name(f"{path.stem}_{axis}{path.suffix}"))}

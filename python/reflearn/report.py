@@ -219,7 +219,7 @@ def write_report(root: str | Path) -> Path:
         n_max = max(len(metrics.methods[n].iterations) for n in methods)
         text += ["", "## Per iteration" + (" (contour error)" if axes else ""), "", "| method | " + " | ".join(str(j + 1) for j in range(n_max)) + " |"]
         text.append("|---" * (1 + n_max) + "|")
-        for key in ("e_rms", "e_max"):        # [um]; a scan's are the contour error's
+        for key in ("e_rms", "e_max") if axes else ("e_rms",):      # [um]; a scan's: the contour error's
             for name in methods:
                 text.append(f"| {name} {key} | " + " | ".join(_num(getattr(it, key)) for it in
                                                                metrics.methods[name].iterations) + " |")

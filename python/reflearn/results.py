@@ -4,7 +4,8 @@ results/<run>/
   scenario.json              the scenario as resolved (every default filled in)
   metrics.json               every metric of every finished iteration and method (RunMetrics below:
                              RunFolder.read_metrics / write_metrics)
-  <method>/iter_NNN.csv      per-sample signals (time, x_d, x_r, u_ff, x), fmpy.util.read_csv reads it
+  <method>/iter_NNN.csv      per-sample signals (time, x_d, x_r, u_ff, x; a scan's per axis: time, x_d,
+                             x_r, u_ff_x, x, y_d, y_r, u_ff_y, y), fmpy.util.read_csv reads it
                              (run.signals = "csv", the default), or
   <method>/iter_NNN.npz      the same columns as float64 arrays (run.signals = "npz": numpy.load with
                              allow_pickle=False; about 10x faster to write for long trajectories)
@@ -31,9 +32,6 @@ from pathlib import Path
 import numpy as np
 
 from .axes import SINGLE, Axes
-
-COLUMNS = ("time", "x_d", "x_r", "u_ff", "x")
-
 
 def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode())
@@ -363,7 +361,7 @@ class RunFolder:
         return self.method_dir(method) / f"iter_{j:03d}.csv"
 
     def write_iteration(self, method: str, j: int, t, x_d, x_r, u_ff, x, axes: Axes = SINGLE) -> Path:
-        """One iteration's signals: COLUMNS for one axis; for several, time and each axis's desired,
+        """One iteration's signals: time, x_d, x_r, u_ff, x for one axis; for several, time and each axis's desired,
         reference, feedforward and measured columns (x_d, x_r, u_ff_x, x, y_d, y_r, u_ff_y, y)."""
         u = np.zeros_like(x_r) if u_ff is None else u_ff
         columns = {"time": t, **axes.named_columns(desired=x_d, reference=x_r, feedforward=u, measured=x)}

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from .axes import SINGLE, XY, Axes, all_signal_names, axis_signals
+from .axes import SINGLE, XY, Axes, axis_signals
 
 
 class ScenarioError(ValueError):
@@ -238,12 +238,22 @@ class TrajectorySpec(_Spec):
     dt_max: float = key(0.05, doc="longest control-point spacing [s]", min=1e-3, max=10)
     file: str = key("", doc="CSV file with columns time and x_d (kind = 'csv')")
     scan: dict = key({}, doc="a scan's parameters (the fields of reflearn.scans' RasterSpec, LissajousSpec, "
-                     "SpiralSpec, Nurbs2DSpec; sample_time is the plant's step), e.g. {line_rate = 10, lines = 20}")
+                     "SpiralSpec, Nurbs2DSpec; sample_time is the plant's step), e.g. {line_rate = 10, lines = 20}; "
+                     "limits = {stroke_x, stroke_y [um], max_speed [um/s], max_accel [um/s2]}: the stage's, which "
+                     "the scan is checked against (default: the bundled XYStage's)")
 
     @property
     def axes(self) -> Axes:
         """x alone (nurbs, csv), or x and y (a scan)."""
         return XY if self.kind in SCAN_KINDS else SINGLE
+
+    def to_dict(self) -> dict:
+        """The table; `scan` only for a scan, so that a single-axis scenario's table, and with it its
+        digest (resume, sweeps), is what it was before scans existed."""
+        out = super().to_dict()
+        if self.kind not in SCAN_KINDS:
+            del out["scan"]
+        return out
 
 
 @section
@@ -467,12 +477,15 @@ def _check_range(file, key: str, value, low, high) -> None:
         raise ScenarioError(file, key, f"must be a finite number in [{low:.12g}, {high:.12g}], got {value!r}")
 
 
-def _check_map(file, table: dict) -> dict:
+def _check_map(file, table: dict, axes: Axes) -> dict:
     out = {}
+    known = axes.inputs() + axes.outputs()
     for sig, entry in table.items():
         key = f"plant.map.{sig}"
-        if sig not in all_signal_names():
-            raise ScenarioError(file, key, f"unknown signal (expected one of: {', '.join(all_signal_names())})")
+        if sig not in known:
+            listed = f"{', '.join(known[:-1])} or {known[-1]}" if not axes.multi else \
+                f"one of: {', '.join(known)}, the signals of a scan's axes {' and '.join(axes.names)}"
+            raise ScenarioError(file, key, f"unknown signal (expected {listed})")
         if isinstance(entry, str):
             out[sig] = {"name": entry}
         elif isinstance(entry, dict):
@@ -628,7 +641,8 @@ def _resolve(data: dict, file, base_dir: Path | None) -> dict:
         if "plant" not in data:          # a real stage: no plant FMU
             out["plant"] = None
     if out["plant"] is not None:
-        out["plant"]["map"] = _check_map(file, out["plant"]["map"])
+        axes = XY if out["trajectory"]["kind"] in SCAN_KINDS else SINGLE
+        out["plant"]["map"] = _check_map(file, out["plant"]["map"], axes)
         out["plant"]["parameters"] = _check_parameters(file, "plant.parameters.", out["plant"]["parameters"])
     out["dnn"]["open_loop_parameters"] = _check_parameters(file, "dnn.open_loop_parameters.",
                                                            out["dnn"]["open_loop_parameters"])
@@ -673,17 +687,22 @@ def _check_trajectory(file, traj: dict) -> None:
 
 def _check_scan(file, traj: dict) -> None:
     """trajectory.scan: the parameters of the scan kind (their values are checked when the scan is made)."""
-    from .scans import SCANS
+    from .scans import SCANS, ScanLimits
     if traj["kind"] not in SCAN_KINDS:
         if traj["scan"]:
             raise ScenarioError(file, "trajectory.scan", f"only for a scan (kind = {' or '.join(map(repr, SCAN_KINDS))})")
         return
     spec = SCANS[scan_name(traj["kind"])][0]
-    known = [f.name for f in fields(spec) if f.name != "sample_time"]
+    known = [f.name for f in fields(spec) if f.name != "sample_time"] + ["limits"]
     for name in traj["scan"]:
         if name not in known:
             raise ScenarioError(file, f"trajectory.scan.{name}", f"unknown parameter of a {traj['kind']} scan "
                                 f"(expected one of: {', '.join(known)})")
+    limits = traj["scan"].get("limits", {})
+    allowed = [f.name for f in fields(ScanLimits)]
+    if not isinstance(limits, dict) or set(limits) - set(allowed):
+        raise ScenarioError(file, "trajectory.scan.limits", f"expected a table of the stage's limits with keys "
+                            f"among {', '.join(allowed)} (defaults: the bundled XYStage's)")
 
 
 AXIS_GENERATORS = ("identity", "dnn")                      # generators of a scan: one per axis

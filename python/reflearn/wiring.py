@@ -25,7 +25,7 @@ from .learn.ilc_norm_optimal import NormOptimalIlcLearner
 from .learn.rbfnn import RbfnnLearner
 from .results import read_signals
 from .axes import SINGLE, Axes
-from .per_axis import PerAxisGenerator, PerAxisLearner
+from .per_axis import PerAxisGenerator, PerAxisLearner, axis_options
 from .roles import FmuGenerator, Generator, IdentityGenerator, Learner, NoLearner, Plant
 from . import scans
 from .scenario import (BUNDLED, MAX_CSV_BYTES, MAX_SAMPLES, MIN_SAMPLES, SCAN_KINDS, MethodSpec, PlantSpec, Scenario,
@@ -93,9 +93,11 @@ def make_trajectory(traj: TrajectorySpec, step: float, file="<scenario>") -> tup
     """x_d on the plant's sample grid: a NURBS curve, a checked CSV table (trajectories.resampled), or a
     scan of two axes ((N, 2), reflearn.scans, checked against its limits)."""
     if traj.kind in SCAN_KINDS:
-        params = {k: tuple(v) if isinstance(v, list) else v for k, v in traj.scan.items()}
+        tuples = lambda table: {k: tuple(v) if isinstance(v, list) else v for k, v in table.items()}
+        params = tuples({k: v for k, v in traj.scan.items() if k != "limits"})
         try:
-            t, xy = scans.scan(scan_name(traj.kind), sample_time=step, **params)
+            limits = scans.ScanLimits(**tuples(traj.scan.get("limits", {})))
+            t, xy = scans.scan(scan_name(traj.kind), limits, sample_time=step, **params)
         except (ValueError, TypeError) as e:
             raise ScenarioError(file, "trajectory.scan", str(e)) from None
         if not MIN_SAMPLES <= len(t) <= MAX_SAMPLES:
@@ -133,12 +135,12 @@ def ensure_identified(model: str, resolved: Scenario, plant: Plant) -> str:
     return str(path)
 
 
-def ensure_coupled(model: str, resolved: Scenario, plant: Plant) -> None:
+def ensure_coupled(model: str, resolved: Scenario, plant: Plant, x_d: np.ndarray) -> None:
     """`model` (the folder of an identified coupled model, ident.coupled), identified first on the scenario's
-    plant (its [identify] options, the trajectory's range) when missing."""
+    plant when missing: its [identify] options, over each axis's range of the scan x_d (N, axes)."""
     if not (Path(model) / COUPLED_FILE).exists():
-        traj = resolved.trajectory
-        identify_coupled(plant, resolved.axes, resolved.identify, traj.low, traj.high, traj.max_speed, model)
+        identify_coupled(plant, resolved.axes, resolved.identify, list(np.min(x_d, axis=0)),
+                         list(np.max(x_d, axis=0)), resolved.trajectory.max_speed, model)
 
 
 def make_generator(method: MethodSpec, resolved: Scenario, plant: Plant, file) -> tuple[Generator, StoredModel | None]:
@@ -184,7 +186,7 @@ def make_learner(method: MethodSpec, step: float, file, axes: Axes = SINGLE) -> 
     if kind == "ilc_cross":
         try:
             return CrossAxisIlcLearner(step, **method.learner_options)
-        except (TypeError, ValueError, OSError) as e:
+        except (TypeError, ValueError, OSError, KeyError) as e:
             raise ScenarioError(file, "method.learner_options", f"method {method.name}: {e}") from None
     if axes.multi and kind in MODEL_LEARNERS:      # each axis with its own channel of the coupled model
         try:
@@ -196,7 +198,8 @@ def make_learner(method: MethodSpec, step: float, file, axes: Axes = SINGLE) -> 
                                                                                     "model": m}), step, file)
                                      for m in diagonal])
     if axes.multi:
-        return PerAxisLearner(axes, [_axis_learner(method, step, file) for _ in axes.names])
+        return PerAxisLearner(axes, [_axis_learner(replace(method, learner_options=axis_options(
+            method.learner_options, a)), step, file) for a in axes.names])
     return _axis_learner(method, step, file)
 
 

@@ -15,14 +15,7 @@ def collect(plant, seeds, duration: float, log=print, drive: str = "x_r") -> dic
     drive = "x_r": the closed loop with x_r = x_d (Offline-DNN data); drive = "u_ff": an open
     loop driven by a voltage trajectory (Forward-DNN data; 0-60 um maps to 0-60 V at the
     stage's 1 um/V static gain). The targets (key "x_r" either way) are what was fed in."""
-    xs, targets = [], []
-    for i, seed in enumerate(seeds, 1):
-        t, signal_in = training_trajectory(seed, duration, plant.step)
-        inputs = {drive: signal_in} if drive == "x_r" else {"x_r": np.zeros_like(signal_in), drive: signal_in}
-        xs.append(plant.simulate(inputs)["x"])
-        targets.append(signal_in)
-        log(f"  collected run {i}/{len(seeds)} (NURBS seed {seed}, {len(t)} samples, driving {drive})")
-    return {"x": xs, "x_r": targets}
+    return collect_axes(plant, SINGLE, seeds, duration, log, drive)[0]
 
 
 def data_hash(data: dict) -> str:
@@ -51,16 +44,19 @@ def training_trajectory(seed, duration: float, sample_time: float, axes=SINGLE) 
     return random_nurbs_2d(Nurbs2DSpec(seed=int(seed), duration=duration, sample_time=sample_time, **SCAN_TRAINING))
 
 
-def collect_axes(plant, axes, seeds, duration: float, log=print) -> list[dict]:
-    """Run a multi-axis `plant` in closed loop on 2-D NURBS trajectories (x_r = x_d on every axis at
-    once, reflearn.scans.random_nurbs_2d with SCAN_TRAINING) and record each axis; one collect()-style
-    table per axis."""
+def collect_axes(plant, axes, seeds, duration: float, log=print, drive: str = "x_r") -> list[dict]:
+    """collect() on every axis of `plant` at once: the training trajectories of `axes` (training_trajectory:
+    for a scan the 2-D NURBS, x_r = x_d on every axis) fed to each axis's `drive`; one {"x", "x_r"} table
+    per axis."""
     out = [{"x": [], "x_r": []} for _ in axes.names]
     for i, seed in enumerate(seeds, 1):
-        t, xy = training_trajectory(seed, duration, plant.step, axes)
-        measured = plant.simulate(axes.named_columns(reference=xy))
+        t, signal_in = training_trajectory(seed, duration, plant.step, axes)
+        inputs = axes.named_columns(reference=signal_in) if drive == "x_r" else \
+            {**axes.named_columns(reference=np.zeros_like(signal_in)), **axes.named_columns(feedforward=signal_in)}
+        measured = plant.simulate(inputs)
         for k, s in enumerate(axes.signals):
             out[k]["x"].append(measured[s.measured])
-            out[k]["x_r"].append(xy[:, k])
-        log(f"  collected run {i}/{len(seeds)} (2-D NURBS seed {seed}, {len(t)} samples, all axes)")
+            out[k]["x_r"].append(axes.column(signal_in, k))
+        what = f"NURBS seed {seed}" if not axes.multi else f"2-D NURBS seed {seed}, every axis"
+        log(f"  collected run {i}/{len(seeds)} ({what}, {len(t)} samples, driving {drive})")
     return out

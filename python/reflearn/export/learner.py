@@ -11,6 +11,7 @@ connection), or by setting `scale` in the host.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,6 +20,7 @@ import numpy as np
 from ..fmi import build as fmubuild
 from ..fmi.description import DescriptionError, editor
 from ..learn.fmu_learner import METHODS, table_bytes
+from ..per_axis import axis_options
 from ..results import safe_name
 from ..scenario import MethodSpec, Scenario
 from .reference import ExportError, Kept, load_reference, read_run_metrics, read_scenario
@@ -107,7 +109,10 @@ def learner_task(run_dir, method: str | None = None, axis: str | None = None) ->
     start = load_reference(run_dir, 1, method, axis)
     if start.x_d is None:
         raise ExportError(f"{start.source}: no column 'x_d' (the task the learner repeats)")
-    params = learner_parameters(learners[method], start.step, len(start.t))
+    spec = learners[method]
+    if start.axis:          # a scan's axis: its own state_file (per_axis.axis_options, as the run's learners)
+        spec = dataclasses.replace(spec, learner_options=axis_options(spec.learner_options, start.axis))
+    params = learner_parameters(spec, start.step, len(start.t))
     if params.get("method") == 2 and np.any(start.u_ff != 0):
         raise ExportError(f"{start.source}: the learner FMU's u_ff form starts from u_ff = 0")
     iterations = len(read_run_metrics(run_dir).methods[method].iterations)

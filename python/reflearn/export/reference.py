@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..axes import AxisSignals
+from ..axes import AxisSignals, axis_signals
 from ..fmi import build as fmubuild
 from ..fmi.description import editor
 from ..master import noise_seed_for
@@ -212,34 +212,45 @@ def provenance(kept: Kept) -> dict:
     return {k: v for k, v in out.items() if v is not None}
 
 
-def csv_text(kept: Kept) -> str:
-    lines = ["time,x_r,u_ff"]
+def signal_names(kept: Kept) -> tuple[str, str]:
+    """The names of the exported reference and feedforward: x_r, u_ff; a scan's axis's own (y_r, u_ff_y),
+    the plant's input names, so that a table fed by name drives that axis."""
+    if not kept.axis:
+        return "x_r", "u_ff"
+    s = axis_signals(kept.axis, True)
+    return s.reference, s.feedforward
+
+
+def csv_text(kept: Kept, names: tuple[str, str] = ("x_r", "u_ff")) -> str:
+    lines = [f"time,{names[0]},{names[1]}"]
     lines += [f"{a!r},{b!r},{c!r}" for a, b, c in zip(kept.t.tolist(), kept.x_r.tolist(), kept.u_ff.tolist())]
     return "\n".join(lines) + "\n"
 
 
 def write_csv(kept: Kept, out: Path) -> Path:
-    """time,x_r,u_ff (the plant's input names; units s, um, V), rows with 17 significant digits
+    """time,x_r,u_ff (the plant's input names, a scan's axis's: time,y_r,u_ff_y; units s, um, V), rows with 17 significant digits
     (exact float64): fmpy.util.read_csv and `fmpy simulate --input-file` read it as it is.
     Units and provenance go beside it, in OUT.json."""
     out = Path(out)
-    atomic_write_text(out, csv_text(kept))
+    r, u = names = signal_names(kept)
+    atomic_write_text(out, csv_text(kept, names))
     write_json(out.with_name(out.name + ".json"),
-               {"units": UNITS, "run": str(kept.run_dir), **provenance(kept),
+               {"units": {"time": "s", r: "um", u: "V"}, "run": str(kept.run_dir), **provenance(kept),
                 "hold": "sample and hold: row k from t_k to t_k+1"})
     return out
 
 
 def write_mat(kept: Kept, out: Path) -> Path:
-    """MATLAB: column vectors time [s], x_r [um], u_ff [V]; Ts [s]; `reference` = [time x_r u_ff]
+    """MATLAB: column vectors time [s], x_r [um], u_ff [V] (a scan's axis y: y_r, u_ff_y); Ts [s]; `reference` = [time x_r u_ff]
     for a From Workspace block; `units` and `info` structs saying what is what (`info` also holds
     what reproduces the run: plant FMU and sha256, plant_parameters, noise_seed)."""
     from scipy.io import savemat
     col = lambda a: np.asarray(a, dtype=float).reshape(-1, 1)
+    r, u = signal_names(kept)
     data = {
-        "time": col(kept.t), "x_r": col(kept.x_r), "u_ff": col(kept.u_ff), "Ts": float(kept.step),
+        "time": col(kept.t), r: col(kept.x_r), u: col(kept.u_ff), "Ts": float(kept.step),
         "reference": np.column_stack([kept.t, kept.x_r, kept.u_ff]).astype(float),
-        "units": {"time": "s", "x_r": "um", "u_ff": "V", "Ts": "s", "reference": "[s, um, V]"},
+        "units": {"time": "s", r: "um", u: "V", "Ts": "s", "reference": "[s, um, V]"},
         "info": {"run": kept.run_dir.name, **provenance(kept),
                  "hold": "sample and hold: x_r(t) = x_r(k) for t_k <= t < t_k+1"},
     }

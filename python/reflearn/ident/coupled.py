@@ -145,7 +145,3 @@ def identify_coupled(plant, axes: Axes, opts, low, high, max_speed, out: str | P
         to_dict = getattr(opts, "to_dict", None)
         coupled.save(out, frfs, to_dict() if to_dict else dict(vars(opts)))
     return coupled
-
-
-def load_coupled(path: str | Path) -> CoupledModel:
-    return CoupledModel.load(path)

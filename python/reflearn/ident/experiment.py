@@ -29,16 +29,16 @@ def excitation(n: int, step: float, rms: float, cutoff: float, seed: int) -> np.
 
 
 def identify_channel(plant, base: dict, channel: str, probe: np.ndarray, opts,
-                     known: FirModel | None = None, output: str = "x") -> tuple[FirModel, dict]:
-    """One run with `probe` added to input `channel`; FIR model and measured FRF of channel -> `output`
+                     known: FirModel | None = None) -> tuple[FirModel, dict]:
+    """One run with `probe` added to input `channel`; FIR model and measured FRF of channel -> x
     (opts: the scenario's [identify], its n_taps and gamma).
-    `known`: the model of the x_r channel, whose response to base["x_r"] is taken off the output first."""
+    `known`: the model of the x_r channel, whose response to base["x_r"] is taken off x first."""
     inputs = {k: np.array(v, float) for k, v in base.items()}
     inputs[channel] = inputs.get(channel, np.zeros_like(probe)) + probe
-    x = plant.simulate(inputs)[output]
+    x = plant.simulate(inputs)["x"]
     if known is not None:
         x = x - known.predict(inputs["x_r"])
-    return fit_channel(inputs[channel], x, probe, plant.step, opts, channel, output)
+    return fit_channel(inputs[channel], x, probe, plant.step, opts, channel)
 
 
 def fit_channel(u: np.ndarray, x: np.ndarray, probe: np.ndarray, step: float, opts, channel: str,

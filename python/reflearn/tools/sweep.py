@@ -72,7 +72,7 @@ from .. import scenario
 from ..report import save_figure as _save
 from ..results import RunMetrics, atomic_output, atomic_write_text, read_metrics, write_json
 from ..scenario import ScenarioError
-from ..dnn.store import ensure_model, model_key
+from ..dnn.store import ensure_axis_models, ensure_model, model_key
 from ..fmi import build as fmubuild
 from ..master import run_scenario
 from ..wiring import make_plant, open_loop_plant
@@ -239,9 +239,16 @@ def prepare(scenario_path: str, base: list[str]) -> list[str]:
         if method.generator not in ("dnn", "forward_dnn") or not method.model:
             continue
         kind = "inverse" if method.generator == "dnn" else "forward"
-        plant = make_plant(resolved.plant, method.parameters, file=scenario_path)
+        plant = make_plant(resolved.plant, method.parameters, file=scenario_path, axes=resolved.axes)
         if kind == "forward":
             plant = open_loop_plant(resolved, plant, scenario_path)
+        if resolved.axes.multi:         # a scan: a model per axis in method.model/x, /y (found or trained)
+            missing = any(not (Path(method.model) / a / "model.json").exists() for a in resolved.axes.names)
+            ensure_axis_models(resolved, method, plant, resolved.axes, log=lambda *_: None)
+            if missing:
+                notes.append(f"trained {method.model} (a model per axis) on the unswept scenario")
+            plant.close()
+            continue
         meta = Path(method.model) / "model.json"
         if not meta.exists():
             ensure_model(resolved, method, plant, kind=kind, log=lambda *_: None)
