@@ -59,7 +59,7 @@ def test_a_scan_has_two_axes_and_each_run_its_own_signal_names(tmp_path):
     assert scenario.load(_write(tmp_path, '[run]\nname = "s"\n')).axes.names == ("x",)
     with pytest.raises(ScenarioError) as e:         # one axis: the single-axis names only, as before
         scenario.load(_write(tmp_path, '[run]\nname = "s"\n[plant.map]\ny_r = "y_r"\n'))
-    assert str(e.value).endswith("plant.map.y_r: unknown signal (expected x_r, u_ff, d, x, x_true or u)")
+    assert str(e.value).endswith("plant.map.y_r: unknown signal (expected x_r, x, u_ff, d, x_true or u)")
     with pytest.raises(ScenarioError) as e:         # a scan: per-axis names, not the single-axis u_ff
         scenario.load(_write(tmp_path, SCAN.format(iters=1) + '[plant.map]\nu_ff = "u_ff_x"\n'))
     assert e.value.key == "plant.map.u_ff" and "u_ff_y" in str(e.value)

@@ -483,7 +483,7 @@ def _check_map(file, table: dict, axes: Axes) -> dict:
     for sig, entry in table.items():
         key = f"plant.map.{sig}"
         if sig not in known:
-            listed = f"{', '.join(known[:-1])} or {known[-1]}" if not axes.multi else \
+            listed = "x_r, x, u_ff, d, x_true or u" if not axes.multi else \
                 f"one of: {', '.join(known)}, the signals of a scan's axes {' and '.join(axes.names)}"
             raise ScenarioError(file, key, f"unknown signal (expected {listed})")
         if isinstance(entry, str):
