@@ -312,3 +312,20 @@ def test_one_exported_learner_fmu_per_axis_learns_the_scan_in_the_hosts_loop(ras
     for s in [plant] + [lrn for lrn, _ in learners.values()]:
         s.terminate()
         s.freeInstance()
+
+
+@pytest.mark.parametrize("kind", ["lissajous", "spiral"])
+def test_a_scan_that_starts_away_from_the_stage_moves_there_first(kind):
+    """A run's scan starts at rest where the stage rests (0, 0): the Lissajous (on its centre line) and the
+    spiral (at its centre) get a smooth approach, within a quarter of the limits; the raster starts there."""
+    from reflearn import scans
+    t, xy = scans.scan(kind, sample_time=1e-4)
+    _, pattern = getattr(scans, kind)()
+    assert np.array_equal(xy[0], [0.0, 0.0]) and np.max(np.abs(pattern[0])) > 10
+    assert np.array_equal(xy[-len(pattern):], pattern)           # the pattern itself, after the approach
+    move = xy[:len(xy) - len(pattern) + 1]
+    speed = np.max(np.abs(np.diff(move, axis=0))) / 1e-4
+    assert 0 < speed <= scans.APPROACH_SHARE * scans.ScanLimits().max_speed * 1.001
+    assert np.max(np.abs(np.diff(move, 2, axis=0))) / 1e-8 <= scans.APPROACH_SHARE * scans.ScanLimits().max_accel * 1.01
+    t0, raster = scans.scan("raster", sample_time=1e-4)
+    assert np.array_equal(raster, scans.raster()[1])

@@ -4,6 +4,8 @@ Each returns (t, xy): the sample times and an (N, 2) array of the desired x and 
 ending at rest (constant for `rest` seconds at each end), after checking its parameters against the
 stage's ScanLimits (stroke per axis, speed and acceleration per axis): a ValueError names the
 parameter that breaks a limit. The samples are checked once more against the limits at the end.
+`scan(kind, ...)`, what a run uses, also starts each at the stage's rest position (0, 0): a pattern
+that starts elsewhere gets a smooth approach move first (`approach`).
 
 - raster: the fast axis x runs lines at `line_rate` (one line = trace and retrace, as in scanning probe
   microscopy), `lines` of them over x_range, at constant speed between turn-arounds; each turn-around is
@@ -328,9 +330,11 @@ SCANS = {"raster": (RasterSpec, raster), "lissajous": (LissajousSpec, lissajous)
          "nurbs": (Nurbs2DSpec, random_nurbs_2d)}
 
 
-def scan(kind: str, limits: ScanLimits | None = None, **params):
-    """(t, xy) of the scan `kind` (raster, lissajous, spiral, nurbs) with its spec's fields as keywords;
-    ValueError names an unknown kind or parameter."""
+def scan(kind: str, limits: ScanLimits | None = None, origin: tuple = (0.0, 0.0), **params):
+    """(t, xy) of the scan `kind` (raster, lissajous, spiral, nurbs) with its spec's fields as keywords,
+    starting at rest at `origin` (where the stage rests before a run: 0 um on each axis, as a single-axis
+    NURBS starts): a scan whose pattern starts elsewhere (a Lissajous on its centre line, a spiral at
+    its centre) first moves there (approach()). ValueError names an unknown kind or parameter."""
     if kind not in SCANS:
         raise ValueError(f"scan kind {kind!r}: expected one of {', '.join(SCANS)}")
     spec_cls, fn = SCANS[kind]
@@ -338,4 +342,30 @@ def scan(kind: str, limits: ScanLimits | None = None, **params):
     unknown = sorted(set(params) - known)
     if unknown:
         raise ValueError(f"{kind}: unknown parameter {unknown[0]!r} (known: {', '.join(sorted(known))})")
-    return fn(spec_cls(**params), limits or ScanLimits())
+    spec, limits = spec_cls(**params), limits or ScanLimits()
+    return approach(kind, *fn(spec, limits), origin, spec.rest, limits)
+
+
+APPROACH_SHARE = 0.25      # an approach uses at most this share of the stage's speed and acceleration limits
+
+
+def approach(kind: str, t: np.ndarray, xy: np.ndarray, origin: tuple, rest: float, limits: ScanLimits):
+    """(t, xy) with a move from rest at `origin` to xy's first point put before it (nothing when it starts
+    there): `rest` at the origin, then a minimum-jerk move (10 s^3 - 15 s^4 + 6 s^5: velocity and
+    acceleration 0 at both ends, peaks 1.875 D / T and 5.77 D / T^2) lasting what APPROACH_SHARE of the
+    limits allows, at least 20 ms."""
+    dist = float(np.max(np.abs(xy[0] - np.asarray(origin, float))))
+    if dist < 1e-9:
+        return t, xy
+    dt = float(t[1] - t[0])
+    duration = max(0.02, 1.875 * dist / (APPROACH_SHARE * limits.max_speed),
+                   math.sqrt(5.7735 * dist / (APPROACH_SHARE * limits.max_accel)))
+    n_rest, n_move = int(round(rest / dt)), int(math.ceil(duration / dt))
+    s = np.arange(1, n_move + 1) / n_move
+    shape = 10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5
+    start = np.asarray(origin, float)
+    lead = np.vstack([np.tile(start, (n_rest, 1)), start + np.outer(shape, xy[0] - start)])
+    out = np.vstack([lead, xy[1:]])
+    t_out = np.arange(len(out)) * dt
+    check_limits(kind, t_out, out, limits, "the approach from the stage's rest position to the scan's start")
+    return t_out, out
