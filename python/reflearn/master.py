@@ -40,6 +40,8 @@ class Progress:
 
     def update(self, j: int, m: dict, seconds: float):
         msg = f"e_rms={m['e_rms']:.4g} um e_max={m['e_max']:.4g} um"
+        if "axes" in m:         # a scan: the contour error's, then each axis's e_rms
+            msg = "contour " + msg + " (" + ", ".join(f"{a} {ma['e_rms']:.4g}" for a, ma in m["axes"].items()) + ")"
         if self.bar:
             self.bar.set_postfix_str(msg)
             self.bar.update(1)
