@@ -63,10 +63,14 @@ def test_a_scan_has_two_axes_and_each_run_its_own_signal_names(tmp_path):
     with pytest.raises(ScenarioError) as e:         # a scan: per-axis names, not the single-axis u_ff
         scenario.load(_write(tmp_path, SCAN.format(iters=1) + '[plant.map]\nu_ff = "u_ff_x"\n'))
     assert e.value.key == "plant.map.u_ff" and "u_ff_y" in str(e.value)
-    limits = SCAN.format(iters=1).replace("{lines = 4}", "{lines = 4, limits = {stroke_z = [0.0, 1.0]}}")
-    with pytest.raises(ScenarioError) as e:
-        scenario.load(_write(tmp_path, limits))
-    assert e.value.key == "trajectory.scan.limits" and "stroke_x" in str(e.value)
+    for scan, key, words in (("limits = {stroke_z = [0.0, 1.0]}", "trajectory.scan.limits", "stroke_x"),
+                             ("limits = {stroke_x = [0.0]}", "trajectory.scan.limits.stroke_x", "two finite numbers"),
+                             ("limits = {stroke_x = [5.0, 1.0]}", "trajectory.scan.limits.stroke_x", "low < high"),
+                             ("limits = {max_speed = -1.0}", "trajectory.scan.limits.max_speed", "> 0"),
+                             ("rest_position = [1.0]", "trajectory.scan.rest_position", "two finite numbers")):
+        with pytest.raises(ScenarioError) as e:
+            scenario.load(_write(tmp_path, SCAN.format(iters=1).replace("{lines = 4}", f"{{lines = 4, {scan}}}")))
+        assert e.value.key == key and words in str(e.value), str(e.value)
 
 
 SWAPPED = """[plant.map]
@@ -119,6 +123,7 @@ learner = "rbfnn"
 [[method]]
 name = "RBFNN FMU"
 learner = "fmu"
+learner_options = { state_file = "learned.state" }
 """
     r = _run(_write(root, text), "--out", "out", cwd=root)
     assert r.returncode == 0, r.stderr
@@ -168,11 +173,21 @@ def test_a_scans_reference_is_exported_per_axis_under_that_axiss_names(raster_ru
     assert json.loads((tmp_path / "y.csv.json").read_text())["units"] == {"time": "s", "y_r": "um", "u_ff_y": "V"}
 
 
-def test_a_learner_fmus_state_file_is_one_per_axis():
-    from reflearn.per_axis import axis_options
-    assert axis_options({"state_file": "out/learned.state", "K": 0.04}, "y") == {"state_file": "out/learned_y.state",
-                                                                                 "K": 0.04}
-    assert axis_options({"K": 0.04}, "x") == {"K": 0.04}
+def test_a_learner_fmus_state_file_is_one_per_axis(raster_run, tmp_path):
+    """Two learners writing one state file would refuse each other's state: each axis's FMU has its own,
+    in the run (the learners the master makes) and in the exported FMUs."""
+    import zipfile
+    from reflearn.wiring import make_learner
+    out, _ = raster_run
+    resolved = scenario.Scenario.from_dict(json.loads((out / "scenario.json").read_text()))
+    learner = make_learner(resolved.method("RBFNN FMU"), 1e-4, "s.toml", resolved.axes)
+    assert [lrn.params["state_file"] for lrn in learner.learners] == ["learned_x.state", "learned_y.state"]
+    for a in "xy":
+        r = subprocess.run([sys.executable, "-m", "reflearn.cli", "export", str(out), "--learner", "--method",
+                            "RBFNN FMU", "--axis", a, "--out", str(tmp_path / f"{a}.fmu")], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        with zipfile.ZipFile(tmp_path / f"{a}.fmu") as z:
+            assert f'start="learned_{a}.state"' in z.read("modelDescription.xml").decode()
 
 
 def test_validate_checks_each_axis_of_a_scan(fmus, tmp_path):
@@ -184,6 +199,11 @@ def test_validate_checks_each_axis_of_a_scan(fmus, tmp_path):
     x_part, y_part = r.stdout.split("== axis y")
     assert "== axis x" in x_part and "Verdict: can be driven" in x_part
     assert "no variable 'no_such_y'" in y_part and "cannot be driven" in y_part
+    assert "fix: map it with --map y=NAME" in y_part and "--map x=" not in y_part       # in axis y's names
+    js = subprocess.run([sys.executable, "-m", "reflearn.cli", "validate", str(fmubuild.bundled_fmu("XYStage", 2)),
+                         "--scenario", str(path), "--json"], capture_output=True, text=True, timeout=600)
+    data = json.loads(js.stdout)
+    assert data["driveable"] is False and data["axes"]["x"]["driveable"] and not data["axes"]["y"]["driveable"]
 
 
 def test_the_report_has_the_xy_path_and_per_axis_columns(raster_run):
@@ -329,3 +349,28 @@ def test_a_scan_that_starts_away_from_the_stage_moves_there_first(kind):
     assert np.max(np.abs(np.diff(move, 2, axis=0))) / 1e-8 <= scans.APPROACH_SHARE * scans.ScanLimits().max_accel * 1.01
     t0, raster = scans.scan("raster", sample_time=1e-4)
     assert np.array_equal(raster, scans.raster()[1])
+    _, away = scans.scan("raster", x_range=(10.0, 60.0))             # a raster away from the rest position too
+    assert np.array_equal(away[0], [0.0, 0.0]) and len(away) > len(scans.raster(scans.RasterSpec(x_range=(10.0, 60.0)))[1])
+    narrow = scans.ScanLimits(stroke_x=(5.0, 110.0))
+    with pytest.raises(ValueError, match="rest position x = 0 um, where the scan starts, is outside stroke_x"):
+        scans.scan(kind, narrow, x_range=(10.0, 60.0)) if kind == "lissajous" else scans.scan(
+            kind, narrow, center=(40.0, 40.0))
+    start = scans.scan(kind, narrow, (5.0, 0.0), **({"x_range": (10.0, 60.0)} if kind == "lissajous" else
+                                                     {"center": (40.0, 40.0)}))[1][0]
+    assert np.array_equal(start, [5.0, 0.0])
+
+
+def test_a_resume_of_a_run_whose_trajectory_samples_changed_is_refused(tmp_path):
+    """The same scenario can make other samples in another version (a scan's approach): the run's identity
+    holds their sha256; a run folder written before it existed is still resumed."""
+    from reflearn import checkpoint
+    from reflearn.results import RunFolder
+    resolved = scenario.load(_write(tmp_path, SCAN.format(iters=1)))
+    folder = RunFolder(tmp_path / "run")
+    checkpoint.write_identity(folder, checkpoint.run_identity(resolved, [], np.zeros((5, 2))))
+    checkpoint.check_identity(folder, checkpoint.run_identity(resolved, [], np.zeros((5, 2))), "s.toml")
+    with pytest.raises(ScenarioError) as e:
+        checkpoint.check_identity(folder, checkpoint.run_identity(resolved, [], np.ones((5, 2))), "s.toml")
+    assert e.value.key == "--resume" and "trajectory's samples changed" in str(e.value)
+    checkpoint.write_identity(folder, checkpoint.run_identity(resolved, []))      # older: no trajectory_sha256
+    checkpoint.check_identity(folder, checkpoint.run_identity(resolved, [], np.ones((5, 2))), "s.toml")

@@ -38,11 +38,16 @@ def _flatten(d: dict, prefix="") -> dict:
     return out
 
 
-def run_identity(resolved: Scenario, fmus: list[Path]) -> dict:
+def run_identity(resolved: Scenario, fmus: list[Path], x_d: np.ndarray | None = None) -> dict:
+    """What a resumed run must share with the interrupted one: the scenario (its output folder aside), each
+    FMU's bytes and the desired trajectory's samples (a scan made by another version of reflearn.scans)."""
     scen = resolved.to_dict()
     scen["run"].pop("out", None)
-    return {"scenario": scen, "fmu_sha256": {str(p.name): hashlib.sha256(Path(p).read_bytes()).hexdigest()
-                                             for p in fmus}}
+    out = {"scenario": scen, "fmu_sha256": {str(p.name): hashlib.sha256(Path(p).read_bytes()).hexdigest()
+                                            for p in fmus}}
+    if x_d is not None:
+        out["trajectory_sha256"] = hashlib.sha256(np.ascontiguousarray(x_d, float).tobytes()).hexdigest()
+    return out
 
 
 def write_identity(folder: RunFolder, identity: dict) -> None:
@@ -63,6 +68,9 @@ def check_identity(folder: RunFolder, identity: dict, file) -> None:
     changed = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
     if changed:
         raise ScenarioError(file, "--resume", "the scenario changed since the run started: " + ", ".join(changed))
+    if "trajectory_sha256" in old and old["trajectory_sha256"] != new.get("trajectory_sha256"):
+        raise ScenarioError(file, "--resume", "the desired trajectory's samples changed since the run started "
+                            "(the same scenario made by another version of reflearn)")
     if old["fmu_sha256"] != new["fmu_sha256"]:
         names = sorted(k for k in set(old["fmu_sha256"]) | set(new["fmu_sha256"])
                        if old["fmu_sha256"].get(k) != new["fmu_sha256"].get(k))

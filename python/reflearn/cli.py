@@ -161,6 +161,9 @@ def _cmd_validate(args):
     if args.scenario:
         from . import scenario
         resolved = scenario.load(args.scenario)
+        if resolved.plant is None:
+            raise scenario.ScenarioError(args.scenario, "plant", "validate checks a plant FMU with the scenario's "
+                                         "[plant.map]; this scenario drives a real stage ([trial]) and has none")
         axes = resolved.axes
         for sig, entry in resolved.plant.map.items():
             names.setdefault(sig, entry.name)
@@ -170,21 +173,27 @@ def _cmd_validate(args):
         rep = validate(args.fmu, names, scales, timeout=args.timeout, step=args.step, identify=args.identify)
         print(json.dumps(rep.to_json(), indent=2) if args.json else format_report(rep))
         return 0 if rep.ok else 1
-    # a scan: each axis checked as the validator checks one (its signals as x_r, x, ...; the others at rest)
+    # a scan: each axis checked as the validator checks one (its signals as x_r, x, ...; the others at rest),
+    # reported in that axis's names
+    from dataclasses import fields
     from .axes import axis_signals
+    from .tools.validate import for_axis
     single, reports = axis_signals("x", False), {}
+    roles = [f.name for f in fields(single) if f.name != "axis"]
     for s in axes.signals:
-        roles = ("reference", "measured", "true", "feedforward", "disturbance", "voltage")
         axis_names = {getattr(single, r): names.get(getattr(s, r), getattr(s, r)) for r in roles}
         axis_scales = {getattr(single, r): scales[getattr(s, r)] for r in roles if getattr(s, r) in scales}
-        reports[s.axis] = validate(args.fmu, axis_names, axis_scales, timeout=args.timeout, step=args.step,
-                                   identify=args.identify)
+        reports[s.axis] = for_axis(validate(args.fmu, axis_names, axis_scales, timeout=args.timeout, step=args.step,
+                                            identify=args.identify), s)
+    ok = all(r.ok for r in reports.values())
     if args.json:
-        print(json.dumps({"axes": {a: r.to_json() for a, r in reports.items()}}, indent=2))
+        print(json.dumps({"fmu": args.fmu, "driveable": ok, "axes": {a: r.to_json() for a, r in reports.items()}},
+                         indent=2))
     else:
-        print("\n\n".join(f"== axis {a} (its signals as x_r, x, ...; the other axis at rest) ==\n{format_report(r)}"
-                          for a, r in reports.items()))
-    return 0 if all(r.ok for r in reports.values()) else 1
+        print("\n\n".join(f"== axis {a} (the other axis at rest) ==\n{format_report(r)}" for a, r in reports.items()))
+        if ok:
+            print(f"\n{args.scenario} can drive it: each axis's [plant.map] lines above are the map of its axis.")
+    return 0 if ok else 1
 
 
 def _cmd_bench(args):

@@ -283,15 +283,15 @@ def run_scenario(resolved: Scenario, file="<scenario>", quiet=False, resume=Fals
 
 
 def _run_methods(resolved: Scenario, folder: RunFolder, base_plant: Plant, file, quiet: bool, resume: bool) -> None:
+    t, x_d = make_trajectory(resolved.trajectory, base_plant.step, file)
     identity = checkpoint.run_identity(resolved, [base_plant.path] + [
-        Path(m.generator_fmu) for m in resolved.methods if m.generator == "fmu"])
+        Path(m.generator_fmu) for m in resolved.methods if m.generator == "fmu"], x_d)
     saved = {}
     if resume:
         checkpoint.check_identity(folder, identity, file)
         saved = {m.name: checkpoint.load(folder, m.name) for m in resolved.methods}
         for stale in folder.root.rglob(".*.tmp"):     # writes cut short by the interruption
             stale.unlink(missing_ok=True)
-    t, x_d = make_trajectory(resolved.trajectory, base_plant.step, file)
     if not resume:
         checkpoint.write_identity(folder, identity)
     write_json(folder.root / "scenario.json", resolved.to_dict())

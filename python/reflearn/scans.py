@@ -235,7 +235,8 @@ def raster(spec: RasterSpec = RasterSpec(), limits: ScanLimits = ScanLimits()):
 
 
 def raster_lines(spec: RasterSpec = RasterSpec()) -> np.ndarray:
-    """Start times of the lines' traces [s] (at x_range[0] + the turn-around's reach, moving at full speed)."""
+    """Start times of the lines' traces [s] (at x_range[0] + the turn-around's reach, moving at full speed) in
+    raster()'s samples; scan()'s are later by its approach where the raster does not start at rest_position."""
     v, tau, t_lin = _raster_timing(spec, ScanLimits(stroke_x=spec.x_range, stroke_y=spec.y_range,
                                                     max_speed=math.inf, max_accel=math.inf))
     return spec.rest + 2 * tau / math.pi + np.arange(spec.lines) * 2 * (t_lin + tau)
@@ -332,9 +333,10 @@ SCANS = {"raster": (RasterSpec, raster), "lissajous": (LissajousSpec, lissajous)
 
 def scan(kind: str, limits: ScanLimits | None = None, origin: tuple = (0.0, 0.0), **params):
     """(t, xy) of the scan `kind` (raster, lissajous, spiral, nurbs) with its spec's fields as keywords,
-    starting at rest at `origin` (where the stage rests before a run: 0 um on each axis, as a single-axis
-    NURBS starts): a scan whose pattern starts elsewhere (a Lissajous on its centre line, a spiral at
-    its centre) first moves there (approach()). ValueError names an unknown kind or parameter."""
+    starting at rest at `origin` (where the stage rests before a run: by default 0 um on each axis, the
+    reset state of the bundled stages): a scan whose pattern starts elsewhere (a Lissajous on its centre
+    line, a spiral at its centre, a raster or NURBS whose ranges do not start there) first moves there
+    (approach()). ValueError names an unknown kind or parameter."""
     if kind not in SCANS:
         raise ValueError(f"scan kind {kind!r}: expected one of {', '.join(SCANS)}")
     spec_cls, fn = SCANS[kind]
@@ -357,10 +359,15 @@ def approach(kind: str, t: np.ndarray, xy: np.ndarray, origin: tuple, rest: floa
     dist = float(np.max(np.abs(xy[0] - np.asarray(origin, float))))
     if dist < 1e-9:
         return t, xy
+    for j, axis in enumerate("xy"):
+        stroke = getattr(limits, f"stroke_{axis}")
+        if not stroke[0] <= origin[j] <= stroke[1]:
+            raise ValueError(f"{kind}: the stage's rest position {axis} = {origin[j]:g} um, where the scan starts, is "
+                             f"outside stroke_{axis} = {tuple(stroke)} um: give the stage's own (rest_position)")
     dt = float(t[1] - t[0])
     duration = max(0.02, 1.875 * dist / (APPROACH_SHARE * limits.max_speed),
                    math.sqrt(5.7735 * dist / (APPROACH_SHARE * limits.max_accel)))
-    n_rest, n_move = int(round(rest / dt)), int(math.ceil(duration / dt))
+    n_rest, n_move = max(1, int(round(rest / dt))), int(math.ceil(duration / dt))
     s = np.arange(1, n_move + 1) / n_move
     shape = 10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5
     start = np.asarray(origin, float)

@@ -240,7 +240,8 @@ class TrajectorySpec(_Spec):
     scan: dict = key({}, doc="a scan's parameters (the fields of reflearn.scans' RasterSpec, LissajousSpec, "
                      "SpiralSpec, Nurbs2DSpec; sample_time is the plant's step), e.g. {line_rate = 10, lines = 20}; "
                      "limits = {stroke_x, stroke_y [um], max_speed [um/s], max_accel [um/s2]}: the stage's, which "
-                     "the scan is checked against (default: the bundled XYStage's)")
+                     "the scan is checked against (default: the bundled XYStage's); rest_position = [x, y] [um]: "
+                     "where the stage rests before a run, where the scan starts (default [0, 0])")
 
     @property
     def axes(self) -> Axes:
@@ -693,16 +694,33 @@ def _check_scan(file, traj: dict) -> None:
             raise ScenarioError(file, "trajectory.scan", f"only for a scan (kind = {' or '.join(map(repr, SCAN_KINDS))})")
         return
     spec = SCANS[scan_name(traj["kind"])][0]
-    known = [f.name for f in fields(spec) if f.name != "sample_time"] + ["limits"]
+    known = [f.name for f in fields(spec) if f.name != "sample_time"] + ["limits", "rest_position"]
     for name in traj["scan"]:
         if name not in known:
             raise ScenarioError(file, f"trajectory.scan.{name}", f"unknown parameter of a {traj['kind']} scan "
                                 f"(expected one of: {', '.join(known)})")
+    if "rest_position" in traj["scan"]:
+        _check_pair(file, "trajectory.scan.rest_position", traj["scan"]["rest_position"], ordered=False)
     limits = traj["scan"].get("limits", {})
     allowed = [f.name for f in fields(ScanLimits)]
     if not isinstance(limits, dict) or set(limits) - set(allowed):
         raise ScenarioError(file, "trajectory.scan.limits", f"expected a table of the stage's limits with keys "
                             f"among {', '.join(allowed)} (defaults: the bundled XYStage's)")
+    for name, value in limits.items():
+        key = f"trajectory.scan.limits.{name}"
+        if name.startswith("stroke_"):
+            _check_pair(file, key, value, ordered=True)
+        elif isinstance(value, bool) or not isinstance(value, NUM) or not 0 < value < float("inf"):
+            raise ScenarioError(file, key, f"expected a finite number > 0, got {value!r}")
+
+
+def _check_pair(file, key: str, value, ordered: bool) -> None:
+    """[a, b] of two finite numbers [um] (ordered: a < b, a stroke)."""
+    if not isinstance(value, list) or len(value) != 2 or any(
+            isinstance(v, bool) or not isinstance(v, NUM) or not math.isfinite(v) for v in value):
+        raise ScenarioError(file, key, f"expected [a, b], two finite numbers [um], got {value!r}")
+    if ordered and not value[0] < value[1]:
+        raise ScenarioError(file, key, f"expected [low, high] with low < high, got {value!r}")
 
 
 AXIS_GENERATORS = ("identity", "dnn")                      # generators of a scan: one per axis

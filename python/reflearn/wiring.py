@@ -94,10 +94,11 @@ def make_trajectory(traj: TrajectorySpec, step: float, file="<scenario>") -> tup
     scan of two axes ((N, 2), reflearn.scans, checked against its limits)."""
     if traj.kind in SCAN_KINDS:
         tuples = lambda table: {k: tuple(v) if isinstance(v, list) else v for k, v in table.items()}
-        params = tuples({k: v for k, v in traj.scan.items() if k != "limits"})
+        params = tuples({k: v for k, v in traj.scan.items() if k not in ("limits", "rest_position")})
         try:
             limits = scans.ScanLimits(**tuples(traj.scan.get("limits", {})))
-            t, xy = scans.scan(scan_name(traj.kind), limits, sample_time=step, **params)
+            t, xy = scans.scan(scan_name(traj.kind), limits, tuple(traj.scan.get("rest_position", (0.0, 0.0))),
+                               sample_time=step, **params)
         except (ValueError, TypeError) as e:
             raise ScenarioError(file, "trajectory.scan", str(e)) from None
         if not MIN_SAMPLES <= len(t) <= MAX_SAMPLES:

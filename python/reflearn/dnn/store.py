@@ -127,6 +127,14 @@ def _stored(model_dir: Path, key: dict, method, log) -> StoredModel | None:
                      f"retrain with `reflearn train SCENARIO --force` or remove the folder")
 
 
+def axis_model_keys(resolved, method, plant, axes) -> tuple[Path, list[dict]]:
+    """The folder of a scan's per-axis models (method.model, or models/dnn-HASH of the key and the axes) and
+    each axis's key (model_key's with the training runs' spec and the axis), as they read back from JSON."""
+    base = {**model_key(resolved, plant), "training_runs": SCAN_TRAINING}
+    folder = Path(method.model) if method.model else default_model_dir({**base, "axes": list(axes.names)})
+    return folder, [json.loads(json.dumps({**base, "axis": a})) for a in axes.names]
+
+
 def ensure_axis_models(resolved, method, plant, axes, force=False, log=None) -> tuple[StoredModel, list[StoredModel]]:
     """One inverse model per axis of a multi-axis plant (the Offline-DNN of each axis: its own x -> x_r, the
     other axes' motion a disturbance it sees in its data), trained first when absent from one set of runs
@@ -135,9 +143,7 @@ def ensure_axis_models(resolved, method, plant, axes, force=False, log=None) -> 
     (x/, y/): `method.model`, or models/dnn-HASH with the hash of the key and the axes. Returns that folder
     (with the mismatches of all axes) and the models."""
     log = log or _log
-    base = {**model_key(resolved, plant), "training_runs": SCAN_TRAINING}
-    folder = Path(method.model) if method.model else default_model_dir({**base, "axes": list(axes.names)})
-    keys = [json.loads(json.dumps({**base, "axis": a})) for a in axes.names]
+    folder, keys = axis_model_keys(resolved, method, plant, axes)
     dirs = [folder / a for a in axes.names]
     found = [None if force else _stored(d, k, method, log) for d, k in zip(dirs, keys)]
     if all(found):

@@ -205,7 +205,7 @@ def provenance(kept: Kept) -> dict:
     """What reproduces the run's iteration when the reference is replayed: the plant FMU (path and
     sha256), its parameters of that iteration with the noise seed, the sample time and the e_rms."""
     fmu = plant_fmu(kept.plant)
-    out = {"method": kept.method, "iteration": kept.iteration, "final_iteration": kept.final_iteration,
+    out = {"method": kept.method, "axis": kept.axis or None, "iteration": kept.iteration, "final_iteration": kept.final_iteration,
            "e_rms_um": kept.e_rms, "sample_time_s": kept.step, "noise_seed": kept.parameters.get("noise_seed"),
            "plant_parameters": dict(kept.parameters), "plant_fmu": str(fmu),
            "plant_fmu_sha256": hashlib.sha256(fmu.read_bytes()).hexdigest()}

@@ -72,7 +72,7 @@ from .. import scenario
 from ..report import save_figure as _save
 from ..results import RunMetrics, atomic_output, atomic_write_text, read_metrics, write_json
 from ..scenario import ScenarioError
-from ..dnn.store import ensure_axis_models, ensure_model, model_key
+from ..dnn.store import axis_model_keys, ensure_axis_models, ensure_model, model_key
 from ..fmi import build as fmubuild
 from ..master import run_scenario
 from ..wiring import make_plant, open_loop_plant
@@ -242,11 +242,15 @@ def prepare(scenario_path: str, base: list[str]) -> list[str]:
         plant = make_plant(resolved.plant, method.parameters, file=scenario_path, axes=resolved.axes)
         if kind == "forward":
             plant = open_loop_plant(resolved, plant, scenario_path)
-        if resolved.axes.multi:         # a scan: a model per axis in method.model/x, /y (found or trained)
-            missing = any(not (Path(method.model) / a / "model.json").exists() for a in resolved.axes.names)
-            ensure_axis_models(resolved, method, plant, resolved.axes, log=lambda *_: None)
-            if missing:
+        if resolved.axes.multi:         # a scan: a model per axis in method.model/x, /y
+            folder, keys = axis_model_keys(resolved, method, plant, resolved.axes)
+            metas = [folder / a / "model.json" for a in resolved.axes.names]
+            if not all(m.exists() for m in metas):
+                ensure_axis_models(resolved, method, plant, resolved.axes, log=lambda *_: None)
                 notes.append(f"trained {method.model} (a model per axis) on the unswept scenario")
+            elif any(json.loads(m.read_text()).get("key") != k for m, k in zip(metas, keys)):
+                notes.append(f"warning: {method.model} was not trained on the unswept scenario; the cases use it "
+                             "as it is (remove it to retrain)")
             plant.close()
             continue
         meta = Path(method.model) / "model.json"

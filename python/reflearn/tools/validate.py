@@ -11,17 +11,19 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
 import sys
 import tempfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import fmpy
 from fmpy import read_model_description
 
+from ..axes import axis_signals
 from ..fmi.archive import UnsafeArchive, check_archive, safe_extract
 from ..fmi.component import FmuError, VariableMap, connect_signal
 from .. import scenario
@@ -321,3 +323,22 @@ def format_report(rep: Report) -> str:
     else:
         lines += ["", "Verdict: cannot be driven as it is (see the failed checks)."]
     return "\n".join(lines)
+
+
+_SIGNAL_IN_TEXT = re.compile(r"(signal |--map |--scale |plant\.map\.)(x_r|x_true|u_ff|x|u|d)\b")
+
+
+def for_axis(rep: Report, signals) -> Report:
+    """A single-axis report of one axis of a scan, in that axis's names (signal y, --map y=..., plant.map.u_ff_y),
+    and its snippet as the [plant.map] lines of that axis (a scan scenario takes those of every axis)."""
+    single = axis_signals("x", False)
+    names = {getattr(single, r.name): getattr(signals, r.name) for r in fields(signals) if r.name != "axis"}
+    rename = lambda text: _SIGNAL_IN_TEXT.sub(lambda m: m.group(1) + names[m.group(2)], text)
+    checks = [Check(rename(c.name), c.status, rename(c.reason), rename(c.fix)) for c in rep.checks]
+    lines = rep.snippet.splitlines()
+    if "[plant.map]" in lines:
+        start = lines.index("[plant.map]") + 1
+        end = next((i for i in range(start, len(lines)) if not lines[i].strip()), len(lines))
+        lines = [names.get(ln.split(" = ", 1)[0], ln.split(" = ", 1)[0]) + " = " + ln.split(" = ", 1)[1]
+                 for ln in lines[start:end]]
+    return Report(rep.fmu, checks, rep.behaviour, rep.identified, rep.methods, "\n".join(lines) + "\n" if lines else "")

@@ -480,13 +480,15 @@ def excite(scenario_path, out, overrides=()) -> int:
         stem = f"seed_{int(seed):04d}"
         paths = tables.write(out, stem, table, text, trial, {"seed": int(seed), "clamped": where.describe()}, axes)
         arrays[f"x_r_{int(seed)}"] = table.core
-        entries.append({"seed": int(seed), "tables": [p.name for p in paths[:len(axes.names)]],
-                        "recording": f"recordings/{stem}.csv", "clamped": where.to_json()})
+        played = {"tables": [p.name for p in paths[:len(axes.names)]]} if axes.multi else {"table": paths[0].name}
+        entries.append({"seed": int(seed), **played, "recording": f"recordings/{stem}.csv",
+                        "clamped": where.to_json()})
         _say(f"{_play(paths, axes)}: {what} seed {seed}, {cfg.train_duration:g} s ({where.describe()})")
     write_npz(out / "excite.npz", arrays)
     write_json(out / "excite.json", {"format": EXCITE_FORMAT, "scenario_sha256": resolved.digest(),
                                      "sample_time": ts, "duration": cfg.train_duration, "trial": trial.to_dict(),
-                                     "axes": list(axes.names), **training_runs(axes), "tables": entries})
+                                     **({"axes": list(axes.names)} if axes.multi else {}), **training_runs(axes),
+                                     "tables": entries})        # one axis: excite.json as before scans
     (out / "recordings").mkdir(exist_ok=True)
     play = ("each seed's tables together (" + ", ".join(f"seed_NNNN_{a}.txt on axis {a}" for a in axes.names)
             + ", one trigger), save its one recording with the columns of all axes" if axes.multi
@@ -532,7 +534,7 @@ def excitation_data(resolved: Scenario, root, log=print) -> tuple[list[dict], li
     data, used = [{"x": [], "x_r": []} for _ in axes.names], []
     for e in meta["tables"]:
         stem = Path(e["recording"]).stem
-        played = " and ".join(e.get("tables") or [e["table"]])     # excite.json of before scans: "table"
+        played = " and ".join(e.get("tables") or [e["table"]])     # one axis: "table"
         found = sorted(p for p in (root / "recordings").glob(f"{stem}.*") if not p.name.startswith("."))
         if not found:
             raise TrialError(f"{root / 'recordings' / stem}.csv: missing: the recording of {played} "
