@@ -258,7 +258,7 @@ def test_train_from_recordings_writes_a_model_per_axis_reused_while_its_key_matc
     play([stale / f"seed_0002_{a}.txt" for a in ("x", "y")], 7, stale / "recordings" / "seed_0002.csv")
     assert main(["train", str(SCENARIO), "--from-recordings", str(stale)] + sets(EXCITE + DNN)) == 1
     err = capsys.readouterr().err
-    assert f"{stale / 'model' / 'x'}: trained on other recordings" in err and "--force" in err, err
+    assert f"{stale / 'model' / 'x'}: trained on a different recordings_data_sha256" in err and "--force" in err, err
     assert (stale / "model" / "x" / "model.json").read_bytes() == before["x"]
 
 

@@ -101,7 +101,7 @@ def ensure_model(resolved, method, plant, force=False, log=None, kind: str = "in
     log = log or _log
     key = json.loads(json.dumps(model_key(resolved, plant, kind)))     # as it reads back from JSON
     model_dir = Path(method.model) if method.model else default_model_dir(key)
-    found = None if force else _stored(model_dir, key, method, log)
+    found = None if force else stored_model(model_dir, key, method.reuse_model, log)
     return found or StoredModel(train_model(resolved.dnn, plant, model_dir, key, log, KINDS[kind]))
 
 
@@ -109,9 +109,10 @@ def _log(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
-def _stored(model_dir: Path, key: dict, method, log) -> StoredModel | None:
-    """The model in `model_dir` if it was trained for `key` (or reuse_model says to take it anyway);
-    None when there is none; ModelError when it is stale."""
+def stored_model(model_dir: Path, key: dict, reuse: bool = False, log=_log,
+                 retrain: str = "reflearn train SCENARIO --force") -> StoredModel | None:
+    """The model in `model_dir` if it was trained for `key` (or `reuse`, a method's reuse_model, says to
+    take it anyway); None when there is none; ModelError naming what changed, and `retrain`, when stale."""
     meta = model_dir / "model.json"
     if not meta.exists():
         return None
@@ -120,11 +121,10 @@ def _stored(model_dir: Path, key: dict, method, log) -> StoredModel | None:
         return StoredModel(model_dir)
     changed = [k for k in sorted(set(key) | set(old)) if key.get(k) != old.get(k)]
     what = _what_changed(key, old) or "setup"
-    if method.reuse_model:
+    if reuse:
         log(f"reflearn: using {model_dir} although it was trained on a different {what} (reuse_model)")
         return StoredModel(model_dir, changed)
-    raise ModelError(f"{model_dir}: trained on a different {what}; "
-                     f"retrain with `reflearn train SCENARIO --force` or remove the folder")
+    raise ModelError(f"{model_dir}: trained on a different {what}; retrain with `{retrain}` or remove the folder")
 
 
 def axis_model_keys(resolved, method, plant, axes) -> tuple[Path, list[dict]]:
@@ -145,7 +145,7 @@ def ensure_axis_models(resolved, method, plant, axes, force=False, log=None) -> 
     log = log or _log
     folder, keys = axis_model_keys(resolved, method, plant, axes)
     dirs = [folder / a for a in axes.names]
-    found = [None if force else _stored(d, k, method, log) for d, k in zip(dirs, keys)]
+    found = [None if force else stored_model(d, k, method.reuse_model, log) for d, k in zip(dirs, keys)]
     if all(found):
         return StoredModel(folder, sorted({k for m in found for k in m.mismatch})), found
     cfg, t0 = resolved.dnn, time.perf_counter()

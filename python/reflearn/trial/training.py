@@ -10,9 +10,12 @@ import time
 from pathlib import Path
 
 from ..dnn.network import ModelError
-from ..dnn.store import fit_and_save
+from ..dnn.store import fit_and_save, stored_model
 from ..scenario import Scenario
 from .session import training_runs, excitation_data
+
+
+RETRAIN = "reflearn train SCENARIO --from-recordings DIR --force"
 
 
 def train_from_recordings(resolved: Scenario, root, force=False, log=None) -> list[Path]:
@@ -40,7 +43,7 @@ def train_from_recordings(resolved: Scenario, root, force=False, log=None) -> li
             models = [(folder / a, json.loads(json.dumps({**key, "axis": a})), {"axis": a}) for a in axes.names]
         else:
             models = [(folder, json.loads(json.dumps(key)), {})]
-        todo = [m for m in models if force or not _stored(*m[:2])]
+        todo = [m for m in models if force or not stored_model(*m[:2], retrain=RETRAIN)]
         for model_dir, k, extra in todo:
             log(f"reflearn: training the DNN{' of axis ' + extra['axis'] if extra else ''} into {model_dir} from "
                 f"{len(used)} recordings in {root}")
@@ -50,13 +53,3 @@ def train_from_recordings(resolved: Scenario, root, force=False, log=None) -> li
         out.append(folder)
     return out
 
-
-def _stored(model_dir: Path, key: dict) -> bool:
-    """True when model_dir holds the model of `key`, False when it holds none; refused when stale."""
-    meta = model_dir / "model.json"
-    if not meta.exists():
-        return False
-    if json.loads(meta.read_text()).get("key") == key:
-        return True
-    raise ModelError(f"{model_dir}: trained on other recordings or [dnn] settings; retrain with "
-                     "`reflearn train SCENARIO --from-recordings DIR --force` or remove the folder")
