@@ -246,7 +246,7 @@ class TrajectorySpec(_Spec):
     @property
     def axes(self) -> Axes:
         """x alone (nurbs, csv), or x and y (a scan)."""
-        return XY if self.kind in SCAN_KINDS else SINGLE
+        return axes_of(self.kind)
 
     def to_dict(self) -> dict:
         """The table; `scan` only for a scan, so that a single-axis scenario's table, and with it its
@@ -642,8 +642,7 @@ def _resolve(data: dict, file, base_dir: Path | None) -> dict:
         if "plant" not in data:          # a real stage: no plant FMU
             out["plant"] = None
     if out["plant"] is not None:
-        axes = XY if out["trajectory"]["kind"] in SCAN_KINDS else SINGLE
-        out["plant"]["map"] = _check_map(file, out["plant"]["map"], axes)
+        out["plant"]["map"] = _check_map(file, out["plant"]["map"], axes_of(out["trajectory"]["kind"]))
         out["plant"]["parameters"] = _check_parameters(file, "plant.parameters.", out["plant"]["parameters"])
     out["dnn"]["open_loop_parameters"] = _check_parameters(file, "dnn.open_loop_parameters.",
                                                            out["dnn"]["open_loop_parameters"])
@@ -655,7 +654,7 @@ def _resolve(data: dict, file, base_dir: Path | None) -> dict:
     _check_trajectory(file, traj)
     _check_axes(file, traj, out["method"])
     if "trial" in out:
-        _check_recorded_axes(file, out["trial"]["recording"], XY if traj["kind"] in SCAN_KINDS else SINGLE,
+        _check_recorded_axes(file, out["trial"]["recording"], axes_of(traj["kind"]),
                              traj["kind"])
     _check_folder_names(file, [out["run"]["name"]], "run.name")
     _check_bundled(file, out)
@@ -738,6 +737,11 @@ def _check_axes(file, traj: dict, methods: list[dict]) -> None:
         if not scan and m["learner"] in CROSS_LEARNERS:
             raise ScenarioError(file, f"method[{i}].learner", f"{m['learner']!r} learns across the axes of a scan "
                                 f"(trajectory.kind = {' or '.join(map(repr, SCAN_KINDS))})")
+
+
+def axes_of(kind: str) -> Axes:
+    """The axes of a trajectory kind: x and y for a scan, x alone otherwise."""
+    return XY if kind in SCAN_KINDS else SINGLE
 
 
 def scan_name(kind: str) -> str:
