@@ -374,3 +374,15 @@ def test_a_resume_of_a_run_whose_trajectory_samples_changed_is_refused(tmp_path)
     assert e.value.key == "--resume" and "trajectory's samples changed" in str(e.value)
     checkpoint.write_identity(folder, checkpoint.run_identity(resolved, []))      # older: no trajectory_sha256
     checkpoint.check_identity(folder, checkpoint.run_identity(resolved, [], np.ones((5, 2))), "s.toml")
+
+
+def test_info_shows_the_signals_a_scan_connects_on_an_xy_stage(fmus):
+    from reflearn.fmi import build as fmubuild
+    r = subprocess.run([sys.executable, "-m", "reflearn.cli", "info", str(fmubuild.bundled_fmu("XYStage", 2)), "--json"],
+                       capture_output=True, text=True, timeout=300)
+    info = json.loads(r.stdout)
+    assert info["axes"] == ["x", "y"]
+    assert {s["signal"] for s in info["signals"]} >= {"x_r", "y_r", "x", "y", "u_ff_x", "u_ff_y"}
+    single = subprocess.run([sys.executable, "-m", "reflearn.cli", "info", "bundled:PiezoStage", "--json"],
+                            capture_output=True, text=True, timeout=300)
+    assert "axes" not in json.loads(single.stdout)

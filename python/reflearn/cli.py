@@ -45,10 +45,17 @@ def _cmd_info(args):
     except SystemExit as e:
         print(e, file=sys.stderr)
         return 2
-    comp = FmuComponent(resolve_fmu(args.fmu, args.fmi_version), VariableMap(names), required=("x_r", "x"))
+    from .axes import SINGLE, XY
+    from .fmi.component import FmuError
+    path = resolve_fmu(args.fmu, args.fmi_version)
+    try:            # an XY stage (y_r and y too) shows the signals a scan's run connects
+        comp, axes = FmuComponent(path, VariableMap(names), inputs=XY.inputs(), outputs=XY.outputs(),
+                                  required=XY.required()), XY
+    except FmuError:
+        comp, axes = FmuComponent(path, VariableMap(names), required=SINGLE.required()), SINGLE
     md = comp.md
     info = {"fmu": str(comp.path), "fmi_version": md.fmiVersion, "model": md.modelName, "step": comp.step,
-            "signals": [{"signal": m.signal, "variable": m.variable, "causality": m.causality, "scale": m.scale}
+            **({"axes": list(axes.names)} if axes.multi else {}), "signals": [{"signal": m.signal, "variable": m.variable, "causality": m.causality, "scale": m.scale}
                         for m in list(comp.inputs.values()) + list(comp.outputs.values())],
             "parameters": [{"name": v.name, "start": v.start, "unit": declared_unit(v), "description": v.description}
                            for v in md.modelVariables if v.causality == "parameter"]}
@@ -58,7 +65,9 @@ def _cmd_info(args):
         return 0
     print(f"{comp.path.name}: FMI {md.fmiVersion} co-simulation, model {md.modelName!r}, "
           f"step {comp.step:g} s (DefaultExperiment)")
-    print("Signals the master connects (ours -> FMU variable, scale):")
+    print("Signals the master connects (ours -> FMU variable, scale)" +
+          (f"; two axes, {' and '.join(axes.names)}: a scan scenario's (trajectory.kind raster, ...):" if axes.multi
+           else ":"))
     for m in info["signals"]:
         print(f"  {m['signal']:7s} -> {m['variable']:12s} {m['causality']:7s} scale {m['scale']:g}")
     print("Parameters:")
