@@ -14,6 +14,19 @@ if ! command -v x86_64-w64-mingw32-gcc >/dev/null 2>&1; then
 fi
 PY=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
-.venv/bin/python -m pip install -q --upgrade pip
-.venv/bin/python -m pip install -q -e ".[test]"
+.venv/bin/python -m pip install -q --retries 10 --upgrade pip
+# torch's CUDA wheels are hundreds of MB: an interrupted download failed a fresh setup once
+# (nvidia_cusolver, 192 of 228 MB after pip's 5 resumes; the disk was nearly full then, which may have
+# been the cause). More resumes, then the whole install again: pip's cache keeps what was downloaded.
+for attempt in 1 2 3; do
+  if .venv/bin/python -m pip install -q --retries 10 --resume-retries 20 -e ".[test]"; then
+    break
+  fi
+  if [ "$attempt" = 3 ]; then
+    echo "setup: pip install failed 3 times (see above)" >&2
+    exit 1
+  fi
+  echo "setup: pip install failed (attempt $attempt of 3); trying again" >&2
+  sleep 10
+done
 .venv/bin/reflearn build
