@@ -29,6 +29,14 @@ class AxisSignals:
     voltage: str          # u [V]
 
 
+ROLES = tuple(f.name for f in fields(AxisSignals) if f.name != "axis")     # desired, reference, ... voltage
+
+
+def renaming(source: AxisSignals, target: AxisSignals) -> dict[str, str]:
+    """{source's name: target's name} role by role (x_r -> y_r, u_ff -> u_ff_y, ...)."""
+    return {getattr(source, r): getattr(target, r) for r in ROLES}
+
+
 def axis_signals(axis: str, multi: bool) -> AxisSignals:
     tail = f"_{axis}" if multi else ""
     return AxisSignals(axis, f"{axis}_d", f"{axis}_r", axis, f"{axis}_true", f"u_ff{tail}", f"d{tail}", f"u{tail}")
@@ -85,19 +93,18 @@ SINGLE = Axes()
 XY = Axes(AXIS_NAMES)
 
 
-def all_signal_names() -> tuple[str, ...]:
-    """Every signal name a plant map may use, for one axis or two."""
-    out = []
-    for axes in (SINGLE, XY):
-        out += [n for n in axes.inputs() + axes.outputs() if n not in out]
-    return tuple(out)
+def _all_signal_names() -> tuple[str, ...]:
+    """Every name of a signal of ours, for one axis or two (x_d, x_r, ..., y_d, y_r, ..., u_ff_y)."""
+    return tuple(dict.fromkeys(getattr(s, r) for axes in (SINGLE, XY) for s in axes.signals for r in ROLES))
+
+
+# our unit of every signal name: V for a voltage (u_ff, d, u and their per-axis names), um for a position
+SIGNAL_UNITS = {n: "V" if n.startswith(("u", "d")) else "um" for n in _all_signal_names()}
 
 
 def signal_unit(name: str) -> str | None:
     """um for a position, V for a voltage, None for a name that is not ours."""
-    if name not in all_signal_names() + ("x_d", "y_d"):
-        return None
-    return "V" if name.startswith(("u", "d")) else "um"
+    return SIGNAL_UNITS.get(name)
 
 
 def single_axis_name(name: str) -> str:
@@ -105,7 +112,5 @@ def single_axis_name(name: str) -> str:
     part (a learner, a model's channel) calls it; any other name as it is."""
     single = axis_signals("x", False)
     for s in XY.signals:
-        for role in fields(AxisSignals):
-            if getattr(s, role.name) == name and role.name != "axis":
-                return getattr(single, role.name)
+        name = renaming(s, single).get(name, name)
     return name

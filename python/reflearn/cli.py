@@ -184,14 +184,13 @@ def _cmd_validate(args):
         return 0 if rep.ok else 1
     # a scan: each axis checked as the validator checks one (its signals as x_r, x, ...; the others at rest),
     # reported in that axis's names
-    from dataclasses import fields
-    from .axes import axis_signals
+    from .axes import axis_signals, renaming
     from .tools.validate import for_axis
     single, reports = axis_signals("x", False), {}
-    roles = [f.name for f in fields(single) if f.name != "axis"]
     for s in axes.signals:
-        axis_names = {getattr(single, r): names.get(getattr(s, r), getattr(s, r)) for r in roles}
-        axis_scales = {getattr(single, r): scales[getattr(s, r)] for r in roles if getattr(s, r) in scales}
+        ours = renaming(single, s)         # x_r -> y_r, ...: the validator's names -> this axis's
+        axis_names = {r: names.get(n, n) for r, n in ours.items()}
+        axis_scales = {r: scales[n] for r, n in ours.items() if n in scales}
         reports[s.axis] = for_axis(validate(args.fmu, axis_names, axis_scales, timeout=args.timeout, step=args.step,
                                             identify=args.identify), s)
     ok = all(r.ok for r in reports.values())

@@ -116,11 +116,8 @@ class MethodRun:
     def iterate(self, j: int) -> dict:
         """Run iteration j on the plant, write it, keep the best; returns its metrics."""
         command, plant, axes = self.command, self.plant, self.axes
-        inputs = {}
-        for i, s in enumerate(axes.signals):
-            inputs[s.reference] = axes.column(command.x_r, i)
-            if command.u_ff is not None:
-                inputs[s.feedforward] = axes.column(command.u_ff, i)
+        inputs = axes.named_columns(reference=command.x_r) if command.u_ff is None else \
+            axes.named_columns(reference=command.x_r, feedforward=command.u_ff)
         violation = plant.range_violation(inputs)
         if violation:
             raise LearningStopped(f"iteration {j}: {violation}")
@@ -134,10 +131,9 @@ class MethodRun:
         self.x = axes.stack([out[s.measured] for s in axes.signals])
         m = run_metrics(axes, self.x, self.x_d)
         if not np.isfinite(m["e_rms"]):
-            names = " and ".join(axes.names)
-            raise FmuError(f"{plant.path.name}: {names} in um overflow{'' if axes.multi else 's'} (e_rms = "
-                           f"{m['e_rms']}): check plant.map.{axes.names[0]}'s scale" + ("" if not axes.multi else
-                           f" and plant.map.{axes.names[1]}'s"))
+            maps = " and ".join(f"plant.map.{a}" for a in axes.names)
+            raise FmuError(f"{plant.path.name}: {' and '.join(axes.names)} in um overflow{'' if axes.multi else 's'} "
+                           f"(e_rms = {m['e_rms']}): check {maps}'s scale")
         has_true = all(s.true in out for s in axes.signals)
         true = run_metrics(axes, axes.stack([out[s.true] for s in axes.signals]), self.x_d) if has_true else None
         if true is not None:      # the noise-free position, for the record only: learners see x

@@ -18,7 +18,7 @@ from fmpy import read_model_description
 from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 
-from ..axes import all_signal_names, signal_unit
+from ..axes import SIGNAL_UNITS
 from .archive import UnsafeArchive, check_archive, safe_extract
 from .build import STEPPER_SOURCE, build_stepper
 
@@ -27,8 +27,6 @@ UNIT_FACTORS = {
     "um": {"m": 1e6, "mm": 1e3, "um": 1.0, "µm": 1.0, "nm": 1e-3},
     "V": {"V": 1.0, "mV": 1e-3, "kV": 1e3},
 }
-# our unit of every signal name, one axis or two (x_r, y_r, y, u_ff_y, d_y, ...: reflearn.axes)
-SIGNAL_UNITS = {n: signal_unit(n) for n in all_signal_names() + ("x_d", "y_d")}
 INPUT_SIGNALS = ("x_r", "u_ff", "d")
 OUTPUT_SIGNALS = ("x", "x_true", "u")
 

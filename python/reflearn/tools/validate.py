@@ -17,13 +17,13 @@ import signal
 import subprocess
 import sys
 import tempfile
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import fmpy
 from fmpy import read_model_description
 
-from ..axes import axis_signals
+from ..axes import axis_signals, renaming
 from ..fmi.archive import UnsafeArchive, check_archive, safe_extract
 from ..fmi.component import FmuError, VariableMap, connect_signal
 from .. import scenario
@@ -331,8 +331,7 @@ _SIGNAL_IN_TEXT = re.compile(r"(signal |--map |--scale |plant\.map\.)(x_r|x_true
 def for_axis(rep: Report, signals) -> Report:
     """A single-axis report of one axis of a scan, in that axis's names (signal y, --map y=..., plant.map.u_ff_y),
     and its snippet as the [plant.map] lines of that axis (a scan scenario takes those of every axis)."""
-    single = axis_signals("x", False)
-    names = {getattr(single, r.name): getattr(signals, r.name) for r in fields(signals) if r.name != "axis"}
+    names = renaming(axis_signals("x", False), signals)
     rename = lambda text: _SIGNAL_IN_TEXT.sub(lambda m: m.group(1) + names[m.group(2)], text)
     checks = [Check(rename(c.name), c.status, rename(c.reason), rename(c.fix)) for c in rep.checks]
     lines = rep.snippet.splitlines()
