@@ -1,9 +1,10 @@
 /* DnnGenerator: the offline DNN reference generator x_d -> x_r of reflearn.dnn, in C.
  *
- * Features (reflearn.dnn.DesiredFeatureStream.push): at sample k, x, x', x'' at k .. k+8,
+ * Features (reflearn.dnn.features.desired_features): at sample k, x, x', x'' at k .. k+8,
  * by central differences of x_d, x_d(j < 0) = x_d(0):
  *   x'(j) = (x_d(j+1) - x_d(j-1)) / (2 Ts),  x''(j) = (x_d(j+1) - 2 x_d(j) + x_d(j-1)) / Ts^2,
- * laid out [x(k), x'(k), x''(k), x(k+1), ...] (27 values). Network (reflearn.dnn.export_onnx):
+ * laid out [x(k), x'(k), x''(k), x(k+1), ...] (27 values). Network (the ONNX graph of
+ * reflearn.dnn.network.Network.to_onnx):
  *   h0 = (f - mean) / std,  h(i+1) = tanh(W_i h_i + b_i) (last layer without tanh),
  *   x_r_off(k) = f[0] + y_scale * h_L,  all in double precision.
  * Causal with a delay: x_d(k+9) is needed for the features of k, so the step from t_j

@@ -1,7 +1,7 @@
 /* ReferenceLearner: learns the reference x_r of a closed-loop stage over repetitions of one
- * task, in C, as python/reflearn/rbfnn.py (method 0), python/reflearn/ilc.py (method 1:
- * target x_r, method 2: target u_ff) and python/reflearn/safety.py do between the
- * iterations of our master. Internally everything is in um (the host unit times `scale`).
+ * task, in C, as python/reflearn/learn/rbfnn.py (method 0), python/reflearn/learn/ilc.py
+ * (method 1: target x_r, method 2: target u_ff) and python/reflearn/learn/guard.py do
+ * between the iterations of our master. Internally everything is in um (the host unit times `scale`).
  *
  * Timing (the master's convention: inputs held over [t_k, t_k+1), outputs read at t_k):
  * repetition j covers cycle samples [0, N), then `gap` samples. After initialisation and
