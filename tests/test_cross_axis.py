@@ -15,7 +15,7 @@ from reflearn.axes import XY
 from reflearn.fmi.component import FmuComponent, VariableMap
 from reflearn.ident.coupled import FILE, CoupledModel, identify_coupled
 from reflearn.ident.model import load_model
-from reflearn.learn.filters import zero_phase_lowpass
+from reflearn.signals import zero_phase_lowpass
 from reflearn.learn.ilc_cross import CrossAxisIlcLearner
 from reflearn.learn.ilc_norm_optimal import NormOptimalIlcLearner
 from reflearn.roles import Command, IterationRecord

@@ -11,8 +11,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
-import numpy as np
-
 AXIS_NAMES = ("x", "y")
 
 
@@ -83,6 +81,7 @@ class Axes:
         """The run array from one array per axis (None when every axis has none, zeros for the missing)."""
         if all(c is None for c in columns):
             return None
+        import numpy as np      # deferred: the scenario reads axes, and `reflearn --help` the scenario; numpy is ~0.2 s
         if not self.multi:
             return np.asarray(columns[0], float)
         n = len(next(c for c in columns if c is not None))

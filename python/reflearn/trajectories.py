@@ -15,7 +15,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
 
 
 @dataclass(frozen=True)
@@ -86,6 +85,7 @@ def rest_shaped(tc: np.ndarray, vc: np.ndarray, spec, low: float, high: float) -
 
 
 def _speed_limited(x: np.ndarray, spec: NurbsSpec) -> np.ndarray:
+    from scipy import signal      # deferred: scipy.signal takes longer to import than numpy itself
     fs = 1.0 / spec.sample_time
     cutoff = spec.cutoff
     while True:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..learn.filters import zero_phase_lowpass
+from ..signals import zero_phase_lowpass
 
 LOOKAHEAD = 8
 DERIVATIVE_CUTOFF = 300.0  # Hz

@@ -16,6 +16,20 @@ from .features import features
 from .network import Network
 
 
+def loss_figure(history: dict):
+    """Training and validation loss per epoch of `train` (a matplotlib figure; results.save_figure writes it)."""
+    import matplotlib      # deferred: only a training plots
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.semilogy(history["train"], label="train")
+    ax.semilogy(history["val"], label="validation")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("MSE (normalised)")
+    ax.legend()
+    return fig
+
+
 def _mlp(torch, n_in: int, hidden):
     layers, width = [], n_in
     for h in hidden:

@@ -9,7 +9,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-from scipy import signal
 
 from ..axes import signal_unit
 from ..results import atomic_write_text
@@ -24,6 +23,7 @@ def excitation(n: int, step: float, rms: float, cutoff: float, seed: int) -> np.
         return np.zeros(n)
     noise = np.random.default_rng(seed).standard_normal(n)
     cutoff = min(cutoff, 0.45 / step)
+    from scipy import signal      # deferred: scipy.signal takes longer to import than numpy itself
     band = signal.sosfilt(signal.butter(4, cutoff, fs=1.0 / step, output="sos"), noise)
     return rms * band / np.std(band)
 

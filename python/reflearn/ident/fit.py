@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
-from scipy import signal
 
 
 def fit_fir(u: np.ndarray, y: np.ndarray, n_taps: int, decay: float = 0.98, gamma: float = 1e-6) -> np.ndarray:
@@ -28,6 +27,7 @@ def fit_fir(u: np.ndarray, y: np.ndarray, n_taps: int, decay: float = 0.98, gamm
 def measured_response(u: np.ndarray, y: np.ndarray, sample_time: float, nperseg: int = 2048) -> dict:
     """H1 estimate P_uy / P_uu with coherence: {freqs [Hz], response (complex), coherence (0..1)}."""
     fs = 1.0 / sample_time
+    from scipy import signal      # deferred: scipy.signal takes longer to import than numpy itself
     f, puu = signal.welch(u, fs, nperseg=nperseg)
     _, puy = signal.csd(u, y, fs, nperseg=nperseg)
     _, coh = signal.coherence(u, y, fs, nperseg=nperseg)

@@ -3,7 +3,7 @@
     c_{j+1} = Q (c_j + step(e_j)),   e = x - x_d [um],
 
 with c = x_r - x_r^1 [um] (target "x_r") or c = u_ff [V] (target "u_ff"), Q the zero-phase
-low-pass of learn.filters (q_cutoff [Hz], 0: none), the divergence guard, and the predicted
+low-pass of reflearn.signals (q_cutoff [Hz], 0: none), the divergence guard, and the predicted
 convergence |Q (1 - L G)| of learn.convergence from the identified model (ident.model). A
 subclass gives `step` (the learning filter applied to e, shape (N,) -> (N,)) and
 `l_response` (that filter's frequency response L, for the prediction). The arithmetic is
@@ -18,7 +18,7 @@ from ..ident.model import FirModel, load_model
 from ..roles import Command, IterationRecord
 from . import convergence
 from ..axes import single_axis_name
-from .filters import zero_phase_lowpass
+from ..signals import zero_phase_lowpass
 from .guard import DivergenceGuard
 
 

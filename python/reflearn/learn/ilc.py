@@ -21,7 +21,7 @@ import numpy as np
 
 from ..roles import Command, IterationRecord
 from .guard import DivergenceGuard
-from .filters import advance, zero_phase_lowpass
+from ..signals import advance, zero_phase_lowpass
 
 
 class IlcLearner:

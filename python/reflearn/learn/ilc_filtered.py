@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from .correction import CorrectionLearner
-from .filters import advance
+from ..signals import advance
 
 
 class FilteredIlcLearner(CorrectionLearner):

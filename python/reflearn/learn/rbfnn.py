@@ -36,7 +36,7 @@ import numpy as np
 
 from ..roles import Command, IterationRecord
 from .guard import DivergenceGuard
-from .filters import zero_phase_lowpass
+from ..signals import zero_phase_lowpass
 
 
 class RbfnnLearner:

@@ -1,8 +1,7 @@
-"""Signal helpers shared by the learners: zero-phase filtering and the lead of an ILC update."""
+"""Signal helpers shared by the learners and the DNN's features: zero-phase filtering and the lead of an ILC update."""
 from __future__ import annotations
 
 import numpy as np
-from scipy import signal
 
 
 def zero_phase_lowpass(x: np.ndarray, cutoff: float, sample_time: float, order: int = 2, axis: int = -1) -> np.ndarray:
@@ -13,6 +12,7 @@ def zero_phase_lowpass(x: np.ndarray, cutoff: float, sample_time: float, order: 
     nyquist = 0.5 / sample_time
     if cutoff >= nyquist:
         raise ValueError(f"cut-off {cutoff} Hz is at or above the Nyquist frequency {nyquist} Hz")
+    from scipy import signal      # deferred: scipy.signal takes longer to import than numpy itself
     sos = signal.butter(order, cutoff, fs=1.0 / sample_time, output="sos")
     return signal.sosfiltfilt(sos, x, axis=axis)
 
