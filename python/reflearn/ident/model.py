@@ -4,7 +4,7 @@
 
 u is x_r [um] (or u_ff [V]), x the measured position [um]; h has shape (n_taps,) in
 um per input unit per sample. Saved as `NAME.npz` (taps and the measured frequency response)
-beside `NAME.json` (sample time [s], units, bandwidth [Hz], delay [samples], fit quality).
+beside `NAME.json` (sample time [s], units, bandwidth [Hz], resonance peak, delay [samples], fit quality).
 """
 from __future__ import annotations
 
@@ -45,19 +45,41 @@ class FirModel:
     def dc_gain(self) -> float:
         return float(np.sum(self.taps))
 
-    def bandwidth(self, drop_db: float = 3.0) -> float:
-        """First frequency [Hz] where |G| falls `drop_db` below |G(0)| (from the FIR, on a 0.5 Hz grid);
-        nan for a channel that does not pass DC (u_ff against an integrating servo)."""
+    def _magnitude(self) -> tuple[np.ndarray, np.ndarray]:
+        """(f, |G(f)|) on a 0.5 Hz grid from 0 to the Nyquist frequency."""
         f = np.arange(0.0, 0.5 / self.sample_time, 0.5)
-        mag = np.abs(self.response(f))
-        if mag[0] < 0.1 * mag.max():
+        return f, np.abs(self.response(f))
+
+    def passes_dc(self) -> bool:
+        """Whether the channel passes DC: its step response settles at a tenth of its largest excursion or
+        more. Not a u_ff channel that an integrating servo rejects (its step response returns to 0); a loop
+        with a resonance peak far above its DC gain does (its step response overshoots, then settles)."""
+        step = np.cumsum(self.taps)
+        return bool(abs(step[-1]) >= 0.1 * np.max(np.abs(step)))
+
+    def bandwidth(self, drop_db: float = 3.0) -> float:
+        """The first frequency [Hz] above 0 where |G| falls `drop_db` below |G(0)| (from the FIR, on a 0.5 Hz
+        grid): the band the loop tracks within 3 dB from DC. A resonance beyond it whose peak rises above
+        that level again does not extend it (peak() reports it). nan for a channel that does not pass DC
+        (passes_dc: u_ff against an integrating servo), or whose |G| never falls that far."""
+        if not self.passes_dc():
             return float("nan")
+        f, mag = self._magnitude()
         below = np.nonzero(mag < abs(mag[0]) * 10 ** (-drop_db / 20))[0]
         if not len(below):
             return float("nan")
         i = below[0]          # interpolate between the last sample above and the first below
         lvl = abs(mag[0]) * 10 ** (-drop_db / 20)
         return float(f[i - 1] + (f[i] - f[i - 1]) * (mag[i - 1] - lvl) / (mag[i - 1] - mag[i]))
+
+    def peak(self) -> tuple[float, float, float]:
+        """The resonance peak: (its frequency [Hz], |G| there [output unit / input unit], its height above
+        |G(0)| [dB], nan for a channel that does not pass DC): the largest |G| above 0 Hz on the 0.5 Hz grid
+        (at a low frequency, a fraction of a dB, for a loop without one)."""
+        f, mag = self._magnitude()
+        i = 1 + int(np.argmax(mag[1:]))
+        height = 20 * np.log10(mag[i] / mag[0]) if self.passes_dc() and mag[0] > 0 else float("nan")
+        return float(f[i]), float(mag[i]), float(height)
 
     def rise_bandwidth(self) -> float:
         """0.35 / t_rise [Hz], t_rise the 10-90 % rise time of the model's step response: the
@@ -75,9 +97,11 @@ class FirModel:
         return max(first - 1, 0)
 
     def summary(self) -> dict:
+        peak_hz, peak_gain, peak_db = self.peak()
         return {"input": self.input, "output": self.output, "input_unit": self.input_unit,
                 "output_unit": self.output_unit, "sample_time": self.sample_time, "n_taps": len(self.taps),
-                "dc_gain": self.dc_gain, "bandwidth_hz": self.bandwidth(),
+                "dc_gain": self.dc_gain, "bandwidth_hz": self.bandwidth(), "peak_hz": peak_hz,
+                "peak_gain": peak_gain, "peak_db": peak_db,
                 "rise_bandwidth_hz": self.rise_bandwidth(), "delay_samples": self.delay(),
                 "delay_s": self.delay() * self.sample_time, **self.info}
 
@@ -96,6 +120,7 @@ def load_model(path: str | Path) -> FirModel:
     data = np.load(path.with_suffix(".npz"))
     keep = ("input", "output", "input_unit", "output_unit")
     info = {k: v for k, v in meta.items() if k not in keep + ("sample_time", "n_taps", "dc_gain", "bandwidth_hz",
-                                                                 "rise_bandwidth_hz", "delay_samples", "delay_s")}
+                                                                 "rise_bandwidth_hz", "delay_samples", "delay_s",
+                                                                 "peak_hz", "peak_gain", "peak_db")}
     return FirModel(np.asarray(data["taps"], float), float(data["sample_time"]), **{k: meta[k] for k in keep},
                     info=info)
