@@ -207,9 +207,20 @@ def test_rbfnn_c_matches_python(learner, plant, task, tmp_path, gap):
 
 
 def test_rbfnn_c_matches_python_fmi3_with_other_gains(learner, plant, task, tmp_path):
-    py = RbfnnLearner(TS, alpha=600.0, K=0.05, gain=0.6, nodes=5, spacing=0.04, width=0.07, cutoff=250.0)
-    worst, stopped, _ = _compare(learner[3], plant, task, py, 0, tmp_path, 3, reps=6,
-                                 alpha=600.0, K=0.05, gain=0.6, nodes=5, spacing=0.04, width=0.07, cutoff=250.0)
+    """The paper's parametrisation of the gain (Q given: L = alpha^2 K Q |S|^2 with 5 nodes, L = 0.59 here),
+    another cut-off on e and another robustness filter on the correction."""
+    opts = dict(alpha=600.0, K=0.05, Q=1.1e-5, nodes=5, spacing=0.04, width=0.07, cutoff=250.0, q_cutoff=700.0)
+    py = RbfnnLearner(TS, **opts)
+    assert 0.55 < py.learning_gain < 0.65
+    worst, stopped, _ = _compare(learner[3], plant, task, py, 0, tmp_path, 3, reps=6, **opts)
+    assert stopped is None and worst <= TOL
+
+
+@pytest.mark.parametrize("gap", [0, 5])
+def test_rbfnn_without_the_robustness_filter_matches_python(learner, plant, task, tmp_path, gap):
+    """q_cutoff = 0: the paper's law, Eq. (22) alone."""
+    worst, stopped, _ = _compare(learner[2], plant, task, RbfnnLearner(TS, q_cutoff=0.0), 0, tmp_path, gap, reps=5,
+                                 q_cutoff=0.0)
     assert stopped is None and worst <= TOL
 
 
@@ -430,6 +441,8 @@ def test_bad_parameters_give_errors_with_a_message(learner, task, tmp_path):
         _expect_error(h, lambda: h.init(Ts=TS, **{name: value}), text)
         h.close()
     for params, text in (({"alpha": 0.0}, "must be positive"), ({"cutoff": 6000.0}, "Nyquist"),
+                         ({"q_cutoff": 5000.0}, "q_cutoff = 5000 Hz"), ({"drift": 0.5}, "drift = 0.5"),
+                         ({"nodes": 9}, "these change nothing"), ({"width": 0.02, "spacing": 0.5}, "set Q"),
                          ({"period": 17}, "period = 17, but resources/x_d.csv has"),
                          ({"method": 1, "ilc_lead": 5000}, "ilc_lead = 5000")):
         h = Host(fmu, tmp_path, tab, name="bad")

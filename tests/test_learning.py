@@ -51,6 +51,47 @@ def test_rbfnn_update_is_eq22_pointwise():
     assert np.allclose(new.x_r, expected, atol=1e-12)
 
 
+def test_rbfnn_network_parameters_only_set_the_gain():
+    """With Z_k fixed, Eq. (22) is x_r -= L (e + e'/alpha), L = alpha^2 K Q |S|^2 (then the robustness filter):
+    K, nodes, spacing and width change nothing but L. Given without Q they would change nothing at all and
+    are refused; with Q they set L the paper's way, and two learners of the same L and alpha update alike."""
+    for options in ({"nodes": 9}, {"K": 0.1, "width": 0.02}, {"spacing": 0.5}):
+        with pytest.raises(ValueError, match="change nothing"):
+            RbfnnLearner(sample_time=1e-4, **options)
+    with pytest.raises(ValueError, match="give one"):
+        RbfnnLearner(sample_time=1e-4, gain=0.5, Q=1e-5)
+    paper = RbfnnLearner(sample_time=1e-4, alpha=110.0, K=0.04, Q=1e-4)       # Section 5.3's values
+    assert paper.learning_gain == pytest.approx(110.0 ** 2 * 0.04 * 1e-4 * float(np.sum(paper.activations(
+        np.zeros((1, 2))) ** 2)), rel=1e-12) and 0.08 < paper.learning_gain < 0.09
+    wide = RbfnnLearner(sample_time=1e-4, nodes=9, spacing=0.5, width=0.02, K=0.3, Q=2.6e-6)   # the issue's network
+    assert 0.6 < wide.learning_gain < 0.61
+    same = RbfnnLearner(sample_time=1e-4, gain=wide.learning_gain)
+    t = np.arange(1000) * 1e-4
+    x_d = 10 + 5 * np.sin(2 * np.pi * 5 * t)
+    a, b = wide.start(t, x_d, Command(x_d.copy())), same.start(t, x_d, Command(x_d.copy()))
+    x = x_d + 0.01 * np.sin(2 * np.pi * 40 * t)
+    for j in (1, 2):
+        a = wide.update(IterationRecord(j, t, x_d, a.x_r, None, x, {"e_rms": 0.01 / j}))
+        b = same.update(IterationRecord(j, t, x_d, b.x_r, None, x, {"e_rms": 0.01 / j}))
+        assert np.max(np.abs(a.x_r - b.x_r)) < 1e-12
+
+
+def test_rbfnn_robustness_filter_low_passes_the_correction():
+    """q_cutoff: x_r = x_init + Q(c), c the correction after Eq. (22); 0 gives Eq. (22) alone."""
+    from reflearn.signals import zero_phase_lowpass
+    t = np.arange(2000) * 1e-4
+    x_d = 10 + 5 * np.sin(2 * np.pi * 5 * t)
+    first = Command(x_d + 0.2)
+    plain, filtered = RbfnnLearner(sample_time=1e-4, q_cutoff=0.0), RbfnnLearner(sample_time=1e-4, q_cutoff=800.0)
+    c0, c1 = plain.start(t, x_d, first), filtered.start(t, x_d, first)
+    x = x_d + 0.01 * np.sin(2 * np.pi * 30 * t) + 0.002 * np.sin(2 * np.pi * 2500 * t)
+    rec = lambda cmd: IterationRecord(1, t, x_d, cmd.x_r, None, x, {"e_rms": 0.01})      # noqa: E731
+    n0, n1 = plain.update(rec(c0)), filtered.update(rec(c1))
+    expected = first.x_r + zero_phase_lowpass(n0.x_r - first.x_r, 800.0, 1e-4)
+    assert np.max(np.abs(n1.x_r - expected)) < 1e-9
+    assert np.max(np.abs(filtered.reference() - n1.x_r)) < 1e-12        # the weights represent it
+
+
 def test_online_learning_converges_to_the_noise_floor(fmus, in_tmp):
     m, _ = run(in_tmp, "[[method]]\nname='on'\nlearner='rbfnn'\n", iters=6)
     its = m["methods"]["on"]["iterations"]
@@ -70,7 +111,7 @@ def test_too_large_gain_stops_safely_and_keeps_the_best(fmus, in_tmp):
         m, root = run(in_tmp, "[[method]]\nname='hot'\nlearner='rbfnn'\nlearner_options={gain=3.5}\n", iters=12)
     assert any("outside (0, 2)" in str(w.message) for w in caught)
     entry = m["methods"]["hot"]
-    assert entry["status"] == "stopped" and "grew for 3 iterations" in entry["message"]
+    assert entry["status"] == "stopped" and "grew for 3 iterations" in entry["message"], entry["message"]
     best = min(range(len(entry["iterations"])), key=lambda i: entry["iterations"][i]["e_rms"]) + 1
     assert entry["final_iteration"] == best
     kept = np.genfromtxt(root / "hot" / "final_reference.csv", delimiter=",", names=True)["x_r"]

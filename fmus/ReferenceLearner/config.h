@@ -18,6 +18,8 @@ typedef struct {
     int64_t N, gap, P, lead; /* samples per repetition, gap, filter padding (0: no filter), ILC lead */
     double ts, scale;
     double b[3], a[3], zi[2];/* the zero-phase filter's section and its sosfilt_zi */
+    int64_t PQ;              /* RBFNN: padding of the robustness filter Q on the correction (0: none) */
+    double qb[3], qa[3], qzi[2], zq[2];   /* Q's section, its sosfilt_zi and its running state */
     double Q, c_update;      /* RBFNN: Q and -alpha K Q */
     int64_t pos;             /* sample position in the cycle [0, N + gap) */
     int64_t rep;             /* repetitions finished */
@@ -27,7 +29,7 @@ typedef struct {
     double sum_e2;
     int64_t pushed;          /* forward filter pass: signal samples pushed */
     double zf[2], zb[2];     /* forward / backward filter state */
-    int phase;               /* work between repetitions: PH_IDLE, PH_FIT1, PH_FIT2, PH_SWEEP */
+    int phase;               /* work between repetitions: PH_IDLE, PH_FIT1, PH_FIT2, PH_SWEEP, PH_QFWD, PH_QBWD */
     int update;              /* the work includes the learning update */
     int64_t cursor, chunk;   /* position in the phase, units per gap step */
     int64_t fit_E;           /* epochs of the initial fit (max over the points) */
@@ -39,6 +41,7 @@ typedef struct {
     int stopped;
     double hist[MAX_PATIENCE + 1];
     int n_hist;
+    double level_min;        /* guard: the lowest median of `patience` e_rms so far (0: none yet) */
     double xd_min, xd_max, vel_max, tgt_max;   /* input mode: statistics of the first repetition */
     uint64_t checksum;       /* of x_d (um), for the state file */
     int init_epochs;

@@ -2,6 +2,8 @@
  * task, in C, as python/reflearn/learn/rbfnn.py (method 0), python/reflearn/learn/ilc.py
  * (method 1: target x_r, method 2: target u_ff) and python/reflearn/learn/guard.py do
  * between the iterations of our master. Internally everything is in um (the host unit times `scale`).
+ * The RBFNN's robustness filter Q (q_cutoff) is a second zero-phase pass, over the correction
+ * x_r - x_init after Eq. 22, run in the gap after the update's sweep (two more passes over N + 18).
  *
  * Timing (the master's convention: inputs held over [t_k, t_k+1), outputs read at t_k):
  * repetition j covers cycle samples [0, N), then `gap` samples. After initialisation and
@@ -30,17 +32,17 @@
 #define XD_FILE "x_d.csv"
 #define XINIT_FILE "x_init.csv"
 #define STATE_MAGIC "RLLEARN1"
-#define STATE_VERSION 1u
+#define STATE_VERSION 2u      /* 2: the guard's lowest level (the drift rule) */
 
-enum { PH_IDLE = 0, PH_FIT1, PH_FIT2, PH_SWEEP };
+enum { PH_IDLE = 0, PH_FIT1, PH_FIT2, PH_SWEEP, PH_QFWD, PH_QBWD };
 enum { M_RBFNN = 0, M_ILC_XR = 1, M_ILC_UFF = 2 };
 
 typedef struct {
-    int64_t N, P;          /* the layout this block was allocated for */
+    int64_t N, P, PQ;      /* the layout this block was allocated for */
     int nodes;
     size_t count;          /* doubles in mem */
     double *mem;
-    double *xd, *xinit, *cmd[2], *e, *y, *W, *Sa;
+    double *xd, *xinit, *cmd[2], *e, *y, *q, *W, *Sa;
 } Buffers;
 
 #define B ((Buffers *)inst->data)
@@ -52,8 +54,8 @@ static void buffers_free(void *p) {
     free(b);
 }
 
-static size_t layout_count(int64_t N, int64_t P, int nodes) {
-    return (size_t)(5 * N + (N + 2 * P) + 2 * N * (int64_t)nodes);
+static size_t layout_count(int64_t N, int64_t P, int64_t PQ, int nodes) {
+    return (size_t)(5 * N + (N + 2 * P) + (PQ > 0 ? N + 2 * PQ : 0) + 2 * N * (int64_t)nodes);
 }
 
 static void layout(Buffers *b) {
@@ -65,20 +67,21 @@ static void layout(Buffers *b) {
     b->cmd[1] = p; p += N;
     b->e = p; p += N;
     b->y = p; p += N + 2 * b->P;
+    b->q = p; p += b->PQ > 0 ? N + 2 * b->PQ : 0;
     b->W = p; p += N * b->nodes;
     b->Sa = p;
 }
 
 /* (Re)allocate the buffers for N samples; at initialisation only. */
-static const char *buffers_alloc(Instance *inst, int64_t N, int64_t P, int nodes) {
+static const char *buffers_alloc(Instance *inst, int64_t N, int64_t P, int64_t PQ, int nodes) {
     if (!inst->data) {
         inst->data = calloc(1, sizeof(Buffers));
         if (!inst->data) return "out of memory";
         inst->data_free = buffers_free;
     }
     Buffers *b = B;
-    size_t count = layout_count(N, P, nodes);
-    if (b->mem && b->count == count && b->N == N && b->P == P && b->nodes == nodes) {
+    size_t count = layout_count(N, P, PQ, nodes);
+    if (b->mem && b->count == count && b->N == N && b->P == P && b->PQ == PQ && b->nodes == nodes) {
         memset(b->mem, 0, count * sizeof(double));
         return NULL;
     }
@@ -90,7 +93,7 @@ static const char *buffers_alloc(Instance *inst, int64_t N, int64_t P, int nodes
         return inst->message;
     }
     b->count = count;
-    b->N = N; b->P = P; b->nodes = nodes;
+    b->N = N; b->P = P; b->PQ = PQ; b->nodes = nodes;
     layout(b);
     return NULL;
 }
@@ -184,9 +187,9 @@ static Cx cdiv(Cx a, Cx b) {
     return cx((a.re * rat + a.im) * scl, (a.im * rat - a.re) * scl);
 }
 
-/* butter(2, fc, fs, output='sos') and sosfilt_zi, following scipy's steps
+/* butter(2, fc, fs, output='sos') and sosfilt_zi into b, a, zi, following scipy's steps
  * (buttap, lp2lp_zpk, bilinear_zpk with fs = 2, zpk2sos, lfilter_zi). */
-static void butter2(Instance *inst, double fc) {
+static void butter2(Instance *inst, double fc, double *b, double *a, double *zi) {
     const double pi = 3.141592653589793;
     double Wn = 2 * fc / (1.0 / S.ts);
     double warped = 2 * 2.0 * tan(pi * Wn / 2.0);
@@ -207,13 +210,13 @@ static void butter2(Instance *inst, double fc) {
     Cx p1 = pz[0].im > 0 ? pz[0] : pz[1];   /* zpk2sos keeps the pole with positive imaginary part */
     Cx p2 = cx(p1.re, -p1.im);
     Cx m1 = cx(-p1.re, -p1.im), m2 = cx(-p2.re, -p2.im);
-    S.b[0] = k * 1.0; S.b[1] = k * 2.0; S.b[2] = k * 1.0;
-    S.a[0] = 1.0;
-    S.a[1] = m2.re + m1.re;
-    S.a[2] = cmul(m1, m2).re;
+    b[0] = k * 1.0; b[1] = k * 2.0; b[2] = k * 1.0;
+    a[0] = 1.0;
+    a[1] = m2.re + m1.re;
+    a[2] = cmul(m1, m2).re;
     /* lfilter_zi: solve [[1 + a1, -1], [a2, 1]] zi = [b1 - a1 b0, b2 - a2 b0] (LU, partial pivoting) */
-    double A00 = 1.0 + S.a[1], A01 = -1.0, A10 = S.a[2], A11 = 1.0;
-    double B0 = S.b[1] - S.a[1] * S.b[0], B1 = S.b[2] - S.a[2] * S.b[0];
+    double A00 = 1.0 + a[1], A01 = -1.0, A10 = a[2], A11 = 1.0;
+    double B0 = b[1] - a[1] * b[0], B1 = b[2] - a[2] * b[0];
     if (fabs(A00) < fabs(A10)) {
         double t;
         t = A00; A00 = A10; A10 = t;
@@ -223,16 +226,22 @@ static void butter2(Instance *inst, double fc) {
     double l = A10 * (1.0 / A00);
     double u11 = A11 - l * A01;
     double y1 = B1 - l * B0;
-    S.zi[1] = y1 / u11;
-    S.zi[0] = (B0 - S.zi[1] * A01) / A00;
+    zi[1] = y1 / u11;
+    zi[0] = (B0 - zi[1] * A01) / A00;
 }
 
-static double section(const Instance *inst, double x, double *z) {
-    double y = S.b[0] * x + z[0];
-    z[0] = S.b[1] * x - S.a[1] * y + z[1];
-    z[1] = S.b[2] * x - S.a[2] * y;
+static double section_of(const double *b, const double *a, double x, double *z) {
+    double y = b[0] * x + z[0];
+    z[0] = b[1] * x - a[1] * y + z[1];
+    z[1] = b[2] * x - a[2] * y;
     return y;
 }
+
+/* the filter of e (RBFNN) or of the ILC's update */
+static double section(const Instance *inst, double x, double *z) { return section_of(S.b, S.a, x, z); }
+
+/* the RBFNN's robustness filter Q on the correction */
+static double qsection(const Instance *inst, double x, double *z) { return section_of(S.qb, S.qa, x, z); }
 
 /* The signal the filter sees: RBFNN e(k), ILC gain * e(min(k + lead, N - 1)). */
 static double signal_at(const Instance *inst, int64_t k) {
@@ -347,7 +356,29 @@ static int64_t units_total(const Instance *inst) {
     int64_t u = 0;
     if (S.phase == PH_FIT1) u += 2 * S.N;
     if (S.update) u += S.N + S.P;
+    if (S.update && S.PQ > 0) u += 2 * (S.N + S.PQ) + S.PQ;
     return u;
+}
+
+/* The correction c(k) = x_r(k) - x_init(k) after Eq. (22), on sosfiltfilt's odd extension (ext index m). */
+static double correction_ext(const Instance *inst, int64_t m) {
+    int64_t N = S.N, PQ = S.PQ;
+    const double *r = B->cmd[S.next], *xi = B->xinit;
+    if (m < PQ) return 2 * (r[0] - xi[0]) - (r[PQ - m] - xi[PQ - m]);
+    if (m < PQ + N) return r[m - PQ] - xi[m - PQ];
+    int64_t j = N - 2 - (m - PQ - N);
+    return 2 * (r[N - 1] - xi[N - 1]) - (r[j] - xi[j]);
+}
+
+/* W_k = (x_init(k) + c(k)) S_k / |S_k|^2 and the reference it gives: the filtered correction, in weights */
+static void set_point(Instance *inst, int64_t k, double c) {
+    double *W = B->W + k * S.nodes;
+    const double *Sa = B->Sa + k * S.nodes;
+    double s2 = 0.0;
+    for (int j = 0; j < S.nodes; j++) s2 += Sa[j] * Sa[j];
+    double a = (B->xinit[k] + c) / s2;
+    for (int j = 0; j < S.nodes; j++) W[j] = a * Sa[j];
+    B->cmd[S.next][k] = point_reference(inst, k);
 }
 
 static void finish_work(Instance *inst) {
@@ -387,7 +418,7 @@ static const char *work(Instance *inst, int64_t budget) {
                 if (S.update) { S.phase = PH_SWEEP; S.cursor = N + 2 * P - 1; S.zb[0] = S.zb[1] = 0; }
                 else finish_work(inst);
             }
-        } else {   /* PH_SWEEP: the backward pass from ext index N + 2P - 1 down to P, with the update */
+        } else if (S.phase == PH_SWEEP) {   /* the backward pass from ext index N + 2P - 1 down to P, with the update */
             int64_t i = S.cursor;
             double *y = B->y;
             if (P > 0) {
@@ -403,10 +434,26 @@ static const char *work(Instance *inst, int64_t budget) {
             }
             if (i == P) {
                 if (S.method == M_RBFNN) rbfnn_update(inst, 0);
-                finish_work(inst);
+                if (S.method == M_RBFNN && S.PQ > 0) { S.phase = PH_QFWD; S.cursor = 0; }
+                else finish_work(inst);
             } else {
                 S.cursor--;
             }
+        } else if (S.phase == PH_QFWD) {   /* Q's forward pass over the extended correction */
+            int64_t m = S.cursor;
+            double x = correction_ext(inst, m);
+            if (m == 0) { S.zq[0] = S.qzi[0] * x; S.zq[1] = S.qzi[1] * x; }
+            B->q[m] = qsection(inst, x, S.zq);
+            if (++S.cursor == N + 2 * S.PQ) { S.phase = PH_QBWD; S.cursor = N + 2 * S.PQ - 1; }
+        } else {   /* PH_QBWD: Q's backward pass, from ext index N + 2 PQ - 1 down to PQ, setting the points */
+            int64_t i = S.cursor;
+            double *q = B->q;
+            if (i == N + 2 * S.PQ - 1) { S.zq[0] = S.qzi[0] * q[i]; S.zq[1] = S.qzi[1] * q[i]; }
+            q[i] = qsection(inst, q[i], S.zq);
+            int64_t k = i - S.PQ;
+            if (k >= 0 && k < N) set_point(inst, k, q[i]);
+            if (i == S.PQ) finish_work(inst);
+            else S.cursor--;
         }
         if (budget > 0) budget--;
     }
@@ -473,6 +520,15 @@ const char *model_prepare(Instance *inst) {
                 V(inst, gain), V(inst, Q), V(inst, spacing), V(inst, init_rate), V(inst, init_tol));
         if (!(V(inst, cutoff) >= 0) || V(inst, cutoff) >= nyq)
             BAD("cutoff = %g Hz: must be >= 0 (0: no filter) and below the Nyquist frequency %g Hz", V(inst, cutoff), nyq);
+        if (!(V(inst, q_cutoff) >= 0) || V(inst, q_cutoff) >= nyq)
+            BAD("q_cutoff = %g Hz: must be >= 0 (0: no filter) and below the Nyquist frequency %g Hz", V(inst, q_cutoff),
+                nyq);
+        if (V(inst, Q) == 0 && (V(inst, K) != 0.04 || (int)V(inst, nodes) != 3 || V(inst, spacing) != 0.05
+                                || V(inst, width) != 0.05))
+            BAD("K = %g, nodes = %d, spacing = %g, width = %g: with Q = 0 the learning gain is `gain` and these change "
+                "nothing (with fixed Z_k the update is x_r -= gain (e + e'/alpha)); set Q to give the gain the paper's "
+                "way, or leave them at 0.04, 3, 0.05, 0.05", V(inst, K), (int)V(inst, nodes), V(inst, spacing),
+                V(inst, width));
     } else {
         if (!(V(inst, ilc_gain) >= 0) || !(V(inst, error_to_volts) >= 0))
             BAD("ilc_gain = %g, error_to_volts = %g: must not be negative", V(inst, ilc_gain), V(inst, error_to_volts));
@@ -481,14 +537,21 @@ const char *model_prepare(Instance *inst) {
                 V(inst, ilc_q_cutoff), nyq);
     }
     if (!(V(inst, growth) >= 1)) BAD("growth = %g: must be >= 1", V(inst, growth));
+    if (!(V(inst, drift) >= 1)) BAD("drift = %g: must be >= 1", V(inst, drift));
     S.nodes = S.method == M_RBFNN ? (int)V(inst, nodes) : 0;
     S.lead = S.method == M_RBFNN ? 0 : (int64_t)V(inst, ilc_lead);
     S.gap = (int64_t)V(inst, gap);
     double fc = S.method == M_RBFNN ? V(inst, cutoff) : V(inst, ilc_q_cutoff);
     S.P = fc > 0 ? 9 : 0;    /* scipy: padlen = 3 * (2 * sections + 1) = 9 for one section with b2, a2 != 0 */
     if (fc > 0) {
-        butter2(inst, fc);
+        butter2(inst, fc, S.b, S.a, S.zi);
         if (!(S.b[2] != 0 && S.a[2] != 0)) BAD("filter cut-off %g Hz gives a degenerate section", fc);
+    }
+    double fq = S.method == M_RBFNN ? V(inst, q_cutoff) : 0.0;
+    S.PQ = fq > 0 ? 9 : 0;
+    if (fq > 0) {
+        butter2(inst, fq, S.qb, S.qa, S.qzi);
+        if (!(S.qb[2] != 0 && S.qa[2] != 0)) BAD("q_cutoff %g Hz gives a degenerate section", fq);
     }
 
     int r = table_read(inst, XD_FILE, &xdc);
@@ -500,9 +563,9 @@ const char *model_prepare(Instance *inst) {
     if (!S.input_mode && period != 0 && period != (int64_t)xdc.n)
         BAD("period = %lld, but resources/%s has %zu rows", (long long)period, XD_FILE, xdc.n);
     S.N = S.input_mode ? period : (int64_t)xdc.n;
-    int64_t nmin = S.P > 0 ? S.P + 1 : 3;
+    int64_t nmin = S.P > 0 || S.PQ > 0 ? 10 : 3;
     if (S.N < nmin) BAD("period %lld: at least %lld samples per repetition are needed%s", (long long)S.N, (long long)nmin,
-                        S.P > 0 ? " (the zero-phase filter pads 9 samples at each end)" : "");
+                        nmin > 3 ? " (the zero-phase filter pads 9 samples at each end)" : "");
     if (S.lead >= S.N) BAD("ilc_lead = %lld: must be below the period (%lld)", (long long)S.lead, (long long)S.N);
     r = table_read(inst, XINIT_FILE, &xic);
     if (r < 0) goto fail;
@@ -510,7 +573,7 @@ const char *model_prepare(Instance *inst) {
     if (S.has_init_table && (int64_t)xic.n != S.N)
         BAD("resources/%s has %zu rows, the period is %lld samples", XINIT_FILE, xic.n, (long long)S.N);
 
-    const char *err = buffers_alloc(inst, S.N, S.P, S.nodes);
+    const char *err = buffers_alloc(inst, S.N, S.P, S.PQ, S.nodes);
     if (err) { if (err != inst->message) snprintf(inst->message, sizeof inst->message, "%s", err); goto fail; }
     for (int64_t k = 0; k < S.N; k++) {
         if (!S.input_mode) B->xd[k] = xdc.v[k] * S.scale;
@@ -577,7 +640,7 @@ typedef struct {
     uint64_t checksum;
     int64_t rep, best_rep;
     int32_t stopped, n_hist, has_best, init_epochs;
-    double e_rms_last, best_e;
+    double e_rms_last, best_e, level_min;
     double hist[MAX_PATIENCE + 1];
 } FileHeader;
 
@@ -622,7 +685,7 @@ static const char *state_load(Instance *inst, const char *path) {
     S.checksum = h.checksum;
     S.rep = h.rep; S.best_rep = h.best_rep; S.stopped = h.stopped;
     S.n_hist = h.n_hist; S.init_epochs = h.init_epochs;
-    S.e_rms_last = h.e_rms_last; S.best_e = h.best_e;
+    S.e_rms_last = h.e_rms_last; S.best_e = h.best_e; S.level_min = h.level_min;
     memcpy(S.hist, h.hist, sizeof S.hist);
     S.play = 0;
     S.best = h.has_best ? 1 : -1;
@@ -650,7 +713,7 @@ static const char *state_save(Instance *inst, const char *path) {
     h.method = S.method; h.nodes = S.nodes; h.N = S.N; h.checksum = S.checksum;
     h.rep = S.rep; h.best_rep = S.best_rep; h.stopped = S.stopped; h.n_hist = S.n_hist;
     h.has_best = S.best >= 0; h.init_epochs = S.init_epochs;
-    h.e_rms_last = S.e_rms_last; h.best_e = S.best_e;
+    h.e_rms_last = S.e_rms_last; h.best_e = S.best_e; h.level_min = S.level_min;
     memcpy(h.hist, S.hist, sizeof h.hist);
     size_t N = (size_t)S.N, nn = N * (size_t)S.nodes;
     const double *best = S.best >= 0 ? B->cmd[S.best] : B->cmd[S.play];
@@ -710,13 +773,31 @@ static int guard_stop(Instance *inst, int64_t j, double e) {
         return 1;
     }
     guard_push(inst, e);
-    if (S.n_hist < p + 1) return 0;
-    for (int i = 1; i <= p; i++)
-        if (!(S.hist[i] > S.hist[i - 1] * V(inst, growth))) return 0;
-    logf_(inst, RS_WARNING, "learning stopped: e_rms grew for %d repetitions in a row, to %.4g um at repetition %lld: "
-          "the learning gain is too large for this loop; kept the reference of repetition %lld (e_rms %.4g um)",
-          p, e, (long long)j, (long long)S.best_rep, S.best_e);
-    return 1;
+    int grew = S.n_hist == p + 1;
+    for (int i = 1; grew && i <= p; i++)
+        if (!(S.hist[i] > S.hist[i - 1] * V(inst, growth))) grew = 0;
+    if (grew) {
+        logf_(inst, RS_WARNING, "learning stopped: e_rms grew for %d repetitions in a row, to %.4g um at repetition "
+              "%lld: the learning gain is too large for this loop; kept the reference of repetition %lld (e_rms %.4g um)",
+              p, e, (long long)j, (long long)S.best_rep, S.best_e);
+        return 1;
+    }
+    /* the drift rule: the level (median of the last `patience` e_rms) more than `drift` above its lowest */
+    if (S.n_hist < p) return 0;
+    double w[MAX_PATIENCE + 1];
+    memcpy(w, S.hist + (S.n_hist - p), (size_t)p * sizeof(double));
+    for (int i = 1; i < p; i++)            /* insertion sort of at most 64 values */
+        for (int k = i; k > 0 && w[k - 1] > w[k]; k--) { double t = w[k]; w[k] = w[k - 1]; w[k - 1] = t; }
+    double level = p % 2 ? w[p / 2] : (w[p / 2 - 1] + w[p / 2]) / 2;   /* statistics.median */
+    if (!(S.level_min > 0) || level < S.level_min) S.level_min = level;
+    if (level > V(inst, drift) * S.level_min) {
+        logf_(inst, RS_WARNING, "learning stopped: e_rms drifted: its median over the last %d repetitions, %.4g um at "
+              "repetition %lld, is %.3g times its lowest (%.4g um): the law is not robust on this loop (q_cutoff, or a "
+              "smaller gain); kept the reference of repetition %lld (e_rms %.4g um)", p, level, (long long)j,
+              level / S.level_min, S.level_min, (long long)S.best_rep, S.best_e);
+        return 1;
+    }
+    return 0;
 }
 
 static const char *end_of_repetition(Instance *inst) {
@@ -822,8 +903,9 @@ void model_extra_save(const Instance *inst, unsigned char *dst) {
 
 const char *model_extra_load(Instance *inst, const unsigned char *src, size_t size) {
     if (!S.ready) return NULL;    /* a state from before initialisation: the buffers are set up again there */
-    size_t need = layout_count(S.N, S.P, S.nodes) * sizeof(double);
-    if (!inst->data || B->N != S.N || B->P != S.P || B->nodes != S.nodes || size != need || B->count * sizeof(double) != need) {
+    size_t need = layout_count(S.N, S.P, S.PQ, S.nodes) * sizeof(double);
+    if (!inst->data || B->N != S.N || B->P != S.P || B->PQ != S.PQ || B->nodes != S.nodes || size != need
+        || B->count * sizeof(double) != need) {
         snprintf(inst->message, sizeof inst->message, "the FMU state is for a period of %lld samples (%zu bytes of "
                  "learner state), this instance has %lld", (long long)S.N, size, inst->data ? (long long)B->N : 0LL);
         return inst->message;

@@ -50,10 +50,12 @@ class PerAxisLearner:
 
     def convergence(self) -> dict | None:
         """The predicted convergence of model-based learners (learn.convergence's summary): the worst
-        axis's, with each axis's figures under "axes"; None for learners without a model."""
+        axis's, with each axis's figures under "axes"; None for learners without a model (or a prediction)."""
         if not all(hasattr(lrn, "convergence") for lrn in self.learners):
             return None
         each = {name: lrn.convergence() for name, lrn in zip(self.axes.names, self.learners)}
+        if any(c is None for c in each.values()):        # an RBFNN or P-type ILC given no model for its prediction
+            return None
         worst = min(each.values(), key=lambda c: c["margin"])
         keys = ("max_factor", "at_hz", "margin", "predicted")
         return {**worst, "axes": {name: {k: c[k] for k in keys} for name, c in each.items()}}

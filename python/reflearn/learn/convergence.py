@@ -5,11 +5,17 @@ loop e_j = G c_j + e_0, the correction converges monotonically in the frequency 
 |Q(e^{jw}) (1 - L(e^{jw}) G(e^{jw}))| < 1. With Q on the update only (c_{j+1} = c_j - Q L e_j,
 the P-type learner of learn/ilc.py) the factor is |1 - Q L G|. G is a model (an identified one
 predicts; one identified on another stage checks robustness).
+
+The learners' laws: the model-based ILCs' (learn/correction.py and its subclasses), the P-type ILC's
+(L = gain z^lead, Q on the update) and the RBFNN's (learn/rbfnn.py: with fixed Z_k a PD-type law,
+L = gain |B_cutoff|^2 (1 + j sin(w Ts) / (alpha Ts)), Q on the correction). `predict` is what the
+registry's prediction hooks (registry.LearnerEntry.predict) call.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from ..axes import single_axis_name
 from ..ident.model import FirModel
 
 
@@ -65,3 +71,25 @@ def p_type_factor(options: dict, model: FirModel, sample_time: float) -> dict:
     q = lowpass_response(f, options.get("q_cutoff", 0.0), sample_time)
     law = lambda fr: gain * np.exp(2j * np.pi * fr * lead * sample_time)     # noqa: E731
     return summary(f, factor(model, law, q, f, q_on="update"))
+
+
+def law_summary(plant: FirModel, l_response, q_cutoff: float, q_on: str, channel: str) -> dict:
+    """summary() of a single-axis law's factor on `plant` (a model of the law's channel, `channel` -> x):
+    |Q (1 - L G)| (q_on = "correction") or |1 - Q L G| ("update"), Q the zero-phase low-pass at q_cutoff [Hz]
+    (0: none) of reflearn.signals."""
+    if single_axis_name(plant.input) != channel:
+        raise ValueError(f"the model is of the channel {plant.input} -> x, the learner's is {channel} -> x")
+    f = frequency_grid(plant.sample_time)
+    q = lowpass_response(f, q_cutoff, plant.sample_time)
+    return summary(f, factor(plant, l_response, q, f, q_on=q_on))
+
+
+def predict(cls, models: dict, options: dict, channel: str) -> dict:
+    """A learner class's prediction from identified models (registry.LearnerEntry.predict): the learner made
+    with `options` (its `model` the identified one of `channel`) and its convergence on that model.
+    models: {channel: FirModel}, the channels identified ("x_r", and "u_ff" where the stage has the input)."""
+    if channel not in models:
+        raise ValueError(f"the prediction needs the identified {channel} -> x model "
+                         f"(identified: {', '.join(models) or 'none'})")
+    g = models[channel]
+    return cls(sample_time=g.sample_time, **{**options, "model": g}).convergence(g)

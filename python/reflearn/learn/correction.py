@@ -83,6 +83,12 @@ class CorrectionLearner:
         return convergence.summary(f, convergence.factor(plant or self.model, self.l_response, q, f,
                                                          leak=self.leak(f)))
 
+    @classmethod
+    def predict(cls, models: dict, options: dict) -> dict:
+        """The registry's prediction hook: the learner on the identified model of its target's channel
+        (models {channel: FirModel}; options the method's, without `model`)."""
+        return convergence.predict(cls, models, options, options.get("target", "x_r"))
+
     def leak(self, freqs: np.ndarray) -> np.ndarray | float:
         """The share of the correction the law takes off each iteration, by frequency (none here)."""
         return 0.0

@@ -31,6 +31,7 @@ from fmpy import read_model_description
 from ..fmi.archive import safe_extract
 from ..fmi.component import free_instance, set_values
 from ..roles import Command, IterationRecord, LearningStopped
+from .rbfnn import gain_only_changes, gain_only_message
 
 METHODS = {"rbfnn": 0, "ilc_x_r": 1, "ilc_reference": 1, "ilc_u_ff": 2, "ilc_uff": 2}
 
@@ -79,8 +80,9 @@ class FmuLearner:
     """Drive the ReferenceLearner FMU (FMI 2 or 3) one repetition per `update`.
 
     path: the learner FMU. sample_time: Ts [s]. method: "rbfnn", "ilc_x_r", "ilc_u_ff"
-    (or 0, 1, 2). params: further FMU parameters by their FMU names (alpha, K, gain,
-    nodes, spacing, width, cutoff, ilc_gain, ilc_lead, ilc_q_cutoff, patience, ...).
+    (or 0, 1, 2). params: further FMU parameters by their FMU names (alpha, gain, cutoff, q_cutoff;
+    K, Q, nodes, spacing, width: away from their defaults with Q only, as RbfnnLearner; ilc_gain, ilc_lead,
+    ilc_q_cutoff, patience, ...).
     """
 
     def __init__(self, path, sample_time: float, method="rbfnn", **params):
@@ -94,6 +96,9 @@ class FmuLearner:
         for name in self.params:
             if name not in self.variables or self.variables[name].causality != "parameter":
                 raise ValueError(f"{self.path.name}: no parameter {name!r}")
+        changed = gain_only_changes(self.params)
+        if self.method == 0 and changed and not self.params.get("Q"):     # as RbfnnLearner (and the FMU) refuse them
+            raise ValueError(gain_only_message(changed))
         self.vr = {n: self.variables[n].valueReference for n in
                    ("x", "x_d", "x_r", "u_ff", "repetition", "e_rms_last", "stopped", "best_repetition")}
         self.log: list[str] = []

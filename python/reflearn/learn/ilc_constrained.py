@@ -23,6 +23,12 @@ class ConstrainedIlcLearner(NormOptimalIlcLearner):
         self.bounds = Bounds(float(low), float(high), float(max_rate) * sample_time)
         self.rho, self.admm_iterations = rho, admm_iterations
 
+    @classmethod
+    def predict(cls, models: dict, options: dict) -> dict:
+        """The registry's prediction hook: the linear law's factor, which the bounds do not change while
+        they are inactive (bounds not given are taken as none)."""
+        return super().predict(models, {"low": -np.inf, "high": np.inf, "max_rate": np.inf, **options})
+
     def start(self, t, x_d, first: Command) -> Command:
         super().start(t, x_d, first)
         self.correction = self.bound(self.correction)      # the first command, too, inside the bounds
