@@ -37,12 +37,14 @@ nav:
       - Other hosts: other-hosts.md
       - Sweeps: sweeps.md
       - Isolation and bad inputs: safety.md
+      - Extending reflearn: extending.md
   - Results:
       - The paper's tables: results.md
       - XY stage and raster scans: xy-scans.md
       - Speed: speed.md
   - Reference:
       - The method: method.md
+      - Python API: api.md
       - Scenario keys: scenario-keys.md
       - "FMU: PiezoStage": fmus/PiezoStage/README.md
       - "FMU: XYStage": fmus/XYStage/README.md

@@ -1,19 +1,19 @@
-"""Predicted convergence of a scenario's linear learners on other identified stages.
+"""Predicted convergence of a scenario's learners on other identified stages.
 
     python scripts/predict_convergence.py SCENARIO MODEL [MODEL ...]
 
-For every method of SCENARIO with a model-based learner (ilc_filtered, ilc_norm_optimal,
-ilc_constrained; built by wiring.make_learner with the scenario's own model) and every P-type
-ilc_reference, prints max |Q(1 - L G)| (|1 - Q L G| for P-type, whose Q acts on the update) and
-where, with G each MODEL (an x_r model file of `reflearn identify`, e.g. one identified on the
-stage with another stiffness): whether the design, made on its own model, still converges there.
+For every method of SCENARIO whose learner has a prediction (reflearn.registry: LearnerEntry.predict), prints
+max |Q(1 - L G)| (|1 - Q L G| for the P-type ILC, whose Q acts on the update) and where, with G each MODEL
+(a model file of `reflearn identify`, e.g. one identified on the stage with another stiffness): a model-based
+learner (ilc_filtered, ilc_norm_optimal, ilc_constrained) is made by wiring.make_learner with the scenario's
+own model, so the line says whether that design still converges there; the others (rbfnn, ilc_reference,
+ilc_uff) are predicted on MODEL with the method's options. A MODEL of another channel than the learner's
+(x_r -> x, u_ff -> x) is skipped.
 """
 import sys
 
-from reflearn import scenario
+from reflearn import registry, scenario
 from reflearn.ident.model import load_model
-from reflearn.learn import convergence as cv
-from reflearn.master import MODEL_LEARNERS
 from reflearn.wiring import make_learner
 
 
@@ -21,13 +21,16 @@ def main(argv):
     resolved = scenario.load(argv[0])
     models = {path: load_model(path) for path in argv[1:]}
     for method in resolved.methods:
+        entry = registry.LEARNERS.get(method.learner)
+        if entry is None or entry.predict is None:
+            continue
         for path, g in models.items():
-            target = method.learner_options.get("target", "x_r")
-            if method.learner in MODEL_LEARNERS and target == g.input:
-                c = make_learner(method, g.sample_time, argv[0]).convergence(g)
-            elif method.learner == "ilc_reference":
-                c = cv.p_type_factor(method.learner_options, g, g.sample_time)
-            else:
+            try:
+                if entry.needs_model:
+                    c = make_learner(method, g.sample_time, argv[0]).convergence(g)
+                else:
+                    c = entry.prediction({g.input: g}, method.learner_options)
+            except ValueError:          # the model is of another channel than the learner's
                 continue
             print(f"{method.name} on {path} (bandwidth {g.bandwidth():.1f} Hz): max {c['max_factor']:.3f} at "
                   f"{c['at_hz']:.0f} Hz, predicted to {c['predicted'][:-1]}")

@@ -171,7 +171,7 @@ def test_constrained_ilc_stays_inside_its_bounds_and_beats_clipping(nominal):
 
 
 def test_predict_convergence_script_names_each_learner_and_its_verdict(nominal, tmp_path):
-    """scripts/predict_convergence.py (the README's command for the stage table) on the nominal model."""
+    """scripts/predict_convergence.py (docs/results.md's command for the stage table) on the nominal model."""
     import subprocess
     import sys
     from pathlib import Path

@@ -83,6 +83,10 @@ def _top_level_names(tree) -> dict:
         elif isinstance(node, (ast.Import, ast.ImportFrom)):
             for alias in node.names:
                 names[(alias.asname or alias.name).split(".")[0]] = node
+    if "__getattr__" in names and isinstance(names.get("__all__"), ast.Assign):     # names given lazily, listed
+        for value in ast.walk(names["__all__"].value):
+            if isinstance(value, ast.Constant) and isinstance(value.value, str):
+                names.setdefault(value.value, names["__getattr__"])
     return names
 
 

@@ -302,10 +302,10 @@ def test_exports_carry_what_reproduces_the_run(run_dir, kept, in_tmp):
     from scipy.io import loadmat
     csv = export.export_reference(run_dir, "csv", in_tmp / "ref.csv")
     meta = json.loads(csv.with_name("ref.csv.json").read_text())
-    assert meta["noise_seed"] == 3 and meta["plant_parameters"] == {"noise_seed": 3}
+    assert meta["sensor_noise_seed"] == 3 and meta["plant_parameters"] == {"noise_seed": 3}
     assert meta["plant_fmu_sha256"] == hashlib.sha256(open(meta["plant_fmu"], "rb").read()).hexdigest()
     info = loadmat(export.export_reference(run_dir, "mat", in_tmp / "ref.mat"), squeeze_me=True)["info"]
-    assert int(info["noise_seed"]) == 3 and str(info["plant_fmu_sha256"]) == meta["plant_fmu_sha256"]
+    assert int(info["sensor_noise_seed"]) == 3 and str(info["plant_fmu_sha256"]) == meta["plant_fmu_sha256"]
     assert int(info["plant_parameters"].item()["noise_seed"]) == 3
     table = np.genfromtxt(csv, delimiter=",", names=True)
     res = simulate_fmu(meta["plant_fmu"], input=table, start_values=meta["plant_parameters"], output=["x"],
@@ -372,5 +372,5 @@ def test_ssp_plant_copy_starts_with_the_runs_parameters(run_dir, kept, in_tmp):
     with zipfile.ZipFile(ssp) as z:
         ssd = z.read("SystemStructure.ssd").decode()
     sha = export.provenance(kept)["plant_fmu_sha256"]
-    assert f'noise_seed="3" plant_fmu_sha256="{sha}"' in ssd
+    assert f'sensor_noise_seed="3" plant_fmu_sha256="{sha}"' in ssd
     assert validate_fmu(str(in_tmp / "plant.fmu")) == []

@@ -266,7 +266,7 @@ def test_hybrid_as_one_component_under_libcosim(small_model, in_tmp):
     libcosim's first repetition is the master's iteration 1. After it the hysteresis carried
     over (no reset) costs more than for the online method, since the error left is small:
     measured 1 s x 3 with the small test DNN: 2.4x and 1.9x the master's e_rms in repetitions
-    2 and 3, still falling (the standard 2 s x 10 run: see the README)."""
+    2 and 3, still falling (the standard 2 s x 10 run: see docs/other-hosts.md)."""
     from conftest import SMALL_DNN
     _, _, model_dir, _ = small_model
     path = in_tmp / "h.toml"

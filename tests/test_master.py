@@ -171,26 +171,49 @@ def test_the_key_table_in_scenarios_readme_is_the_schema():
     assert "`method[].learner_fmu`" in key_table() and "`trial.sample_time`" in key_table()
 
 
-# sha256 of each bundled scenario as resolved (Scenario.digest, with this checkout's path as "<repo>" where
+# sha256 of each bundled scenario as resolved (its to_dict, scenario.json's table, with this checkout's path as "<repo>" where
 # a resolved path holds it; the typing left them as the dicts had them, issue 20's [dnn] defaults changed
 # them once more; a single-axis scenario's table has no trajectory.scan, so issue 18's scans left them): run folders,
 # checkpoints, sweeps and cached models compare these digests, so the objects must serialise exactly as the
 # dicts did
 BUNDLED_DIGESTS = {
-    "baseline_pid.toml": "c9f1528374a37943a3449ac591ff72034831fadec1dc126b16ce011d595de232",
-    "baselines_table3.toml": "bd16c38ea61dfd3b659aeb31c75b5d9e6c61a0e8f8de4620364abcbaa53d62ce",
-    "baselines_table4.toml": "ca1c7adbecfde7284c752fc45ea2871f181fca2afdf88833b8413831e3544094",
-    "hybrid.toml": "1af00feb2cf34ce860d7265bcbb8a65b05a2d5870d4720ac0b1a7e36d3e77fc8",
-    "hybrid_vs_ilc_table4.toml": "34d43a74b9166bd22f734a8713f5277d419366641f287b2f9e14ebad2889ad1b",
-    "identify.toml": "b0db78f4ca8a72171c8eef33adafd1af7f06d421a1ef6a691e1487c06472b80e",
-    "offline_table3.toml": "12ad00641b2fce5025da4cfa03be83ce8bddf6c803bf55cf3a4d71a60107b5ae",
-    "online.toml": "7a92f21458542effcfe06db8c6428c3d7ec0eb3e792c328bd71b2b13dedb6ac8",
-    "raster_xy.toml": "8b7d117f2153265a0cbfc412fe3d9599bfb545c564a6f91e270f80109ba511cc",
-    "raster_xy_strong_coupling.toml": "50dbe942601b97b9e228561eab3dcd5f92a1098f2f5d420d32f7468eb149ec0b",
-    "robustness_sweep.toml": "a9616a5816302e48d28a623c297f95eace8e17cd2edb93e29d952a7c8bca23cd",
-    "trial_hybrid.toml": "89ee3663a5f757d1bf3be92d9085c9b3675fb67072fd0e6dab4b56717b963a5d",
-    "trial_raster_xy.toml": "5c0492d4fdabf164deb8991177b38f9e8af4db7a1469a0fb4f1ff4c26f7cad35",
-    "vendor_swap.toml": "7525e7c82b03e022047501be0b5beb4139ae8038aff40fb7538299be9d2b4a99",
+    "baseline_pid.toml": "4cfc5997855e51ad7bda03c9b68afabd8fcb4ac6c7acf23ede3ba6f287772e43",
+    "baselines_table3.toml": "b585eeefadab559c02fbe2c78665d38bc29b6f67b5758ea510247ff98eee3854",
+    "baselines_table4.toml": "1fa54aa2932b89356032a85078d2690d34251f9f486bf1af218286bcaceae43e",
+    "hybrid.toml": "8d540334c747ef6e7ae2f886f9aafe86fdde6e9eba096d28e575d93413de0975",
+    "hybrid_vs_ilc_table4.toml": "7f65737f5bc8e80ee31a6ad6e1730f78be45388796ad866c7a30143fa549ff29",
+    "identify.toml": "26f35e5619ec2d65a077e6bf4183fee719369b6f8003e4c86dafdd6f2e2b4042",
+    "offline_table3.toml": "436d7e6cec93301ce46c967050913554bc1f1ef1c778a55df1e7b6b0bb2348bc",
+    "online.toml": "d7d8abb21333daa9daed8e2c76e8b43d4535f89ff6033fed3bfe52ce126e85a6",
+    "raster_xy.toml": "b7a4c18ba4b4c25bf545da5f65369442d86ca48eb48dad2e7757d1d8021e9398",
+    "raster_xy_strong_coupling.toml": "8c43b66622dcf716661555b40ce806585a738fbb9a989ece5faffb882090819b",
+    "robustness_sweep.toml": "40616f64e7b97136fea8ef5904474cbfcf99f5fdf1de895b99140d960a58de4a",
+    "sine_100hz.toml": "6866d154ab50f5e43d2bc846a25cc0c61c16f49db79a2dfd8239fe9a9f8d82ca",
+    "trial_hybrid.toml": "1556091796837a9f218ad452d217cf727a6b739ea65ced27ad345d2c7ddc4621",
+    "trial_raster_xy.toml": "7369c6394152329cd382380cdb3fd7a1938976d963826cdbcf4688208ff48157",
+    "vendor_swap.toml": "5c15ef009f05b8d5bc39ddaeadc131ddb4cd0f4919ef081c2094aecca5c30366",
+}
+
+
+# sha256 of each bundled scenario's identity_dict (what Scenario.digest hashes: the keys that differ from
+# their defaults, digest scheme 2), "<repo>" for this checkout's path as above. A key added with a default
+# leaves these as they are (tests/test_upgrade.py); they change only when a bundled scenario does.
+BUNDLED_IDENTITIES = {
+    "baseline_pid.toml": "afd8fee3a57c65b57d08ae0e862c145268c8eb64c5c69d7218336ab94846d7d6",
+    "baselines_table3.toml": "6f651c4608d98239b0481d82269351ea375d6d953053588aa2e621b4b4d40f56",
+    "baselines_table4.toml": "5e8c2bf4058bd88e10a88127ae63790bdb03a422e49ecd39b717281415e1c043",
+    "hybrid.toml": "e790cb6f96ec0801e910ed6e1579cf84f1f6011a45a6f06feef81a2c8252cfd6",
+    "hybrid_vs_ilc_table4.toml": "fcedd02c23a228ff128951402ae9363bd17f92a4357810bf9d7d370a7f9aec06",
+    "identify.toml": "762dd86ed0c36aa884f8c7d01a2f60439b8cb0e30d26d63b5e15d2e7e321822f",
+    "offline_table3.toml": "20fba3837214513b0c773c7cc37c99bd565ac6c723582ad7bcfc184d8ef73997",
+    "online.toml": "7d8354f842ea6a57f6df11edb051a4c18f62770e8a8b9999f29b95a0d79c884e",
+    "raster_xy.toml": "c372d237a76005da8aeafaaa6e9a0ec95e08978d08e433ecf745d693b4c3dc82",
+    "raster_xy_strong_coupling.toml": "1f8a7cacbf36011f49a9026e5b6f8bc5d40c964e2349045392ff4d0412ca2e8f",
+    "robustness_sweep.toml": "d958dec4bb40d21150451798d645f2a1072266216496f39961544dfbd6072eb1",
+    "sine_100hz.toml": "1a09f9fcc4db08b7f5de8f395ec8c9a91da6b8e41c522ed96043e517635c69f8",
+    "trial_hybrid.toml": "1787576104956755b92b3025b155e4f6f96d59dc39539683e0a06838234ee01e",
+    "trial_raster_xy.toml": "d5bf86f9539e24145aad920ba17aae8c9f1f224709b9bfeb83512e51c87818f4",
+    "vendor_swap.toml": "07d29323ad8d63359d498f488483d8057319e4eac910e523458690dc23be1b4c",
 }
 
 
@@ -203,8 +226,10 @@ def test_a_resolved_scenario_serialises_as_it_did(name):
     data = resolved.to_dict()
     text = json.dumps(data, sort_keys=True)
     assert hashlib.sha256(text.replace(str(REPO), "<repo>").encode()).hexdigest() == BUNDLED_DIGESTS[name]
-    if str(REPO) not in text:
-        assert resolved.digest() == BUNDLED_DIGESTS[name]
+    ident = json.dumps(resolved.identity_dict(), sort_keys=True)
+    assert hashlib.sha256(ident.replace(str(REPO), "<repo>").encode()).hexdigest() == BUNDLED_IDENTITIES[name]
+    if str(REPO) not in ident:
+        assert resolved.digest() == BUNDLED_IDENTITIES[name]
     back = scenario.Scenario.from_dict(json.loads(json.dumps(data)))
     assert back == resolved and back.to_dict() == data and back.digest() == resolved.digest()
     with pytest.raises(dataclasses.FrozenInstanceError):

@@ -1,6 +1,6 @@
 """The shipped paper scenarios, run in full, against the figures the issues ask for.
 
-These are the numbers the README quotes; each test runs `reflearn run` on the shipped file.
+These are the numbers docs/results.md quotes; each test runs `reflearn run` on the shipped file.
 """
 import hashlib
 import json

@@ -2,7 +2,7 @@
 
 "The hardware" is the bundled PiezoStage FMU run outside reflearn's master, by fmpy's
 simulate_fmu with an input table read from the wave-generator file that reflearn wrote
-(scripts/simulated_stage.py, the stage of README.md, "Learning on a real stage"'s worked example). Its recording is
+(scripts/simulated_stage.py, the stage of docs/real-stage.md's worked example). Its recording is
 written the way a vendor's data recorder might: other column names, position in metres, twice
 the sample rate (sample and hold), started 37 recorder samples after the wave generator, a few
 header lines, ';' as delimiter; or as a .mat file in other units.
@@ -22,7 +22,7 @@ from reflearn.trial.state import folder_digest
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))
-from simulated_stage import LATE, TS, play  # noqa: E402  (the worked example's stage, README.md, "Learning on a real stage")
+from simulated_stage import LATE, TS, play  # noqa: E402  (the worked example's stage, docs/real-stage.md)
 
 TRIAL_SCENARIO = REPO / "scenarios" / "trial_hybrid.toml"
 # the same shortened task and DNN settings in `reflearn run scenarios/hybrid.toml` and in the trials

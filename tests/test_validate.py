@@ -56,7 +56,7 @@ def test_our_fmus_pass(fmus, version):
     assert rep.ok, [(c.name, c.reason) for c in failed(rep)]
     assert "hybrid" in rep.methods and "ILC (u_ff)" in rep.methods
     assert rep.behaviour["sample_time"] == 1e-4
-    assert 0.0015 < rep.behaviour["noise_rms"] < 0.0025
+    assert 0.0015 < rep.behaviour["measured_noise_rms"] < 0.0025
     assert 50 < rep.behaviour["bandwidth_hz"] < 300
 
 
@@ -140,9 +140,12 @@ def test_exit_codes(fmus, tmp_path):
 
 
 def test_validate_identify_predicts_which_learners_converge(fmus, tmp_path):
-    """--identify: the loop x_r -> x identified in a child process, and |Q(1 - L G)| of each design;
-    on the bundled stage P-type ILC is predicted to diverge at the 2 kHz resonance (its late drift
-    in Table 4) and the model-based designs to converge, as the runs do (tests/test_baselines.py)."""
+    """--identify: the loop x_r -> x (and u_ff -> x) identified in a child process, and |Q(1 - L G)| of every
+    registered learner that has a prediction (registry.LearnerEntry.predict), with its defaults; on the
+    bundled stage P-type ILC is predicted to diverge at the 2 kHz resonance (its late drift in Table 4), the
+    RBFNN (with its robustness filter) and the model-based designs to converge, as the runs do
+    (tests/test_baselines.py, tests/test_resonant_stage.py)."""
+    from reflearn import registry
     proc = subprocess.run([sys.executable, "-m", "reflearn.cli", "validate", str(fmus[2]), "--identify", "--json"],
                           capture_output=True, text=True, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -150,7 +153,30 @@ def test_validate_identify_predicts_which_learners_converge(fmus, tmp_path):
     check = next(c for c in rep["checks"] if c["name"] == "identification")
     assert check["status"] == "pass"
     ident = rep["identified"]
-    assert 80 < ident["bandwidth_hz"] < 120 and ident["delay_samples"] == 1
-    verdicts = {label.split(" (")[0]: p["predicted"] for label, p in ident["predicted"].items()}
-    assert verdicts["P-type ILC on x_r"] == "diverges"
-    assert verdicts["norm-optimal ILC"] == "converges" and verdicts["filtered ILC, model inverse"] == "converges"
+    assert 80 < ident["bandwidth_hz"] < 120 and ident["delay_samples"] == 1 and ident["parameters"] == {}
+    verdicts = {label: p["predicted"] for label, p in ident["predicted"].items()}
+    assert set(verdicts) == {n for n, e in registry.LEARNERS.items() if e.predict is not None}
+    assert verdicts["ilc_reference"] == "diverges" and verdicts["rbfnn"] == "converges"
+    assert verdicts["ilc_norm_optimal"] == "converges" and verdicts["ilc_filtered"] == "converges"
+    assert verdicts["ilc_uff"] in ("converges", "diverges")      # the u_ff -> x channel was identified too
+    assert "rbfnn: converges" in check["reason"]
+
+
+def test_validate_scenario_identifies_the_loop_the_scenario_runs(fmus, tmp_path):
+    """--scenario: the scenario's plant parameters (the stiffer servo, Ki = 3000) in the behaviour checks and the
+    identification, and each of its methods predicted with its options: the RBFNN without its robustness
+    filter diverges at the resonance (1.04 at about 1.83 kHz), with it converges."""
+    scen = tmp_path / "stiff.toml"
+    scen.write_text('[run]\nname = "stiff"\n[plant]\nfmu = "bundled:PiezoStage"\nparameters = { Ki = 3000.0 }\n'
+                    '[[method]]\nname = "R"\nlearner = "rbfnn"\n'
+                    '[[method]]\nname = "R0"\nlearner = "rbfnn"\nlearner_options = { q_cutoff = 0.0 }\n')
+    proc = subprocess.run([sys.executable, "-m", "reflearn.cli", "validate", str(fmus[2]), "--identify", "--json",
+                           "--scenario", str(scen)], capture_output=True, text=True, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    ident = json.loads(proc.stdout)["identified"]
+    assert ident["parameters"] == {"Ki": 3000.0}
+    assert 1700 < ident["peak_hz"] < 1950 and ident["peak_db"] > 15 and ident["bandwidth_hz"] > 300
+    p = ident["predicted"]
+    assert p["method R"]["predicted"] == "converges" and p["method R"]["learner"] == "rbfnn"
+    assert p["method R0"]["predicted"] == "diverges" and 1.01 < p["method R0"]["max_factor"] < 1.1
+    assert 1700 < p["method R0"]["at_hz"] < 1950

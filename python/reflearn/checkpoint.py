@@ -20,7 +20,7 @@ import numpy as np
 
 from .roles import Command
 from .results import DigestMismatch, read_npz, MethodResult, RunFolder, atomic_write_text, finite_json, safe_name, write_json, write_npz
-from .scenario import Scenario, ScenarioError
+from .scenario import DIGEST_SCHEME, Scenario, ScenarioError
 
 
 class CheckpointError(ValueError):
@@ -41,13 +41,19 @@ def _flatten(d: dict, prefix="") -> dict:
 def run_identity(resolved: Scenario, fmus: list[Path], x_d: np.ndarray | None = None) -> dict:
     """What a resumed run must share with the interrupted one: the scenario (its output folder aside), each
     FMU's bytes and the desired trajectory's samples (a scan made by another version of reflearn.scans)."""
-    scen = resolved.to_dict()
-    scen["run"].pop("out", None)
+    scen = _scenario_identity(resolved)
     out = {"scenario": scen, "fmu_sha256": {str(p.name): hashlib.sha256(Path(p).read_bytes()).hexdigest()
                                             for p in fmus}}
     if x_d is not None:
         out["trajectory_sha256"] = hashlib.sha256(np.ascontiguousarray(x_d, float).tobytes()).hexdigest()
     return out
+
+
+def _scenario_identity(resolved: Scenario) -> dict:
+    """The scenario's identity_dict without its output folder (a resumed run may be moved)."""
+    scen = resolved.identity_dict()
+    scen["run"].pop("out", None)
+    return scen
 
 
 def write_identity(folder: RunFolder, identity: dict) -> None:
@@ -64,7 +70,13 @@ def check_identity(folder: RunFolder, identity: dict, file) -> None:
     except (ValueError, OSError, TypeError, KeyError) as e:
         raise CheckpointError(f"{path}: not a readable checkpoint ({e!r})") from None
     new = json.loads(json.dumps(identity))
-    a, b = _flatten(old["scenario"]), _flatten(new["scenario"])
+    was = old["scenario"]
+    if was.get("schema") != DIGEST_SCHEME:   # an older folder's run.json holds every key: read as this version would
+        try:
+            was = _scenario_identity(Scenario.from_dict(was, path))
+        except (ScenarioError, TypeError, KeyError, AttributeError) as e:
+            raise CheckpointError(f"{path}: not a readable checkpoint ({e})") from None
+    a, b = _flatten(json.loads(json.dumps(was))), _flatten(new["scenario"])
     changed = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
     if changed:
         raise ScenarioError(file, "--resume", "the scenario changed since the run started: " + ", ".join(changed))

@@ -166,8 +166,8 @@ def _cmd_validate(args):
     except SystemExit as e:
         print(e, file=sys.stderr)
         return 2
-    axes = None
-    if args.scenario:
+    axes, resolved, parameters, step = None, None, {}, args.step
+    if args.scenario:      # the loop the scenario will run: its map, its plant parameters and step, its [identify]
         from . import scenario
         resolved = scenario.load(args.scenario)
         if resolved.plant is None:
@@ -178,8 +178,11 @@ def _cmd_validate(args):
             names.setdefault(sig, entry.name)
             if entry.scale is not None:
                 scales.setdefault(sig, entry.scale)
+        parameters = dict(resolved.plant.parameters)
+        step = step or resolved.plant.step or None
     if axes is None or not axes.multi:
-        rep = validate(args.fmu, names, scales, timeout=args.timeout, step=args.step, identify=args.identify)
+        rep = validate(args.fmu, names, scales, timeout=args.timeout, step=step, identify=args.identify,
+                       parameters=parameters, resolved=resolved)
         print(json.dumps(rep.to_json(), indent=2) if args.json else format_report(rep))
         return 0 if rep.ok else 1
     # a scan: each axis checked as the validator checks one (its signals as x_r, x, ...; the others at rest),
@@ -191,8 +194,8 @@ def _cmd_validate(args):
         ours = renaming(single, s)         # x_r -> y_r, ...: the validator's names -> this axis's
         axis_names = {r: names.get(n, n) for r, n in ours.items()}
         axis_scales = {r: scales[n] for r, n in ours.items() if n in scales}
-        reports[s.axis] = for_axis(validate(args.fmu, axis_names, axis_scales, timeout=args.timeout, step=args.step,
-                                            identify=args.identify), s)
+        reports[s.axis] = for_axis(validate(args.fmu, axis_names, axis_scales, timeout=args.timeout, step=step,
+                                            identify=args.identify, parameters=parameters), s)
     ok = all(r.ok for r in reports.values())
     if args.json:
         print(json.dumps({"fmu": args.fmu, "driveable": ok, "axes": {a: r.to_json() for a, r in reports.items()}},
@@ -315,7 +318,7 @@ def _tool_commands(sub) -> None:
     p.add_argument("--map", action="append", default=[], metavar="SIGNAL=NAME", help=MAP_HELP)
     p.add_argument("--scale", action="append", default=[], metavar="SIGNAL=FACTOR",
                    help="value_fmu = value_ours * FACTOR, where the FMU declares no convertible unit")
-    p.add_argument("--scenario", help="take the variable map from a scenario file")
+    p.add_argument("--scenario", help="take the map, plant parameters and step (and [identify]) from a scenario")
     p.add_argument("--json", action="store_true", help="the report as JSON")
     p.add_argument("--timeout", type=_seconds, default=60.0, help="seconds for the behaviour checks")
     p.add_argument("--step", type=float, metavar="SECONDS",

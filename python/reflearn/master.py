@@ -11,20 +11,20 @@ from __future__ import annotations
 import copy
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from . import checkpoint
+from . import checkpoint, registry
 from .dnn.network import ModelError
 from .fmi.component import FmuError
 from .metrics import run_metrics
-from .report import write_report
+from .waves import scan_window
 from .results import BackgroundWrites, IterationMetrics, MethodResult, RunFolder, RunMetrics, write_json, write_signals
+from .loop import LearningLoop
 from .roles import IterationRecord, LearningStopped, Plant
 from .scenario import MethodSpec, Scenario, ScenarioError
-from .wiring import MODEL_LEARNERS, ensure_coupled, ensure_identified, make_generator, make_learner, make_plant, make_trajectory
+from .wiring import Prepared, make_generator, make_learner, make_plant, make_trajectory, prepare
 
 
 class Progress:
@@ -57,30 +57,22 @@ class MethodRun:
     """One method of a scenario: its learner, the command of the next iteration, the best so far,
     and its entry in metrics.json; started fresh or from its checkpoint."""
 
-    def __init__(self, method: MethodSpec, resolved: Scenario, folder: RunFolder, metrics: RunMetrics, t, x_d,
+    def __init__(self, prepared: Prepared, resolved: Scenario, folder: RunFolder, metrics: RunMetrics, t, x_d,
                  plant: Plant, file, quiet=False):
-        opts = method.learner_options
-        if method.learner in MODEL_LEARNERS + ("ilc_cross",) and isinstance(opts.get("model"), str):
-            if resolved.axes.multi:       # the identified coupled model (per axis: its diagonal channels)
-                try:
-                    ensure_coupled(opts["model"], resolved, plant, x_d)
-                except (OSError, ValueError, KeyError) as e:
-                    raise ScenarioError(file, "method.learner_options.model", f"method {method.name}: "
-                                        f"{opts['model']}: {e!s} (the folder of an identified coupled model)") from None
-            else:
-                method = replace(method, learner_options={**opts, "model": ensure_identified(opts["model"], resolved,
-                                                                                             plant)})
-        self.method, self.resolved, self.folder, self.metrics = method, resolved, folder, metrics
+        method = prepared.method           # with its identified model's path (wiring.prepare)
+        self.prepared, self.method, self.resolved, self.folder, self.metrics = prepared, method, resolved, folder, metrics
         self.t, self.x_d, self.plant, self.file, self.quiet = t, x_d, plant, file, quiet
         self.name, self.axes = method.name, resolved.axes
         self.n_iter = method.iterations or resolved.run.iterations
         self.learner = make_learner(method, plant.step, file, resolved.axes)
-        self.best = None            # (iteration, metrics, command)
+        self.learning = LearningLoop(self.learner, resolved.run.threshold)
+        # the scan window of a triangle or sawtooth task (its metrics e_rms_window, e_max_window); None otherwise
+        self.window = scan_window(resolved.trajectory.kind, resolved.trajectory.wave, plant.step)
         self.next_iteration = 1
         self.writes = BackgroundWrites()     # checkpoints, written while the plant runs the next iteration
 
     def _timed(self, part: str, t0: float) -> None:
-        """Seconds of one part of an iteration (plant, metrics, write, learner, checkpoint): README "Speed"."""
+        """Seconds of one part of an iteration (plant, metrics, write, learner, checkpoint): docs/speed.md."""
         if self.entry.iteration_parts is None:
             self.entry.iteration_parts = {}
         self.entry.iteration_parts.setdefault(part, []).append(time.perf_counter() - t0)
@@ -88,7 +80,7 @@ class MethodRun:
     def start(self) -> None:
         """Generator and learner.start: the command of iteration 1."""
         entry = self.entry = self.metrics.methods.setdefault(self.name, MethodResult())
-        generator, stored = make_generator(self.method, self.resolved, self.plant, self.file)
+        generator, stored = make_generator(self.prepared, self.resolved, self.plant, self.file)
         if stored is not None:
             entry.model = str(Path(stored.path).resolve())
             if stored.mismatch:
@@ -100,7 +92,7 @@ class MethodRun:
             if first.u_ff is not None and s.feedforward not in self.plant.inputs:
                 raise ScenarioError(self.file, f"plant.map.{s.feedforward}",
                                     f"method {self.name} needs a {s.feedforward} input, and the plant has none")
-        self.command = self.learner.start(self.t, self.x_d, first)
+        self.command = self.learning.start(self.t, self.x_d, first)
         if hasattr(self.learner, "convergence"):      # a model-based learner: |Q(1 - L G)| from its model
             entry.convergence = self.learner.convergence()
 
@@ -108,7 +100,7 @@ class MethodRun:
         """Continue after the checkpointed iteration; the generator is not run again."""
         self.entry = self.metrics.methods[self.name] = saved["entry"]
         self.learner.set_state(saved["learner"])
-        self.command, self.best = saved["command"], saved["best"]
+        self.command, self.learning.best = saved["command"], saved["best"]
         self.next_iteration = saved["iteration"] + 1
         if not self.quiet:
             print(f"  {self.name}: resuming after iteration {saved['iteration']}", file=sys.stderr)
@@ -121,15 +113,16 @@ class MethodRun:
         violation = plant.range_violation(inputs)
         if violation:
             raise LearningStopped(f"iteration {j}: {violation}")
-        fresh_noise = self.resolved.run.fresh_noise and "noise_seed" in plant.variables
-        seed = noise_seed_for(plant.parameters, plant.variables, j) if fresh_noise else None
+        name = plant.profile.noise_seed            # the sensor-noise seed's parameter, if the plant has one
+        fresh_noise = self.resolved.run.fresh_noise and name in plant.variables
+        seed = plant.profile.noise_seed_for(plant.parameters, plant.variables[name].start, j) if fresh_noise else None
         t0 = time.perf_counter()
-        out = plant.simulate(inputs, overrides=None if seed is None else {"noise_seed": seed})
+        out = plant.simulate(inputs, overrides=None if seed is None else {name: seed})
         self._timed("plant", t0)
         self.writes.check()         # the previous iteration's checkpoint was written (or raise why not)
         t0 = time.perf_counter()
         self.x = axes.stack([out[s.measured] for s in axes.signals])
-        m = run_metrics(axes, self.x, self.x_d)
+        m = run_metrics(axes, self.x, self.x_d, self.window)
         if not np.isfinite(m["e_rms"]):
             maps = " and ".join(f"plant.map.{a}" for a in axes.names)
             raise FmuError(f"{plant.path.name}: {' and '.join(axes.names)} in um overflow{'' if axes.multi else 's'} "
@@ -142,19 +135,30 @@ class MethodRun:
         t0 = time.perf_counter()
         self.folder.write_iteration(self.name, j, self.t, self.x_d, command.x_r, command.u_ff, self.x, axes)
         self.entry.iterations.append(IterationMetrics.from_tracking(m, true))
-        if self.best is None or m["e_rms"] < self.best[1]["e_rms"]:
-            self.best = (j, m, command)
-        self.entry.final_iteration = self.best[0]
-        self.folder.write_metrics(self.metrics)
         self._timed("write", t0)
         return m
 
-    def learn(self, j: int, m: dict) -> None:
-        """The learner's next command from iteration j, then the checkpoint."""
+    @property
+    def best(self) -> tuple | None:
+        """(iteration, metrics, command) of the lowest e_rms so far (the learning loop's)."""
+        return self.learning.best
+
+    def decide(self, j: int, m: dict):
+        """The learning loop's decision after iteration j (the learner's update timed), and metrics.json."""
         c = self.command
         t0 = time.perf_counter()
-        self.command = self.learner.update(IterationRecord(j, self.t, self.x_d, c.x_r, c.u_ff, self.x, m))
-        self._timed("learner", t0)
+        outcome = self.learning.after(IterationRecord(j, self.t, self.x_d, c.x_r, c.u_ff, self.x, m),
+                                      last=j == self.n_iter)
+        if outcome.status == "learning":
+            self._timed("learner", t0)
+        t0 = time.perf_counter()
+        self.entry.final_iteration = self.best[0]
+        self.folder.write_metrics(self.metrics)
+        self.entry.iteration_parts["write"][-1] += time.perf_counter() - t0
+        return outcome
+
+    def save_checkpoint(self, j: int) -> None:
+        """The checkpoint after iteration j, written in the background while the plant runs the next."""
         t0 = time.perf_counter()
         self._timed("checkpoint", t0)     # its place in the copy the checkpoint holds; the time below
         # only the entry is copied: the master changes it; state() and the commands are snapshots (roles.Learner)
@@ -172,7 +176,7 @@ class MethodRun:
 
     def loop(self) -> None:
         """Iterations until done, converged, stopped by the learner or failed by the plant."""
-        entry, threshold = self.entry, self.resolved.run.threshold
+        entry = self.entry
         progress = Progress(self.n_iter, self.name, self.quiet)
         try:
             for j in range(self.next_iteration, self.n_iter + 1):
@@ -183,13 +187,15 @@ class MethodRun:
                 seconds = entry.iteration_seconds
                 seconds.append(time.perf_counter() - t1)
                 progress.update(j, m, seconds[-1])
-                if threshold > 0 and m["e_rms"] < threshold:
-                    entry.status = "converged"
-                    entry.message = f"e_rms {m['e_rms']:.4g} um below the threshold {threshold:g} um at iteration {j}"
-                    entry.final_iteration, self.best = j, (j, m, self.command)
+                outcome = self.decide(j, m)
+                if outcome.status == "converged":
+                    entry.status, entry.message = "converged", f"{outcome.reason} at iteration {j}"
                     break
-                if j < self.n_iter:
-                    self.learn(j, m)
+                if outcome.status == "stopped":
+                    raise LearningStopped(outcome.reason)
+                if outcome.status == "learning":
+                    self.command = outcome.command
+                    self.save_checkpoint(j)
                     seconds[-1] = time.perf_counter() - t1     # plant, results and learner
             else:
                 entry.status = "done"
@@ -246,7 +252,13 @@ def run_method(method: MethodSpec, resolved: Scenario, folder: RunFolder, metric
         metrics.methods[method.name] = saved["entry"]          # finished before the interruption
         folder.write_metrics(metrics)
         return saved["entry"]
-    run = MethodRun(method, resolved, folder, metrics, t, x_d, plant, file, quiet)
+    try:        # what the method needs, made before its loop (a resumed one's generator has run: only the learner's)
+        prepared = prepare(method, resolved, plant, x_d, file, generator=not saved)
+    except (FmuError, ModelError) as e:     # a stale model, a failed training or identification run
+        entry = metrics.methods[method.name] = MethodResult(status="failed", message=f"generator failed: {e}; nothing ran")
+        folder.write_metrics(metrics)
+        return entry
+    run = MethodRun(prepared, resolved, folder, metrics, t, x_d, plant, file, quiet)
     if saved:
         run.restore(saved)
     else:
@@ -274,14 +286,15 @@ def run_scenario(resolved: Scenario, file="<scenario>", quiet=False, resume=Fals
             _run_methods(resolved, folder, base_plant, file, quiet, resume)
         finally:
             base_plant.close()
+    from .report import write_report       # deferred: matplotlib, only once the run is done
     write_report(folder.root)
     return folder.root
 
 
 def _run_methods(resolved: Scenario, folder: RunFolder, base_plant: Plant, file, quiet: bool, resume: bool) -> None:
-    t, x_d = make_trajectory(resolved.trajectory, base_plant.step, file)
+    t, x_d = make_trajectory(resolved.trajectory, base_plant.step, file, base_plant.profile)
     identity = checkpoint.run_identity(resolved, [base_plant.path] + [
-        Path(m.generator_fmu) for m in resolved.methods if m.generator == "fmu"], x_d)
+        Path(m.generator_fmu) for m in resolved.methods if m.generator == registry.FMU_GENERATOR], x_d)
     saved = {}
     if resume:
         checkpoint.check_identity(folder, identity, file)
@@ -291,7 +304,7 @@ def _run_methods(resolved: Scenario, folder: RunFolder, base_plant: Plant, file,
     if not resume:
         checkpoint.write_identity(folder, identity)
     write_json(folder.root / "scenario.json", resolved.to_dict())
-    noise = noise_floor(resolved.axes, {**_start_values(base_plant), **resolved.plant.parameters})
+    noise = base_plant.profile.noise_floor({**_start_values(base_plant), **resolved.plant.parameters}, resolved.axes)
     metrics = RunMetrics(name=resolved.run.name, description=resolved.run.description,
                          scenario_sha256=resolved.digest(), plant=str(base_plant.path.name), step=base_plant.step,
                          samples=len(t), noise_floor_rms=noise)
@@ -301,22 +314,6 @@ def _run_methods(resolved: Scenario, folder: RunFolder, base_plant: Plant, file,
         run_method(method, resolved, folder, metrics, t, x_d, plant, file, quiet, saved.get(method.name))
         if plant is not base_plant:
             plant.close()
-
-
-def noise_floor(axes, parameters: dict) -> float | None:
-    """The sensor-noise floor of e_rms [um] from the plant's noise_rms parameter (one per axis for several:
-    noise_rms_x, noise_rms_y, whose contour floor is the root of their sum of squares); None without one."""
-    if not axes.multi:
-        return parameters.get("noise_rms")
-    values = [parameters.get(f"noise_rms_{a}") for a in axes.names]
-    return None if None in values else float(np.sqrt(np.sum(np.square(values))))
-
-
-def noise_seed_for(parameters: dict, variables: dict, j: int) -> int:
-    """The sensor-noise seed of iteration j (run.fresh_noise): the configured seed (or the FMU's
-    start value, or 1) + j - 1. Real sensor noise does not repeat between iterations."""
-    start = variables["noise_seed"].start
-    return int(float(parameters.get("noise_seed", start if start is not None else 1))) + j - 1
 
 
 def _start_values(plant: Plant) -> dict:

@@ -1,7 +1,6 @@
 """Plots and report.md of a run folder, in the manner of the paper's Figs. 9-12."""
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import matplotlib
@@ -10,30 +9,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .results import (IterationMetrics, RunFolder, RunMetrics, atomic_write_bytes, atomic_write_text,  # noqa: E402
-                      safe_name)
+from .metrics import QUOTED  # noqa: E402
+from .results import (IterationMetrics, RunFolder, RunMetrics, atomic_write_text, safe_name,  # noqa: E402
+                      save_figure)
 
 METRICS = (("e_max", "e_max [um]"), ("e_rms", "e_rms [um]"), ("e_raver", "e_raver [%]"))
-
-
-def save_figure(fig, path: Path) -> Path:
-    """Write a figure as PNG atomically (results.atomic_write_bytes) and close it."""
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
-    return path
-
-
-def loss_figure(history: dict):
-    """Training and validation loss per epoch of a DNN training (reflearn.dnn.train)."""
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.semilogy(history["train"], label="train")
-    ax.semilogy(history["val"], label="validation")
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("MSE (normalised)")
-    ax.legend()
-    return fig
 
 
 def _save(fig, path: Path) -> str:
@@ -187,6 +167,22 @@ def _learning_factor_figure(metrics: RunMetrics, methods: list[str], plots_dir: 
              _save(fig, plots_dir / "learning_factor.png"))]
 
 
+QUOTED_NOTE = "e_rms_pp, e_max_pp: e_rms and e_max in % of x_d's peak-to-peak"
+WINDOW_NOTE = ("; e_rms_window, e_max_window [um]: over the scan window (the middle of each line of a triangle or "
+               "sawtooth scan line, away from its turn-arounds and ramps: trajectory.wave.window)")
+
+
+def _quoted_rows(metrics: RunMetrics, methods: list[str]) -> list[str]:
+    """The per-iteration table's rows of the metrics as stage users quote them (metrics.QUOTED), those
+    the run's iterations have (none in a run written before them)."""
+    rows = []
+    for key in QUOTED:
+        if any(key in it.quoted for n in methods for it in metrics.methods[n].iterations):
+            rows += [f"| {name} {key} | " + " | ".join(_num(it.quoted.get(key)) for it in
+                                                       metrics.methods[name].iterations) + " |" for name in methods]
+    return rows
+
+
 def write_report(root: str | Path) -> Path:
     """report.md with its plots, from a run folder's metrics.json and iteration files."""
     folder = RunFolder(root)
@@ -204,8 +200,8 @@ def write_report(root: str | Path) -> Path:
     text += [f"Plant: `{metrics.plant}`, sample time {metrics.step:g} s, "
              f"{metrics.samples} samples per iteration.", ""]
     if metrics.noise_floor_rms:
-        which = ("the contour error's, from each axis's noise_rms_AXIS parameter (" + ", ".join(axes) + ")") \
-            if axes else "the noise_rms parameter"
+        which = ("the contour error's, from each axis's sensor-noise parameter (" + ", ".join(axes) + ")") \
+            if axes else "the plant's sensor-noise parameter"
         text += [f"Sensor-noise floor of e_rms ({which}): {metrics.noise_floor_rms:.4g} um.", ""]
     text += ["## Final iteration of each method", "", markdown_table(metrics), ""]
     for name, m in metrics.methods.items():
@@ -223,6 +219,9 @@ def write_report(root: str | Path) -> Path:
             for name in methods:
                 text.append(f"| {name} {key} | " + " | ".join(_num(getattr(it, key)) for it in
                                                                metrics.methods[name].iterations) + " |")
+        quoted = [] if axes else _quoted_rows(metrics, methods)
+        text += quoted + (["", QUOTED_NOTE + (WINDOW_NOTE if any("_window |" in r for r in quoted) else "")]
+                          if quoted else [])
     text.append("")
     for caption, rel in images:
         text += [f"![{caption}]({rel})", ""]

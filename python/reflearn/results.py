@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from .axes import SINGLE, Axes
+from .metrics import QUOTED
 
 def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode())
@@ -75,6 +76,16 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+
+
+def save_figure(fig, path: Path) -> Path:
+    """Write a matplotlib figure as PNG atomically (atomic_write_bytes) and close it."""
+    import matplotlib.pyplot as plt      # deferred: already loaded by whoever made `fig`
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
 
 
 def finite_json(data):
@@ -215,7 +226,8 @@ class BackgroundWrites:
 
 # ---------------- metrics.json as objects ----------------
 # metrics.json: {name, description, scenario_sha256, plant, step, samples, noise_floor_rms, methods: {NAME:
-# {iterations: [{e_max, e_rms, e_raver[, e_max_true, e_rms_true, e_raver_true]}], status, [trials,] [model,
+# {iterations: [{e_max, e_rms, e_raver[, e_rms_pp, e_max_pp][, e_rms_window, e_max_window][, e_max_true, e_rms_true,
+# e_raver_true]}], status, [trials,] [model,
 # model_mismatch,] [generator_seconds,] [convergence,] [final_iteration,] [iteration_seconds,] [message]}}}.
 # The master writes it through these objects and every reader reads it through them; to_json gives the file's
 # tables (a NaN or Inf is written as null and reads back as None), keys another version wrote are kept.
@@ -228,12 +240,15 @@ _TRACKING = ("e_max", "e_rms", "e_raver")
 class IterationMetrics:
     """One iteration's tracking error, Eqs. 39-42: e_max and e_rms [um], e_raver [%] (None: not finite
     when written), and `true`: the same of the noise-free x_true where the plant has one (the record only:
-    learners see x)."""
+    learners see x). `quoted`: the metrics as stage users quote them (metrics.QUOTED: e_rms_pp, e_max_pp [% of
+    x_d's peak-to-peak], e_rms_window, e_max_window [um] over a scan line's window), those the run computed
+    (none in a metrics.json written before them)."""
     e_max: float | None
     e_rms: float | None
     e_raver: float | None
     true: IterationMetrics | None = None
     axes: dict[str, IterationMetrics] | None = None    # several axes: each axis's (the fields above: the contour's)
+    quoted: dict[str, float | None] = field(default_factory=dict)
 
     @classmethod
     def from_tracking(cls, m: dict, true: dict | None = None) -> IterationMetrics:
@@ -242,10 +257,11 @@ class IterationMetrics:
         if "axes" in m:
             axes = {a: cls.from_tracking(ma, None if true is None else true["axes"][a]) for a, ma in m["axes"].items()}
         return cls(m["e_max"], m["e_rms"], m["e_raver"], None if true is None else cls.from_tracking(
-            {k: true[k] for k in _TRACKING}), axes)
+            {k: true[k] for k in _TRACKING}), axes, {k: m[k] for k in QUOTED if k in m})
 
     def to_json(self) -> dict:
         out = {k: getattr(self, k) for k in _TRACKING}
+        out.update(self.quoted)
         if self.true is not None:
             out.update({f"{k}_true": getattr(self.true, k) for k in _TRACKING})
         if self.axes is not None:
@@ -258,7 +274,7 @@ class IterationMetrics:
         if any(f"{k}_true" in data for k in _TRACKING):
             true = cls(*(data.get(f"{k}_true") for k in _TRACKING))
         axes = {a: cls.from_json(d) for a, d in data["axes"].items()} if isinstance(data.get("axes"), dict) else None
-        return cls(*(data.get(k) for k in _TRACKING), true, axes)
+        return cls(*(data.get(k) for k in _TRACKING), true, axes, {k: data[k] for k in QUOTED if k in data})
 
 
 @dataclass

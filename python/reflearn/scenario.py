@@ -13,8 +13,9 @@ relative to the scenario file. See scenarios/README.md for every key.
 Each key is declared once, as a field of its section's dataclass with its schema entry F
 in the field's metadata; SCHEMA (what parse checks) and key_table (scenarios/README.md)
 are derived from them. A changed scenario is a new object (dataclasses.replace).
-`Scenario.to_dict()` is the resolved table that scenario.json holds and `digest` hashes
-(the same bytes as when the scenario was a dict); `Scenario.from_dict` reads it back.
+`Scenario.to_dict()` is the resolved table that scenario.json holds (the same bytes as when the
+scenario was a dict); `Scenario.from_dict` reads it back. `digest` hashes `identity_dict()`, the keys
+that differ from their defaults, so that a key added with a default changes no digest.
 """
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from . import profile, registry
 from .axes import SINGLE, XY, Axes, axis_signals
 
 
@@ -67,6 +69,7 @@ MAX_SCENARIO_BYTES = 1_000_000
 BUNDLED = re.compile(r"bundled:[A-Za-z][A-Za-z0-9_]*")
 FOLDER_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9 _.,+()-]*")
 SCAN_KINDS = ("raster", "lissajous", "spiral", "nurbs_xy")    # trajectories of two axes (reflearn.scans)
+DIGEST_SCHEME = 2          # Scenario.digest hashes the keys that differ from their defaults (1: every key)
 RESERVED = {"checkpoint", "plots", "export", "state", "recordings"}     # folders of a run folder itself
 
 # ---------------- the schema: one dataclass per section, one field per key ----------------
@@ -108,6 +111,16 @@ class _Spec:
 
     def to_dict(self) -> dict:
         return {name: _plain(getattr(self, name)) for name in self.KEYS}
+
+    def changed_dict(self) -> dict:
+        """The keys whose value is not their default (required keys always): what a digest hashes, so that
+        a key added later with a default leaves the digests of the scenarios made before it as they were."""
+        out = {}
+        for name, f in self.KEYS.items():
+            value = _plain(getattr(self, name))
+            if f.required or value != _plain(_frozen(copy.deepcopy(f.default))):
+                out[name] = value
+        return out
 
     @classmethod
     def from_dict(cls, table: dict, file="<scenario>", prefix: str = ""):
@@ -195,7 +208,7 @@ class RunSpec(_Spec):
     description: str = key("", doc="free text, shown in the report")
     signals: str = key("csv", choices=("csv", "npz"), doc="per-iteration signal files: CSV (fmpy read_csv) "
                        "or numpy .npz (faster for long trajectories)")
-    fresh_noise: bool = key(True, doc="give a plant with a noise_seed parameter a new seed each iteration "
+    fresh_noise: bool = key(True, doc="give a plant with a noise-seed parameter (its profile's) a new seed each iteration "
                             "(real sensor noise does not repeat; identical noise would be learnt as if it were signal)")
 
 
@@ -216,6 +229,10 @@ class PlantSpec(_Spec):
     iteration_timeout: float = key(600.0, doc="isolated plant: seconds one iteration may take", min=0.01, max=86400)
     memory_limit: int = key(4096, doc="isolated plant and generator FMUs: MiB of address space for the child",
                             min=256, max=1024 ** 2)
+    profile: dict = key({}, doc="the plant's conventions (python/reflearn/profile.py), over those its FMU carries "
+                        "(a bundled FMU's): axes, noise_seed_parameter, noise_rms_parameters (per axis), "
+                        "open_loop_parameters, limits (stroke_x = [low, high] [um], ..., max_speed [um/s], "
+                        "max_accel [um/s2]), rest_position [um per axis]")
 
     @classmethod
     def _value(cls, name: str, value):
@@ -226,9 +243,10 @@ class PlantSpec(_Spec):
 
 @section
 class TrajectorySpec(_Spec):
-    kind: str = key("nurbs", choices=("nurbs", "csv") + SCAN_KINDS,
-                    doc="random NURBS (Eq. 9), a CSV file, or a scan of an XY stage (two axes x and y: raster, "
-                        "lissajous, spiral, nurbs_xy; its parameters in trajectory.scan)")
+    kind: str = key("nurbs", choices=registry.Names(lambda: ["nurbs", "csv", *wave_kinds(), *SCAN_KINDS]),
+                    doc="random NURBS (Eq. 9), a CSV file, a periodic task of one axis (sine, triangle, sawtooth, "
+                        "multisine, chirp; its parameters in trajectory.wave), or a scan of an XY stage (two axes x "
+                        "and y: raster, lissajous, spiral, nurbs_xy; its parameters in trajectory.scan)")
     seed: int = key(1000, doc="NURBS seed", **SEED)
     duration: float = key(2.0, doc="NURBS duration [s]", min=0, max=1000)
     low: float = key(0.0, doc="bottom of the range [um]", min=-BIG, max=BIG)
@@ -240,8 +258,18 @@ class TrajectorySpec(_Spec):
     scan: dict = key({}, doc="a scan's parameters (the fields of reflearn.scans' RasterSpec, LissajousSpec, "
                      "SpiralSpec, Nurbs2DSpec; sample_time is the plant's step), e.g. {line_rate = 10, lines = 20}; "
                      "limits = {stroke_x, stroke_y [um], max_speed [um/s], max_accel [um/s2]}: the stage's, which "
-                     "the scan is checked against (default: the bundled XYStage's); rest_position = [x, y] [um]: "
-                     "where the stage rests before a run, where the scan starts (default [0, 0])")
+                     "the scan is checked against (default: the plant profile's); rest_position = [x, y] [um]: "
+                     "where the stage rests before a run, where the scan starts (default: the profile's, or [0, 0])")
+    wave: dict = key({}, doc="a periodic task's parameters (reflearn.waves: the fields of SineSpec, TriangleSpec, "
+                     "SawtoothSpec, MultisineSpec, ChirpSpec), e.g. {frequency = 100, amplitude = 10, periods = 20}: "
+                     "amplitude [um] (half the peak-to-peak), offset [um] (default: its lowest point at "
+                     "rest_position), periods or duration [s], ramp [s] (speed-up from and slow-down to rest, default one period); "
+                     "rest_position [um] (default 0), rest [s], approach (default true: a minimum-jerk move from and "
+                     "to the rest position at approach_speed [um/s]; false: refused where that is a step); sine: "
+                     "frequency, phase [rad]; triangle: frequency, turnaround [s] or harmonics, window (the share of "
+                     "each line the scan-window metrics count, default 0.8); sawtooth: frequency, retrace (share of "
+                     "the period), window; multisine: frequencies, amplitudes, phases, or band = [low, high] and "
+                     "count (Schroeder phases); chirp: frequency_start, frequency_end, duration, sweep (linear, log)")
 
     @property
     def axes(self) -> Axes:
@@ -254,13 +282,15 @@ class TrajectorySpec(_Spec):
         out = super().to_dict()
         if self.kind not in SCAN_KINDS:
             del out["scan"]
+        if self.kind not in wave_kinds():       # `wave` likewise only for a wave
+            del out["wave"]
         return out
 
 
 @section
 class MethodSpec(_Spec):
     name: str = key(required=True, doc="label in tables and plots")
-    generator: str = key("identity", choices=("identity", "dnn", "forward_dnn", "fmu", "linear_inverse"),
+    generator: str = key("identity", choices=registry.GENERATOR_NAMES,
                          doc="offline generator: x_r = x_d, the DNN, the Forward-DNN feedforward, a generator FMU, or "
                              "the identified linear model inverted with preview")
     model: str = key("", doc="DNN model folder (generator = 'dnn'; default models/dnn-HASH; trained first if absent), "
@@ -269,8 +299,7 @@ class MethodSpec(_Spec):
     reuse_model: bool = key(False, doc="use `model` even if it was trained on another plant or data set "
                             "(robustness studies); the mismatch is written to metrics.json")
     generator_fmu: str = key("", doc="generator FMU path (generator = 'fmu')")
-    learner: str = key("none", choices=("none", "rbfnn", "ilc_uff", "ilc_reference", "ilc_filtered",
-                                        "ilc_norm_optimal", "ilc_constrained", "fmu", "ilc_cross"),
+    learner: str = key("none", choices=registry.LEARNER_NAMES,
                        doc="online learner between iterations; fmu: the C learner FMU (learner_fmu); ilc_filtered, "
                            "ilc_norm_optimal and ilc_constrained (low, high [um], max_rate [um/s]) read an identified "
                            "model (learner_options.model, from `reflearn identify`); a scan takes each of them per axis "
@@ -298,8 +327,8 @@ class DnnSpec(_Spec):
     patience: int = key(30, doc="early-stopping patience [epochs without a better validation loss]",
                         min=1, max=100_000)
     seed: int = key(0, doc="training seed", **SEED)
-    open_loop_parameters: dict = key({"controller": 3},
-                                     doc="plant parameters that switch the servo off, for the Forward-DNN's data")
+    open_loop_parameters: dict = key({}, doc="plant parameters that switch the servo off, for the Forward-DNN's "
+                                     "data (empty: the plant profile's)")
 
     @classmethod
     def from_dict(cls, table: dict, file="<scenario>", prefix: str = ""):
@@ -372,7 +401,7 @@ SCHEMA = {name: [cls.KEYS] if name == "method" else cls.KEYS for name, (_, cls) 
 class Scenario:
     """A resolved scenario (scenario.parse / load): every key checked and every default filled in.
     plant is None for a real stage ([trial] without [plant]); trial is None without [trial].
-    to_dict() is the table scenario.json holds and digest() hashes; from_dict reads it back."""
+    to_dict() is the table scenario.json holds, from_dict reads it back; digest() hashes identity_dict()."""
     run: RunSpec
     plant: PlantSpec | None
     trajectory: TrajectorySpec
@@ -410,9 +439,22 @@ class Scenario:
     def method(self, name: str) -> MethodSpec:
         return next(m for m in self.methods if m.name == name)
 
+    def identity_dict(self) -> dict:
+        """What makes this scenario what it is: each section's keys that differ from their defaults
+        (_Spec.changed_dict) and the digest scheme's version. A run folder, a model or a sweep case made
+        before a key was added with a default keeps its identity after it."""
+        out = {"schema": DIGEST_SCHEME}
+        for name, (attr, _) in SECTIONS.items():
+            value = getattr(self, attr)
+            if name == "trial" and value is None:
+                continue
+            out[name] = [m.changed_dict() for m in value] if name == "method" else \
+                None if value is None else value.changed_dict()
+        return out
+
     def digest(self) -> str:
-        """sha256 of to_dict() with its keys sorted: what run folders, checkpoints and sweeps compare."""
-        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+        """sha256 of identity_dict() with its keys sorted: what run folders, checkpoints and sweeps compare."""
+        return hashlib.sha256(json.dumps(self.identity_dict(), sort_keys=True).encode()).hexdigest()
 
 
 # units a recording or a table may use, as factors to ours (um for positions, s for time, V for voltages)
@@ -644,11 +686,15 @@ def _resolve(data: dict, file, base_dir: Path | None) -> dict:
     if out["plant"] is not None:
         out["plant"]["map"] = _check_map(file, out["plant"]["map"], axes_of(out["trajectory"]["kind"]))
         out["plant"]["parameters"] = _check_parameters(file, "plant.parameters.", out["plant"]["parameters"])
+        unknown = sorted(set(out["plant"]["profile"]) - set(profile.KEYS))
+        if unknown:       # the values are checked with the FMU's own profile they change (wiring.plant_profile)
+            raise ScenarioError(file, f"plant.profile.{unknown[0]}", f"unknown key (expected one of: "
+                                f"{', '.join(profile.KEYS)})")
     out["dnn"]["open_loop_parameters"] = _check_parameters(file, "dnn.open_loop_parameters.",
                                                            out["dnn"]["open_loop_parameters"])
     for i, m in enumerate(out["method"]):
         m["parameters"] = _check_parameters(file, f"method[{i}].parameters.", m["parameters"])
-        if m["generator"] == "fmu" and not m["generator_fmu"]:
+        if m["generator"] == registry.FMU_GENERATOR and not m["generator_fmu"]:
             raise ScenarioError(file, f"method[{i}].generator_fmu", "required when generator = 'fmu'")
     traj = out["trajectory"]
     _check_trajectory(file, traj)
@@ -660,7 +706,7 @@ def _resolve(data: dict, file, base_dir: Path | None) -> dict:
     _check_bundled(file, out)
     base = Path(base_dir) if base_dir else Path.cwd()
     for m in out["method"]:          # a learner's identified model, relative to the scenario like other paths
-        if isinstance(m["learner_options"].get("model"), str) and m["learner"] != "fmu":
+        if isinstance(m["learner_options"].get("model"), str) and m["learner"] != registry.FMU_LEARNER:
             m["learner_options"]["model"] = str((base / m["learner_options"]["model"]).resolve())
     for holder, key in [(out["plant"] or {"fmu": ""}, "fmu"), (traj, "file")] + [(m, "model") for m in out["method"]] \
             + [(m, "generator_fmu") for m in out["method"]]:
@@ -680,6 +726,15 @@ def _check_trajectory(file, traj: dict) -> None:
     if traj["low"] >= traj["high"]:
         raise ScenarioError(file, "trajectory.low", f"must be below trajectory.high ({traj['high']:g})")
     _check_scan(file, traj)
+    if traj["kind"] in wave_kinds():          # the values too (reflearn.waves), each named by its key
+        from .waves import WaveError, check as check_wave
+        try:
+            check_wave(traj["kind"], traj["wave"])
+        except WaveError as e:
+            raise ScenarioError(file, f"trajectory.wave.{e.param}", e.message) from None
+    elif traj["wave"]:
+        raise ScenarioError(file, "trajectory.wave", "only for a periodic task "
+                            f"(kind = {' or '.join(map(repr, wave_kinds()))})")
     if traj["kind"] == "nurbs" and traj["duration"] < 0.3:
         raise ScenarioError(file, "trajectory.duration", "a NURBS trajectory needs at least 0.3 s "
                             "(0.1 s at rest at each end, and room to move)")
@@ -704,7 +759,7 @@ def _check_scan(file, traj: dict) -> None:
     allowed = [f.name for f in fields(ScanLimits)]
     if not isinstance(limits, dict) or set(limits) - set(allowed):
         raise ScenarioError(file, "trajectory.scan.limits", f"expected a table of the stage's limits with keys "
-                            f"among {', '.join(allowed)} (defaults: the bundled XYStage's)")
+                            f"among {', '.join(allowed)} (defaults: the plant profile's)")
     for name, value in limits.items():
         key = f"trajectory.scan.limits.{name}"
         if name.startswith("stroke_"):
@@ -722,21 +777,25 @@ def _check_pair(file, key: str, value, ordered: bool) -> None:
         raise ScenarioError(file, key, f"expected [low, high] with low < high, got {value!r}")
 
 
-AXIS_GENERATORS = ("identity", "dnn")                      # generators of a scan: one per axis
-CROSS_LEARNERS = ("ilc_cross",)                            # learners across the axes of a scan
-
-
 def _check_axes(file, traj: dict, methods: list[dict]) -> None:
     """A scan's methods: a generator per axis (every learner works per axis: per_axis.PerAxisLearner);
     ilc_cross only for a scan."""
     scan = traj["kind"] in SCAN_KINDS
+    per_axis = registry.per_axis_generators()
     for i, m in enumerate(methods):
-        if scan and m["generator"] not in AXIS_GENERATORS:
+        if scan and m["generator"] not in per_axis:
             raise ScenarioError(file, f"method[{i}].generator", f"{m['generator']!r} is single-axis; a scan "
-                                f"({traj['kind']}) takes {' or '.join(map(repr, AXIS_GENERATORS))}, one per axis")
-        if not scan and m["learner"] in CROSS_LEARNERS:
+                                f"({traj['kind']}) takes {' or '.join(map(repr, per_axis))}, one per axis")
+        if not scan and m["learner"] in registry.cross_learners():
             raise ScenarioError(file, f"method[{i}].learner", f"{m['learner']!r} learns across the axes of a scan "
                                 f"(trajectory.kind = {' or '.join(map(repr, SCAN_KINDS))})")
+
+
+def wave_kinds() -> tuple[str, ...]:
+    """The periodic tasks of one axis (reflearn.waves, imported when a scenario is read: it needs numpy,
+    which `reflearn --help` does not)."""
+    from .waves import KINDS
+    return KINDS
 
 
 def axes_of(kind: str) -> Axes:

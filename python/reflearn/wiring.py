@@ -3,7 +3,7 @@ method's generator and learner, and the DNN models a scenario needs (`reflearn t
 from __future__ import annotations
 
 import warnings
-from dataclasses import replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -17,17 +17,13 @@ from .ident.coupled import FILE as COUPLED_FILE, CoupledModel, identify_coupled
 from .ident.experiment import identify_plant
 from .ident.inverse import LinearInverseGenerator
 from .learn.fmu_learner import FmuLearner
-from .learn.ilc import IlcLearner
-from .learn.ilc_cross import CrossAxisIlcLearner
-from .learn.ilc_constrained import ConstrainedIlcLearner
-from .learn.ilc_filtered import FilteredIlcLearner
-from .learn.ilc_norm_optimal import NormOptimalIlcLearner
-from .learn.rbfnn import RbfnnLearner
 from .results import read_signals
 from .axes import SINGLE, Axes
 from .per_axis import PerAxisGenerator, PerAxisLearner, axis_options
 from .roles import FmuGenerator, Generator, IdentityGenerator, Learner, NoLearner, Plant
-from . import scans
+from . import profile, registry, scans
+from .profile import PlantProfile
+from . import waves
 from .scenario import (BUNDLED, MAX_CSV_BYTES, MAX_SAMPLES, MIN_SAMPLES, SCAN_KINDS, MethodSpec, PlantSpec, Scenario,
                        ScenarioError, TrajectorySpec, scan_name)
 from .trajectories import NurbsSpec, random_nurbs, resampled
@@ -57,13 +53,32 @@ def make_plant(plant: PlantSpec | None, extra_parameters: dict | None = None, fi
     path = resolve_fmu(plant.fmu, plant.fmi_version)
     isolate = plant.isolate == "on" or (plant.isolate == "auto" and not plant.fmu.startswith("bundled:"))
     signals = dict(inputs=axes.inputs(), outputs=axes.run_outputs(), required=axes.required())
+    conventions = plant_profile(plant, path, file, axes)
+    if not set(axes.names) <= set(conventions.axes):
+        raise ScenarioError(file, "trajectory.kind", f"{path.name} moves axis {', '.join(conventions.axes)} (its "
+                            f"profile); this trajectory ({', '.join(axes.names)}) needs axes it does not have "
+                            "(a stage with other axes: [plant.profile] axes)")
     try:
         if isolate:
-            return IsolatedFmu(path, VariableMap(names, scales), params, step=plant.step or None, **signals,
+            comp = IsolatedFmu(path, VariableMap(names, scales), params, step=plant.step or None, **signals,
                                **_child_limits(plant))
-        return FmuComponent(path, VariableMap(names, scales), params, step=plant.step or None, **signals)
+        else:
+            comp = FmuComponent(path, VariableMap(names, scales), params, step=plant.step or None, **signals)
     except FmuError as e:
         raise ScenarioError(file, "plant", str(e)) from None
+    comp.profile = conventions
+    return comp
+
+
+def plant_profile(plant: PlantSpec, path: Path, file="<scenario>", axes: Axes | None = None) -> PlantProfile:
+    """The plant's profile (reflearn.profile): the one its FMU carries (a bundled FMU's), with the scenario's
+    [plant.profile] keys in place of its own; for an FMU that carries none, a profile of defaults (the run's
+    `axes`, no noise parameters, no limits) under the scenario's keys."""
+    try:
+        carried = profile.read(path) or PlantProfile(axes=axes.names if axes else ("x",))
+        return carried.merged(plant.profile, "[plant.profile]") if plant.profile else carried
+    except profile.ProfileError as e:
+        raise ScenarioError(file, "plant.profile", str(e)) from None
 
 
 def _child_limits(plant: PlantSpec) -> dict:
@@ -85,19 +100,45 @@ def generator_fmu(method: MethodSpec, step: float, plant: PlantSpec | None, file
 
 
 def open_loop_plant(resolved: Scenario, plant: Plant, file="<scenario>") -> Plant:
-    """The same stage with its servo off (dnn.open_loop_parameters): the Forward-DNN's data."""
-    return make_plant(resolved.plant, {**plant.parameters, **resolved.dnn.open_loop_parameters}, file, resolved.axes)
+    """The same stage with its servo off (dnn.open_loop_parameters, or its profile's): the Forward-DNN's data."""
+    servo_off = resolved.dnn.open_loop_parameters or plant.profile.open_loop_parameters
+    if not servo_off:
+        raise ScenarioError(file, "dnn.open_loop_parameters", f"{plant.path.name}: its profile names no parameters "
+                            "that switch the servo off: give them here (or in [plant.profile] open_loop_parameters)")
+    return make_plant(resolved.plant, {**plant.parameters, **servo_off}, file, resolved.axes)
 
 
-def make_trajectory(traj: TrajectorySpec, step: float, file="<scenario>") -> tuple[np.ndarray, np.ndarray]:
-    """x_d on the plant's sample grid: a NURBS curve, a checked CSV table (trajectories.resampled), or a
-    scan of two axes ((N, 2), reflearn.scans, checked against its limits)."""
+def _wave_trajectory(traj: TrajectorySpec, step: float, file) -> tuple[np.ndarray, np.ndarray]:
+    """(t, x_d) of a periodic task (reflearn.waves); a bad parameter is a ScenarioError naming its key."""
+    try:
+        task = waves.wave(traj.kind, traj.wave, step)
+    except waves.WaveError as e:
+        raise ScenarioError(file, f"trajectory.wave.{e.param}", e.message) from None
+    if not MIN_SAMPLES <= len(task.t) <= MAX_SAMPLES:
+        raise ScenarioError(file, "trajectory.wave", f"{len(task.t)} samples at {step:g} s, expected "
+                            f"{MIN_SAMPLES} to {MAX_SAMPLES} (periods, duration, rest)")
+    return task.t, task.x
+
+
+def make_trajectory(traj: TrajectorySpec, step: float, file="<scenario>",
+                    conventions: PlantProfile | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """x_d on the plant's sample grid: a NURBS curve, a checked CSV table (trajectories.resampled), a
+    periodic task of one axis (reflearn.waves, from and to rest at trajectory.wave.rest_position), or a
+    scan of two axes ((N, 2), reflearn.scans, checked against the stage's limits: trajectory.scan.limits
+    over those of the plant's profile, `conventions`)."""
     if traj.kind in SCAN_KINDS:
         tuples = lambda table: {k: tuple(v) if isinstance(v, list) else v for k, v in table.items()}
         params = tuples({k: v for k, v in traj.scan.items() if k not in ("limits", "rest_position")})
+        conventions = conventions or PlantProfile(axes=("x", "y"))
+        limits = {**conventions.limits, **tuples(traj.scan.get("limits", {}))}
+        missing = [f.name for f in fields(scans.ScanLimits) if f.name not in limits]
+        if missing:
+            raise ScenarioError(file, "trajectory.scan.limits", f"the stage's {', '.join(missing)} are unknown: its "
+                                "plant profile gives none; give them here (stroke_x, stroke_y [um], max_speed "
+                                "[um/s], max_accel [um/s2]) or in [plant.profile] limits")
+        rest = traj.scan.get("rest_position", conventions.rest_position or (0.0, 0.0))
         try:
-            limits = scans.ScanLimits(**tuples(traj.scan.get("limits", {})))
-            t, xy = scans.scan(scan_name(traj.kind), limits, tuple(traj.scan.get("rest_position", (0.0, 0.0))),
+            t, xy = scans.scan(scan_name(traj.kind), scans.ScanLimits(**limits), tuple(rest),
                                sample_time=step, **params)
         except (ValueError, TypeError) as e:
             raise ScenarioError(file, "trajectory.scan", str(e)) from None
@@ -105,6 +146,8 @@ def make_trajectory(traj: TrajectorySpec, step: float, file="<scenario>") -> tup
             raise ScenarioError(file, "trajectory.scan", f"{len(t)} samples at {step:g} s, expected {MIN_SAMPLES} "
                                 f"to {MAX_SAMPLES}")
         return t, xy
+    if traj.kind in waves.KINDS:
+        return _wave_trajectory(traj, step, file)
     if traj.kind == "nurbs":
         n = traj.duration / step
         if not MIN_SAMPLES <= n <= MAX_SAMPLES:
@@ -144,52 +187,99 @@ def ensure_coupled(model: str, resolved: Scenario, plant: Plant, x_d: np.ndarray
                          list(np.max(x_d, axis=0)), resolved.trajectory.max_speed, model)
 
 
-def make_generator(method: MethodSpec, resolved: Scenario, plant: Plant, file) -> tuple[Generator, StoredModel | None]:
-    """The method's generator, and the model it uses (None for one without a model)."""
-    kind = method.generator
-    if kind == "identity":          # works on the (N, axes) arrays of a scan as they are
-        return IdentityGenerator(), None
-    if kind == "dnn" and resolved.axes.multi:
-        folder, stored = ensure_axis_models(resolved, method, plant, resolved.axes)
-        return PerAxisGenerator(resolved.axes, [DnnGenerator(m.path) for m in stored]), folder
-    if kind == "dnn":
-        stored = ensure_model(resolved, method, plant)
-        return DnnGenerator(stored.path), stored
-    if kind == "forward_dnn":
-        stored = ensure_model(resolved, method, open_loop_plant(resolved, plant, file), kind="forward")
-        return ForwardDnnGenerator(stored.path), stored
-    if kind == "linear_inverse":
+@dataclass
+class Prepared:
+    """What a method needs made before its loop (`prepare`): the method with its identified model's path in
+    learner_options.model, the generator's models (a trained DNN's folder, one per axis of a scan, or an
+    identified model's path) and the StoredModel metrics.json records (None for a generator without one)."""
+    method: MethodSpec
+    models: list = field(default_factory=list)
+    stored: StoredModel | None = None
+
+
+def prepare(method: MethodSpec, resolved: Scenario, plant: Plant, x_d=None, file="<scenario>",
+            learner: bool = True, generator: bool = True, force: bool = False, log=None) -> Prepared:
+    """Make what the method needs before its loop, once, for run, train, trial and sweep alike: the learner's
+    identified model (learner; a scan's coupled model over x_d's range) and the generator's trained DNN or
+    identified model (generator; force: train again). Nothing is made later by making a generator."""
+    opts = method.learner_options
+    entry = registry.LEARNERS.get(method.learner)
+    # a learner with a prediction may name an identified model for it alone (registry.LearnerEntry.predict)
+    predicted = entry is not None and entry.predict is not None and not resolved.axes.multi
+    if learner and entry is not None and (entry.needs_model or predicted) and isinstance(opts.get("model"), str):
+        if resolved.axes.multi:       # the identified coupled model (per axis: its diagonal channels)
+            try:
+                ensure_coupled(opts["model"], resolved, plant, x_d)
+            except (OSError, ValueError, KeyError) as e:
+                raise ScenarioError(file, "method.learner_options.model", f"method {method.name}: "
+                                    f"{opts['model']}: {e!s} (the folder of an identified coupled model)") from None
+        else:
+            method = replace(method, learner_options={**opts, "model": ensure_identified(opts["model"], resolved,
+                                                                                         plant)})
+    kind = registry.generator(method.generator).prepares if generator else None
+    if kind == "inverse" and resolved.axes.multi:
+        folder, stored = ensure_axis_models(resolved, method, plant, resolved.axes, force=force, log=log)
+        return Prepared(method, [m.path for m in stored], folder)
+    if kind in ("inverse", "forward"):
+        trained_on = plant if kind == "inverse" else open_loop_plant(resolved, plant, file)
+        stored = ensure_model(resolved, method, trained_on, force=force, log=log, kind=kind)
+        return Prepared(method, [stored.path], stored)
+    if kind == "identified":
         try:
-            model = ensure_identified(method.model, resolved, plant)
-            return LinearInverseGenerator(model, **method.generator_options), None
+            return Prepared(method, [ensure_identified(method.model, resolved, plant)])
         except (OSError, ValueError, TypeError) as e:
             raise ScenarioError(file, "method.model", f"method {method.name}: {e} (an x_r model of "
                                 "`reflearn identify`)") from None
-    if kind == "fmu":
-        return generator_fmu(method, plant.step, resolved.plant, file), None
-    raise ScenarioError(file, "method.generator", f"unknown generator {kind!r}")
+    return Prepared(method)
 
 
-MODEL_LEARNERS = ("ilc_filtered", "ilc_norm_optimal", "ilc_constrained")     # learners that read an identified model
-LEARNERS = {"rbfnn": lambda step, **o: RbfnnLearner(sample_time=step, **o),
-            "ilc_uff": lambda step, **o: IlcLearner(target="u_ff", sample_time=step, **o),
-            "ilc_reference": lambda step, **o: IlcLearner(target="x_r", sample_time=step, **o),
-            "ilc_filtered": lambda step, **o: FilteredIlcLearner(sample_time=step, **o),
-            "ilc_norm_optimal": lambda step, **o: NormOptimalIlcLearner(sample_time=step, **o),
-            "ilc_constrained": lambda step, **o: ConstrainedIlcLearner(sample_time=step, **o)}
+def make_generator(prepared: Prepared, resolved: Scenario, plant: Plant, file) -> tuple[Generator, StoredModel | None]:
+    """The method's generator (reflearn.registry's entry) from what `prepare` made, and the model it uses."""
+    method = prepared.method
+    if method.generator not in registry.GENERATORS:
+        raise ScenarioError(file, "method.generator", f"unknown generator {method.generator!r}")
+    return registry.generator(method.generator).build(prepared, resolved, plant, file), prepared.stored
+
+
+# ---- the generators' makers (registry.GeneratorEntry.make): (prepared, resolved, plant, file) -> generator
+
+def identity_generator(prepared, resolved, plant, file):
+    return IdentityGenerator()        # works on the (N, axes) arrays of a scan as they are
+
+
+def dnn_generator(prepared, resolved, plant, file):
+    if resolved.axes.multi:
+        return PerAxisGenerator(resolved.axes, [DnnGenerator(m) for m in prepared.models])
+    return DnnGenerator(prepared.models[0])
+
+
+def forward_dnn_generator(prepared, resolved, plant, file):
+    return ForwardDnnGenerator(prepared.models[0])
+
+
+def linear_inverse_generator(prepared, resolved, plant, file):
+    method = prepared.method
+    try:
+        return LinearInverseGenerator(prepared.models[0], **method.generator_options)
+    except (OSError, ValueError, TypeError) as e:
+        raise ScenarioError(file, "method.model", f"method {method.name}: {e} (an x_r model of "
+                            "`reflearn identify`)") from None
+
+
+def fmu_generator(prepared, resolved, plant, file):
+    return generator_fmu(prepared.method, plant.step, resolved.plant, file)
 
 
 def make_learner(method: MethodSpec, step: float, file, axes: Axes = SINGLE) -> Learner:
-    """The method's learner: one per axis for a scan (PerAxisLearner), or the one across its axes (ilc_cross)."""
+    """The method's learner (reflearn.registry's entry): one per axis for a scan (PerAxisLearner), or the
+    one across its axes."""
     kind = method.learner
-    if kind == "none":              # keeps (N, axes) commands as they are
+    if kind == registry.NO_LEARNER:              # keeps (N, axes) commands as they are
         return NoLearner()
-    if kind == "ilc_cross":
-        try:
-            return CrossAxisIlcLearner(step, **method.learner_options)
-        except (TypeError, ValueError, OSError, KeyError) as e:
-            raise ScenarioError(file, "method.learner_options", f"method {method.name}: {e}") from None
-    if axes.multi and kind in MODEL_LEARNERS:      # each axis with its own channel of the coupled model
+    entry = registry.LEARNERS.get(kind)
+    if entry is not None and entry.axes == "across":
+        return _made(entry, method, step, file, (KeyError, OSError))
+    if axes.multi and entry is not None and entry.needs_model:     # each axis with its own channel of the coupled model
         try:
             diagonal = CoupledModel.load(method.learner_options["model"]).diagonal()
         except (KeyError, TypeError, ValueError, OSError) as e:
@@ -206,34 +296,34 @@ def make_learner(method: MethodSpec, step: float, file, axes: Axes = SINGLE) -> 
 
 def _axis_learner(method: MethodSpec, step: float, file) -> Learner:
     kind, opts = method.learner, dict(method.learner_options)
-    if kind == "fmu":         # the C learner FMU, the same code a Simulink or libcosim host runs
+    if kind == registry.FMU_LEARNER:     # the C learner FMU, the same code a Simulink or libcosim host runs
         try:
             return FmuLearner(resolve_fmu(method.learner_fmu), step, **opts)
         except (KeyError, ValueError, OSError) as e:
             raise ScenarioError(file, "method.learner_fmu", f"method {method.name}: {e}") from None
-    if kind not in LEARNERS:
+    if kind not in registry.LEARNERS:
         raise ScenarioError(file, "method.learner", f"unknown learner {kind!r}")
+    return _made(registry.learner(kind), method, step, file)
+
+
+def _made(entry, method: MethodSpec, step: float, file, also: tuple = ()) -> Learner:
+    """entry.make with the method's options; a bad option is one ScenarioError naming the key."""
     try:
-        return LEARNERS[kind](step, **opts)
-    except (TypeError, ValueError, OSError) as e:
+        return entry.make(step, **method.learner_options)
+    except (TypeError, ValueError, OSError, *also) as e:
         raise ScenarioError(file, "method.learner_options", f"method {method.name}: {e}") from None
 
 
 def train_models(resolved: Scenario, force=False, file="<scenario>") -> list[tuple[str, Path]]:
     """Train (or find) every DNN the scenario's methods use: [(kind, model folder)], kind
-    "inverse" (generator = "dnn") or "forward" (generator = "forward_dnn")."""
+    "inverse" (generator = "dnn"), "inverse per axis" (on a scan) or "forward" (generator = "forward_dnn")."""
     out = []
     plant = make_plant(resolved.plant, file=file, axes=resolved.axes)
     for method in resolved.methods:
-        if method.generator not in ("dnn", "forward_dnn"):
+        kind = registry.generator(method.generator).prepares
+        if kind not in ("inverse", "forward"):
             continue
         p = make_plant(resolved.plant, method.parameters, file, resolved.axes) if method.parameters else plant
-        if method.generator == "dnn":
-            if resolved.axes.multi:
-                out.append(("inverse per axis", ensure_axis_models(resolved, method, p, resolved.axes, force=force)[0].path))
-            else:
-                out.append(("inverse", ensure_model(resolved, method, p, force=force).path))
-        else:
-            fwd = open_loop_plant(resolved, p, file)
-            out.append(("forward", ensure_model(resolved, method, fwd, force=force, kind="forward").path))
+        stored = prepare(method, resolved, p, file=file, learner=False, force=force).stored
+        out.append(("inverse per axis" if kind == "inverse" and resolved.axes.multi else kind, stored.path))
     return out

@@ -64,7 +64,7 @@ class DnnGenerator:
         if abs(dt - self.sample_time) > 1e-12:
             raise ModelError(f"{self.model_dir}: trained at sample time {self.sample_time} s, the plant steps {dt} s")
         # a block of rows at a time (each row is independent): features and activations of a 60 s
-        # trajectory at once (600,000 rows) held 1 GB (README "Speed")
+        # trajectory at once (600,000 rows) held 1 GB (docs/speed.md)
         base, n = desired_base(x_d, dt), len(x_d)
         x_r = np.empty(n)
         for i in range(0, n, CHUNK):

@@ -17,8 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..report import loss_figure, save_figure
-from ..results import write_json, write_npz
+from ..results import save_figure, write_json, write_npz
 from .data import SCAN_TRAINING, collect, collect_axes, data_hash
 from .features import DERIVATIVE_CUTOFF, FEATURE_UNITS, LOOKAHEAD, feature_names
 from .generator import FORMAT
@@ -57,11 +56,12 @@ def plant_identity(path: Path) -> dict:
     return ident
 
 
-def model_key(resolved, plant, kind: str = "inverse") -> dict:
+def model_key(dnn, plant, kind: str = "inverse") -> dict:
     """What a model is trained for: the plant's identity and parameters, its sample time and the
-    scenario's [dnn] (resolved: a scenario.Scenario, from the run layer above)."""
+    [dnn] keys that differ from their defaults (dnn: a scenario.DnnSpec; a key added later with a
+    default leaves the keys of models trained before it as they were)."""
     key = {"kind": kind, **plant_identity(plant.path), "plant_parameters": plant.parameters,
-           "sample_time": plant.step, "dnn": resolved.dnn.to_dict()}
+           "sample_time": plant.step, "dnn": dnn.changed_dict()}
     if kind == "inverse":      # keep the keys of models trained before Forward-DNN existed
         del key["kind"]
     return key
@@ -99,7 +99,7 @@ def ensure_model(resolved, method, plant, force=False, log=None, kind: str = "in
     the open-loop stage's inverse (x -> u, the Forward-DNN of [27]): `plant` must then be the
     stage with the servo off (`dnn.open_loop_parameters`), which the caller builds."""
     log = log or _log
-    key = json.loads(json.dumps(model_key(resolved, plant, kind)))     # as it reads back from JSON
+    key = json.loads(json.dumps(model_key(resolved.dnn, plant, kind)))     # as it reads back from JSON
     model_dir = Path(method.model) if method.model else default_model_dir(key)
     found = None if force else stored_model(model_dir, key, method.reuse_model, log)
     return found or StoredModel(train_model(resolved.dnn, plant, model_dir, key, log, KINDS[kind]))
@@ -130,7 +130,7 @@ def stored_model(model_dir: Path, key: dict, reuse: bool = False, log=_log,
 def axis_model_keys(resolved, method, plant, axes) -> tuple[Path, list[dict]]:
     """The folder of a scan's per-axis models (method.model, or models/dnn-HASH of the key and the axes) and
     each axis's key (model_key's with the training runs' spec and the axis), as they read back from JSON."""
-    base = {**model_key(resolved, plant), "training_runs": SCAN_TRAINING}
+    base = {**model_key(resolved.dnn, plant), "training_runs": SCAN_TRAINING}
     folder = Path(method.model) if method.model else default_model_dir({**base, "axes": list(axes.names)})
     return folder, [json.loads(json.dumps({**base, "axis": a})) for a in axes.names]
 
@@ -172,7 +172,7 @@ def fit_and_save(cfg, data: dict, sample_time: float, model_dir: Path, key: dict
                  collect_seconds: float = 0.0, extra: dict | None = None) -> Path:
     """Train on collected data ({"x": [...], "x_r": [...]}, from the plant or from recordings)
     and write the model folder; `extra` goes into model.json. Returns the folder."""
-    from .train import train       # deferred: imports torch
+    from .train import loss_figure, train       # deferred: imports torch
     t1 = time.perf_counter()
     t0 = t1 - collect_seconds
     _, network, history = train(data, sample_time, tuple(cfg.hidden), cfg.epochs, cfg.batch_size,

@@ -5,7 +5,7 @@ paper's Table 2 was not extracted, so the size (3 x 64) is ours, chosen by measu
 
 Why one cycle: with a constant rate the validation loss stops improving after about 30 epochs
 and early stopping waits `patience` more; the one-cycle schedule (warm-up to the peak rate,
-then annealing) reaches the same loss in 12 epochs on the bundled stage (README "Speed")."""
+then annealing) reaches the same loss in 12 epochs on the bundled stage (docs/speed.md)."""
 from __future__ import annotations
 
 import contextlib
@@ -59,7 +59,7 @@ def _epoch(torch, net, opt, Xt, yt, tr_t, batch_size: int, scheduler=None) -> fl
 def _one_thread(torch):
     """One CPU thread while training: this net's small matrix products gain little from a second
     one, and when anything else shares the cores the threads' spin-waits made training 20-45x
-    slower (README "Speed")."""
+    slower (docs/speed.md)."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:

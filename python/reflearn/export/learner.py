@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import registry
 from ..fmi import build as fmubuild
 from ..fmi.description import DescriptionError, editor
 from ..learn.fmu_learner import METHODS, table_bytes
@@ -29,13 +30,6 @@ LEARNER = "ReferenceLearner"
 X_D_TABLE, X_INIT_TABLE = "x_d.csv", "x_init.csv"   # the learner's tables under resources/
 POSITION_UNIT = "um"
 
-# scenario learner -> FMU `method`
-FMU_METHOD = {"rbfnn": 0, "ilc_reference": 1, "ilc_uff": 2}
-# Python learner option -> FMU parameter (reflearn.learn.rbfnn.RbfnnLearner, reflearn.learn.ilc.IlcLearner)
-RBFNN_OPTIONS = {n: n for n in ("alpha", "K", "Q", "gain", "nodes", "spacing", "width", "cutoff", "init_rate",
-                                "init_tol", "init_max_epochs", "patience")}
-ILC_OPTIONS = {"gain": "ilc_gain", "lead": "ilc_lead", "q_cutoff": "ilc_q_cutoff",
-               "error_to_volts": "error_to_volts", "patience": "patience"}
 
 
 @dataclass
@@ -65,11 +59,12 @@ def learner_parameters(method: MethodSpec, step: float, period: int) -> dict:
                 raise ExportError(f"method {method.name!r}: learner FMU method {opts['method']!r} unknown")
             opts["method"] = METHODS[opts["method"]]
         return {**params, "method": 0, **opts}
-    if kind not in FMU_METHOD:
-        raise ExportError(f"method {method.name!r} has learner {kind!r}: only rbfnn, ilc_reference, "
-                          "ilc_uff (or fmu) have a learner FMU form")
-    table = RBFNN_OPTIONS if kind == "rbfnn" else ILC_OPTIONS
-    params["method"] = FMU_METHOD[kind]
+    entry = registry.LEARNERS.get(kind)
+    if entry is None or entry.fmu_method is None:
+        raise ExportError(f"method {method.name!r} has learner {kind!r}: only {', '.join(registry.fmu_learners())} "
+                          "have a learner FMU form")
+    table = entry.fmu_parameters()        # learner option -> FMU parameter (registry.LearnerEntry)
+    params["method"] = METHODS[entry.fmu_method]
     for name, value in opts.items():
         if name not in table:
             raise ExportError(f"method {method.name!r}: learner option {name!r} has no learner FMU parameter "
@@ -84,7 +79,7 @@ def learner_parameters(method: MethodSpec, step: float, period: int) -> dict:
 
 
 def _methods_with_learner(scenario: Scenario) -> dict[str, MethodSpec]:
-    return {m.name: m for m in scenario.methods if m.learner in (*FMU_METHOD, "fmu")}
+    return {m.name: m for m in scenario.methods if m.learner in registry.fmu_learners()}
 
 
 def learner_task(run_dir, method: str | None = None, axis: str | None = None) -> LearnerTask:
@@ -97,8 +92,8 @@ def learner_task(run_dir, method: str | None = None, axis: str | None = None) ->
         metrics = read_run_metrics(run_dir)
         done = {n: e for n, e in metrics.methods.items() if n in learners and e.final_iteration and e.iterations}
         if not done:
-            raise ExportError(f"{run_dir / 'scenario.json'}: no method with an online learner (rbfnn, ilc_reference, "
-                              "ilc_uff, fmu) finished an iteration")
+            raise ExportError(f"{run_dir / 'scenario.json'}: no method with an online learner of a learner FMU form "
+                              f"({', '.join(registry.fmu_learners())}) finished an iteration")
         method = min(done, key=lambda n: done[n].kept().e_rms)
     elif method not in learners:
         names = {m.name for m in scenario.methods}

@@ -22,10 +22,9 @@ import numpy as np
 from ..axes import AxisSignals, axis_signals
 from ..fmi import build as fmubuild
 from ..fmi.description import editor
-from ..master import noise_seed_for
 from ..results import RunMetrics, atomic_write_bytes, atomic_write_text, read_signals, safe_name, write_json
 from ..scenario import PlantSpec, RunSpec, Scenario, ScenarioError
-from ..wiring import resolve_fmu
+from ..wiring import plant_profile, resolve_fmu
 
 UNITS = {"time": "s", "x_r": "um", "u_ff": "V"}
 PLAYER = "ReferencePlayer"
@@ -54,6 +53,7 @@ class Kept:
     parameters: dict = field(default_factory=dict)   # plant parameters of this iteration (noise seed included)
     source: Path | None = None    # the file the reference was read from
     axis: str = ""                # the axis of a scan (x or y); "" for a single-axis run
+    noise_seed: int | None = None  # the sensor-noise seed of this iteration (its parameter: the plant's profile)
 
 
 # ---- reading the run folder ----
@@ -167,18 +167,23 @@ def load_reference(run_dir: str | Path, iteration: int | None = None, method: st
     params = {**plant.parameters, **methods[name].parameters}
     it = entry.iterations[j - 1]
     e_rms = it.axes[sig.axis].e_rms if scenario.axes.multi and it.axes else it.e_rms
+    replay, seed = _replay_parameters(plant, params, scenario.run, j)
     return Kept(run_dir, name, j, final, t, cols["x_r"], u_ff, cols["x_d"], float(e_rms), step, plant,
-                _replay_parameters(plant, params, scenario.run, j), source, sig.axis if scenario.axes.multi else "")
+                replay, source, sig.axis if scenario.axes.multi else "", seed)
 
 
-def _replay_parameters(plant: PlantSpec, params: dict, run: RunSpec, j: int) -> dict:
-    """The plant's parameters in iteration j, with the master's noise seed (base + j - 1)."""
+def _replay_parameters(plant: PlantSpec, params: dict, run: RunSpec, j: int) -> tuple[dict, int | None]:
+    """The plant's parameters in iteration j, with the master's noise seed (base + j - 1; its parameter
+    from the plant's profile), and that seed (None where the plant has no noise seed)."""
     md = _plant_description(plant)
     variables = {v.name: v for v in md.modelVariables}
+    conventions = plant_profile(plant, plant_fmu(plant))
     out = dict(params)
-    if run.fresh_noise and "noise_seed" in variables:
-        out["noise_seed"] = noise_seed_for(params, variables, j)
-    return out
+    name = conventions.noise_seed
+    if run.fresh_noise and name in variables:
+        out[name] = conventions.noise_seed_for(params, variables[name].start, j)
+        return out, out[name]
+    return out, None
 
 
 # ---- the plant the run used ----
@@ -206,7 +211,7 @@ def provenance(kept: Kept) -> dict:
     sha256), its parameters of that iteration with the noise seed, the sample time and the e_rms."""
     fmu = plant_fmu(kept.plant)
     out = {"method": kept.method, "axis": kept.axis or None, "iteration": kept.iteration, "final_iteration": kept.final_iteration,
-           "e_rms_um": kept.e_rms, "sample_time_s": kept.step, "noise_seed": kept.parameters.get("noise_seed"),
+           "e_rms_um": kept.e_rms, "sample_time_s": kept.step, "sensor_noise_seed": kept.noise_seed,
            "plant_parameters": dict(kept.parameters), "plant_fmu": str(fmu),
            "plant_fmu_sha256": hashlib.sha256(fmu.read_bytes()).hexdigest()}
     return {k: v for k, v in out.items() if v is not None}

@@ -167,7 +167,7 @@ def system_description(kept: Kept, wiring: Wiring, player_source: str, plant_sou
     plant = _plant_component(wiring, plant_source, kept.parameters, f"iteration_{kept.iteration}")
     components = [player, plant]
     prov = {k: v for k, v in provenance(kept).items()
-            if k in ("method", "iteration", "e_rms_um", "noise_seed", "plant_fmu_sha256")}
+            if k in ("method", "iteration", "e_rms_um", "sensor_noise_seed", "plant_fmu_sha256")}
     return _ssd_xml(safe_name(kept.run_dir.name) + "_replay", "replay",
                     f"{kept.method}, iteration {kept.iteration}: the learned reference replayed to the closed loop",
                     components, [("player", sig, "plant", var, scale) for sig, var, scale in wiring.links],

@@ -11,6 +11,7 @@ An FMU is rebuilt only when one of its inputs is newer than the archive.
 from __future__ import annotations
 
 import hashlib
+import json
 import shutil
 import subprocess
 import tempfile
@@ -19,10 +20,10 @@ import uuid
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from xml.sax.saxutils import quoteattr
 
 import fmpy
 
+from .. import profile
 from ..results import atomic_output
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
@@ -46,6 +47,13 @@ PLATFORMS = {  # (fmi version, target) -> (binaries folder, compiler, suffix)
     (2, "win64"): ("win64", "x86_64-w64-mingw32-gcc", ".dll"),
     (3, "win64"): ("x86_64-windows", "x86_64-w64-mingw32-gcc", ".dll"),
 }
+
+
+def quoteattr(value: str) -> str:
+    """xml.sax.saxutils.quoteattr, imported when first called: it imports urllib.request (~30 ms), which the
+    FMU child (fmi.isolation and tools.probe load this module for the C stepper) never needs."""
+    from xml.sax.saxutils import quoteattr as quote
+    return quote(value)
 
 
 # Every model is sampled at its Ts (fmus/common/instance.c do_step); said in each model description.
@@ -97,6 +105,7 @@ class ModelSpec:
     guid: str
     extra_inputs: list = field(default_factory=list)
     common: list = field(default_factory=list)   # files of fmus/common this model uses beyond the FMI plumbing
+    profile: dict | None = None   # [profile]: the plant's conventions (reflearn.profile), into resources/
 
     @property
     def sources(self) -> list[Path]:
@@ -162,7 +171,8 @@ def load_spec(folder: Path) -> ModelSpec:
         return ModelSpec(folder=base.folder, name=model["name"], description=model.get("description", base.description),
                          author=base.author, version=base.version, start_time=base.start_time,
                          stop_time=base.stop_time, step_size=base.step_size, units=units,
-                         variables=base.variables, guid=guid, extra_inputs=[path], common=base.common)
+                         variables=base.variables, guid=guid, extra_inputs=[path], common=base.common,
+                         profile=_profile(path, {**(base.profile or {}), **data.get("profile", {})} or None))
     for field_ in ("description", "author", "version"):
         if not model.get(field_):
             raise BuildError(f"{path}: [model] {field_} is missing")
@@ -181,7 +191,17 @@ def load_spec(folder: Path) -> ModelSpec:
                      author=model.get("author", ""), version=model.get("version", "1.0"),
                      start_time=model.get("start_time", 0.0), stop_time=model["stop_time"],
                      step_size=model["step_size"], units=data["units"], variables=variables, guid=guid,
-                     common=common)
+                     common=common, profile=_profile(path, data.get("profile")))
+
+
+def _profile(path: Path, table: dict | None) -> dict | None:
+    """[profile] checked as reflearn.profile reads it, or None."""
+    if table is None:
+        return None
+    try:
+        return profile.from_dict(table, f"{path} [profile]").to_dict()
+    except profile.ProfileError as e:
+        raise BuildError(str(e)) from None
 
 
 def _num(x: float) -> str:
@@ -390,6 +410,9 @@ def build_fmu(spec: ModelSpec, fmi_version: int, out_dir: Path, targets: list[st
             (src / "buildDescription.xml").write_text(build_description(spec, c_files))
         (stage / "documentation").mkdir()
         (stage / "documentation" / "index.html").write_text(documentation_html(spec))
+        if spec.profile is not None:
+            (stage / "resources").mkdir()
+            (stage / profile.RESOURCE).write_text(json.dumps(spec.profile, indent=1, sort_keys=True) + "\n")
         readme = spec.folder / "README.md"
         if readme.exists():
             shutil.copy(readme, stage / "documentation" / "index.md")

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..ident.experiment import identify_plant
-from ..report import save_figure
+from ..results import save_figure
 from ..scenario import Scenario
 from ..wiring import make_plant
 
@@ -53,11 +53,24 @@ def bode_plot(models: dict, path: Path) -> None:
     save_figure(fig, path)
 
 
+def _peak(s: dict) -> str:
+    """The resonance peak of a channel's summary: its height above DC, or |G| where it passes no DC."""
+    if s.get("peak_hz") is None:        # a summary written before peaks were reported
+        return ""
+    height = s["peak_db"]
+    size = f"{height:+.1f} dB above DC" if height is not None and np.isfinite(height) else \
+        f"|G| {s['peak_gain']:.3g} {s['output_unit']}/{s['input_unit']}"
+    return f", peak {size} at {s['peak_hz']:.0f} Hz"
+
+
 def format_summary(summary: dict) -> str:
+    """One line per channel: the bandwidth (the first -3 dB crossing from DC: ident.model.FirModel.bandwidth),
+    the resonance peak (the largest |G|: its height above DC and frequency), delay, DC gain, fit residual."""
     lines = []
     for ch, s in summary.items():
         lines.append(f"{ch} -> x: bandwidth {s['bandwidth_hz']:.1f} Hz (-3 dB; {s['rise_bandwidth_hz']:.0f} Hz from the "
-                     f"rise time), delay {s['delay_samples']} sample(s) beyond the hold ({s['delay_s'] * 1e3:.2f} ms), "
+                     f"rise time){_peak(s)}, delay {s['delay_samples']} sample(s) beyond the hold "
+                     f"({s['delay_s'] * 1e3:.2f} ms), "
                      f"DC gain {s['dc_gain']:.3f} {s['output_unit']}/{s['input_unit']}, fit residual "
                      f"{s['fit_rms'] * 1e3:.1f} nm rms; {s['file']}")
     return "\n".join(lines)

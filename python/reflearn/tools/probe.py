@@ -5,6 +5,7 @@ process. Progress goes to stderr one phase a line (so the parent can say where i
 the result is one JSON object on stdout.
 
     python -m reflearn.tools.probe FMU --map SIGNAL=NAME ... [--scale SIGNAL=FACTOR ...] [--step SECONDS]
+                                       [--param NAME=VALUE ...]   (the FMU's parameters, e.g. a scenario's)
 """
 from __future__ import annotations
 
@@ -22,10 +23,11 @@ def phase(name: str) -> None:
     print(f"phase: {name}", file=sys.stderr, flush=True)
 
 
-def probe(path: str, names: dict, scales: dict, unzipdir: str | None = None, step: float | None = None) -> dict:
+def probe(path: str, names: dict, scales: dict, unzipdir: str | None = None, step: float | None = None,
+          parameters: dict | None = None) -> dict:
     phase("instantiate and initialise")
-    comp = FmuComponent(path, VariableMap(names, scales), inputs=("x_r",), outputs=("x",), unzipdir=unzipdir,
-                        step=step)
+    comp = FmuComponent(path, VariableMap(names, scales), parameters, inputs=("x_r",), outputs=("x",),
+                        unzipdir=unzipdir, step=step)
     ts = comp.step
     n = int(round(0.2 / ts))            # 0.2 s runs
     step_amp = 1.0                      # um
@@ -43,7 +45,7 @@ def probe(path: str, names: dict, scales: dict, unzipdir: str | None = None, ste
     before = a[:i0]
     tail = a[n // 2:]
     noise = float(np.std(tail - np.polyval(np.polyfit(t[n // 2:], tail, 1), t[n // 2:])))
-    res["noise_rms"] = noise
+    res["measured_noise_rms"] = noise
     res["initial_output"] = float(a[0])
     res["reset_initial_output"] = float(b[0])
     res["finite"] = bool(np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.all(np.isfinite(sine)))
@@ -70,12 +72,14 @@ def main(argv=None):
     p.add_argument("--scale", action="append", default=[])
     p.add_argument("--unzipdir")
     p.add_argument("--step", type=float)
+    p.add_argument("--param", action="append", default=[])
     a = p.parse_args(argv)
     names = dict(m.split("=", 1) for m in a.map)
     scales = {k: float(v) for k, v in (s.split("=", 1) for s in a.scale)}
     out = os.fdopen(os.dup(sys.stdout.fileno()), "w")     # the answer's own channel: an FMU may close stdout
     try:
-        res = probe(a.fmu, names, scales, a.unzipdir, a.step)
+        res = probe(a.fmu, names, scales, a.unzipdir, a.step, {k: json.loads(v) for k, v in
+                                                                (q.split("=", 1) for q in a.param)})
     except Exception as e:      # a clean failure, reported as such
         res = {"error": f"{type(e).__name__}: {e}"}
     print(json.dumps(res), file=out, flush=True)

@@ -68,14 +68,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import scenario
-from ..report import save_figure as _save
+from .. import registry, scenario
+from ..results import save_figure as _save
 from ..results import RunMetrics, atomic_output, atomic_write_text, read_metrics, write_json
 from ..scenario import ScenarioError
-from ..dnn.store import axis_model_keys, ensure_axis_models, ensure_model, model_key
+from ..dnn.store import axis_model_keys, model_key
 from ..fmi import build as fmubuild
 from ..master import run_scenario
-from ..wiring import make_plant, open_loop_plant
+from ..wiring import make_plant, prepare as prepare_method
 
 COLUMNS = ("case", "method", "status", "final_iteration", "iterations", "e_max", "e_rms", "e_raver", "error", "message")
 METRICS = (("e_max", "um"), ("e_rms", "um"), ("e_raver", "%"))
@@ -236,17 +236,15 @@ def prepare(scenario_path: str, base: list[str]) -> list[str]:
     resolved = scenario.load(scenario_path, list(base))
     notes = []
     for method in resolved.methods:
-        if method.generator not in ("dnn", "forward_dnn") or not method.model:
+        kind = registry.generator(method.generator).prepares
+        if kind not in ("inverse", "forward") or not method.model:
             continue
-        kind = "inverse" if method.generator == "dnn" else "forward"
         plant = make_plant(resolved.plant, method.parameters, file=scenario_path, axes=resolved.axes)
-        if kind == "forward":
-            plant = open_loop_plant(resolved, plant, scenario_path)
         if resolved.axes.multi:         # a scan: a model per axis in method.model/x, /y
             folder, keys = axis_model_keys(resolved, method, plant, resolved.axes)
             metas = [folder / a / "model.json" for a in resolved.axes.names]
             if not all(m.exists() for m in metas):
-                ensure_axis_models(resolved, method, plant, resolved.axes, log=lambda *_: None)
+                prepare_method(method, resolved, plant, file=scenario_path, learner=False, log=lambda *_: None)
                 notes.append(f"trained {method.model} (a model per axis) on the unswept scenario")
             elif any(json.loads(m.read_text()).get("key") != k for m, k in zip(metas, keys)):
                 notes.append(f"warning: {method.model} was not trained on the unswept scenario; the cases use it "
@@ -255,10 +253,10 @@ def prepare(scenario_path: str, base: list[str]) -> list[str]:
             continue
         meta = Path(method.model) / "model.json"
         if not meta.exists():
-            ensure_model(resolved, method, plant, kind=kind, log=lambda *_: None)
+            prepare_method(method, resolved, plant, file=scenario_path, learner=False, log=lambda *_: None)
             notes.append(f"trained {method.model} on the unswept scenario")
         elif kind == "inverse" and json.loads(meta.read_text()).get("key") != json.loads(
-                json.dumps(model_key(resolved, plant))):
+                json.dumps(model_key(resolved.dnn, plant))):
             notes.append(f"warning: {method.model} was not trained on the unswept scenario; the cases use it "
                          "as it is (remove it to retrain)")
         plant.close()

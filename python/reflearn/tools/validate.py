@@ -10,6 +10,7 @@ validator. The verdict lists the methods the FMU supports and the scenario snipp
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import shutil
@@ -26,12 +27,10 @@ from fmpy import read_model_description
 from ..axes import axis_signals, renaming
 from ..fmi.archive import UnsafeArchive, check_archive, safe_extract
 from ..fmi.component import FmuError, VariableMap, connect_signal
-from .. import scenario
+from .. import registry, scenario
 from ..fmi.isolation import MEMORY_LIMIT, IsolatedFmu, extraction_dir, limit_child
 from ..ident.experiment import identify_plant
-from ..learn.convergence import p_type_factor
 from ..scenario import ScenarioError
-from ..wiring import make_learner
 
 PASS, WARN, FAIL = "pass", "warn", "fail"
 METHODS = {  # method -> signals it needs
@@ -155,11 +154,13 @@ def _step_check(rep: Report, md, step: float | None) -> None:
 
 
 def _probe_child(path: Path, found: dict, timeout: float, unzipdir: Path,
-                 step: float | None = None) -> subprocess.CompletedProcess:
+                 step: float | None = None, parameters: dict | None = None) -> subprocess.CompletedProcess:
     """The probe in a child limited as every untrusted FMU's (isolation.limit_child), time-limited, extracting
-    into unzipdir (which validate removes whatever happens)."""
+    into unzipdir (which validate removes whatever happens); the FMU with `parameters` (a scenario's)."""
     args = [sys.executable, "-m", "reflearn.tools.probe", str(path), "--unzipdir", str(unzipdir)]
     args += ["--step", repr(step)] if step else []
+    for name, value in (parameters or {}).items():
+        args += ["--param", f"{name}={json.dumps(value)}"]
     for sig, m in found.items():
         args += ["--map", f"{sig}={m.variable}", "--scale", f"{sig}={m.scale!r}"]
     parent = os.getpid()
@@ -168,10 +169,11 @@ def _probe_child(path: Path, found: dict, timeout: float, unzipdir: Path,
                           preexec_fn=lambda: limit_child(MEMORY_LIMIT, parent))
 
 
-def _behaviour(rep: Report, path: Path, found: dict, timeout: float, unzipdir: Path, step: float | None = None) -> None:
+def _behaviour(rep: Report, path: Path, found: dict, timeout: float, unzipdir: Path, step: float | None = None,
+               parameters: dict | None = None) -> None:
     """The probe's answers on the FMU, judged; the probe runs in _probe_child."""
     try:
-        proc = _probe_child(path, found, timeout, unzipdir, step)
+        proc = _probe_child(path, found, timeout, unzipdir, step, parameters)
     except subprocess.TimeoutExpired as e:
         last = _last_phase(e.stderr)
         rep.add("behaviour", FAIL, f"no answer within {timeout:g} s during '{last}' (doStep hangs?)",
@@ -210,10 +212,10 @@ def _behaviour(rep: Report, path: Path, found: dict, timeout: float, unzipdir: P
                 "check the unit scale of x_r and x in the map (--scale)")
     else:
         rep.add("tracking", PASS, f"static gain {g:.4f}, sine error {res['sine_error_rms']:.3g} um rms")
-    tol = 6 * res["noise_rms"] + 1e-12
+    tol = 6 * res["measured_noise_rms"] + 1e-12
     if res["repeat_max_diff"] > tol:
         rep.add("repeatable", FAIL, f"two identical runs differ by {res['repeat_max_diff']:.3g} um "
-                f"(noise {res['noise_rms']:.3g} um)", "the online learner needs the same response to the same input")
+                f"(noise {res['measured_noise_rms']:.3g} um)", "the online learner needs the same response to the same input")
     else:
         rep.add("repeatable", PASS, f"identical runs differ by {res['repeat_max_diff']:.3g} um")
     if res["initial_output"] != res["reset_initial_output"]:
@@ -223,7 +225,7 @@ def _behaviour(rep: Report, path: Path, found: dict, timeout: float, unzipdir: P
     bw = f"{res['bandwidth_hz']:.0f} Hz" if res["bandwidth_hz"] else "unknown"
     delay = f"{res['delay_s'] * 1e3:.2f} ms" if res["delay_s"] is not None else "unknown"
     rep.add("measured", PASS, f"sample time {res['sample_time']:g} s, bandwidth about {bw}, delay {delay}, "
-            f"noise {res['noise_rms'] * 1e3:.2g} nm rms")
+            f"noise {res['measured_noise_rms'] * 1e3:.2g} nm rms")
 
 
 def _fmu_log(stderr: str) -> str:
@@ -239,45 +241,64 @@ def _last_phase(stderr) -> str:
     return phases[-1] if phases else "start"
 
 
-# the learner designs validate --identify predicts for: (label, learner, learner_options)
-PREDICTED = [("P-type ILC on x_r (ilc_reference, gain 0.8, lead 2)", "ilc_reference", {}),
-             ("filtered ILC, gain 0.8 + lead 2, Q 500 Hz (ilc_filtered, l = lead)", "ilc_filtered",
-              {"l": "lead", "gain": 0.8, "lead": 2, "q_cutoff": 500.0}),
-             ("filtered ILC, model inverse (ilc_filtered, defaults)", "ilc_filtered", {}),
-             ("norm-optimal ILC (ilc_norm_optimal)", "ilc_norm_optimal", {})]
+def _predicted(channels: dict, resolved: scenario.Scenario | None) -> dict:
+    """label -> the prediction (registry.LearnerEntry.predict) of every registered learner that has one, with its
+    defaults (label: the learner's name), and of each method of `resolved` whose learner has one, with the
+    method's options (label "method NAME"); {"predicted": "unknown", "reason": ...} where it cannot be made."""
+    todo = [(name, name, {}) for name, entry in registry.LEARNERS.items() if entry.predict is not None]
+    for m in resolved.methods if resolved is not None else ():
+        entry = registry.LEARNERS.get(m.learner)
+        if entry is not None and entry.predict is not None:
+            todo.append((f"method {m.name}", m.learner, dict(m.learner_options)))
+    out = {}
+    for label, name, options in todo:
+        try:
+            c = registry.learner(name).prediction(channels, options)
+        except (ValueError, TypeError) as e:        # a channel not identified, an option the learner refuses
+            out[label] = {"learner": name, "predicted": "unknown", "reason": str(e)}
+            continue
+        out[label] = {"learner": name, **{k: c[k] for k in ("max_factor", "at_hz", "predicted")}}
+    return out
 
 
-def _predictions(rep: Report, path: Path, found: dict, step: float | None, timeout: float) -> None:
-    """Identify the FMU's loop x_r -> x (in a child process, as every check that runs its code) and
-    predict which learners converge on it: max |Q(1 - L G)| of each design in PREDICTED."""
-    defaults = scenario.parse({"run": {"name": "validate"}})
+def _predictions(rep: Report, path: Path, found: dict, step: float | None, timeout: float,
+                 parameters: dict | None = None, resolved: scenario.Scenario | None = None) -> None:
+    """Identify the FMU's loop x_r -> x (and u_ff -> x where u_ff is mapped) in a child process, as every check
+    that runs its code, with `parameters` (a scenario's [plant] parameters: the loop the scenario will run) and
+    the [identify] options and trajectory range of `resolved` (the defaults without one), and predict which
+    learners converge on it: max |Q(1 - L G)| of each (_predicted)."""
+    options = resolved if resolved is not None else scenario.parse({"run": {"name": "validate"}})
     varmap = VariableMap({s: m.variable for s, m in found.items()}, {s: m.scale for s, m in found.items()})
-    plant = IsolatedFmu(path, varmap, inputs=("x_r",), outputs=("x",), step=step, iteration_timeout=timeout)
+    inputs = ("x_r", "u_ff") if "u_ff" in found else ("x_r",)
+    plant = IsolatedFmu(path, varmap, dict(parameters or {}), inputs=inputs, outputs=("x",), step=step,
+                        iteration_timeout=timeout)
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            models, _ = identify_plant(plant, defaults, Path(tmp))
-            g = models["x_r"][0]
-            rep.identified = {**g.summary(), "predicted": {}}
-            for label, kind, opts in PREDICTED:
-                if kind == "ilc_reference":
-                    c = p_type_factor(opts, g, g.sample_time)
-                else:
-                    method = scenario.MethodSpec(name=label, learner=kind,
-                                                 learner_options={**opts, "model": str(Path(tmp) / "x_r")})
-                    c = make_learner(method, g.sample_time, "validate").convergence(g)
-                rep.identified["predicted"][label] = {k: c[k] for k in ("max_factor", "at_hz", "predicted")}
+            models, _ = identify_plant(plant, options, Path(tmp))
+            channels = {ch: model for ch, (model, _) in models.items()}
+            g = channels["x_r"]
+            rep.identified = {**g.summary(), "parameters": dict(parameters or {}),
+                              "predicted": _predicted(channels, resolved)}
     except (FmuError, ScenarioError, ValueError) as e:
         rep.add("identification", FAIL, f"the identification run failed: {e}", "run `reflearn identify` with a scenario")
         return
     finally:
         plant.close()
-    rep.add("identification", PASS, f"x_r -> x: bandwidth {g.bandwidth():.1f} Hz, delay {g.delay()} samples, "
-            f"DC gain {g.dc_gain:.3f}; " + "; ".join(f"{k}: {v['predicted']} (max {v['max_factor']:.2f} at "
-                                                     f"{v['at_hz']:.0f} Hz)" for k, v in rep.identified["predicted"].items()))
+    with_params = f" (with {', '.join(f'{k} = {v}' for k, v in parameters.items())})" if parameters else ""
+    peak_f, peak_db = rep.identified.get("peak_hz"), rep.identified.get("peak_db")
+    peak = f", peak {peak_db:+.1f} dB at {peak_f:.0f} Hz" if peak_f and peak_db and math.isfinite(peak_db) else ""
+    verdicts = "; ".join(f"{k}: {v['predicted']} (max {v['max_factor']:.3g} at {v['at_hz']:.0f} Hz)" if "max_factor" in v
+                         else f"{k}: unknown ({v['reason']})" for k, v in rep.identified["predicted"].items())
+    rep.add("identification", PASS, f"x_r -> x{with_params}: bandwidth {g.bandwidth():.1f} Hz{peak}, delay "
+            f"{g.delay()} samples, DC gain {g.dc_gain:.3f}; {verdicts}")
 
 
 def validate(path: str | Path, names: dict | None = None, scales: dict | None = None, timeout: float = 60.0,
-             step: float | None = None, identify: bool = False) -> Report:
+             step: float | None = None, identify: bool = False, parameters: dict | None = None,
+             resolved: scenario.Scenario | None = None) -> Report:
+    """The checks of the module's docstring. parameters: the FMU's parameters for the behaviour checks and the
+    identification (`--scenario`: the scenario's [plant] parameters); resolved: that scenario, whose [identify]
+    options and trajectory range the identification uses and whose methods are predicted too."""
     path = Path(path)
     rep = Report(fmu=str(path))
     varmap = VariableMap(names or {}, scales or {})
@@ -290,9 +311,9 @@ def validate(path: str | Path, names: dict | None = None, scales: dict | None = 
         if md is not None:
             _step_check(rep, md, step)
         if rep.ok:
-            _behaviour(rep, path, found, timeout, unzipped, step)
+            _behaviour(rep, path, found, timeout, unzipped, step, parameters)
         if rep.ok and identify:
-            _predictions(rep, path, found, step, timeout)
+            _predictions(rep, path, found, step, timeout, parameters, resolved)
     finally:
         shutil.rmtree(unzipped, ignore_errors=True)
     if rep.ok:

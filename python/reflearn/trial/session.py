@@ -20,22 +20,21 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import scenario
+from .. import registry, scenario
 from ..dnn.generator import DnnGenerator
-from ..report import write_report
-from ..roles import IdentityGenerator, IterationRecord, LearningStopped
+from ..loop import LearningLoop
+from ..roles import Command, IterationRecord
 from ..metrics import run_metrics
 from ..results import IterationMetrics, MethodResult, RunMetrics, atomic_write_text, write_json, write_npz, write_signals
 from ..per_axis import PerAxisGenerator
 from ..scenario import Scenario, ScenarioError, TrialSpec, recorded_axes
 from ..dnn.data import SCAN_TRAINING, training_trajectory
-from ..wiring import generator_fmu, make_learner, make_trajectory
+from ..wiring import Prepared, make_learner, make_trajectory
 from . import limits, recording, tables
 from .state import FORMAT, TrialError, TrialFolder, learner_state
 
 STOPPED = 3
 EXCITE_FORMAT = "reflearn-excite/1"
-TRIAL_GENERATORS = ("identity", "dnn", "fmu")
 
 
 def _say(msg: str) -> None:
@@ -100,13 +99,15 @@ def start(scenario_path, out, model=None, overrides=()) -> int:
     t, x_d = make_trajectory(resolved.trajectory, ts, scenario_path)
     first_refs = {}
     for i, method in enumerate(resolved.methods):
-        if method.generator not in TRIAL_GENERATORS:
+        usable = registry.trial_generators()
+        if method.generator not in usable:
             raise ScenarioError(scenario_path, f"method[{i}].generator", f"{method.generator!r}: a stage driven "
-                                "through its wave generator takes x_r only (generator identity, dnn or fmu)")
-        if method.learner == "ilc_uff":
-            raise ScenarioError(scenario_path, f"method[{i}].learner", "ilc_uff needs a u_ff input: a stage driven "
-                                "through its wave generator takes x_r only")
-        generator = _generator(method, model, ts, scenario_path, i, axes)
+                                f"through its wave generator takes x_r only (generator {', '.join(usable)})")
+        entry = registry.LEARNERS.get(method.learner)
+        if entry is not None and not entry.trial:
+            raise ScenarioError(scenario_path, f"method[{i}].learner", f"{method.learner} ({entry.doc}) cannot learn "
+                                "from trials: a stage driven through its wave generator takes x_r only")
+        generator = _generator(method, model, resolved, scenario_path, i)
         learner = make_learner(method, ts, scenario_path, axes)
         command = learner.start(t, x_d, generator.generate(t, x_d))
         first_refs[method.name] = (learner, command)
@@ -119,7 +120,7 @@ def start(scenario_path, out, model=None, overrides=()) -> int:
         learner, command = first_refs[name]
         table, where, paths = _write_reference(folder, resolved, name, 1, command.x_r, "first reference")
         entry = MethodResult(trials=[])
-        if method.generator == "dnn":
+        if registry.generator(method.generator).prepares == "inverse":
             entry.model = str(Path(_model_dir(method, model, scenario_path, 0)).resolve())
         state = {"method": name, "trials_done": 0, "status": "learning", "message": "", "best": None,
                  "recordings": [], "entry": entry.to_json(), "next_clamped": where.to_json()}
@@ -148,10 +149,13 @@ def _model_dir(method, model, file, i, axes=None):
     return d
 
 
-def _generator(method, model, ts, file, i, axes):
-    if method.generator == "identity":          # works on a scan's (N, axes) as it is
-        return IdentityGenerator()
-    if method.generator == "dnn" and axes.multi:
+def _generator(method, model, resolved, file, i):
+    """The method's generator on a real stage: the DNN from a model folder trained on recordings (none is
+    trained here: there is no plant to collect data on), the others as reflearn.registry makes them."""
+    entry, axes = registry.generator(method.generator), resolved.axes
+    if entry.prepares != "inverse":
+        return entry.build(Prepared(method), resolved, _Stage(resolved.trial.sample_time), file)
+    if axes.multi:
         d = Path(_model_dir(method, model, file, i, axes))
         missing = [a for a in axes.names if not (d / a / "model.json").exists()]
         if missing:
@@ -160,9 +164,13 @@ def _generator(method, model, ts, file, i, axes):
                                 "`reflearn train SCENARIO --from-recordings DIR` (DIR/model) or `reflearn train` on a "
                                 "scenario that simulates the stage")
         return PerAxisGenerator(axes, [DnnGenerator(d / a) for a in axes.names])
-    if method.generator == "dnn":
-        return DnnGenerator(_model_dir(method, model, file, i))
-    return generator_fmu(method, ts, None, file)
+    return DnnGenerator(_model_dir(method, model, file, i))
+
+
+@dataclass
+class _Stage:
+    """What a generator's maker reads of a stage driven through its wave generator: its sample time."""
+    step: float
 
 
 # ---------------- update ----------------
@@ -254,32 +262,28 @@ class _Outcome:
 
 
 def _learn(spec, resolved, state, arrays, k, t, x_d, played, x, m, path, rec) -> _Outcome:
-    """The next reference after trial k: the learner's update, or the best so far when the error
-    grew beyond trial.max_growth or the learner stopped, or this one when it converged."""
-    trial = resolved.trial
-    axes = resolved.axes
+    """The next reference after trial k, as the learning loop (reflearn.loop) decides it: the learner's
+    update, or the best so far when the error grew beyond trial.max_growth or the learner stopped, or this
+    one when it converged."""
+    trial, axes = resolved.trial, resolved.axes
     measured = _columns(rec, [r.measured for r in recorded_axes(axes)])
     learner = make_learner(spec, trial.sample_time, "trial.json", axes)
     learner.set_state(learner_state(state, arrays))
-    best, best_x_r = state["best"], arrays["best_x_r"]
-    if best is None or m["e_rms"] < best["e_rms"]:
-        best, best_x_r = {"trial": k, "e_rms": m["e_rms"]}, played
-    threshold = resolved.run.threshold
-    kept = f"the next reference is the best so far, of trial {best['trial']} (e_rms {best['e_rms']:.4g} um)"
-    if state["best"] is not None and m["e_rms"] > trial.max_growth * state["best"]["e_rms"]:
-        message = (f"{path}: {measured}: {'contour ' if axes.multi else ''}e_rms {m['e_rms']:.4g} um in trial {k} grew beyond "
-                   f"{trial.max_growth:g} x the best so far ({state['best']['e_rms']:.4g} um, trial "
-                   f"{state['best']['trial']}, trial.max_growth); {kept}")
-        return _Outcome("stopped", message, best_x_r, best, best_x_r, learner)
-    if threshold > 0 and m["e_rms"] < threshold:
-        message = f"e_rms {m['e_rms']:.4g} um below the threshold {threshold:g} um in trial {k}; kept this reference"
-        return _Outcome("converged", message, played, best, best_x_r, learner)
-    try:
-        nxt = learner.update(IterationRecord(k, t, x_d, played, None, x, m)).x_r
-    except LearningStopped as e:
-        return _Outcome("stopped", f"{path}: {measured}: {e}; {kept}", best_x_r, best, best_x_r,
-                        learner)
-    return _Outcome("learning", "", nxt, best, best_x_r, learner)
+    best = state["best"]
+    loop = LearningLoop(learner, resolved.run.threshold, trial.max_growth, "trial.max_growth",
+                        best=None if best is None else (best["trial"], {"e_rms": best["e_rms"]},
+                                                        Command(arrays["best_x_r"])),
+                        unit="trial", measure="contour e_rms" if axes.multi else "e_rms")
+    o = loop.after(IterationRecord(k, t, x_d, played, None, x, m))
+    j, best_m, best_command = loop.best
+    best = {"trial": j, "e_rms": best_m["e_rms"]}
+    message = ""
+    if o.status == "converged":
+        message = f"{o.reason} in trial {k}; kept this reference"
+    elif o.status == "stopped":
+        message = (f"{path}: {measured}: {o.reason}; the next reference is the best so far, of trial {j} "
+                   f"(e_rms {best['e_rms']:.4g} um)")
+    return _Outcome(o.status, message, o.command.x_r, best, best_command.x_r, learner)
 
 
 def _record_trial(folder, resolved, name, state, arrays, o: _Outcome, recorded, al, rec, t, x_d, played, x, m):
@@ -395,6 +399,7 @@ def _write_metrics(folder: TrialFolder, resolved: Scenario) -> None:
 
 
 def _write_report(folder: TrialFolder, resolved: Scenario) -> None:
+    from ..report import write_report       # deferred: matplotlib, only when a report is written
     path = write_report(folder.root)
     names = resolved.axes.names if resolved.axes.multi else ()
     per_axis = "".join(f" e_rms {a} [um] |" for a in names)

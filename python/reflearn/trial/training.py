@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+from .. import registry
 from ..dnn.network import ModelError
 from ..dnn.store import fit_and_save, stored_model
 from ..scenario import Scenario
@@ -24,8 +25,8 @@ def train_from_recordings(resolved: Scenario, root, force=False, log=None) -> li
     "axis"); one trained on the same recordings and [dnn] settings is reused, one trained on others is
     refused. Returns the model folders (a scan's: the folder of its axes' folders)."""
     log = log or (lambda m: print(m, file=sys.stderr, flush=True))
-    methods = [m for m in resolved.methods if m.generator in ("dnn", "forward_dnn")]
-    if any(m.generator == "forward_dnn" for m in methods):
+    methods = [m for m in resolved.methods if registry.generator(m.generator).prepares in ("inverse", "forward")]
+    if any(registry.generator(m.generator).prepares == "forward" for m in methods):
         raise ModelError("generator 'forward_dnn' needs open-loop runs with a u_ff input: not from wave-generator "
                          "recordings")
     if not methods:
@@ -35,7 +36,7 @@ def train_from_recordings(resolved: Scenario, root, force=False, log=None) -> li
     seconds = time.perf_counter() - t0
     ts, axes = resolved.trial.sample_time, resolved.axes
     key = {"source": "recordings", "recordings_data_sha256": [u["data_sha256"] for u in used],
-           "sample_time": ts, "dnn": resolved.dnn.to_dict(), **training_runs(axes)}
+           "sample_time": ts, "dnn": resolved.dnn.changed_dict(), **training_runs(axes)}
     out = []
     for method in methods:
         folder = Path(method.model) if method.model else Path(root) / "model"

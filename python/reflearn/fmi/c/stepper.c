@@ -1,5 +1,5 @@
 /* The master's inner loop in C: set inputs, doStep, get outputs, for a whole sequence.
- * Called from Python (reflearn.fmu) with the FMU's own function pointers, and by the
+ * Called from Python (reflearn.fmi.component) with the FMU's own function pointers, and by the
  * bench's C driver, so both loops are the same code. Returns 0, or the FMI status of the
  * failed call with *failed_at set to its sample. Input row k is held during [t_k, t_k+1);
  * output row 0 is read after initialisation and row k+1 after the step from t_k.
