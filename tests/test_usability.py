@@ -136,8 +136,8 @@ def test_dnn_model_key_follows_the_plants_behaviour_not_its_bytes(fmus, tmp_path
     plant = lambda path, **p: SimpleNamespace(path=path, parameters={"k": 1.0, **p}, step=TS)
     repacked = _rezip(fmus[2], tmp_path / "repacked.fmu")
     assert repacked.read_bytes() != fmus[2].read_bytes()
-    key = model_key(resolved, plant(fmus[2]))
-    assert model_key(resolved, plant(repacked)) == key and "plant_sources_sha256" in key
+    key = model_key(resolved.dnn, plant(fmus[2]))
+    assert model_key(resolved.dnn, plant(repacked)) == key and "plant_sources_sha256" in key
     patched = _rezip(fmus[2], tmp_path / "patched.fmu",
                      lambda n, d: d.replace(b"S.y = axis_measure(&S, &p);", b"S.y = 2 * axis_measure(&S, &p);") if n == "sources/model.c" else d)
     model_dir = tmp_path / "m"

@@ -333,3 +333,27 @@ def test_a_second_order_loop_has_its_bandwidth_and_its_peak():
     assert sharp.bandwidth() > 1.3 * f       # beyond the peak: |G| falls below -3 dB at about 1.55 f0 (continuous)
     integrating = FirModel(np.diff(np.concatenate([[0.0], h / h.sum()])), dt)     # no DC: (1 - z^-1) G
     assert not integrating.passes_dc() and math.isnan(integrating.bandwidth()) and math.isnan(integrating.peak()[2])
+
+
+def test_hybrid_with_its_reference_band_limited_is_no_worse_than_the_rbfnn_alone(fmus, tmp_path, monkeypatch):
+    """Why Hybrid stalled above the online RBFNN on a 100 Hz sine: the DNN's reference carries content above the
+    RBFNN's error filter (300 Hz), which the learner never corrects. generator_options.band = 300 keeps only
+    the DNN's departure from x_d below it (scenarios/sine_100hz.toml): Hybrid then follows the RBFNN."""
+    from pathlib import Path
+    from reflearn import scenario as scenarios
+    from reflearn.master import run_scenario
+    REPO = Path(__file__).resolve().parents[1]
+    monkeypatch.chdir(tmp_path)
+    short = ["run.iterations=10", "dnn.train_seeds=[1, 2]", "dnn.train_duration=1.0", "dnn.epochs=10",
+             "dnn.patience=5"]
+    e = {}
+    for band in (0.0, 300.0):
+        resolved = scenarios.load(REPO / "scenarios" / "sine_100hz.toml",
+                                  short + [f'run.out="{tmp_path / str(band)}"', f"method[2].generator_options={{band={band}}}"])
+        root = run_scenario(resolved, quiet=True)
+        m = json.loads((root / "metrics.json").read_text())["methods"]
+        e[band] = {n: [it["e_rms"] for it in m[n]["iterations"]] for n in ("Online-RBFNN", "Hybrid")}
+    rbfnn = e[300.0]["Online-RBFNN"]
+    ratios = [h / r for h, r in zip(e[300.0]["Hybrid"], rbfnn)]
+    assert max(ratios) <= 1.08, (ratios, e)      # measured: 0.94 at first, 1.051 at worst (iteration 8-10)
+    assert e[0.0]["Hybrid"][-1] > 1.2 * e[300.0]["Hybrid"][-1], e      # the stall, without the band

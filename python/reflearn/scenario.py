@@ -295,7 +295,9 @@ class MethodSpec(_Spec):
                              "the identified linear model inverted with preview")
     model: str = key("", doc="DNN model folder (generator = 'dnn'; default models/dnn-HASH; trained first if absent), "
                      "or the x_r model of `reflearn identify` (generator = 'linear_inverse')")
-    generator_options: dict = key({}, doc="generator = 'linear_inverse': weight (regularisation, default 0.01)")
+    generator_options: dict = key({}, doc="generator = 'linear_inverse': weight (regularisation, default 0.01); "
+                                  "generator = 'dnn': band [Hz] (keep only the DNN's departure from x_d below it; "
+                                  "0, the default: all of it)")
     reuse_model: bool = key(False, doc="use `model` even if it was trained on another plant or data set "
                             "(robustness studies); the mismatch is written to metrics.json")
     generator_fmu: str = key("", doc="generator FMU path (generator = 'fmu')")

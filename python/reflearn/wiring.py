@@ -248,9 +248,13 @@ def identity_generator(prepared, resolved, plant, file):
 
 
 def dnn_generator(prepared, resolved, plant, file):
-    if resolved.axes.multi:
-        return PerAxisGenerator(resolved.axes, [DnnGenerator(m) for m in prepared.models])
-    return DnnGenerator(prepared.models[0])
+    opts = prepared.method.generator_options       # band [Hz] (DnnGenerator)
+    try:
+        if resolved.axes.multi:
+            return PerAxisGenerator(resolved.axes, [DnnGenerator(m, **opts) for m in prepared.models])
+        return DnnGenerator(prepared.models[0], **opts)
+    except (TypeError, ValueError) as e:
+        raise ScenarioError(file, "method.generator_options", f"method {prepared.method.name}: {e}") from None
 
 
 def forward_dnn_generator(prepared, resolved, plant, file):

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ..roles import Command
+from ..signals import zero_phase_lowpass
 from .features import desired_base, lookahead_rows
 from .network import ModelError
 
@@ -33,7 +34,14 @@ CHUNK = 16384       # rows per onnxruntime run: activations of about 4 MB a laye
 class DnnGenerator:
     """x_d -> x_r_off: the model folder's model.onnx, checked by the onnx checker, in onnxruntime."""
 
-    def __init__(self, model_dir: str | Path):
+    def __init__(self, model_dir: str | Path, band: float = 0.0):
+        """band [Hz]: keep only the DNN's departure from x_d below it (a zero-phase low-pass of x_r_off - x_d;
+        0: all of it). A learner that starts from x_r_off corrects only what its error filter passes: what the
+        DNN adds above that band stays in the reference for good (measured on a 100 Hz sine: 115 nm of
+        350-1000 Hz and 71 nm of 1-5 kHz, against 7.7 and 3.2 nm of error there from x_r = x_d)."""
+        if band < 0:
+            raise ValueError(f"band = {band}: expected 0 (off) or a cut-off > 0 [Hz]")
+        self.band = band
         import onnx                 # deferred: heavy, and only generators need them
         import onnxruntime as ort
         self.model_dir = Path(model_dir)
@@ -69,6 +77,9 @@ class DnnGenerator:
         x_r = np.empty(n)
         for i in range(0, n, CHUNK):
             x_r[i:i + CHUNK] = self.predict(lookahead_rows(base, i, min(i + CHUNK, n)))
+        if self.band > 0:
+            x_d = np.asarray(x_d, float)
+            x_r = x_d + zero_phase_lowpass(x_r - x_d, self.band, dt)
         return Command(x_r=x_r)
 
 
