@@ -105,7 +105,7 @@ class RunResult:
 
 
 def run(scenario, *, out=None, resume: bool = False, quiet: bool = True, overrides: dict | None = None,
-        **keys) -> RunResult:
+        sets: list[str] = (), **keys) -> RunResult:
     """Run a scenario, as `reflearn run` does, and return its result.
 
     Parameters
@@ -120,6 +120,8 @@ def run(scenario, *, out=None, resume: bool = False, quiet: bool = True, overrid
         No progress lines on stderr.
     overrides : dict, optional
         Scenario keys by their dotted names, e.g. ``{"run.iterations": 3}``.
+    sets : list of str
+        Overrides as the command line's ``--set`` takes them: ``"run.iterations=3"`` (a TOML value).
     **keys
         Scenario keys with ``__`` for the dot, e.g. ``run__iterations=3``.
 
@@ -135,10 +137,10 @@ def run(scenario, *, out=None, resume: bool = False, quiet: bool = True, overrid
     from . import scenario as scenarios
     from .master import run_scenario
     from .results import RunFolder
-    sets = _sets(overrides, keys)
+    assignments = list(sets) + _sets(overrides, keys)
     if out is not None:
-        sets.append(f"run.out={_toml(out)}")
-    resolved = scenarios.load(scenario, sets)
+        assignments.append(f"run.out={_toml(out)}")
+    resolved = scenarios.load(scenario, assignments)
     root = run_scenario(resolved, file=str(scenario), quiet=quiet, resume=resume)
     return RunResult(Path(root), RunFolder(root).read_metrics(), resolved)
 

@@ -77,19 +77,13 @@ def _cmd_info(args):
 
 
 def _cmd_run(args):
-    from . import scenario
-    from .master import run_scenario
+    from . import api        # the command is the Python API's reflearn.run, printed
     from .report import markdown_table
-    overrides = list(args.set)
-    out = args.resume or args.out
-    if out:
-        overrides.append(f"run.out={json.dumps(str(out))}")
-    resolved = scenario.load(args.scenario, overrides)
-    root = run_scenario(resolved, file=args.scenario, quiet=args.quiet, resume=bool(args.resume))
-    from .results import RunFolder
-    metrics = RunFolder(root).read_metrics()
+    result = api.run(args.scenario, out=args.resume or args.out or None, resume=bool(args.resume),
+                     quiet=args.quiet, sets=args.set)
+    metrics = result.metrics
     print(markdown_table(metrics))
-    print(f"report: {root / 'report.md'}")
+    print(f"report: {result.folder / 'report.md'}")
     failed = [n for n, m in metrics.methods.items() if m.status == "failed"]
     for n in failed:
         print(f"reflearn run: {n}: {metrics.methods[n].message or 'failed'}", file=sys.stderr)
