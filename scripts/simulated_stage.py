@@ -12,7 +12,7 @@ tt [ms], xset [mm], xpos [nm], drive [V] (and yset, ypos, drive_y).
     python scripts/simulated_stage.py TABLE.txt RECORDING.csv --seed N [--late 37]
     python scripts/simulated_stage.py TABLE_x.txt TABLE_y.txt RECORDING.csv --seed N     # the XYStage
 
---seed is the FMU's noise_seed: `reflearn run` gives iteration j the seed j (master.noise_seed_for),
+--seed is the FMU's noise_seed: `reflearn run` gives iteration j the seed j (reflearn.profile.PlantProfile.noise_seed_for),
 so trial j played with --seed j is the same experiment as run's iteration j.
 """
 import argparse

@@ -55,19 +55,21 @@ def p_learner():
     registry.unregister_learner("test_p")
 
 
+# the task and the method, the same in the run and in the trial scenario
+TASK = """[trajectory]
+seed = 1000
+duration = 0.3
+[[method]]
+name = "P"
+learner = "{learner}"
+learner_options = {{ gain = 0.6 }}
+"""
 SCENARIO = """
 [run]
 name = "reg"
 iterations = 4
 out = "{out}"
-[trajectory]
-seed = 1000
-duration = 0.3
-[[method]]
-name = "P"
-learner = "test_p"
-learner_options = {{ gain = 0.6 }}
-"""
+""" + TASK.replace("{learner}", "test_p")
 
 
 def test_a_learner_registered_from_a_test_module_runs_through_run(p_learner, tmp_path):
@@ -101,14 +103,7 @@ u = {{ name = "volt", unit = "V" }}
 [trial.limits]
 stroke = [-20.0, 80.0]
 max_rate = 5000.0
-[trajectory]
-seed = 1000
-duration = 0.3
-[[method]]
-name = "P"
-learner = "{learner}"
-learner_options = {{ gain = 0.6 }}
-"""
+""" + TASK
 
 
 def test_run_and_trial_give_the_same_iterations_through_the_one_loop(p_learner, tmp_path, capsys):

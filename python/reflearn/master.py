@@ -113,11 +113,10 @@ class MethodRun:
         violation = plant.range_violation(inputs)
         if violation:
             raise LearningStopped(f"iteration {j}: {violation}")
-        name = plant.profile.noise_seed            # the sensor-noise seed's parameter, if the plant has one
-        fresh_noise = self.resolved.run.fresh_noise and name in plant.variables
-        seed = plant.profile.noise_seed_for(plant.parameters, plant.variables[name].start, j) if fresh_noise else None
+        seed = plant.profile.noise_seed_for(plant.parameters, plant.variables, j) if self.resolved.run.fresh_noise \
+            else None
         t0 = time.perf_counter()
-        out = plant.simulate(inputs, overrides=None if seed is None else {name: seed})
+        out = plant.simulate(inputs, overrides=None if seed is None else {plant.profile.noise_seed: seed})
         self._timed("plant", t0)
         self.writes.check()         # the previous iteration's checkpoint was written (or raise why not)
         t0 = time.perf_counter()

@@ -60,8 +60,12 @@ class PlantProfile:
             return None
         return float(values[0]) if len(values) == 1 else float(math.sqrt(sum(float(v) ** 2 for v in values)))
 
-    def noise_seed_for(self, parameters: dict, start, j: int) -> int:
-        """The sensor-noise seed of iteration j: the configured seed (or the FMU's start value, or 1) + j - 1."""
+    def noise_seed_for(self, parameters: dict, variables: dict, j: int) -> int | None:
+        """The sensor-noise seed of iteration j: the configured seed (or the FMU's start value, or 1) + j - 1;
+        None where the FMU (`variables`: name -> fmpy ModelVariable) has no noise-seed parameter."""
+        if self.noise_seed not in variables:
+            return None
+        start = variables[self.noise_seed].start
         return int(float(parameters.get(self.noise_seed, start if start is not None else 1))) + j - 1
 
 

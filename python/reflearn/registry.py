@@ -165,10 +165,6 @@ LEARNER_NAMES = Names(lambda: [NO_LEARNER, *LEARNERS, FMU_LEARNER])
 GENERATOR_NAMES = Names(lambda: list(GENERATORS))
 
 
-def model_learners() -> tuple[str, ...]:
-    return tuple(n for n, e in LEARNERS.items() if e.needs_model)
-
-
 def cross_learners() -> tuple[str, ...]:
     return tuple(n for n, e in LEARNERS.items() if e.axes == "across")
 

@@ -178,12 +178,8 @@ def _replay_parameters(plant: PlantSpec, params: dict, run: RunSpec, j: int) -> 
     md = _plant_description(plant)
     variables = {v.name: v for v in md.modelVariables}
     conventions = plant_profile(plant, plant_fmu(plant))
-    out = dict(params)
-    name = conventions.noise_seed
-    if run.fresh_noise and name in variables:
-        out[name] = conventions.noise_seed_for(params, variables[name].start, j)
-        return out, out[name]
-    return out, None
+    seed = conventions.noise_seed_for(params, variables, j) if run.fresh_noise else None
+    return (dict(params) if seed is None else {**params, conventions.noise_seed: seed}), seed
 
 
 # ---- the plant the run used ----
