@@ -187,6 +187,7 @@ class MethodRun:
                 seconds.append(time.perf_counter() - t1)
                 progress.update(j, m, seconds[-1])
                 outcome = self.decide(j, m)
+                seconds[-1] = time.perf_counter() - t1     # plant, results (metrics.json among them) and learner
                 if outcome.status == "converged":
                     entry.status, entry.message = "converged", f"{outcome.reason} at iteration {j}"
                     break
@@ -195,7 +196,7 @@ class MethodRun:
                 if outcome.status == "learning":
                     self.command = outcome.command
                     self.save_checkpoint(j)
-                    seconds[-1] = time.perf_counter() - t1     # plant, results and learner
+                    seconds[-1] = time.perf_counter() - t1     # and the checkpoint's hand-over
             else:
                 entry.status = "done"
         except LearningStopped as e:      # nothing ran: a failure (exit 1), not a result
