@@ -40,6 +40,7 @@ nav:
       - Extending reflearn: extending.md
   - Results:
       - The paper's tables: results.md
+      - The tasks stage users run: tasks.md
       - XY stage and raster scans: xy-scans.md
       - Speed: speed.md
   - Reference:

@@ -96,7 +96,7 @@ def test_filtered_ilc_through_u_ff_converges_where_p_type_does_not(nominal, tmp_
 @pytest.mark.parametrize("options", [{"l": "lead", "gain": 0.8, "lead": 2, "q_cutoff": 500.0},
                                      {"l": "inverse", "gain": 1.0},
                                      {"l": "lead", "gain": 2.5, "lead": 2, "q_cutoff": 500.0},
-                                     {"l": "inverse", "gain": 2.5}])
+                                     {"l": "inverse", "gain": 2.5, "q_cutoff": 1000.0}])
 def test_predicted_convergence_agrees_with_the_runs(nominal, tmp_path, options):
     """|Q(1 - L G)| < 1 from the identified model predicts whether the error shrinks on the plant."""
     out, _ = nominal

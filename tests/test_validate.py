@@ -74,6 +74,9 @@ def test_vendor_fmu_passes_with_the_map_and_its_snippet_runs(in_tmp):
     run = subprocess.run([sys.executable, "-m", "reflearn.cli", "run", "vendor.toml", "--quiet", "--set",
                           "trajectory.duration=0.3", "--set", "run.iterations=2"], capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
+    metrics = json.loads(next((in_tmp / "results").glob("*/metrics.json")).read_text())
+    assert set(metrics["methods"]) == {"Combined", "Online-RBFNN"}      # the combined method, its model identified
+    assert metrics["methods"]["Combined"]["convergence"]["q_chosen"] == "auto"
 
 
 def test_missing_output(fmus, tmp_path):

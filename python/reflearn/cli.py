@@ -272,6 +272,11 @@ def _cmd_identify(args):
     return 0
 
 
+def _cmd_tasks(args):
+    from .tools.tasks import command
+    return command(args)
+
+
 def _cmd_sweep(args):
     from .tools.sweep import command
     return command(args)
@@ -367,6 +372,16 @@ def _tool_commands(sub) -> None:
     p.set_defaults(func=_cmd_trial)
 
 
+def _tasks_arguments(p) -> None:
+    p.add_argument("table", help="a task table (a scenario with [table], [[task]] and [[stage]]: "
+                   "scenarios/tables/tasks.toml)")
+    p.add_argument("--out", help="run folders and tasks.md (default results/tasks_NAME)")
+    p.add_argument("--doc", help="also write the tables into this markdown file (between its tasks markers)")
+    p.add_argument("--workers", type=int, help="processes for a stage's tasks (default: the usable cores)")
+    p.add_argument("--only", help="run only the task of this name")
+    p.set_defaults(func=_cmd_tasks)
+
+
 def _sweep_arguments(p) -> None:
     """The `reflearn sweep` arguments on an argparse parser."""
     p.add_argument("scenario", help=SCENARIO_HELP)
@@ -436,6 +451,8 @@ def make_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     _run_commands(sub)
     _tool_commands(sub)
+    _tasks_arguments(sub.add_parser("tasks", help="run a scenario's methods on a table of tasks and stages, "
+                                    "and write the table"))
     return parser
 
 

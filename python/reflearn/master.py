@@ -18,7 +18,7 @@ import numpy as np
 from . import checkpoint, registry
 from .dnn.network import ModelError
 from .fmi.component import FmuError
-from .metrics import run_metrics
+from .metrics import band_split, run_metrics
 from .waves import scan_window
 from .results import BackgroundWrites, IterationMetrics, MethodResult, RunFolder, RunMetrics, write_json, write_signals
 from .loop import LearningLoop
@@ -122,6 +122,9 @@ class MethodRun:
         t0 = time.perf_counter()
         self.x = axes.stack([out[s.measured] for s in axes.signals])
         m = run_metrics(axes, self.x, self.x_d, self.window)
+        band = getattr(self.learner, "band_hz", 0.0)
+        if band > 0 and not axes.multi:        # the error the learner can still learn, and the rest
+            m.update(band_split(self.x, self.x_d, band, plant.step))
         if not np.isfinite(m["e_rms"]):
             maps = " and ".join(f"plant.map.{a}" for a in axes.names)
             raise FmuError(f"{plant.path.name}: {' and '.join(axes.names)} in um overflow{'' if axes.multi else 's'} "
@@ -150,6 +153,9 @@ class MethodRun:
                                       last=j == self.n_iter)
         if outcome.status == "learning":
             self._timed("learner", t0)
+            c = self.entry.convergence
+            if c and c.get("q_cutoff_hz") != getattr(self.learner, "q_cutoff", None):
+                self.entry.convergence = self.learner.convergence()      # an "auto" Q fitted to the first trial
         t0 = time.perf_counter()
         self.entry.final_iteration = self.best[0]
         self.folder.write_metrics(self.metrics)

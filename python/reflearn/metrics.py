@@ -3,9 +3,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from .signals import zero_phase_lowpass
+
 RAVER_FLOOR = 0.01  # e_raver skips samples with |x_d| below this share of max|x_d| (Eq. 42 divides by x_d)
-# the metrics as stage users quote them: e_rms and e_max in % of x_d's peak-to-peak, and [um] over a scan window
-QUOTED = ("e_rms_pp", "e_max_pp", "e_rms_window", "e_max_window")
+# the metrics as stage users quote them: e_rms and e_max in % of x_d's peak-to-peak, and [um] over a scan window;
+# then e_rms split at the band a learner corrects (band_split): what it can still learn and what it never will
+QUOTED = ("e_rms_pp", "e_max_pp", "e_rms_window", "e_max_window", "e_rms_in_band", "e_rms_above_band")
 
 
 def tracking_metrics(x: np.ndarray, x_d: np.ndarray, window: np.ndarray | None = None) -> dict[str, float]:
@@ -27,6 +30,16 @@ def tracking_metrics(x: np.ndarray, x_d: np.ndarray, window: np.ndarray | None =
         e = x - x_d
         out = _metrics(e, x_d)
         return {**out, **_quoted(e, x_d, out, window)}
+
+
+def band_split(x: np.ndarray, x_d: np.ndarray, band_hz: float, sample_time: float) -> dict[str, float]:
+    """e_rms_in_band and e_rms_above_band [um]: the rms of e = x - x_d below band_hz [Hz] (the zero-phase low-pass
+    of reflearn.signals, the filter the learners' Q is) and of the rest, shape (N,) each; their squares add up
+    to e_rms^2 within some 20 % (the filter's transition band counts in both)."""
+    e = np.asarray(x, float) - np.asarray(x_d, float)
+    low = zero_phase_lowpass(e, band_hz, sample_time)
+    return {"e_rms_in_band": float(np.sqrt(np.mean(low ** 2))),
+            "e_rms_above_band": float(np.sqrt(np.mean((e - low) ** 2)))}
 
 
 def _quoted(e: np.ndarray, x_d: np.ndarray, m: dict, window: np.ndarray | None) -> dict:

@@ -170,6 +170,8 @@ def _learning_factor_figure(metrics: RunMetrics, methods: list[str], plots_dir: 
 QUOTED_NOTE = "e_rms_pp, e_max_pp: e_rms and e_max in % of x_d's peak-to-peak"
 WINDOW_NOTE = ("; e_rms_window, e_max_window [um]: over the scan window (the middle of each line of a triangle or "
                "sawtooth scan line, away from its turn-arounds and ramps: trajectory.wave.window)")
+BAND_NOTE = ("; e_rms_in_band, e_rms_above_band [um]: e_rms below and above the band a learner corrects (its Q's "
+             "cutoff, or the RBFNN's error filter's): what learning can still take off, and what it never will")
 
 
 def _quoted_rows(metrics: RunMetrics, methods: list[str]) -> list[str]:
@@ -209,8 +211,11 @@ def write_report(root: str | Path) -> Path:
             text.append(f"- {name}: {m.message}")
         if m.convergence:
             c = m.convergence
+            q = c.get("q_cutoff_hz")
+            q_text = "" if q is None else ", no Q" if not q else \
+                f", Q at {q:.0f} Hz{' chosen from the identified loop' if c.get('q_chosen') == 'auto' else ''}"
             text.append(f"- {name}: predicted to {c['predicted'][:-1]} (max |Q(1 - L G)| {c['max_factor']:.3g} at "
-                        f"{c['at_hz']:.0f} Hz, margin {c['margin']:.3g})")
+                        f"{c['at_hz']:.0f} Hz, margin {c['margin']:.3g}{q_text})")
     if len(methods) and any(len(metrics.methods[n].iterations) > 1 for n in methods):
         n_max = max(len(metrics.methods[n].iterations) for n in methods)
         text += ["", "## Per iteration" + (" (contour error)" if axes else ""), "", "| method | " + " | ".join(str(j + 1) for j in range(n_max)) + " |"]
@@ -220,8 +225,9 @@ def write_report(root: str | Path) -> Path:
                 text.append(f"| {name} {key} | " + " | ".join(_num(getattr(it, key)) for it in
                                                                metrics.methods[name].iterations) + " |")
         quoted = [] if axes else _quoted_rows(metrics, methods)
-        text += quoted + (["", QUOTED_NOTE + (WINDOW_NOTE if any("_window |" in r for r in quoted) else "")]
-                          if quoted else [])
+        notes = QUOTED_NOTE + (WINDOW_NOTE if any("_window |" in r for r in quoted) else "") + \
+            (BAND_NOTE if any("_band |" in r for r in quoted) else "")
+        text += quoted + (["", notes] if quoted else [])
     text.append("")
     for caption, rel in images:
         text += [f"![{caption}]({rel})", ""]

@@ -294,7 +294,8 @@ class MethodSpec(_Spec):
                          doc="offline generator: x_r = x_d, the DNN, the Forward-DNN feedforward, a generator FMU, or "
                              "the identified linear model inverted with preview")
     model: str = key("", doc="DNN model folder (generator = 'dnn'; default models/dnn-HASH; trained first if absent), "
-                     "or the x_r model of `reflearn identify` (generator = 'linear_inverse')")
+                     "or the x_r model of `reflearn identify` (generator = 'linear_inverse'; default or 'auto': the "
+                     "plant identified once into models/ident-HASH)")
     generator_options: dict = key({}, doc="generator = 'linear_inverse': weight (regularisation, default 0.01); "
                                   "generator = 'dnn': band [Hz] (keep only the DNN's departure from x_d below it; "
                                   "0, the default: all of it)")
@@ -311,7 +312,9 @@ class MethodSpec(_Spec):
     learner_fmu: str = key("bundled:ReferenceLearner", doc="learner = fmu: the learner FMU (path or "
                            "bundled:NAME); learner_options are its parameters, method = rbfnn, ilc_reference or ilc_uff")
     learner_options: dict = key({}, doc="keyword arguments of RbfnnLearner / IlcLearner; for learner = fmu "
-                                "the FMU's parameters (fmus/ReferenceLearner/README.md)")
+                                "the FMU's parameters (fmus/ReferenceLearner/README.md); a model-based ILC's model "
+                                "defaults to 'auto' (the plant identified once into models/ident-HASH) and its "
+                                "q_cutoff to 'auto' (from that model and the first trial's error)")
     parameters: dict = key({}, doc="plant parameters for this method only")
     iterations: int = key(0, doc="iterations for this method (0: run.iterations)", min=0, max=MAX_ITERATIONS)
 

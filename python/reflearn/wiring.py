@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .dnn.generator import DnnGenerator, ForwardDnnGenerator
-from .dnn.store import StoredModel, ensure_axis_models, ensure_model
+from .dnn.store import StoredModel, ensure_axis_models, ensure_model, plant_identity
 from .fmi import build as fmubuild
 from .fmi.component import FmuComponent, FmuError, VariableMap
 from .fmi.isolation import IsolatedFmu
@@ -170,6 +170,23 @@ def make_trajectory(traj: TrajectorySpec, step: float, file="<scenario>",
         raise ScenarioError(file, "trajectory.file", f"{path}: {e}") from None
 
 
+AUTO_MODEL = "auto"      # learner_options.model / method.model: the plant's own identified model, made once
+
+
+def identified_model_path(resolved: Scenario, plant: Plant, channel: str = "x_r") -> str:
+    """Where the scenario's plant is identified when a method's model is "auto" (or, for a learner that needs
+    one or the linear-inverse generator, not given): models/ident-HASH/CHANNEL, HASH of the plant's identity
+    and parameters, its sample time, the [identify] keys that differ from their defaults and the trajectory's
+    range and speed (identify_plant's excitation), as a DNN is kept per plant (dnn.store)."""
+    import hashlib
+    import json
+    traj = resolved.trajectory
+    key = {**plant_identity(plant.path), "plant_parameters": plant.parameters, "sample_time": plant.step,
+           "identify": resolved.identify.changed_dict(), "range": [traj.low, traj.high, traj.max_speed]}
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:12]
+    return str(Path("models") / f"ident-{digest}" / channel)
+
+
 def ensure_identified(model: str, resolved: Scenario, plant: Plant) -> str:
     """`model` (an identified model file, PATH[.npz|.json]); identified first on the scenario's plant
     (with its [identify] options) into PATH's folder when missing, as a missing DNN is trained."""
@@ -206,6 +223,10 @@ def prepare(method: MethodSpec, resolved: Scenario, plant: Plant, x_d=None, file
     entry = registry.LEARNERS.get(method.learner)
     # a learner with a prediction may name an identified model for it alone (registry.LearnerEntry.predict)
     predicted = entry is not None and entry.predict is not None and not resolved.axes.multi
+    if learner and entry is not None and entry.needs_model and not resolved.axes.multi and \
+            opts.get("model", AUTO_MODEL) == AUTO_MODEL:
+        opts = {**opts, "model": identified_model_path(resolved, plant, opts.get("target", "x_r"))}
+        method = replace(method, learner_options=opts)
     if learner and entry is not None and (entry.needs_model or predicted) and isinstance(opts.get("model"), str):
         if resolved.axes.multi:       # the identified coupled model (per axis: its diagonal channels)
             try:
@@ -225,6 +246,8 @@ def prepare(method: MethodSpec, resolved: Scenario, plant: Plant, x_d=None, file
         stored = ensure_model(resolved, method, trained_on, force=force, log=log, kind=kind)
         return Prepared(method, [stored.path], stored)
     if kind == "identified":
+        if method.model in ("", AUTO_MODEL):
+            method = replace(method, model=identified_model_path(resolved, plant))
         try:
             return Prepared(method, [ensure_identified(method.model, resolved, plant)])
         except (OSError, ValueError, TypeError) as e:

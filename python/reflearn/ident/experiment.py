@@ -48,7 +48,7 @@ def fit_channel(u: np.ndarray, x: np.ndarray, probe: np.ndarray, step: float, op
     taps = fit_fir(u, x, int(opts.n_taps), gamma=opts.gamma)
     frf = measured_response(u, x, step)
     model = FirModel(taps, step, input=channel, output=output, input_unit=signal_unit(channel) or "V",
-                     output_unit=signal_unit(output) or "um")
+                     output_unit=signal_unit(output) or "um", measured=frf)
     pred = model.predict(u) + x[0]
     model.info = {"fit_rms": float(np.sqrt(np.mean((x - pred) ** 2))), "excitation_rms": float(np.std(probe)),
                   "samples": len(u), "coherence_median_to_bw": _median_coherence(frf, model)}

@@ -25,10 +25,13 @@ def fit_fir(u: np.ndarray, y: np.ndarray, n_taps: int, decay: float = 0.98, gamm
 
 
 def measured_response(u: np.ndarray, y: np.ndarray, sample_time: float, nperseg: int = 2048) -> dict:
-    """H1 estimate P_uy / P_uu with coherence: {freqs [Hz], response (complex), coherence (0..1)}."""
+    """H1 estimate P_uy / P_uu with coherence: {freqs [Hz], response (complex), coherence (0..1, magnitude
+    squared), averages (Welch's segment count, half-overlapping: what the estimate's variance falls with)}."""
     fs = 1.0 / sample_time
     from scipy import signal      # deferred: scipy.signal takes longer to import than numpy itself
     f, puu = signal.welch(u, fs, nperseg=nperseg)
     _, puy = signal.csd(u, y, fs, nperseg=nperseg)
     _, coh = signal.coherence(u, y, fs, nperseg=nperseg)
-    return {"freqs": f, "response": puy / np.where(puu > 0, puu, np.inf), "coherence": coh}
+    averages = max((len(u) - nperseg) // (nperseg // 2) + 1, 1)
+    return {"freqs": f, "response": puy / np.where(puu > 0, puu, np.inf), "coherence": coh,
+            "averages": np.array(averages)}

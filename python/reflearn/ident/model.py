@@ -26,6 +26,9 @@ class FirModel:
     input_unit: str = "um"
     output_unit: str = "um"
     info: dict = field(default_factory=dict)      # fit quality, excitation, measured FRF summary
+    # the measured FRF the model was fitted beside (ident.fit.measured_response: freqs [Hz], response, coherence),
+    # where it was saved with the model: what learn.convergence.robust_cutoff measures the model's error by
+    measured: dict | None = None
 
     def response(self, freqs: np.ndarray) -> np.ndarray:
         """G(e^{j w Ts}) at freqs [Hz], shape like freqs (complex, output unit / input unit)."""
@@ -122,5 +125,11 @@ def load_model(path: str | Path) -> FirModel:
     info = {k: v for k, v in meta.items() if k not in keep + ("sample_time", "n_taps", "dc_gain", "bandwidth_hz",
                                                                  "rise_bandwidth_hz", "delay_samples", "delay_s",
                                                                  "peak_hz", "peak_gain", "peak_db")}
+    measured = None
+    if all(k in data.files for k in ("freqs", "response", "coherence")):
+        measured = {k: np.asarray(data[k]) for k in ("freqs", "response", "coherence")}
+        # saved before the count was: Welch's over info["samples"] at its 2048-sample segments
+        measured["averages"] = int(data["averages"]) if "averages" in data.files else \
+            max((int(info.get("samples", 2048)) - 2048) // 1024 + 1, 1)
     return FirModel(np.asarray(data["taps"], float), float(data["sample_time"]), **{k: meta[k] for k in keep},
-                    info=info)
+                    info=info, measured=measured)

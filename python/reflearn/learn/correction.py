@@ -3,7 +3,7 @@
     c_{j+1} = Q (c_j + step(e_j)),   e = x - x_d [um],
 
 with c = x_r - x_r^1 [um] (target "x_r") or c = u_ff [V] (target "u_ff"), Q the zero-phase
-low-pass of reflearn.signals (q_cutoff [Hz], 0: none), the divergence guard, and the predicted
+low-pass of reflearn.signals (q_cutoff [Hz], 0: none; "auto", the default: see `q_cutoff`), the divergence guard, and the predicted
 convergence |Q (1 - L G)| of learn.convergence from the identified model (ident.model). A
 subclass gives `step` (the learning filter applied to e, shape (N,) -> (N,)) and
 `l_response` (that filter's frequency response L, for the prediction). The arithmetic is
@@ -22,12 +22,19 @@ from ..signals import zero_phase_lowpass
 from .guard import DivergenceGuard
 
 
+U_FF_Q_CUTOFF = 1000.0     # [Hz] "auto" on the u_ff channel (CorrectionLearner.q_cutoff says why)
+MIN_AUTO_Q = 20.0          # [Hz] the lowest "auto" Q, for a first trial already at the noise floor
+
+
 class CorrectionLearner:
-    def __init__(self, sample_time: float, model: str | FirModel, target: str = "x_r", q_cutoff: float = 0.0,
-                 patience: int = 3):
+    def __init__(self, sample_time: float, model: str | FirModel, target: str = "x_r",
+                 q_cutoff: float | str = convergence.AUTO, patience: int = 3):
         if target not in ("x_r", "u_ff"):
             raise ValueError("target must be 'x_r' or 'u_ff'")
-        self.sample_time, self.target, self.q_cutoff = sample_time, target, q_cutoff
+        if q_cutoff != convergence.AUTO and not (isinstance(q_cutoff, (int, float)) and q_cutoff >= 0):
+            raise ValueError(f"q_cutoff must be a cutoff >= 0 [Hz] (0: no Q) or {convergence.AUTO!r}, not {q_cutoff!r}")
+        self.sample_time, self.target, self._q_cutoff = sample_time, target, q_cutoff
+        self.q_choice = None       # robust_cutoff's choice, where q_cutoff is "auto"
         self.model = self.read_model(model)
         self.check_model(self.model, None if model is self.model else model)
         if abs(self.model.sample_time - sample_time) > 1e-12:
@@ -43,6 +50,35 @@ class CorrectionLearner:
         if single_axis_name(model.input) != self.target:      # y_r is axis y's x_r
             what = "the model" if name is None else f"the model {name}"
             raise ValueError(f"{what} is of the channel {model.input} -> x, the learner's target is {self.target}")
+
+    @property
+    def q_cutoff(self) -> float:
+        """Q's cutoff [Hz] (0: none). "auto": until the first trial, the highest cutoff that keeps the robust
+        margin on the identified loop (learn.convergence.robust_cutoff; the subclass's L is complete when this
+        is first asked); from the first update on, the lower of that and twice the band of the first trial's
+        error above what sensor noise puts there (convergence.error_band: learning beyond it only learns noise)."""
+        if self._q_cutoff == convergence.AUTO and self.target == "u_ff":
+            # the servo's integrator rejects u_ff at low frequency, where the identification's coherence is low
+            # and no low-pass Q can hold a margin: the u_ff learners keep their former fixed 1 kHz
+            self._q_cutoff = U_FF_Q_CUTOFF
+        if self._q_cutoff == convergence.AUTO:
+            self.q_choice = convergence.robust_cutoff(self.model, self.l_response, self.leak)
+            self._q_cutoff = self.q_choice["q_cutoff_hz"]
+        return self._q_cutoff
+
+    def _fit_q_to_task(self, e: np.ndarray) -> None:
+        """At the first update of an "auto" Q: the lower of the robust cutoff and twice the error's band."""
+        if self.q_choice is None or "error_band_hz" in self.q_choice or np.ndim(e) != 1:
+            return
+        band = convergence.error_band(e, self.sample_time, self.model if self.target == "x_r" else None)
+        robust = self.q_choice["q_cutoff_hz"] or 0.45 / self.sample_time
+        self.q_choice["error_band_hz"] = band
+        self._q_cutoff = self.q_choice["q_cutoff_hz"] = min(robust, max(2 * band, MIN_AUTO_Q))
+
+    @property
+    def band_hz(self) -> float:
+        """The band [Hz] the learner corrects (0: all): Q's; the master splits the error there."""
+        return self.q_cutoff
 
     def step(self, e: np.ndarray) -> np.ndarray:          # pragma: no cover - abstract
         raise NotImplementedError
@@ -65,6 +101,8 @@ class CorrectionLearner:
 
     def update(self, record: IterationRecord) -> Command:
         self.guard.check(record.iteration, record.metrics["e_rms"])
+        self.q_cutoff                   # noqa: B018 - an "auto" Q chosen from the model before the first update
+        self._fit_q_to_task(record.x - record.x_d)
         self.correction = self.bound(zero_phase_lowpass(self.correction + self.step(record.x - record.x_d),
                                                         self.q_cutoff, self.sample_time, axis=0))
         return self.command()
@@ -80,8 +118,8 @@ class CorrectionLearner:
             self.check_model(plant)
         f = convergence.frequency_grid(self.sample_time)
         q = convergence.lowpass_response(f, self.q_cutoff, self.sample_time)
-        return convergence.summary(f, convergence.factor(plant or self.model, self.l_response, q, f,
-                                                         leak=self.leak(f)))
+        out = convergence.summary(f, convergence.factor(plant or self.model, self.l_response, q, f, leak=self.leak(f)))
+        return {**out, "q_cutoff_hz": self.q_cutoff, "q_chosen": "auto" if self.q_choice else "set"}
 
     @classmethod
     def predict(cls, models: dict, options: dict) -> dict:
@@ -95,7 +133,7 @@ class CorrectionLearner:
 
     def state(self) -> dict:
         s = {"correction": self.correction.copy(), "x_d": self.x_d.copy(), "x_r0": self.base.x_r.copy(),
-             "history": list(self.guard.history)}
+             "history": list(self.guard.history), "q_cutoff": self._q_cutoff, "q_choice": self.q_choice}
         if self.base.u_ff is not None:
             s["u_ff0"] = self.base.u_ff.copy()
         return s
@@ -104,3 +142,5 @@ class CorrectionLearner:
         self.correction, self.x_d = np.array(state["correction"]), np.array(state["x_d"])
         self.base = Command(np.array(state["x_r0"]), None if state.get("u_ff0") is None else np.array(state["u_ff0"]))
         self.guard.history = list(state.get("history", []))
+        if "q_cutoff" in state:         # (a checkpoint from before "auto" chooses it again from the model)
+            self._q_cutoff, self.q_choice = state["q_cutoff"], state["q_choice"]

@@ -66,6 +66,11 @@ class IlcLearner:
         g = self.error_to_volts if self.target == "u_ff" else 1.0
         return g * self.gain * np.exp(2j * np.pi * np.asarray(freqs, float) * self.lead * self.sample_time)
 
+    @property
+    def band_hz(self) -> float:
+        """The band [Hz] the learner corrects (0: all): Q's on the update."""
+        return self.q_cutoff
+
     def convergence(self, plant: FirModel | None = None) -> dict | None:
         """convergence.summary of |1 - Q L G| with G `plant` or the learner's `model` (of the target's
         channel); None when there is neither."""

@@ -18,7 +18,7 @@ from .ilc_norm_optimal import NormOptimalIlcLearner
 
 class ConstrainedIlcLearner(NormOptimalIlcLearner):
     def __init__(self, sample_time: float, model, low: float, high: float, max_rate: float, s: float = 0.05,
-                 q_cutoff: float = 1000.0, patience: int = 3, rho: float = 1.0, admm_iterations: int = 40):
+                 q_cutoff: float | str = "auto", patience: int = 3, rho: float = 1.0, admm_iterations: int = 40):
         super().__init__(sample_time, model, "x_r", s=s, r=0.0, q_cutoff=q_cutoff, patience=patience)
         self.bounds = Bounds(float(low), float(high), float(max_rate) * sample_time)
         self.rho, self.admm_iterations = rho, admm_iterations

@@ -27,6 +27,9 @@ from .ilc_norm_optimal import NormOptimalIlcLearner
 class CrossAxisIlcLearner(NormOptimalIlcLearner):
     def __init__(self, sample_time: float, model, s: float = 0.05, r: float = 0.0, q_cutoff: float = 1000.0,
                  patience: int = 3, rtol: float = 1e-6):
+        if q_cutoff == "auto":
+            raise ValueError("q_cutoff = 'auto' chooses Q on a single-axis model; give the cross-axis learner a "
+                             "cutoff [Hz] (default 1000)")
         super().__init__(sample_time, model, "x_r", s=s, r=r, q_cutoff=q_cutoff, patience=patience, rtol=rtol)
 
     def read_model(self, model):

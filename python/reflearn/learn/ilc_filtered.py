@@ -19,7 +19,7 @@ from ..signals import advance
 
 class FilteredIlcLearner(CorrectionLearner):
     def __init__(self, sample_time: float, model, target: str = "x_r", l: str = "inverse", gain: float = 0.5,
-                 lead: int = 2, beta: float = 0.01, q_cutoff: float = 1000.0, patience: int = 3):
+                 lead: int = 2, beta: float = 0.01, q_cutoff: float | str = "auto", patience: int = 3):
         super().__init__(sample_time, model, target, q_cutoff, patience)
         if l not in ("lead", "inverse"):
             raise ValueError("l must be 'lead' or 'inverse'")

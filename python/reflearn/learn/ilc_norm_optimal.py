@@ -11,7 +11,8 @@ conjugate gradients; no N x N matrix, so 20,000-100,000 samples per trial are fi
 
 s weighs the change (the learning speed and the robustness to model error), r the correction
 itself (a bounded, smaller correction: a converged error > 0 where the model is poor). In the
-frequency domain (long trials) L = G* / (|G|^2 + s + r), Q = 1; q_cutoff adds a zero-phase Q.
+frequency domain (long trials) L = G* / (|G|^2 + s + r), Q = 1; q_cutoff adds a zero-phase Q ("auto": chosen
+from the identified loop, learn.convergence.robust_cutoff).
 """
 from __future__ import annotations
 
@@ -22,8 +23,8 @@ from .correction import CorrectionLearner
 
 
 class NormOptimalIlcLearner(CorrectionLearner):
-    def __init__(self, sample_time: float, model, target: str = "x_r", s: float = 0.05, r: float = 0.0,
-                 q_cutoff: float = 1000.0, patience: int = 3, rtol: float = 1e-6):
+    def __init__(self, sample_time: float, model, target: str = "x_r", s: float = 0.01, r: float = 0.0,
+                 q_cutoff: float | str = "auto", patience: int = 3, rtol: float = 1e-6):
         super().__init__(sample_time, model, target, q_cutoff, patience)
         if s + r <= 0:
             raise ValueError("s + r must be > 0")

@@ -187,6 +187,11 @@ class RbfnnLearner:
         lead = 1 + 1j * np.sin(2 * np.pi * f * self.sample_time) / (self.alpha * self.sample_time)
         return self.learning_gain * convergence.lowpass_response(f, self.cutoff, self.sample_time) * lead
 
+    @property
+    def band_hz(self) -> float:
+        """The band [Hz] the learner corrects (0: all): its error filter's or Q_f's cutoff, the lower."""
+        return min((c for c in (self.cutoff, self.q_cutoff) if c > 0), default=0.0)
+
     def convergence(self, plant: FirModel | None = None) -> dict | None:
         """convergence.summary of |Q_f (1 - L G)| with G `plant` or the learner's `model` (an x_r -> x model);
         None when there is neither."""

@@ -324,7 +324,10 @@ def validate(path: str | Path, names: dict | None = None, scales: dict | None = 
         for sig, m in found.items():
             scale = varmap.scales.get(sig)
             lines.append(f'{sig} = {{ name = "{m.variable}", scale = {scale!r} }}' if scale else f'{sig} = "{m.variable}"')
-        lines += ["", "[[method]]", 'name = "Online-RBFNN"', 'learner = "rbfnn"']
+        # the combined method (docs/method.md): the loop identified once, inverted, then norm-optimal ILC with Q
+        # chosen from it; the paper's online RBFNN beside it
+        lines += ["", "[[method]]", 'name = "Combined"', 'generator = "linear_inverse"', 'learner = "ilc_norm_optimal"',
+                  "", "[[method]]", 'name = "Online-RBFNN"', 'learner = "rbfnn"']
         if step is not None:
             lines.insert(lines.index("[plant.map]") - 1, f"step = {step!r}")
         rep.snippet = "\n".join(lines) + "\n"

@@ -1,0 +1,207 @@
+"""The task table: one scenario's methods run on many tasks and stages, and the table of docs/tasks.md.
+
+    reflearn tasks TABLE.toml [--out DIR] [--doc FILE] [--workers W] [--only TASK]
+
+TABLE.toml is a scenario (its [run], [plant], [dnn], [[method]] ...: scenarios/README.md) with three more
+tables, read here and taken off before the scenario is parsed:
+
+    [table]
+    first = ["PID", "Offline-DNN"]          # methods shown by their first trial's e_rms
+    learning = ["Online-RBFNN", "Hybrid"]   # methods shown at the trials below
+    trials = [3, 5, 10]
+    target = "Hybrid"                       # the method whose trials to 2x the noise floor are counted
+    [[task]]                                # one row: a name and the scenario's [trajectory] for it
+    name = "sine 100 Hz"
+    trajectory = { kind = "sine", wave = { frequency = 100.0, amplitude = 10.0, periods = 20 } }
+    [[stage]]                               # one table per stage: a name and --set assignments
+    name = "PiezoStage, Ki = 3000"
+    set = ["plant.parameters.Ki=3000"]
+
+Each task on each stage is one run (reflearn.master.run_scenario) in OUT/<stage>/<task>/; a run folder that
+holds a finished run of the same resolved scenario is kept (tools.sweep.is_finished), so re-running the
+command runs only what is missing. A stage's first task runs alone (it trains the DNN and identifies the
+plant that the stage's other tasks reuse); the others run in W processes (default: the usable cores).
+OUT/tasks.md holds one table per stage (e_rms in nm) with the command; --doc FILE writes it there too.
+"""
+from __future__ import annotations
+
+import copy
+import re
+import sys
+import tomllib
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from .. import scenario
+from ..scenario import ScenarioError
+from .sweep import is_finished
+
+
+def read_table(path: str | Path) -> tuple[dict, dict, list[dict], list[dict]]:
+    """(the scenario's raw data, [table], tasks, stages) of a task-table file, checked."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as e:
+        raise ScenarioError(path, "(file)", f"cannot read it ({e})") from None
+    table, tasks = data.pop("table", None), data.pop("task", None)
+    stages = data.pop("stage", None) or [{"name": "scenario's plant", "set": []}]
+    if not isinstance(table, dict):
+        raise ScenarioError(path, "table", "a [table] with first, learning, trials and target is required")
+    if not isinstance(tasks, list) or not tasks:
+        raise ScenarioError(path, "task", "at least one [[task]] (name, trajectory) is required")
+    methods = {m.get("name") for m in data.get("method", [])}
+    for key in ("first", "learning"):
+        unknown = [n for n in table.get(key, []) if n not in methods]
+        if unknown:
+            raise ScenarioError(path, f"table.{key}", f"no method named {', '.join(map(repr, unknown))}")
+    if table.get("target") not in methods:
+        raise ScenarioError(path, "table.target", f"no method named {table.get('target')!r}")
+    for i, t in enumerate(tasks):
+        if not isinstance(t.get("name"), str) or not isinstance(t.get("trajectory"), dict):
+            raise ScenarioError(path, f"task[{i}]", "needs a name and a trajectory table")
+    for i, s in enumerate(stages):
+        if not isinstance(s.get("name"), str) or not all(isinstance(a, str) for a in s.get("set", [])):
+            raise ScenarioError(path, f"stage[{i}]", "needs a name and a list of --set assignments")
+    return data, table, tasks, stages
+
+
+def slug(name: str) -> str:
+    """A folder name for a task or stage name."""
+    return re.sub(r"[^A-Za-z0-9.]+", "_", name).strip("_") or "x"
+
+
+def case(path: Path, data: dict, task: dict, stage: dict, out: Path) -> tuple[scenario.Scenario, Path]:
+    """The resolved scenario of one task on one stage, and its run folder."""
+    raw = copy.deepcopy(data)
+    raw["trajectory"] = copy.deepcopy(task["trajectory"])
+    folder = out / slug(stage["name"]) / slug(task["name"])
+    for assignment in [*stage.get("set", []), f"run.out={str(folder.resolve())!r}"]:
+        scenario.set_override(raw, assignment, file=f"{path}: stage {stage['name']!r}")
+    return scenario.parse(raw, file=f"{path} (task {task['name']!r})", base_dir=path.parent), folder
+
+
+def _run(path: str, resolved: scenario.Scenario) -> str:
+    from ..master import run_scenario
+    return str(run_scenario(resolved, file=path, quiet=True))
+
+
+def run_table(path: str | Path, out: str | Path, workers: int | None = None, only: str | None = None,
+              log=print) -> dict:
+    """Run every case not finished yet; returns {(stage, task): run folder}."""
+    path, out = Path(path), Path(out)
+    data, table, tasks, stages = read_table(path)
+    if only is not None:
+        tasks = [t for t in tasks if t["name"] == only]
+        if not tasks:
+            raise ScenarioError(path, "--only", f"no task named {only!r}")
+    folders = {}
+    for stage in stages:
+        cases = [(t, *case(path, data, t, stage, out)) for t in tasks]
+        todo = [(t, r, f) for t, r, f in cases if not is_finished(f, r)]
+        log(f"reflearn tasks: {stage['name']}: {len(cases)} tasks, {len(cases) - len(todo)} finished, "
+            f"{len(todo)} to run")
+        if todo:          # the first alone: it trains the stage's DNN and identifies it for the others
+            _run(str(path), todo[0][1])
+            log(f"  {todo[0][0]['name']}: done")
+        if len(todo) > 1:
+            with ProcessPoolExecutor(max_workers=workers or _cores()) as pool:
+                jobs = {pool.submit(_run, str(path), r): t for t, r, _ in todo[1:]}
+                for job, t in jobs.items():
+                    job.result()
+                    log(f"  {t['name']}: done")
+        folders.update({(stage["name"], t["name"]): f for t, _, f in cases})
+    return folders
+
+
+def _cores() -> int:
+    import os
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+
+
+def _nm(value) -> str:
+    return "n/a" if value is None else f"{value * 1000:.3g}"
+
+
+def trials_to(errors: list[float], level: float) -> int | None:
+    """The first trial (1-based) whose e_rms is at or below level; None if none."""
+    return next((j + 1 for j, e in enumerate(errors) if e is not None and e <= level), None)
+
+
+def settles(entry, floor: float | None) -> str:
+    """The target column: trials to 2x the noise floor, or where the method settles and the part above its
+    band (the e_rms its Q never lets it learn)."""
+    errors = [it.e_rms for it in entry.iterations]
+    if floor:
+        j = trials_to(errors, 2 * floor)
+        if j is not None:
+            return str(j)
+    last = entry.iterations[-1]
+    above = last.quoted.get("e_rms_above_band")
+    band = (entry.convergence or {}).get("q_cutoff_hz")
+    why = f", {_nm(above)} above Q at {band:.0f} Hz" if above is not None and band else ""
+    return f"not in {len(errors)}: {_nm(last.e_rms)}{why}"
+
+
+def markdown(path: Path, table: dict, tasks: list[dict], stages: list[dict], folders: dict, command: str) -> str:
+    """The tables of docs/tasks.md, from the run folders' metrics.json."""
+    from ..results import RunFolder
+    trials = list(table.get("trials", [3, 5, 10]))
+    first, learning, target = list(table.get("first", [])), list(table.get("learning", [])), table["target"]
+    lines = [f"Generated by `{command}` from the runs in its output folder (e_rms in nm; a learning method's "
+             f"columns are its trials {', '.join(map(str, trials))}; `{target}` to 2x: the first trial within twice the "
+             "sensor-noise floor, or where it settles and the part of that above its Q).", ""]
+    for stage in stages:
+        head = ["task", *(f"{m} 1" for m in first), *(f"{m} {'/'.join(map(str, trials))}" for m in learning),
+                f"{target} to 2x floor"]
+        lines += [f"### {stage['name']}", "", "| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
+        floor = None
+        for task in tasks:
+            folder = folders.get((stage["name"], task["name"]))
+            try:
+                metrics = RunFolder(folder).read_metrics()
+            except (OSError, ValueError, TypeError):
+                lines.append(f"| {task['name']} | " + " | ".join("not run" for _ in head[1:]) + " |")
+                continue
+            floor = metrics.noise_floor_rms
+            ms = metrics.methods
+
+            def at(name, j):
+                its = ms[name].iterations if name in ms else []
+                return _nm(its[j - 1].e_rms) if len(its) >= j else "-"
+
+            row = [task["name"], *(at(m, 1) for m in first),
+                   *(" / ".join(at(m, j) for j in trials) for m in learning),
+                   settles(ms[target], floor) if target in ms and ms[target].iterations else "n/a"]
+            lines.append("| " + " | ".join(row) + " |")
+        lines += ["", f"Sensor-noise floor of e_rms: {_nm(floor)} nm." if floor else "", ""]
+    return "\n".join(lines)
+
+
+def command(args) -> int:
+    from ..results import atomic_write_text
+    out = Path(args.out or Path("results") / f"tasks_{Path(args.table).stem}")
+    folders = run_table(args.table, out, args.workers, args.only,
+                        log=lambda m: print(m, file=sys.stderr))
+    _, table, tasks, stages = read_table(args.table)
+    text = markdown(Path(args.table), table, tasks, stages, folders, f"reflearn tasks {args.table}")
+    atomic_write_text(out / "tasks.md", text)
+    if args.doc:
+        write_doc(Path(args.doc), text)
+    print(out / "tasks.md")
+    return 0
+
+
+BEGIN, END = "<!-- tasks: generated by reflearn tasks; do not edit by hand -->", "<!-- end of tasks -->"
+
+
+def write_doc(doc: Path, text: str) -> None:
+    """The tables between BEGIN and END of `doc` (appended with both where it has none)."""
+    from ..results import atomic_write_text
+    old = doc.read_text() if doc.exists() else ""
+    block = f"{BEGIN}\n{text}\n{END}"
+    if BEGIN in old and END in old:
+        new = old[:old.index(BEGIN)] + block + old[old.index(END) + len(END):]
+    else:
+        new = old + ("\n" if old and not old.endswith("\n") else "") + block + "\n"
+    atomic_write_text(doc, new)

@@ -1,0 +1,69 @@
+"""`reflearn tasks`: a scenario's methods on a table of tasks and stages (issue 26's task table), real FMUs."""
+import pytest
+
+from reflearn.cli import main
+from reflearn.scenario import ScenarioError
+from reflearn.tools.tasks import BEGIN, END, read_table
+
+TABLE = """
+[run]
+name = "t"
+iterations = 2
+[plant]
+fmu = "bundled:PiezoStage"
+[[method]]
+name = "PID"
+iterations = 1
+[[method]]
+name = "NO-ILC"
+learner = "ilc_norm_optimal"
+[table]
+first = ["PID"]
+learning = ["NO-ILC"]
+trials = [1, 2]
+target = "{target}"
+[[stage]]
+name = "nominal"
+[[stage]]
+name = "stiff"
+set = ["plant.parameters.Ki=3000"]
+[[task]]
+name = "sine 200 Hz"
+trajectory = {{ kind = "sine", wave = {{ frequency = 200.0, amplitude = 5.0, periods = 10 }} }}
+[[task]]
+name = "triangle 50 Hz"
+trajectory = {{ kind = "triangle", wave = {{ frequency = 50.0, amplitude = 5.0, periods = 2 }} }}
+"""
+
+
+def test_the_table_runs_every_task_on_every_stage_and_a_rerun_runs_nothing(fmus, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)          # the identified models go to models/ here
+    path = tmp_path / "table.toml"
+    path.write_text(TABLE.format(target="NO-ILC"))
+    doc = tmp_path / "doc.md"
+    doc.write_text("# Tasks\n\nProse kept.\n")
+    assert main(["tasks", str(path), "--out", str(tmp_path / "out"), "--doc", str(doc), "--workers", "2"]) == 0
+    text = (tmp_path / "out" / "tasks.md").read_text()
+    for name in ("### nominal", "### stiff", "| sine 200 Hz |", "| triangle 50 Hz |", "NO-ILC 1/2"):
+        assert name in text
+    rows = [r for r in text.splitlines() if r.startswith("| sine") or r.startswith("| triangle")]
+    assert len(rows) == 4 and not any("not run" in r for r in rows)
+    cells = rows[0].split("|")          # | task | PID 1 | NO-ILC 1/2 | target |
+    pid, learnt = float(cells[2]), float(cells[3].split("/")[1])
+    assert learnt < pid                       # NO-ILC's trial 2 below the PID on the 200 Hz sine
+    assert (tmp_path / "out" / "stiff" / "sine_200_Hz" / "report.md").exists()
+    assert doc.read_text().startswith("# Tasks\n\nProse kept.\n") and BEGIN in doc.read_text()
+    capsys.readouterr()
+    assert main(["tasks", str(path), "--out", str(tmp_path / "out"), "--doc", str(doc)]) == 0
+    assert "2 tasks, 2 finished, 0 to run" in capsys.readouterr().err
+    assert doc.read_text().count(BEGIN) == 1 and doc.read_text().count(END) == 1
+
+
+def test_a_bad_table_is_refused_naming_its_key(tmp_path):
+    path = tmp_path / "table.toml"
+    path.write_text(TABLE.format(target="Hybrid"))
+    with pytest.raises(ScenarioError, match="table.target.*Hybrid"):
+        read_table(path)
+    path.write_text(TABLE.format(target="NO-ILC").split("[[task]]")[0])
+    with pytest.raises(ScenarioError, match="task"):
+        read_table(path)
