@@ -132,8 +132,8 @@ def _learn_cross(plant, model, t, x_d):
 def _learn_per_axis(plant, model, t, x_d):
     """One single-axis NormOptimalIlcLearner per axis with that axis's own channel only (relabelled
     x_r -> x: each sees its axis as a single-axis run), the other axis's motion a disturbance to it."""
-    learners = [NormOptimalIlcLearner(plant.step, dataclasses.replace(g, input="x_r", output="x"))
-                for g in model.diagonal()]
+    learners = [NormOptimalIlcLearner(plant.step, dataclasses.replace(g, input="x_r", output="x"), s=0.05,
+                                      q_cutoff=1000.0) for g in model.diagonal()]     # the cross learner's defaults
     cmds = [l.start(t, x_d[:, i], Command(x_d[:, i].copy())) for i, l in enumerate(learners)]
     rows = []
     for j in range(1, ITERATIONS + 1):
@@ -217,7 +217,7 @@ def test_predicted_convergence_of_a_decoupled_model_is_the_worse_axis(identified
             [dataclasses.replace(model.channels[1][0], taps=0 * model.channels[1][0].taps), diag[1]]]
     cross = CrossAxisIlcLearner(model.sample_time, CoupledModel(model.axes, zero), s=0.05, r=0.01)
     per_axis = [NormOptimalIlcLearner(model.sample_time, dataclasses.replace(g, input="x_r", output="x"), s=0.05,
-                                      r=0.01).convergence()["factor"] for g in diag]
+                                      r=0.01, q_cutoff=1000.0).convergence()["factor"] for g in diag]
     assert np.allclose(cross.convergence()["factor"], np.maximum(*per_axis), rtol=1e-9)
     # the coupled learner predicted on the coupled model converges, as on the raster
     assert CrossAxisIlcLearner(model.sample_time, model).convergence(model)["predicted"] == "converges"
