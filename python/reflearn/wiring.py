@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .dnn.generator import DnnGenerator, ForwardDnnGenerator
-from .dnn.store import StoredModel, ensure_axis_models, ensure_model, plant_identity
+from .dnn.store import StoredModel, ensure_axis_models, ensure_model, key_digest, plant_identity
 from .fmi import build as fmubuild
 from .fmi.component import FmuComponent, FmuError, VariableMap
 from .fmi.isolation import IsolatedFmu
@@ -178,13 +178,10 @@ def identified_model_path(resolved: Scenario, plant: Plant, channel: str = "x_r"
     one or the linear-inverse generator, not given): models/ident-HASH/CHANNEL, HASH of the plant's identity
     and parameters, its sample time, the [identify] keys that differ from their defaults and the trajectory's
     range and speed (identify_plant's excitation), as a DNN is kept per plant (dnn.store)."""
-    import hashlib
-    import json
     traj = resolved.trajectory
     key = {**plant_identity(plant.path), "plant_parameters": plant.parameters, "sample_time": plant.step,
            "identify": resolved.identify.changed_dict(), "range": [traj.low, traj.high, traj.max_speed]}
-    digest = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:12]
-    return str(Path("models") / f"ident-{digest}" / channel)
+    return str(Path("models") / f"ident-{key_digest(key)}" / channel)
 
 
 def ensure_identified(model: str, resolved: Scenario, plant: Plant) -> str:

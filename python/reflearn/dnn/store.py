@@ -85,9 +85,13 @@ def _what_changed(key: dict, old: dict) -> str:
     return ", ".join(out)
 
 
+def key_digest(key: dict) -> str:
+    """12 hex digits of the sha256 of a model's key (what a cached model folder is named by)."""
+    return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
+
+
 def default_model_dir(key: dict) -> Path:
-    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
-    return Path("models") / f"{'dnn' if 'kind' not in key else 'fwd'}-{digest}"
+    return Path("models") / f"{'dnn' if 'kind' not in key else 'fwd'}-{key_digest(key)}"
 
 
 def ensure_model(resolved, method, plant, force=False, log=None, kind: str = "inverse") -> StoredModel:

@@ -24,6 +24,11 @@ def fit_fir(u: np.ndarray, y: np.ndarray, n_taps: int, decay: float = 0.98, gamm
     return np.linalg.solve(gram + np.diag(prior), phi.T @ y)
 
 
+def welch_averages(samples: int, nperseg: int = 2048) -> int:
+    """How many half-overlapping segments Welch's estimate of `samples` samples averages."""
+    return max((samples - nperseg) // (nperseg // 2) + 1, 1)
+
+
 def measured_response(u: np.ndarray, y: np.ndarray, sample_time: float, nperseg: int = 2048) -> dict:
     """H1 estimate P_uy / P_uu with coherence: {freqs [Hz], response (complex), coherence (0..1, magnitude
     squared), averages (Welch's segment count, half-overlapping: what the estimate's variance falls with)}."""
@@ -32,6 +37,6 @@ def measured_response(u: np.ndarray, y: np.ndarray, sample_time: float, nperseg:
     f, puu = signal.welch(u, fs, nperseg=nperseg)
     _, puy = signal.csd(u, y, fs, nperseg=nperseg)
     _, coh = signal.coherence(u, y, fs, nperseg=nperseg)
-    averages = max((len(u) - nperseg) // (nperseg // 2) + 1, 1)
+    averages = welch_averages(len(u), nperseg)
     return {"freqs": f, "response": puy / np.where(puu > 0, puu, np.inf), "coherence": coh,
             "averages": np.array(averages)}

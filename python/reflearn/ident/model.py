@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..results import atomic_write_text, write_npz
+from .fit import welch_averages
 
 
 @dataclass
@@ -130,6 +131,6 @@ def load_model(path: str | Path) -> FirModel:
         measured = {k: np.asarray(data[k]) for k in ("freqs", "response", "coherence")}
         # saved before the count was: Welch's over info["samples"] at its 2048-sample segments
         measured["averages"] = int(data["averages"]) if "averages" in data.files else \
-            max((int(info.get("samples", 2048)) - 2048) // 1024 + 1, 1)
+            welch_averages(int(info.get("samples", 2048)))
     return FirModel(np.asarray(data["taps"], float), float(data["sample_time"]), **{k: meta[k] for k in keep},
                     info=info, measured=measured)

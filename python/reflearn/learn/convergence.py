@@ -55,8 +55,6 @@ def factor(plant: FirModel, l_response, q: np.ndarray, freqs: np.ndarray, q_on: 
 
 AUTO = "auto"              # q_cutoff = "auto": robust_cutoff chooses it from the identified model
 AUTO_MARGIN = 0.1          # the margin robust_cutoff keeps: the bound of |Q (1 - L G)| at most 0.9
-
-
 SHIFT = 0.03               # the loop's dynamics may move by 3 % in frequency between identification and use
 
 

@@ -68,10 +68,11 @@ class CorrectionLearner:
 
     def _fit_q_to_task(self, e: np.ndarray) -> None:
         """At the first update of an "auto" Q: the lower of the robust cutoff and twice the error's band."""
+        robust = self.q_cutoff           # an "auto" Q is chosen from the model here, if not asked for before
         if self.q_choice is None or "error_band_hz" in self.q_choice or np.ndim(e) != 1:
             return
         band = convergence.error_band(e, self.sample_time, self.model if self.target == "x_r" else None)
-        robust = self.q_choice["q_cutoff_hz"] or 0.45 / self.sample_time
+        robust = robust or 0.45 / self.sample_time
         self.q_choice["error_band_hz"] = band
         self._q_cutoff = self.q_choice["q_cutoff_hz"] = min(robust, max(2 * band, MIN_AUTO_Q))
 
@@ -101,10 +102,10 @@ class CorrectionLearner:
 
     def update(self, record: IterationRecord) -> Command:
         self.guard.check(record.iteration, record.metrics["e_rms"])
-        self.q_cutoff                   # noqa: B018 - an "auto" Q chosen from the model before the first update
-        self._fit_q_to_task(record.x - record.x_d)
-        self.correction = self.bound(zero_phase_lowpass(self.correction + self.step(record.x - record.x_d),
-                                                        self.q_cutoff, self.sample_time, axis=0))
+        e = record.x - record.x_d
+        self._fit_q_to_task(e)
+        self.correction = self.bound(zero_phase_lowpass(self.correction + self.step(e), self.q_cutoff,
+                                                        self.sample_time, axis=0))
         return self.command()
 
     def bound(self, correction: np.ndarray) -> np.ndarray:

@@ -264,7 +264,7 @@ def prepare(scenario_path: str, base: list[str]) -> list[str]:
 
 
 # ---------------- the engine ----------------
-def _cores() -> int:
+def usable_cores() -> int:
     try:
         return len(os.sched_getaffinity(0))
     except AttributeError:
@@ -280,7 +280,7 @@ def _client(workers: int | None, scheduler: str | None, n_cases: int):
     with dask.config.set({"distributed.scheduler.allowed-failures": 0,
                           "distributed.scheduler.worker-saturation": 1.0,
                           "distributed.worker.daemon": False}):
-        cluster = LocalCluster(n_workers=max(1, min(workers or _cores(), n_cases)), threads_per_worker=1,
+        cluster = LocalCluster(n_workers=max(1, min(workers or usable_cores(), n_cases)), threads_per_worker=1,
                                processes=True, host="127.0.0.1", dashboard_address=None)
     return Client(cluster), cluster
 

@@ -26,15 +26,15 @@ OUT/tasks.md holds one table per stage (e_rms in nm) with the command; --doc FIL
 from __future__ import annotations
 
 import copy
-import re
 import sys
 import tomllib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from .. import scenario
+from ..results import safe_name
 from ..scenario import ScenarioError
-from .sweep import is_finished
+from .sweep import is_finished, usable_cores
 
 
 def read_table(path: str | Path) -> tuple[dict, dict, list[dict], list[dict]]:
@@ -66,16 +66,11 @@ def read_table(path: str | Path) -> tuple[dict, dict, list[dict], list[dict]]:
     return data, table, tasks, stages
 
 
-def slug(name: str) -> str:
-    """A folder name for a task or stage name."""
-    return re.sub(r"[^A-Za-z0-9.]+", "_", name).strip("_") or "x"
-
-
 def case(path: Path, data: dict, task: dict, stage: dict, out: Path) -> tuple[scenario.Scenario, Path]:
     """The resolved scenario of one task on one stage, and its run folder."""
     raw = copy.deepcopy(data)
     raw["trajectory"] = copy.deepcopy(task["trajectory"])
-    folder = out / slug(stage["name"]) / slug(task["name"])
+    folder = out / safe_name(stage["name"]) / safe_name(task["name"])
     for assignment in [*stage.get("set", []), f"run.out={str(folder.resolve())!r}"]:
         scenario.set_override(raw, assignment, file=f"{path}: stage {stage['name']!r}")
     return scenario.parse(raw, file=f"{path} (task {task['name']!r})", base_dir=path.parent), folder
@@ -86,11 +81,11 @@ def _run(path: str, resolved: scenario.Scenario) -> str:
     return str(run_scenario(resolved, file=path, quiet=True))
 
 
-def run_table(path: str | Path, out: str | Path, workers: int | None = None, only: str | None = None,
+def run_table(path: str | Path, read: tuple, out: str | Path, workers: int | None = None, only: str | None = None,
               log=print) -> dict:
-    """Run every case not finished yet; returns {(stage, task): run folder}."""
+    """Run every case not finished yet; read: read_table(path)'s; returns {(stage, task): run folder}."""
     path, out = Path(path), Path(out)
-    data, table, tasks, stages = read_table(path)
+    data, table, tasks, stages = read
     if only is not None:
         tasks = [t for t in tasks if t["name"] == only]
         if not tasks:
@@ -105,18 +100,13 @@ def run_table(path: str | Path, out: str | Path, workers: int | None = None, onl
             _run(str(path), todo[0][1])
             log(f"  {todo[0][0]['name']}: done")
         if len(todo) > 1:
-            with ProcessPoolExecutor(max_workers=workers or _cores()) as pool:
+            with ProcessPoolExecutor(max_workers=workers or usable_cores()) as pool:
                 jobs = {pool.submit(_run, str(path), r): t for t, r, _ in todo[1:]}
                 for job, t in jobs.items():
                     job.result()
                     log(f"  {t['name']}: done")
         folders.update({(stage["name"], t["name"]): f for t, _, f in cases})
     return folders
-
-
-def _cores() -> int:
-    import os
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
 
 
 def _nm(value) -> str:
@@ -181,9 +171,9 @@ def markdown(path: Path, table: dict, tasks: list[dict], stages: list[dict], fol
 def command(args) -> int:
     from ..results import atomic_write_text
     out = Path(args.out or Path("results") / f"tasks_{Path(args.table).stem}")
-    folders = run_table(args.table, out, args.workers, args.only,
-                        log=lambda m: print(m, file=sys.stderr))
-    _, table, tasks, stages = read_table(args.table)
+    read = read_table(args.table)
+    folders = run_table(args.table, read, out, args.workers, args.only, log=lambda m: print(m, file=sys.stderr))
+    _, table, tasks, stages = read
     text = markdown(Path(args.table), table, tasks, stages, folders, f"reflearn tasks {args.table}")
     atomic_write_text(out / "tasks.md", text)
     if args.doc:
