@@ -57,6 +57,10 @@ def test_the_table_runs_every_task_on_every_stage_and_a_rerun_runs_nothing(fmus,
     assert main(["tasks", str(path), "--out", str(tmp_path / "out"), "--doc", str(doc)]) == 0
     assert "2 tasks, 2 finished, 0 to run" in capsys.readouterr().err
     assert doc.read_text().count(BEGIN) == 1 and doc.read_text().count(END) == 1
+    # --only runs one task again (none here: finished) and the table still shows the others
+    assert main(["tasks", str(path), "--out", str(tmp_path / "out"), "--only", "sine 200 Hz"]) == 0
+    again = (tmp_path / "out" / "tasks.md").read_text()
+    assert "| triangle 50 Hz |" in again and "not run" not in again
 
 
 def test_a_bad_table_is_refused_naming_its_key(tmp_path):

@@ -86,14 +86,13 @@ def run_table(path: str | Path, read: tuple, out: str | Path, workers: int | Non
     """Run every case not finished yet; read: read_table(path)'s; returns {(stage, task): run folder}."""
     path, out = Path(path), Path(out)
     data, table, tasks, stages = read
-    if only is not None:
-        tasks = [t for t in tasks if t["name"] == only]
-        if not tasks:
-            raise ScenarioError(path, "--only", f"no task named {only!r}")
+    if only is not None and not any(t["name"] == only for t in tasks):
+        raise ScenarioError(path, "--only", f"no task named {only!r}")
     folders = {}
     for stage in stages:
+        # every task's folder (the table shows the finished ones), only --only's run
         cases = [(t, *case(path, data, t, stage, out)) for t in tasks]
-        todo = [(t, r, f) for t, r, f in cases if not is_finished(f, r)]
+        todo = [(t, r, f) for t, r, f in cases if (only is None or t["name"] == only) and not is_finished(f, r)]
         log(f"reflearn tasks: {stage['name']}: {len(cases)} tasks, {len(cases) - len(todo)} finished, "
             f"{len(todo)} to run")
         if todo:          # the first alone: it trains the stage's DNN and identifies it for the others
