@@ -153,9 +153,9 @@ class MethodRun:
                                       last=j == self.n_iter)
         if outcome.status == "learning":
             self._timed("learner", t0)
-            c = self.entry.convergence
-            if c and c.get("q_cutoff_hz") != getattr(self.learner, "q_cutoff", None):
-                self.entry.convergence = self.learner.convergence()      # an "auto" Q fitted to the first trial
+            c = self.entry.convergence        # a model-based learner's names its Q, which "auto" fits to trial 1
+            if c and "q_cutoff_hz" in c and c["q_cutoff_hz"] != self.learner.q_cutoff:
+                self.entry.convergence = self.learner.convergence()
         t0 = time.perf_counter()
         self.entry.final_iteration = self.best[0]
         self.folder.write_metrics(self.metrics)
