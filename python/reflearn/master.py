@@ -154,7 +154,7 @@ class MethodRun:
         if outcome.status == "learning":
             self._timed("learner", t0)
             c = self.entry.convergence        # a model-based learner's names its Q, which "auto" fits to trial 1
-            if c and "q_cutoff_hz" in c and c["q_cutoff_hz"] != self.learner.q_cutoff:
+            if c and "q_cutoff_hz" in c:
                 self.entry.convergence = self.learner.convergence()
         t0 = time.perf_counter()
         self.entry.final_iteration = self.best[0]

@@ -57,8 +57,8 @@ class PerAxisLearner:
         if any(c is None for c in each.values()):        # an RBFNN or P-type ILC given no model for its prediction
             return None
         worst = min(each.values(), key=lambda c: c["margin"])
-        keys = ("max_factor", "at_hz", "margin", "predicted")
-        return {**worst, "axes": {name: {k: c[k] for k in keys} for name, c in each.items()}}
+        keys = ("max_factor", "at_hz", "margin", "predicted", "q_cutoff_hz", "q_chosen")
+        return {**worst, "axes": {name: {k: c[k] for k in keys if k in c} for name, c in each.items()}}
 
     def state(self) -> dict:
         return {f"{name}.{k}": v for name, lrn in zip(self.axes.names, self.learners) for k, v in lrn.state().items()}
