@@ -8,7 +8,9 @@ Measured with the main job's task (NURBS seed 1000, 2 s; e_rms in nm per iterati
 - with the filter (q_cutoff = 1500 Hz, the default) it stays between 47.7 and 58.5 nm over 31 iterations:
   sensor noise excites the resonance (the same reference gives 51.0-57.5 nm for five noise seeds), which no
   learner of a repeated task can remove;
-- on the nominal stage both reach 2.05-2.09 nm (the 2 nm noise floor) by iteration 6.
+- on the nominal stage both reach 2.05-2.09 nm (the 2 nm noise floor) by iteration 6;
+- the norm-optimal ILC with its automatic Q (215 Hz here), from x_r = x_d or after the linear inverse (the
+  combined method): 54.6 nm at iteration 2, then 48.6-57.8 nm, as the RBFNN.
 """
 import json
 
@@ -43,7 +45,8 @@ def best_and_stop(entry):
 @pytest.fixture(scope="module")
 def stiff_run(fmus, tmp_path_factory):
     """One run on the stiffer stage: the RBFNN with its default filter, without it (also as the C learner FMU),
-    and the P-type ILC; the three Python ones name the loop identified on this stage for their prediction."""
+    the P-type ILC, and the norm-optimal ILC with its automatic Q from x_d and after the linear inverse (the
+    combined method); the Python ones name the loop identified on this stage for their prediction."""
     from reflearn.ident.experiment import identify_plant
     from reflearn.master import run_scenario
     from reflearn.wiring import make_plant
@@ -72,6 +75,16 @@ learner_options = {{ q_cutoff = 0.0 }}
 [[method]]
 name = "P-type"
 learner = "ilc_reference"
+learner_options = {{ model = "{model}" }}
+[[method]]
+name = "NO-ILC"
+learner = "ilc_norm_optimal"
+learner_options = {{ model = "{model}" }}
+[[method]]
+name = "Combined"
+generator = "linear_inverse"
+model = "{model}"
+learner = "ilc_norm_optimal"
 learner_options = {{ model = "{model}" }}
 """
     path = root / "s.toml"
@@ -152,3 +165,23 @@ def test_the_guard_stops_drifts_within_3_iterations_of_the_best_and_not_noise(se
     assert j == stop and rule in why, why
     if stop is not None:
         assert j - (int(np.argmin(sequence[:j])) + 1) <= 3
+
+
+@pytest.mark.parametrize("name", ["NO-ILC", "Combined"])
+def test_the_norm_optimal_ilc_with_its_automatic_q_is_predicted_to_converge_and_does_not_drift(stiff_run, name):
+    """Its Q, chosen from the identified loop and the first trial's error below the robust Q (1426 Hz), is
+    at twice that error's band (about 215 Hz), far below the 1.83 kHz oscillation; the prediction it is
+    recorded with names that Q; the run learns in one trial and stays within the noise-driven spread of
+    the RBFNN's level to the end (48.6-57.5 nm measured; before the band ignored what lies above the robust
+    Q, Q sat at 1426 Hz, the error rose from 55 to 84 nm and the guard stopped both)."""
+    m, out = stiff_run
+    entry = m["methods"][name]
+    c = entry["convergence"]
+    assert c["q_chosen"] == "auto" and 100 < c["q_cutoff_hz"] < 600, c
+    assert c["predicted"] == "converges" and c["max_factor"] < 1.0
+    assert entry["status"] == "done" and len(entry["iterations"]) == ITERS
+    e = [it["e_rms"] for it in entry["iterations"]]
+    assert e[1] < e[0] and max(e[1:]) < 1.3 * min(e), e
+    rbfnn = [it["e_rms"] for it in m["methods"]["RBFNN"]["iterations"]]
+    assert np.mean(e[-5:]) < 1.1 * np.mean(rbfnn[-5:])
+    assert f"{name}: predicted to converge" in (out / "report.md").read_text()

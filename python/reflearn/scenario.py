@@ -298,7 +298,8 @@ class MethodSpec(_Spec):
                      "plant identified once into models/ident-HASH)")
     generator_options: dict = key({}, doc="generator = 'linear_inverse': weight (regularisation, default 0.01); "
                                   "generator = 'dnn': band [Hz] (keep only the DNN's departure from x_d below it; "
-                                  "0, the default: all of it)")
+                                  "0, the default: all of it), family (its training runs, in place of "
+                                  "[dnn] family)")
     reuse_model: bool = key(False, doc="use `model` even if it was trained on another plant or data set "
                             "(robustness studies); the mismatch is written to metrics.json")
     generator_fmu: str = key("", doc="generator FMU path (generator = 'fmu')")
@@ -334,6 +335,16 @@ class DnnSpec(_Spec):
     seed: int = key(0, doc="training seed", **SEED)
     open_loop_parameters: dict = key({}, doc="plant parameters that switch the servo off, for the Forward-DNN's "
                                      "data (empty: the plant profile's)")
+    family: str = key("nurbs", choices=("nurbs", "tasks"),
+                      doc="training runs: the paper's random NURBS (20 Hz band), or the tasks stage users run "
+                      "(sines, rounded triangles, multisines, chirps over the stroke up to `band`; dnn.family), "
+                      "with the loop's linear part fitted first")
+    band: float = key(0.0, doc="tasks family: its highest frequency [Hz]; 0: 3x the loop's identified bandwidth",
+                      min=0, max=BIG)
+    stroke: tuple[float, ...] = key([], doc="tasks family: [low, high] [um]; empty: the plant profile's stroke "
+                        "(limits.stroke_x), else [0, 100]")
+    speed: float = key(0.0, doc="tasks family: peak speed [um/s]; 0: a sine over an eighth of the stroke at `band`",
+                       min=0, max=BIG)
 
     @classmethod
     def from_dict(cls, table: dict, file="<scenario>", prefix: str = ""):

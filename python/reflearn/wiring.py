@@ -2,12 +2,14 @@
 method's generator and learner, and the DNN models a scenario needs (`reflearn train`)."""
 from __future__ import annotations
 
+import json
 import warnings
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
 
+from .dnn.family import BAND_PER_BANDWIDTH, Family, default_speed
 from .dnn.generator import DnnGenerator, ForwardDnnGenerator
 from .dnn.store import StoredModel, ensure_axis_models, ensure_model, key_digest, plant_identity
 from .fmi import build as fmubuild
@@ -201,6 +203,46 @@ def ensure_coupled(model: str, resolved: Scenario, plant: Plant, x_d: np.ndarray
                          list(np.max(x_d, axis=0)), resolved.trajectory.max_speed, model)
 
 
+def with_method_family(resolved: Scenario, method: MethodSpec, file="<scenario>") -> Scenario:
+    """The scenario with [dnn] family as the method's generator_options.family says (a DNN method's own
+    training family, so that one scenario can set the paper's DNN beside the tasks family's)."""
+    family = method.generator_options.get("family")
+    if family is None or family == resolved.dnn.family:
+        return resolved
+    choices = type(resolved.dnn).KEYS["family"].choices
+    if family not in choices:
+        raise ScenarioError(file, "method.generator_options.family", f"method {method.name}: {family!r}, expected "
+                            f"one of {', '.join(map(repr, choices))}")
+    return replace(resolved, dnn=replace(resolved.dnn, family=family))
+
+
+def training_family(resolved: Scenario, plant: Plant, file="<scenario>") -> Family | None:
+    """[dnn] family = "tasks" resolved on the scenario's plant (None for the paper's NURBS): the band
+    (dnn.band, or 3x the -3 dB bandwidth of the plant's identified loop, identified first when missing), the
+    stroke (dnn.stroke, or the profile's stroke_x) and the peak speed. A single-axis inverse DNN's runs;
+    a scan's per-axis DNNs and the Forward-DNN keep their NURBS."""
+    cfg = resolved.dnn
+    if cfg.family == "nurbs":
+        return None
+    stroke = tuple(cfg.stroke) or tuple(plant.profile.limits.get("stroke_x", ())) or (0.0, 100.0)
+    if len(stroke) != 2 or not stroke[0] < stroke[1]:
+        raise ScenarioError(file, "dnn.stroke", f"expected [low, high] [um] with low < high, got {list(stroke)}")
+    band = cfg.band
+    if not band:
+        model = ensure_identified(identified_model_path(resolved, plant), resolved, plant)
+        bandwidth = float(json.loads(Path(model).with_suffix(".json").read_text()).get("bandwidth_hz", "nan"))
+        if not np.isfinite(bandwidth):
+            raise ScenarioError(file, "dnn.band", f"the loop identified in {model} has no -3 dB bandwidth to draw "
+                                "the tasks family's band from: give dnn.band [Hz]")
+        band = BAND_PER_BANDWIDTH * bandwidth
+    if band >= 0.5 / plant.step:
+        raise ScenarioError(file, "dnn.band", f"{band:g} Hz is at or above the Nyquist frequency "
+                            f"{0.5 / plant.step:g} Hz of the plant's {plant.step:g} s step")
+    rest = float(plant.profile.rest_position[0]) if plant.profile.rest_position else 0.0
+    return Family(band, (float(stroke[0]), float(stroke[1])), cfg.speed or default_speed(band, stroke),
+                  min(max(rest, stroke[0]), stroke[1]))
+
+
 @dataclass
 class Prepared:
     """What a method needs made before its loop (`prepare`): the method with its identified model's path in
@@ -240,7 +282,10 @@ def prepare(method: MethodSpec, resolved: Scenario, plant: Plant, x_d=None, file
         return Prepared(method, [m.path for m in stored], folder)
     if kind in ("inverse", "forward"):
         trained_on = plant if kind == "inverse" else open_loop_plant(resolved, plant, file)
-        stored = ensure_model(resolved, method, trained_on, force=force, log=log, kind=kind)
+        if kind == "inverse":
+            resolved = with_method_family(resolved, method, file)
+        family = training_family(resolved, plant, file) if kind == "inverse" else None
+        stored = ensure_model(resolved, method, trained_on, force=force, log=log, kind=kind, family=family)
         return Prepared(method, [stored.path], stored)
     if kind == "identified":
         if method.model in ("", AUTO_MODEL):
@@ -268,7 +313,7 @@ def identity_generator(prepared, resolved, plant, file):
 
 
 def dnn_generator(prepared, resolved, plant, file):
-    opts = prepared.method.generator_options       # band [Hz] (DnnGenerator)
+    opts = {k: v for k, v in prepared.method.generator_options.items() if k != "family"}   # band [Hz] (DnnGenerator)
     try:
         if resolved.axes.multi:
             return PerAxisGenerator(resolved.axes, [DnnGenerator(m, **opts) for m in prepared.models])

@@ -22,10 +22,11 @@ def _stack_lookahead(base: np.ndarray, n: int) -> np.ndarray:
     return base[idx].reshape(n, 3 * (LOOKAHEAD + 1))
 
 
-def features(x: np.ndarray, sample_time: float) -> np.ndarray:
-    """(N, 27): x, x', x'' at k..k+8 (units um, um/s, um/s^2), last samples held at the end."""
+def features(x: np.ndarray, sample_time: float, cutoff: float = DERIVATIVE_CUTOFF) -> np.ndarray:
+    """(N, 27): x, x', x'' at k..k+8 (units um, um/s, um/s^2), last samples held at the end; the
+    derivatives of x low-passed at `cutoff` [Hz]."""
     x = np.asarray(x, float)
-    xf = zero_phase_lowpass(x, DERIVATIVE_CUTOFF, sample_time)
+    xf = zero_phase_lowpass(x, cutoff, sample_time)
     d1 = np.gradient(xf, sample_time)
     d2 = np.gradient(d1, sample_time)
     return _stack_lookahead(np.column_stack([x, d1, d2]), len(x))

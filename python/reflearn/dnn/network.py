@@ -17,6 +17,31 @@ FILE = "network.npz"
 N_FEATURES = 3 * (LOOKAHEAD + 1)
 
 
+FOLD_EPS = 1e-6     # fold_linear's carrier scale: tanh(u) = u to 3e-11 relative where the linear part is below 10
+
+
+def fold_linear(layers: list, w: np.ndarray, c: float, eps: float = FOLD_EPS) -> list:
+    """`layers` (an MLP, tanh between layers) with w . h0 + c added to its output, as an MLP of the same form:
+    one more unit per hidden layer carries eps (w . h0 + c) through the tanh layers, where tanh is the
+    identity to within (eps z)^2 / 3 (z the normalised linear output, a few units: below 1e-10 of it), and
+    the last layer takes it back with weight 1 / eps. The ONNX graph and the C generator FMU run it as any
+    other network."""
+    if len(layers) == 1:
+        W, b = layers[0]
+        return [(W + w[None, :], b + c)]
+    out = []
+    for i, (W, b) in enumerate(layers):
+        if i == 0:
+            out.append((np.vstack([W, eps * w[None, :]]), np.r_[b, eps * c]))
+        elif i < len(layers) - 1:
+            Wn = np.zeros((W.shape[0] + 1, W.shape[1] + 1))
+            Wn[:-1, :-1], Wn[-1, -1] = W, 1.0
+            out.append((Wn, np.r_[b, 0.0]))
+        else:
+            out.append((np.hstack([W, [[1.0 / eps]]]), b.copy()))
+    return out
+
+
 class ModelError(RuntimeError):
     """A model folder or file that cannot be used: the message names it and says why."""
 

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..results import save_figure, write_json, write_npz
 from .data import SCAN_TRAINING, collect, collect_axes, data_hash
+from .family import Family
 from .features import DERIVATIVE_CUTOFF, FEATURE_UNITS, LOOKAHEAD, feature_names
 from .generator import FORMAT
 from .network import ModelError
@@ -56,12 +57,15 @@ def plant_identity(path: Path) -> dict:
     return ident
 
 
-def model_key(dnn, plant, kind: str = "inverse") -> dict:
+def model_key(dnn, plant, kind: str = "inverse", family: Family | None = None) -> dict:
     """What a model is trained for: the plant's identity and parameters, its sample time and the
     [dnn] keys that differ from their defaults (dnn: a scenario.DnnSpec; a key added later with a
-    default leaves the keys of models trained before it as they were)."""
+    default leaves the keys of models trained before it as they were), and the tasks family as resolved
+    (its band drawn from the identified loop: dnn.family)."""
     key = {"kind": kind, **plant_identity(plant.path), "plant_parameters": plant.parameters,
            "sample_time": plant.step, "dnn": dnn.changed_dict()}
+    if family is not None:
+        key["training_family"] = family.as_key()
     if kind == "inverse":      # keep the keys of models trained before Forward-DNN existed
         del key["kind"]
     return key
@@ -94,19 +98,21 @@ def default_model_dir(key: dict) -> Path:
     return Path("models") / f"{'dnn' if 'kind' not in key else 'fwd'}-{key_digest(key)}"
 
 
-def ensure_model(resolved, method, plant, force=False, log=None, kind: str = "inverse") -> StoredModel:
+def ensure_model(resolved, method, plant, force=False, log=None, kind: str = "inverse",
+                 family: Family | None = None) -> StoredModel:
     """The scenario's model folder for `plant`, trained first when absent; a stale one is refused
     (or, with the method's reuse_model, used and its mismatch reported). resolved and method: the
     scenario.Scenario and its scenario.MethodSpec (the run layer's objects, read by attribute).
 
     kind = "inverse": the closed loop's inverse (x -> x_r, the Offline-DNN); kind = "forward":
     the open-loop stage's inverse (x -> u, the Forward-DNN of [27]): `plant` must then be the
-    stage with the servo off (`dnn.open_loop_parameters`), which the caller builds."""
+    stage with the servo off (`dnn.open_loop_parameters`), which the caller builds. `family`: the resolved
+    tasks family of [dnn] family = "tasks" (None: the paper's NURBS)."""
     log = log or _log
-    key = json.loads(json.dumps(model_key(resolved.dnn, plant, kind)))     # as it reads back from JSON
+    key = json.loads(json.dumps(model_key(resolved.dnn, plant, kind, family)))     # as it reads back from JSON
     model_dir = Path(method.model) if method.model else default_model_dir(key)
     found = None if force else stored_model(model_dir, key, method.reuse_model, log)
-    return found or StoredModel(train_model(resolved.dnn, plant, model_dir, key, log, KINDS[kind]))
+    return found or StoredModel(train_model(resolved.dnn, plant, model_dir, key, log, KINDS[kind], family))
 
 
 def _log(message: str) -> None:
@@ -163,25 +169,33 @@ def ensure_axis_models(resolved, method, plant, axes, force=False, log=None) -> 
     return StoredModel(folder, sorted({k for m in models for k in m.mismatch})), models
 
 
-def train_model(cfg, plant, model_dir: Path, key: dict, log, drive: str = "x_r") -> Path:
+def train_model(cfg, plant, model_dir: Path, key: dict, log, drive: str = "x_r", family: Family | None = None) -> Path:
     """Collect data on `plant`, train, and write the model folder; returns it (cfg: the [dnn] section,
-    a scenario.DnnSpec)."""
+    a scenario.DnnSpec; family: the tasks family's runs instead of NURBS, with the linear part fitted first)."""
     t0 = time.perf_counter()
-    log(f"reflearn: training the DNN into {model_dir} ({len(cfg.train_seeds)} runs of {cfg.train_duration} s)")
-    data = collect(plant, list(cfg.train_seeds), cfg.train_duration, log, drive=drive)
-    return fit_and_save(cfg, data, plant.step, model_dir, key, log, drive, time.perf_counter() - t0)
+    what = "NURBS" if family is None else f"task waves up to {family.band:.0f} Hz over {family.stroke[0]:g}-" \
+                                          f"{family.stroke[1]:g} um"
+    log(f"reflearn: training the DNN into {model_dir} ({len(cfg.train_seeds)} runs of {cfg.train_duration} s "
+        f"on {what})")
+    data = collect(plant, list(cfg.train_seeds), cfg.train_duration, log, drive=drive, family=family)
+    return fit_and_save(cfg, data, plant.step, model_dir, key, log, drive, time.perf_counter() - t0,
+                        family=family)
 
 
 def fit_and_save(cfg, data: dict, sample_time: float, model_dir: Path, key: dict, log, drive: str = "x_r",
-                 collect_seconds: float = 0.0, extra: dict | None = None) -> Path:
+                 collect_seconds: float = 0.0, extra: dict | None = None, family: Family | None = None) -> Path:
     """Train on collected data ({"x": [...], "x_r": [...]}, from the plant or from recordings)
-    and write the model folder; `extra` goes into model.json. Returns the folder."""
+    and write the model folder; `extra` goes into model.json; `family`: data of the tasks family, trained
+    as it asks (the residual's linear part fitted first, its own derivative cut-off: dnn.family).
+    Returns the folder."""
+    cutoff = DERIVATIVE_CUTOFF if family is None else family.derivative_cutoff
     from .train import loss_figure, train       # deferred: imports torch
     t1 = time.perf_counter()
     t0 = t1 - collect_seconds
     _, network, history = train(data, sample_time, tuple(cfg.hidden), cfg.epochs, cfg.batch_size,
                                 cfg.learning_rate, cfg.patience, cfg.seed,
-                                schedule=cfg.schedule, log=log)
+                                schedule=cfg.schedule, log=log, linear=family is not None,
+                                derivative_cutoff=cutoff)
     t2 = time.perf_counter()
     model_dir.mkdir(parents=True, exist_ok=True)
     network.save(model_dir)
@@ -192,7 +206,7 @@ def fit_and_save(cfg, data: dict, sample_time: float, model_dir: Path, key: dict
     save_figure(loss_figure(history), model_dir / "training_loss.png")
     meta = {"format": FORMAT, "key": key, "sample_time": sample_time, "features": feature_names(),
             "feature_units": FEATURE_UNITS, "output": drive, "output_unit": "um" if drive == "x_r" else "V",
-            "derivative_cutoff_hz": DERIVATIVE_CUTOFF, "lookahead": LOOKAHEAD, "training_data_sha256": data_hash(data),
+            "derivative_cutoff_hz": cutoff, "lookahead": LOOKAHEAD, "training_data_sha256": data_hash(data),
             "train_seeds": list(cfg.train_seeds), "hidden": list(cfg.hidden), "epochs_run": len(history["train"]),
             "best_val_loss": history["best_val"], "device": history["device"],
             "seconds": {"collect": t1 - t0, "train": t2 - t1}, **(extra or {})}

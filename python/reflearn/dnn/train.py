@@ -12,8 +12,8 @@ import contextlib
 
 import numpy as np
 
-from .features import features
-from .network import Network
+from .features import DERIVATIVE_CUTOFF, features
+from .network import Network, fold_linear
 
 
 def loss_figure(history: dict):
@@ -68,17 +68,38 @@ def _one_thread(torch):
         torch.set_num_threads(threads)
 
 
+RIDGE = 1e-3        # the linear part's ridge, per sample, on the normalised features
+
+
+def _ridge(X: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """[w, c]: the ridge-regularised least-squares fit y ~ X w + c. The 27 features are nearly collinear
+    (x, x', x'' at 9 neighbouring samples): plain least squares puts huge opposite weights on them, which
+    the small differences between the measured features it was fitted on and a desired trajectory's
+    (dnn.features) then amplify (a 100 Hz sine's first trial 19 um, against 0.2 um for the linear inverse)."""
+    Xc, yc = X - X.mean(0), y - y.mean()
+    w = np.linalg.solve(Xc.T @ Xc + RIDGE * len(X) * np.eye(X.shape[1]), Xc.T @ yc)
+    return np.r_[w, y.mean() - X.mean(0) @ w]
+
+
 def train(data: dict, sample_time: float, hidden=(64, 64, 64), epochs=300, batch_size=1024, learning_rate=1e-3,
-          patience=30, seed=0, stride=2, schedule="one_cycle", log=print):
+          patience=30, seed=0, stride=2, schedule="one_cycle", log=print, linear: bool = False,
+          derivative_cutoff: float = DERIVATIVE_CUTOFF):
     """Fit the MLP to data from dnn.data.collect; returns (torch net, Network, history).
 
     schedule "one_cycle": `epochs` is the length of the schedule, `learning_rate` its peak;
     "constant": Adam at `learning_rate` for at most `epochs`. Both stop after `patience` epochs
-    without a better validation loss."""
+    without a better validation loss. derivative_cutoff: where the measured x is smoothed for its
+    derivatives (dnn.features).
+
+    linear: first fit the residual's linear part (least squares on the normalised features), then the MLP
+    to what is left (rescaled to unit variance), and fold the linear part into the network
+    (network.fold_linear), whose form stays the same. Over a wide band most of the residual is the loop's
+    linear inverse: an MLP alone leaves about 6 % of it (a 300 Hz family's first trials 2-4x the identified
+    linear inverse's on sines), which the least-squares part takes exactly."""
     import torch       # deferred: torch is needed only while training (inference is onnxruntime)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    X = np.concatenate([features(x, sample_time)[::stride] for x in data["x"]])
+    X = np.concatenate([features(x, sample_time, derivative_cutoff)[::stride] for x in data["x"]])
     y = np.concatenate([(r - x)[::stride] for x, r in zip(data["x"], data["x_r"])])
     mean, std = X.mean(0), X.std(0) + 1e-12
     y_scale = float(np.std(y) + 1e-12)
@@ -86,8 +107,16 @@ def train(data: dict, sample_time: float, hidden=(64, 64, 64), epochs=300, batch
     n_val = max(1, len(X) // 5)
     val, tr = order[:n_val], order[n_val:]
     device = "cuda" if torch.cuda.is_available() else "cpu"
-    Xt = torch.tensor((X - mean) / std, dtype=torch.float32, device=device)
-    yt = torch.tensor(y / y_scale, dtype=torch.float32, device=device)[:, None]
+    Xn, yn = (X - mean) / std, y / y_scale
+    lin, rem_scale = None, 1.0
+    if linear:
+        lin = _ridge(Xn[tr], yn[tr])
+        yn = yn - (Xn @ lin[:-1] + lin[-1])
+        rem_scale = float(np.std(yn[tr]) + 1e-12)
+        yn = yn / rem_scale
+        log(f"  linear part: {100 * rem_scale:.1f} % of the residual's RMS left for the MLP")
+    Xt = torch.tensor(Xn, dtype=torch.float32, device=device)
+    yt = torch.tensor(yn, dtype=torch.float32, device=device)[:, None]
     net = _mlp(torch, X.shape[1], hidden).to(device)
     opt = torch.optim.Adam(net.parameters(), lr=learning_rate)
     steps = -(-len(tr) // batch_size)
@@ -116,5 +145,8 @@ def train(data: dict, sample_time: float, hidden=(64, 64, 64), epochs=300, batch
     layers = [(m.weight.detach().cpu().numpy().astype(np.float64), m.bias.detach().cpu().numpy().astype(np.float64))
               for m in net if isinstance(m, torch.nn.Linear)]
     history["device"] = device
-    history["best_val"] = best
+    history["best_val"] = best * rem_scale ** 2          # in the residual's units either way
+    if lin is not None:
+        W, b = layers[-1]
+        layers = fold_linear(layers[:-1] + [(W * rem_scale, b * rem_scale)], lin[:-1], float(lin[-1]))
     return net.cpu(), Network(sample_time, mean, std, y_scale, layers), history

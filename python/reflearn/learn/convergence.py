@@ -117,20 +117,24 @@ def robust_cutoff(model: FirModel, l_response, leak=None, margin: float = AUTO_M
     return chosen
 
 
-def error_band(e: np.ndarray, sample_time: float, model: FirModel | None = None, above_floor: float = 10.0) -> float:
+def error_band(e: np.ndarray, sample_time: float, model: FirModel | None = None, above_floor: float = 10.0,
+               below: float = 0.0) -> float:
     """The band [Hz] of a measured error e (N,) that learning has to reach: the highest frequency where its
     Welch spectrum (1024-sample segments) rises `above_floor` times over what sensor noise puts there, 0 for
     an error at that level. The noise: white at the median of the spectrum over the top fifth of the band
     (nothing a stage tracks is there), and, with the loop's `model` G (x_r -> x), shaped by the loop's
     sensitivity |1 - G|^2: the servo feeds the noise back, and a lightly damped peak turns it into motion
     that differs every trial, which a learner of the repeated error only doubles. What the first trial's
-    error holds beyond x_d's own band (a stage's hysteresis puts harmonics there) counts."""
+    error holds beyond x_d's own band (a stage's hysteresis puts harmonics there) counts; with `below` > 0
+    [Hz], only below that: what lies above a learner's robust Q it cannot learn, and must not pull its Q up
+    (on the Ki = 3000 stage a 1.8 kHz oscillation, 60-80 nm and thousands of times what noise puts there,
+    set the band at 1855 Hz and Q at the robust 1426 Hz, where learning pumped it from 60 to 84 nm)."""
     from scipy import signal      # deferred: scipy.signal takes longer to import than numpy itself
     f, p = signal.welch(np.asarray(e, float), 1.0 / sample_time, nperseg=min(1024, len(e)))
     top = f >= 0.8 * f[-1]
     shape = np.ones_like(f) if model is None else np.abs(1 - model.response(f)) ** 2
     floor = np.median(p[top] / shape[top]) * shape
-    above = f[(p > above_floor * floor) & (f > 0)]
+    above = f[(p > above_floor * floor) & (f > 0) & ((f < below) if below > 0 else True)]
     return float(above.max()) if len(above) else 0.0
 
 

@@ -71,8 +71,9 @@ class CorrectionLearner:
         robust = self.q_cutoff           # an "auto" Q is chosen from the model here, if not asked for before
         if self.q_choice is None or "error_band_hz" in self.q_choice or np.ndim(e) != 1:
             return
-        band = convergence.error_band(e, self.sample_time, self.model if self.target == "x_r" else None)
         robust = robust or 0.45 / self.sample_time
+        band = convergence.error_band(e, self.sample_time, self.model if self.target == "x_r" else None,
+                                      below=robust)
         self.q_choice["error_band_hz"] = band
         self._q_cutoff = self.q_choice["q_cutoff_hz"] = min(robust, max(2 * band, MIN_AUTO_Q))
 

@@ -477,6 +477,10 @@ def excite(scenario_path, out, overrides=()) -> int:
     out = Path(out)
     if (out / "excite.json").exists():
         raise TrialError(f"{out}: already holds excitation tables (excite.json): use another --out")
+    if cfg.family != "nurbs":
+        raise TrialError(f"{scenario_path}: dnn.family = {cfg.family!r} trains on a simulated plant only (its band "
+                         "is drawn from the identified loop); a real stage's excitation tables are the NURBS of "
+                         "dnn.family = 'nurbs'")
     what = "2-D NURBS" if axes.multi else "NURBS"
     entries, arrays = [], {}
     for seed in cfg.train_seeds:

@@ -31,6 +31,9 @@ def train_from_recordings(resolved: Scenario, root, force=False, log=None) -> li
                          "recordings")
     if not methods:
         raise ModelError("the scenario has no method with generator = 'dnn'")
+    if resolved.dnn.family != "nurbs":
+        raise ModelError(f"dnn.family = {resolved.dnn.family!r} trains on a simulated plant only; recordings of "
+                         "`reflearn trial excite` are the NURBS of dnn.family = 'nurbs'")
     t0 = time.perf_counter()
     data, used = excitation_data(resolved, root, log)
     seconds = time.perf_counter() - t0
