@@ -10,7 +10,8 @@ import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "python" / "reflearn"
 # README.md's table of the package, from the bottom layer up
-LAYERS = [{"roles", "axes", "per_axis", "results", "metrics", "trajectories", "scans", "waves", "signals", "profile"},
+LAYERS = [{"roles", "axes", "per_axis", "results", "outputs", "metrics", "trajectories", "scans", "waves", "signals",
+           "profile"},
           {"fmi"}, {"ident"}, {"learn"}, {"dnn"},
           {"registry", "scenario", "checkpoint", "wiring", "loop", "master", "report"},
           {"export", "tools", "trial", "api", "cli"}]

@@ -173,25 +173,25 @@ def test_the_key_table_in_scenarios_readme_is_the_schema():
 
 # sha256 of each bundled scenario as resolved (its to_dict, scenario.json's table, with this checkout's path as "<repo>" where
 # a resolved path holds it; the typing left them as the dicts had them, issue 20's [dnn] defaults changed
-# them once more; a single-axis scenario's table has no trajectory.scan, so issue 18's scans left them): run folders,
+# them once more, issue 27's [dnn] family, band, stroke and speed once more, the identities below not; a single-axis scenario's table has no trajectory.scan, so issue 18's scans left them): run folders,
 # checkpoints, sweeps and cached models compare these digests, so the objects must serialise exactly as the
 # dicts did
 BUNDLED_DIGESTS = {
-    "baseline_pid.toml": "4cfc5997855e51ad7bda03c9b68afabd8fcb4ac6c7acf23ede3ba6f287772e43",
-    "baselines_table3.toml": "b585eeefadab559c02fbe2c78665d38bc29b6f67b5758ea510247ff98eee3854",
-    "baselines_table4.toml": "1fa54aa2932b89356032a85078d2690d34251f9f486bf1af218286bcaceae43e",
-    "hybrid.toml": "8d540334c747ef6e7ae2f886f9aafe86fdde6e9eba096d28e575d93413de0975",
-    "hybrid_vs_ilc_table4.toml": "7f65737f5bc8e80ee31a6ad6e1730f78be45388796ad866c7a30143fa549ff29",
-    "identify.toml": "26f35e5619ec2d65a077e6bf4183fee719369b6f8003e4c86dafdd6f2e2b4042",
-    "offline_table3.toml": "436d7e6cec93301ce46c967050913554bc1f1ef1c778a55df1e7b6b0bb2348bc",
-    "online.toml": "d7d8abb21333daa9daed8e2c76e8b43d4535f89ff6033fed3bfe52ce126e85a6",
-    "raster_xy.toml": "b7a4c18ba4b4c25bf545da5f65369442d86ca48eb48dad2e7757d1d8021e9398",
-    "raster_xy_strong_coupling.toml": "8c43b66622dcf716661555b40ce806585a738fbb9a989ece5faffb882090819b",
-    "robustness_sweep.toml": "40616f64e7b97136fea8ef5904474cbfcf99f5fdf1de895b99140d960a58de4a",
-    "sine_100hz.toml": "ef08030b3853ce64f3c2f51fc6ec54f7b6100a7b658f67b9ec1202b2fb16d803",
-    "trial_hybrid.toml": "1556091796837a9f218ad452d217cf727a6b739ea65ced27ad345d2c7ddc4621",
-    "trial_raster_xy.toml": "7369c6394152329cd382380cdb3fd7a1938976d963826cdbcf4688208ff48157",
-    "vendor_swap.toml": "5c15ef009f05b8d5bc39ddaeadc131ddb4cd0f4919ef081c2094aecca5c30366",
+    "baseline_pid.toml": "329efb248d9f626c5fa87618d596c70e1b9fa58997347159bc5be397bc8394d2",
+    "baselines_table3.toml": "0b733aab0ebf51343a274cc90a81f60a7e2051f6ef1b438cf82398f8550178ef",
+    "baselines_table4.toml": "7a99c5af47f358781aca6c12e9af804e28e74183b0a2a3d0b5bd0a444ee4fe3d",
+    "hybrid.toml": "e91f1a47963ec88e985d989b57291579fd9705ce67b80fadf770cdb0e9614196",
+    "hybrid_vs_ilc_table4.toml": "466dc76912b19cc20453b4dfd30692fc6c6ebfd9a4420259e6484479976af077",
+    "identify.toml": "b16e61d46205db54f5c4d4b200298e6167a395cdfe11acab5e809ab9b6f0143b",
+    "offline_table3.toml": "b4534a3a73226cee609fc058eb342d6ad4ea96f60bf3bacf5f8ede0047fcd75b",
+    "online.toml": "579995260caa534abef77ca9873e30c1e3e9c47591684c34a8dea86bd050d170",
+    "raster_xy.toml": "e31ab6192144614279699eb52bdc6fbd9c276541e7ff52fc7f0db1fd74fc2028",
+    "raster_xy_strong_coupling.toml": "98a5ae1277562092f6e1a22f3629e2cea6f869fbf856b7cd5cfb870a3487a877",
+    "robustness_sweep.toml": "9952986e83cb0dc94df84729567072ae4c7f87edf0d02247836461a3da6acaad",
+    "sine_100hz.toml": "2ff7c9cda67baa996adaf80a5742afe560d725ba41e5b4655bb4304c2a4f2183",
+    "trial_hybrid.toml": "113f0dc41b0d2f3667390bf4356803f0d40a1b8edd0603aa93ca0326f4142f28",
+    "trial_raster_xy.toml": "0801eaf10136f27e07101c9ac90f336289cab6d45f0d9e23352460dd76be7f2c",
+    "vendor_swap.toml": "dd57733d49509c8092889d8fbe5bd816b7b49f0023a2e29ebfd39ed1fe00a362",
 }
 
 

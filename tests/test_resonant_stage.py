@@ -185,3 +185,24 @@ def test_the_norm_optimal_ilc_with_its_automatic_q_is_predicted_to_converge_and_
     rbfnn = [it["e_rms"] for it in m["methods"]["RBFNN"]["iterations"]]
     assert np.mean(e[-5:]) < 1.1 * np.mean(rbfnn[-5:])
     assert f"{name}: predicted to converge" in (out / "report.md").read_text()
+
+
+def test_an_automatic_q_backs_off_where_a_large_stroke_pumps_the_ring(fmus, tmp_path, monkeypatch):
+    """A 0-60 um, 150 Hz sine on the stiffer stage: with Q at the robust 1426 Hz the error above Q grew from
+    54 nm to 0.5, 2.4 and 3.8 um over trials 1-4 and the guard stopped the ILC at 5.6 um (the loop at this
+    stroke is not the small-signal one identified). Q now halves where that happens (to 713 Hz after trial
+    2), and the ILC learns: 6384, 931, 353, 120 nm ... (the RBFNN: 151 nm at trial 10)."""
+    from reflearn.master import run_scenario
+    monkeypatch.chdir(tmp_path)
+    raw = {"run": {"name": "ring", "iterations": 5, "out": str(tmp_path / "run"), "signals": "npz"},
+           "plant": {"fmu": "bundled:PiezoStage", "parameters": {"Ki": 3000.0}},
+           "trajectory": {"kind": "sine", "wave": {"frequency": 150.0, "amplitude": 30.0, "periods": 20}},
+           "method": [{"name": "NO-ILC", "learner": "ilc_norm_optimal"}]}
+    out = run_scenario(scenario.parse(raw), quiet=True)
+    entry = json.loads((out / "metrics.json").read_text())["methods"]["NO-ILC"]
+    e = [it["e_rms"] for it in entry["iterations"]]
+    assert entry["status"] == "done" and len(e) == 5, (entry["status"], e)
+    assert e[3] < 0.05 * e[0] and e[3] < 0.3, e
+    backoffs = entry["convergence"]["q_backoffs"]
+    assert backoffs and all(b[1] == b[0] / 2 for b in backoffs) and backoffs[0][0] > 1000, backoffs
+    assert entry["convergence"]["q_cutoff_hz"] == backoffs[-1][1]

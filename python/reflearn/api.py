@@ -105,7 +105,7 @@ class RunResult:
 
 
 def run(scenario, *, out=None, resume: bool = False, quiet: bool = True, overrides: dict | None = None,
-        sets: list[str] = (), **keys) -> RunResult:
+        sets: list[str] = (), force: bool = False, **keys) -> RunResult:
     """Run a scenario, as `reflearn run` does, and return its result.
 
     Parameters
@@ -122,6 +122,9 @@ def run(scenario, *, out=None, resume: bool = False, quiet: bool = True, overrid
         Scenario keys by their dotted names, e.g. ``{"run.iterations": 3}``.
     sets : list of str
         Overrides as the command line's ``--set`` takes them: ``"run.iterations=3"`` (a TOML value).
+    force : bool
+        Write into an ``out`` that holds another run or other files (never a trial folder, a link or a
+        device), as ``--force``.
     **keys
         Scenario keys with ``__`` for the dot, e.g. ``run__iterations=3``.
 
@@ -133,6 +136,8 @@ def run(scenario, *, out=None, resume: bool = False, quiet: bool = True, overrid
     ------
     reflearn.scenario.ScenarioError
         A bad scenario or value; the message names the file and the key.
+    reflearn.outputs.OutputRefused
+        ``out`` holds another run, a trial or other files (without ``force``), or is a link or a device.
     """
     from . import scenario as scenarios
     from .master import run_scenario
@@ -141,7 +146,7 @@ def run(scenario, *, out=None, resume: bool = False, quiet: bool = True, overrid
     if out is not None:
         assignments.append(f"run.out={_toml(out)}")
     resolved = scenarios.load(scenario, assignments)
-    root = run_scenario(resolved, file=str(scenario), quiet=quiet, resume=resume)
+    root = run_scenario(resolved, file=str(scenario), quiet=quiet, resume=resume, force=force)
     return RunResult(Path(root), RunFolder(root).read_metrics(), resolved)
 
 

@@ -80,7 +80,7 @@ def _cmd_run(args):
     from . import api        # the command is the Python API's reflearn.run, printed
     from .report import markdown_table
     result = api.run(args.scenario, out=args.resume or args.out or None, resume=bool(args.resume),
-                     quiet=args.quiet, sets=args.set)
+                     quiet=args.quiet, sets=args.set, force=args.force)
     metrics = result.metrics
     print(markdown_table(metrics))
     print(f"report: {result.folder / 'report.md'}")
@@ -212,6 +212,9 @@ def _cmd_bench(args):
 def _cmd_export(args):
     from .export.reference import ExportError, export_reference, load_reference
     from .export.system import export_system
+    from .outputs import check_output_file
+    if args.out:
+        check_output_file(args.out, args.force)
     try:
         if args.learner:
             if args.generator or args.reference:
@@ -300,6 +303,8 @@ def _run_commands(sub) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--resume", metavar="DIR", help="continue an interrupted run in DIR from its last finished iteration")
+    p.add_argument("--force", action="store_true", help="write into an --out that holds another run or other files "
+                                                        "(never a trial folder, a link or a device)")
     p.set_defaults(func=_cmd_run)
     p = sub.add_parser("train", help="collect training data, train and export the scenario's DNN")
     p.add_argument("scenario", help=SCENARIO_HELP)
@@ -308,6 +313,33 @@ def _run_commands(sub) -> None:
     p.add_argument("--from-recordings", metavar="DIR", help="train from the recordings of `reflearn trial excite`'s "
                                                             "tables in DIR (DIR/recordings/) instead of a plant FMU")
     p.set_defaults(func=_cmd_train)
+
+
+EXPORT_HELP = "a run's learned reference as CSV, .mat or player FMU, or the replay system as SSP / OSP"
+
+
+def _export_arguments(p) -> None:
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a finished run folder (results/NAME), or a model folder "
+                                                      "(models/dnn-...) with --generator")
+    what = p.add_mutually_exclusive_group()
+    what.add_argument("--generator", choices=("fmu",), help="the trained DNN generator as a self-contained C FMU")
+    what.add_argument("--reference", choices=("csv", "mat", "fmu"), help="the reference x_r (and u_ff) with its time base")
+    what.add_argument("--system", choices=("ssp", "osp"), help="reference player + the run's plant, connected; "
+                                                               "with --learner: learner FMU + plant in a loop")
+    p.add_argument("--learner", nargs="?", const="fmu", choices=("fmu",),
+                   help="the run's learning method as the C learner FMU (x_d, the iteration-1 reference and the "
+                        "settings inside); with --system ssp|osp: that FMU and the plant FMU in a loop")
+    p.add_argument("--repetitions", type=int, help="--learner: repetitions in the DefaultExperiment "
+                                                   "(default: the run's iterations of the method)")
+    p.add_argument("--iteration", type=int, help="default: the kept iteration (metrics.json final_iteration)")
+    p.add_argument("--method", help="default: the method with the lowest kept e_rms")
+    p.add_argument("--axis", help="a scan's axis (x or y): --reference and --learner export one axis at a time")
+    p.add_argument("--fmi-version", type=int, default=2, choices=(2, 3), help="of an exported FMU")
+    p.add_argument("--out", help="output file (default RUN_DIR/export/METHOD_iter_NNN.EXT); a new file, or one "
+                                 "to replace with --force (never a device, a link or the run's own records)")
+    p.add_argument("--force", action="store_true", help="replace an --out file that exists")
+    p.add_argument("--json", action="store_true", help="what was written, as JSON on stdout")
+    p.set_defaults(func=_cmd_export)
 
 
 def _tool_commands(sub) -> None:
@@ -342,27 +374,7 @@ def _tool_commands(sub) -> None:
                    help="samples per repetition of the learner FMU's doStep timing")
     p.add_argument("--json", action="store_true", help="the results as JSON on stdout")
     p.set_defaults(func=_cmd_bench)
-    p = sub.add_parser("export", help="a run's learned reference as CSV, .mat or player FMU, or the replay "
-                                      "system as SSP / OSP")
-    p.add_argument("run_dir", metavar="RUN_DIR", help="a finished run folder (results/NAME), or a model folder "
-                                                      "(models/dnn-...) with --generator")
-    what = p.add_mutually_exclusive_group()
-    what.add_argument("--generator", choices=("fmu",), help="the trained DNN generator as a self-contained C FMU")
-    what.add_argument("--reference", choices=("csv", "mat", "fmu"), help="the reference x_r (and u_ff) with its time base")
-    what.add_argument("--system", choices=("ssp", "osp"), help="reference player + the run's plant, connected; "
-                                                               "with --learner: learner FMU + plant in a loop")
-    p.add_argument("--learner", nargs="?", const="fmu", choices=("fmu",),
-                   help="the run's learning method as the C learner FMU (x_d, the iteration-1 reference and the "
-                        "settings inside); with --system ssp|osp: that FMU and the plant FMU in a loop")
-    p.add_argument("--repetitions", type=int, help="--learner: repetitions in the DefaultExperiment "
-                                                   "(default: the run's iterations of the method)")
-    p.add_argument("--iteration", type=int, help="default: the kept iteration (metrics.json final_iteration)")
-    p.add_argument("--method", help="default: the method with the lowest kept e_rms")
-    p.add_argument("--axis", help="a scan's axis (x or y): --reference and --learner export one axis at a time")
-    p.add_argument("--fmi-version", type=int, default=2, choices=(2, 3), help="of an exported FMU")
-    p.add_argument("--out", help="output file (default RUN_DIR/export/METHOD_iter_NNN.EXT)")
-    p.add_argument("--json", action="store_true", help="what was written, as JSON on stdout")
-    p.set_defaults(func=_cmd_export)
+    _export_arguments(sub.add_parser("export", help=EXPORT_HELP))
     p = sub.add_parser("sweep", help="run a scenario over a grid or a seeded sample of overrides, on Dask")
     _sweep_arguments(p)
     p.set_defaults(func=_cmd_sweep)
@@ -427,12 +439,13 @@ def _expected_errors() -> tuple:
     from .fmi.archive import UnsafeArchive
     from .fmi.build import BuildError
     from .fmi.component import FmuError
+    from .outputs import OutputRefused
     from .results import FolderBusy
     from .scenario import ScenarioError
     from .trial.recording import RecordingError
     from .trial.state import TrialError
     return (ScenarioError, CheckpointError, FmuError, UnsafeArchive, ModelError, ExportError, BuildError,
-            FolderBusy, RecordingError, TrialError, OSError, MemoryError)
+            FolderBusy, OutputRefused, RecordingError, TrialError, OSError, MemoryError)
 
 
 def _one_line(e: BaseException) -> str:

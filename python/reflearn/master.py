@@ -20,6 +20,7 @@ from .dnn.network import ModelError
 from .fmi.component import FmuError
 from .metrics import band_split, run_metrics
 from .waves import scan_window
+from .outputs import claim_run_folder
 from .results import BackgroundWrites, IterationMetrics, MethodResult, RunFolder, RunMetrics, write_json, write_signals
 from .loop import LearningLoop
 from .roles import IterationRecord, LearningStopped, Plant
@@ -279,12 +280,15 @@ def run_method(method: MethodSpec, resolved: Scenario, folder: RunFolder, metric
     return run.entry
 
 
-def run_scenario(resolved: Scenario, file="<scenario>", quiet=False, resume=False) -> Path:
+def run_scenario(resolved: Scenario, file="<scenario>", quiet=False, resume=False, force=False) -> Path:
     """Run every method of a resolved scenario; returns the run folder.
 
     resume: continue the run in resolved.run.out from its last finished iteration,
     after checking that neither the scenario nor an FMU changed and that every checkpoint
-    matches its digests (before anything is written). The folder is locked while the run goes on."""
+    matches its digests (before anything is written). The folder is locked while the run goes on.
+    The folder must be new, empty or this run's (outputs.claim_run_folder; force: another run's, or a
+    folder of other files)."""
+    claim_run_folder(resolved.run.out, resolved.run.name, force)
     folder = RunFolder(resolved.run.out, resolved.run.signals)
     with folder.lock():
         base_plant = make_plant(resolved.plant, file=file, axes=resolved.axes)

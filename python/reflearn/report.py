@@ -214,6 +214,8 @@ def write_report(root: str | Path) -> Path:
             q = c.get("q_cutoff_hz")
             q_text = "" if q is None else ", no Q" if not q else \
                 f", Q at {q:.0f} Hz{' chosen from the identified loop' if c.get('q_chosen') == 'auto' else ''}"
+            if c.get("q_backoffs"):
+                q_text += f", lowered from {c['q_backoffs'][0][0]:.0f} Hz where the error above it grew"
             text.append(f"- {name}: predicted to {c['predicted'][:-1]} (max |Q(1 - L G)| {c['max_factor']:.3g} at "
                         f"{c['at_hz']:.0f} Hz, margin {c['margin']:.3g}{q_text})")
     if len(methods) and any(len(metrics.methods[n].iterations) > 1 for n in methods):

@@ -81,6 +81,18 @@ def _ridge(X: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.r_[w, y.mean() - X.mean(0) @ w]
 
 
+def _linear_part(Xn: np.ndarray, yn: np.ndarray, tr: np.ndarray, log) -> tuple[np.ndarray, float]:
+    """([w, c], the RMS of what it leaves) of the normalised residual yn on the training rows `tr`: train()
+    then fits the MLP to what is left (rescaled to unit variance) and folds the linear part into the network
+    (network.fold_linear), whose form stays the same. Over a wide band most of the residual is the loop's
+    linear inverse: an MLP alone leaves about 6 % of it (a 300 Hz family's first trials 2-4x the identified
+    linear inverse's on sines), which the least-squares part takes exactly."""
+    lin = _ridge(Xn[tr], yn[tr])
+    rem_scale = float(np.std(yn[tr] - (Xn[tr] @ lin[:-1] + lin[-1])) + 1e-12)
+    log(f"  linear part: {100 * rem_scale:.1f} % of the residual's RMS left for the MLP")
+    return lin, rem_scale
+
+
 def train(data: dict, sample_time: float, hidden=(64, 64, 64), epochs=300, batch_size=1024, learning_rate=1e-3,
           patience=30, seed=0, stride=2, schedule="one_cycle", log=print, linear: bool = False,
           derivative_cutoff: float = DERIVATIVE_CUTOFF):
@@ -89,13 +101,7 @@ def train(data: dict, sample_time: float, hidden=(64, 64, 64), epochs=300, batch
     schedule "one_cycle": `epochs` is the length of the schedule, `learning_rate` its peak;
     "constant": Adam at `learning_rate` for at most `epochs`. Both stop after `patience` epochs
     without a better validation loss. derivative_cutoff: where the measured x is smoothed for its
-    derivatives (dnn.features).
-
-    linear: first fit the residual's linear part (least squares on the normalised features), then the MLP
-    to what is left (rescaled to unit variance), and fold the linear part into the network
-    (network.fold_linear), whose form stays the same. Over a wide band most of the residual is the loop's
-    linear inverse: an MLP alone leaves about 6 % of it (a 300 Hz family's first trials 2-4x the identified
-    linear inverse's on sines), which the least-squares part takes exactly."""
+    derivatives (dnn.features). linear: the residual's linear part first (_linear_part)."""
     import torch       # deferred: torch is needed only while training (inference is onnxruntime)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -108,13 +114,9 @@ def train(data: dict, sample_time: float, hidden=(64, 64, 64), epochs=300, batch
     val, tr = order[:n_val], order[n_val:]
     device = "cuda" if torch.cuda.is_available() else "cpu"
     Xn, yn = (X - mean) / std, y / y_scale
-    lin, rem_scale = None, 1.0
-    if linear:
-        lin = _ridge(Xn[tr], yn[tr])
-        yn = yn - (Xn @ lin[:-1] + lin[-1])
-        rem_scale = float(np.std(yn[tr]) + 1e-12)
-        yn = yn / rem_scale
-        log(f"  linear part: {100 * rem_scale:.1f} % of the residual's RMS left for the MLP")
+    lin, rem_scale = _linear_part(Xn, yn, tr, log) if linear else (None, 1.0)
+    if lin is not None:
+        yn = (yn - (Xn @ lin[:-1] + lin[-1])) / rem_scale
     Xt = torch.tensor(Xn, dtype=torch.float32, device=device)
     yt = torch.tensor(yn, dtype=torch.float32, device=device)[:, None]
     net = _mlp(torch, X.shape[1], hidden).to(device)

@@ -24,6 +24,11 @@ from .guard import DivergenceGuard
 
 U_FF_Q_CUTOFF = 1000.0     # [Hz] "auto" on the u_ff channel (CorrectionLearner.q_cutoff says why)
 MIN_AUTO_Q = 20.0          # [Hz] the lowest "auto" Q, for a first trial already at the noise floor
+# An "auto" Q halves when the error above it grew BACKOFF_GROWTH times in one trial and is BACKOFF_SHARE of the
+# trial's error: the loop then is not the identified one there (on the Ki = 3000 stage a 0-60 um, 150 Hz sine
+# pumped the 1.8 kHz ring from 54 nm to 0.5, 2.4, 3.8 um over trials 1-4 with Q at the robust 1426 Hz).
+BACKOFF_GROWTH = 2.0
+BACKOFF_SHARE = 0.05
 
 
 class CorrectionLearner:
@@ -77,6 +82,25 @@ class CorrectionLearner:
         self.q_choice["error_band_hz"] = band
         self._q_cutoff = self.q_choice["q_cutoff_hz"] = min(robust, max(2 * band, MIN_AUTO_Q))
 
+    def _above_q(self, e: np.ndarray) -> float:
+        return float(np.std(e - zero_phase_lowpass(e, self._q_cutoff, self.sample_time)))
+
+    def _back_off_q(self, e: np.ndarray) -> None:
+        """An "auto" Q halved (not below MIN_AUTO_Q), and the correction filtered by it, where the error above Q
+        grew (BACKOFF_GROWTH, BACKOFF_SHARE); each halving is recorded in q_choice["backoffs"]."""
+        if self.q_choice is None or np.ndim(e) != 1 or not self._q_cutoff:
+            return
+        above, last = self._above_q(e), self.q_choice.get("above_q_um")
+        self.q_choice["above_q_um"] = above
+        if last is None or above <= BACKOFF_GROWTH * last or above <= BACKOFF_SHARE * float(np.std(e)) or \
+                self._q_cutoff <= MIN_AUTO_Q:
+            return
+        q = max(self._q_cutoff / 2, MIN_AUTO_Q)
+        self.q_choice.setdefault("backoffs", []).append({"from_hz": self._q_cutoff, "to_hz": q, "above_q_um": above})
+        self._q_cutoff = self.q_choice["q_cutoff_hz"] = q
+        self.q_choice["above_q_um"] = self._above_q(e)          # the next trial is compared at the new Q
+        self.correction = zero_phase_lowpass(self.correction, q, self.sample_time, axis=0)
+
     @property
     def band_hz(self) -> float:
         """The band [Hz] the learner corrects (0: all): Q's; the master splits the error there."""
@@ -105,6 +129,7 @@ class CorrectionLearner:
         self.guard.check(record.iteration, record.metrics["e_rms"])
         e = record.x - record.x_d
         self._fit_q_to_task(e)
+        self._back_off_q(e)
         self.correction = self.bound(zero_phase_lowpass(self.correction + self.step(e), self.q_cutoff,
                                                         self.sample_time, axis=0))
         return self.command()
@@ -121,7 +146,9 @@ class CorrectionLearner:
         f = convergence.frequency_grid(self.sample_time)
         q = convergence.lowpass_response(f, self.q_cutoff, self.sample_time)
         out = convergence.summary(f, convergence.factor(plant or self.model, self.l_response, q, f, leak=self.leak(f)))
-        return {**out, "q_cutoff_hz": self.q_cutoff, "q_chosen": "auto" if self.q_choice else "set"}
+        backoffs = (self.q_choice or {}).get("backoffs", [])
+        return {**out, "q_cutoff_hz": self.q_cutoff, "q_chosen": "auto" if self.q_choice else "set",
+                **({"q_backoffs": [[b["from_hz"], b["to_hz"]] for b in backoffs]} if backoffs else {})}
 
     @classmethod
     def predict(cls, models: dict, options: dict) -> dict:
