@@ -122,6 +122,20 @@ def test_lifted_solver_handles_100k_samples_without_a_dense_matrix(nominal):
     assert np.dot(lifted.apply(v), w) == pytest.approx(np.dot(v, lifted.adjoint(w)), rel=1e-9)
 
 
+def test_the_lifted_solver_takes_a_near_solution_and_refuses_a_far_one(nominal):
+    """CG stopping just short of its rtol (as norm-optimal ILC with s = 0.005 on the Ki = 3000 stage did:
+    2.3e-6 against 1e-6) is a usable update; one far from it raises, naming the residual."""
+    from reflearn.ident.lifted import ACCEPT, LiftedModel
+    out, _ = nominal
+    lifted = LiftedModel(load_model(out / "x_r"), 4000)
+    rhs = lifted.adjoint(np.sin(np.linspace(0, 20 * np.pi, 4000)))
+    u = lifted.solve(rhs, 1e-3, rtol=1e-30, maxiter=300)
+    residual = np.linalg.norm(lifted.adjoint(lifted.apply(u)) + 1e-3 * u - rhs) / np.linalg.norm(rhs)
+    assert residual <= ACCEPT
+    with pytest.raises(RuntimeError, match=r"did not converge in 2 iterations \(relative residual"):
+        lifted.solve(rhs, 1e-3, rtol=1e-12, maxiter=2)
+
+
 def test_linear_inverse_generator_beats_the_pid(nominal, tmp_path):
     out, _ = nominal
     methods = _run([{"name": "PID"}, {"name": "LI", "generator": "linear_inverse", "model": str(out / "x_r")}],

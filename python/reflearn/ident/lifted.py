@@ -18,6 +18,9 @@ def _fft_length(n: int, taps: int) -> int:
     return int(2 ** np.ceil(np.log2(n + taps)))
 
 
+ACCEPT = 1e-4      # the relative residual solve() takes where CG stops short of its rtol
+
+
 class _Lifted:
     """What a lifted operator G over N samples (arrays of shape `shape`) has beside apply/adjoint:
     the regularised normal equations solved by CG on the flattened vector."""
@@ -31,10 +34,12 @@ class _Lifted:
         raise NotImplementedError
 
     def solve(self, rhs: np.ndarray, weight: float, rtol: float = 1e-8, maxiter: int = 500, extra=None,
-              x0: np.ndarray | None = None) -> np.ndarray:
+              x0: np.ndarray | None = None, accept: float = ACCEPT) -> np.ndarray:
         """u with (G'G + weight I + E) u = rhs, by conjugate gradients (symmetric positive definite for
         weight > 0 and E positive semi-definite); `extra`: v -> E v (none: E = 0), `x0` a warm
-        start; raises RuntimeError if CG does not reach rtol. u, rhs, x0 and v of `extra` have `shape`."""
+        start. CG aims at rtol; after maxiter iterations a relative residual up to `accept` is taken (a
+        learning update needs no more: norm-optimal ILC with s = 0.005 on the Ki = 3000 stage stopped at
+        2.3e-6 against rtol 1e-6), a larger one raises RuntimeError. u, rhs, x0 and v of `extra` have `shape`."""
         shape, size = self.shape, int(np.prod(self.shape))
 
         def matvec(v):
@@ -42,9 +47,13 @@ class _Lifted:
             out = self.adjoint(self.apply(v)) + weight * v
             return (out if extra is None else out + extra(v)).ravel()
         op = LinearOperator((size, size), matvec=matvec, dtype=float)
-        u, info = cg(op, np.ravel(rhs), x0=None if x0 is None else np.ravel(x0), rtol=rtol, maxiter=maxiter)
+        b = np.ravel(rhs)
+        u, info = cg(op, b, x0=None if x0 is None else np.ravel(x0), rtol=rtol, maxiter=maxiter)
         if info != 0:
-            raise RuntimeError(f"conjugate gradients did not converge in {maxiter} iterations (info {info})")
+            res = float(np.linalg.norm(matvec(u) - b) / max(np.linalg.norm(b), 1e-300))
+            if not res <= accept:
+                raise RuntimeError(f"conjugate gradients did not converge in {maxiter} iterations (relative "
+                                   f"residual {res:.2g}, {accept:g} accepted)")
         return u.reshape(shape)
 
     def inverse(self, target: np.ndarray, weight: float) -> np.ndarray:

@@ -19,11 +19,12 @@ from __future__ import annotations
 import numpy as np
 
 from ..ident.lifted import LiftedModel
+from ..roles import LearningStopped
 from .correction import CorrectionLearner
 
 
 class NormOptimalIlcLearner(CorrectionLearner):
-    def __init__(self, sample_time: float, model, target: str = "x_r", s: float = 0.01, r: float = 0.0,
+    def __init__(self, sample_time: float, model, target: str = "x_r", s: float = 0.005, r: float = 0.0,
                  q_cutoff: float | str = "auto", patience: int = 3, rtol: float = 1e-6):
         super().__init__(sample_time, model, target, q_cutoff, patience)
         if s + r <= 0:
@@ -45,7 +46,11 @@ class NormOptimalIlcLearner(CorrectionLearner):
         """d of the normal equations above, shape of e."""
         lifted = self.lifted_for(len(e))
         rhs = -lifted.adjoint(e) - self.r * self.correction
-        return lifted.solve(rhs, self.s + self.r, rtol=self.rtol)
+        try:
+            return lifted.solve(rhs, self.s + self.r, rtol=self.rtol)
+        except RuntimeError as e:       # the method stops with its best reference, the run goes on
+            raise LearningStopped(f"the norm-optimal update failed: {e}; a larger s (now {self.s:g}) converges "
+                                  "in fewer iterations") from None
 
     def _gram_inverse(self, freqs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(G, (G^H G + (s + r) I)^-1) at freqs: (F,) each for a single channel, (F, k, k) for a model
