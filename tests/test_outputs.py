@@ -105,3 +105,18 @@ def test_export_over_a_special_file_a_link_or_the_runs_records_is_refused(a_run,
     assert fifo.is_fifo() and link.is_symlink()
     assert main(["export", str(run), "--reference", "csv", "--out", str(target), "--force"]) == 0
     assert target.read_text() != "someone's table\n"
+
+
+def test_identify_into_a_folder_of_other_files_is_refused_and_into_its_own_allowed(fmus, tmp_path, capsys):
+    scen = Path(__file__).resolve().parents[1] / "scenarios" / "identify.toml"
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep me")
+    assert main(["identify", str(scen), "--out", str(mine), "--no-plot"]) == 1
+    assert "holds files reflearn did not write (notes.txt)" in capsys.readouterr().err
+    assert sorted(p.name for p in mine.iterdir()) == ["notes.txt"]
+    own = tmp_path / "own"
+    assert main(["identify", str(scen), "--out", str(own), "--no-plot"]) == 0
+    assert main(["identify", str(scen), "--out", str(own), "--no-plot"]) == 0          # its own folder again
+    assert main(["identify", str(scen), "--out", str(mine), "--no-plot", "--force"]) == 0
+    assert (mine / "notes.txt").read_text() == "keep me" and (mine / "identify.json").exists()

@@ -267,9 +267,11 @@ def _exported(args, path, summary: str, **fields) -> int:
 
 def _cmd_identify(args):
     from . import scenario
+    from .outputs import claim_folder
     from .tools.identify import format_summary, identify
     resolved = scenario.load(args.scenario, list(args.set))
     out = Path(args.out) if args.out else Path("models") / f"ident-{resolved.run.name}"
+    claim_folder(out, "identify.json", args.force)
     print(format_summary(identify(resolved, out, plot=not args.no_plot)))
     print(f"bode plot: {out / 'bode.png'}" if not args.no_plot else f"models: {out}")
     return 0
@@ -362,6 +364,8 @@ def _tool_commands(sub) -> None:
     p.add_argument("--out", help="output folder (default models/ident-NAME)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     p.add_argument("--no-plot", action="store_true", help="skip the Bode plot")
+    p.add_argument("--force", action="store_true", help="write into an --out that holds other files (never a "
+                                                        "trial folder, a link or a device)")
     p.set_defaults(func=_cmd_identify)
     p = sub.add_parser("bench", help="measure the cost per step of the master against a C driver and others")
     p.add_argument("--steps", type=int, default=100_000, help="steps per measured loop (default 100000)")

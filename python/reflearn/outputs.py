@@ -5,7 +5,8 @@ A command creates a new folder or file, or replaces only what reflearn made ther
 Anything else is refused in one line naming it: another run's folder, a trial folder, a folder of other
 files, a file that exists, a device, a link, a run's own records. `--force` replaces another run's folder,
 a folder of other files or an existing regular file, and still never a device, a link or a trial folder
-(whose recordings a replaced run would lose for good)."""
+(whose recordings a replaced run would lose for good). `reflearn identify --out` follows the same rule,
+its own folder being one that holds identify.json."""
 from __future__ import annotations
 
 import json
@@ -47,20 +48,40 @@ def run_name(folder: Path) -> str | None:
 def claim_run_folder(folder: str | Path, name: str, force: bool = False) -> None:
     """Check that a run named `name` may write `folder` (see the module's rule); OutputRefused if not."""
     folder = Path(folder)
-    if not folder.exists() and not folder.is_symlink():
+    if _claimable(folder) and (folder / RUN_MARK).exists():
+        other = run_name(folder)
+        if other == name or force:
+            return
+        raise OutputRefused(f"{folder}: holds the run {other!r}, not {name!r}: give another --out, or --force to "
+                            "replace it")
+    _only_own_files(folder, force)
+
+
+def claim_folder(folder: str | Path, mark: str, force: bool = False) -> None:
+    """The same rule for another command's output folder (identify, sweep, tasks): `mark`, the file that
+    command writes there, makes the folder its own."""
+    folder = Path(folder)
+    if _claimable(folder) and (folder / mark).exists():
         return
+    _only_own_files(folder, force)
+
+
+def _claimable(folder: Path) -> bool:
+    """False where `folder` does not exist; OutputRefused where it is no folder or a trial's; True otherwise."""
+    if not folder.exists() and not folder.is_symlink():
+        return False
     what = _kind(folder)
     if what != "a folder":
         raise OutputRefused(f"{folder}: is {what}, not a folder: give a new or empty folder as --out")
     if (folder / TRIAL_MARK).exists():
         raise OutputRefused(f"{folder}: is a trial folder (it holds {TRIAL_MARK}): a run would replace its recorded "
                             "iterations; give another --out")
-    if (folder / RUN_MARK).exists():
-        other = run_name(folder)
-        if other == name or force:
-            return
-        raise OutputRefused(f"{folder}: holds the run {other!r}, not {name!r}: give another --out, or --force to "
-                            "replace it")
+    return True
+
+
+def _only_own_files(folder: Path, force: bool) -> None:
+    if not _claimable(folder):
+        return
     entries = sorted(p.name for p in folder.iterdir() if p.name not in OWN_LEFTOVERS)
     if entries and not force:
         shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
