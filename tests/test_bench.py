@@ -34,6 +34,8 @@ def test_bench_json_has_every_figure(fmus, in_tmp):
     assert jobs["main_job"]["training"]["epochs"] == 2
     piezo, vendor = jobs["training"]["PiezoStage_10kHz"], jobs["training"]["VendorStage_20kHz"]
     assert piezo["step"] == 1e-4 and vendor["step"] == 5e-5 and vendor["samples"] == 2 * piezo["samples"]
+    tasks = jobs["training"]["PiezoStage_10kHz_tasks_family"]
+    assert tasks["offline_dnn"]["epochs"] == 2 and tasks["offline_dnn"]["training_seconds"] > 0
     for stage in (piezo, vendor):
         for model in ("offline_dnn", "forward_dnn"):
             m = stage[model]

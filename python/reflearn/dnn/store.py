@@ -25,6 +25,7 @@ from .generator import FORMAT
 from .network import ModelError
 
 KINDS = {"inverse": "x_r", "forward": "u_ff"}   # model kind -> the input it learns to produce
+FAMILY_KEYS = ("family", "band", "stroke", "speed")     # [dnn] keys of the tasks family (dnn.family)
 
 
 @dataclass
@@ -62,8 +63,11 @@ def model_key(dnn, plant, kind: str = "inverse", family: Family | None = None) -
     [dnn] keys that differ from their defaults (dnn: a scenario.DnnSpec; a key added later with a
     default leaves the keys of models trained before it as they were), and the tasks family as resolved
     (its band drawn from the identified loop: dnn.family)."""
+    changed = dnn.changed_dict()
+    if kind == "forward":          # the tasks family is the inverse DNN's: a Forward-DNN keeps its NURBS runs
+        changed = {k: v for k, v in changed.items() if k not in FAMILY_KEYS}
     key = {"kind": kind, **plant_identity(plant.path), "plant_parameters": plant.parameters,
-           "sample_time": plant.step, "dnn": dnn.changed_dict()}
+           "sample_time": plant.step, "dnn": changed}
     if family is not None:
         key["training_family"] = family.as_key()
     if kind == "inverse":      # keep the keys of models trained before Forward-DNN existed

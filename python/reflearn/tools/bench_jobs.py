@@ -3,7 +3,8 @@ process, timed by the wall clock, with the child's own peak resident memory (wai
 
 - the main job (scenarios/hybrid.toml) cold, in an empty folder (it trains its DNN first), and
   warm (the model cached: torch is never imported);
-- DNN training on the bundled stage at 10 kHz and on the VendorStage (metres) at 20 kHz
+- DNN training on the bundled stage at 10 kHz (the paper's NURBS family, and the tasks family, whose row's
+  Forward-DNN is the NURBS one trained again in its own folder) and on the VendorStage (metres) at 20 kHz
   (scenarios/offline_table3.toml: the inverse and the Forward-DNN): seconds, epochs, and the
   Offline-DNN's and Forward-DNN's e_rms / e_max on the test trajectory;
 - the main job over long trajectories (10 iterations each, .npz signals, model cached): time per
@@ -72,7 +73,8 @@ def main_job(tmp: Path, sets=(), log=print) -> dict:
 def training(tmp: Path, sets=(), log=print) -> dict:
     """Both DNNs trained from scratch on each stage, and what they give on the test trajectory."""
     out = {}
-    for label, stage_sets in (("PiezoStage_10kHz", []), ("VendorStage_20kHz", VENDOR_20KHZ)):
+    for label, stage_sets in (("PiezoStage_10kHz", []), ("VendorStage_20kHz", VENDOR_20KHZ),
+                              ("PiezoStage_10kHz_tasks_family", ['dnn.family="tasks"'])):
         log(f"  DNN training: {label}")
         r = run_child("offline_table3.toml", "run", tmp / f"train_{label}", [*stage_sets, 'run.signals="npz"', *sets])
         m = r["metrics"]
