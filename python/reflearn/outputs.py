@@ -48,7 +48,9 @@ def run_name(folder: Path) -> str | None:
 def claim_run_folder(folder: str | Path, name: str, force: bool = False) -> None:
     """Check that a run named `name` may write `folder` (see the module's rule); OutputRefused if not."""
     folder = Path(folder)
-    if _claimable(folder) and (folder / RUN_MARK).exists():
+    if not _claimable(folder):
+        return
+    if (folder / RUN_MARK).exists():
         other = run_name(folder)
         if other == name or force:
             return
@@ -61,9 +63,8 @@ def claim_folder(folder: str | Path, mark: str, force: bool = False) -> None:
     """The same rule for another command's output folder (identify, sweep, tasks): `mark`, the file that
     command writes there, makes the folder its own."""
     folder = Path(folder)
-    if _claimable(folder) and (folder / mark).exists():
-        return
-    _only_own_files(folder, force)
+    if _claimable(folder) and not (folder / mark).exists():
+        _only_own_files(folder, force)
 
 
 def _claimable(folder: Path) -> bool:
@@ -80,8 +81,7 @@ def _claimable(folder: Path) -> bool:
 
 
 def _only_own_files(folder: Path, force: bool) -> None:
-    if not _claimable(folder):
-        return
+    """OutputRefused where an existing folder (_claimable) holds anything but OWN_LEFTOVERS, unless `force`."""
     entries = sorted(p.name for p in folder.iterdir() if p.name not in OWN_LEFTOVERS)
     if entries and not force:
         shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")

@@ -2,7 +2,6 @@
 method's generator and learner, and the DNN models a scenario needs (`reflearn train`)."""
 from __future__ import annotations
 
-import json
 import warnings
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -18,6 +17,7 @@ from .fmi.isolation import IsolatedFmu
 from .ident.coupled import FILE as COUPLED_FILE, CoupledModel, identify_coupled
 from .ident.experiment import identify_plant
 from .ident.inverse import LinearInverseGenerator
+from .ident.model import load_model
 from .learn.fmu_learner import FmuLearner
 from .results import read_signals
 from .axes import SINGLE, Axes
@@ -230,7 +230,7 @@ def training_family(resolved: Scenario, plant: Plant, file="<scenario>") -> Fami
     band = cfg.band
     if not band:
         model = ensure_identified(identified_model_path(resolved, plant), resolved, plant)
-        bandwidth = float(json.loads(Path(model).with_suffix(".json").read_text()).get("bandwidth_hz", "nan"))
+        bandwidth = load_model(model).bandwidth()
         if not np.isfinite(bandwidth):
             raise ScenarioError(file, "dnn.band", f"the loop identified in {model} has no -3 dB bandwidth to draw "
                                 "the tasks family's band from: give dnn.band [Hz]")
@@ -282,9 +282,10 @@ def prepare(method: MethodSpec, resolved: Scenario, plant: Plant, x_d=None, file
         return Prepared(method, [m.path for m in stored], folder)
     if kind in ("inverse", "forward"):
         trained_on = plant if kind == "inverse" else open_loop_plant(resolved, plant, file)
+        family = None
         if kind == "inverse":
             resolved = with_method_family(resolved, method, file)
-        family = training_family(resolved, plant, file) if kind == "inverse" else None
+            family = training_family(resolved, plant, file)
         stored = ensure_model(resolved, method, trained_on, force=force, log=log, kind=kind, family=family)
         return Prepared(method, [stored.path], stored)
     if kind == "identified":

@@ -42,9 +42,9 @@ def training_trajectory(seed, duration: float, sample_time: float, axes=SINGLE,
     dnn.family.Family); for several (N, axes), the 2-D NURBS of reflearn.scans.random_nurbs_2d with
     SCAN_TRAINING (all axes at once). What collect() and collect_axes() feed the plant and what
     `reflearn trial excite` writes as a real stage's tables."""
-    if family is not None and not axes.multi:
-        return family_trajectory(family, seed, duration, sample_time)
     if not axes.multi:
+        if family is not None:
+            return family_trajectory(family, seed, duration, sample_time)
         return random_nurbs(NurbsSpec(seed=int(seed), duration=duration, sample_time=sample_time))
     from ..scans import Nurbs2DSpec, random_nurbs_2d
     return random_nurbs_2d(Nurbs2DSpec(seed=int(seed), duration=duration, sample_time=sample_time, **SCAN_TRAINING))

@@ -81,16 +81,17 @@ def _ridge(X: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.r_[w, y.mean() - X.mean(0) @ w]
 
 
-def _linear_part(Xn: np.ndarray, yn: np.ndarray, tr: np.ndarray, log) -> tuple[np.ndarray, float]:
-    """([w, c], the RMS of what it leaves) of the normalised residual yn on the training rows `tr`: train()
-    then fits the MLP to what is left (rescaled to unit variance) and folds the linear part into the network
-    (network.fold_linear), whose form stays the same. Over a wide band most of the residual is the loop's
+def _linear_part(Xn: np.ndarray, yn: np.ndarray, tr: np.ndarray, log) -> tuple[np.ndarray, float, np.ndarray]:
+    """([w, c], the RMS of what it leaves on the training rows `tr`, what it leaves rescaled to unit
+    variance) of the normalised residual yn: train() then fits the MLP to what is left and folds the linear
+    part into the network (network.fold_linear), whose form stays the same. Over a wide band most of the residual is the loop's
     linear inverse: an MLP alone leaves about 6 % of it (a 300 Hz family's first trials 2-4x the identified
     linear inverse's on sines), which the least-squares part takes exactly."""
     lin = _ridge(Xn[tr], yn[tr])
-    rem_scale = float(np.std(yn[tr] - (Xn[tr] @ lin[:-1] + lin[-1])) + 1e-12)
+    rest = yn - (Xn @ lin[:-1] + lin[-1])
+    rem_scale = float(np.std(rest[tr]) + 1e-12)
     log(f"  linear part: {100 * rem_scale:.1f} % of the residual's RMS left for the MLP")
-    return lin, rem_scale
+    return lin, rem_scale, rest / rem_scale
 
 
 def train(data: dict, sample_time: float, hidden=(64, 64, 64), epochs=300, batch_size=1024, learning_rate=1e-3,
@@ -114,9 +115,7 @@ def train(data: dict, sample_time: float, hidden=(64, 64, 64), epochs=300, batch
     val, tr = order[:n_val], order[n_val:]
     device = "cuda" if torch.cuda.is_available() else "cpu"
     Xn, yn = (X - mean) / std, y / y_scale
-    lin, rem_scale = _linear_part(Xn, yn, tr, log) if linear else (None, 1.0)
-    if lin is not None:
-        yn = (yn - (Xn @ lin[:-1] + lin[-1])) / rem_scale
+    lin, rem_scale, yn = _linear_part(Xn, yn, tr, log) if linear else (None, 1.0, yn)
     Xt = torch.tensor(Xn, dtype=torch.float32, device=device)
     yt = torch.tensor(yn, dtype=torch.float32, device=device)[:, None]
     net = _mlp(torch, X.shape[1], hidden).to(device)

@@ -45,6 +45,7 @@ class CorrectionLearner:
         if abs(self.model.sample_time - sample_time) > 1e-12:
             raise ValueError(f"model sample time {self.model.sample_time} s, plant {sample_time} s")
         self.guard = DivergenceGuard(patience)
+        self._prediction = None    # convergence() on the learner's own model, for the Q it was made with
 
     def read_model(self, model):
         """The learner's model from what was given: a FirModel or its file."""
@@ -140,15 +141,21 @@ class CorrectionLearner:
 
     def convergence(self, plant: FirModel | None = None) -> dict:
         """|Q(1 - L G)| with G the learner's model (or `plant`, another stage's model of the same channel):
-        its summary."""
+        its summary. The learner's own prediction is made again only when its Q changed (it costs about 0.3 s,
+        and the master asks after every update: an "auto" Q is fitted to trial 1 and may back off)."""
+        if plant is None and self._prediction is not None and self._prediction["q_cutoff_hz"] == self.q_cutoff:
+            return dict(self._prediction)
         if plant is not None:
             self.check_model(plant)
         f = convergence.frequency_grid(self.sample_time)
         q = convergence.lowpass_response(f, self.q_cutoff, self.sample_time)
         out = convergence.summary(f, convergence.factor(plant or self.model, self.l_response, q, f, leak=self.leak(f)))
         backoffs = (self.q_choice or {}).get("backoffs", [])
-        return {**out, "q_cutoff_hz": self.q_cutoff, "q_chosen": "auto" if self.q_choice else "set",
-                **({"q_backoffs": [[b["from_hz"], b["to_hz"]] for b in backoffs]} if backoffs else {})}
+        out = {**out, "q_cutoff_hz": self.q_cutoff, "q_chosen": "auto" if self.q_choice else "set",
+               **({"q_backoffs": [[b["from_hz"], b["to_hz"]] for b in backoffs]} if backoffs else {})}
+        if plant is None:
+            self._prediction = out
+        return dict(out)
 
     @classmethod
     def predict(cls, models: dict, options: dict) -> dict:
