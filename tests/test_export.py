@@ -11,6 +11,7 @@ from fmpy import simulate_fmu
 from fmpy.validation import validate_fmu
 
 from reflearn import scenario
+from reflearn.results import read_signals
 from reflearn.export import reference as export, system as system_export
 from reflearn.fmi import build as fmubuild
 from reflearn.fmi.component import FmuComponent
@@ -57,7 +58,7 @@ def test_csv_round_trips_exactly(run_dir, kept, in_tmp):
     assert lines[0] == "time,x_r,u_ff"
     meta = json.loads(path.with_name(path.name + ".json").read_text())
     assert meta["units"] == {"time": "s", "x_r": "um", "u_ff": "V"} and meta["iteration"] == kept.iteration
-    back = export._read_columns(path)       # what load_reference reads
+    back = read_signals(path)       # what load_reference reads
     from fmpy.util import read_csv as fmpy_read_csv
     theirs = fmpy_read_csv(str(path))
     for c in ("time", "x_r", "u_ff"):

@@ -25,6 +25,7 @@ from .results import BackgroundWrites, IterationMetrics, MethodResult, RunFolder
 from .loop import LearningLoop
 from .roles import IterationRecord, LearningStopped, Plant
 from .scenario import MethodSpec, Scenario, ScenarioError
+from .transfer import TransferError
 from .wiring import Prepared, make_generator, make_learner, make_plant, make_trajectory, prepare
 
 
@@ -271,7 +272,7 @@ def run_method(method: MethodSpec, resolved: Scenario, folder: RunFolder, metric
     else:
         try:
             run.start()
-        except (FmuError, ModelError) as e:     # a generator that crashed, hung or failed: this method fails
+        except (FmuError, ModelError, TransferError) as e:     # a generator that crashed, hung or failed: it fails
             run.entry.status, run.entry.message = "failed", f"generator failed: {e}; nothing ran"
             folder.write_metrics(metrics)
             return run.entry

@@ -221,6 +221,9 @@ for _entry in (
                        "the Forward-DNN feedforward u_ff (the open-loop stage's inverse)", prepares="forward"),
         GeneratorEntry(FMU_GENERATOR, "wiring:fmu_generator", "a generator FMU (input x_d, output x_r)", trial=True),
         GeneratorEntry("linear_inverse", "wiring:linear_inverse_generator",
-                       "the identified linear model inverted with preview", prepares="identified")):
+                       "the identified linear model inverted with preview", prepares="identified"),
+        GeneratorEntry("reference", "transfer:reference_generator",
+                       "a reference learnt on another task (generator_options.source), carried to this one",
+                       prepares="identified")):
     register_generator(_entry)
 del _entry

@@ -291,15 +291,18 @@ class TrajectorySpec(_Spec):
 class MethodSpec(_Spec):
     name: str = key(required=True, doc="label in tables and plots")
     generator: str = key("identity", choices=registry.GENERATOR_NAMES,
-                         doc="offline generator: x_r = x_d, the DNN, the Forward-DNN feedforward, a generator FMU, or "
-                             "the identified linear model inverted with preview")
+                         doc="offline generator: x_r = x_d, the DNN, the Forward-DNN feedforward, a generator FMU, "
+                             "the identified linear model inverted with preview, or a reference learnt on another "
+                             "task carried to this one (generator_options.source)")
     model: str = key("", doc="DNN model folder (generator = 'dnn'; default models/dnn-HASH; trained first if absent), "
                      "or the x_r model of `reflearn identify` (generator = 'linear_inverse'; default or 'auto': the "
                      "plant identified once into models/ident-HASH)")
     generator_options: dict = key({}, doc="generator = 'linear_inverse': weight (regularisation, default 0.01); "
                                   "generator = 'dnn': band [Hz] (keep only the DNN's departure from x_d below it; "
                                   "0, the default: all of it), family (its training runs, in place of "
-                                  "[dnn] family)")
+                                  "[dnn] family); generator = 'reference': source (a run folder or a CSV of time, "
+                                  "x_d, x_r, relative to the scenario), method and iteration (of a run folder), "
+                                  "weight (of the linear inverse it adds)")
     reuse_model: bool = key(False, doc="use `model` even if it was trained on another plant or data set "
                             "(robustness studies); the mismatch is written to metrics.json")
     generator_fmu: str = key("", doc="generator FMU path (generator = 'fmu')")
@@ -720,18 +723,25 @@ def _resolve(data: dict, file, base_dir: Path | None) -> dict:
                              traj["kind"])
     _check_folder_names(file, [out["run"]["name"]], "run.name")
     _check_bundled(file, out)
-    base = Path(base_dir) if base_dir else Path.cwd()
-    for m in out["method"]:          # a learner's identified model, relative to the scenario like other paths
-        if isinstance(m["learner_options"].get("model"), str) and m["learner"] != registry.FMU_LEARNER:
-            m["learner_options"]["model"] = str((base / m["learner_options"]["model"]).resolve())
-    for holder, key in [(out["plant"] or {"fmu": ""}, "fmu"), (traj, "file")] + [(m, "model") for m in out["method"]] \
-            + [(m, "generator_fmu") for m in out["method"]]:
-        v = holder[key]
-        if v and not v.startswith("bundled:") and not Path(v).is_absolute():
-            holder[key] = str((base / v).resolve())
+    _resolve_paths(out, Path(base_dir) if base_dir else Path.cwd())
     if not out["run"]["out"]:
         out["run"]["out"] = str(Path("results") / out["run"]["name"])
     return out
+
+
+def _resolve_paths(out: dict, base: Path) -> None:
+    """Every file path the scenario names, made absolute relative to the scenario's folder `base`."""
+    traj = out["trajectory"]
+    for m in out["method"]:          # a learner's identified model, relative to the scenario like other paths
+        if isinstance(m["learner_options"].get("model"), str) and m["learner"] != registry.FMU_LEARNER:
+            m["learner_options"]["model"] = str((base / m["learner_options"]["model"]).resolve())
+    sources = [(m["generator_options"], "source") for m in out["method"]
+               if isinstance(m["generator_options"].get("source"), str)]       # generator = "reference"'s
+    for holder, key in [(out["plant"] or {"fmu": ""}, "fmu"), (traj, "file")] + [(m, "model") for m in out["method"]] \
+            + [(m, "generator_fmu") for m in out["method"]] + sources:
+        v = holder[key]
+        if v and not v.startswith("bundled:") and not Path(v).is_absolute():
+            holder[key] = str((base / v).resolve())
 
 
 def _check_trajectory(file, traj: dict) -> None:

@@ -24,7 +24,8 @@ from ..learn.fmu_learner import METHODS, table_bytes
 from ..per_axis import axis_options
 from ..results import safe_name
 from ..scenario import MethodSpec, Scenario
-from .reference import ExportError, Kept, load_reference, read_run_metrics, read_scenario
+from ..run_folder import Kept, load_reference, read_run_metrics, read_scenario
+from .reference import ExportError
 
 LEARNER = "ReferenceLearner"
 X_D_TABLE, X_INIT_TABLE = "x_d.csv", "x_init.csv"   # the learner's tables under resources/

@@ -10,8 +10,8 @@ import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..run_folder import read_scenario
 from .reference import (PLAYER, UNITS, ExportError, Kept, default_out, load_reference, plant_fmu, player_fmu,
-                        read_scenario,
                         provenance)
 from ..fmi import build as fmubuild
 from ..fmi.description import DescriptionError, editor

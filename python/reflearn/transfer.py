@@ -1,0 +1,200 @@
+"""A method started from a reference learnt on another task (generator = "reference"): what a learner
+converged to on a task, carried to the same waveform at another amplitude, offset or rate.
+
+    generator = "reference"
+    generator_options = { source = "results/sine100", method = "Combined" }    # or source = "learnt.csv"
+
+The source is a finished run folder (its method's kept reference, reflearn.run_folder; `method` and
+`iteration` as `reflearn export` takes them) or a CSV with the columns time, x_d and x_r, both at the
+plant's sample time and learnt on the same stage.
+
+How it carries (map, then add): the new task x_d is matched to the source's as
+
+    x_d(t) = a x_d,src(t0,src + r (t - t0)) + b
+
+where t0 and t0,src are where each starts to move and r the ratio of their moving times (of a periodic
+task of reflearn.waves, the wave itself: its approach moves from and to rest are left out); a and b are
+the least-squares fit over that span, and a task that this leaves more than FIT_TOLERANCE of its
+peak-to-peak away from is refused (another waveform: the message says how far). The reference is then
+
+    x_r = L(x_d) + a R(t0,src + r (t - t0)),    R = x_r,src - L(x_d,src)
+
+L the plant's identified linear loop inverted with preview (ident.inverse, as generator =
+"linear_inverse"): the linear dynamics are inverted for the new task exactly, at any rate, and what the
+learner found beyond them (hysteresis, the model's error) is carried by the task's phase, scaled by its
+amplitude (before the source's first sample and after its last, R holds those). At the same rate and with
+the same approach this is a x_r,src + b: the learnt reference scaled and shifted.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .ident.inverse import LinearInverseGenerator
+from .results import read_signals
+from .roles import Command
+from .run_folder import RunFolderError, load_reference, read_scenario
+from .waves import KINDS as WAVE_KINDS, WaveError, wave
+
+FIT_TOLERANCE = 0.02      # the largest rms misfit of the mapped source task, a share of the new task's peak-to-peak
+AT_REST = 1e-6            # a share of the peak-to-peak: the sample where a task starts (and stops) moving
+MAX_CSV_BYTES = 200 * 1024 ** 2
+
+
+class TransferError(ValueError):
+    """A source that cannot start this task: the message names the file and why."""
+
+
+@dataclass
+class Source:
+    """The learnt reference a transfer starts from: x_d and x_r on the time base t, and where they came from."""
+    t: np.ndarray
+    x_d: np.ndarray
+    x_r: np.ndarray
+    where: str
+    span: tuple[float, float] | None = None     # [s] the wave's own part (a run of a periodic task); None: moving_span
+
+
+def read_source(source: str | Path, method: str | None = None, iteration: int | None = None) -> Source:
+    """The learnt reference in `source`: a run folder's (its method's kept or asked-for iteration) or a CSV's
+    (columns time, x_d, x_r)."""
+    path = Path(source)
+    if path.is_dir():
+        try:
+            kept = load_reference(path, iteration, method)
+        except RunFolderError as e:
+            raise TransferError(str(e)) from None
+        if kept.x_d is None:
+            raise TransferError(f"{kept.source}: no column 'x_d' (the task the reference was learnt on)")
+        traj = read_scenario(path).trajectory
+        return Source(kept.t, kept.x_d, kept.x_r, f"{path} (method {kept.method!r}, iteration {kept.iteration})",
+                      wave_span(traj.kind, traj.wave, kept.step))
+    if method is not None or iteration is not None:
+        raise TransferError(f"{path}: method and iteration pick from a run folder; this is not one")
+    try:
+        if not path.is_file() or path.stat().st_size > MAX_CSV_BYTES:
+            raise ValueError(f"not a run folder nor a regular file of at most {MAX_CSV_BYTES} bytes")
+        cols = read_signals(path)
+    except (OSError, ValueError, UnicodeDecodeError) as e:
+        raise TransferError(f"{path}: {e}") from None
+    missing = [c for c in ("time", "x_d", "x_r") if c not in cols]
+    if missing:
+        raise TransferError(f"{path}: no column {', '.join(map(repr, missing))} (a learnt reference: time, x_d, x_r)")
+    t, x_d, x_r = cols["time"], cols["x_d"], cols["x_r"]
+    if len(t) < 3 or not all(np.all(np.isfinite(c)) for c in (t, x_d, x_r)) or np.any(np.diff(t) <= 0):
+        raise TransferError(f"{path}: needs at least 3 rows of finite values with increasing time")
+    return Source(t, x_d, x_r, str(path))
+
+
+def wave_span(kind: str, params: dict, sample_time: float) -> tuple[float, float] | None:
+    """(start, end) [s] of a periodic task's wave itself, between its approach moves; None for another kind."""
+    if kind not in WAVE_KINDS:
+        return None
+    try:
+        task = wave(kind, params, sample_time)
+    except WaveError:
+        return None
+    return float(task.t[task.moving.start]), float(task.t[task.moving.stop - 1])
+
+
+def moving_span(t: np.ndarray, x: np.ndarray) -> tuple[float, float]:
+    """(start, end) [s]: the last sample at rest before x first moves and the first at rest after it last moves."""
+    tol = AT_REST * max(float(np.ptp(x)), 1e-12)
+    moving = np.flatnonzero((np.abs(x - x[0]) > tol) | (np.abs(x - x[-1]) > tol))
+    if len(moving) == 0:
+        return float(t[0]), float(t[-1])
+    return float(t[max(moving[0] - 1, 0)]), float(t[min(moving[-1] + 1, len(t) - 1)])
+
+
+@dataclass
+class TaskMap:
+    """x_d(t) = amplitude x_d,src(source_time(t)) + offset: how the new task relates to the source's."""
+    amplitude: float
+    offset: float
+    rate: float             # source seconds per task second
+    start: float            # the task's start of motion [s]
+    source_start: float     # the source's [s]
+    misfit: float           # rms of what the map leaves, a share of the task's peak-to-peak
+
+    def source_time(self, t: np.ndarray) -> np.ndarray:
+        """The source's time of each task time (before its first sample or after its last: those)."""
+        return self.source_start + self.rate * (np.asarray(t, float) - self.start)
+
+
+def _affine(src: Source, t: np.ndarray, x_d: np.ndarray, source_start: float, rate: float, start: float):
+    """(a, b, misfit) of x_d ~ a x_d,src(source_start + rate (t - start)) + b over the samples given."""
+    mapped = np.interp(source_start + rate * (t - start), src.t, src.x_d)
+    design = np.column_stack([mapped, np.ones_like(mapped)])
+    (a, b), *_ = np.linalg.lstsq(design, x_d, rcond=None)
+    return float(a), float(b), float(np.sqrt(np.mean((design @ [a, b] - x_d) ** 2)) / max(float(np.ptp(x_d)), 1e-12))
+
+
+def fit_map(src: Source, t: np.ndarray, x_d: np.ndarray, span: tuple[float, float] | None = None) -> TaskMap:
+    """The TaskMap of the task (t, x_d) onto the source's (module docstring); span: the task's wave [s]. The
+    spans give the first guess of the time map; its shift and rate are then refined to the least misfit (a
+    span found by moving_span starts a little late where a wave leaves rest smoothly)."""
+    from scipy.optimize import minimize     # deferred: scipy.optimize only where a reference is carried
+    start, end = span or moving_span(t, x_d)
+    s_start, s_end = src.span or moving_span(src.t, src.x_d)
+    if end <= start or s_end <= s_start:
+        raise TransferError(f"{src.where}: {'the source' if s_end <= s_start else 'this task'} does not move")
+    inside = (t >= start) & (t <= end)
+    rate = (s_end - s_start) / (end - start)
+    tt, xx = t[inside], x_d[inside]
+    step = float(np.median(np.diff(src.t)))
+    best = minimize(lambda p: _affine(src, tt, xx, s_start + p[0] * step, rate * (1 + p[1]), start)[2], [0.0, 0.0],
+                    method="Nelder-Mead", options={"xatol": 1e-3, "fatol": 1e-7, "initial_simplex":
+                                                   [[0, 0], [20, 0], [0, 0.01]]})
+    s_start, rate = s_start + best.x[0] * step, rate * (1 + best.x[1])
+    a, b, misfit = _affine(src, tt, xx, s_start, rate, start)
+    return TaskMap(a, b, float(rate), start, s_start, misfit)
+
+
+class ReferenceTransfer:
+    """The generator of generator = "reference" (module docstring): source (a run folder or a CSV), method
+    and iteration (of a run folder), `model` the plant's identified x_r -> x model and `weight` its
+    inverse's regularisation (ident.inverse.LinearInverseGenerator's); span: the task's wave [s] (wave_span)."""
+
+    def __init__(self, source: str, model, method: str | None = None, iteration: int | None = None,
+                 weight: float = 0.01, sample_time: float | None = None, span: tuple[float, float] | None = None):
+        self.source, self.span = read_source(source, method, iteration), span
+        self.inverse = LinearInverseGenerator(model, weight)
+        step = float(np.median(np.diff(self.source.t)))
+        if sample_time is not None and abs(step - sample_time) > 1e-6 * sample_time:
+            raise TransferError(f"{self.source.where}: learnt at a {step:g} s step; this plant steps at "
+                                f"{sample_time:g} s (a reference carries to the stage it was learnt on)")
+        self.map: TaskMap | None = None
+        residual = self.source.x_r - self.inverse.generate(self.source.t, self.source.x_d).x_r
+        self.residual = residual - residual[0]          # what the learner found beyond the linear inverse
+
+    def generate(self, t, x_d) -> Command:
+        t, x_d = np.asarray(t, float), np.asarray(x_d, float)
+        if x_d.ndim != 1:
+            raise TransferError(f"{self.source.where}: a learnt reference carries to a task of one axis")
+        m = fit_map(self.source, t, x_d, self.span)
+        if not m.misfit <= FIT_TOLERANCE:
+            raise TransferError(f"{self.source.where}: this task is not the source's waveform at another amplitude, "
+                                f"offset or rate (the best such map leaves {100 * m.misfit:.1f} % of its "
+                                f"peak-to-peak, {100 * FIT_TOLERANCE:g} % allowed)")
+        self.map = m
+        carried = np.interp(m.source_time(t), self.source.t, self.residual)
+        return Command(x_r=self.inverse.generate(t, x_d).x_r + m.amplitude * carried)
+
+
+def reference_generator(prepared, resolved, plant, file):
+    """registry.GeneratorEntry's maker of "reference": the method's generator_options with the identified model
+    that `prepare` made (prepares = "identified")."""
+    from .scenario import ScenarioError
+    method = prepared.method
+    opts = dict(method.generator_options)
+    if not isinstance(opts.get("source"), str):
+        raise ScenarioError(file, "method.generator_options.source", f"method {method.name}: generator 'reference' "
+                            "needs the run folder or CSV of a learnt reference")
+    try:
+        traj = resolved.trajectory
+        return ReferenceTransfer(model=prepared.models[0], sample_time=plant.step,
+                                 span=wave_span(traj.kind, traj.wave, plant.step), **opts)
+    except TypeError as e:
+        raise ScenarioError(file, "method.generator_options", f"method {method.name}: {e}") from None
