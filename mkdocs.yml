@@ -41,6 +41,7 @@ nav:
   - Results:
       - The paper's tables: results.md
       - The tasks stage users run: tasks.md
+      - Changed tasks from learnt ones: transfer.md
       - XY stage and raster scans: xy-scans.md
       - Speed: speed.md
   - Reference:

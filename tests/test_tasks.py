@@ -5,7 +5,7 @@ from reflearn.cli import main
 from reflearn.scenario import ScenarioError
 from reflearn.tools.tasks import BEGIN, END, read_table
 
-TABLE = """
+BASE = """
 [run]
 name = "t"
 iterations = 2
@@ -14,7 +14,8 @@ fmu = "bundled:PiezoStage"
 [[method]]
 name = "PID"
 iterations = 1
-[[method]]
+"""
+TABLE = BASE + """[[method]]
 name = "NO-ILC"
 learner = "ilc_norm_optimal"
 [table]
@@ -70,4 +71,44 @@ def test_a_bad_table_is_refused_naming_its_key(tmp_path):
         read_table(path)
     path.write_text(TABLE.format(target="NO-ILC").split("[[task]]")[0])
     with pytest.raises(ScenarioError, match="task"):
+        read_table(path)
+
+
+CHANGED = BASE + """[[method]]
+name = "Combined"
+generator = "linear_inverse"
+learner = "ilc_norm_optimal"
+[[method]]
+name = "Transferred"
+generator = "reference"
+iterations = 1
+[table]
+first = ["PID", "Transferred"]
+learning = ["Combined"]
+trials = [1, 2]
+target = ["Combined", "Transferred"]
+[[task]]
+name = "sine 150 Hz"
+source = "sine 100 Hz"
+trajectory = { kind = "sine", wave = { frequency = 150.0, amplitude = 5.0, periods = 10 } }
+[[task]]
+name = "sine 100 Hz"
+trajectory = { kind = "sine", wave = { frequency = 100.0, amplitude = 5.0, periods = 10 } }
+"""
+
+
+def test_a_changed_task_runs_after_its_source_and_starts_from_its_run(fmus, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    path = tmp_path / "table.toml"
+    path.write_text(CHANGED)
+    assert main(["tasks", str(path), "--out", str(tmp_path / "out")]) == 0
+    rows = {r.split("|")[1].strip(): [c.strip() for c in r.split("|")[2:-1]]
+            for r in (tmp_path / "out" / "tasks.md").read_text().splitlines() if r.startswith("| sine")}
+    assert rows["sine 100 Hz"][1] == "-" and rows["sine 100 Hz"][-1] == "-"     # a source row has no transfer
+    pid, transferred = float(rows["sine 150 Hz"][0]), float(rows["sine 150 Hz"][1])
+    assert transferred < pid / 10
+    scenario_json = (tmp_path / "out" / "scenario_s_plant" / "sine_150_Hz" / "scenario.json").read_text()
+    assert str((tmp_path / "out" / "scenario_s_plant" / "sine_100_Hz").resolve()) in scenario_json
+    path.write_text(CHANGED.replace('source = "sine 100 Hz"', 'source = "sine 99 Hz"'))
+    with pytest.raises(ScenarioError, match=r"task\[0\]\.source.*sine 99 Hz"):
         read_table(path)

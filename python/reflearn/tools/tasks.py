@@ -9,17 +9,23 @@ tables, read here and taken off before the scenario is parsed:
     first = ["PID", "Offline-DNN"]          # methods shown by their first trial's e_rms
     learning = ["Online-RBFNN", "Hybrid"]   # methods shown at the trials below
     trials = [3, 5, 10]
-    target = "Hybrid"                       # the method whose trials to 2x the noise floor are counted
+    target = "Hybrid"                       # the method (or list of them) whose trials to 2x the noise floor
     [[task]]                                # one row: a name and the scenario's [trajectory] for it
     name = "sine 100 Hz"
     trajectory = { kind = "sine", wave = { frequency = 100.0, amplitude = 10.0, periods = 20 } }
+    [[task]]                                # a changed task: its methods with generator = "reference" start
+    name = "sine 150 Hz"                    # from what the source task's run learnt (reflearn.transfer)
+    source = "sine 100 Hz"
+    trajectory = { kind = "sine", wave = { frequency = 150.0, amplitude = 10.0, periods = 20 } }
     [[stage]]                               # one table per stage: a name and --set assignments
     name = "PiezoStage, Ki = 3000"
     set = ["plant.parameters.Ki=3000"]
 
 Each task on each stage is one run (reflearn.master.run_scenario) in OUT/<stage>/<task>/; a run folder that
 holds a finished run of the same resolved scenario is kept (tools.sweep.is_finished), so re-running the
-command runs only what is missing. A stage's first task runs alone (it trains the DNN and identifies the
+command runs only what is missing. A task with a `source` runs after the tasks without, its methods with
+generator = "reference" given generator_options.source = the source task's run folder on the same stage (a
+task without one runs without those methods). A stage's first task runs alone (it trains the DNN and identifies the
 plant that the stage's other tasks reuse); the others run in W processes (default: the usable cores).
 OUT/tasks.md holds one table per stage (e_rms in nm) with the command; --doc FILE writes it there too.
 """
@@ -55,22 +61,44 @@ def read_table(path: str | Path) -> tuple[dict, dict, list[dict], list[dict]]:
         unknown = [n for n in table.get(key, []) if n not in methods]
         if unknown:
             raise ScenarioError(path, f"table.{key}", f"no method named {', '.join(map(repr, unknown))}")
-    if table.get("target") not in methods:
-        raise ScenarioError(path, "table.target", f"no method named {table.get('target')!r}")
+    targets = targets_of(table)
+    if not targets or any(t not in methods for t in targets):
+        raise ScenarioError(path, "table.target", f"no method named {', '.join(map(repr, targets or ['']))}")
+    plain = {t.get("name") for t in tasks if "source" not in t}
     for i, t in enumerate(tasks):
         if not isinstance(t.get("name"), str) or not isinstance(t.get("trajectory"), dict):
             raise ScenarioError(path, f"task[{i}]", "needs a name and a trajectory table")
+        if "source" in t and t["source"] not in plain:
+            raise ScenarioError(path, f"task[{i}].source", f"{t['source']!r}: no task of that name without a "
+                                "source of its own")
     for i, s in enumerate(stages):
         if not isinstance(s.get("name"), str) or not all(isinstance(a, str) for a in s.get("set", [])):
             raise ScenarioError(path, f"stage[{i}]", "needs a name and a list of --set assignments")
     return data, table, tasks, stages
 
 
+def targets_of(table: dict) -> list:
+    """[table] target as a list of method names."""
+    target = table.get("target")
+    return list(target) if isinstance(target, list) else [target] if target else []
+
+
+def _folder(out: Path, stage: dict, task_name: str) -> Path:
+    return out / safe_name(stage["name"]) / safe_name(task_name)
+
+
 def case(path: Path, data: dict, task: dict, stage: dict, out: Path) -> tuple[scenario.Scenario, Path]:
     """The resolved scenario of one task on one stage, and its run folder."""
     raw = copy.deepcopy(data)
     raw["trajectory"] = copy.deepcopy(task["trajectory"])
-    folder = out / safe_name(stage["name"]) / safe_name(task["name"])
+    carried = [m for m in raw.get("method", []) if m.get("generator") == "reference"]
+    if "source" in task:
+        source = str(_folder(out, stage, task["source"]).resolve())
+        for m in carried:
+            m["generator_options"] = {**m.get("generator_options", {}), "source": source}
+    else:
+        raw["method"] = [m for m in raw.get("method", []) if m not in carried]
+    folder = _folder(out, stage, task["name"])
     for assignment in [*stage.get("set", []), f"run.out={str(folder.resolve())!r}"]:
         scenario.set_override(raw, assignment, file=f"{path}: stage {stage['name']!r}")
     return scenario.parse(raw, file=f"{path} (task {task['name']!r})", base_dir=path.parent), folder
@@ -95,17 +123,24 @@ def run_table(path: str | Path, read: tuple, out: str | Path, workers: int | Non
         todo = [(t, r, f) for t, r, f in cases if (only is None or t["name"] == only) and not is_finished(f, r)]
         log(f"reflearn tasks: {stage['name']}: {len(cases)} tasks, {len(cases) - len(todo)} finished, "
             f"{len(todo)} to run")
-        if todo:          # the first alone: it trains the stage's DNN and identifies it for the others
-            _run(str(path), todo[0][1])
-            log(f"  {todo[0][0]['name']}: done")
-        if len(todo) > 1:
-            with ProcessPoolExecutor(max_workers=workers or usable_cores()) as pool:
-                jobs = {pool.submit(_run, str(path), r): t for t, r, _ in todo[1:]}
-                for job, t in jobs.items():
-                    job.result()
-                    log(f"  {t['name']}: done")
+        for changed in (False, True):      # the sources first: the changed tasks start from their runs
+            _run_cases(path, [c for c in todo if ("source" in c[0]) == changed], workers, log)
         folders.update({(stage["name"], t["name"]): f for t, _, f in cases})
     return folders
+
+
+def _run_cases(path: Path, todo: list, workers: int | None, log) -> None:
+    """Run the cases (task, resolved, folder): the first alone (it trains the stage's DNN and identifies it
+    for the others), the rest in `workers` processes."""
+    if todo:
+        _run(str(path), todo[0][1])
+        log(f"  {todo[0][0]['name']}: done")
+    if len(todo) > 1:
+        with ProcessPoolExecutor(max_workers=workers or usable_cores()) as pool:
+            jobs = {pool.submit(_run, str(path), r): t for t, r, _ in todo[1:]}
+            for job, t in jobs.items():
+                job.result()
+                log(f"  {t['name']}: done")
 
 
 def _nm(value) -> str:
@@ -135,13 +170,14 @@ def settles(entry, floor: float | None) -> str:
 def markdown(table: dict, tasks: list[dict], stages: list[dict], folders: dict, command: str) -> str:
     """The tables of docs/tasks.md, from the run folders' metrics.json."""
     trials = list(table.get("trials", [3, 5, 10]))
-    first, learning, target = list(table.get("first", [])), list(table.get("learning", [])), table["target"]
+    first, learning, targets = list(table.get("first", [])), list(table.get("learning", [])), targets_of(table)
+    named = " and ".join(f"`{t}`" for t in targets)
     lines = [f"Generated by `{command}` from the runs in its output folder (e_rms in nm; a learning method's "
-             f"columns are its trials {', '.join(map(str, trials))}; `{target}` to 2x: the first trial within twice the "
-             "sensor-noise floor, or where it settles and the part of that above its Q).", ""]
+             f"columns are its trials {', '.join(map(str, trials))}; {named} to 2x: the first trial within twice the "
+             "sensor-noise floor, or where it settles and the part of that above its Q; -: a method a row leaves out).", ""]
     for stage in stages:
         head = ["task", *(f"{m} 1" for m in first), *(f"{m} {'/'.join(map(str, trials))}" for m in learning),
-                f"{target} to 2x floor"]
+                *(f"{t} to 2x floor" for t in targets)]
         lines += [f"### {stage['name']}", "", "| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
         floor = None
         for task in tasks:
@@ -160,7 +196,7 @@ def markdown(table: dict, tasks: list[dict], stages: list[dict], folders: dict, 
 
             row = [task["name"], *(at(m, 1) for m in first),
                    *(" / ".join(at(m, j) for j in trials) for m in learning),
-                   settles(ms[target], floor) if target in ms and ms[target].iterations else "n/a"]
+                   *(settles(ms[t], floor) if t in ms and ms[t].iterations else "-" for t in targets)]
             lines.append("| " + " | ".join(row) + " |")
         lines += ["", f"Sensor-noise floor of e_rms: {_nm(floor)} nm." if floor else "", ""]
     return "\n".join(lines)
