@@ -25,6 +25,7 @@ import os
 import re
 import tempfile
 import threading
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -148,6 +149,24 @@ def read_signals(path: Path) -> dict[str, np.ndarray]:
     if data.dtype.names is None:
         raise ValueError(f"{path}: no header line with column names")
     return {n: np.atleast_1d(np.asarray(data[n], dtype=float)) for n in data.dtype.names}
+
+
+def read_given_signals(path: Path, max_bytes: int, columns: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """read_signals of a file a user names: a regular file of at most max_bytes with the `columns`; ValueError
+    saying what is wrong (an empty or ragged file included, not a numpy warning), OSError when unreadable."""
+    path = Path(path)
+    if not path.is_file() or path.stat().st_size > max_bytes:
+        raise ValueError(f"not a regular file of at most {max_bytes} bytes")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        try:
+            data = read_signals(path)
+        except Warning as e:
+            raise ValueError(str(e)) from None
+    missing = [c for c in columns if c not in data]
+    if missing:
+        raise ValueError(f"no column {', '.join(map(repr, missing))} (needs {', '.join(columns)})")
+    return data
 
 
 def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:

@@ -13,7 +13,7 @@ import numpy as np
 
 from .axes import AxisSignals
 from .results import RunMetrics, read_signals, safe_name
-from .scenario import PlantSpec, RunSpec, Scenario, ScenarioError
+from .scenario import PlantSpec, RunSpec, Scenario, ScenarioError, TrajectorySpec
 from .wiring import plant_profile, resolve_fmu
 
 
@@ -39,6 +39,7 @@ class Kept:
     source: Path | None = None    # the file the reference was read from
     axis: str = ""                # the axis of a scan (x or y); "" for a single-axis run
     noise_seed: int | None = None  # the sensor-noise seed of this iteration (its parameter: the plant's profile)
+    trajectory: TrajectorySpec | None = None   # the run's [trajectory] (the task x_d is)
 
 
 def read_json(path: Path) -> dict:
@@ -152,7 +153,7 @@ def load_reference(run_dir: str | Path, iteration: int | None = None, method: st
     e_rms = it.axes[sig.axis].e_rms if scenario.axes.multi and it.axes else it.e_rms
     replay, seed = _replay_parameters(plant, params, scenario.run, j)
     return Kept(run_dir, name, j, final, t, cols["x_r"], u_ff, cols["x_d"], float(e_rms), step, plant,
-                replay, source, sig.axis if scenario.axes.multi else "", seed)
+                replay, source, sig.axis if scenario.axes.multi else "", seed, scenario.trajectory)
 
 
 def _replay_parameters(plant: PlantSpec, params: dict, run: RunSpec, j: int) -> tuple[dict, int | None]:

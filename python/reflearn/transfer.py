@@ -33,9 +33,10 @@ from pathlib import Path
 import numpy as np
 
 from .ident.inverse import LinearInverseGenerator
-from .results import read_signals
+from .results import read_given_signals
 from .roles import Command
-from .run_folder import RunFolderError, load_reference, read_scenario
+from .scenario import ScenarioError
+from .run_folder import RunFolderError, load_reference
 from .waves import KINDS as WAVE_KINDS, WaveError, wave
 
 FIT_TOLERANCE = 0.02      # the largest rms misfit of the mapped source task, a share of the new task's peak-to-peak
@@ -56,6 +57,11 @@ class Source:
     where: str
     span: tuple[float, float] | None = None     # [s] the wave's own part (a run of a periodic task); None: moving_span
 
+    @property
+    def step(self) -> float:
+        """Its sample time [s]."""
+        return float(np.median(np.diff(self.t)))
+
 
 def read_source(source: str | Path, method: str | None = None, iteration: int | None = None) -> Source:
     """The learnt reference in `source`: a run folder's (its method's kept or asked-for iteration) or a CSV's
@@ -68,20 +74,17 @@ def read_source(source: str | Path, method: str | None = None, iteration: int | 
             raise TransferError(str(e)) from None
         if kept.x_d is None:
             raise TransferError(f"{kept.source}: no column 'x_d' (the task the reference was learnt on)")
-        traj = read_scenario(path).trajectory
+        traj = kept.trajectory
         return Source(kept.t, kept.x_d, kept.x_r, f"{path} (method {kept.method!r}, iteration {kept.iteration})",
                       wave_span(traj.kind, traj.wave, kept.step))
     if method is not None or iteration is not None:
         raise TransferError(f"{path}: method and iteration pick from a run folder; this is not one")
+    if not path.exists():
+        raise TransferError(f"{path}: not found (a run folder, or a CSV of time, x_d, x_r)")
     try:
-        if not path.is_file() or path.stat().st_size > MAX_CSV_BYTES:
-            raise ValueError(f"not a run folder nor a regular file of at most {MAX_CSV_BYTES} bytes")
-        cols = read_signals(path)
+        cols = read_given_signals(path, MAX_CSV_BYTES, ("time", "x_d", "x_r"))
     except (OSError, ValueError, UnicodeDecodeError) as e:
         raise TransferError(f"{path}: {e}") from None
-    missing = [c for c in ("time", "x_d", "x_r") if c not in cols]
-    if missing:
-        raise TransferError(f"{path}: no column {', '.join(map(repr, missing))} (a learnt reference: time, x_d, x_r)")
     t, x_d, x_r = cols["time"], cols["x_d"], cols["x_r"]
     if len(t) < 3 or not all(np.all(np.isfinite(c)) for c in (t, x_d, x_r)) or np.any(np.diff(t) <= 0):
         raise TransferError(f"{path}: needs at least 3 rows of finite values with increasing time")
@@ -143,7 +146,7 @@ def fit_map(src: Source, t: np.ndarray, x_d: np.ndarray, span: tuple[float, floa
     inside = (t >= start) & (t <= end)
     rate = (s_end - s_start) / (end - start)
     tt, xx = t[inside], x_d[inside]
-    step = float(np.median(np.diff(src.t)))
+    step = src.step
     best = minimize(lambda p: _affine(src, tt, xx, s_start + p[0] * step, rate * (1 + p[1]), start)[2], [0.0, 0.0],
                     method="Nelder-Mead", options={"xatol": 1e-3, "fatol": 1e-7, "initial_simplex":
                                                    [[0, 0], [20, 0], [0, 0.01]]})
@@ -161,7 +164,7 @@ class ReferenceTransfer:
                  weight: float = 0.01, sample_time: float | None = None, span: tuple[float, float] | None = None):
         self.source, self.span = read_source(source, method, iteration), span
         self.inverse = LinearInverseGenerator(model, weight)
-        step = float(np.median(np.diff(self.source.t)))
+        step = self.source.step
         if sample_time is not None and abs(step - sample_time) > 1e-6 * sample_time:
             raise TransferError(f"{self.source.where}: learnt at a {step:g} s step; this plant steps at "
                                 f"{sample_time:g} s (a reference carries to the stage it was learnt on)")
@@ -186,7 +189,6 @@ class ReferenceTransfer:
 def reference_generator(prepared, resolved, plant, file):
     """registry.GeneratorEntry's maker of "reference": the method's generator_options with the identified model
     that `prepare` made (prepares = "identified")."""
-    from .scenario import ScenarioError
     method = prepared.method
     opts = dict(method.generator_options)
     if not isinstance(opts.get("source"), str):

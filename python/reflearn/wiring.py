@@ -2,7 +2,6 @@
 method's generator and learner, and the DNN models a scenario needs (`reflearn train`)."""
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
@@ -19,7 +18,7 @@ from .ident.experiment import identify_plant
 from .ident.inverse import LinearInverseGenerator
 from .ident.model import load_model
 from .learn.fmu_learner import FmuLearner
-from .results import read_signals
+from .results import read_given_signals
 from .axes import SINGLE, Axes
 from .per_axis import PerAxisGenerator, PerAxisLearner, axis_options
 from .roles import FmuGenerator, Generator, IdentityGenerator, Learner, NoLearner, Plant
@@ -160,15 +159,9 @@ def make_trajectory(traj: TrajectorySpec, step: float, file="<scenario>",
         return random_nurbs(spec)
     path = Path(traj.file)
     try:
-        if not path.is_file() or path.stat().st_size > MAX_CSV_BYTES:
-            raise ValueError(f"not a regular file of at most {MAX_CSV_BYTES} bytes")
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")          # an empty or ragged file: a message, not a warning
-            data = read_signals(path)
-        if "time" not in data or "x_d" not in data:
-            raise ValueError("needs columns 'time' and 'x_d'")
+        data = read_given_signals(path, MAX_CSV_BYTES, ("time", "x_d"))
         return resampled(data["time"], data["x_d"], step, MIN_SAMPLES, MAX_SAMPLES)
-    except (OSError, ValueError, UnicodeDecodeError, Warning) as e:
+    except (OSError, ValueError, UnicodeDecodeError) as e:
         raise ScenarioError(file, "trajectory.file", f"{path}: {e}") from None
 
 
