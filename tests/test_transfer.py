@@ -115,6 +115,9 @@ def test_a_csv_of_the_learnt_reference_carries_as_the_run_folder_does(source, tm
     write_signals(tmp_path / "no_xd.csv", {"time": src.t, "x_r": src.x_r})
     with pytest.raises(TransferError, match=r"no_xd.csv: no column 'x_d'"):
         read_source(tmp_path / "no_xd.csv")
+    (tmp_path / "empty.csv").write_text("")            # numpy only warns, then fails inside genfromtxt
+    with pytest.raises(TransferError, match=r"empty.csv: .*Empty input file"):
+        read_source(tmp_path / "empty.csv")
 
 
 def test_another_waveform_and_a_missing_source_fail_that_method_only(source, monkeypatch):
