@@ -1,4 +1,9 @@
 """`reflearn tasks`: a scenario's methods on a table of tasks and stages (issue 26's task table), real FMUs."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 
 from reflearn.cli import main
@@ -35,6 +40,17 @@ trajectory = {{ kind = "sine", wave = {{ frequency = 200.0, amplitude = 5.0, per
 name = "triangle 50 Hz"
 trajectory = {{ kind = "triangle", wave = {{ frequency = 50.0, amplitude = 5.0, periods = 2 }} }}
 """
+
+
+def run_table(tmp_path, text: str) -> tuple:
+    """Writes the table `text`, runs it in tmp_path/out on 2 workers; its path, its out folder and tasks.md's
+    rows starting "| sine" as lists of cells (the task's name first)."""
+    path = tmp_path / "table.toml"
+    path.write_text(text)
+    assert main(["tasks", str(path), "--out", str(tmp_path / "out"), "--workers", "2"]) == 0
+    rows = [[c.strip() for c in r.split("|")[1:-1]]
+            for r in (tmp_path / "out" / "tasks.md").read_text().splitlines() if r.startswith("| sine")]
+    return path, tmp_path / "out", rows
 
 
 def test_the_table_runs_every_task_on_every_stage_and_a_rerun_runs_nothing(fmus, tmp_path, monkeypatch, capsys):
@@ -74,6 +90,13 @@ def test_a_bad_table_is_refused_naming_its_key(tmp_path):
         read_table(path)
 
 
+def sine_task(frequency: int, source: str = "") -> str:
+    """A [[task]] of a 5 um sine, 10 periods, named "sine F Hz"; with `source`, a changed task of that one."""
+    where = f'source = "{source}"\n' if source else ""
+    return (f'[[task]]\nname = "sine {frequency} Hz"\n{where}trajectory = {{ kind = "sine", wave = '
+            f'{{ frequency = {frequency:.1f}, amplitude = 5.0, periods = 10 }} }}\n')
+
+
 CHANGED = BASE + """[[method]]
 name = "Combined"
 generator = "linear_inverse"
@@ -87,28 +110,66 @@ first = ["PID", "Transferred"]
 learning = ["Combined"]
 trials = [1, 2]
 target = ["Combined", "Transferred"]
-[[task]]
-name = "sine 150 Hz"
-source = "sine 100 Hz"
-trajectory = { kind = "sine", wave = { frequency = 150.0, amplitude = 5.0, periods = 10 } }
-[[task]]
-name = "sine 100 Hz"
-trajectory = { kind = "sine", wave = { frequency = 100.0, amplitude = 5.0, periods = 10 } }
-"""
+""" + sine_task(150, source="sine 100 Hz") + sine_task(100)
 
 
 def test_a_changed_task_runs_after_its_source_and_starts_from_its_run(fmus, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    path = tmp_path / "table.toml"
-    path.write_text(CHANGED)
-    assert main(["tasks", str(path), "--out", str(tmp_path / "out")]) == 0
-    rows = {r.split("|")[1].strip(): [c.strip() for c in r.split("|")[2:-1]]
-            for r in (tmp_path / "out" / "tasks.md").read_text().splitlines() if r.startswith("| sine")}
+    path, out, cells = run_table(tmp_path, CHANGED)
+    rows = {r[0]: r[1:] for r in cells}
     assert rows["sine 100 Hz"][1] == "-" and rows["sine 100 Hz"][-1] == "-"     # a source row has no transfer
     pid, transferred = float(rows["sine 150 Hz"][0]), float(rows["sine 150 Hz"][1])
     assert transferred < pid / 10
-    scenario_json = (tmp_path / "out" / "scenario_s_plant" / "sine_150_Hz" / "scenario.json").read_text()
-    assert str((tmp_path / "out" / "scenario_s_plant" / "sine_100_Hz").resolve()) in scenario_json
+    scenario_json = (out / "scenario_s_plant" / "sine_150_Hz" / "scenario.json").read_text()
+    assert str((out / "scenario_s_plant" / "sine_100_Hz").resolve()) in scenario_json
     path.write_text(CHANGED.replace('source = "sine 100 Hz"', 'source = "sine 99 Hz"'))
     with pytest.raises(ScenarioError, match=r"task\[0\]\.source.*sine 99 Hz"):
+        read_table(path)
+
+
+OTHERS = BASE + """[dnn]
+train_seeds = [1, 2]
+train_duration = 1.0
+epochs = 10
+[[method]]
+name = "NO-ILC"
+learner = "ilc_norm_optimal"
+[[method]]
+name = "Runs-DNN"
+generator = "dnn"
+iterations = 1
+[table]
+first = ["PID", "Runs-DNN"]
+learning = []
+trials = [1]
+target = "PID"
+from_other_tasks = ["Runs-DNN"]
+""" + sine_task(100) + sine_task(150)
+
+
+def test_a_dnn_learns_from_the_other_rows_runs_and_never_its_own(fmus, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    path, out, rows = run_table(tmp_path, OTHERS)
+    stage = out / "scenario_s_plant"
+    base = json.loads((stage / "sine_100_Hz" / "scenario.json").read_text())
+    assert [m["name"] for m in base["method"]] == ["PID", "NO-ILC"]   # the others' methods run apart, after
+    for task, other in (("sine_100_Hz", "sine_150_Hz"), ("sine_150_Hz", "sine_100_Hz")):
+        late = json.loads((stage / f"{task}_others" / "scenario.json").read_text())
+        assert [m["name"] for m in late["method"]] == ["Runs-DNN"]
+        assert late["method"][0]["generator_options"]["from_runs"] == [str((stage / other).resolve())]
+    assert len(rows) == 2 and all(float(r[2]) < float(r[1]) for r in rows)     # Runs-DNN's first trial below the PID's
+    # scripts/experience_curve.py (docs/tasks.md's curve): k = 1 is the table's own case, so its figure is the row's
+    script = Path(__file__).resolve().parents[1] / "scripts" / "experience_curve.py"
+    proc = subprocess.run([sys.executable, str(script), str(path), "--held-out", "sine 150 Hz", "--counts", "0,1",
+                           "--out", str(out)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    curve = {c[1].strip(): c[2].strip() for c in (r.split("|") for r in proc.stdout.splitlines())
+             if len(c) > 2 and c[1].strip() in ("0", "1")}
+    assert curve["1"] == dict((r[0], r[2]) for r in rows)["sine 150 Hz"] and float(curve["0"]) > 0
+    assert (stage / "sine_150_Hz_0_runs" / "metrics.json").exists()
+    bad = subprocess.run([sys.executable, str(script), str(path), "--held-out", "sine 9 Hz"], capture_output=True,
+                         text=True)
+    assert bad.returncode == 2 and "--held-out: no task named 'sine 9 Hz'" in bad.stderr
+    path.write_text(OTHERS.replace('from_other_tasks = ["Runs-DNN"]', 'from_other_tasks = ["PID"]'))
+    with pytest.raises(ScenarioError, match=r"table\.from_other_tasks.*PID"):
         read_table(path)

@@ -12,6 +12,7 @@
   reflearn sweep SCENARIO --grid K=V1,V2 [--random K=DIST] [--workers W | --scheduler ADDR]
   reflearn trial start SCENARIO --out DIR | update DIR RECORDING | status DIR | excite SCENARIO --out DIR
   reflearn train SCENARIO --from-recordings DIR   the DNN from the recordings of `trial excite`'s tables
+  reflearn train SCENARIO --from-runs RUN_DIR...   the DNN with what earlier runs played and measured added
 """
 from __future__ import annotations
 
@@ -96,6 +97,8 @@ def _cmd_train(args):
     from .export.generator import export_generator
     from .wiring import train_models
     resolved = scenario.load(args.scenario, list(args.set))
+    if args.from_runs:
+        resolved = _with_runs(resolved, args.from_runs)
     if args.from_recordings:
         if resolved.trial is None:
             raise scenario.ScenarioError(args.scenario, "trial", "--from-recordings needs a [trial] section (the "
@@ -114,6 +117,9 @@ def _cmd_train(args):
     models = train_models(resolved, force=args.force, file=args.scenario)
     if not models:
         raise ModelError(f"{args.scenario}: no method with generator = 'dnn' or 'forward_dnn'")
+    if args.from_runs:
+        print(f"reflearn train: a run uses this model when its [dnn] says from_runs = "
+              f"{json.dumps(list(resolved.dnn.from_runs))}", file=sys.stderr)
     for kind, model_dir in dict.fromkeys(models):        # a model several methods share: once
         print(model_dir)
         # the same generator as a C FMU, for hosts that are not our master (a scan's: one per axis)
@@ -121,6 +127,13 @@ def _cmd_train(args):
                 if kind == "inverse per axis" else []:
             print(export_generator(folder, folder / "generator.fmu"))
     return 0
+
+
+def _with_runs(resolved, runs):
+    """The scenario with --from-runs' folders (relative to the working directory) added to [dnn] from_runs."""
+    from dataclasses import replace
+    added = tuple(str(Path(r).resolve()) for r in runs)
+    return replace(resolved, dnn=replace(resolved.dnn, from_runs=tuple(resolved.dnn.from_runs) + added))
 
 
 def _cmd_trial(args):
@@ -314,6 +327,8 @@ def _run_commands(sub) -> None:
     p.add_argument("--force", action="store_true", help="retrain even if a matching model exists")
     p.add_argument("--from-recordings", metavar="DIR", help="train from the recordings of `reflearn trial excite`'s "
                                                             "tables in DIR (DIR/recordings/) instead of a plant FMU")
+    p.add_argument("--from-runs", nargs="+", metavar="RUN_DIR", help="add every iteration of these run folders (their "
+                   "measured x and played x_r) to the inverse DNN's training runs, as [dnn] from_runs does")
     p.set_defaults(func=_cmd_train)
 
 

@@ -299,8 +299,8 @@ class MethodSpec(_Spec):
                      "plant identified once into models/ident-HASH)")
     generator_options: dict = key({}, doc="generator = 'linear_inverse': weight (regularisation, default 0.01); "
                                   "generator = 'dnn': band [Hz] (keep only the DNN's departure from x_d below it; "
-                                  "0, the default: all of it), family (its training runs, in place of "
-                                  "[dnn] family); generator = 'reference': source (a run folder or a CSV of time, "
+                                  "0, the default: all of it), family and from_runs (its training runs, in place "
+                                  "of [dnn]'s); generator = 'reference': source (a run folder or a CSV of time, "
                                   "x_d, x_r, relative to the scenario), method and iteration (of a run folder), "
                                   "weight (of the linear inverse it adds)")
     reuse_model: bool = key(False, doc="use `model` even if it was trained on another plant or data set "
@@ -348,6 +348,10 @@ class DnnSpec(_Spec):
                         "(limits.stroke_x), else [0, 100]")
     speed: float = key(0.0, doc="tasks family: peak speed [um/s]; 0: a sine over an eighth of the stroke at `band`",
                        min=0, max=BIG)
+    from_runs: tuple[str, ...] = key([], doc="run folders (relative to the scenario) whose methods' kept iterations, each "
+                                     "a pair of measured x and played x_r on the same plant, are added to the "
+                                     "inverse DNN's training runs (reflearn.experience; `reflearn train "
+                                     "--from-runs`)")
 
     @classmethod
     def from_dict(cls, table: dict, file="<scenario>", prefix: str = ""):
@@ -711,8 +715,11 @@ def _resolve(data: dict, file, base_dir: Path | None) -> dict:
                                 f"{', '.join(profile.KEYS)})")
     out["dnn"]["open_loop_parameters"] = _check_parameters(file, "dnn.open_loop_parameters.",
                                                            out["dnn"]["open_loop_parameters"])
+    _check_run_list(file, "dnn.from_runs", out["dnn"]["from_runs"])
     for i, m in enumerate(out["method"]):
         m["parameters"] = _check_parameters(file, f"method[{i}].parameters.", m["parameters"])
+        if "from_runs" in m["generator_options"]:
+            _check_run_list(file, f"method[{i}].generator_options.from_runs", m["generator_options"]["from_runs"])
         if m["generator"] == registry.FMU_GENERATOR and not m["generator_fmu"]:
             raise ScenarioError(file, f"method[{i}].generator_fmu", "required when generator = 'fmu'")
     traj = out["trajectory"]
@@ -737,11 +744,25 @@ def _resolve_paths(out: dict, base: Path) -> None:
             m["learner_options"]["model"] = str((base / m["learner_options"]["model"]).resolve())
     sources = [(m["generator_options"], "source") for m in out["method"]
                if isinstance(m["generator_options"].get("source"), str)]       # generator = "reference"'s
+    out["dnn"]["from_runs"] = _resolved_list(out["dnn"]["from_runs"], base)
+    for m in out["method"]:          # a DNN method's own runs (wiring.with_method_dnn)
+        if isinstance(m["generator_options"].get("from_runs"), list):
+            m["generator_options"]["from_runs"] = _resolved_list(m["generator_options"]["from_runs"], base)
     for holder, key in [(out["plant"] or {"fmu": ""}, "fmu"), (traj, "file")] + [(m, "model") for m in out["method"]] \
             + [(m, "generator_fmu") for m in out["method"]] + sources:
         v = holder[key]
         if v and not v.startswith("bundled:") and not Path(v).is_absolute():
             holder[key] = str((base / v).resolve())
+
+
+def _check_run_list(file, where: str, value) -> None:
+    if not isinstance(value, list) or not all(isinstance(p, str) and p for p in value):
+        raise ScenarioError(file, where, f"expected a list of run folders (paths), got {value!r}")
+
+
+def _resolved_list(paths: list, base: Path) -> list:
+    """Each path of a list (a string; anything else is left for its check) absolute relative to `base`."""
+    return [str((base / p).resolve()) if isinstance(p, str) and not Path(p).is_absolute() else p for p in paths]
 
 
 def _check_trajectory(file, traj: dict) -> None:

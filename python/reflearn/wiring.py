@@ -2,6 +2,7 @@
 method's generator and learner, and the DNN models a scenario needs (`reflearn train`)."""
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
@@ -196,17 +197,36 @@ def ensure_coupled(model: str, resolved: Scenario, plant: Plant, x_d: np.ndarray
                          list(np.max(x_d, axis=0)), resolved.trajectory.max_speed, model)
 
 
-def with_method_family(resolved: Scenario, method: MethodSpec, file="<scenario>") -> Scenario:
-    """The scenario with [dnn] family as the method's generator_options.family says (a DNN method's own
-    training family, so that one scenario can set the paper's DNN beside the tasks family's)."""
-    family = method.generator_options.get("family")
-    if family is None or family == resolved.dnn.family:
-        return resolved
+DNN_OPTIONS = ("family", "from_runs")    # a DNN method's generator_options that set its own [dnn] keys
+
+
+def with_method_dnn(resolved: Scenario, method: MethodSpec, file="<scenario>") -> Scenario:
+    """The scenario with [dnn] family and from_runs as the method's generator_options say (a DNN method's own
+    training runs, so that one scenario can set the paper's DNN beside the tasks family's, or beside one trained
+    on earlier runs too)."""
+    opts = method.generator_options
+    family = opts.get("family", resolved.dnn.family)
     choices = type(resolved.dnn).KEYS["family"].choices
     if family not in choices:
         raise ScenarioError(file, "method.generator_options.family", f"method {method.name}: {family!r}, expected "
                             f"one of {', '.join(map(repr, choices))}")
-    return replace(resolved, dnn=replace(resolved.dnn, family=family))
+    runs = tuple(opts.get("from_runs", resolved.dnn.from_runs))
+    if (family, runs) == (resolved.dnn.family, resolved.dnn.from_runs):
+        return resolved
+    return replace(resolved, dnn=replace(resolved.dnn, family=family, from_runs=runs))
+
+
+def method_experience(resolved: Scenario, plant: Plant, file="<scenario>", log=None):
+    """The pairs of [dnn] from_runs on `plant` (reflearn.experience), None without any; a run that cannot be
+    used is one ScenarioError naming the key and the run's file."""
+    if not resolved.dnn.from_runs:
+        return None
+    from .experience import read_experience      # deferred: it reads run folders (run_folder imports this module)
+    from .run_folder import RunFolderError
+    try:
+        return read_experience(resolved.dnn.from_runs, plant, log or (lambda m: print(m, file=sys.stderr)))
+    except RunFolderError as e:
+        raise ScenarioError(file, "dnn.from_runs", str(e)) from None
 
 
 def training_family(resolved: Scenario, plant: Plant, file="<scenario>") -> Family | None:
@@ -275,11 +295,13 @@ def prepare(method: MethodSpec, resolved: Scenario, plant: Plant, x_d=None, file
         return Prepared(method, [m.path for m in stored], folder)
     if kind in ("inverse", "forward"):
         trained_on = plant if kind == "inverse" else open_loop_plant(resolved, plant, file)
-        family = None
+        family = experience = None
         if kind == "inverse":
-            resolved = with_method_family(resolved, method, file)
+            resolved = with_method_dnn(resolved, method, file)
             family = training_family(resolved, plant, file)
-        stored = ensure_model(resolved, method, trained_on, force=force, log=log, kind=kind, family=family)
+            experience = method_experience(resolved, plant, file, log)
+        stored = ensure_model(resolved, method, trained_on, force=force, log=log, kind=kind, family=family,
+                              experience=experience)
         return Prepared(method, [stored.path], stored)
     if kind == "identified":
         if method.model in ("", AUTO_MODEL):
@@ -307,7 +329,7 @@ def identity_generator(prepared, resolved, plant, file):
 
 
 def dnn_generator(prepared, resolved, plant, file):
-    opts = {k: v for k, v in prepared.method.generator_options.items() if k != "family"}   # band [Hz] (DnnGenerator)
+    opts = {k: v for k, v in prepared.method.generator_options.items() if k not in DNN_OPTIONS}  # band (DnnGenerator)
     try:
         if resolved.axes.multi:
             return PerAxisGenerator(resolved.axes, [DnnGenerator(m, **opts) for m in prepared.models])

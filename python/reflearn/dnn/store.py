@@ -58,18 +58,21 @@ def plant_identity(path: Path) -> dict:
     return ident
 
 
-def model_key(dnn, plant, kind: str = "inverse", family: Family | None = None) -> dict:
+def model_key(dnn, plant, kind: str = "inverse", family: Family | None = None, experience=None) -> dict:
     """What a model is trained for: the plant's identity and parameters, its sample time and the
     [dnn] keys that differ from their defaults (dnn: a scenario.DnnSpec; a key added later with a
-    default leaves the keys of models trained before it as they were), and the tasks family as resolved
-    (its band drawn from the identified loop: dnn.family)."""
-    changed = dnn.changed_dict()
+    default leaves the keys of models trained before it as they were), the tasks family as resolved
+    (its band drawn from the identified loop: dnn.family), and the earlier runs' pairs it adds (experience: a
+    reflearn.experience.Experience, keyed by its data, not by the run folders' paths)."""
+    changed = {k: v for k, v in dnn.changed_dict().items() if k != "from_runs"}
     if kind == "forward":          # the tasks family is the inverse DNN's: a Forward-DNN keeps its NURBS runs
         changed = {k: v for k, v in changed.items() if k not in FAMILY_KEYS}
     key = {"kind": kind, **plant_identity(plant.path), "plant_parameters": plant.parameters,
            "sample_time": plant.step, "dnn": changed}
     if family is not None:
         key["training_family"] = family.as_key()
+    if experience is not None:
+        key["from_runs"] = experience.key()
     if kind == "inverse":      # keep the keys of models trained before Forward-DNN existed
         del key["kind"]
     return key
@@ -103,7 +106,7 @@ def default_model_dir(key: dict) -> Path:
 
 
 def ensure_model(resolved, method, plant, force=False, log=None, kind: str = "inverse",
-                 family: Family | None = None) -> StoredModel:
+                 family: Family | None = None, experience=None) -> StoredModel:
     """The scenario's model folder for `plant`, trained first when absent; a stale one is refused
     (or, with the method's reuse_model, used and its mismatch reported). resolved and method: the
     scenario.Scenario and its scenario.MethodSpec (the run layer's objects, read by attribute).
@@ -111,12 +114,14 @@ def ensure_model(resolved, method, plant, force=False, log=None, kind: str = "in
     kind = "inverse": the closed loop's inverse (x -> x_r, the Offline-DNN); kind = "forward":
     the open-loop stage's inverse (x -> u, the Forward-DNN of [27]): `plant` must then be the
     stage with the servo off (`dnn.open_loop_parameters`), which the caller builds. `family`: the resolved
-    tasks family of [dnn] family = "tasks" (None: the paper's NURBS)."""
+    tasks family of [dnn] family = "tasks" (None: the paper's NURBS); `experience`: the pairs of [dnn]
+    from_runs (reflearn.experience), added to the training runs."""
     log = log or _log
-    key = json.loads(json.dumps(model_key(resolved.dnn, plant, kind, family)))     # as it reads back from JSON
+    key = json.loads(json.dumps(model_key(resolved.dnn, plant, kind, family, experience)))   # as read back from JSON
     model_dir = Path(method.model) if method.model else default_model_dir(key)
     found = None if force else stored_model(model_dir, key, method.reuse_model, log)
-    return found or StoredModel(train_model(resolved.dnn, plant, model_dir, key, log, KINDS[kind], family))
+    return found or StoredModel(train_model(resolved.dnn, plant, model_dir, key, log, KINDS[kind], family,
+                                            experience))
 
 
 def _log(message: str) -> None:
@@ -173,15 +178,21 @@ def ensure_axis_models(resolved, method, plant, axes, force=False, log=None) -> 
     return StoredModel(folder, sorted({k for m in models for k in m.mismatch})), models
 
 
-def train_model(cfg, plant, model_dir: Path, key: dict, log, drive: str = "x_r", family: Family | None = None) -> Path:
+def train_model(cfg, plant, model_dir: Path, key: dict, log, drive: str = "x_r", family: Family | None = None,
+                experience=None) -> Path:
     """Collect data on `plant`, train, and write the model folder; returns it (cfg: the [dnn] section,
-    a scenario.DnnSpec; family: the tasks family's runs instead of NURBS, with the linear part fitted first)."""
+    a scenario.DnnSpec; family: the tasks family's runs instead of NURBS, with the linear part fitted first;
+    experience: earlier runs' pairs added to them)."""
     t0 = time.perf_counter()
     what = "NURBS" if family is None else f"task waves up to {family.band:.0f} Hz over {family.stroke[0]:g}-" \
                                           f"{family.stroke[1]:g} um"
     log(f"reflearn: training the DNN into {model_dir} ({len(cfg.train_seeds)} runs of {cfg.train_duration} s "
         f"on {what})")
     data = collect(plant, list(cfg.train_seeds), cfg.train_duration, log, drive=drive, family=family)
+    if experience is not None:
+        added = experience.as_data()
+        log(f"reflearn: adding {len(added['x'])} iterations of earlier runs to the training runs")
+        data = {k: data[k] + added[k] for k in data}
     return fit_and_save(cfg, data, plant.step, model_dir, key, log, drive, time.perf_counter() - t0,
                         family=family)
 

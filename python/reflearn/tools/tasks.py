@@ -10,6 +10,7 @@ tables, read here and taken off before the scenario is parsed:
     learning = ["Online-RBFNN", "Hybrid"]   # methods shown at the trials below
     trials = [3, 5, 10]
     target = "Hybrid"                       # the method (or list of them) whose trials to 2x the noise floor
+    from_other_tasks = ["Runs-DNN"]         # DNN methods trained with the runs of the row's other tasks added
     [[task]]                                # one row: a name and the scenario's [trajectory] for it
     name = "sine 100 Hz"
     trajectory = { kind = "sine", wave = { frequency = 100.0, amplitude = 10.0, periods = 20 } }
@@ -25,7 +26,10 @@ Each task on each stage is one run (reflearn.master.run_scenario) in OUT/<stage>
 holds a finished run of the same resolved scenario is kept (tools.sweep.is_finished), so re-running the
 command runs only what is missing. A task with a `source` runs after the tasks without, its methods with
 generator = "reference" given generator_options.source = the source task's run folder on the same stage (a
-task without one runs without those methods). A stage's first task runs alone (it trains the DNN and identifies the
+task without one runs without those methods). The methods of [table] from_other_tasks (generator = "dnn") are
+trained with the runs of every other task without a source on the same stage added ([dnn] from_runs:
+reflearn.experience), so each row is held out from its own; they run last, in OUT/<stage>/<task> + others/, from
+the other tasks' runs without them. A stage's first task runs alone (it trains the DNN and identifies the
 plant that the stage's other tasks reuse); the others run in W processes (default: the usable cores).
 OUT/tasks.md holds one table per stage (e_rms in nm) with the command; --doc FILE writes it there too.
 """
@@ -35,6 +39,7 @@ import copy
 import sys
 import tomllib
 from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 from pathlib import Path
 
 from .. import scenario
@@ -65,6 +70,11 @@ def read_table(path: str | Path) -> tuple[dict, dict, list[dict], list[dict]]:
     if not targets or any(t not in methods for t in targets):
         raise ScenarioError(path, "table.target", f"no method named {', '.join(map(repr, targets or ['']))}")
     plain = {t.get("name") for t in tasks if "source" not in t}
+    others = table.get("from_other_tasks", [])
+    dnn = {m.get("name") for m in data.get("method", []) if m.get("generator") == "dnn"}
+    if not isinstance(others, list) or any(n not in dnn for n in others):
+        raise ScenarioError(path, "table.from_other_tasks", f"expected a list of methods with generator = 'dnn', "
+                            f"got {others!r}")
     for i, t in enumerate(tasks):
         if not isinstance(t.get("name"), str) or not isinstance(t.get("trajectory"), dict):
             raise ScenarioError(path, f"task[{i}]", "needs a name and a trajectory table")
@@ -83,12 +93,18 @@ def targets_of(table: dict) -> list:
     return list(target) if isinstance(target, list) else [target] if target else []
 
 
+OTHERS = " + others"       # the suffix of a row's folder of the from_other_tasks methods
+
+
 def _folder(out: Path, stage: dict, task_name: str) -> Path:
     return out / safe_name(stage["name"]) / safe_name(task_name)
 
 
-def case(path: Path, data: dict, task: dict, stage: dict, out: Path) -> tuple[scenario.Scenario, Path]:
-    """The resolved scenario of one task on one stage, and its run folder."""
+def case(path: Path, data: dict, task: dict, stage: dict, out: Path, trained=(), others: list | None = None,
+         label: str = OTHERS) -> tuple[scenario.Scenario, Path]:
+    """The resolved scenario of one task on one stage, and its run folder: without the methods `trained` ([table]
+    from_other_tasks), or, with `others` (the names of the table's tasks without a source), those methods alone,
+    trained with the runs of the other tasks among them, in the task's folder with `label` added."""
     raw = copy.deepcopy(data)
     raw["trajectory"] = copy.deepcopy(task["trajectory"])
     carried = [m for m in raw.get("method", []) if m.get("generator") == "reference"]
@@ -98,7 +114,13 @@ def case(path: Path, data: dict, task: dict, stage: dict, out: Path) -> tuple[sc
             m["generator_options"] = {**m.get("generator_options", {}), "source": source}
     else:
         raw["method"] = [m for m in raw.get("method", []) if m not in carried]
-    folder = _folder(out, stage, task["name"])
+    if others is None:
+        raw["method"] = [m for m in raw.get("method", []) if m.get("name") not in trained]
+    else:
+        runs = [str(_folder(out, stage, n).resolve()) for n in others if n != task["name"]]
+        raw["method"] = [{**m, "generator_options": {**m.get("generator_options", {}), "from_runs": runs}}
+                         for m in raw.get("method", []) if m.get("name") in trained]
+    folder = _folder(out, stage, task["name"] + (label if others is not None else ""))
     for assignment in [*stage.get("set", []), f"run.out={str(folder.resolve())!r}"]:
         scenario.set_override(raw, assignment, file=f"{path}: stage {stage['name']!r}")
     return scenario.parse(raw, file=f"{path} (task {task['name']!r})", base_dir=path.parent), folder
@@ -116,16 +138,23 @@ def run_table(path: str | Path, read: tuple, out: str | Path, workers: int | Non
     data, table, tasks, stages = read
     if only is not None and not any(t["name"] == only for t in tasks):
         raise ScenarioError(path, "--only", f"no task named {only!r}")
-    folders = {}
+    folders, trained = {}, list(table.get("from_other_tasks", []))
+    plain = [t["name"] for t in tasks if "source" not in t]
     for stage in stages:
         # every task's folder (the table shows the finished ones), only --only's run
-        cases = [(t, *case(path, data, t, stage, out)) for t in tasks]
+        cases = [(t, *case(path, data, t, stage, out, trained)) for t in tasks]
         todo = [(t, r, f) for t, r, f in cases if (only is None or t["name"] == only) and not is_finished(f, r)]
         log(f"reflearn tasks: {stage['name']}: {len(cases)} tasks, {len(cases) - len(todo)} finished, "
             f"{len(todo)} to run")
         for changed in (False, True):      # the sources first: the changed tasks start from their runs
             _run_cases(path, [c for c in todo if ("source" in c[0]) == changed], workers, log)
-        folders.update({(stage["name"], t["name"]): f for t, _, f in cases})
+        folders.update({(stage["name"], t["name"]): [f] for t, _, f in cases})
+        if trained:                         # last: they learn from the other tasks' runs
+            late = [(t, *case(path, data, t, stage, out, trained, plain)) for t in tasks]
+            _run_cases(path, [(t, r, f) for t, r, f in late if (only is None or t["name"] == only)
+                              and not is_finished(f, r)], workers, log)
+            for t, _, f in late:
+                folders[(stage["name"], t["name"])].append(f)
     return folders
 
 
@@ -136,7 +165,9 @@ def _run_cases(path: Path, todo: list, workers: int | None, log) -> None:
         _run(str(path), todo[0][1])
         log(f"  {todo[0][0]['name']}: done")
     if len(todo) > 1:
-        with ProcessPoolExecutor(max_workers=workers or usable_cores()) as pool:
+        # spawned, not forked: a process forked after torch trained in this one hangs in its own training
+        # (torch's thread pools do not survive a fork), as the from_other_tasks methods' did
+        with ProcessPoolExecutor(max_workers=workers or usable_cores(), mp_context=get_context("spawn")) as pool:
             jobs = {pool.submit(_run, str(path), r): t for t, r, _ in todo[1:]}
             for job, t in jobs.items():
                 job.result()
@@ -167,6 +198,14 @@ def settles(entry, floor: float | None) -> str:
     return f"not in {len(errors)}: {_nm(last.e_rms)}{why}"
 
 
+def _metrics(folder):
+    """A finished run folder's metrics; None for one not run (yet)."""
+    try:
+        return RunFolder(folder).read_metrics()
+    except (OSError, ValueError, TypeError):
+        return None
+
+
 def markdown(table: dict, tasks: list[dict], stages: list[dict], folders: dict, command: str) -> str:
     """The tables of docs/tasks.md, from the run folders' metrics.json."""
     trials = list(table.get("trials", [3, 5, 10]))
@@ -181,14 +220,14 @@ def markdown(table: dict, tasks: list[dict], stages: list[dict], folders: dict, 
         lines += [f"### {stage['name']}", "", "| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
         floor = None
         for task in tasks:
-            folder = folders.get((stage["name"], task["name"]))
-            try:
-                metrics = RunFolder(folder).read_metrics()
-            except (OSError, ValueError, TypeError):
+            base, *late = folders.get((stage["name"], task["name"]), [None])
+            metrics = _metrics(base)
+            if metrics is None:
                 lines.append(f"| {task['name']} | " + " | ".join("not run" for _ in head[1:]) + " |")
                 continue
+            runs = [metrics, *filter(None, map(_metrics, late))]
             floor = metrics.noise_floor_rms
-            ms = metrics.methods
+            ms = {n: e for m in runs for n, e in m.methods.items()}
 
             def at(name, j):
                 its = ms[name].iterations if name in ms else []
