@@ -12,7 +12,7 @@
   reflearn sweep SCENARIO --grid K=V1,V2 [--random K=DIST] [--workers W | --scheduler ADDR]
   reflearn trial start SCENARIO --out DIR | update DIR RECORDING | status DIR | excite SCENARIO --out DIR
   reflearn train SCENARIO --from-recordings DIR   the DNN from the recordings of `trial excite`'s tables
-  reflearn train SCENARIO --from-runs RUN_DIR...   the DNN with what earlier runs played and measured added
+  reflearn train SCENARIO --from-runs RUN_DIR...   the DNN with the references earlier runs' learners found added
 """
 from __future__ import annotations
 
@@ -327,8 +327,9 @@ def _run_commands(sub) -> None:
     p.add_argument("--force", action="store_true", help="retrain even if a matching model exists")
     p.add_argument("--from-recordings", metavar="DIR", help="train from the recordings of `reflearn trial excite`'s "
                                                             "tables in DIR (DIR/recordings/) instead of a plant FMU")
-    p.add_argument("--from-runs", nargs="+", metavar="RUN_DIR", help="add every iteration of these run folders (their "
-                   "measured x and played x_r) to the inverse DNN's training runs, as [dnn] from_runs does")
+    p.add_argument("--from-runs", nargs="+", metavar="RUN_DIR",
+                   help="add the kept iteration of every learning method of these run folders (its measured x and "
+                   "played x_r) to the inverse DNN's training runs, as [dnn] from_runs does")
     p.set_defaults(func=_cmd_train)
 
 
