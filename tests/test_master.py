@@ -173,25 +173,25 @@ def test_the_key_table_in_scenarios_readme_is_the_schema():
 
 # sha256 of each bundled scenario as resolved (its to_dict, scenario.json's table, with this checkout's path as "<repo>" where
 # a resolved path holds it; the typing left them as the dicts had them, issue 20's [dnn] defaults changed
-# them once more, issue 27's [dnn] family, band, stroke and speed once more, the identities below not; a single-axis scenario's table has no trajectory.scan, so issue 18's scans left them): run folders,
+# them once more, issue 27's [dnn] family, band, stroke and speed once more and its from_runs once more, the identities below not; a single-axis scenario's table has no trajectory.scan, so issue 18's scans left them): run folders,
 # checkpoints, sweeps and cached models compare these digests, so the objects must serialise exactly as the
 # dicts did
 BUNDLED_DIGESTS = {
-    "baseline_pid.toml": "329efb248d9f626c5fa87618d596c70e1b9fa58997347159bc5be397bc8394d2",
-    "baselines_table3.toml": "0b733aab0ebf51343a274cc90a81f60a7e2051f6ef1b438cf82398f8550178ef",
-    "baselines_table4.toml": "7a99c5af47f358781aca6c12e9af804e28e74183b0a2a3d0b5bd0a444ee4fe3d",
-    "hybrid.toml": "e91f1a47963ec88e985d989b57291579fd9705ce67b80fadf770cdb0e9614196",
-    "hybrid_vs_ilc_table4.toml": "466dc76912b19cc20453b4dfd30692fc6c6ebfd9a4420259e6484479976af077",
-    "identify.toml": "b16e61d46205db54f5c4d4b200298e6167a395cdfe11acab5e809ab9b6f0143b",
-    "offline_table3.toml": "b4534a3a73226cee609fc058eb342d6ad4ea96f60bf3bacf5f8ede0047fcd75b",
-    "online.toml": "579995260caa534abef77ca9873e30c1e3e9c47591684c34a8dea86bd050d170",
-    "raster_xy.toml": "e31ab6192144614279699eb52bdc6fbd9c276541e7ff52fc7f0db1fd74fc2028",
-    "raster_xy_strong_coupling.toml": "98a5ae1277562092f6e1a22f3629e2cea6f869fbf856b7cd5cfb870a3487a877",
-    "robustness_sweep.toml": "9952986e83cb0dc94df84729567072ae4c7f87edf0d02247836461a3da6acaad",
-    "sine_100hz.toml": "2ff7c9cda67baa996adaf80a5742afe560d725ba41e5b4655bb4304c2a4f2183",
-    "trial_hybrid.toml": "113f0dc41b0d2f3667390bf4356803f0d40a1b8edd0603aa93ca0326f4142f28",
-    "trial_raster_xy.toml": "0801eaf10136f27e07101c9ac90f336289cab6d45f0d9e23352460dd76be7f2c",
-    "vendor_swap.toml": "dd57733d49509c8092889d8fbe5bd816b7b49f0023a2e29ebfd39ed1fe00a362",
+    "baseline_pid.toml": "130a90724e8418808f71e35a015eed0652cc4f128dded804ea95bdba0fcddece",
+    "baselines_table3.toml": "d15b30bc4bd6fd62c5d1efc805444c9d28621279410ca7254ee15bb9c01dfc2c",
+    "baselines_table4.toml": "99bd113974a87d6dfb2ddfd283a307c87404caaddac0d3443d4ccd82f8cb8c51",
+    "hybrid.toml": "6496f661c5624b55852140c4359c68c59094ae8500efdbba70a89375a6676215",
+    "hybrid_vs_ilc_table4.toml": "9052fe1747f52cfb9fd7995728ad86656c1b951f11dd2ddeb44188f86925694f",
+    "identify.toml": "488235b5fac529b546c6b9bbe9eec40825a3090ee7834336c2ef3355278445fc",
+    "offline_table3.toml": "f1a946b34b4fdb6eb8d5a43d2e0f772cfd58e173bf72b753177197f855c9524f",
+    "online.toml": "e41761286decf8dcd1d4cb06942b193cc14e01a0eaef223e8dff6bac56a2cb55",
+    "raster_xy.toml": "e3c367b77649a30ba5ef7200817b4775224abf767aa77efa6e17cb2d1af0e348",
+    "raster_xy_strong_coupling.toml": "49bdc0294acfd557b47bf69bc2465265a9349af2c91bfed3a2cd936679081e92",
+    "robustness_sweep.toml": "b08e767c5ad504826dfeaa334504ecda1a063cf7e3dd6ff3be4f2f66b5a6f59c",
+    "sine_100hz.toml": "bc04906b154caf79d1110fd5b39f4e3196ccc830705e4416a43a1306ddc4f2bc",
+    "trial_hybrid.toml": "2934408a74c940537c193a8076e48e25f2ce22005b6d0c9fc400a89fe77f251c",
+    "trial_raster_xy.toml": "6a8532722f939dba6030666e7aa6e94edf4add0050a5b1767fb4f99f47076c57",
+    "vendor_swap.toml": "ae2873cfd6ddcc7315ffba02cd527294b8a14012714a2c0cfafd561456eb5432",
 }
 
 
