@@ -61,12 +61,16 @@ learner_options = {{ alpha = 880.0, K = 0.04 }}
 METHOD = "Online-RBFNN"
 
 
-def _run(root, out, params="", vendor=False):
+def _run(root, out, params="", vendor=False, plant_step=None, learner="rbfnn"):
     path = root / f"{out}.toml"
-    text = SCENARIO.format(out=out, params=params)
+    text = SCENARIO.format(out=out, params=params).replace('learner = "rbfnn"', f'learner = "{learner}"')
     if vendor:      # the same stage in metres, with other names
         text = text.replace('fmu = "bundled:PiezoStage"', 'fmu = "bundled:VendorStage"').replace(
             "\n[trajectory]", '\n[plant.map]\nx_r = "setpoint"\nx = "position"\n[trajectory]')
+    if plant_step is not None:
+        text = text.replace("\n[plant]\n", f"\n[plant]\nstep = {plant_step!r}\n")
+    if learner != "rbfnn":
+        text = text.replace("learner_options = { alpha = 880.0, K = 0.04 }", "")
     path.write_text(text)
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(root)
@@ -91,11 +95,11 @@ def vendor_run(fmus, tmp_path_factory):
     return _run(tmp_path_factory.mktemp("runv"), "rv", "bw_Ad = 0.0, creep_ratio = 0.0, noise_rms = 0.0", vendor=True)
 
 
-def _master_e_rms(run_dir):
-    return [i["e_rms"] for i in json.loads((run_dir / "metrics.json").read_text())["methods"][METHOD]["iterations"]]
+def _master_e_rms(run_dir, method=METHOD):
+    return [i["e_rms"] for i in json.loads((run_dir / "metrics.json").read_text())["methods"][method]["iterations"]]
 
 
-def _cosim_e_rms(ex, run_dir, plant_x="x", per_um=1.0):
+def _cosim_e_rms(ex, run_dir, plant_x="x", per_um=1.0, method=METHOD):
     """Step a libcosim execution of the learning system through the run's iterations; e_rms per
     repetition from the plant's x (sample 0, not observable before the first step, from the
     run), and the learner's own e_rms_last at each repetition's end."""
@@ -105,8 +109,8 @@ def _cosim_e_rms(ex, run_dir, plant_x="x", per_um=1.0):
     vl = {v.name.decode(): v.reference for v in ex.slave_variables(il)}
     obs = CosimObserver.create_last_value()
     ex.add_observer(observer=obs)
-    sig = RunFolder(run_dir).read_iteration(METHOD, 1)
-    P, N = len(sig["x_d"]), len(_master_e_rms(run_dir))
+    sig = RunFolder(run_dir).read_iteration(method, 1)
+    P, N = len(sig["x_d"]), len(_master_e_rms(run_dir, method))
     x = np.full(P * N + 1, np.nan)
     own = []
     for k in range(P * N):
@@ -285,3 +289,100 @@ def test_hybrid_as_one_component_under_libcosim(small_model, in_tmp):
     assert abs(ours[0] / master[0] - 1) < 1e-6      # measured 1.3e-7: the 12-digit CSV of x_r_off and x(0)
     assert np.all(np.diff(ours) < 0) and ours[-1] < 0.2 * ours[0], (ours, master)
     assert np.all(ours[1:] / master[1:] < 4), (ours, master)
+
+
+@pytest.fixture(scope="module")
+def vendor_20khz_run(fmus, tmp_path_factory):
+    """P-type ILC on the memoryless VendorStage (m) with its servo at 20 kHz: nothing of it is the templates'
+    compiled default (Ts = 1e-4 s, the RBFNN, the plant's hysteresis and noise), so a host that ran the compiled
+    values would not run the master's loop."""
+    return _run(tmp_path_factory.mktemp("run20"), "r20", "bw_Ad = 0.0, creep_ratio = 0.0, noise_rms = 0.0, "
+                "Ts = 5e-5", vendor=True, plant_step=5e-5, learner="ilc_reference")
+
+
+def _instantiated(path):
+    """An fmpy slave of `path` instantiated and in initialization mode, nothing set; its variables by name."""
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Slave
+    from fmpy.fmi3 import FMU3Slave
+    md = read_model_description(str(path))
+    cls = FMU2Slave if md.fmiVersion.startswith("2") else FMU3Slave
+    fmu = cls(guid=md.guid, unzipDirectory=extract(str(path)), modelIdentifier=md.coSimulation.modelIdentifier,
+              instanceName="host")
+    fmu.instantiate()
+    fmu.enterInitializationMode()
+    return fmu, md, {v.name: v for v in md.modelVariables}
+
+
+def _value(fmu, md, v):
+    real = v.type in ("Real", "Float64")
+    if md.fmiVersion.startswith("2"):
+        return (fmu.getReal if real else fmu.getInteger)([v.valueReference])[0]
+    return (fmu.getFloat64 if real else fmu.getInt32)([v.valueReference])[0]
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_an_exported_learner_runs_its_own_start_values_with_nothing_set(vendor_20khz_run, in_tmp, version):
+    """What modelDescription.xml says is what the binary runs (resources/start_values.txt, applied at
+    instantiation and reset); a value the host sets still wins."""
+    path = lx.export_learner(vendor_20khz_run, in_tmp / f"l{version}.fmu", fmi_version=version)
+    fmu, md, var = _instantiated(path)
+    params = [v for v in md.modelVariables if v.causality == "parameter" and v.type != "String"]
+    ran = {v.name: _value(fmu, md, v) for v in params}
+    assert ran == {v.name: float(v.start) if v.type in ("Real", "Float64") else int(v.start) for v in params}
+    assert ran["Ts"] == 5e-5 and ran["period"] == 10000 and ran["method"] == 1       # not 1e-4 s, 0, the RBFNN
+    fmu.reset()
+    (fmu.setReal if version == 2 else fmu.setFloat64)([var["gain"].valueReference], [0.5])
+    fmu.enterInitializationMode()
+    assert _value(fmu, md, var["gain"]) == 0.5 and _value(fmu, md, var["Ts"]) == 5e-5
+    fmu.exitInitializationMode()
+    fmu.terminate()
+    fmu.freeInstance()
+
+
+def test_a_bad_start_values_file_fails_instantiation_naming_its_line(vendor_20khz_run, in_tmp):
+    from fmpy import simulate_fmu
+    from reflearn.fmi.build import repack
+    good = lx.export_learner(vendor_20khz_run, in_tmp / "l.fmu")
+    bad = repack(good, in_tmp / "bad.fmu", {"start_values.txt": b"Ts\t5e-05\nperiod\tmany\n"})
+    messages = []
+    with pytest.raises(Exception, match="nstantiate"):
+        simulate_fmu(str(bad), stop_time=1e-3, logger=lambda *args: messages.append(args[-1].decode()))
+    assert any("start_values.txt line 2: period = 'many' is not a number" in m for m in messages), messages
+
+
+def test_the_20khz_stage_in_metres_learns_in_libcosim_and_fmpy_with_nothing_set(vendor_20khz_run, in_tmp):
+    """Issue 30's must-show: the VendorStage at 20 kHz, its P-type ILC exported as --system ssp and osp
+    --learner, run by libcosim and by fmpy's simulate_ssp with no parameter set by hand, gives the master's ILC
+    figures (before the binaries applied their start values: libcosim stopped at the learner's x_d.csv, rows at
+    5e-05 s against its compiled 1e-4)."""
+    from fmpy.ssp.simulation import simulate_ssp
+    from libcosimpy.CosimExecution import CosimExecution
+    method = "Online-RBFNN"      # the method's name in SCENARIO; its learner here is ilc_reference
+    master = np.array(_master_e_rms(vendor_20khz_run, method))
+    assert master[-1] < master[0] / 3           # the ILC learns on this stage
+    ssp = system_export.export_learning_system(vendor_20khz_run, "ssp", in_tmp / "learning.ssp")
+    osp = system_export.export_learning_system(vendor_20khz_run, "osp", in_tmp / "osp")
+    for ex in (_libcosim_ssp(ssp), CosimExecution.from_osp_config_file(str(osp.parent))):
+        ours, _ = _cosim_e_rms(ex, vendor_20khz_run, "position", 1e-6, method)
+        assert np.all(np.abs(ours / master - 1) < 1e-5), (ours, master)
+    sig = RunFolder(vendor_20khz_run).read_iteration(method, 1)
+    P, step = len(sig["x_d"]), 5e-5
+    res = simulate_ssp(str(ssp), stop_time=4 * P * step - step / 2, step_size=step)     # no parameter_set
+    x = np.concatenate([[sig["x"][0]], res["plant.position"] * 1e6])[: 4 * P]          # one step late (fmpy)
+    fm = np.array([tracking_metrics(x[j * P:(j + 1) * P], sig["x_d"])["e_rms"] for j in range(4)])
+    assert np.all(np.abs(fm / master - 1) < 0.01), (fm, master)
+
+
+def test_an_export_gives_the_same_bytes_again(run_dir, in_tmp):
+    """The learner FMU and the learning SSP made twice (a second apart: no export time in them, mode 0644)."""
+    import time
+    first = [lx.export_learner(run_dir, in_tmp / "a.fmu").read_bytes(),
+             system_export.export_learning_system(run_dir, "ssp", in_tmp / "a.ssp").read_bytes()]
+    time.sleep(1.1)
+    again = [lx.export_learner(run_dir, in_tmp / "b.fmu").read_bytes(),
+             system_export.export_learning_system(run_dir, "ssp", in_tmp / "b.ssp").read_bytes()]
+    assert again == first
+    with zipfile.ZipFile(in_tmp / "a.fmu") as z:
+        modes = {i.filename: i.external_attr >> 16 for i in z.infolist() if i.filename.startswith("resources/")}
+    assert modes and all(m == 0o644 for m in modes.values()), modes

@@ -39,7 +39,7 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, f
         logf_(inst, RS_ERROR, "%s supports co-simulation only", MODEL_IDENTIFIER_STRING);
     } else if (!guid || strcmp(guid, MODEL_GUID) != 0) {
         logf_(inst, RS_ERROR, "GUID %s does not match this binary's %s", guid ? guid : "(null)", MODEL_GUID);
-    } else {
+    } else if (instance_apply_start_values(inst) == RS_OK) {
         return inst;
     }
     free(cb);
@@ -78,8 +78,7 @@ fmi2Status fmi2Terminate(fmi2Component c) {
 
 fmi2Status fmi2Reset(fmi2Component c) {
     GUARD("fmi2Reset", ST_ANY);
-    instance_reset(INST);
-    return fmi2OK;
+    return (fmi2Status)instance_reset(INST);
 }
 
 #define GETSET(NAME, CTYPE, VTYPE, FROM, TO)                                                  \

@@ -53,7 +53,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String name, fmi3String token, fmi3
         logf_(inst, RS_ERROR, "%s has no events: instantiate it with eventModeUsed = false", MODEL_IDENTIFIER_STRING);
     } else if (!token || strcmp(token, MODEL_GUID) != 0) {
         logf_(inst, RS_ERROR, "instantiation token %s does not match this binary's %s", token ? token : "(null)", MODEL_GUID);
-    } else {
+    } else if (instance_apply_start_values(inst) == RS_OK) {
         return inst;
     }
     free(cb);
@@ -100,8 +100,7 @@ fmi3Status fmi3Terminate(fmi3Instance instance) {
 
 fmi3Status fmi3Reset(fmi3Instance instance) {
     GUARD("fmi3Reset", ST_ANY);
-    instance_reset(INST);
-    return fmi3OK;
+    return (fmi3Status)instance_reset(INST);
 }
 
 #define GETSET(NAME, CTYPE, VTYPE)                                                            \

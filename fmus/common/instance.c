@@ -76,12 +76,87 @@ void instance_set_resources(Instance *inst, const char *location) {
     inst->resources[n] = '\0';
 }
 
-void instance_reset(Instance *inst) {
+Status instance_reset(Instance *inst) {
     memset(&inst->s, 0, sizeof inst->s);
-    for (int i = 0; i < N_VARS; i++) inst->s.values[i] = VARIABLES[i].start;
+    for (int i = 0; i < N_VARS; i++) {
+        inst->s.values[i] = VARIABLES[i].start;
+        free(inst->strings[i]);
+        inst->strings[i] = NULL;
+    }
     inst->s.state = ST_INSTANTIATED;
     inst->s.dirty = 1;
     model_start(inst);
+    return instance_apply_start_values(inst);
+}
+
+static int parameter_named(const char *name) {
+    for (int i = 1; i < N_VARS; i++)
+        if (VARIABLES[i].name && VARIABLES[i].causality == CAUS_PARAMETER && strcmp(VARIABLES[i].name, name) == 0)
+            return i;
+    return -1;
+}
+
+/* One "NAME<TAB>VALUE" line of START_VALUES_FILE; 0, or -1 with inst->message set. */
+static int apply_start_line(Instance *inst, char *line, const char *path, int n) {
+    char *tab = strchr(line, '\t');
+    if (!tab) {
+        snprintf(inst->message, sizeof inst->message, "%s line %d: expected NAME<tab>VALUE", path, n);
+        return -1;
+    }
+    *tab = '\0';
+    const char *text = tab + 1;
+    int vr = parameter_named(line);
+    if (vr < 0) {
+        snprintf(inst->message, sizeof inst->message, "%s line %d: %s is not a parameter of %s", path, n, line,
+                 MODEL_IDENTIFIER_STRING);
+        return -1;
+    }
+    Status st;
+    if (VARIABLES[vr].type == TYPE_STRING) {
+        st = set_string(inst, (unsigned)vr, text);
+    } else {
+        char *end;
+        double value = strtod(text, &end);
+        if (end == text || *end) {
+            snprintf(inst->message, sizeof inst->message, "%s line %d: %s = '%s' is not a number", path, n, line, text);
+            return -1;
+        }
+        st = set_value(inst, (unsigned)vr, VARIABLES[vr].type, value);   /* range-checked, logged */
+    }
+    if (st != RS_OK) {
+        snprintf(inst->message, sizeof inst->message, "%s line %d: %s = %s refused", path, n, line, text);
+        return -1;
+    }
+    return 0;
+}
+
+Status instance_apply_start_values(Instance *inst) {
+    if (!inst->resources[0]) return RS_OK;
+    char path[sizeof inst->resources + 32];
+    snprintf(path, sizeof path, "%s%s", inst->resources, START_VALUES_FILE);
+    FILE *f = fopen(path, "r");
+    if (!f) return RS_OK;                      /* none: the compiled start values are the XML's */
+    char line[4096];
+    int n = 0, failed = 0;
+    while (!failed && fgets(line, sizeof line, f)) {
+        n++;
+        size_t len = strlen(line);
+        if (len == sizeof line - 1 && line[len - 1] != '\n' && !feof(f)) {
+            snprintf(inst->message, sizeof inst->message, "%s line %d: longer than %d characters", path, n,
+                     (int)sizeof line - 2);
+            failed = 1;
+            break;
+        }
+        while (len && (line[len - 1] == '\n' || line[len - 1] == '\r')) line[--len] = '\0';
+        if (len) failed = apply_start_line(inst, line, path, n) != 0;
+    }
+    fclose(f);
+    if (failed) {
+        logf_(inst, RS_ERROR, "%s", inst->message);
+        inst->s.state = ST_ERROR;
+        return RS_ERROR;
+    }
+    return RS_OK;
 }
 
 int allowed(Instance *inst, const char *function, int states) {

@@ -62,7 +62,13 @@ void instance_set_resources(Instance *inst, const char *location);
  * PATH (size bytes) receives the full path either way. */
 FILE *resource_open(Instance *inst, const char *name, const char *mode, const char *what, const char *hint,
                     char *path, size_t size);
-void instance_reset(Instance *inst);
+/* The state after instantiation: the compiled start values, then those of resources/START_VALUES_FILE. */
+Status instance_reset(Instance *inst);
+/* resources/START_VALUES_FILE, when there is one: the start values of the modelDescription.xml an export edited
+ * ("NAME<tab>VALUE" lines, written by reflearn.fmi.build.repack), applied as if the host had set them, so that a
+ * host that sets nothing runs what the XML says. RS_ERROR (logged, naming the file and line) on a bad line. */
+Status instance_apply_start_values(Instance *inst);
+#define START_VALUES_FILE "start_values.txt"
 void logf_(Instance *inst, Status st, const char *fmt, ...);
 
 /* 0 when the call is allowed in the current state, else logs and sets ST_ERROR */

@@ -16,7 +16,7 @@ from .reference import (PLAYER, UNITS, ExportError, Kept, default_out, load_refe
 from ..fmi import build as fmubuild
 from ..fmi.description import DescriptionError, editor
 from ..fmi.component import FmuError, VariableMap, connect_signal, declared_unit
-from ..results import atomic_output, atomic_write_bytes, atomic_write_text, safe_name
+from ..results import atomic_output, atomic_write_text, safe_name
 
 SYSTEM_KINDS = ("ssp", "osp")
 
@@ -191,8 +191,11 @@ def in_plant_units(kept: Kept, wiring: Wiring):
 
 
 def plant_with_start_values(plant: Path, parameters: dict, out: Path) -> Path:
-    """A copy of the plant FMU whose modelDescription.xml has the run's parameters as start values:
-    a host that ignores the SSD's parameter bindings (fmpy) still runs the run's plant."""
+    """A copy of the plant FMU whose modelDescription.xml has the run's parameters as start values. A plant
+    built here applies them itself (resources/start_values.txt, fmi.build.repack), so a host that ignores the
+    SSD's parameter bindings and sets nothing (fmpy's simulate_ssp) still runs the run's plant; a vendor's
+    binary runs its own compiled values whatever its XML says, and needs the bindings (libcosim applies them,
+    fmpy takes them as simulate_ssp's parameter_set: ssp_parameter_set)."""
     edit = editor(2, f"{plant.name}: modelDescription.xml", starts=parameters)
 
     def checked(xml: str) -> str:
@@ -271,9 +274,10 @@ def _write_system(kind: str, out: Path, component: str, write_component, write_p
         write_component(Path(tmp) / comp_name)
         write_plant(Path(tmp) / plant_name)
         with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
-            z.writestr("SystemStructure.ssd", ssd_xml(f"resources/{comp_name}", f"resources/{plant_name}"))
-            z.write(Path(tmp) / comp_name, f"resources/{comp_name}")
-            z.write(Path(tmp) / plant_name, f"resources/{plant_name}")
+            z.writestr(fmubuild.zip_entry("SystemStructure.ssd"),
+                       ssd_xml(f"resources/{comp_name}", f"resources/{plant_name}"))
+            for name in (comp_name, plant_name):
+                z.writestr(fmubuild.zip_entry(f"resources/{name}"), (Path(tmp) / name).read_bytes())
     return out
 
 
@@ -406,5 +410,6 @@ def export_learning_system(run_dir, kind: str = "ssp", out=None, method: str | N
     base = task.start.run_dir / "export" / f"{safe_name(task.start.method)}_learning"
     out = Path(out) if out else Path(str(base) + (".ssp" if kind == "ssp" else "_osp"))
     return _write_system(kind, out, LEARNER, lambda path: write_learner(task, path, 2, reps),
-                         lambda path: atomic_write_bytes(path, wiring.plant_path.read_bytes()), plant_name, lambda a, b: learning_osp_description(task, wiring, a, b),
+                         lambda path: plant_with_start_values(wiring.plant_path, task.start.parameters, path),
+                         plant_name, lambda a, b: learning_osp_description(task, wiring, a, b),
                          lambda a, b: learning_system_description(task, wiring, a, b, reps))

@@ -17,6 +17,7 @@ import subprocess
 import tempfile
 import tomllib
 import uuid
+import xml.etree.ElementTree as ET
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +26,7 @@ import fmpy
 
 from .. import profile
 from ..results import atomic_output
+from .description import START_VALUES, start_values_file
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
 # In a checkout the FMUs build from fmus/ into build/; an installed package (`pip install .`)
@@ -37,6 +39,7 @@ DEFAULT_OUT_DIR = _ROOT / "build" / "fmus"
 COMMON_DIR = FMU_SOURCE_DIR / "common"
 FMI_HEADERS = Path(fmpy.__file__).parent / "c-code"
 
+GENERATION_TOOL = "reflearn build"     # the modelDescription's generationTool of the FMUs built here
 CAUSALITIES = ["parameter", "input", "output", "independent"]
 VARIABILITIES = ["constant", "fixed", "tunable", "discrete", "continuous"]
 COMMON_SOURCES = {2: ["instance.c", "fmi2_api.c"], 3: ["instance.c", "fmi3_api.c"]}
@@ -290,7 +293,7 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
     outputs = [v for v in spec.variables if v.causality == "output"]
     head = (f'<?xml version="1.0" encoding="UTF-8"?>\n<fmiModelDescription fmiVersion="{fmi_version}.0" '
             f"modelName={quoteattr(spec.name)} description={quoteattr(full_description(spec))} "
-            f"author={quoteattr(spec.author)} version={quoteattr(spec.version)} generationTool=\"reflearn build\" ")
+            f"author={quoteattr(spec.author)} version={quoteattr(spec.version)} generationTool={quoteattr(GENERATION_TOOL)} ")
     if fmi_version == 2:
         lines = [head + f'guid="{spec.guid}" variableNamingConvention="structured" numberOfEventIndicators="0">']
         lines.append(f'  <CoSimulation modelIdentifier="{spec.name}" canHandleVariableCommunicationStepSize="true" '
@@ -509,15 +512,29 @@ def repack(fmu: Path, out: Path, resources: dict[str, bytes], edit_description=N
     DefaultExperiment of the data put in the resources). Written atomically."""
     out = Path(out)
     added = {f"resources/{name}": data for name, data in resources.items()}
-    with atomic_output(out) as partial, zipfile.ZipFile(fmu) as src, \
-            zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as dst:
-        for info in src.infolist():
-            if info.filename in added:
-                continue
-            data = src.read(info.filename)
-            if info.filename == "modelDescription.xml" and edit_description is not None:
-                data = edit_description(data.decode()).encode()
-            dst.writestr(info, data)
-        for name, data in added.items():
-            dst.writestr(name, data)
+    with zipfile.ZipFile(fmu) as src:
+        xml = src.read("modelDescription.xml").decode()
+        if edit_description is not None:
+            xml = edit_description(xml)
+            if ET.fromstring(xml).get("generationTool") == GENERATION_TOOL:
+                # our binaries apply the edited start values themselves (a vendor's would not read the file)
+                added[f"resources/{START_VALUES}"] = start_values_file(xml, f"{out.name}: modelDescription.xml")
+        stamp = src.getinfo("modelDescription.xml").date_time
+        with atomic_output(out) as partial, zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as dst:
+            for info in src.infolist():
+                if info.filename in added:
+                    continue
+                data = xml.encode() if info.filename == "modelDescription.xml" else src.read(info.filename)
+                dst.writestr(info, data)
+            for name, data in added.items():     # dated as the template: the same export, the same bytes
+                dst.writestr(zip_entry(name, stamp), data)
     return out
+
+
+def zip_entry(name: str, date_time: tuple = (1980, 1, 1, 0, 0, 0)) -> zipfile.ZipInfo:
+    """An archive member with a fixed date and mode 0644 (not the time and umask of the export): an export
+    made again from the same run is the same bytes."""
+    info = zipfile.ZipInfo(name, date_time)
+    info.external_attr = 0o644 << 16
+    info.compress_type = zipfile.ZIP_DEFLATED
+    return info

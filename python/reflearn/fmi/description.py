@@ -82,3 +82,35 @@ def editor(fmi_version: int, where: str, *, starts: dict | None = None, causalit
         ET.indent(root, "  ")
         return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
     return edit
+
+
+START_VALUES = "start_values.txt"     # under resources/: what our binaries apply at instantiation (fmus/common)
+
+
+def parameter_starts(xml: str) -> dict[str, str]:
+    """The start value of every parameter of a modelDescription.xml, as the XML's text."""
+    root = ET.fromstring(xml)
+    version = int(float(root.get("fmiVersion", "2")))
+    starts = {}
+    for var in root.find("ModelVariables"):
+        if var.get("causality") != "parameter":
+            continue
+        typed, _ = _typed(var, version)
+        start = typed.get("start")
+        if start is None and typed.find("Start") is not None:      # an FMI 3 String's <Start value=.../>
+            start = typed.find("Start").get("value")
+        if start is not None:
+            starts[var.get("name")] = start
+    return starts
+
+
+def start_values_file(xml: str, where: str) -> bytes:
+    """resources/start_values.txt of an FMU of ours: one "NAME<TAB>VALUE" line per parameter of its (edited)
+    modelDescription.xml. The binaries apply it over their compiled start values when instantiated and reset,
+    so that a host that sets nothing runs what the XML says (fmus/common/instance.c)."""
+    lines = []
+    for name, text in parameter_starts(xml).items():
+        if any(c in text for c in "\t\r\n"):
+            raise DescriptionError(f"{where}: the start value of {name!r} holds a tab or a line break")
+        lines.append(f"{name}\t{text}\n")
+    return "".join(lines).encode()
