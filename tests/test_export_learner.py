@@ -386,3 +386,47 @@ def test_an_export_gives_the_same_bytes_again(run_dir, in_tmp):
     with zipfile.ZipFile(in_tmp / "a.fmu") as z:
         modes = {i.filename: i.external_attr >> 16 for i in z.infolist() if i.filename.startswith("resources/")}
     assert modes and all(m == 0o644 for m in modes.values()), modes
+
+
+def test_a_learner_exported_in_the_plants_units_learns_in_a_host_loop_in_metres(vendor_20khz_run, in_tmp, capsys):
+    """`--learner fmu --plant-units` (issue 30, part 2): the learner in metres beside the stage in metres at
+    20 kHz, both loaded in fmpy with nothing set, stepped by a host loop written as a user would: the master's
+    figures. In um with `scale = 1e6` set in the host it would read its um tables as metres."""
+    from fmpy.fmi2 import FMU2Slave
+    from fmpy import extract
+    method = "Online-RBFNN"
+    assert main(["export", str(vendor_20khz_run), "--learner", "fmu", "--plant-units", "--out", "l.fmu"]) == 0
+    kept = system_export.load_reference(vendor_20khz_run, 1, method)
+    plant = system_export.plant_with_start_values(system_export._wiring(kept).plant_path, kept.parameters,
+                                                  in_tmp / "plant.fmu")
+    slaves = []
+    for path in (in_tmp / "l.fmu", plant):
+        md = read_model_description(str(path))
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path)),
+                        modelIdentifier=md.coSimulation.modelIdentifier, instanceName=path.stem)
+        fmu.instantiate()
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        slaves.append((fmu, {v.name: v for v in md.modelVariables}, md))
+    (learner, lv, lmd), (stage, sv, _) = slaves
+    assert lv["x_r"].unit == "m" and float(lv["scale"].start) == 1e6
+    h = float(lmd.defaultExperiment.stepSize)
+    sig = RunFolder(vendor_20khz_run).read_iteration(method, 1)
+    master = np.array(_master_e_rms(vendor_20khz_run, method))
+    P, x = len(sig["x_d"]), []
+    for k in range(P * len(master)):
+        stage.setReal([sv["setpoint"].valueReference], learner.getReal([lv["x_r"].valueReference]))
+        position = stage.getReal([sv["position"].valueReference])
+        x.append(position[0] * 1e6)
+        learner.setReal([lv["x"].valueReference], position)
+        learner.doStep(k * h, h)
+        stage.doStep(k * h, h)
+    ours = np.array([tracking_metrics(np.array(x[j * P:(j + 1) * P]), sig["x_d"])["e_rms"] for j in range(len(master))])
+    assert h == 5e-5 and np.all(np.abs(ours / master - 1) < 1e-6), (ours, master)
+    assert main(["export", str(vendor_20khz_run), "--learner", "--system", "ssp", "--plant-units"]) == 2
+    assert "--plant-units is for --learner fmu alone" in capsys.readouterr().err
+
+
+def test_plant_units_on_a_stage_in_um_is_refused_naming_its_variables(run_dir, in_tmp):
+    with pytest.raises(ExportError, match=r"PiezoStage.*x_r \(x_r, um\) and x \(x, um\).*in um"):
+        lx.export_learner(run_dir, in_tmp / "l.fmu", plant_units=True)

@@ -237,13 +237,17 @@ def _cmd_export(args):
                 print("reflearn export: error: --learner starts from the method's iteration 1; --iteration does not "
                       "apply", file=sys.stderr)
                 return 2
+            if args.plant_units and args.system:
+                print("reflearn export: error: --plant-units is for --learner fmu alone (a --system export puts the "
+                      "learner in the plant's unit where it can)", file=sys.stderr)
+                return 2
             from .export.learner import export_learner, learner_task
             from .export.system import export_learning_system
             if args.system:
                 path = export_learning_system(args.run_dir, args.system, args.out, args.method, args.repetitions)
             else:
                 path = export_learner(args.run_dir, args.out, args.method, args.fmi_version, args.repetitions,
-                                      args.axis)
+                                      args.axis, args.plant_units)
             task = learner_task(args.run_dir, args.method, None if args.system else args.axis)
             reps = args.repetitions or task.iterations
             return _exported(args, path, f"{task.start.method}: learner from iteration 1, e_rms {task.start.e_rms:.4g} "
@@ -347,6 +351,9 @@ def _export_arguments(p) -> None:
     p.add_argument("--learner", nargs="?", const="fmu", choices=("fmu",),
                    help="the run's learning method as the C learner FMU (x_d, the iteration-1 reference and the "
                         "settings inside); with --system ssp|osp: that FMU and the plant FMU in a loop")
+    p.add_argument("--plant-units", action="store_true",
+                   help="--learner fmu: x, x_d, x_r and the tables in the unit the run's plant declares for them "
+                        "(e.g. m; scale set to match) instead of um")
     p.add_argument("--repetitions", type=int, help="--learner: repetitions in the DefaultExperiment "
                                                    "(default: the run's iterations of the method)")
     p.add_argument("--iteration", type=int, help="default: the kept iteration (metrics.json final_iteration)")

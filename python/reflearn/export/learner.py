@@ -7,7 +7,8 @@ period, the scenario's learner_options) as the parameters' start values.
 The exported FMU learns in um (scale = 1): its x, x_d and x_r are declared in um, as the
 master's signals are. A stage in other units is connected through a unit conversion (the
 SSP system of reflearn.export.system does it with a LinearTransformation on each
-connection), or by setting `scale` in the host.
+connection), or the learner is exported in the plant's unit (`--plant-units`: the tables in
+that unit and `scale` to match; setting `scale` alone in the host leaves the tables in um).
 """
 from __future__ import annotations
 
@@ -138,14 +139,18 @@ def default_learner_out(task: LearnerTask, fmi_version: int) -> Path:
 
 
 def export_learner(run_dir, out=None, method: str | None = None, fmi_version: int = 2,
-                   repetitions: int | None = None, axis: str | None = None) -> Path:
+                   repetitions: int | None = None, axis: str | None = None, plant_units: bool = False) -> Path:
     """The run's learning method as the ReferenceLearner FMU (FMI 2.0 or 3.0 co-simulation):
-    resources/x_d.csv and x_init.csv (um), the learner settings as start values, the
+    resources/x_d.csv and x_init.csv (um; with `plant_units`, in the unit the run's plant declares for
+    x_r and x, e.g. m, with `scale` to match), the learner settings as start values, the
     DefaultExperiment over `repetitions` (default: the run's iterations of the method)
     repetitions of the task. Default out: RUN_DIR/export/<method>_learner_fmi<V>.fmu."""
     if fmi_version not in (2, 3):
         raise ExportError(f"FMI version {fmi_version!r}: expected 2 or 3")
     task = learner_task(run_dir, method, axis)
+    if plant_units:
+        from .system import learner_in_plant_units     # deferred: system builds on this module
+        task = learner_in_plant_units(task)
     return write_learner(task, out or default_learner_out(task, fmi_version), fmi_version, repetitions)
 
 

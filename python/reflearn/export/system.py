@@ -346,14 +346,20 @@ def _learning_links(task, wiring: Wiring) -> list:
     return links
 
 
-def _learner_in_plant_units(task, wiring: Wiring):
+def learner_in_plant_units(task, wiring: Wiring | None = None, required: bool = True):
     """The learner in the plant's own position unit where x_r and x share one (VendorStage: m),
-    so that no connection needs a unit conversion; else the task as it is (um)."""
+    so that no connection needs a unit conversion; else the task as it is (um), or, when
+    `required`, an ExportError saying why it cannot be."""
+    wiring = wiring or _wiring(task.start)
     variables = {v.name: v for v in wiring.plant_md.modelVariables}
     xr = next((var, scale) for sig, var, scale in wiring.links if sig == "x_r")
     x_unit = declared_unit(variables[wiring.outputs[0][0]])
     if xr[1] != 1.0 and xr[1] == wiring.x_scale and x_unit and declared_unit(variables[xr[0]]) == x_unit:
         return task.in_unit(x_unit, wiring.x_scale)
+    if required:
+        raise ExportError(f"{wiring.plant_path.name}: its x_r ({xr[0]}, {declared_unit(variables[xr[0]]) or 'no unit'})"
+                          f" and x ({wiring.outputs[0][0]}, {x_unit or 'no unit'}) are not in one unit other than um:"
+                          " export the learner in um")
     return task
 
 
@@ -403,7 +409,7 @@ def export_learning_system(run_dir, kind: str = "ssp", out=None, method: str | N
     task = learner_task(run_dir, method)
     reps = int(repetitions or task.iterations)
     wiring = _wiring(task.start)
-    task = _learner_in_plant_units(task, wiring)
+    task = learner_in_plant_units(task, wiring, required=False)
     plant_name = wiring.plant_md.coSimulation.modelIdentifier + ".fmu"
     if plant_name == LEARNER + ".fmu":
         plant_name = "plant_" + plant_name
