@@ -20,6 +20,7 @@ import numpy as np
 
 from .dnn.data import data_hash
 from .dnn.store import plant_identity
+from .registry import NO_LEARNER
 from .results import read_given_signals, safe_name
 from .run_folder import RunFolderError, plant_fmu, read_run_metrics, read_scenario
 from .scenario import MAX_CSV_BYTES
@@ -114,7 +115,7 @@ def read_experience(run_dirs, plant, log=print) -> Experience:
             if name not in specs:
                 raise RunFolderError(f"{run_dir / 'metrics.json'}: method {name!r} is not in its scenario.json")
             _check_plant(run_dir, scenario, specs[name], plant)
-            if specs[name].learner == "none":
+            if specs[name].learner == NO_LEARNER:
                 continue                    # a first trial: not a reference a learner converged to
             path = _kept_file(run_dir / safe_name(name), entry)
             if path is None:
