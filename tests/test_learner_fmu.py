@@ -156,6 +156,13 @@ def test_no_direct_feedthrough_from_x(learner):
     vr3 = {v.name: v.valueReference for v in md3.modelVariables}
     for m in re.finditer(r'<Output valueReference="(\d+)" dependencies="([^"]*)"', xml3):
         assert str(vr3["x"]) not in m.group(2).split()
+    # the initial values too (no dependencies attribute is "every input": OMSimulator saw an algebraic loop)
+    initial = dict(re.findall(r'index="(\d+)" dependencies="([^"]*)"', re.search(r"<InitialUnknowns>(.*)"
+                                                                                "</InitialUnknowns>", xml2).group(1)))
+    assert len(initial) == 6 and all(str(index["x"]) not in d.split() for d in initial.values())
+    assert str(index["x_d"]) in initial[str(index["x_r"])].split() and str(index["Ts"]) in initial[str(index["x_r"])].split()
+    inits3 = re.findall(r'<InitialUnknown valueReference="(\d+)" dependencies="([^"]*)"', xml3)
+    assert len(inits3) == 6 and all(str(vr3["x"]) not in d.split() for _, d in inits3)
 
 
 @pytest.mark.parametrize("version,folder", WIN64)

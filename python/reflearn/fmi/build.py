@@ -288,6 +288,13 @@ def _log_categories() -> list[str]:
             + ["  </LogCategories>"])
 
 
+def _initial_knowns(spec: ModelSpec, output: Variable) -> list[str]:
+    """What an output's initial value depends on (its InitialUnknown's dependencies): the inputs it depends
+    on and every parameter. Without the attribute FMI reads "depends on every input", and a host reports an
+    algebraic loop for a learner wired to a stage although neither passes its input through."""
+    return [*output.depends_on, *(v.name for v in spec.variables if v.causality == "parameter")]
+
+
 def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]) -> str:
     used = {v.unit for v in spec.variables if v.unit}
     outputs = [v for v in spec.variables if v.causality == "output"]
@@ -319,7 +326,10 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
         deps2 = lambda v: "" if v.depends_on is None else \
             f' dependencies="{" ".join(str(index[d]) for d in v.depends_on)}"'
         lines.append("    <Outputs>" + "".join(f'<Unknown index="{index[v.name]}"{deps2(v)}/>' for v in outputs) + "</Outputs>")
-        lines.append("    <InitialUnknowns>" + "".join(f'<Unknown index="{index[v.name]}"/>' for v in outputs) + "</InitialUnknowns>")
+        init2 = lambda v: "" if v.depends_on is None else \
+            f' dependencies="{" ".join(str(index[d]) for d in _initial_knowns(spec, v))}"'
+        lines.append("    <InitialUnknowns>" + "".join(f'<Unknown index="{index[v.name]}"{init2(v)}/>' for v in outputs)
+                     + "</InitialUnknowns>")
         lines.append("  </ModelStructure>")
     else:
         lines = [head + f'instantiationToken="{spec.guid}" variableNamingConvention="structured">']
@@ -343,7 +353,9 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
         deps3 = lambda v: "" if v.depends_on is None else \
             f' dependencies="{" ".join(str(vrs[d]) for d in v.depends_on)}"'
         lines += [f'    <Output valueReference="{v.vr}"{deps3(v)}/>' for v in outputs]
-        lines += [f'    <InitialUnknown valueReference="{v.vr}"/>' for v in outputs]
+        init3 = lambda v: "" if v.depends_on is None else \
+            f' dependencies="{" ".join(str(vrs[d]) for d in _initial_knowns(spec, v))}"'
+        lines += [f'    <InitialUnknown valueReference="{v.vr}"{init3(v)}/>' for v in outputs]
         lines.append("  </ModelStructure>")
     lines.append("</fmiModelDescription>")
     return "\n".join(lines) + "\n"
