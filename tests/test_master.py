@@ -69,6 +69,17 @@ BAD = [
     ("[run]\nname='x'\n[[method]]\nname='A'\nlearner='magic'\n", "method[0].learner", "expected one of"),
     ("[run]\nname='x'\n[[method]]\nname='A'\nlearner_options={alfa=1}\nlearner='rbfnn'\n", "method.learner_options",
      "alfa"),
+    ("[run]\nname='x'\n[[method]]\nname='A'\nlearner_options={alpha=1e308}\nlearner='rbfnn'\n",
+     "method.learner_options", "alpha^2 K |S|^2 = inf is out of range"),           # was an OverflowError
+    ("[run]\nname='x'\n[[method]]\nname='A'\nlearner_options={cutoff=nan}\nlearner='rbfnn'\n",
+     "method.learner_options.cutoff", "nan is not a finite number"),
+    ("[run]\nname='x'\n[[method]]\nname='A'\nlearner_options={lead=2.5}\nlearner='ilc_reference'\n",
+     "method.learner_options", "lead = 2.5: a whole number of samples"),
+    ("[run]\nname='x'\n[[method]]\nname='A'\nlearner='fmu'\nlearner_fmu='bundled:ReferenceLearner'\n"
+     "learner_options={method=7}\n", "method.learner_fmu",
+     "learner_options.method = 7 is outside its declared range [0.0, 2.0]"),       # a RuntimeError before
+    ("[run]\nname='x'\n[[method]]\nname='A'\nlearner='fmu'\nlearner_fmu='bad.toml'\n", "method.learner_fmu",
+     "not a readable zip archive"),                                                # read unchecked before
     ("[run]\nname='x'\n[plant.parameters]\nnot_a_param=1.0\n", "plant", "no variable 'not_a_param'"),
     ("[run\nname='x'\n", "(syntax)", "not valid TOML"),
 ]
@@ -82,6 +93,19 @@ def test_bad_scenarios_name_the_key(fmus, in_tmp, text, key, message):
         run_scenario(scenario.load(path, ["trajectory.duration=0.3"]), file=path, quiet=True)
     assert err.value.key == key
     assert message in str(err.value) and "bad.toml" in str(err.value)
+
+
+def test_a_lead_longer_than_the_task_fails_its_method_in_one_line(fmus, in_tmp):
+    """An ILC lead of more samples than the task has (a traceback from numpy before): the method fails, nothing
+    ran, the others run, exit 1."""
+    proc = reflearn("run", str(SCEN / "baseline_pid.toml"), "--out", "o", "--set", "trajectory.duration=0.3",
+                    "--set", "method.learner=ilc_reference", "--set", "method.learner_options={lead=100000}",
+                    cwd=in_tmp)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
+    entry = json.loads((in_tmp / "o" / "metrics.json").read_text())["methods"]["PID"]
+    assert entry["status"] == "failed" and "lead = 100000 samples is not shorter than the task (3000 samples)" \
+        in entry["message"]
+    assert (in_tmp / "o" / "report.md").exists()
 
 
 def test_cli_reports_a_bad_scenario_in_one_line(in_tmp):

@@ -272,8 +272,9 @@ def run_method(method: MethodSpec, resolved: Scenario, folder: RunFolder, metric
     else:
         try:
             run.start()
-        except (FmuError, ModelError, TransferError) as e:     # a generator that crashed, hung or failed: it fails
-            run.entry.status, run.entry.message = "failed", f"generator failed: {e}; nothing ran"
+        except (FmuError, ModelError, TransferError, LearningStopped) as e:   # a generator that failed, or a
+            who = "learner" if isinstance(e, LearningStopped) else "generator"   # learner that cannot take the task
+            run.entry.status, run.entry.message = "failed", f"{who} failed: {e}; nothing ran"
             folder.write_metrics(metrics)
             return run.entry
     run.loop()

@@ -17,6 +17,12 @@ def zero_phase_lowpass(x: np.ndarray, cutoff: float, sample_time: float, order: 
     return signal.sosfiltfilt(sos, x, axis=axis)
 
 
+def lead_too_long(lead: int, samples: int) -> str | None:
+    """Why an ILC's lead of `lead` samples cannot act on a task of `samples` samples, or None."""
+    return None if lead < samples else \
+        f"learner_options.lead = {lead} samples is not shorter than the task ({samples} samples)"
+
+
 def advance(x: np.ndarray, samples: int) -> np.ndarray:
     """x(k + samples), holding the last value: the lead of an ILC update."""
     if samples <= 0:

@@ -393,6 +393,10 @@ def _axis_learner(method: MethodSpec, step: float, file) -> Learner:
 
 def _made(entry, method: MethodSpec, step: float, file, also: tuple = ()) -> Learner:
     """entry.make with the method's options; a bad option is one ScenarioError naming the key."""
+    for name, value in method.learner_options.items():
+        if isinstance(value, float) and not np.isfinite(value):     # TOML's nan and inf
+            raise ScenarioError(file, f"method.learner_options.{name}", f"method {method.name}: {value} is not a "
+                                "finite number")
     try:
         return entry.make(step, **method.learner_options)
     except (TypeError, ValueError, OSError, *also) as e:

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from fmpy import read_model_description
 
-from ..fmi.archive import safe_extract
+from ..fmi.archive import UnsafeArchive, check_archive, safe_extract
 from ..fmi.component import free_instance, set_values
 from ..roles import Command, IterationRecord, LearningStopped
 from .rbfnn import gain_only_changes, gain_only_message
@@ -76,6 +76,21 @@ def fmi2_callbacks(sink):
     return cb
 
 
+def _outside_declared_range(variable, value) -> str | None:
+    """Why `value` cannot be set to a numeric FMU variable (not finite, not a whole number for an integer,
+    outside its declared min..max), or None; checked before the FMU is instantiated."""
+    if variable is None or variable.type not in ("Real", "Float64", "Integer", "Int32"):
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+        return "is not a finite number"
+    if variable.type in ("Integer", "Int32") and value != int(value):
+        return "is not a whole number"
+    lo, hi = (float(b) if b not in (None, "") else None for b in (variable.min, variable.max))
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        return f"is outside its declared range [{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]"
+    return None
+
+
 class FmuLearner:
     """Drive the ReferenceLearner FMU (FMI 2 or 3) one repetition per `update`.
 
@@ -90,12 +105,21 @@ class FmuLearner:
         self.sample_time = float(sample_time)
         self.method = METHODS[method] if isinstance(method, str) else int(method)
         self.params = dict(params)
-        self.md = read_model_description(str(self.path))
+        try:                           # a learner FMU is someone else's zip, as a plant is: checked before it is read
+            check_archive(self.path)
+            self.md = read_model_description(str(self.path), validate=False)
+        except UnsafeArchive:
+            raise
+        except Exception as e:         # not a zip, no or a malformed modelDescription.xml
+            raise ValueError(f"{self.path}: not a readable FMU ({e})") from None
         self.fmi_version = int(self.md.fmiVersion.split(".")[0])
         self.variables = {v.name: v for v in self.md.modelVariables}
         for name in self.params:
             if name not in self.variables or self.variables[name].causality != "parameter":
                 raise ValueError(f"{self.path.name}: no parameter {name!r}")
+        for name, value in {"Ts": self.sample_time, "method": self.method, **self.params}.items():
+            if why := _outside_declared_range(self.variables.get(name), value):
+                raise ValueError(f"{self.path.name}: learner_options.{name} = {value!r} {why}")
         changed = gain_only_changes(self.params)
         if self.method == 0 and changed and not self.params.get("Q"):     # as RbfnnLearner (and the FMU) refuse them
             raise ValueError(gain_only_message(changed))
@@ -187,7 +211,10 @@ class FmuLearner:
         if self.fmi_version == 2:
             s.setupExperiment(startTime=0.0)
         values = {"Ts": self.sample_time, "period": len(self.x_d), "gap": 0, "method": self.method, **self.params}
-        self._call(set_values, s, self.variables, values, self.fmi_version, what="setting parameters")
+        try:        # the FMU refuses a value: the method fails before it ran (master: "learner failed")
+            self._call(set_values, s, self.variables, values, self.fmi_version, what="setting parameters")
+        except RuntimeError as e:
+            raise LearningStopped(str(e)) from None
         if self.fmi_version == 2:
             self._call(s.enterInitializationMode, what="enterInitializationMode")
         else:

@@ -26,10 +26,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..ident.model import FirModel, load_model
-from ..roles import Command, IterationRecord
+from ..roles import Command, IterationRecord, LearningStopped
 from . import convergence
 from .guard import DivergenceGuard
-from ..signals import advance, zero_phase_lowpass
+from ..signals import advance, lead_too_long, zero_phase_lowpass
 
 
 class IlcLearner:
@@ -38,14 +38,16 @@ class IlcLearner:
                  model: str | FirModel | None = None):
         if target not in ("x_r", "u_ff"):
             raise ValueError("target must be 'x_r' or 'u_ff'")
-        if lead < 0:
-            raise ValueError("lead must be >= 0")
+        if int(lead) != lead or lead < 0:
+            raise ValueError(f"lead = {lead!r}: a whole number of samples, >= 0")
         self.sample_time, self.target, self.gain, self.lead = sample_time, target, gain, lead
         self.error_to_volts, self.q_cutoff = error_to_volts, q_cutoff
         self.model = None if model is None else model if isinstance(model, FirModel) else load_model(model)
         self.guard = DivergenceGuard(patience)
 
     def start(self, t, x_d, first: Command) -> Command:
+        if why := lead_too_long(self.lead, len(x_d)):
+            raise LearningStopped(why)
         self.command = Command(np.array(first.x_r, float),
                                np.zeros_like(x_d, dtype=float) if self.target == "u_ff" and first.u_ff is None
                                else first.u_ff)

@@ -14,7 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from .correction import CorrectionLearner
-from ..signals import advance
+from ..roles import Command, LearningStopped
+from ..signals import advance, lead_too_long
 
 
 class FilteredIlcLearner(CorrectionLearner):
@@ -25,7 +26,14 @@ class FilteredIlcLearner(CorrectionLearner):
             raise ValueError("l must be 'lead' or 'inverse'")
         if beta <= 0 and l == "inverse":
             raise ValueError("beta must be > 0 (it bounds the inverse where |G| is small)")
+        if int(lead) != lead or lead < 0:
+            raise ValueError(f"lead = {lead!r}: a whole number of samples, >= 0")
         self.l, self.gain, self.lead, self.beta = l, gain, lead, beta
+
+    def start(self, t, x_d, first: Command) -> Command:
+        if self.l == "lead" and (why := lead_too_long(self.lead, len(x_d))):
+            raise LearningStopped(why)
+        return super().start(t, x_d, first)
 
     def step(self, e: np.ndarray) -> np.ndarray:
         """-L e, shape (N,)."""

@@ -115,8 +115,12 @@ class RbfnnLearner:
         self.init_rate, self.init_tol, self.init_max_epochs = init_rate, init_tol, init_max_epochs
         self.offsets = (np.arange(self.nodes) - (self.nodes - 1) / 2) * spacing
         s2 = float(np.sum(np.exp(-self.offsets ** 2 / (2 * width ** 2)) ** 2))
-        self.Q = Q if Q is not None else (GAIN_DEFAULT if gain is None else gain) / (alpha ** 2 * K * s2)
-        self.learning_gain = alpha ** 2 * K * self.Q * s2
+        scale = alpha * alpha * K * s2          # not alpha ** 2: that raises OverflowError past 1e154
+        if not 0 < scale < float("inf"):
+            raise ValueError(f"alpha = {alpha:g}, K = {K:g}, width = {width:g}: alpha^2 K |S|^2 = {scale:g} is out of "
+                             "range (the learning gain is L = alpha^2 K Q |S|^2)")
+        self.Q = Q if Q is not None else (GAIN_DEFAULT if gain is None else gain) / scale
+        self.learning_gain = scale * self.Q
         if not 0 < self.learning_gain < 2:
             warnings.warn(f"RBFNN learning gain alpha^2 K Q |S|^2 = {self.learning_gain:.3g} is outside (0, 2): "
                           "the update cannot converge (Section 4.4)", stacklevel=2)
