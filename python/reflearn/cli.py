@@ -11,6 +11,7 @@
   reflearn export MODEL --generator fmu
   reflearn sweep SCENARIO --grid K=V1,V2 [--random K=DIST] [--workers W | --scheduler ADDR]
   reflearn trial start SCENARIO --out DIR | update DIR RECORDING | status DIR | excite SCENARIO --out DIR
+  reflearn trial run SCENARIO --out DIR --device 'command:PROGRAM {table} {recording} ...' [--trials N]
   reflearn train SCENARIO --from-recordings DIR   the DNN from the recordings of `trial excite`'s tables
   reflearn train SCENARIO --from-runs RUN_DIR...   the DNN with the references earlier runs' learners found added
 """
@@ -450,6 +451,19 @@ def _trial_arguments(p) -> None:
     q.add_argument("dir", metavar="DIR", help="the trial folder (from `reflearn trial start`)")
     q.add_argument("recording", metavar="RECORDING", help="the recorded trial: CSV (or other text) or .mat")
     q.add_argument("--method", help="which method's trial this is (when DIR holds several)")
+    q = sub.add_parser("run", help="start (or continue) DIR, then per trial have the device play and record it and "
+                                   "learn from the recording, until converged, stopped or --trials")
+    q.add_argument("scenario", help=SCENARIO_HELP)
+    q.add_argument("--out", required=True, metavar="DIR", help="the trial folder to write or to continue")
+    q.add_argument("--device", required=True, metavar="SPEC",
+                   help="command:PROGRAM ARG ... with {table} (or {table_x} {table_y}), {recording}, {trial}, "
+                        "{method}, e.g. 'command:python scripts/simulated_stage.py {table} {recording} --seed {trial}'")
+    q.add_argument("--trials", type=int, help="play at most this many trials now (default: until converged or stopped)")
+    q.add_argument("--method", help="which method to play (when DIR holds several)")
+    q.add_argument("--recording-suffix", default=".csv", help="the recording's file suffix: .csv (default) or .mat")
+    q.add_argument("--device-timeout", type=_seconds, default=3600.0, help="seconds one trial may take (3600)")
+    q.add_argument("--model", help="the DNN model folder (from `reflearn train --from-recordings`) for generator 'dnn'")
+    q.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     q = sub.add_parser("status", help="where the trials in DIR stand, and what to play next")
     q.add_argument("dir", metavar="DIR", help="the trial folder (from `reflearn trial start`)")
     q = sub.add_parser("excite", help="write the DNN's excitation references (x_r = x_d) as wave-generator tables")

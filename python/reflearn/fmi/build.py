@@ -295,6 +295,23 @@ def _initial_knowns(spec: ModelSpec, output: Variable) -> list[str]:
     return [*output.depends_on, *(v.name for v in spec.variables if v.causality == "parameter")]
 
 
+def _model_structure(spec: ModelSpec, outputs: list, fmi_version: int, ref: dict) -> list[str]:
+    """<ModelStructure>: each output and its initial value with their dependencies (`ref`: a variable's index in
+    FMI 2, its value reference in FMI 3); an output without depends_on is left to depend on everything."""
+    def deps(v, names):
+        return "" if v.depends_on is None else f' dependencies="{" ".join(str(ref[d]) for d in names)}"'
+    if fmi_version == 2:
+        return ["  <ModelStructure>",
+                "    <Outputs>" + "".join(f'<Unknown index="{ref[v.name]}"{deps(v, v.depends_on)}/>'
+                                          for v in outputs) + "</Outputs>",
+                "    <InitialUnknowns>" + "".join(f'<Unknown index="{ref[v.name]}"{deps(v, _initial_knowns(spec, v))}/>'
+                                                  for v in outputs) + "</InitialUnknowns>",
+                "  </ModelStructure>"]
+    return (["  <ModelStructure>"] + [f'    <Output valueReference="{v.vr}"{deps(v, v.depends_on)}/>' for v in outputs]
+            + [f'    <InitialUnknown valueReference="{v.vr}"{deps(v, _initial_knowns(spec, v))}/>' for v in outputs]
+            + ["  </ModelStructure>"])
+
+
 def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]) -> str:
     used = {v.unit for v in spec.variables if v.unit}
     outputs = [v for v in spec.variables if v.causality == "output"]
@@ -322,15 +339,7 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
                          f'variability="{v.variability}"{_initial(v)} description={quoteattr(v.description)}>'
                          f"<{tag}{attrs}/></ScalarVariable>")
         lines.append("  </ModelVariables>")
-        lines.append("  <ModelStructure>")
-        deps2 = lambda v: "" if v.depends_on is None else \
-            f' dependencies="{" ".join(str(index[d]) for d in v.depends_on)}"'
-        lines.append("    <Outputs>" + "".join(f'<Unknown index="{index[v.name]}"{deps2(v)}/>' for v in outputs) + "</Outputs>")
-        init2 = lambda v: "" if v.depends_on is None else \
-            f' dependencies="{" ".join(str(index[d]) for d in _initial_knowns(spec, v))}"'
-        lines.append("    <InitialUnknowns>" + "".join(f'<Unknown index="{index[v.name]}"{init2(v)}/>' for v in outputs)
-                     + "</InitialUnknowns>")
-        lines.append("  </ModelStructure>")
+        lines += _model_structure(spec, outputs, 2, index)
     else:
         lines = [head + f'instantiationToken="{spec.guid}" variableNamingConvention="structured">']
         lines.append(f'  <CoSimulation modelIdentifier="{spec.name}" canHandleVariableCommunicationStepSize="true" '
@@ -348,15 +357,7 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
                      f'variability="{v.variability}"{_initial(v)} description={quoteattr(v.description)}{attrs}')
             lines.append(head3 + (f"><Start value={quoteattr(v.start)}/></{tag}>" if tag == "String" else "/>"))
         lines.append("  </ModelVariables>")
-        lines.append("  <ModelStructure>")
-        vrs = {v.name: v.vr for v in spec.variables}
-        deps3 = lambda v: "" if v.depends_on is None else \
-            f' dependencies="{" ".join(str(vrs[d]) for d in v.depends_on)}"'
-        lines += [f'    <Output valueReference="{v.vr}"{deps3(v)}/>' for v in outputs]
-        init3 = lambda v: "" if v.depends_on is None else \
-            f' dependencies="{" ".join(str(vrs[d]) for d in _initial_knowns(spec, v))}"'
-        lines += [f'    <InitialUnknown valueReference="{v.vr}"{init3(v)}/>' for v in outputs]
-        lines.append("  </ModelStructure>")
+        lines += _model_structure(spec, outputs, 3, {v.name: v.vr for v in spec.variables})
     lines.append("</fmiModelDescription>")
     return "\n".join(lines) + "\n"
 

@@ -578,6 +578,9 @@ def command(args) -> int:
             return update(args.dir, args.recording, args.method)
         if args.trial_command == "status":
             return status(args.dir)
+        if args.trial_command == "run":
+            from .device import command as run_command
+            return run_command(args)
         return excite(args.scenario, args.out, args.set)
     except (recording.RecordingError, TrialError) as e:
         print(f"reflearn trial {args.trial_command}: error: {e}", file=sys.stderr)

@@ -1,0 +1,79 @@
+"""`reflearn trial run --device command:...` (issue 29, first device): the trial loop of docs/real-stage.md as one
+command, with scripts/simulated_stage.py (the bundled FMU played by fmpy, outside reflearn) as the device."""
+import json
+import sys
+from pathlib import Path
+
+from reflearn.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = str(ROOT / "scenarios" / "trial_hybrid.toml")
+SHORT = ["--set", "trajectory.duration=0.3", "--set", 'method.generator="identity"']
+STAGE = f"command:{sys.executable} {ROOT / 'scripts' / 'simulated_stage.py'} {{table}} {{recording}} --seed {{trial}}"
+
+
+def _simulated_stage():
+    """scripts/simulated_stage.py as a module (its play() is the device's program, called in-process)."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    try:
+        import simulated_stage
+    finally:
+        sys.path.pop(0)
+    return simulated_stage
+
+
+def _e_rms(folder: Path) -> list[float]:
+    entry = json.loads((folder / "metrics.json").read_text())["methods"]["Hybrid"]
+    return [it["e_rms"] for it in entry["iterations"]]
+
+
+def _state(folder: Path) -> dict:
+    return json.loads((folder / "Hybrid" / "state.json").read_text())
+
+
+def test_trial_run_is_the_file_by_file_loop(fmus, in_tmp, capsys):
+    """Three trials by `trial run` give the e_rms of three trials played and updated by hand, exactly; a second
+    `trial run` continues where the first stopped."""
+    assert main(["trial", "run", SCENARIO, "--out", "auto", "--device", STAGE, "--trials", "2", *SHORT]) == 0
+    assert main(["trial", "run", SCENARIO, "--out", "auto", "--device", STAGE, "--trials", "1", *SHORT]) == 0
+    assert "auto: continuing (Hybrid: 2 trials, learning)" in capsys.readouterr().out
+    assert main(["trial", "start", SCENARIO, "--out", "hand", *SHORT]) == 0
+    simulated_stage = _simulated_stage()
+    for k in (1, 2, 3):
+        simulated_stage.play(in_tmp / "hand" / "Hybrid" / f"reference_{k:03d}.txt", k, in_tmp / f"rec_{k}.csv")
+        assert main(["trial", "update", "hand", str(in_tmp / f"rec_{k}.csv")]) == 0
+    auto = _e_rms(in_tmp / "auto")
+    assert len(auto) == 3 and auto == _e_rms(in_tmp / "hand") and auto[2] < auto[0] / 3
+    assert sorted(p.name for p in (in_tmp / "auto" / "device").iterdir()) == [
+        f"Hybrid_trial_00{k}.csv" for k in (1, 2, 3)]
+
+
+def test_a_failing_device_changes_nothing_and_a_kept_recording_is_not_played_again(fmus, in_tmp, capsys):
+    assert main(["trial", "run", SCENARIO, "--out", "t", "--device", STAGE, "--trials", "1", *SHORT]) == 0
+    before = _state(in_tmp / "t")
+    capsys.readouterr()
+    assert main(["trial", "run", SCENARIO, "--out", "t", "--device", "command:false {recording}", *SHORT]) == 1
+    err = capsys.readouterr().err
+    assert "ended with exit status 1 in trial 2; nothing was learnt from it" in err and err.count("error") == 1
+    assert _state(in_tmp / "t") == before and not list((in_tmp / "t" / "device").glob("*trial_002*"))
+    # killed after the device recorded trial 2, before its update committed: the next run learns from it
+    # without playing it (the device given here would fail if it were called)
+    simulated_stage = _simulated_stage()
+    simulated_stage.play(in_tmp / "t" / "Hybrid" / "reference_002.txt", 2,
+                         in_tmp / "t" / "device" / "Hybrid_trial_002.csv")
+    assert main(["trial", "run", SCENARIO, "--out", "t", "--device", "command:false {recording}", "--trials", "1",
+                 *SHORT]) == 0
+    assert "trial 2: recorded before the last stop" in capsys.readouterr().out
+    assert _state(in_tmp / "t")["trials_done"] == 2
+
+
+def test_bad_device_specs_and_another_scenario_are_refused_in_one_line(fmus, in_tmp, capsys):
+    for i, (spec, words) in enumerate((("ssh:stage", "expected command:PROGRAM"),
+                                       ("command:prog {table}", "no {recording}"),
+                                       ("command:prog {recording} {tabel}", "placeholder 'tabel' is not one of"),
+                                       ("command:/no/such/program {recording}", "'/no/such/program' not found"))):
+        assert main(["trial", "run", SCENARIO, "--out", f"t{i}", "--device", spec, "--trials", "1", *SHORT]) == 1, spec
+        assert words in capsys.readouterr().err, spec
+    assert main(["trial", "run", SCENARIO, "--out", "s", "--device", STAGE, "--trials", "1", *SHORT]) == 0
+    assert main(["trial", "run", SCENARIO, "--out", "s", "--device", STAGE, "--set", "trajectory.duration=0.4"]) == 1
+    assert "started from another scenario" in capsys.readouterr().err
