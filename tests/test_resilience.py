@@ -73,6 +73,26 @@ def test_resume_with_a_changed_scenario_is_refused(fmus, in_tmp):
         run_scenario(scenario.load(SCEN, over[:1] + ["run.iterations=3", over[2]]), quiet=True, resume=True)
 
 
+def test_resume_with_another_learner_fmu_of_the_same_name_is_refused(fmus, in_tmp):
+    """The learner FMU is part of the run's identity, keyed by its role (it was left out, and FMUs were keyed
+    by file name, so a swapped learner resumed with exit 0)."""
+    import shutil
+    import zipfile
+    from reflearn.fmi import build as fmubuild
+    learner = in_tmp / "a" / "stage.fmu"
+    learner.parent.mkdir()
+    shutil.copy(fmubuild.bundled_fmu("ReferenceLearner", 2), learner)
+    over = ['run.out="r"', "run.iterations=2", "trajectory.duration=0.3", 'method.learner="fmu"',
+            f'method.learner_fmu="{learner}"']
+    root = run_scenario(scenario.load(SCEN, over), quiet=True)
+    roles = json.loads((root / "checkpoint" / "run.json").read_text())["fmu_sha256"]
+    assert "plant" in roles and "learner of Online-RBFNN" in roles
+    with zipfile.ZipFile(learner, "a") as z:           # the same file name, other bytes
+        z.writestr("documentation/note.txt", "changed")
+    with pytest.raises(ScenarioError, match="an FMU changed since the run started: learner of "):
+        run_scenario(scenario.load(SCEN, over), quiet=True, resume=True)
+
+
 def test_resume_of_a_finished_run_changes_nothing(fmus, in_tmp):
     over = ['run.out="r"', "run.iterations=2", "trajectory.duration=0.3"]
     root = run_scenario(scenario.load(SCEN, over), quiet=True)

@@ -367,13 +367,13 @@ def test_a_resume_of_a_run_whose_trajectory_samples_changed_is_refused(tmp_path)
     from reflearn.results import RunFolder
     resolved = scenario.load(_write(tmp_path, SCAN.format(iters=1)))
     folder = RunFolder(tmp_path / "run")
-    checkpoint.write_identity(folder, checkpoint.run_identity(resolved, [], np.zeros((5, 2))))
-    checkpoint.check_identity(folder, checkpoint.run_identity(resolved, [], np.zeros((5, 2))), "s.toml")
+    checkpoint.write_identity(folder, checkpoint.run_identity(resolved, {}, np.zeros((5, 2))))
+    checkpoint.check_identity(folder, checkpoint.run_identity(resolved, {}, np.zeros((5, 2))), "s.toml")
     with pytest.raises(ScenarioError) as e:
-        checkpoint.check_identity(folder, checkpoint.run_identity(resolved, [], np.ones((5, 2))), "s.toml")
+        checkpoint.check_identity(folder, checkpoint.run_identity(resolved, {}, np.ones((5, 2))), "s.toml")
     assert e.value.key == "--resume" and "trajectory's samples changed" in str(e.value)
-    checkpoint.write_identity(folder, checkpoint.run_identity(resolved, []))      # older: no trajectory_sha256
-    checkpoint.check_identity(folder, checkpoint.run_identity(resolved, [], np.ones((5, 2))), "s.toml")
+    checkpoint.write_identity(folder, checkpoint.run_identity(resolved, {}))      # older: no trajectory_sha256
+    checkpoint.check_identity(folder, checkpoint.run_identity(resolved, {}, np.ones((5, 2))), "s.toml")
 
 
 def test_info_shows_the_signals_a_scan_connects_on_an_xy_stage(fmus):

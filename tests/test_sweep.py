@@ -64,10 +64,23 @@ def test_expand_grid_random_and_ids():
 
 
 @pytest.mark.parametrize("bad", ["k=gauss(0,1)", "k=uniform(1)", "k=uniform(a,b)", "k=__import__('os')",
-                                 "k=randint(1.5,3)", "=uniform(0,1)"])
+                                 "k=randint(1.5,3)", "=uniform(0,1)", "k=uniform(nan,1)", "k=uniform(1,inf)",
+                                 "k=uniform(-1e308,1e308)"])
 def test_random_spec_is_data_not_code(bad):
     with pytest.raises(ScenarioError):
         sweep.parse_random(bad)
+
+
+def test_a_sweep_whose_every_case_fails_says_so_and_exits_1(fmus, in_tmp, capsys):
+    """Each case's only method fails before it runs (an ILC lead longer than the task): the cases count as
+    failed, not finished (the summary said "2 finished, 0 failed" with an empty table, exit 0)."""
+    path = in_tmp / "ilc.toml"
+    path.write_text('[run]\nname = "s"\niterations = 2\n[trajectory]\nduration = 0.3\n'
+                    '[[method]]\nname = "M"\nlearner = "ilc_reference"\n')
+    rc = cli.main(["sweep", str(path), "--grid", "method.learner_options.lead=100000,200000", "--workers", "1",
+                   "--out", str(in_tmp / "sw")])
+    out = capsys.readouterr().out
+    assert rc == 1 and "2 cases, 0 finished, 2 failed" in out and "every method failed: M: learner failed" in out
 
 
 def test_local_cluster_table_matches_cases_run_alone(local_sweep, in_tmp):

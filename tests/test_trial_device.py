@@ -77,3 +77,12 @@ def test_bad_device_specs_and_another_scenario_are_refused_in_one_line(fmus, in_
     assert main(["trial", "run", SCENARIO, "--out", "s", "--device", STAGE, "--trials", "1", *SHORT]) == 0
     assert main(["trial", "run", SCENARIO, "--out", "s", "--device", STAGE, "--set", "trajectory.duration=0.4"]) == 1
     assert "started from another scenario" in capsys.readouterr().err
+
+
+def test_a_trial_scenario_with_a_plant_is_refused_naming_it(in_tmp, capsys):
+    """[plant] in a [trial] scenario was accepted and its FMU, step_timeout and limits silently ignored."""
+    path = in_tmp / "t.toml"
+    path.write_text(Path(SCENARIO).read_text() + '\n[plant]\nfmu = "bundled:PiezoStage"\nstep_timeout = 1.0\n')
+    assert main(["trial", "start", str(path), "--out", "t", *SHORT]) == 1
+    err = capsys.readouterr().err
+    assert "t.toml: plant: a trial scenario drives a real stage" in err and not (in_tmp / "t").exists()

@@ -57,7 +57,7 @@ def test_a_run_folder_made_before_an_added_default_key_resumes_after_it(fmus, tm
     changed = scenario.load(path, ["run.added_in_next_version=6"])
     assert changed.digest() != before.digest()
     with pytest.raises(scenario.ScenarioError, match=r"run\.added_in_next_version"):
-        checkpoint.check_identity(RunFolder(root), checkpoint.run_identity(changed, [_plant_fmu()]), path)
+        checkpoint.check_identity(RunFolder(root), checkpoint.run_identity(changed, {"plant": _plant_fmu()}), path)
 
 
 def _plant_fmu():

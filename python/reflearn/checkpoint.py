@@ -38,12 +38,13 @@ def _flatten(d: dict, prefix="") -> dict:
     return out
 
 
-def run_identity(resolved: Scenario, fmus: list[Path], x_d: np.ndarray | None = None) -> dict:
-    """What a resumed run must share with the interrupted one: the scenario (its output folder aside), each
-    FMU's bytes and the desired trajectory's samples (a scan made by another version of reflearn.scans)."""
+def run_identity(resolved: Scenario, fmus: dict[str, Path], x_d: np.ndarray | None = None) -> dict:
+    """What a resumed run must share with the interrupted one: the scenario (its output folder aside), the bytes
+    of each FMU it uses by its role ("plant", "generator of M", "learner of M": two FMUs of one file name are
+    two entries) and the desired trajectory's samples (a scan made by another version of reflearn.scans)."""
     scen = _scenario_identity(resolved)
-    out = {"scenario": scen, "fmu_sha256": {str(p.name): hashlib.sha256(Path(p).read_bytes()).hexdigest()
-                                            for p in fmus}}
+    out = {"scenario": scen, "fmu_sha256": {role: hashlib.sha256(Path(p).read_bytes()).hexdigest()
+                                            for role, p in fmus.items()}}
     if x_d is not None:
         out["trajectory_sha256"] = hashlib.sha256(np.ascontiguousarray(x_d, float).tobytes()).hexdigest()
     return out
@@ -83,10 +84,15 @@ def check_identity(folder: RunFolder, identity: dict, file) -> None:
     if "trajectory_sha256" in old and old["trajectory_sha256"] != new.get("trajectory_sha256"):
         raise ScenarioError(file, "--resume", "the desired trajectory's samples changed since the run started "
                             "(the same scenario made by another version of reflearn)")
-    if old["fmu_sha256"] != new["fmu_sha256"]:
-        names = sorted(k for k in set(old["fmu_sha256"]) | set(new["fmu_sha256"])
-                       if old["fmu_sha256"].get(k) != new["fmu_sha256"].get(k))
-        raise ScenarioError(file, "--resume", "the FMU changed since the run started: " + ", ".join(names))
+    was_fmus, now = old["fmu_sha256"], new["fmu_sha256"]
+    if "plant" not in was_fmus:      # an older run.json, keyed by file name (plant and generators only)
+        now = {k: v for k, v in now.items() if not k.startswith("learner of ")}
+        if sorted(was_fmus.values()) != sorted(now.values()):
+            raise ScenarioError(file, "--resume", "an FMU changed since the run started: "
+                                + ", ".join(sorted(was_fmus)))
+    elif was_fmus != now:
+        names = sorted(k for k in set(was_fmus) | set(now) if was_fmus.get(k) != now.get(k))
+        raise ScenarioError(file, "--resume", "an FMU changed since the run started: " + ", ".join(names))
 
 
 def _paths(folder: RunFolder, method: str) -> tuple[Path, Path]:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import checkpoint, registry
+from . import checkpoint
 from .dnn.network import ModelError
 from .fmi.component import FmuError
 from .metrics import band_split, run_metrics
@@ -26,7 +26,7 @@ from .loop import LearningLoop
 from .roles import IterationRecord, LearningStopped, Plant
 from .scenario import MethodSpec, Scenario, ScenarioError
 from .transfer import TransferError
-from .wiring import Prepared, make_generator, make_learner, make_plant, make_trajectory, prepare
+from .wiring import Prepared, make_generator, make_learner, make_plant, make_trajectory, prepare, run_fmus
 
 
 class Progress:
@@ -305,8 +305,7 @@ def run_scenario(resolved: Scenario, file="<scenario>", quiet=False, resume=Fals
 
 def _run_methods(resolved: Scenario, folder: RunFolder, base_plant: Plant, file, quiet: bool, resume: bool) -> None:
     t, x_d = make_trajectory(resolved.trajectory, base_plant.step, file, base_plant.profile)
-    identity = checkpoint.run_identity(resolved, [base_plant.path] + [
-        Path(m.generator_fmu) for m in resolved.methods if m.generator == registry.FMU_GENERATOR], x_d)
+    identity = checkpoint.run_identity(resolved, {"plant": base_plant.path, **run_fmus(resolved, file)}, x_d)
     saved = {}
     if resume:
         checkpoint.check_identity(folder, identity, file)

@@ -39,6 +39,25 @@ def resolve_fmu(spec: str, fmi_version: int = 2) -> Path:
     return Path(spec)
 
 
+def run_fmus(resolved: Scenario, file="<scenario>") -> dict[str, Path]:
+    """The generator and learner FMUs the scenario's methods name, by role ("generator of M", "learner of M"),
+    resolved (bundled:NAME too); a missing one is a ScenarioError naming its key."""
+    out = {}
+    for m in resolved.methods:
+        for role, used, spec in (("generator", m.generator == registry.FMU_GENERATOR, m.generator_fmu),
+                                 ("learner", m.learner == registry.FMU_LEARNER, m.learner_fmu)):
+            if not used:
+                continue
+            try:
+                path = resolve_fmu(spec)
+            except FmuError as e:
+                raise ScenarioError(file, f"method.{role}_fmu", f"method {m.name}: {e}") from None
+            if not path.is_file():
+                raise ScenarioError(file, f"method.{role}_fmu", f"method {m.name}: {path}: no such file")
+            out[f"{role} of {m.name}"] = path
+    return out
+
+
 def make_plant(plant: PlantSpec | None, extra_parameters: dict | None = None, file="<scenario>",
                axes: Axes = SINGLE) -> Plant:
     """The scenario's plant FMU with its map and parameters, connected for `axes` (each axis's reference
@@ -94,8 +113,8 @@ def generator_fmu(method: MethodSpec, step: float, plant: PlantSpec | None, file
     [plant]'s watchdog and memory limit (their defaults where there is no plant: a real stage)."""
     limits = _child_limits(plant if plant is not None else PlantSpec())
     try:
-        comp = IsolatedFmu(method.generator_fmu, inputs=("x_d",), outputs=("x_r",), required=("x_d", "x_r"),
-                           step=step, role="generator", **limits)
+        comp = IsolatedFmu(resolve_fmu(method.generator_fmu), inputs=("x_d",), outputs=("x_r",),
+                           required=("x_d", "x_r"), step=step, role="generator", **limits)
     except FmuError as e:
         raise ScenarioError(file, "method.generator_fmu", f"method {method.name}: {e}") from None
     return FmuGenerator(comp)

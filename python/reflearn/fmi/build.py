@@ -292,7 +292,7 @@ def _initial_knowns(spec: ModelSpec, output: Variable) -> list[str]:
     """What an output's initial value depends on (its InitialUnknown's dependencies): the inputs it depends
     on and every parameter. Without the attribute FMI reads "depends on every input", and a host reports an
     algebraic loop for a learner wired to a stage although neither passes its input through."""
-    return [*output.depends_on, *(v.name for v in spec.variables if v.causality == "parameter")]
+    return [*(output.depends_on or []), *(v.name for v in spec.variables if v.causality == "parameter")]
 
 
 def _model_structure(spec: ModelSpec, outputs: list, fmi_version: int, ref: dict) -> list[str]:

@@ -157,11 +157,11 @@ def parse_random(spec: str) -> tuple[str, str, tuple]:
     n, numeric, draw = DISTRIBUTIONS[name]
     if (n is not None and len(args) != n) or not args:
         raise ScenarioError("--random", spec, f"{name} takes {n or 'one or more'} arguments, got {len(args)}")
-    if numeric and any(isinstance(a, bool) or not isinstance(a, (int, float)) for a in args):
-        raise ScenarioError("--random", spec, f"{name} takes numbers")
+    if numeric and any(isinstance(a, bool) or not isinstance(a, (int, float)) or not np.isfinite(a) for a in args):
+        raise ScenarioError("--random", spec, f"{name} takes finite numbers")
     try:
         draw(np.random.default_rng(0), *args)
-    except ValueError as e:
+    except (ValueError, OverflowError) as e:
         raise ScenarioError("--random", spec, str(e)) from None
     return key, name, args
 
@@ -222,6 +222,9 @@ def run_case(scenario_path: str, overrides: list[str], case_dir: str) -> dict:
             out["skipped"] = True
         else:
             run_scenario(resolved, file=scenario_path, quiet=True)
+        failed = {n: e.message for n, e in read_metrics(case_dir).methods.items() if e.status == "failed"}
+        if failed and len(failed) == len(resolved.methods):     # nothing of the case ran: it failed
+            out["error"] = "every method failed: " + "; ".join(f"{n}: {m}" for n, m in failed.items())
     except Exception as e:  # noqa: BLE001 - a failing case is data, not a failed sweep
         out["error"] = f"{type(e).__name__}: {e}"
     out["seconds"] = time.perf_counter() - t0

@@ -46,6 +46,9 @@ def load_trial_scenario(path, overrides=()) -> Scenario:
     if resolved.trial is None:
         raise ScenarioError(path, "trial", "missing section [trial]: `reflearn trial` needs the stage's sample time, "
                             "recording columns and limits")
+    if resolved.plant is not None:      # its FMU, step_timeout and limits would be silently ignored
+        raise ScenarioError(path, "plant", "a trial scenario drives a real stage through its wave generator and "
+                            "recorder ([trial]); [plant] (an FMU) is not used there: remove it")
     return resolved
 
 
