@@ -101,7 +101,7 @@ def run_trials(scenario_path, out, device: CommandDevice, trials: int | None = N
                              "continue it with the scenario it was started from, or give a new --out")
         session._say(f"{folder.root}: continuing ({session._where_text(folder)})")
     else:
-        session.start(scenario_path, out, model, overrides)
+        session.start(scenario_path, out, model, overrides, then=False)
     meta = folder.meta()
     name = session._pick_method(meta, method, folder.root)
     (folder.root / DEVICE_DIR).mkdir(exist_ok=True)

@@ -91,7 +91,8 @@ def _columns(rec, signals) -> str:
 
 # ---------------- start ----------------
 
-def start(scenario_path, out, model=None, overrides=()) -> int:
+def start(scenario_path, out, model=None, overrides=(), then: bool = True) -> int:
+    """`trial start`; then: say the `trial update` to run next (not when `trial run` goes on by itself)."""
     resolved = load_trial_scenario(scenario_path, overrides)
     ts = resolved.trial.sample_time
     folder = TrialFolder(out)
@@ -136,7 +137,8 @@ def start(scenario_path, out, model=None, overrides=()) -> int:
                                   "methods": [m.name for m in resolved.methods]})
     for line in lines:
         _say(line)
-    _say(f"then: reflearn trial update {folder.root} RECORDING" + ("" if len(lines) == 1 else " --method NAME"))
+    if then:
+        _say(f"then: reflearn trial update {folder.root} RECORDING" + ("" if len(lines) == 1 else " --method NAME"))
     return 0
 
 
