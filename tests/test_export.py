@@ -55,13 +55,13 @@ def test_kept_reference_is_the_runs_best(run_dir, kept):
 def test_csv_round_trips_exactly(run_dir, kept, in_tmp):
     path = export.export_reference(run_dir, "csv", in_tmp / "ref.csv")
     lines = path.read_text().splitlines()
-    assert lines[0] == "time,x_r,u_ff"
+    assert lines[0] == "time,x_r,u_ff,x_d"         # x_d: the task, so that the file is a transfer source
     meta = json.loads(path.with_name(path.name + ".json").read_text())
-    assert meta["units"] == {"time": "s", "x_r": "um", "u_ff": "V"} and meta["iteration"] == kept.iteration
+    assert meta["units"] == {"time": "s", "x_r": "um", "u_ff": "V", "x_d": "um"} and meta["iteration"] == kept.iteration
     back = read_signals(path)       # what load_reference reads
     from fmpy.util import read_csv as fmpy_read_csv
     theirs = fmpy_read_csv(str(path))
-    for c in ("time", "x_r", "u_ff"):
+    for c in ("time", "x_r", "u_ff", "x_d"):
         assert np.array_equal(back[c], getattr(kept, "t" if c == "time" else c)), c
         assert np.array_equal(theirs[c], back[c]), c
 

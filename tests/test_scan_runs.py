@@ -168,9 +168,10 @@ def test_a_scans_reference_is_exported_per_axis_under_that_axiss_names(raster_ru
                         "RBFNN", "--axis", "y", "--out", str(tmp_path / "y.csv")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     got, kept = read_signals(tmp_path / "y.csv"), read_signals(out / "RBFNN" / "final_reference.csv")
-    assert list(got) == ["time", "y_r", "u_ff_y"]
+    assert list(got) == ["time", "y_r", "u_ff_y", "y_d"]
     assert np.allclose(got["y_r"], kept["y_r"], rtol=0, atol=1e-9) and not np.allclose(got["y_r"], kept["x_r"])
-    assert json.loads((tmp_path / "y.csv.json").read_text())["units"] == {"time": "s", "y_r": "um", "u_ff_y": "V"}
+    assert json.loads((tmp_path / "y.csv.json").read_text())["units"] == {"time": "s", "y_r": "um", "u_ff_y": "V",
+                                                                           "y_d": "um"}
 
 
 def test_a_learner_fmus_state_file_is_one_per_axis(raster_run, tmp_path):

@@ -112,6 +112,12 @@ def test_a_csv_of_the_learnt_reference_carries_as_the_run_folder_does(source, tm
     from_csv.source.span = wave_span          # a CSV has no scenario to take the wave's span from
     target = 1.5 * src.x_d
     assert np.max(np.abs(from_csv.generate(src.t, target).x_r - from_run.generate(src.t, target).x_r)) < 1e-9
+    # what `reflearn export RUN --reference csv` writes is such a source too (it lacked x_d)
+    from reflearn.export.reference import export_reference
+    exported = ReferenceTransfer(str(export_reference(source / "results" / "src", "csv", tmp_path / "exported.csv")),
+                                 _source_model(source), span=wave_span)
+    exported.source.span = wave_span
+    assert np.max(np.abs(exported.generate(src.t, target).x_r - from_run.generate(src.t, target).x_r)) < 1e-9
     write_signals(tmp_path / "no_xd.csv", {"time": src.t, "x_r": src.x_r})
     with pytest.raises(TransferError, match=r"no_xd.csv: no column 'x_d'"):
         read_source(tmp_path / "no_xd.csv")

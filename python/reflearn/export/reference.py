@@ -52,21 +52,26 @@ def signal_names(kept: Kept) -> tuple[str, str]:
     return s.reference, s.feedforward
 
 
-def csv_text(kept: Kept, names: tuple[str, str] = ("x_r", "u_ff")) -> str:
-    lines = [f"time,{names[0]},{names[1]}"]
-    lines += [f"{a!r},{b!r},{c!r}" for a, b, c in zip(kept.t.tolist(), kept.x_r.tolist(), kept.u_ff.tolist())]
+def csv_text(kept: Kept, names: tuple[str, str] = ("x_r", "u_ff"), desired: str | None = None) -> str:
+    """time,x_r,u_ff rows (the player FMU's table); with `desired` (a column name), the task x_d as a fourth
+    column, which makes the file a transfer source (generator = "reference") and which fmpy's input files skip."""
+    cols = [kept.t, kept.x_r, kept.u_ff] + ([kept.x_d] if desired and kept.x_d is not None else [])
+    head = ["time", *names] + ([desired] if len(cols) == 4 else [])
+    lines = [",".join(head)] + [",".join(map(repr, row)) for row in zip(*(c.tolist() for c in cols))]
     return "\n".join(lines) + "\n"
 
 
 def write_csv(kept: Kept, out: Path) -> Path:
-    """time,x_r,u_ff (the plant's input names, a scan's axis's: time,y_r,u_ff_y; units s, um, V), rows with 17 significant digits
-    (exact float64): fmpy.util.read_csv and `fmpy simulate --input-file` read it as it is.
+    """time,x_r,u_ff,x_d (the plant's input names, a scan's axis's: time,y_r,u_ff_y,y_d; units s, um, V, um), rows
+    with 17 significant digits (exact float64): fmpy.util.read_csv and `fmpy simulate --input-file` read it as it
+    is (x_d is no input: fmpy skips it), and a method starts from it with generator = "reference".
     Units and provenance go beside it, in OUT.json."""
     out = Path(out)
     r, u = names = signal_names(kept)
-    atomic_write_text(out, csv_text(kept, names))
+    d = axis_signals(kept.axis, True).desired if kept.axis else "x_d"
+    atomic_write_text(out, csv_text(kept, names, d))
     write_json(out.with_name(out.name + ".json"),
-               {"units": {"time": "s", r: "um", u: "V"}, "run": str(kept.run_dir), **provenance(kept),
+               {"units": {"time": "s", r: "um", u: "V", d: "um"}, "run": str(kept.run_dir), **provenance(kept),
                 "hold": "sample and hold: row k from t_k to t_k+1"})
     return out
 
