@@ -67,6 +67,17 @@ def test_a_failing_device_changes_nothing_and_a_kept_recording_is_not_played_aga
     assert _state(in_tmp / "t")["trials_done"] == 2
 
 
+def test_a_refused_recording_is_set_aside_and_the_trial_played_again(fmus, in_tmp, capsys):
+    assert main(["trial", "run", SCENARIO, "--out", "t", "--trials", "1", *SHORT,
+                 "--device", "command:sh -c 'echo not a recording > {recording}'"]) == 1
+    assert "Hybrid_trial_001.csv" in capsys.readouterr().err
+    device = in_tmp / "t" / "device"
+    assert [p.name for p in device.iterdir()] == ["Hybrid_trial_001.refused.csv"]
+    assert _state(in_tmp / "t")["trials_done"] == 0
+    assert main(["trial", "run", SCENARIO, "--out", "t", "--trials", "1", "--device", STAGE, *SHORT]) == 0
+    assert _state(in_tmp / "t")["trials_done"] == 1 and (device / "Hybrid_trial_001.csv").exists()
+
+
 def test_bad_device_specs_and_another_scenario_are_refused_in_one_line(fmus, in_tmp, capsys):
     for i, (spec, words) in enumerate((("ssh:stage", "expected command:PROGRAM"),
                                        ("command:prog {table}", "no {recording}"),

@@ -14,7 +14,9 @@ A device is given as SPEC:
 The trial folder stays the state. The device writes DIR/device/<method>_trial_NNN.partial<suffix>, renamed to
 <method>_trial_NNN<suffix> once the program exited 0: a kill while it plays leaves no recording and the trial is
 played again; a kill after it (before the update committed) leaves the recording, which the next `trial run`
-learns from without playing the trial again. A trial is counted when `trial update` committed it.
+learns from without playing the trial again; a recording `trial update` refuses is renamed
+<method>_trial_NNN.refused<suffix>, and the next `trial run` plays that trial again. A trial is counted when
+`trial update` committed it.
 """
 from __future__ import annotations
 
@@ -27,6 +29,7 @@ from pathlib import Path
 
 from ..axes import Axes
 from . import tables
+from .recording import RecordingError
 from .state import TrialError, TrialFolder
 
 DEVICE_DIR = "device"
@@ -117,7 +120,11 @@ def run_trials(scenario_path, out, device: CommandDevice, trials: int | None = N
             session._say(f"{name} trial {k}: recorded before the last stop, learning from {recording}")
         else:
             device.play(_trial_tables(folder, name, k, resolved.axes), recording, k, name)
-        status = session.update(folder.root, recording, name)
+        try:
+            status = session.update(folder.root, recording, name)
+        except (TrialError, RecordingError):     # refused: set aside, or every later `trial run` would retry it
+            recording.replace(recording.with_name(recording.stem + ".refused" + recording.suffix))
+            raise
         played += 1
     return status
 
