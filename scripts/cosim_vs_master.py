@@ -2,7 +2,10 @@
 reflearn code in the loop) beside the run's own iterations in our master.
 
     .venv/bin/reflearn run scenarios/hybrid.toml
-    .venv/bin/python scripts/cosim_vs_master.py results/hybrid Hybrid
+    .venv/bin/python scripts/cosim_vs_master.py results/hybrid Hybrid [M]
+
+M (default 1): libcosim's step is M sample times, so learner and plant exchange x_r and x every M samples
+(each holds what it got in between); e_rms is then taken over those communication points.
 """
 import json
 import sys
@@ -19,11 +22,16 @@ from reflearn.metrics import tracking_metrics
 from reflearn.results import RunFolder
 
 
-def cosim_e_rms(run_dir: Path, method: str) -> list[float]:
+def cosim_e_rms(run_dir: Path, method: str, multiple: int = 1) -> list[float]:
     log_output_level(CosimLogLevel.ERROR)
     with tempfile.TemporaryDirectory() as tmp:
-        ssp = system_export.export_learning_system(run_dir, "ssp", Path(tmp) / "loop.ssp", method=method)
-        ex = CosimExecution.from_ssp_file(str(ssp))
+        xml = system_export.export_learning_system(run_dir, "osp", Path(tmp) / "loop", method=method)
+        if multiple != 1:      # the OSP's base step, M sample times
+            text = xml.read_text()
+            start = text.index("<BaseStepSize>") + len("<BaseStepSize>")
+            end = text.index("</BaseStepSize>")
+            xml.write_text(text[:start] + repr(float(text[start:end]) * multiple) + text[end:])
+        ex = CosimExecution.from_osp_config_file(str(xml.parent))
         plant = ex.slave_index_from_instance_name("plant")
         vr = {v.name.decode(): v.reference for v in ex.slave_variables(plant)}
         obs = CosimObserver.create_last_value()
@@ -31,18 +39,19 @@ def cosim_e_rms(run_dir: Path, method: str) -> list[float]:
         sig = RunFolder(run_dir).read_iteration(method, 1)
         n_rep = len(json.loads((run_dir / "metrics.json").read_text())["methods"][method]["iterations"])
         period = len(sig["x_d"])
-        x = np.empty(period * n_rep + 1)
+        x = np.full(period * n_rep + 1, np.nan)
         x[0] = sig["x"][0]          # the plant's output at t = 0, before libcosim's first step
-        for k in range(period * n_rep):
+        for k in range(multiple, period * n_rep + 1, multiple):
             ex.step()
-            x[k + 1] = obs.last_real_values(plant, [vr["x"]])[0]
-    return [tracking_metrics(x[j * period:(j + 1) * period], sig["x_d"])["e_rms"] for j in range(n_rep)]
+            x[k] = obs.last_real_values(plant, [vr["x"]])[0]
+    seen = ~np.isnan(x[:period])    # the communication points of a repetition (every M-th sample)
+    return [tracking_metrics(x[j * period:(j + 1) * period][seen], sig["x_d"][seen])["e_rms"] for j in range(n_rep)]
 
 
-def main(run_dir: str, method: str) -> None:
+def main(run_dir: str, method: str, multiple: str = "1") -> None:
     root = Path(run_dir)
     master = [i["e_rms"] for i in json.loads((root / "metrics.json").read_text())["methods"][method]["iterations"]]
-    cosim = cosim_e_rms(root, method)
+    cosim = cosim_e_rms(root, method, int(multiple))
     print("| repetition | " + " | ".join(str(j + 1) for j in range(len(master))) + " |")
     print("|---" * (len(master) + 1) + "|")
     print("| master e_rms [um] | " + " | ".join(f"{v:.4g}" for v in master) + " |")
@@ -51,4 +60,4 @@ def main(run_dir: str, method: str) -> None:
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:3])
+    main(*sys.argv[1:4])
