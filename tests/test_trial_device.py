@@ -85,6 +85,8 @@ def test_bad_device_specs_and_another_scenario_are_refused_in_one_line(fmus, in_
                                        ("command:/no/such/program {recording}", "'/no/such/program' not found"))):
         assert main(["trial", "run", SCENARIO, "--out", f"t{i}", "--device", spec, "--trials", "1", *SHORT]) == 1, spec
         assert words in capsys.readouterr().err, spec
+    assert main(["trial", "run", SCENARIO, "--out", "s", "--device", STAGE, "--recording-suffix", "csv/../x"]) == 2
+    assert "--recording-suffix 'csv/../x': expected a file suffix" in capsys.readouterr().err
     assert main(["trial", "run", SCENARIO, "--out", "s", "--device", STAGE, "--trials", "1", *SHORT]) == 0
     assert main(["trial", "run", SCENARIO, "--out", "s", "--device", STAGE, "--set", "trajectory.duration=0.4"]) == 1
     assert "started from another scenario" in capsys.readouterr().err

@@ -21,6 +21,7 @@ learns from without playing the trial again; a recording `trial update` refuses 
 from __future__ import annotations
 
 import os
+import re
 import shlex
 import subprocess
 import sys
@@ -133,6 +134,10 @@ def command(args) -> int:
     device = CommandDevice.parse(args.device, args.device_timeout)
     if args.trials is not None and args.trials < 1:
         print("reflearn trial run: error: --trials must be at least 1", file=sys.stderr)
+        return 2
+    if not re.fullmatch(r"\.[A-Za-z0-9]{1,8}", args.recording_suffix):
+        print(f"reflearn trial run: error: --recording-suffix {args.recording_suffix!r}: expected a file suffix "
+              "such as .csv or .mat", file=sys.stderr)
         return 2
     return run_trials(args.scenario, args.out, device, args.trials, args.method, args.recording_suffix, args.model,
                       args.set)
