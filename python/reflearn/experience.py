@@ -52,12 +52,19 @@ def _comparable(parameters: dict, seed_name: str | None) -> dict:
             for k, v in parameters.items() if k != seed_name}
 
 
-def _check_plant(run_dir: Path, scenario, method, plant) -> None:
-    """RunFolderError unless `method` of the run ran on `plant` (its identity and parameters) at its step."""
+def _check_plant_fmu(run_dir: Path, scenario, plant, identity: dict) -> None:
+    """RunFolderError unless the run was recorded on `plant`'s FMU (`identity`: its dnn.store.plant_identity)."""
     where = run_dir / "scenario.json"
     if scenario.plant is None:
         raise RunFolderError(f"{where}: a run without a [plant] (a real stage's trial folder): its recordings "
                              f"are not of {plant.path.name}")
+    if plant_identity(plant_fmu(scenario.plant)) != identity:
+        raise RunFolderError(f"{where}: recorded on another plant FMU ({scenario.plant.fmu}, here {plant.path})")
+
+
+def _check_parameters(run_dir: Path, scenario, method, plant) -> None:
+    """RunFolderError unless `method` of the run ran with `plant`'s parameters."""
+    where = run_dir / "scenario.json"
     seed = plant.profile.noise_seed
     run_params = _comparable({**scenario.plant.parameters, **method.parameters}, seed)
     ours = _comparable(plant.parameters, seed)
@@ -66,8 +73,6 @@ def _check_plant(run_dir: Path, scenario, method, plant) -> None:
         said = lambda p, k: repr(p[k]) if k in p else "its start value"  # noqa: E731
         raise RunFolderError(f"{where}: method {method.name!r} ran with other plant parameters ("
                              + ", ".join(f"{k} = {said(run_params, k)}, here {said(ours, k)}" for k in differ) + ")")
-    if plant_identity(plant_fmu(scenario.plant)) != plant_identity(plant.path):
-        raise RunFolderError(f"{where}: recorded on another plant FMU ({scenario.plant.fmu}, here {plant.path})")
 
 
 def _kept_file(folder: Path, entry) -> Path | None:
@@ -101,7 +106,7 @@ def read_experience(run_dirs, plant, log=print) -> Experience:
     (RunFolderError naming the file and what differs). Past MAX_SAMPLES in all, every k-th pair is kept (the
     earliest first). The prototype that chose the kept iteration over the first and the kept one (on the nominal
     table, leaving one row out): 1.5x the training time for the first too, better on one row of three."""
-    out = Experience()
+    out, identity = Experience(), plant_identity(plant.path)
     for run_dir in map(Path, run_dirs):
         if not run_dir.is_dir():
             raise RunFolderError(f"{run_dir}: not a folder (a run folder of `reflearn run`)")
@@ -109,12 +114,13 @@ def read_experience(run_dirs, plant, log=print) -> Experience:
         if scenario.axes.multi:
             raise RunFolderError(f"{run_dir / 'scenario.json'}: a scan of the axes {', '.join(scenario.axes.names)}: "
                                  "its pairs are not of a single-axis DNN")
+        _check_plant_fmu(run_dir, scenario, plant, identity)
         specs = {m.name: m for m in scenario.methods}
         before = len(out.x)
         for name, entry in metrics.methods.items():
             if name not in specs:
                 raise RunFolderError(f"{run_dir / 'metrics.json'}: method {name!r} is not in its scenario.json")
-            _check_plant(run_dir, scenario, specs[name], plant)
+            _check_parameters(run_dir, scenario, specs[name], plant)
             if specs[name].learner == NO_LEARNER:
                 continue                    # a first trial: not a reference a learner converged to
             path = _kept_file(run_dir / safe_name(name), entry)

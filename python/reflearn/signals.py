@@ -17,6 +17,12 @@ def zero_phase_lowpass(x: np.ndarray, cutoff: float, sample_time: float, order: 
     return signal.sosfiltfilt(sos, x, axis=axis)
 
 
+def check_lead(lead) -> None:
+    """ValueError unless an ILC's lead is a whole number of samples, >= 0."""
+    if int(lead) != lead or lead < 0:
+        raise ValueError(f"lead = {lead!r}: a whole number of samples, >= 0")
+
+
 def lead_too_long(lead: int, samples: int) -> str | None:
     """Why an ILC's lead of `lead` samples cannot act on a task of `samples` samples, or None."""
     return None if lead < samples else \

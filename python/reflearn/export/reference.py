@@ -70,8 +70,9 @@ def write_csv(kept: Kept, out: Path) -> Path:
     r, u = names = signal_names(kept)
     d = axis_signals(kept.axis, True).desired if kept.axis else "x_d"
     atomic_write_text(out, csv_text(kept, names, d))
+    units = {"time": "s", r: "um", u: "V", **({d: "um"} if kept.x_d is not None else {})}    # the columns written
     write_json(out.with_name(out.name + ".json"),
-               {"units": {"time": "s", r: "um", u: "V", d: "um"}, "run": str(kept.run_dir), **provenance(kept),
+               {"units": units, "run": str(kept.run_dir), **provenance(kept),
                 "hold": "sample and hold: row k from t_k to t_k+1"})
     return out
 

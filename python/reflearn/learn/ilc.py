@@ -29,7 +29,7 @@ from ..ident.model import FirModel, load_model
 from ..roles import Command, IterationRecord, LearningStopped
 from . import convergence
 from .guard import DivergenceGuard
-from ..signals import advance, lead_too_long, zero_phase_lowpass
+from ..signals import advance, check_lead, lead_too_long, zero_phase_lowpass
 
 
 class IlcLearner:
@@ -38,8 +38,7 @@ class IlcLearner:
                  model: str | FirModel | None = None):
         if target not in ("x_r", "u_ff"):
             raise ValueError("target must be 'x_r' or 'u_ff'")
-        if int(lead) != lead or lead < 0:
-            raise ValueError(f"lead = {lead!r}: a whole number of samples, >= 0")
+        check_lead(lead)
         self.sample_time, self.target, self.gain, self.lead = sample_time, target, gain, lead
         self.error_to_volts, self.q_cutoff = error_to_volts, q_cutoff
         self.model = None if model is None else model if isinstance(model, FirModel) else load_model(model)

@@ -15,7 +15,7 @@ import numpy as np
 
 from .correction import CorrectionLearner
 from ..roles import Command, LearningStopped
-from ..signals import advance, lead_too_long
+from ..signals import advance, check_lead, lead_too_long
 
 
 class FilteredIlcLearner(CorrectionLearner):
@@ -26,8 +26,7 @@ class FilteredIlcLearner(CorrectionLearner):
             raise ValueError("l must be 'lead' or 'inverse'")
         if beta <= 0 and l == "inverse":
             raise ValueError("beta must be > 0 (it bounds the inverse where |G| is small)")
-        if int(lead) != lead or lead < 0:
-            raise ValueError(f"lead = {lead!r}: a whole number of samples, >= 0")
+        check_lead(lead)
         self.l, self.gain, self.lead, self.beta = l, gain, lead, beta
 
     def start(self, t, x_d, first: Command) -> Command:

@@ -28,8 +28,6 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..axes import Axes
-from . import tables
 from .recording import RecordingError
 from .state import TrialError, TrialFolder
 
@@ -85,13 +83,6 @@ class CommandDevice:
         os.replace(partial, recording)
 
 
-def _trial_tables(folder: TrialFolder, method: str, trial: int, axes: Axes) -> dict[str, Path]:
-    """The .txt wave-generator table(s) of a trial, by axis."""
-    stem = folder.reference_stem(method, trial)
-    names = tables.stems(stem.name, axes)
-    return {a: stem.parent / f"{s}.txt" for a, s in zip(axes.names, names)}
-
-
 def run_trials(scenario_path, out, device: CommandDevice, trials: int | None = None, method: str | None = None,
                suffix: str = ".csv", model=None, overrides=()) -> int:
     """`reflearn trial run`: start OUT from SCENARIO (or continue it: the same scenario), then play, record
@@ -120,7 +111,7 @@ def run_trials(scenario_path, out, device: CommandDevice, trials: int | None = N
         if recording.exists():
             session._say(f"{name} trial {k}: recorded before the last stop, learning from {recording}")
         else:
-            device.play(_trial_tables(folder, name, k, resolved.axes), recording, k, name)
+            device.play(session.trial_tables(folder, name, k, resolved.axes), recording, k, name)
         try:
             status = session.update(folder.root, recording, name)
         except (TrialError, RecordingError):     # refused: set aside, or every later `trial run` would retry it

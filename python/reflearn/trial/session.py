@@ -230,10 +230,15 @@ def _update(folder: TrialFolder, meta: dict, path: Path, method: str | None) -> 
     return _say_outcome(name, k, m, al, rec, outcome, paths, where, axes)
 
 
+def trial_tables(folder, name, k, axes) -> dict[str, Path]:
+    """The .txt wave-generator table(s) of trial k of method `name`, by axis."""
+    stem = folder.reference_stem(name, k)
+    return {a: stem.parent / f"{s}.txt" for a, s in zip(axes.names, tables.stems(stem.name, axes))}
+
+
 def _tables(folder, name, k, axes) -> str:
     """The .txt table(s) of trial k, as a message says them."""
-    stem = folder.reference_stem(name, k)
-    return " and ".join(f"{stem.parent / s}.txt" for s in tables.stems(stem.name, axes))
+    return " and ".join(map(str, trial_tables(folder, name, k, axes).values()))
 
 
 def _checked_recording(folder, name, k, path, state, table, trial, expects, axes):
