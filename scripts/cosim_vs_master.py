@@ -5,7 +5,9 @@ reflearn code in the loop) beside the run's own iterations in our master.
     .venv/bin/python scripts/cosim_vs_master.py results/hybrid Hybrid [M]
 
 M (default 1): libcosim's step is M sample times, so learner and plant exchange x_r and x every M samples
-(each holds what it got in between); e_rms is then taken over those communication points.
+(each holds what it got in between); e_rms is then taken over those communication points. A continuous run
+(run.reset = false) is compared as it ran; the host loop never resets its plant, so a run that did (the default)
+differs from the second repetition on by what the stage carries over.
 """
 import json
 import sys
@@ -39,13 +41,20 @@ def cosim_e_rms(run_dir: Path, method: str, multiple: int = 1) -> list[float]:
         sig = RunFolder(run_dir).read_iteration(method, 1)
         n_rep = len(json.loads((run_dir / "metrics.json").read_text())["methods"][method]["iterations"])
         period = len(sig["x_d"])
-        x = np.full(period * n_rep + 1, np.nan)
+        cycle = period + _gap(run_dir, sig["time"][1] - sig["time"][0])
+        x = np.full(cycle * n_rep + 1, np.nan)
         x[0] = sig["x"][0]          # the plant's output at t = 0, before libcosim's first step
-        for k in range(multiple, period * n_rep + 1, multiple):
+        for k in range(multiple, cycle * n_rep + 1, multiple):
             ex.step()
             x[k] = obs.last_real_values(plant, [vr["x"]])[0]
     seen = ~np.isnan(x[:period])    # the communication points of a repetition (every M-th sample)
-    return [tracking_metrics(x[j * period:(j + 1) * period][seen], sig["x_d"][seen])["e_rms"] for j in range(n_rep)]
+    return [tracking_metrics(x[j * cycle:j * cycle + period][seen], sig["x_d"][seen])["e_rms"] for j in range(n_rep)]
+
+
+def _gap(run_dir: Path, step: float) -> int:
+    """Samples between repetitions: a continuous run's return move (run.return_time), else none."""
+    run = json.loads((run_dir / "scenario.json").read_text())["run"]
+    return 0 if run.get("reset", True) else round(run.get("return_time", 0.0) / step)
 
 
 def main(run_dir: str, method: str, multiple: str = "1") -> None:

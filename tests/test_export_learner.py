@@ -16,10 +16,12 @@ What holds, and why (measured, bundled PiezoStage, learner rbfnn from x_r = x_d)
   carried from one repetition into the next dominates: 0.5 s x 4 repetitions: +18 %, +16 %,
   +13 % in repetitions 2..4 (creep and noise alone, hysteresis off: +0.02 .. +0.14 %);
   2 s x 10 (the standard trajectory): +7.4, +6.9, +5.0 % in repetitions 2..4, then within
-  2 % at the noise floor (last 1.02x the floor). So the issue's 1 % holds for repetition 1
-  and for a plant without memory, not per repetition for the hysteretic stage; the test
-  asserts what holds: exact for the memoryless plant, repetition 1 exact and repetitions
-  2.. within 25 % above and still converging for the default plant.
+  2 % at the noise floor (last 1.02x the floor). So against a run that resets its plant, 1 %
+  holds for repetition 1 and for a plant without memory, not per repetition for the hysteretic
+  stage: exact for the memoryless plant, repetition 1 exact and repetitions 2.. within 25 %
+  above and still converging for the default plant.
+- A continuous run (run.reset = false, a return move between iterations) is the host loop: on
+  the default stage every repetition agrees to 3e-9 relative.
 """
 import json
 import zipfile
@@ -59,11 +61,14 @@ learner = "rbfnn"
 learner_options = {{ alpha = 880.0, K = 0.04 }}
 """
 METHOD = "Online-RBFNN"
+RETURN_SAMPLES = 300
 
 
-def _run(root, out, params="", vendor=False, plant_step=None, learner="rbfnn"):
+def _run(root, out, params="", vendor=False, plant_step=None, learner="rbfnn", continuous=False):
     path = root / f"{out}.toml"
     text = SCENARIO.format(out=out, params=params).replace('learner = "rbfnn"', f'learner = "{learner}"')
+    if continuous:      # one plant instance, a return move of RETURN_SAMPLES between iterations
+        text = text.replace("\n[plant]\n", f"\nreset = false\nreturn_time = {RETURN_SAMPLES * 1e-4!r}\n[plant]\n")
     if vendor:      # the same stage in metres, with other names
         text = text.replace('fmu = "bundled:PiezoStage"', 'fmu = "bundled:VendorStage"').replace(
             "\n[trajectory]", '\n[plant.map]\nx_r = "setpoint"\nx = "position"\n[trajectory]')
@@ -99,10 +104,10 @@ def _master_e_rms(run_dir, method=METHOD):
     return [i["e_rms"] for i in json.loads((run_dir / "metrics.json").read_text())["methods"][method]["iterations"]]
 
 
-def _cosim_e_rms(ex, run_dir, plant_x="x", per_um=1.0, method=METHOD):
-    """Step a libcosim execution of the learning system through the run's iterations; e_rms per
-    repetition from the plant's x (sample 0, not observable before the first step, from the
-    run), and the learner's own e_rms_last at each repetition's end."""
+def _cosim_e_rms(ex, run_dir, plant_x="x", per_um=1.0, method=METHOD, gap=0):
+    """Step a libcosim execution of the learning system through the run's iterations (each followed by `gap`
+    samples, the learner FMU's return move); e_rms per repetition from the plant's x (sample 0, not
+    observable before the first step, from the run), and the learner's own e_rms_last at each repetition's end."""
     from libcosimpy.CosimObserver import CosimObserver
     ip, il = ex.slave_index_from_instance_name("plant"), ex.slave_index_from_instance_name("learner")
     vq = {v.name.decode(): v.reference for v in ex.slave_variables(ip)}
@@ -111,15 +116,16 @@ def _cosim_e_rms(ex, run_dir, plant_x="x", per_um=1.0, method=METHOD):
     ex.add_observer(observer=obs)
     sig = RunFolder(run_dir).read_iteration(method, 1)
     P, N = len(sig["x_d"]), len(_master_e_rms(run_dir, method))
-    x = np.full(P * N + 1, np.nan)
+    C = P + gap
+    x = np.full(C * N + 1, np.nan)
     own = []
-    for k in range(P * N):
+    for k in range(C * N):
         assert ex.step(), f"libcosim step {k} failed"
         x[k + 1] = obs.last_real_values(ip, [vq[plant_x]])[0] / per_um
-        if (k + 1) % P == 0:
+        if (k + 1) % C == P % C:      # the last sample of a repetition
             own.append(obs.last_real_values(il, [vl["e_rms_last"]])[0] / per_um)
     x[0] = sig["x"][0]
-    ours = [tracking_metrics(x[j * P:(j + 1) * P], sig["x_d"])["e_rms"] for j in range(N)]
+    ours = [tracking_metrics(x[j * C:j * C + P], sig["x_d"])["e_rms"] for j in range(N)]
     return np.array(ours), np.array(own)
 
 
@@ -200,6 +206,28 @@ def test_libcosim_loop_on_the_default_stage(run_dir, in_tmp):
     assert np.all(rel[1:] > -0.05) and np.all(rel[1:] < 0.25), rel
     assert np.all(np.diff(ours) < 0) and ours[-1] < 0.02 * ours[0]     # still learns as fast
     assert np.all(np.abs(own / ours - 1) < 1e-6)
+
+
+@pytest.fixture(scope="module")
+def continuous_run(fmus, tmp_path_factory):
+    """The default stage (noise, creep, hysteresis) never reset, as the host loop runs it (run.reset = false)."""
+    return _run(tmp_path_factory.mktemp("runc"), "rc", continuous=True)
+
+
+@pytest.mark.parametrize("kind", ["ssp", "osp"])
+def test_a_continuous_run_is_the_host_loop_per_repetition(continuous_run, in_tmp, kind):
+    """A continuous run in our master and libcosim's loop of the exported learner FMU and plant FMU agree per
+    repetition on the hysteretic, noisy stage: the same return move (the learner FMU's gap), the same carried
+    state, the same noise stream. Measured: within 3e-9 relative (1 % was asked); asserted 1e-6."""
+    from libcosimpy.CosimExecution import CosimExecution
+    out = in_tmp / ("learning.ssp" if kind == "ssp" else "osp")
+    path = system_export.export_learning_system(continuous_run, kind, out)
+    ex = _libcosim_ssp(path) if kind == "ssp" else CosimExecution.from_osp_config_file(str(path.parent))
+    ours, own = _cosim_e_rms(ex, continuous_run, gap=RETURN_SAMPLES)
+    master = np.array(_master_e_rms(continuous_run))
+    assert np.all(np.abs(ours / master - 1) < 1e-6), (ours, master)
+    assert np.all(np.abs(own / ours - 1) < 1e-6)
+    assert master[-1] < 0.05 * master[0]
 
 
 def test_osp_learning_system_runs_like_the_ssp(memoryless_run, in_tmp):

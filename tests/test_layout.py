@@ -13,8 +13,8 @@ PKG = Path(__file__).resolve().parents[1] / "python" / "reflearn"
 LAYERS = [{"roles", "axes", "per_axis", "results", "outputs", "metrics", "trajectories", "scans", "waves", "signals",
            "profile"},
           {"fmi"}, {"ident"}, {"learn"}, {"dnn"},
-          {"registry", "scenario", "checkpoint", "wiring", "run_folder", "transfer", "experience", "loop", "master",
-           "report"},
+          {"registry", "scenario", "checkpoint", "wiring", "run_folder", "transfer", "experience", "loop", "continuous",
+           "master", "report"},
           {"export", "tools", "trial", "api", "cli"}]
 RANK = {name: i for i, layer in enumerate(LAYERS) for name in layer}
 

@@ -197,25 +197,25 @@ def test_the_key_table_in_scenarios_readme_is_the_schema():
 
 # sha256 of each bundled scenario as resolved (its to_dict, scenario.json's table, with this checkout's path as "<repo>" where
 # a resolved path holds it; the typing left them as the dicts had them, issue 20's [dnn] defaults changed
-# them once more, issue 27's [dnn] family, band, stroke and speed once more and its from_runs once more, the identities below not; a single-axis scenario's table has no trajectory.scan, so issue 18's scans left them): run folders,
+# them once more, issue 27's [dnn] family, band, stroke and speed once more and its from_runs once more, run.reset and run.return_time once more, the identities below not; a single-axis scenario's table has no trajectory.scan, so issue 18's scans left them): run folders,
 # checkpoints, sweeps and cached models compare these digests, so the objects must serialise exactly as the
 # dicts did
 BUNDLED_DIGESTS = {
-    "baseline_pid.toml": "130a90724e8418808f71e35a015eed0652cc4f128dded804ea95bdba0fcddece",
-    "baselines_table3.toml": "d15b30bc4bd6fd62c5d1efc805444c9d28621279410ca7254ee15bb9c01dfc2c",
-    "baselines_table4.toml": "99bd113974a87d6dfb2ddfd283a307c87404caaddac0d3443d4ccd82f8cb8c51",
-    "hybrid.toml": "6496f661c5624b55852140c4359c68c59094ae8500efdbba70a89375a6676215",
-    "hybrid_vs_ilc_table4.toml": "9052fe1747f52cfb9fd7995728ad86656c1b951f11dd2ddeb44188f86925694f",
-    "identify.toml": "488235b5fac529b546c6b9bbe9eec40825a3090ee7834336c2ef3355278445fc",
-    "offline_table3.toml": "f1a946b34b4fdb6eb8d5a43d2e0f772cfd58e173bf72b753177197f855c9524f",
-    "online.toml": "e41761286decf8dcd1d4cb06942b193cc14e01a0eaef223e8dff6bac56a2cb55",
-    "raster_xy.toml": "e3c367b77649a30ba5ef7200817b4775224abf767aa77efa6e17cb2d1af0e348",
-    "raster_xy_strong_coupling.toml": "49bdc0294acfd557b47bf69bc2465265a9349af2c91bfed3a2cd936679081e92",
-    "robustness_sweep.toml": "b08e767c5ad504826dfeaa334504ecda1a063cf7e3dd6ff3be4f2f66b5a6f59c",
-    "sine_100hz.toml": "bc04906b154caf79d1110fd5b39f4e3196ccc830705e4416a43a1306ddc4f2bc",
-    "trial_hybrid.toml": "2934408a74c940537c193a8076e48e25f2ce22005b6d0c9fc400a89fe77f251c",
-    "trial_raster_xy.toml": "6a8532722f939dba6030666e7aa6e94edf4add0050a5b1767fb4f99f47076c57",
-    "vendor_swap.toml": "ae2873cfd6ddcc7315ffba02cd527294b8a14012714a2c0cfafd561456eb5432",
+    "baseline_pid.toml": "f58bd51cdafd83231e314f88853ce78b3519e9df13eec737420d92df03e8885e",
+    "baselines_table3.toml": "2257bca1b0e9533f4f3b139c430f68b1e24ee44e6d4bf4f0abdd6b69043a3403",
+    "baselines_table4.toml": "b9906c7d51cc336be11f1aaf04982bdd61a525d7d31d17fd1cb30c902ffd68dc",
+    "hybrid.toml": "1be1e9ca5859e239abb84d8a1119c02d480cf531d0cc775071b85c66f32cfb4c",
+    "hybrid_vs_ilc_table4.toml": "0d0b220a857e1f400c9b8e511273984d51b9e9d00cc7f7f7e048be5403404513",
+    "identify.toml": "220ba57660a9a5486abb8656e8da180d6a65dd86674c6d9c671f721ad623312b",
+    "offline_table3.toml": "88fc508d734dc45d1962877d858983c2531a9dcd921d8e5605ab265aad0d7732",
+    "online.toml": "38ea89856aa61e2d26d526382c672b7e1c75fee5cb5acb5acca56608bc11cd31",
+    "raster_xy.toml": "d728f60a6308bc940780557d1302f68c3948089eef67c4009d892b98c7a34b76",
+    "raster_xy_strong_coupling.toml": "e8a13b936ddf35067af907e6716d28c8ea2a13403354ea303b1b4b830c872c1d",
+    "robustness_sweep.toml": "4dcb36eeaf5bd38aa5652701c17ac05e5d57608ef602dac341bda8e274a6649b",
+    "sine_100hz.toml": "6a04b7e9e0632dfe45b937d7f82697f9989cbedcaa4aaedc1572b7ef3f06d073",
+    "trial_hybrid.toml": "60a91fad1da5116209320734ce086e6113a572a812021fd94d0553add2d65fc1",
+    "trial_raster_xy.toml": "928c9c74576ba6a7e3a0c781b099b62d59d2fea556a179114977b3ab4ea7fe59",
+    "vendor_swap.toml": "9fe03eb9d3ee8c1185f9177828b5d5993d9a19d472f16276235f3a380ba2226a",
 }
 
 

@@ -34,11 +34,15 @@ SCAN = ["--set", 'plant.fmu="bundled:XYStage"', "--set", 'trajectory.kind="raste
         "trajectory.scan={lines=8}", "--set", "method.parameters={}"]   # online.toml's disturbance is PiezoStage's
 
 
-@pytest.mark.parametrize("learner", [[], ["--set", 'method.learner="fmu"'], SCAN],
-                         ids=["python", "c_learner_fmu", "xy_scan_per_axis"])
+CONTINUOUS = ["--set", "run.reset=false", "--set", "run.return_time=0.02", "--set", 'run.signals="npz"']
+
+
+@pytest.mark.parametrize("learner", [[], ["--set", 'method.learner="fmu"'], SCAN, CONTINUOUS],
+                         ids=["python", "c_learner_fmu", "xy_scan_per_axis", "continuous"])
 def test_sigkill_in_iteration_3_then_resume_is_bit_identical(fmus, in_tmp, learner):
     """With the C learner FMU the checkpoint holds its serialized FMU state; on a scan, each axis's
-    learner's state and the (N, 2) commands."""
+    learner's state and the (N, 2) commands; in a continuous run the plant's state comes from playing the
+    iterations written again (their .npz files hold every bit)."""
     sets = SETS + learner
     whole = cli("--out", "whole", *sets, cwd=in_tmp)
     assert whole.wait() == 0, whole.stderr.read()

@@ -35,7 +35,8 @@ typedef struct {
     int64_t fit_E;           /* epochs of the initial fit (max over the points) */
     double fit_thr;
     int play, best, next;    /* command buffer indices (best -1: none yet) */
-    double hold_x, hold_u;   /* outputs (um, V) during the gap while the update runs */
+    double hold_x, hold_u;   /* first x_r (um) and u_ff (V) of the repetition just played: the gap moves to them */
+    double ret_from;         /* the last x_r (um) played: where the gap's return move starts */
     double e_rms_last, best_e;
     int64_t best_rep;
     int stopped;

@@ -465,7 +465,11 @@ static const char *work(Instance *inst, int64_t budget) {
 static void outputs(Instance *inst) {
     double xr, uff;
     int64_t k = S.pos < S.N ? S.pos : 0;
-    if (S.pos >= S.N && S.phase != PH_IDLE) { xr = S.hold_x; uff = S.hold_u; }
+    if (S.pos >= S.N) {   /* the gap: back from the last x_r played to its first, minimum jerk (continuous.py) */
+        double s = (double)(S.pos - S.N + 1) / (double)(S.gap + 1);
+        xr = S.ret_from + (S.hold_x - S.ret_from) * s * s * s * (10.0 - 15.0 * s + 6.0 * s * s);
+        uff = S.hold_u;
+    }
     else if (S.method == M_ILC_UFF) { xr = B->xinit[k]; uff = B->cmd[S.play][k]; }
     else { xr = B->cmd[S.play][k]; uff = 0.0; }
     V(inst, x_r) = xr / S.scale;
@@ -809,6 +813,7 @@ static const char *end_of_repetition(Instance *inst) {
     if (new_best) { S.best_rep = j; S.best_e = e_rms; }
     S.hold_x = S.method == M_ILC_UFF ? B->xinit[0] : B->cmd[S.play][0];
     S.hold_u = S.method == M_ILC_UFF ? B->cmd[S.play][0] : 0.0;
+    S.ret_from = S.method == M_ILC_UFF ? B->xinit[N - 1] : B->cmd[S.play][N - 1];
     if (S.input_mode && S.need_fit) {
         S.checksum = checksum(B->xd, N);
         S.check_xd = 1;

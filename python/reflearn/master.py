@@ -1,7 +1,8 @@
 """The master: runs a scenario's methods, iteration by iteration, on the plant FMU.
 
 For each method: the generator turns x_d into the first command; for j = 1..N the plant
-is reset and stepped through the whole trajectory, the iteration is written to disk
+is reset and stepped through the whole trajectory (or, with run.reset = false, runs on from the
+last iteration: reflearn.continuous), the iteration is written to disk
 with its metrics (Eqs. 39-42), and the learner computes the next command. A method
 stops early when e_rms falls below the scenario's threshold (Section 5.3 iii) or when
 its learner gives up; the best reference so far is kept either way.
@@ -22,6 +23,7 @@ from .metrics import band_split, run_metrics
 from .waves import scan_window
 from .outputs import claim_run_folder
 from .results import BackgroundWrites, IterationMetrics, MethodResult, RunFolder, RunMetrics, write_json, write_signals
+from .continuous import Stream, task_join_error
 from .loop import LearningLoop
 from .roles import IterationRecord, LearningStopped, Plant
 from .scenario import MethodSpec, Scenario, ScenarioError
@@ -71,6 +73,8 @@ class MethodRun:
         # the scan window of a triangle or sawtooth task (its metrics e_rms_window, e_max_window); None otherwise
         self.window = scan_window(resolved.trajectory.kind, resolved.trajectory.wave, plant.step)
         self.next_iteration = 1
+        run = resolved.run    # a continuous run: one plant instance for all iterations, with its return moves
+        self.stream = None if run.reset else Stream(plant, resolved.axes, round(run.return_time / plant.step))
         self.writes = BackgroundWrites()     # checkpoints, written while the plant runs the next iteration
 
     def _timed(self, part: str, t0: float) -> None:
@@ -106,6 +110,18 @@ class MethodRun:
         self.next_iteration = saved["iteration"] + 1
         if not self.quiet:
             print(f"  {self.name}: resuming after iteration {saved['iteration']}", file=sys.stderr)
+        if self.stream is not None:     # the plant's state: the iterations done, played again
+            done = [self.folder.read_iteration(self.name, i) for i in range(1, saved["iteration"] + 1)]
+            self.stream.replay(done, self._noise(1), self.quiet)
+
+    def _noise(self, j: int) -> dict | None:
+        """The noise-seed override of iteration j (run.fresh_noise), None without one; a continuous run
+        takes iteration 1's: its noise runs on as one stream."""
+        plant = self.plant
+        if not self.resolved.run.fresh_noise or (self.stream is not None and j > 1):
+            return None
+        seed = plant.profile.noise_seed_for(plant.parameters, plant.variables, j)
+        return None if seed is None else {plant.profile.noise_seed: seed}
 
     def iterate(self, j: int) -> dict:
         """Run iteration j on the plant, write it, keep the best; returns its metrics."""
@@ -115,10 +131,9 @@ class MethodRun:
         violation = plant.range_violation(inputs)
         if violation:
             raise LearningStopped(f"iteration {j}: {violation}")
-        seed = plant.profile.noise_seed_for(plant.parameters, plant.variables, j) if self.resolved.run.fresh_noise \
-            else None
         t0 = time.perf_counter()
-        out = plant.simulate(inputs, overrides=None if seed is None else {plant.profile.noise_seed: seed})
+        out = plant.simulate(inputs, overrides=self._noise(j)) if self.stream is None else \
+            self.stream.play(command, self._noise(j))
         self._timed("plant", t0)
         self.writes.check()         # the previous iteration's checkpoint was written (or raise why not)
         t0 = time.perf_counter()
@@ -306,6 +321,10 @@ def run_scenario(resolved: Scenario, file="<scenario>", quiet=False, resume=Fals
 def _run_methods(resolved: Scenario, folder: RunFolder, base_plant: Plant, file, quiet: bool, resume: bool) -> None:
     t, x_d = make_trajectory(resolved.trajectory, base_plant.step, file, base_plant.profile)
     identity = checkpoint.run_identity(resolved, {"plant": base_plant.path, **run_fmus(resolved, file)}, x_d)
+    if not resolved.run.reset:
+        why = task_join_error(x_d, round(resolved.run.return_time / base_plant.step))
+        if why:
+            raise ScenarioError(file, "run.return_time", why)
     saved = {}
     if resume:
         checkpoint.check_identity(folder, identity, file)

@@ -30,6 +30,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from .signals import minimum_jerk_shape
 from .trajectories import _nurbs_curve, rest_shaped
 
 
@@ -369,7 +370,7 @@ def approach(kind: str, t: np.ndarray, xy: np.ndarray, origin: tuple, rest: floa
                    math.sqrt(5.7735 * dist / (APPROACH_SHARE * limits.max_accel)))
     n_rest, n_move = max(1, int(round(rest / dt))), int(math.ceil(duration / dt))
     s = np.arange(1, n_move + 1) / n_move
-    shape = 10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5
+    shape = minimum_jerk_shape(s)
     start = np.asarray(origin, float)
     lead = np.vstack([np.tile(start, (n_rest, 1)), start + np.outer(shape, xy[0] - start)])
     out = np.vstack([lead, xy[1:]])

@@ -210,6 +210,13 @@ class RunSpec(_Spec):
                        "or numpy .npz (faster for long trajectories)")
     fresh_noise: bool = key(True, doc="give a plant with a noise-seed parameter (its profile's) a new seed each iteration "
                             "(real sensor noise does not repeat; identical noise would be learnt as if it were signal)")
+    reset: bool = key(True, doc="reset the plant before each iteration (the paper's protocol); false: one plant "
+                      "instance runs a method's iterations back to back, its state (hysteresis, creep, the "
+                      "controller's integrator, the noise stream) carried over as on a real stage")
+    return_time: float = key(0.0, doc="reset = false: seconds between iterations in which the reference moves "
+                             "from its last value back to its first along a minimum-jerk path (played, not scored; "
+                             "the learner FMU's gap); 0: the next iteration follows at once, a periodic task's "
+                             "periods back to back", min=0, max=1000)
 
 
 @section
@@ -729,6 +736,11 @@ def _resolve(data: dict, file, base_dir: Path | None) -> dict:
         _check_recorded_axes(file, out["trial"]["recording"], axes_of(traj["kind"]),
                              traj["kind"])
     _check_folder_names(file, [out["run"]["name"]], "run.name")
+    if out["run"]["reset"] and out["run"]["return_time"]:
+        raise ScenarioError(file, "run.return_time", "only for a continuous run (run.reset = false)")
+    if "trial" in out and not out["run"]["reset"]:
+        raise ScenarioError(file, "run.reset", "a trial's stage runs as it runs: reset = false is for the master's "
+                            "plant FMU")
     _check_bundled(file, out)
     _resolve_paths(out, Path(base_dir) if base_dir else Path.cwd())
     if not out["run"]["out"]:

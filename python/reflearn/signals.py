@@ -1,4 +1,5 @@
-"""Signal helpers shared by the learners and the DNN's features: zero-phase filtering and the lead of an ILC update."""
+"""Signal helpers shared by the learners, the DNN's features and the tasks: zero-phase filtering, the lead of an
+ILC update, the minimum-jerk shape of the moves between rest and a task."""
 from __future__ import annotations
 
 import numpy as np
@@ -15,6 +16,11 @@ def zero_phase_lowpass(x: np.ndarray, cutoff: float, sample_time: float, order: 
     from scipy import signal      # deferred: scipy.signal takes longer to import than numpy itself
     sos = signal.butter(order, cutoff, fs=1.0 / sample_time, output="sos")
     return signal.sosfiltfilt(sos, x, axis=axis)
+
+
+def minimum_jerk_shape(s: np.ndarray) -> np.ndarray:
+    """10 s^3 - 15 s^4 + 6 s^5: from 0 at s = 0 to 1 at s = 1, speed and acceleration 0 at both ends."""
+    return s * s * s * (10 - 15 * s + 6 * s * s)
 
 
 def check_lead(lead) -> None:

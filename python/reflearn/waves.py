@@ -49,6 +49,8 @@ from typing import Callable
 
 import numpy as np
 
+from .signals import minimum_jerk_shape
+
 KINDS = ("sine", "triangle", "sawtooth", "multisine", "chirp")
 SCAN_LINES = ("triangle", "sawtooth")      # the kinds with a scan window
 BIG = 1e6                                  # positions [um], speeds [um/s]: far beyond any stage
@@ -402,7 +404,7 @@ def _move(a: float, b: float, speed: float, dt: float, leading: bool) -> np.ndar
         return np.empty(0)
     m = int(math.ceil(max(MIN_APPROACH, 1.875 * abs(dist) / speed) / dt))
     r = np.arange(m) / m if leading else np.arange(1, m + 1) / m
-    return a + dist * (10 * r ** 3 - 15 * r ** 4 + 6 * r ** 5)
+    return a + dist * minimum_jerk_shape(r)
 
 
 def wave(kind: str, params: dict, sample_time: float) -> Wave:

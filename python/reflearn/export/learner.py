@@ -44,6 +44,11 @@ class LearnerTask:
     unit: str = "um"             # the unit of the FMU's x, x_d, x_r and tables
     per_um: float = 1.0          # that unit per um (1e-6 for m): the FMU's `scale` is 1 / per_um
 
+    @property
+    def cycle(self) -> int:
+        """Samples from one repetition's start to the next: the task and the gap (a continuous run's return move)."""
+        return len(self.start.t) + int(self.parameters.get("gap", 0))
+
     def in_unit(self, unit: str, per_um: float) -> "LearnerTask":
         """The same task with the FMU's signals in a stage's own unit (e.g. m): no unit
         conversion is then needed on the connections, which fmpy's SSP runner ignores."""
@@ -110,6 +115,8 @@ def learner_task(run_dir, method: str | None = None, axis: str | None = None) ->
     if start.axis:          # a scan's axis: its own state_file (per_axis.axis_options, as the run's learners)
         spec = dataclasses.replace(spec, learner_options=axis_options(spec.learner_options, start.axis))
     params = learner_parameters(spec, start.step, len(start.t))
+    if not scenario.run.reset:      # a continuous run's return move between repetitions: the FMU's gap
+        params["gap"] = round(scenario.run.return_time / start.step)
     if params.get("method") == 2 and np.any(start.u_ff != 0):
         raise ExportError(f"{start.source}: the learner FMU's u_ff form starts from u_ff = 0")
     iterations = len(read_run_metrics(run_dir).methods[method].iterations)
@@ -158,7 +165,7 @@ def write_learner(task: LearnerTask, out, fmi_version: int = 2, repetitions: int
     fmubuild.build_all(log=lambda *_: None)
     template = fmubuild.fmu_path(LEARNER, fmi_version)
     t = task.start.t - task.start.t[0]
-    n = len(t) * (repetitions or task.iterations)
+    n = task.cycle * (repetitions or task.iterations)
     k = task.per_um
     tables = {X_D_TABLE: table_bytes(t, task.x_d * k, "x_d"), X_INIT_TABLE: table_bytes(t, task.start.x_r * k, "x_init")}
     edit = _description_editor(task.parameters, fmi_version, n * task.start.step, f"{template.name}/modelDescription.xml",

@@ -379,7 +379,7 @@ def learning_system_description(task, wiring: Wiring, learner_source: str, plant
                     f"{kept.method}: the learner FMU and the plant in a loop, {repetitions} repetitions of "
                     f"{len(kept.t)} samples from the run iteration 1 reference", components, links,
                     _ssp_units(wiring.plant_md, _used_units(components), {"um": 1e-6}), 0.0,
-                    len(kept.t) * repetitions * kept.step, kept.step)
+                    task.cycle * repetitions * kept.step, kept.step)
 
 
 def learning_osp_description(task, wiring: Wiring, learner_source: str, plant_source: str) -> str:

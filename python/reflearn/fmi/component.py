@@ -160,7 +160,7 @@ def _stepper():
                 f.restype = ctypes.c_int
                 f.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p,
                               ctypes.c_size_t, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
-                              ctypes.c_double, ctypes.c_void_p, ctypes.c_void_p]
+                              ctypes.c_double, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_void_p]
             _STEPPER.append(lib)
         except Exception as e:
             msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
@@ -257,6 +257,7 @@ class FmuComponent(FmuInterface):
         self.instance_name = instance_name
         self._slave = None
         self._needs_reset = False
+        self.elapsed: int | None = None     # steps since initialisation of a running stream (simulate "start")
         self.per_step = per_step      # True: the Python loop instead of the C stepper
         self.progress = ctypes.c_size_t(0)   # steps done in the current run (shared memory when isolated)
 
@@ -296,6 +297,7 @@ class FmuComponent(FmuInterface):
         return s
 
     def _discard(self):
+        self.elapsed = None
         if self._slave is not None:
             free_instance(self._slave)
             self._slave = None
@@ -312,61 +314,87 @@ class FmuComponent(FmuInterface):
 
     # ---- stepping ----
     def simulate(self, inputs: dict[str, np.ndarray], n: int | None = None,
-                 overrides: dict | None = None) -> dict[str, np.ndarray]:
+                 overrides: dict | None = None, mode: str = "reset") -> dict[str, np.ndarray]:
         """Step through whole input sequences (our names and units); one sample per step.
 
         `overrides`: parameter values for this run only (e.g. a fresh noise seed).
 
-        Output sample k is the FMU's output at t_k = k * step: sample 0 after
-        initialisation, sample k after the step from t_{k-1} that used input sample k-1.
+        Output sample k is the FMU's output at t_k = k * step. mode:
+        - "reset": reset (or a new instance), n - 1 steps: sample 0 after initialisation, sample k
+          after the step from t_{k-1} that used input sample k-1 (the last input is never applied);
+        - "start": the same, then one step more: the FMU is left at t_n, input n-1 applied, for a
+          following "continue";
+        - "continue": no reset (the stage's state carries over), n steps on from where the last
+          "start" or "continue" left it: sample 0 is the output there.
         """
+        if mode not in ("reset", "start", "continue"):
+            raise ValueError(f"mode {mode!r}: expected reset, start or continue")
+        if mode == "continue" and self.elapsed is None:
+            raise FmuError(f"{self.path.name}: nothing to continue: no run was started (mode 'start') or the last failed")
+        if mode == "continue" and overrides:
+            raise FmuError(f"{self.path.name}: parameters cannot be changed in a continued run")
         if n is None:
             n = len(next(iter(inputs.values())))
+        ins, u = self._input_rows(inputs, n)
+        outs = list(self.outputs.values())
+        steps = n - 1 if mode == "reset" else n
+        y = np.empty((steps + 1, len(outs)))
+        for name in overrides or {}:
+            if name not in self.variables:
+                raise FmuError(f"{self.path.name}: no parameter {name!r}")
+        self.progress.value = 0
+        k0 = self.elapsed if mode == "continue" else 0
+        if mode != "continue":
+            try:
+                slave = self._start(overrides)
+            except FmuError:
+                raise
+            except Exception as e:      # an FMI call failed while setting up: the FMU's log says why
+                self._discard()
+                raise FmuError(f"{self.path.name}: instantiation or initialisation failed ({e})") from None
+        else:
+            slave = self._slave
+        self.elapsed = None
+        try:
+            self._loop(slave, ins, outs, u, y, k0)
+        except FmuError:
+            self._discard()
+            raise
+        if mode != "reset":
+            self.elapsed = k0 + steps
+        y = y[:n]
+        for j, m in enumerate(outs):
+            y[:, j] /= m.scale
+        return {m.signal: y[:, j].copy() for j, m in enumerate(outs)}
+
+    def _input_rows(self, inputs: dict[str, np.ndarray], n: int) -> tuple[list[Mapped], np.ndarray]:
+        """The connected inputs and their (n, inputs) samples in the FMU's units."""
         unknown = set(inputs) - set(self.inputs)
         if unknown:
             raise FmuError(f"{self.path.name}: no input for signal(s) {', '.join(sorted(unknown))}")
         ins = [self.inputs[s] for s in inputs]
-        outs = list(self.outputs.values())
         u = np.empty((n, len(ins)))
         for j, m in enumerate(ins):
             arr = np.asarray(inputs[m.signal], dtype=float)
             if arr.shape != (n,):
                 raise FmuError(f"input {m.signal} has shape {arr.shape}, expected ({n},)")
             u[:, j] = arr * m.scale
-        y = np.empty((n, len(outs)))
-        for name in overrides or {}:
-            if name not in self.variables:
-                raise FmuError(f"{self.path.name}: no parameter {name!r}")
-        self.progress.value = 0
-        try:
-            slave = self._start(overrides)
-        except FmuError:
-            raise
-        except Exception as e:      # an FMI call failed while setting up: the FMU's log says why
-            self._discard()
-            raise FmuError(f"{self.path.name}: instantiation or initialisation failed ({e})") from None
-        try:
-            self._loop(slave, ins, outs, u, y)
-        except FmuError:
-            self._discard()
-            raise
-        for j, m in enumerate(outs):
-            y[:, j] /= m.scale
-        return {m.signal: y[:, j].copy() for j, m in enumerate(outs)}
+        return ins, u
 
-    def _loop(self, slave, ins, outs, u, y):
+    def _loop(self, slave, ins, outs, u, y, k0: int = 0):
+        """len(y) - 1 steps from t = k0 * step (stepper.c's contract)."""
         stepper = None if self.per_step else _stepper()
         if stepper is None:
-            self._loop_python(slave, ins, outs, u, y)
+            self._loop_python(slave, ins, outs, u, y, k0)
         else:
-            self._loop_c(stepper, slave, ins, outs, u, y)
+            self._loop_c(stepper, slave, ins, outs, u, y, k0)
         if not np.all(np.isfinite(y)):
             bad = int(np.argmax(~np.all(np.isfinite(y), axis=1)))
             raise FmuError(f"{self.path.name}: output is NaN or Inf at t = {bad * self.step:.6g} s (sample {bad})")
 
-    def _loop_c(self, stepper, slave, ins, outs, u, y):
+    def _loop_c(self, stepper, slave, ins, outs, u, y, k0):
         """The whole sequence in one call into reflearn/c/stepper.c."""
-        n = len(u)
+        n = len(y)
         names = ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal") if self.fmi_version == 2 else \
             ("fmi3SetFloat64", "fmi3DoStep", "fmi3GetFloat64")
         fns = [ctypes.cast(getattr(slave.dll, f), ctypes.c_void_p) for f in names]
@@ -377,15 +405,15 @@ class FmuComponent(FmuInterface):
         ybuf = np.zeros((n, len(outs)))
         failed = ctypes.c_size_t(0)
         status = run(*fns, ctypes.c_void_p(slave.component), vr_in, len(ins), vr_out, len(outs),
-                     ubuf.ctypes.data, ybuf.ctypes.data, n, float(self.step), ctypes.byref(failed),
+                     ubuf.ctypes.data, ybuf.ctypes.data, n - 1, float(self.step), k0, ctypes.byref(failed),
                      ctypes.byref(self.progress))
         if status > 1:
-            raise FmuError(self._where("stepping (status %d)" % status, failed.value * self.step))
+            raise FmuError(self._where("stepping (status %d)" % status, (k0 + failed.value) * self.step))
         y[:] = ybuf
 
-    def _loop_python(self, slave, ins, outs, u, y):
+    def _loop_python(self, slave, ins, outs, u, y, k0):
         """Per-step path: the same loop through ctypes from Python (no compiler needed)."""
-        n = len(u)
+        n = len(y)
         h = float(self.step)
         if self.fmi_version == 2:
             dll, comp = slave.dll, slave.component
@@ -417,12 +445,12 @@ class FmuComponent(FmuInterface):
         row = ubuf.strides[0]
         uaddr = ubuf.ctypes.data
         if n_in and setv(vr_in, n_in, uaddr) > 1:
-            raise FmuError(self._where("setting inputs", 0.0))
+            raise FmuError(self._where("setting inputs", k0 * h))
         if getv(vr_out, n_out, yaddr) > 1:
-            raise FmuError(self._where("reading outputs after initialisation", 0.0))
+            raise FmuError(self._where("reading outputs after initialisation", k0 * h))
         y[0] = ybuf
         for k in range(n - 1):
-            t = k * h
+            t = (k0 + k) * h
             if n_in and setv(vr_in, n_in, uaddr + k * row) > 1:
                 raise FmuError(self._where("setting inputs", t))
             if step(t) > 1:

@@ -76,9 +76,9 @@ def _serve(conn, args: dict, progress, memory_limit: int, parent: int):
         if request is None:
             comp.close()
             return
-        inputs, n, overrides = request
+        inputs, n, overrides, mode = request
         try:
-            conn.send(("ok", comp.simulate(inputs, n=n, overrides=overrides)))
+            conn.send(("ok", comp.simulate(inputs, n=n, overrides=overrides, mode=mode)))
         except Exception as e:      # FmuError, or an FMI call that failed: a message, not a dead child
             conn.send(("error", str(e)))
 
@@ -117,11 +117,12 @@ class IsolatedFmu(FmuInterface):
                 raise FmuError(hello[1])
             raise FmuError(f"{self.path.name}: the {self.role} process did not start within {STARTUP_TIMEOUT:g} s")
 
-    def simulate(self, inputs, n=None, overrides=None):
+    def simulate(self, inputs, n=None, overrides=None, mode="reset"):
+        """FmuComponent.simulate in the child; a "continue" after the child was lost is refused there."""
         if self._proc is None or not self._proc.is_alive():
             self._spawn()
         self._progress.value = 0
-        self._conn.send((inputs, n, overrides))
+        self._conn.send((inputs, n, overrides, mode))
         start = last_change = time.monotonic()
         last = 0
         while not self._conn.poll(0.02):

@@ -31,7 +31,7 @@ int main(int argc, char **argv) {
         size_t failed = 0, progress = 0;
         clock_gettime(CLOCK_MONOTONIC, &a);
         int st = run_fmi2((void *)fmi2SetReal, (void *)fmi2DoStep, (void *)fmi2GetReal, c, &vr_in, 1, &vr_out, 1,
-                          u, y, n, h, &failed, &progress);
+                          u, y, n - 1, h, 0, &failed, &progress);
         clock_gettime(CLOCK_MONOTONIC, &b);
         if (st) { fprintf(stderr, "status %d at sample %zu\n", st, failed); return 4; }
         printf("%.9f\n", (double)(b.tv_sec - a.tv_sec) + 1e-9 * (double)(b.tv_nsec - a.tv_nsec));

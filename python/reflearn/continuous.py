@@ -1,0 +1,96 @@
+"""Continuous operation: a method's iterations as one run of the plant, never reset, as on a real stage.
+
+The stage's state (hysteresis, creep, the controller's integrator, the sensor-noise stream) carries from
+one iteration to the next. Between iterations the reference moves from the last value played back to the
+first along a minimum-jerk path of `return_time` (played, not scored: the learner FMU's `gap`); with
+return_time = 0 the next iteration follows at once, so a periodic task's periods run back to back.
+
+A run resumed after a kill plays the iterations already written again, from their files, to bring a fresh
+plant instance to the state it had (the replay: one plant run per iteration done, for any FMU, whether or
+not it can serialize its state).
+"""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from .axes import Axes
+from .roles import Command, Plant
+from .signals import minimum_jerk_shape
+
+
+def minimum_jerk(start, end, samples: int) -> np.ndarray:
+    """`samples` points from start towards end (both excluded: the next sample plays end), along
+    signals.minimum_jerk_shape; start and end are numbers or one row per axis."""
+    shape = minimum_jerk_shape(np.arange(1, samples + 1) / (samples + 1))
+    start, end = np.asarray(start, float), np.asarray(end, float)
+    return start + (end - start) * (shape if start.ndim == 0 else shape[:, None])
+
+
+def return_move(previous: Command, samples: int) -> Command:
+    """What is played between two iterations: x_r from previous's last value back to its first, u_ff held at
+    its first (the learner FMU's gap: the update may still be running, the new first value is not known)."""
+    x_r = minimum_jerk(previous.x_r[-1], previous.x_r[0], samples)
+    u_ff = None if previous.u_ff is None else np.repeat(previous.u_ff[:1], samples, axis=0)
+    return Command(x_r, u_ff)
+
+
+def task_join_error(x_d: np.ndarray, return_samples: int) -> str | None:
+    """Why a task cannot be repeated back to back with no return move (its end is not next to its start:
+    the reference would jump), or None."""
+    if return_samples or len(x_d) < 2:
+        return None
+    jump = np.max(np.abs(np.asarray(x_d[0], float) - x_d[-1]))
+    step = np.max(np.abs(np.diff(x_d, axis=0)))
+    if jump <= 2 * step + 1e-9:
+        return None
+    return (f"the task ends at {np.ravel(x_d[-1])[0]:.6g} um and starts at {np.ravel(x_d[0])[0]:.6g} um: repeated "
+            f"with no return move, the reference would jump by {jump:.4g} um (its largest step within the task is "
+            f"{step:.3g} um); give run.return_time [s] for the move back")
+
+
+class Stream:
+    """A method's iterations on one plant instance: the first starts it, each later one continues it after the
+    return move. play() returns the plant's outputs over the iteration's samples only."""
+
+    def __init__(self, plant: Plant, axes: Axes, return_samples: int):
+        self.plant, self.axes, self.return_samples = plant, axes, return_samples
+        self.previous: Command | None = None
+        self.feeds = False      # u_ff was played: it is set from then on (a running FMU holds the last value)
+
+    def _inputs(self, *commands: Command) -> dict[str, np.ndarray]:
+        x_r = np.concatenate([c.x_r for c in commands])
+        self.feeds = self.feeds or any(c.u_ff is not None for c in commands)
+        if not self.feeds:
+            return self.axes.named_columns(reference=x_r)
+        u_ff = np.concatenate([np.zeros_like(c.x_r) if c.u_ff is None else c.u_ff for c in commands])
+        return self.axes.named_columns(reference=x_r, feedforward=u_ff)
+
+    def play(self, command: Command, overrides: dict | None = None) -> dict[str, np.ndarray]:
+        """One iteration; overrides (a noise seed) apply to the first only: a running FMU takes no parameters."""
+        if self.previous is None:
+            out = self.plant.simulate(self._inputs(command), overrides=overrides, mode="start")
+        else:
+            g = self.return_samples
+            played = (return_move(self.previous, g), command) if g else (command,)
+            out = {k: v[g:] for k, v in self.plant.simulate(self._inputs(*played), mode="continue").items()}
+        self.previous = command
+        return out
+
+    def replay(self, iterations: list[dict], overrides: dict | None, quiet: bool) -> None:
+        """Play the written iterations (their x_r, u_ff and x columns) again on a fresh instance, and say
+        how far the measured x differs from what was recorded (0 for a deterministic plant)."""
+        worst = 0.0
+        for i, sig in enumerate(iterations):
+            x_r = self.axes.stack([sig[s.reference] for s in self.axes.signals])
+            u_ff = self.axes.stack([sig.get(s.feedforward) for s in self.axes.signals])
+            if u_ff is not None and not np.any(u_ff):
+                u_ff = None
+            out = self.play(Command(x_r, u_ff), overrides if i == 0 else None)
+            for s in self.axes.signals:
+                worst = max(worst, float(np.max(np.abs(out[s.measured] - sig[s.measured]))))
+        if not quiet:
+            print(f"  replayed {len(iterations)} iteration(s) to bring the plant back to its state (continuous "
+                  f"run): measured position within {worst:.3g} um of the recorded", file=sys.stderr)
+        self.replay_difference = worst

@@ -1,0 +1,111 @@
+"""Continuous operation (run.reset = false): one plant instance runs a method's iterations back to back,
+its state carried over, with a minimum-jerk return move between iterations of a task that does not end where
+it starts; the real PiezoStage FMUs throughout."""
+import json
+
+import numpy as np
+import pytest
+
+from reflearn import scenario
+from reflearn.continuous import minimum_jerk, return_move, task_join_error
+from reflearn.fmi.component import FmuComponent, FmuError
+from reflearn.master import run_scenario
+from reflearn.results import RunFolder
+from reflearn.roles import Command
+from reflearn.scenario import ScenarioError
+
+RUN = """
+[run]
+name = "c"
+iterations = 3
+out = "{out}"
+{run}
+[plant]
+fmu = "bundled:PiezoStage"
+[trajectory]
+{trajectory}
+[[method]]
+name = "PID"
+[[method]]
+name = "Online-RBFNN"
+learner = "rbfnn"
+"""
+NURBS = 'kind = "nurbs"\nseed = 1000\nduration = 0.5'
+SINE = 'kind = "sine"\nwave = { frequency = 100.0, amplitude = 10.0, periods = 5 }'
+
+
+def _run(root, out, run="", trajectory=NURBS):
+    path = root / f"{out}.toml"
+    path.write_text(RUN.format(out=out, run=run, trajectory=trajectory))
+    return run_scenario(scenario.load(str(path)), quiet=True)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+@pytest.mark.parametrize("per_step", [False, True], ids=["c_stepper", "python_loop"])
+def test_a_started_then_continued_run_is_one_run(fmus, version, per_step):
+    """start + continue gives, sample by sample, what one run of both halves gives: nothing is reset between."""
+    plant = FmuComponent(fmus[version], per_step=per_step)
+    u = 30 + 20 * np.sin(2 * np.pi * 50 * np.arange(4000) * 1e-4)
+    whole = plant.simulate({"x_r": u})["x"]
+    first = plant.simulate({"x_r": u[:1500]}, mode="start")["x"]
+    assert plant.elapsed == 1500
+    rest = plant.simulate({"x_r": u[1500:]}, mode="continue")["x"]
+    assert plant.elapsed == 4000
+    assert np.array_equal(np.r_[first, rest], whole)
+    plant.simulate({"x_r": u})             # a reset run ends the stream
+    with pytest.raises(FmuError, match="nothing to continue"):
+        plant.simulate({"x_r": u}, mode="continue")
+    plant.simulate({"x_r": u[:10]}, mode="start")
+    with pytest.raises(FmuError, match="cannot be changed in a continued run"):
+        plant.simulate({"x_r": u[:10]}, mode="continue", overrides={"noise_seed": 3})
+    plant.close()
+
+
+def test_the_return_move_is_minimum_jerk_between_the_last_and_the_first_value():
+    move = minimum_jerk(5.0, 1.0, 99)
+    assert len(move) == 99 and move[0] < 5.0 and move[-1] > 1.0 and np.all(np.diff(move) < 0)
+    assert move[49] == pytest.approx(3.0)        # the middle, s = 1/2
+    assert move[0] == pytest.approx(5.0 - 4.0 * (10 - 15 * 0.01 + 6 * 1e-4) * 1e-6)
+    two = minimum_jerk([0.0, 10.0], [4.0, 6.0], 9)          # one row per axis
+    assert two.shape == (9, 2) and two[4] == pytest.approx([2.0, 8.0])
+    back = return_move(Command(np.array([1.0, 2.0, 3.0]), np.array([0.5, 0.0, 0.1])), 4)
+    assert back.x_r[0] < 3.0 and back.x_r[-1] > 1.0 and np.array_equal(back.u_ff, np.full(4, 0.5))
+
+
+def test_a_task_that_does_not_end_where_it_starts_needs_a_return_time(fmus, in_tmp):
+    x = np.r_[np.linspace(0, 10, 50), np.full(50, 10.0)]
+    assert "jump by 10 um" in task_join_error(x, 0) and task_join_error(x, 5) is None
+    assert task_join_error(np.sin(np.linspace(0, 2 * np.pi, 100, endpoint=False)), 0) is None
+    t = np.arange(2000) * 1e-4       # a move from 0 to 20 um and a rest there: it ends away from its start
+    (in_tmp / "step.csv").write_text("time,x_d\n" + "\n".join(f"{a:.6f},{20 * min(a / 0.1, 1.0):.9f}" for a in t))
+    csv = 'kind = "csv"\nfile = "step.csv"'
+    with pytest.raises(ScenarioError, match=r"run.return_time.*jump by 20 um"):
+        _run(in_tmp, "jump", "reset = false", csv)
+    with pytest.raises(ScenarioError, match=r"run.return_time.*only for a continuous run"):
+        _run(in_tmp, "both", "return_time = 0.01")
+    root = _run(in_tmp, "back", "reset = false\nreturn_time = 0.02", csv)   # 200 samples back from 20 um to 0
+    e = [i["e_rms"] for i in json.loads((root / "metrics.json").read_text())["methods"]["Online-RBFNN"]["iterations"]]
+    assert e[2] < 0.3 * e[0], e
+
+
+def test_a_continuous_run_carries_the_stage_state_and_still_learns(fmus, in_tmp):
+    """Iteration 1 is the reset run's (same start, same noise seed); from iteration 2 the PID's error differs
+    (hysteresis, creep and the noise stream carried), the learner still converges, and the return move is not
+    scored: every iteration file holds the task's samples only."""
+    reset = _run(in_tmp, "reset")
+    cont = _run(in_tmp, "cont", "reset = false\nreturn_time = 0.05")
+    a, b = RunFolder(reset), RunFolder(cont)
+    assert np.array_equal(a.read_iteration("PID", 1)["x"], b.read_iteration("PID", 1)["x"])
+    x2a, x2b = a.read_iteration("PID", 2)["x"], b.read_iteration("PID", 2)["x"]
+    assert len(x2b) == len(x2a) and np.max(np.abs(x2a - x2b)) > 1e-3
+    e = [i["e_rms"] for i in json.loads((cont / "metrics.json").read_text())["methods"]["Online-RBFNN"]["iterations"]]
+    assert e[2] < 0.2 * e[0], e
+    assert json.loads((cont / "scenario.json").read_text())["run"]["reset"] is False
+
+
+def test_a_periodic_task_runs_its_periods_back_to_back(fmus, in_tmp):
+    """A sine needs no return move: the next iteration's first sample follows the last at once; the PID's
+    iterations 2 and 3 agree (the stage in its periodic steady state) where iteration 1 started from rest."""
+    root = _run(in_tmp, "sine", "reset = false", SINE)
+    e = [i["e_rms"] for i in json.loads((root / "metrics.json").read_text())["methods"]["PID"]["iterations"]]
+    assert abs(e[2] / e[1] - 1) < 1e-3 and abs(e[1] / e[0] - 1) > 1e-3, e
