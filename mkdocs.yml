@@ -35,6 +35,7 @@ nav:
       - Your own stage FMU: own-stage.md
       - A real stage by trials: real-stage.md
       - Other hosts: other-hosts.md
+      - Continuous operation: continuous.md
       - Sweeps: sweeps.md
       - Isolation and bad inputs: safety.md
       - Extending reflearn: extending.md

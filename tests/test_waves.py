@@ -357,3 +357,20 @@ def test_hybrid_with_its_reference_band_limited_is_no_worse_than_the_rbfnn_alone
     ratios = [h / r for h, r in zip(e[300.0]["Hybrid"], rbfnn)]
     assert max(ratios) <= 1.08, (ratios, e)      # measured: 0.94 at first, 1.051 at worst (iteration 8-10)
     assert e[0.0]["Hybrid"][-1] > 1.2 * e[300.0]["Hybrid"][-1], e      # the stall, without the band
+
+
+def test_a_steady_wave_is_its_periods_alone_and_repeats_seamlessly():
+    """steady = true: no rest, ramp or approach; the next period's first sample follows the last as within
+    the wave, and the scan window is the lines' middle; a length off the sample grid is refused by name."""
+    w = waves.wave("triangle", {"frequency": 100.0, "amplitude": 10.0, "periods": 2, "steady": True}, 1e-4)
+    assert len(w.x) == 200 and w.x[0] == pytest.approx(0.0) and w.moving == slice(0, 200)
+    one = waves.wave("triangle", {"frequency": 100.0, "amplitude": 10.0, "periods": 1, "steady": True}, 1e-4)
+    assert np.allclose(w.x[100:], one.x) and np.allclose(w.x[:100], one.x)
+    step = np.max(np.abs(np.diff(w.x)))
+    assert abs(w.x[0] - w.x[-1]) <= step + 1e-12 and w.x.max() == pytest.approx(20.0, abs=0.05)
+    assert w.window is not None and 0.3 < w.window.mean() < 0.9
+    with pytest.raises(waves.WaveError, match="steady") as e:
+        waves.wave("sine", {"frequency": 300.0, "periods": 1, "steady": True}, 1e-4)      # 33.3 samples
+    assert e.value.param == "steady"
+    with pytest.raises(waves.WaveError, match="steady"):
+        waves.spec("sine", {"steady": 1})

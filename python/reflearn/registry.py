@@ -109,6 +109,7 @@ def _resolve(target: str | Callable) -> Callable:
 
 NO_LEARNER = "none"         # keeps the generator's command (roles.NoLearner)
 FMU_LEARNER = "fmu"         # the C learner FMU given by method.learner_fmu (learn.fmu_learner.FmuLearner)
+AUTO_MODEL = "auto"         # learner_options.model / method.model: the plant's own identified model, made once
 FMU_GENERATOR = "fmu"       # a generator FMU given by method.generator_fmu
 
 LEARNERS: dict[str, LearnerEntry] = {}

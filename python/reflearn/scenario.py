@@ -752,7 +752,8 @@ def _resolve_paths(out: dict, base: Path) -> None:
     """Every file path the scenario names, made absolute relative to the scenario's folder `base`."""
     traj = out["trajectory"]
     for m in out["method"]:          # a learner's identified model, relative to the scenario like other paths
-        if isinstance(m["learner_options"].get("model"), str) and m["learner"] != registry.FMU_LEARNER:
+        if isinstance(m["learner_options"].get("model"), str) and m["learner"] != registry.FMU_LEARNER and \
+                m["learner_options"]["model"] != registry.AUTO_MODEL:
             m["learner_options"]["model"] = str((base / m["learner_options"]["model"]).resolve())
     sources = [(m["generator_options"], "source") for m in out["method"]
                if isinstance(m["generator_options"].get("source"), str)]       # generator = "reference"'s
@@ -763,7 +764,8 @@ def _resolve_paths(out: dict, base: Path) -> None:
     for holder, key in [(out["plant"] or {"fmu": ""}, "fmu"), (traj, "file")] + [(m, "model") for m in out["method"]] \
             + [(m, "generator_fmu") for m in out["method"]] + sources:
         v = holder[key]
-        if v and not v.startswith("bundled:") and not Path(v).is_absolute():
+        if v and not (key == "model" and v == registry.AUTO_MODEL) and not v.startswith("bundled:") and \
+                not Path(v).is_absolute():
             holder[key] = str((base / v).resolve())
 
 

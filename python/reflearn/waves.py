@@ -36,6 +36,11 @@ The kinds (units Hz, s, um, rad):
 - chirp: offset - amplitude cos(phi(w)), its frequency sweeping from `frequency_start` to `frequency_end`
   over `duration` (default 1 s), `sweep` = "linear" or "log" (exponential).
 
+With `steady = true` the task is the wave's own periods alone, at the full rate from the first sample (no
+ramps, no approach, no rest): a cycle of a periodic scan in its steady state, which a continuous run
+(run.reset = false) repeats back to back, so that one iteration follows the last seamlessly. Its length must
+be a whole number of samples; the first iteration starts from rest at full speed (its transient is scored).
+
 The scan window of a triangle or sawtooth: the middle `window` share (default 0.8) of each linear part
 (each line of a triangle; with harmonics, each half period), at the full rate: the samples the metrics'
 e_rms_window and e_max_window count (reflearn.metrics), away from the turn-arounds and the ramps.
@@ -78,6 +83,7 @@ class WaveSpec:
     rest_position: float = 0.0        # where the stage rests [um]
     approach: bool = True             # move from and to the rest position; false: refuse a wave that starts elsewhere
     approach_speed: float = 1000.0    # peak speed of that move [um/s]
+    steady: bool = False              # the periods alone at the full rate: no ramps, approach or rest
 
 
 @dataclass(frozen=True)
@@ -161,7 +167,7 @@ def spec(kind: str, params: dict) -> WaveSpec:
             raise WaveError(name, f"unknown parameter of a {kind} (expected one of: {', '.join(known)})")
         if name in _NUMBERS:
             values[name] = _number(name, value, *_NUMBERS[name])
-        elif name == "approach":
+        elif name in ("approach", "steady"):
             if not isinstance(value, bool):
                 raise WaveError(name, f"expected true or false, got {value!r}")
             values[name] = value
@@ -416,6 +422,8 @@ def wave(kind: str, params: dict, sample_time: float) -> Wave:
     if top >= 0.5 / dt:
         raise WaveError(param, f"puts {top:g} Hz into the {kind}, at or above the Nyquist frequency {0.5 / dt:g} Hz "
                         f"of the {dt:g} s sample time")
+    if s.steady:
+        return _steady(p, dt)
     moving = p.length + p.ramp
     n = int(math.ceil(moving / dt - 1e-9)) + 1
     sm = np.minimum(np.arange(n) * dt, moving)
@@ -431,6 +439,17 @@ def wave(kind: str, params: dict, sample_time: float) -> Wave:
         window = np.zeros(len(xs), bool)
         window[start:start + n] = p.window(w) & (sm >= p.ramp - 1e-12) & (sm <= p.length + 1e-12)
     return Wave(np.arange(len(xs)) * dt, xs, window, slice(start, start + n))
+
+
+def _steady(p: Pattern, dt: float) -> Wave:
+    """The wave's periods on the sample grid, w = k dt for k < length / dt (a whole number of samples)."""
+    n = int(round(p.length / dt))
+    if n < 2 or abs(n * dt - p.length) > 1e-9 * max(p.length, 1.0):
+        raise WaveError("steady", f"the {p.kind}'s {p.length:g} s is not a whole number of {dt:g} s samples: "
+                        "a steady wave repeats only on the sample grid (choose periods, duration or the frequency)")
+    w = np.arange(n) * dt
+    window = None if p.window is None else p.window(w)
+    return Wave(w.copy(), p.shape(w), window, slice(0, n))
 
 
 def scan_window(kind: str, params: dict, sample_time: float) -> np.ndarray | None:

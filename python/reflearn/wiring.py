@@ -185,7 +185,7 @@ def make_trajectory(traj: TrajectorySpec, step: float, file="<scenario>",
         raise ScenarioError(file, "trajectory.file", f"{path}: {e}") from None
 
 
-AUTO_MODEL = "auto"      # learner_options.model / method.model: the plant's own identified model, made once
+AUTO_MODEL = registry.AUTO_MODEL
 
 
 def identified_model_path(resolved: Scenario, plant: Plant, channel: str = "x_r") -> str:
