@@ -109,3 +109,56 @@ def test_a_periodic_task_runs_its_periods_back_to_back(fmus, in_tmp):
     root = _run(in_tmp, "sine", "reset = false", SINE)
     e = [i["e_rms"] for i in json.loads((root / "metrics.json").read_text())["methods"]["PID"]["iterations"]]
     assert abs(e[2] / e[1] - 1) < 1e-3 and abs(e[1] / e[0] - 1) > 1e-3, e
+
+
+def _taps_model(taps, step=1e-4):
+    from reflearn.ident.model import FirModel
+    return FirModel(taps=np.asarray(taps, float), sample_time=step, input="x_r", output="x")
+
+
+def test_the_back_to_back_forms_are_the_steady_state_of_trials_played_one_after_another():
+    """The periodic lifted model (with or without a return move between trials) and the circular Q are what
+    the Toeplitz model and the forward-backward filter give in the middle of many trials played back to back;
+    H d (carried) is the part of the response to d (and its return move) that falls into the next trial."""
+    from reflearn.ident.lifted import LiftedModel
+    from reflearn.learn.ilc_norm_optimal import NormOptimalIlcLearner
+    from reflearn.signals import zero_phase_lowpass
+    rng = np.random.default_rng(3)
+    taps = np.exp(-np.arange(60) / 12.0) * rng.normal(1, 0.2, 60)
+    n, u, y = 200, rng.normal(size=200), rng.normal(size=200)
+    circ, toeplitz = LiftedModel(_taps_model(taps), n, periodic=True), LiftedModel(_taps_model(taps), 5 * n)
+    assert np.allclose(circ.apply(u), toeplitz.apply(np.tile(u, 5))[3 * n:4 * n])
+    assert np.dot(circ.apply(u), y) == pytest.approx(np.dot(u, circ.adjoint(y)))
+    assert np.allclose(zero_phase_lowpass(u, 800.0, 1e-4, periodic=True),
+                       zero_phase_lowpass(np.tile(u, 7), 800.0, 1e-4)[3 * n:4 * n], atol=1e-12)
+    learner = NormOptimalIlcLearner(1e-4, _taps_model(taps), q_cutoff=0.0)
+    learner.back_to_back = 0
+    after = np.convolve(taps, np.r_[u, np.zeros(n)])[n:2 * n]          # d's response in the next trial
+    assert np.allclose(learner.carried(u), after)
+    # with a return move of g samples between the trials: u, the move back, u, the move back, ...
+    g = 37
+    gapped = LiftedModel(_taps_model(taps), n, periodic=True, gap=g)
+    cycle = np.r_[u, return_move(Command(u), g).x_r]
+    assert np.allclose(gapped.apply(u), LiftedModel(_taps_model(taps), 5 * (n + g)).apply(np.tile(cycle, 5))
+                       [3 * (n + g):3 * (n + g) + n])
+    assert np.dot(gapped.apply(u), y) == pytest.approx(np.dot(u, gapped.adjoint(y)))
+    learner.back_to_back = g
+    after = np.convolve(taps, np.r_[cycle, np.zeros(n)])[n + g:2 * n + g]
+    assert np.allclose(learner.carried(u), after)
+
+
+STEADY = 'kind = "triangle"\nwave = { frequency = 100.0, amplitude = 10.0, periods = 4, steady = true }'
+COMBINED = '[[method]]\nname = "Combined"\ngenerator = "linear_inverse"\nlearner = "ilc_norm_optimal"\n'
+
+
+def test_a_steady_scan_never_reset_is_learnt_to_the_noise_floor(fmus, in_tmp):
+    """A 100 Hz triangle scan in its steady state, 4 periods a trial, back to back on the hysteretic, noisy stage:
+    the combined method reaches the noise floor's order (the back-to-back forms; measured 2.6 nm at trial 8, the
+    floor 2 nm). The trial-from-rest forms stall here: measured 21.6 nm at trial 8 (back_to_back forced off)."""
+    path = in_tmp / "steady.toml"
+    path.write_text(f'[run]\nname = "s"\niterations = 8\nreset = false\n[plant]\nfmu = "bundled:PiezoStage"\n'
+                    f'[trajectory]\n{STEADY}\n{COMBINED}')
+    root = run_scenario(scenario.load(str(path)), quiet=True)
+    m = json.loads((root / "metrics.json").read_text())
+    e = [i["e_rms"] for i in m["methods"]["Combined"]["iterations"]]
+    assert m["methods"]["Combined"]["status"] == "done" and e[-1] < 2.5 * m["noise_floor_rms"], e

@@ -75,6 +75,9 @@ class MethodRun:
         self.next_iteration = 1
         run = resolved.run    # a continuous run: one plant instance for all iterations, with its return moves
         self.stream = None if run.reset else Stream(plant, resolved.axes, round(run.return_time / plant.step))
+        if self.stream is not None and not resolved.axes.multi and hasattr(self.learner, "back_to_back"):
+            self.learner.back_to_back = self.stream.return_samples   # each trial starts where the last left
+            # the stage, a return move after it (learn.correction)
         self.writes = BackgroundWrites()     # checkpoints, written while the plant runs the next iteration
 
     def _timed(self, part: str, t0: float) -> None:

@@ -5,9 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 
-def zero_phase_lowpass(x: np.ndarray, cutoff: float, sample_time: float, order: int = 2, axis: int = -1) -> np.ndarray:
+def zero_phase_lowpass(x: np.ndarray, cutoff: float, sample_time: float, order: int = 2, axis: int = -1,
+                       periodic: bool = False) -> np.ndarray:
     """Forward-backward Butterworth low-pass (no phase shift) along `axis` (0 for an (N, axes) run
-    array: each axis filtered in time); cutoff <= 0 returns x."""
+    array: each axis filtered in time); cutoff <= 0 returns x. periodic: x repeats every N samples (trials
+    back to back): filtered circularly, by |H|^2 on its DFT (the forward-backward filter's steady state)."""
     if cutoff <= 0:
         return np.asarray(x, float)
     nyquist = 0.5 / sample_time
@@ -15,7 +17,13 @@ def zero_phase_lowpass(x: np.ndarray, cutoff: float, sample_time: float, order: 
         raise ValueError(f"cut-off {cutoff} Hz is at or above the Nyquist frequency {nyquist} Hz")
     from scipy import signal      # deferred: scipy.signal takes longer to import than numpy itself
     sos = signal.butter(order, cutoff, fs=1.0 / sample_time, output="sos")
-    return signal.sosfiltfilt(sos, x, axis=axis)
+    if not periodic:
+        return signal.sosfiltfilt(sos, x, axis=axis)
+    n = np.shape(x)[axis]
+    _, h = signal.sosfreqz(sos, worN=np.fft.rfftfreq(n, sample_time), fs=1.0 / sample_time)
+    shape = [1] * np.ndim(x)
+    shape[axis] = len(h)
+    return np.fft.irfft(np.fft.rfft(x, axis=axis) * (np.abs(h) ** 2).reshape(shape), n, axis=axis)
 
 
 def minimum_jerk_shape(s: np.ndarray) -> np.ndarray:

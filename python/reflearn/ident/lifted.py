@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.sparse.linalg import LinearOperator, cg
 
+from ..signals import minimum_jerk_shape
 from .model import FirModel
 
 
@@ -64,21 +65,37 @@ class _Lifted:
 
 
 class LiftedModel(_Lifted):
-    """y = G u over N samples from rest (u, y of shape (N,)), with G' for the adjoint."""
+    """y = G u over N samples from rest (u, y of shape (N,)), with G' for the adjoint.
 
-    def __init__(self, model: FirModel, n: int):
-        self.n, self.taps = n, np.asarray(model.taps, float)
+    periodic: u is played trial after trial with no rest between, `gap` samples apart in which the input moves
+    from u's last value back to its first along signals.minimum_jerk_shape (a continuous run's return move). G
+    is then the steady-state response over the trial: the circulant of the taps folded onto the cycle of
+    N + gap samples, applied to u extended by that move (E), the trial's samples taken (P): G = P C E, and
+    G' = E' C' P'."""
+
+    def __init__(self, model: FirModel, n: int, periodic: bool = False, gap: int = 0):
+        self.n, self.taps, self.periodic, self.gap = n, np.asarray(model.taps, float), periodic, int(gap)
         self.shape = (n,)
-        self.n_fft = _fft_length(n, len(self.taps))
-        self.spectrum = np.fft.rfft(self.taps, self.n_fft)
+        self.n_fft = n + self.gap if periodic else _fft_length(n, len(self.taps))
+        self.spectrum = model.on_fft_grid(self.n_fft)
+        self.move = minimum_jerk_shape(np.arange(1, self.gap + 1) / (self.gap + 1))
 
     def apply(self, u: np.ndarray) -> np.ndarray:
         """G u: the model's response over the trial, shape (N,)."""
+        u = np.asarray(u, float)
+        if self.periodic and self.gap:
+            u = np.concatenate([u, u[-1] + (u[0] - u[-1]) * self.move])
         return np.fft.irfft(self.spectrum * np.fft.rfft(u, self.n_fft), self.n_fft)[:self.n]
 
     def adjoint(self, y: np.ndarray) -> np.ndarray:
-        """G' y (G' = J G J for a Toeplitz G, J the reversal): the time-reversed filter, shape (N,)."""
-        return self.apply(np.asarray(y, float)[::-1])[::-1]
+        """G' y (G' = J G J for a Toeplitz G, J the reversal; E' C' P' for the periodic one)."""
+        if not self.periodic:
+            return self.apply(np.asarray(y, float)[::-1])[::-1]
+        z = np.fft.irfft(np.conj(self.spectrum) * np.fft.rfft(y, self.n_fft), self.n_fft)
+        out, moved = z[:self.n].copy(), z[self.n:]
+        out[-1] += moved @ (1 - self.move)
+        out[0] += moved @ self.move
+        return out
 
 
 class LiftedCoupled(_Lifted):

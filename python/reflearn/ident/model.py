@@ -42,8 +42,11 @@ class FirModel:
         return np.convolve(u - u[0], self.taps)[:len(u)]
 
     def on_fft_grid(self, n_fft: int) -> np.ndarray:
-        """G on numpy's rfft grid of length n_fft: (n_fft // 2 + 1,) complex."""
-        return np.fft.rfft(self.taps, n_fft)
+        """G on numpy's rfft grid of length n_fft: (n_fft // 2 + 1,) complex; taps beyond n_fft fold onto it
+        (circular convolution over n_fft samples: the response to an input repeated every n_fft samples)."""
+        folded = np.zeros(n_fft)
+        np.add.at(folded, np.arange(len(self.taps)) % n_fft, self.taps)
+        return np.fft.rfft(folded)
 
     @property
     def dc_gain(self) -> float:

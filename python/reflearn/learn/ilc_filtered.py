@@ -37,8 +37,10 @@ class FilteredIlcLearner(CorrectionLearner):
     def step(self, e: np.ndarray) -> np.ndarray:
         """-L e, shape (N,)."""
         if self.l == "lead":
-            return -self.gain * advance(e, self.lead)
+            return -self.gain * (np.roll(e, -self.lead) if self.back_to_back == 0 else advance(e, self.lead))
         n = len(e)
+        if self.back_to_back == 0:   # circular: the change repeats in every trial after it (learn.correction)
+            return -np.fft.irfft(self._inverse(self.model.on_fft_grid(n)) * np.fft.rfft(e), n)
         n_fft = int(2 ** np.ceil(np.log2(2 * n + len(self.model.taps))))
         g = self.model.on_fft_grid(n_fft)
         padded = np.concatenate([e, np.full(n_fft - n, 0.0)])

@@ -33,8 +33,9 @@ class NormOptimalIlcLearner(CorrectionLearner):
         self.lifted = None
 
     def lift(self, n: int):
-        """The model as a lifted operator over n samples."""
-        return LiftedModel(self.model, n)
+        """The model as a lifted operator over n samples; for trials back to back the circulant, the response
+        to the change repeated in every trial after it (learn.correction)."""
+        return LiftedModel(self.model, n, self.back_to_back is not None, self.back_to_back or 0)
 
     def lifted_for(self, n: int):
         """lift(n), kept while the trial length stays n."""
