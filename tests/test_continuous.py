@@ -162,3 +162,20 @@ def test_a_steady_scan_never_reset_is_learnt_to_the_noise_floor(fmus, in_tmp):
     m = json.loads((root / "metrics.json").read_text())
     e = [i["e_rms"] for i in m["methods"]["Combined"]["iterations"]]
     assert m["methods"]["Combined"]["status"] == "done" and e[-1] < 2.5 * m["noise_floor_rms"], e
+
+
+def test_an_iteration_of_several_cycles_learns_from_their_mean(fmus, in_tmp):
+    """run.cycles = 3 after one settling cycle: each iteration plays its command 5 times on the running stage;
+    the file and e_rms are the mean of the last 3 (what the learner sees), e_rms_cycle the last cycle's,
+    noisier; cycles in a run with resets are refused by name."""
+    root = _run(in_tmp, "cyc", "reset = false\ncycles = 3\nsettle_cycles = 1", SINE)
+    rows = json.loads((root / "metrics.json").read_text())["methods"]["PID"]["iterations"]
+    assert all(r["e_rms_cycle"] != r["e_rms"] for r in rows)
+    sig = RunFolder(root).read_iteration("PID", 2)
+    e = np.sqrt(np.mean((sig["x"] - sig["x_d"]) ** 2))
+    assert e == pytest.approx(rows[1]["e_rms"], rel=1e-6)
+    one = _run(in_tmp, "one", "reset = false", SINE)      # the same stage, one cycle an iteration
+    x1 = RunFolder(one).read_iteration("PID", 1)["x"]
+    assert np.max(np.abs(RunFolder(root).read_iteration("PID", 1)["x"] - x1)) > 1e-6    # a mean, not cycle 1
+    with pytest.raises(ScenarioError, match=r"run.cycles.*only for a continuous run"):
+        _run(in_tmp, "bad", "cycles = 2")

@@ -197,25 +197,25 @@ def test_the_key_table_in_scenarios_readme_is_the_schema():
 
 # sha256 of each bundled scenario as resolved (its to_dict, scenario.json's table, with this checkout's path as "<repo>" where
 # a resolved path holds it; the typing left them as the dicts had them, issue 20's [dnn] defaults changed
-# them once more, issue 27's [dnn] family, band, stroke and speed once more and its from_runs once more, run.reset and run.return_time once more, the identities below not; a single-axis scenario's table has no trajectory.scan, so issue 18's scans left them): run folders,
+# them once more, issue 27's [dnn] family, band, stroke and speed once more and its from_runs once more, run.reset, return_time, cycles and settle_cycles once more, the identities below not; a single-axis scenario's table has no trajectory.scan, so issue 18's scans left them): run folders,
 # checkpoints, sweeps and cached models compare these digests, so the objects must serialise exactly as the
 # dicts did
 BUNDLED_DIGESTS = {
-    "baseline_pid.toml": "f58bd51cdafd83231e314f88853ce78b3519e9df13eec737420d92df03e8885e",
-    "baselines_table3.toml": "2257bca1b0e9533f4f3b139c430f68b1e24ee44e6d4bf4f0abdd6b69043a3403",
-    "baselines_table4.toml": "b9906c7d51cc336be11f1aaf04982bdd61a525d7d31d17fd1cb30c902ffd68dc",
-    "hybrid.toml": "1be1e9ca5859e239abb84d8a1119c02d480cf531d0cc775071b85c66f32cfb4c",
-    "hybrid_vs_ilc_table4.toml": "0d0b220a857e1f400c9b8e511273984d51b9e9d00cc7f7f7e048be5403404513",
-    "identify.toml": "220ba57660a9a5486abb8656e8da180d6a65dd86674c6d9c671f721ad623312b",
-    "offline_table3.toml": "88fc508d734dc45d1962877d858983c2531a9dcd921d8e5605ab265aad0d7732",
-    "online.toml": "38ea89856aa61e2d26d526382c672b7e1c75fee5cb5acb5acca56608bc11cd31",
-    "raster_xy.toml": "d728f60a6308bc940780557d1302f68c3948089eef67c4009d892b98c7a34b76",
-    "raster_xy_strong_coupling.toml": "e8a13b936ddf35067af907e6716d28c8ea2a13403354ea303b1b4b830c872c1d",
-    "robustness_sweep.toml": "4dcb36eeaf5bd38aa5652701c17ac05e5d57608ef602dac341bda8e274a6649b",
-    "sine_100hz.toml": "6a04b7e9e0632dfe45b937d7f82697f9989cbedcaa4aaedc1572b7ef3f06d073",
-    "trial_hybrid.toml": "60a91fad1da5116209320734ce086e6113a572a812021fd94d0553add2d65fc1",
-    "trial_raster_xy.toml": "928c9c74576ba6a7e3a0c781b099b62d59d2fea556a179114977b3ab4ea7fe59",
-    "vendor_swap.toml": "9fe03eb9d3ee8c1185f9177828b5d5993d9a19d472f16276235f3a380ba2226a",
+    "baseline_pid.toml": "8b957c1487c0e917f3a4fa3b47c0cd9d06ea3d284d134870204ed9b6098e59fd",
+    "baselines_table3.toml": "0f17dc043a5e594a651cc01ca02e8a6bbde7d9377a9e9b28dc2aa5b692d04ee2",
+    "baselines_table4.toml": "a750dd6695d665b9fdf4e96d7b54f984e452c5611d20f2ddfc16c85abc987f91",
+    "hybrid.toml": "5615c90b3107b2b91ee17f51e8fe4aa88c8dc9350d50632e1ab2bb6d4273ec8b",
+    "hybrid_vs_ilc_table4.toml": "2c1e769700cd8da173b75fc285aaee723b6a6b9e0afc1be8d0ba6b3d01b4ed09",
+    "identify.toml": "92f3d5c66139122229f1723289b9006d292fe6690d1c40cf9d48c1915f6c3ffb",
+    "offline_table3.toml": "b840fafc75152cbdfdf0cebd0b94933581b916a6ded768502bafd936e0a654b0",
+    "online.toml": "165f10aa901d3888ad1096de3d17ae65a916c859c764d95c4ea84bc216e132ca",
+    "raster_xy.toml": "ea7c5c500265f598c6cabbd5d4fdbc7a0b452eb57a55497e46e37dd6ee0f6cc2",
+    "raster_xy_strong_coupling.toml": "d6f3afe103f1bd6cc55b0d4f1324ca7b6ac18c99360668004130a1ac52a2e55c",
+    "robustness_sweep.toml": "6fd29e3355888bd96a8ac85ff5121d88517dfc1b1e694f0f8916368e47a3d05b",
+    "sine_100hz.toml": "0f3f68e9933b7319c3cb2d5de11fa99b0f1aded88e6b5f57d2aa158de9f25cfe",
+    "trial_hybrid.toml": "188379467ed39c7cc5cb295c1d4f9ee8c13c74c655e8ccc6033c502c80651258",
+    "trial_raster_xy.toml": "ec98c84be3435e3722f87deee787dd4962cb962c77a740803d3e85b3dbdb4c89",
+    "vendor_swap.toml": "7584001b2a78e8926298c0ee744d24260d899fdf046d2c2d3a6130e7b5a4d5de",
 }
 
 

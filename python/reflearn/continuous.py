@@ -4,6 +4,8 @@ The stage's state (hysteresis, creep, the controller's integrator, the sensor-no
 one iteration to the next. Between iterations the reference moves from the last value played back to the
 first along a minimum-jerk path of `return_time` (played, not scored: the learner FMU's `gap`); with
 return_time = 0 the next iteration follows at once, so a periodic task's periods run back to back.
+An iteration may play its command several times (`cycles`, after `settle_cycles`), as a wave generator
+plays a table cycle after cycle: the learner then sees the mean of those cycles.
 
 A run resumed after a kill plays the iterations already written again, from their files, to bring a fresh
 plant instance to the state it had (the replay: one plant run per iteration done, for any FMU, whether or
@@ -54,8 +56,9 @@ class Stream:
     """A method's iterations on one plant instance: the first starts it, each later one continues it after the
     return move. play() returns the plant's outputs over the iteration's samples only."""
 
-    def __init__(self, plant: Plant, axes: Axes, return_samples: int):
+    def __init__(self, plant: Plant, axes: Axes, return_samples: int, cycles: int = 1, settle_cycles: int = 0):
         self.plant, self.axes, self.return_samples = plant, axes, return_samples
+        self.cycles, self.settle_cycles = cycles, settle_cycles
         self.previous: Command | None = None
         self.feeds = False      # u_ff was played: it is set from then on (a running FMU holds the last value)
 
@@ -78,6 +81,13 @@ class Stream:
         self.previous = command
         return out
 
+    def iteration(self, command: Command, overrides: dict | None = None) -> tuple[dict, dict]:
+        """The command played settle_cycles + cycles times: (the last cycle's outputs, the mean of the cycles
+        after the settling ones)."""
+        outs = [self.play(command, overrides) for _ in range(self.settle_cycles + self.cycles)]
+        kept = outs[self.settle_cycles:]
+        return outs[-1], kept[0] if len(kept) == 1 else {k: np.mean([o[k] for o in kept], axis=0) for k in kept[0]}
+
     def replay(self, iterations: list[dict], overrides: dict | None, quiet: bool) -> None:
         """Play the written iterations (their x_r, u_ff and x columns) again on a fresh instance, and say
         how far the measured x differs from what was recorded (0 for a deterministic plant)."""
@@ -87,7 +97,7 @@ class Stream:
             u_ff = self.axes.stack([sig.get(s.feedforward) for s in self.axes.signals])
             if u_ff is not None and not np.any(u_ff):
                 u_ff = None
-            out = self.play(Command(x_r, u_ff), overrides if i == 0 else None)
+            out = self.iteration(Command(x_r, u_ff), overrides if i == 0 else None)[1]
             for s in self.axes.signals:
                 worst = max(worst, float(np.max(np.abs(out[s.measured] - sig[s.measured]))))
         if not quiet:

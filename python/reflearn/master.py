@@ -74,10 +74,12 @@ class MethodRun:
         self.window = scan_window(resolved.trajectory.kind, resolved.trajectory.wave, plant.step)
         self.next_iteration = 1
         run = resolved.run    # a continuous run: one plant instance for all iterations, with its return moves
-        self.stream = None if run.reset else Stream(plant, resolved.axes, round(run.return_time / plant.step))
+        self.stream = None if run.reset else Stream(plant, resolved.axes, round(run.return_time / plant.step),
+                                                    run.cycles, run.settle_cycles)
         if self.stream is not None and not resolved.axes.multi and hasattr(self.learner, "back_to_back"):
             self.learner.back_to_back = self.stream.return_samples   # each trial starts where the last left
-            # the stage, a return move after it (learn.correction)
+            # the stage, a return move after it; of the cycles averaged, only the first lacks the carried change
+            self.learner.carried_share = 0.0 if run.settle_cycles else 1.0 / run.cycles   # (learn.correction)
         self.writes = BackgroundWrites()     # checkpoints, written while the plant runs the next iteration
 
     def _timed(self, part: str, t0: float) -> None:
@@ -126,6 +128,14 @@ class MethodRun:
         seed = plant.profile.noise_seed_for(plant.parameters, plant.variables, j)
         return None if seed is None else {plant.profile.noise_seed: seed}
 
+    def _play(self, j: int, command, inputs: dict) -> tuple[dict, dict | None]:
+        """The plant's outputs of iteration j, and in a continuous run of several cycles the last cycle's (the
+        outputs are then the mean of the averaged cycles, what the learner learns from)."""
+        if self.stream is None:
+            return self.plant.simulate(inputs, overrides=self._noise(j)), None
+        last, mean = self.stream.iteration(command, self._noise(j))
+        return mean, last
+
     def iterate(self, j: int) -> dict:
         """Run iteration j on the plant, write it, keep the best; returns its metrics."""
         command, plant, axes = self.command, self.plant, self.axes
@@ -135,13 +145,14 @@ class MethodRun:
         if violation:
             raise LearningStopped(f"iteration {j}: {violation}")
         t0 = time.perf_counter()
-        out = plant.simulate(inputs, overrides=self._noise(j)) if self.stream is None else \
-            self.stream.play(command, self._noise(j))
+        out, last = self._play(j, command, inputs)
         self._timed("plant", t0)
         self.writes.check()         # the previous iteration's checkpoint was written (or raise why not)
         t0 = time.perf_counter()
         self.x = axes.stack([out[s.measured] for s in axes.signals])
         m = run_metrics(axes, self.x, self.x_d, self.window)
+        if last is not None and self.stream.cycles > 1:
+            m["e_rms_cycle"] = run_metrics(axes, axes.stack([last[s.measured] for s in axes.signals]), self.x_d)["e_rms"]
         band = getattr(self.learner, "band_hz", 0.0)
         if band > 0 and not axes.multi:        # the error the learner can still learn, and the rest
             m.update(band_split(self.x, self.x_d, band, plant.step))

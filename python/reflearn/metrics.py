@@ -8,7 +8,7 @@ from .signals import zero_phase_lowpass
 RAVER_FLOOR = 0.01  # e_raver skips samples with |x_d| below this share of max|x_d| (Eq. 42 divides by x_d)
 # the metrics as stage users quote them: e_rms and e_max in % of x_d's peak-to-peak, and [um] over a scan window;
 # then e_rms split at the band a learner corrects (band_split): what it can still learn and what it never will
-QUOTED = ("e_rms_pp", "e_max_pp", "e_rms_window", "e_max_window", "e_rms_in_band", "e_rms_above_band")
+QUOTED = ("e_rms_pp", "e_max_pp", "e_rms_window", "e_max_window", "e_rms_in_band", "e_rms_above_band", "e_rms_cycle")
 
 
 def tracking_metrics(x: np.ndarray, x_d: np.ndarray, window: np.ndarray | None = None) -> dict[str, float]:

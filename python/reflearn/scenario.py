@@ -217,6 +217,11 @@ class RunSpec(_Spec):
                              "from its last value back to its first along a minimum-jerk path (played, not scored; "
                              "the learner FMU's gap); 0: the next iteration follows at once, a periodic task's "
                              "periods back to back", min=0, max=1000)
+    cycles: int = key(1, doc="reset = false: each iteration plays its command this many times back to back (a wave "
+                      "generator's cycles), and the learner learns from their mean, whose sensor noise falls as "
+                      "1 / sqrt(cycles); e_rms is the mean's, e_rms_cycle the last cycle's", min=1, max=1000)
+    settle_cycles: int = key(0, doc="reset = false: cycles played before those averaged in each iteration (the "
+                             "stage settling into the changed command), not scored", min=0, max=1000)
 
 
 @section
@@ -736,11 +741,7 @@ def _resolve(data: dict, file, base_dir: Path | None) -> dict:
         _check_recorded_axes(file, out["trial"]["recording"], axes_of(traj["kind"]),
                              traj["kind"])
     _check_folder_names(file, [out["run"]["name"]], "run.name")
-    if out["run"]["reset"] and out["run"]["return_time"]:
-        raise ScenarioError(file, "run.return_time", "only for a continuous run (run.reset = false)")
-    if "trial" in out and not out["run"]["reset"]:
-        raise ScenarioError(file, "run.reset", "a trial's stage runs as it runs: reset = false is for the master's "
-                            "plant FMU")
+    _check_continuous(file, out)
     _check_bundled(file, out)
     _resolve_paths(out, Path(base_dir) if base_dir else Path.cwd())
     if not out["run"]["out"]:
@@ -777,6 +778,16 @@ def _check_run_list(file, where: str, value) -> None:
 def _resolved_list(paths: list, base: Path) -> list:
     """Each path of a list (a string; anything else is left for its check) absolute relative to `base`."""
     return [str((base / p).resolve()) if isinstance(p, str) and not Path(p).is_absolute() else p for p in paths]
+
+
+def _check_continuous(file, out: dict) -> None:
+    """The keys of a continuous run (run.reset = false) only there, and not in a trial."""
+    for name, default in (("return_time", 0), ("cycles", 1), ("settle_cycles", 0)):
+        if out["run"]["reset"] and out["run"][name] != default:
+            raise ScenarioError(file, f"run.{name}", "only for a continuous run (run.reset = false)")
+    if "trial" in out and not out["run"]["reset"]:
+        raise ScenarioError(file, "run.reset", "a trial's stage runs as it runs: reset = false is for the master's "
+                            "plant FMU")
 
 
 def _check_trajectory(file, traj: dict) -> None:

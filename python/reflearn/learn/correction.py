@@ -15,7 +15,8 @@ trials from rest): each trial starts in the state the last one left, so a change
 the next trial through the model's tail, H d = G_s d - T d (G_s the steady-state lifted model of trials played
 back to back, ident.lifted's periodic one; T the Toeplitz one from rest). The update then learns from the error
 the next trial would show with no further change, e_j + H d_{j-1} (the last change carried in; trial 1's is its
-whole command, against the rest before it), on G_s (the change repeated in every trial after it), with Q
+whole command, against the rest before it; of a trial of several cycles, whose first alone lacks it, the
+share that cycle has in the mean learnt from), on G_s (the change repeated in every trial after it), with Q
 circular where no return move breaks the repetition. On a steady 100 Hz triangle scan of 10 periods per trial
 (scenarios/periodic_triangle.toml) the combined method then reaches 2.5 nm at trial 10; with the trial-from-rest
 forms it stalled at 13 nm, with the circulant alone it oscillated between 8 and 42 nm.
@@ -58,6 +59,7 @@ class CorrectionLearner:
         self.guard = DivergenceGuard(patience)
         self.back_to_back: int | None = None  # return-move samples between trials played back to back (docstring)
         self.last_change = None    # the correction's change at the last update, carried into the next trial
+        self.carried_share = 1.0   # the share of the trial's error that lacks the carried change (cycles: master)
         self._prediction = None    # convergence() on the learner's own model, for the Q it was made with
 
     def read_model(self, model):
@@ -154,7 +156,7 @@ class CorrectionLearner:
         self._fit_q_to_task(e)
         self._back_off_q(e)
         if self.back_to_back is not None and self.last_change is not None:
-            e = e + self.carried(self.last_change)
+            e = e + self.carried_share * self.carried(self.last_change)
         before = self.correction
         self.correction = self.bound(self.lowpass(self.correction + self.step(e), self.q_cutoff))
         self.last_change = self.correction - before
