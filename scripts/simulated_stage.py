@@ -9,11 +9,16 @@ twice the table's sample rate (each sample held); started LATE recorder samples 
 generators (one trigger for all channels); three header lines; ';' as delimiter. With a .mat output:
 tt [ms], xset [mm], xpos [nm], drive [V] (and yset, ypos, drive_y).
 
-    python scripts/simulated_stage.py TABLE.txt RECORDING.csv --seed N [--late 37]
+    python scripts/simulated_stage.py TABLE.txt RECORDING.csv --seed N [--late 37] [--state STAGE.npz]
     python scripts/simulated_stage.py TABLE_x.txt TABLE_y.txt RECORDING.csv --seed N     # the XYStage
 
 --seed is the FMU's noise_seed: `reflearn run` gives iteration j the seed j (reflearn.profile.PlantProfile.noise_seed_for),
 so trial j played with --seed j is the same experiment as run's iteration j.
+
+--state STAGE.npz keeps the stage between trials, as hardware does: where the file exists the FMU starts from the
+state it holds (its serialized FMU state and time: hysteresis, creep, servo and noise stream as the last trial left
+them; --seed then changes nothing), and the state after the table is written back. Without it each trial starts
+from rest, as `reflearn run`'s iterations do by default (run.reset).
 """
 import argparse
 from pathlib import Path
@@ -37,14 +42,42 @@ def _fmu(name="PiezoStage"):
     return fmubuild.bundled_fmu(name, 2)
 
 
-def play(table_txt, seed, out, late=LATE, ratio=2, parameters=None, edit=None, fmt=None):
+def _simulate(stage, state, **kwargs):
+    """simulate_fmu, from the stage state in the file `state` where it exists (and writing the state after back
+    to it); without `state`, from rest."""
+    if state is None:
+        return simulate_fmu(str(_fmu(stage)), **kwargs)
+    from fmpy import extract, instantiate_fmu, read_model_description
+    state, unzipdir = Path(state), extract(str(_fmu(stage)))
+    md = read_model_description(unzipdir)
+    fmu = instantiate_fmu(unzipdir, md, "CoSimulation")
+    saved, t0 = None, 0.0
+    if state.exists():
+        with np.load(state, allow_pickle=False) as z:
+            saved, t0 = z["fmu_state"].tobytes(), float(z["time"])
+    table = kwargs["input"].copy()
+    table["time"] += t0
+    if saved is not None:       # a running stage takes no parameters: its seed and settings are the first trial's
+        kwargs = {k: v for k, v in kwargs.items() if k != "start_values"}
+    res = simulate_fmu(unzipdir, fmu_instance=fmu, fmu_state=saved, terminate=False, **{
+        **kwargs, "input": table, "start_time": t0, "stop_time": t0 + kwargs["stop_time"]})
+    st = fmu.getFMUState()
+    np.savez(state, fmu_state=np.frombuffer(fmu.serializeFMUState(st), np.uint8), time=t0 + kwargs["stop_time"])
+    fmu.freeFMUState(st)
+    fmu.terminate()
+    fmu.freeInstance()
+    return res
+
+
+def play(table_txt, seed, out, late=LATE, ratio=2, parameters=None, edit=None, fmt=None, state=None):
     """Play a wave-generator table (or a list of them, one per axis: the XYStage) on the simulated stage
     and write what its data recorder would.
 
     A table (one value per line, um) is its axis's reference input; noise_seed = seed, as `reflearn run`
     gives iteration `seed`. The recorder samples at `ratio` x the rate (holding each sample) and
     starts `late` of its samples after the tables (negative: before, the stage at rest at the first
-    value). `edit(columns)` may spoil the columns (um, V, s) before they are written."""
+    value). `edit(columns)` may spoil the columns (um, V, s) before they are written. `state`: the file that keeps
+    the stage between trials (the module's docstring)."""
     paths = list(table_txt) if isinstance(table_txt, (list, tuple)) else [table_txt]
     stage, axes = STAGES[len(paths)]
     tables = [np.loadtxt(p) for p in paths]
@@ -57,9 +90,9 @@ def play(table_txt, seed, out, late=LATE, ratio=2, parameters=None, edit=None, f
     table["time"] = t
     for s, v in zip(axes.signals, values):
         table[s.reference] = v
-    res = simulate_fmu(str(_fmu(stage)), stop_time=t[-1], step_size=TS, output_interval=TS, input=table,
-                       output=[n for s in axes.signals for n in (s.measured, s.voltage)],
-                       start_values={"noise_seed": seed, **(parameters or {})})
+    res = _simulate(stage, state, stop_time=t[-1], step_size=TS, output_interval=TS, input=table,
+                    output=[n for s in axes.signals for n in (s.measured, s.voltage)],
+                    start_values={"noise_seed": seed, **(parameters or {})})
     cols, rest_at = {}, {}
     for (target, pos, volt), s, v in zip(COLUMNS, axes.signals, values):
         cols.update({target: v, pos: res[s.measured], volt: res[s.voltage]})
@@ -106,12 +139,15 @@ def main(argv=None):
     p.add_argument("--late", type=int, default=LATE, help="recorder samples the recorder starts after the table "
                                                           "(negative: before)")
     p.add_argument("--set", action="append", default=[], metavar="PARAMETER=VALUE", help="an FMU parameter")
+    p.add_argument("--state", metavar="STAGE.npz", help="keep the stage between trials in this file (it is read "
+                                                        "where it exists and written after the table)")
     a = p.parse_args(argv)
     if len(a.files) not in (2, 3):
         p.error("expected TABLE RECORDING (the PiezoStage) or TABLE_X TABLE_Y RECORDING (the XYStage)")
     params = {k: float(v) for k, v in (s.split("=", 1) for s in a.set)}
     tables = a.files[:-1]
-    print(play(tables if len(tables) > 1 else tables[0], a.seed, a.files[-1], late=a.late, parameters=params))
+    print(play(tables if len(tables) > 1 else tables[0], a.seed, a.files[-1], late=a.late, parameters=params,
+               state=a.state))
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ SMALL_JOBS = ["--set", "dnn.train_seeds=[1, 2]", "--set", "dnn.train_duration=0.
 
 def test_bench_json_has_every_figure(fmus, in_tmp):
     proc = subprocess.run([sys.executable, "-m", "reflearn.cli", "bench", "--steps", "3000", "--repeat", "2",
-                           "--long-durations", "0.3,0.6", "--learner-samples", "2000", "--json", *SMALL_JOBS],
+                           "--long-durations", "0.3,0.6", "--long-periods", "4,8", "--learner-samples", "2000", "--json", *SMALL_JOBS],
                           capture_output=True, text=True, cwd=in_tmp)
     assert proc.returncode == 0, proc.stderr[-2000:]
     r = json.loads(proc.stdout)
@@ -46,7 +46,12 @@ def test_bench_json_has_every_figure(fmus, in_tmp):
         assert row["iterations"] == 10 and row["iteration_ratio_to_a"] > 1
         assert set(row["parts_us_per_sample"]) == {"plant", "metrics", "write", "learner", "checkpoint"}
         assert sum(row["parts_us_per_sample"].values()) <= row["iteration_us_per_sample"] * 1.0001
+    scan = jobs["continuous_scan"]
+    assert [scan[n]["periods"] for n in ("4", "8")] == [4, 8] and all(r["status"] == "done" for r in scan.values())
+    for row in scan.values():
+        assert 0 < row["seconds_per_period_first"] and 0 < row["e_rms_last_tenth"] < row["e_rms_second_tenth"]
     proc = subprocess.run([sys.executable, "-c", "import json, sys; from reflearn.tools.bench import format_bench; "
                            "print(format_bench(json.load(sys.stdin)))"], input=json.dumps(r), capture_output=True,
                           text=True)
-    assert proc.returncode == 0 and "| cold |" in proc.stdout and "VendorStage_20kHz" in proc.stdout, proc.stderr
+    assert proc.returncode == 0 and "| cold |" in proc.stdout and "VendorStage_20kHz" in proc.stdout \
+        and "never reset" in proc.stdout, proc.stderr

@@ -35,15 +35,32 @@ SCAN = ["--set", 'plant.fmu="bundled:XYStage"', "--set", 'trajectory.kind="raste
 
 
 CONTINUOUS = ["--set", "run.reset=false", "--set", "run.return_time=0.02", "--set", 'run.signals="npz"']
+REPLAYED = CONTINUOUS + ["--set", "plant.fmu=no_state.fmu"]     # a copy that declares no serializable state (the test
+# gives its path)
 
 
-@pytest.mark.parametrize("learner", [[], ["--set", 'method.learner="fmu"'], SCAN, CONTINUOUS],
-                         ids=["python", "c_learner_fmu", "xy_scan_per_axis", "continuous"])
+def _without_serializable_state(fmu: Path, out: Path) -> None:
+    """The FMU with canSerializeFMUstate="false" in its modelDescription.xml (its binary unchanged)."""
+    import zipfile
+    with zipfile.ZipFile(fmu) as z, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as o:
+        for item in z.infolist():
+            data = z.read(item)
+            if item.filename == "modelDescription.xml":
+                data = data.replace(b'canSerializeFMUstate="true"', b'canSerializeFMUstate="false"')
+                assert b'canSerializeFMUstate="false"' in data
+            o.writestr(item, data)
+
+
+@pytest.mark.parametrize("learner", [[], ["--set", 'method.learner="fmu"'], SCAN, CONTINUOUS, REPLAYED],
+                         ids=["python", "c_learner_fmu", "xy_scan_per_axis", "continuous", "continuous_replayed"])
 def test_sigkill_in_iteration_3_then_resume_is_bit_identical(fmus, in_tmp, learner):
     """With the C learner FMU the checkpoint holds its serialized FMU state; on a scan, each axis's
-    learner's state and the (N, 2) commands; in a continuous run the plant's state comes from playing the
-    iterations written again (their .npz files hold every bit)."""
+    learner's state and the (N, 2) commands; in a continuous run the plant FMU's serialized state, or, for an
+    FMU that declares none, the iterations written played again (their .npz files hold every bit)."""
     sets = SETS + learner
+    if learner is REPLAYED:     # run isolated, as a vendor's FMU is
+        _without_serializable_state(fmus[2], in_tmp / "no_state.fmu")
+        sets = SETS + CONTINUOUS + ["--set", f'plant.fmu="{in_tmp / "no_state.fmu"}"']
     whole = cli("--out", "whole", *sets, cwd=in_tmp)
     assert whole.wait() == 0, whole.stderr.read()
     proc = cli("--out", "cut", *sets, cwd=in_tmp)
@@ -60,6 +77,9 @@ def test_sigkill_in_iteration_3_then_resume_is_bit_identical(fmus, in_tmp, learn
     assert not (in_tmp / "cut" / "Online-RBFNN" / f"iter_{done + 2:03d}.csv").exists()
     again = cli("--resume", "cut", *sets, cwd=in_tmp)
     assert again.wait() == 0, again.stderr.read()
+    if learner in (CONTINUOUS, REPLAYED):       # what brought the plant back (the CLI runs --quiet: the checkpoint)
+        ck_arrays = np.load(next((in_tmp / "cut" / "checkpoint" / "Online-RBFNN").glob("iter_*.npz")))
+        assert ("plant_state" in ck_arrays.files) == (learner is CONTINUOUS)
     a_metrics, a_refs = final(in_tmp / "whole")
     b_metrics, b_refs = final(in_tmp / "cut")
     assert a_metrics == b_metrics

@@ -326,3 +326,21 @@ def test_a_generator_fmu_runs_isolated_on_a_real_stage_too(fmus, tmp_path):
     assert proc.returncode == 1, proc.stderr[-2000:]
     assert "killed by SIGSEGV" in proc.stderr and proc.stderr.strip().count("\n") == 0
     assert not list(out.rglob("reference_*.txt"))
+
+
+def test_the_simulated_stage_keeps_its_state_between_trials_in_a_state_file(fmus, in_tmp):
+    """--state: trial 1 is the stage from rest (as without it); trial 2 starts where trial 1 left it (its
+    hysteresis, creep, servo and noise stream), so the same table is tracked otherwise; the file's time runs on."""
+    t = np.arange(3000) * TS
+    table = np.where(t < 0.02, 0.0, 10 - 10 * np.cos(2 * np.pi * 50 * t))
+    np.savetxt(in_tmp / "table.txt", table)
+    read = lambda f: np.genfromtxt(f, delimiter=";", skip_header=4)[:, 2]     # noqa: E731  (pos [m])
+    rest = read(play(in_tmp / "table.txt", 1, in_tmp / "rest.csv"))
+    first = read(play(in_tmp / "table.txt", 1, in_tmp / "one.csv", state=in_tmp / "stage.npz"))
+    with np.load(in_tmp / "stage.npz") as z:
+        t1 = float(z["time"])
+    second = read(play(in_tmp / "table.txt", 1, in_tmp / "two.csv", state=in_tmp / "stage.npz"))
+    with np.load(in_tmp / "stage.npz") as z:
+        assert float(z["time"]) == pytest.approx(2 * t1) and t1 > t[-1]
+    assert np.array_equal(first, rest)
+    assert np.max(np.abs(second - first)) * 1e6 > 0.1          # um: the stage did not start from rest

@@ -3,7 +3,8 @@
 checkpoint/run.json          the scenario's digest (its output folder aside) and each FMU's sha256
 checkpoint/<method>.json     iteration done, the method's metrics entry, best iteration, learner scalars,
                              the arrays file it belongs to with its sha256, and a sha256 digest of itself
-checkpoint/<method>/iter_NNN.npz   the next command (x_r, u_ff), the best command, the learner's arrays
+checkpoint/<method>/iter_NNN.npz   the next command (x_r, u_ff), the best command, the learner's arrays, and
+                             in a continuous run the plant FMU's serialized state (plant_state; its steps in JSON)
 
 A checkpoint that does not match its digests is refused (CheckpointError), never half-used.
 
@@ -100,10 +101,13 @@ def _paths(folder: RunFolder, method: str) -> tuple[Path, Path]:
     return base.with_suffix(".json"), base
 
 
+def _canonical(body: dict) -> str:
+    return json.dumps(body, sort_keys=True, allow_nan=False)
+
+
 def _digest(meta: dict) -> str:
     """sha256 of the checkpoint's JSON content (the digest field aside) in canonical form."""
-    body = {k: v for k, v in meta.items() if k != "digest"}
-    return hashlib.sha256(json.dumps(body, sort_keys=True, allow_nan=False).encode()).hexdigest()
+    return hashlib.sha256(_canonical({k: v for k, v in meta.items() if k != "digest"}).encode()).hexdigest()
 
 
 def split_learner_state(learner_state: dict) -> tuple[dict, dict]:
@@ -121,9 +125,10 @@ def join_learner_state(scalars: dict, arrays: dict) -> dict:
 
 
 def save(folder: RunFolder, method: str, iteration: int, entry: MethodResult, learner_state: dict, command: Command,
-         best) -> None:
+         best, plant: tuple[bytes, int] | None = None) -> None:
     """The arrays under a name of their own (<method>/iter_NNN.npz), then the JSON naming them with their
-    sha256 and its own digest; a crash between the two leaves the previous JSON and its arrays intact."""
+    sha256 and its own digest; a crash between the two leaves the previous JSON and its arrays intact.
+    plant: a continuous run's plant FMU state (FmuComponent.get_state: serialized bytes, steps)."""
     meta_path, arr_dir = _paths(folder, method)
     arrays = {"x_r": command.x_r, "best_x_r": best[2].x_r}
     if command.u_ff is not None:
@@ -132,13 +137,20 @@ def save(folder: RunFolder, method: str, iteration: int, entry: MethodResult, le
         arrays["best_u_ff"] = best[2].u_ff
     learner_arrays, scalars = split_learner_state(learner_state)
     arrays.update(learner_arrays)
+    if plant is not None:
+        arrays["plant_state"] = np.frombuffer(plant[0], dtype=np.uint8)
     arr_path = arr_dir / f"iter_{iteration:03d}.npz"
     write_npz(arr_path, arrays)
     meta = {"iteration": iteration, "entry": finite_json(entry.to_json()), "best": finite_json([best[0], best[1]]),
             "learner": scalars, "arrays": f"{arr_dir.name}/{arr_path.name}",
             "arrays_sha256": hashlib.sha256(arr_path.read_bytes()).hexdigest()}
-    meta["digest"] = _digest(meta)
-    atomic_write_text(meta_path, json.dumps(meta, indent=1, allow_nan=False))
+    if plant is not None:
+        meta["plant_steps"] = int(plant[1])
+    # the canonical text itself, its digest added: one serialization (a long run's entry is large: with indent
+    # and a second pass, 52 ms an iteration at 1000 iterations)
+    body = _canonical(meta)
+    digest = hashlib.sha256(body.encode()).hexdigest()
+    atomic_write_text(meta_path, body[:-1] + (", " if len(meta) else "") + f'"digest": "{digest}"}}')
     for old in arr_dir.glob("iter_*.npz"):          # only the arrays the JSON names are kept
         if old != arr_path:
             old.unlink(missing_ok=True)
@@ -176,4 +188,5 @@ def load(folder: RunFolder, method: str) -> dict | None:
     return {"iteration": meta["iteration"], "entry": MethodResult.from_json(meta["entry"]),
             "command": Command(arrays["x_r"], arrays.get("u_ff")),
             "best": (meta["best"][0], meta["best"][1], Command(arrays["best_x_r"], arrays.get("best_u_ff"))),
-            "learner": state}
+            "learner": state,
+            "plant": (arrays["plant_state"].tobytes(), int(meta["plant_steps"])) if "plant_state" in arrays else None}

@@ -218,7 +218,8 @@ def _cmd_validate(args):
 def _cmd_bench(args):
     from .tools.bench import format_bench, run_bench
     log = (lambda *_: None) if args.json else (lambda m: print(m, file=sys.stderr, flush=True))
-    result = run_bench(args.steps, args.repeat, args.learner_samples, args.long_durations, args.set, log=log)
+    result = run_bench(args.steps, args.repeat, args.learner_samples, args.long_durations, args.set, log=log,
+                       long_periods=args.long_periods)
     print(json.dumps(result, indent=2) if args.json else format_bench(result))
     return 0
 
@@ -396,6 +397,9 @@ def _tool_commands(sub) -> None:
     p.add_argument("--repeat", type=int, default=5, help="repeats of each loop; the median is reported (default 5)")
     p.add_argument("--long-durations", type=lambda v: [float(d) for d in v.split(",")], default=[2.0, 10.0, 60.0],
                    metavar="S,S,...", help="trajectories [s] of the main job's long runs (default 2,10,60)")
+    p.add_argument("--long-periods", type=lambda v: [int(n) for n in v.split(",")], default=[100, 1000],
+                   metavar="N,N,...", help="periods of the continuous scan's runs (scenarios/long_scan.toml; "
+                                           "default 100,1000)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario key in every job the bench runs (e.g. smaller training)")
     p.add_argument("--learner-samples", type=int, default=20_000,

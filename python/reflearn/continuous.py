@@ -7,9 +7,10 @@ return_time = 0 the next iteration follows at once, so a periodic task's periods
 An iteration may play its command several times (`cycles`, after `settle_cycles`), as a wave generator
 plays a table cycle after cycle: the learner then sees the mean of those cycles.
 
-A run resumed after a kill plays the iterations already written again, from their files, to bring a fresh
-plant instance to the state it had (the replay: one plant run per iteration done, for any FMU, whether or
-not it can serialize its state).
+A run resumed after a kill continues the plant from the FMU state its checkpoint holds (the master's, where
+the FMU declares canGetAndSetFMUstate and canSerializeFMUstate); for an FMU that cannot serialize its state it
+plays the iterations already written again, from their files, on a fresh instance (the replay: one plant run
+per iteration done).
 """
 from __future__ import annotations
 
@@ -88,16 +89,23 @@ class Stream:
         kept = outs[self.settle_cycles:]
         return outs[-1], kept[0] if len(kept) == 1 else {k: np.mean([o[k] for o in kept], axis=0) for k in kept[0]}
 
+    def _command_of(self, sig: dict) -> Command:
+        """The command an iteration file holds (its u_ff only where it is not all zero)."""
+        x_r = self.axes.stack([sig[s.reference] for s in self.axes.signals])
+        u_ff = self.axes.stack([sig.get(s.feedforward) for s in self.axes.signals])
+        return Command(x_r, None if u_ff is None or not np.any(u_ff) else u_ff)
+
+    def resume_after(self, sig: dict) -> None:
+        """Continue after the iteration whose file is `sig`, the plant's state already set (FMU state)."""
+        self.previous = self._command_of(sig)
+        self.feeds = self.previous.u_ff is not None
+
     def replay(self, iterations: list[dict], overrides: dict | None, quiet: bool) -> None:
         """Play the written iterations (their x_r, u_ff and x columns) again on a fresh instance, and say
         how far the measured x differs from what was recorded (0 for a deterministic plant)."""
         worst = 0.0
         for i, sig in enumerate(iterations):
-            x_r = self.axes.stack([sig[s.reference] for s in self.axes.signals])
-            u_ff = self.axes.stack([sig.get(s.feedforward) for s in self.axes.signals])
-            if u_ff is not None and not np.any(u_ff):
-                u_ff = None
-            out = self.iteration(Command(x_r, u_ff), overrides if i == 0 else None)[1]
+            out = self.iteration(self._command_of(sig), overrides if i == 0 else None)[1]
             for s in self.axes.signals:
                 worst = max(worst, float(np.max(np.abs(out[s.measured] - sig[s.measured]))))
         if not quiet:

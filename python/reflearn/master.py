@@ -9,7 +9,6 @@ its learner gives up; the best reference so far is kept either way.
 """
 from __future__ import annotations
 
-import copy
 import sys
 import time
 from pathlib import Path
@@ -29,6 +28,11 @@ from .roles import IterationRecord, LearningStopped, Plant
 from .scenario import MethodSpec, Scenario, ScenarioError
 from .transfer import TransferError
 from .wiring import Prepared, make_generator, make_learner, make_plant, make_trajectory, prepare, run_fmus
+
+
+METRICS_EVERY = 1.0     # [s] metrics.json is rewritten after an iteration at most this often while a method learns
+# (and whenever it stops): its size grows with the iterations, so over a long run (1000 periods of a scan learnt
+# per period) rewriting it after each one made an iteration cost 4x more at its end than at its start
 
 
 class Progress:
@@ -80,7 +84,9 @@ class MethodRun:
             self.learner.back_to_back = self.stream.return_samples   # each trial starts where the last left
             # the stage, a return move after it; of the cycles averaged, only the first lacks the carried change
             self.learner.carried_share = 0.0 if run.settle_cycles else 1.0 / run.cycles   # (learn.correction)
+            self.learner.guard.floor = metrics.noise_floor_rms or 0.0     # a long run at the floor is not diverging
         self.writes = BackgroundWrites()     # checkpoints, written while the plant runs the next iteration
+        self.metrics_written = 0.0           # when metrics.json was last written (time.monotonic)
 
     def _timed(self, part: str, t0: float) -> None:
         """Seconds of one part of an iteration (plant, metrics, write, learner, checkpoint): docs/speed.md."""
@@ -115,9 +121,22 @@ class MethodRun:
         self.next_iteration = saved["iteration"] + 1
         if not self.quiet:
             print(f"  {self.name}: resuming after iteration {saved['iteration']}", file=sys.stderr)
-        if self.stream is not None:     # the plant's state: the iterations done, played again
-            done = [self.folder.read_iteration(self.name, i) for i in range(1, saved["iteration"] + 1)]
-            self.stream.replay(done, self._noise(1), self.quiet)
+        if self.stream is not None:
+            self._restore_plant(saved)
+
+    def _restore_plant(self, saved: dict) -> None:
+        """A continuous run's plant brought back to its state after the checkpointed iteration: from the FMU state
+        the checkpoint holds, or (an FMU that cannot serialize it) by playing the iterations done again."""
+        k = saved["iteration"]
+        if saved.get("plant") is not None and self.plant.can_serialize:
+            self.plant.set_state(*saved["plant"], self._noise(1))
+            self.stream.resume_after(self.folder.read_iteration(self.name, k))
+            if not self.quiet:
+                print(f"  {self.name}: the plant continues from its state after iteration {k} (the checkpoint's)",
+                      file=sys.stderr)
+            return
+        done = [self.folder.read_iteration(self.name, i) for i in range(1, k + 1)]
+        self.stream.replay(done, self._noise(1), self.quiet)
 
     def _noise(self, j: int) -> dict | None:
         """The noise-seed override of iteration j (run.fresh_noise), None without one; a continuous run
@@ -189,7 +208,9 @@ class MethodRun:
                 self.entry.convergence = self.learner.convergence()
         t0 = time.perf_counter()
         self.entry.final_iteration = self.best[0]
-        self.folder.write_metrics(self.metrics)
+        if outcome.status != "learning" or time.monotonic() - self.metrics_written >= METRICS_EVERY:
+            self.folder.write_metrics(self.metrics)
+            self.metrics_written = time.monotonic()
         self.entry.iteration_parts["write"][-1] += time.perf_counter() - t0
         return outcome
 
@@ -198,14 +219,18 @@ class MethodRun:
         t0 = time.perf_counter()
         self._timed("checkpoint", t0)     # its place in the copy the checkpoint holds; the time below
         # only the entry is copied: the master changes it; state() and the commands are snapshots (roles.Learner)
-        self.writes.submit(self._write_checkpoint, j, copy.deepcopy(self.entry), self.learner.state(), self.command,
-                           self.best)
+        self.writes.submit(self._write_checkpoint, j, self.entry.snapshot(), self.learner.state(), self.command,
+                           self.best, self._plant_state())
         self.entry.iteration_parts["checkpoint"][-1] = time.perf_counter() - t0
 
-    def _write_checkpoint(self, j: int, entry, learner_state, command, best) -> None:
+    def _plant_state(self) -> tuple[bytes, int] | None:
+        """A continuous run's plant FMU state, taken now (the plant runs on), where the FMU can serialize it."""
+        return self.plant.get_state() if self.stream is not None and self.plant.can_serialize else None
+
+    def _write_checkpoint(self, j: int, entry, learner_state, command, best, plant) -> None:
         """checkpoint.save on the background thread; a failure names its iteration."""
         try:
-            checkpoint.save(self.folder, self.name, j, entry, learner_state, command, best)
+            checkpoint.save(self.folder, self.name, j, entry, learner_state, command, best, plant)
         except OSError as e:
             e.checkpoint = j
             raise
@@ -279,7 +304,7 @@ class MethodRun:
                       {"time": self.t, **self.axes.named_columns(reference=cmd.x_r, feedforward=u_ff)})
         if self.entry.status != "failed":     # a failed iteration is retried on resume from the last checkpoint
             checkpoint.save(self.folder, self.name, len(self.entry.iterations), self.entry, self.learner.state(),
-                            cmd, self.best)
+                            cmd, self.best, self._plant_state())
 
 
 def run_method(method: MethodSpec, resolved: Scenario, folder: RunFolder, metrics: RunMetrics, t, x_d,

@@ -27,7 +27,7 @@ import tempfile
 import threading
 import warnings
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace as dataclass_replace
 from pathlib import Path
 
 import numpy as np
@@ -311,6 +311,15 @@ class MethodResult:
     iteration_parts: dict[str, list[float]] | None = None   # seconds of each part of each iteration (master)
     message: str | None = None                # why it stopped or failed
     extra: dict = field(default_factory=dict)   # keys of another version, kept as they are
+
+    def snapshot(self) -> MethodResult:
+        """A copy that later appends and edits of this one do not change (its lists and dicts copied, the
+        IterationMetrics in them shared: they are not changed once appended); cheaper than a deep copy."""
+        return dataclass_replace(self, iterations=list(self.iterations),
+                                   iteration_seconds=None if self.iteration_seconds is None else list(self.iteration_seconds),
+                                   iteration_parts=None if self.iteration_parts is None else
+                                   {k: list(v) for k, v in self.iteration_parts.items()},
+                                   extra=dict(self.extra))
 
     def kept_iteration(self) -> int:
         """The kept iteration (final_iteration; the last one where it is not set), 0 when none ran."""

@@ -217,6 +217,12 @@ class FmuInterface:
     def parameter_names(self) -> list[str]:
         return [v.name for v in self.md.modelVariables if v.causality == "parameter"]
 
+    @property
+    def can_serialize(self) -> bool:
+        """Whether the FMU declares that its state can be got, set and serialized (a checkpoint can hold it)."""
+        cs = self.md.coSimulation
+        return bool(cs.canGetAndSetFMUstate and cs.canSerializeFMUstate)
+
     def _connect(self, signals, required, causalities) -> dict[str, Mapped]:
         out = {}
         for sig in signals:
@@ -366,6 +372,32 @@ class FmuComponent(FmuInterface):
         for j, m in enumerate(outs):
             y[:, j] /= m.scale
         return {m.signal: y[:, j].copy() for j, m in enumerate(outs)}
+
+    def get_state(self) -> tuple[bytes, int]:
+        """The running stream's FMU state, serialized, and its steps since initialisation (simulate "start")."""
+        if self.elapsed is None:
+            raise FmuError(f"{self.path.name}: no running stream to take the state of")
+        try:
+            st = self._slave.getFMUState()
+            data = bytes(self._slave.serializeFMUState(st))
+            self._slave.freeFMUState(st)
+        except Exception as e:
+            raise FmuError(f"{self.path.name}: getting or serializing the FMU state failed ({e})") from None
+        return data, self.elapsed
+
+    def set_state(self, data: bytes, elapsed: int, overrides: dict | None = None) -> None:
+        """A stream continued from get_state's (data, elapsed): the instance initialised (with `overrides`, as
+        the stream's start was), then the state set into it; the next simulate is a "continue"."""
+        try:
+            slave = self._start(overrides)
+            des = slave.deSerializeFMUstate if self.fmi_version == 2 else slave.deserializeFMUState
+            st = des(data)
+            slave.setFMUState(st)
+            slave.freeFMUState(st)
+        except Exception as e:
+            self._discard()
+            raise FmuError(f"{self.path.name}: setting the FMU state failed ({e})") from None
+        self.elapsed = int(elapsed)
 
     def _input_rows(self, inputs: dict[str, np.ndarray], n: int) -> tuple[list[Mapped], np.ndarray]:
         """The connected inputs and their (n, inputs) samples in the FMU's units."""

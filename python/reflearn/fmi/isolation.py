@@ -76,9 +76,9 @@ def _serve(conn, args: dict, progress, memory_limit: int, parent: int):
         if request is None:
             comp.close()
             return
-        inputs, n, overrides, mode = request
+        verb, args = request
         try:
-            conn.send(("ok", comp.simulate(inputs, n=n, overrides=overrides, mode=mode)))
+            conn.send(("ok", getattr(comp, verb)(*args)))
         except Exception as e:      # FmuError, or an FMI call that failed: a message, not a dead child
             conn.send(("error", str(e)))
 
@@ -121,8 +121,24 @@ class IsolatedFmu(FmuInterface):
         """FmuComponent.simulate in the child; a "continue" after the child was lost is refused there."""
         if self._proc is None or not self._proc.is_alive():
             self._spawn()
+        return self._call("simulate", (inputs, n, overrides, mode))
+
+    def get_state(self) -> tuple[bytes, int]:
+        """FmuComponent.get_state in the child."""
+        if self._proc is None or not self._proc.is_alive():
+            raise FmuError(f"{self.path.name}: no running stream to take the state of (the {self.role} process is gone)")
+        return self._call("get_state", ())
+
+    def set_state(self, data: bytes, elapsed: int, overrides: dict | None = None) -> None:
+        """FmuComponent.set_state in the child (a new one where there is none)."""
+        if self._proc is None or not self._proc.is_alive():
+            self._spawn()
+        self._call("set_state", (data, elapsed, overrides))
+
+    def _call(self, verb: str, args: tuple):
+        """One request to the child, watched for hangs and crashes as a simulation is."""
         self._progress.value = 0
-        self._conn.send((inputs, n, overrides, mode))
+        self._conn.send((verb, args))
         start = last_change = time.monotonic()
         last = 0
         while not self._conn.poll(0.02):

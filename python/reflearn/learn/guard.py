@@ -6,6 +6,8 @@ import statistics
 
 from ..roles import LearningStopped
 
+FLOOR_BAND = 1.5      # e_rms up to this times the noise floor is noise, not divergence (DivergenceGuard.floor)
+
 
 class DivergenceGuard:
     """Raise LearningStopped when e_rms is not finite, or when the learner diverges or drifts:
@@ -22,7 +24,13 @@ class DivergenceGuard:
     does not drift (the RBFNN with its filter) moves between 48 and 58 nm; its level stays within the 10 %
     (31 iterations measured). On the nominal stage e_rms at the 2 nm floor moves by about 2 %. A drift
     slower than that noise cannot be told from it in a few iterations: the guard is the backstop, the
-    learners' robustness filters are what keeps them from drifting."""
+    learners' robustness filters are what keeps them from drifting.
+
+    `floor` [um] (0: none; the master sets the noise floor for a continuous run's model-based learners): an e_rms
+    within FLOOR_BAND times it never counts as growing or drifting. At the floor e_rms moves by a few % each
+    iteration, and over hundreds of iterations three growths in a row and a low median are bound to come:
+    without it, a 10 Hz scan learnt per period (scenarios/long_scan.toml) stopped at period 451 at 2.29 nm,
+    the floor 2 nm."""
 
     def __init__(self, patience: int = 3, growth: float = 1.02, drift: float = 1.1):
         if patience < 1:
@@ -32,6 +40,7 @@ class DivergenceGuard:
         self.patience = patience
         self.growth, self.drift = growth, drift
         self.history: list[float] = []
+        self.floor = 0.0
 
     def level(self, end: int | None = None) -> float:
         """The median of the `patience` e_rms before history[end] (all of them: the last `patience`)."""
@@ -43,12 +52,16 @@ class DivergenceGuard:
             raise LearningStopped(f"e_rms is {e_rms} at iteration {iteration}")
         self.history.append(e_rms)
         recent = self.history[-(self.patience + 1):]
+        if e_rms <= FLOOR_BAND * self.floor:
+            return
         if len(recent) == self.patience + 1 and all(b > a * self.growth for a, b in zip(recent, recent[1:])):
             raise LearningStopped(f"e_rms grew for {self.patience} iterations in a row, to {e_rms:.4g} um "
                                   f"at iteration {iteration}: the learning gain is too large for this loop")
         if len(self.history) < self.patience:
             return
         now = self.level()
+        if now <= FLOOR_BAND * self.floor:
+            return
         lowest = min(self.level(end) for end in range(self.patience, len(self.history) + 1))
         if now > self.drift * lowest:
             raise LearningStopped(f"e_rms drifted: its median over the last {self.patience} iterations, {now:.4g} um "

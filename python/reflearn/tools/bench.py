@@ -167,7 +167,7 @@ def bench_learner_fmu(samples: int, repetitions: int, gaps, tmp: Path, log) -> d
 
 
 def run_bench(steps: int = 100_000, repeat: int = 5, learner_samples: int = 20_000, long_durations=(2.0, 10.0, 60.0),
-              job_sets=(), log=print) -> dict:
+              job_sets=(), log=print, long_periods=(100, 1000)) -> dict:
     fmubuild.build_all(log=lambda *_: None)
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -182,7 +182,8 @@ def run_bench(steps: int = 100_000, repeat: int = 5, learner_samples: int = 20_0
         floor = result["fmus"]["PiezoStage"]["loops"]["a_c_driver"]["median_us"]
         result["jobs"] = {"main_job": bench_jobs.main_job(tmp, job_sets, log),
                           "training": bench_jobs.training(tmp, job_sets, log),
-                          "long_trajectories": bench_jobs.long_trajectories(tmp, long_durations, floor, job_sets, log)}
+                          "long_trajectories": bench_jobs.long_trajectories(tmp, long_durations, floor, job_sets, log),
+                          "continuous_scan": bench_jobs.continuous_scan(tmp, long_periods, job_sets, log)}
     result["peak_memory_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return result
 

@@ -8,11 +8,14 @@ process, timed by the wall clock, with the child's own peak resident memory (wai
   (scenarios/offline_table3.toml: the inverse and the Forward-DNN): seconds, epochs, and the
   Offline-DNN's and Forward-DNN's e_rms / e_max on the test trajectory;
 - the main job over long trajectories (10 iterations each, .npz signals, model cached): time per
-  sample of the learning iterations, split into the parts of an iteration, and peak memory.
+  sample of the learning iterations, split into the parts of an iteration, and peak memory;
+- a scan learnt per period on a stage never reset (scenarios/long_scan.toml) over 100 and 1000 periods side by
+  side: peak memory, seconds per period at the start and at the end, and the error level at the end.
 """
 from __future__ import annotations
 
 import os
+import statistics
 import subprocess
 import sys
 import time
@@ -102,6 +105,25 @@ def long_trajectories(tmp: Path, durations, floor_us: float, sets=(), log=print)
     return out
 
 
+def continuous_scan(tmp: Path, counts, sets=(), log=print) -> dict:
+    """scenarios/long_scan.toml over each count of periods: wall seconds, peak memory, the median seconds per period
+    over its first and last tenth, and the median e_rms over its second and last tenth (the noise floor beside)."""
+    out = {}
+    for n in counts:
+        log(f"  continuous scan: {n} periods")
+        r = run_child("long_scan.toml", f"scan_{n}", tmp / "continuous", [*sets, f"run.iterations={n}"])
+        entry = r["metrics"].methods["Combined"]
+        secs, e = entry.iteration_seconds, [it.e_rms for it in entry.iterations]
+        tenth = max(1, len(e) // 10)
+        out[str(n)] = {"periods": len(e), "status": entry.status, "wall_seconds": r["wall_seconds"],
+                       "peak_memory_mib": r["peak_memory_mib"], "noise_floor_rms": r["metrics"].noise_floor_rms,
+                       "seconds_per_period_first": statistics.median(secs[:tenth]),
+                       "seconds_per_period_last": statistics.median(secs[-tenth:]),
+                       "e_rms_second_tenth": statistics.median(e[tenth:2 * tenth] or e),
+                       "e_rms_last_tenth": statistics.median(e[-tenth:])}
+    return out
+
+
 def format_jobs(jobs: dict) -> list[str]:
     """The jobs' figures as the markdown lines of `reflearn bench`."""
     mj = jobs["main_job"]
@@ -125,4 +147,13 @@ def format_jobs(jobs: dict) -> list[str]:
         lines.append(f"| {d} | {r['samples']} | {r['wall_seconds']:.2f} | {r['peak_memory_mib']:.0f} | "
                      f"{r['iteration_us_per_sample']:.3f} | {r['iteration_ratio_to_a']:.2f} | " +
                      " | ".join(f"{r['parts_us_per_sample'].get(k, 0):.3f}" for k in parts) + " |")
+    if "continuous_scan" not in jobs:       # a bench JSON written before the job existed
+        return lines + [""]
+    lines += ["", "A scan learnt per period, never reset (scenarios/long_scan.toml: 10 Hz triangle, 1000 samples a period):",
+              "| periods | status | wall s | peak MiB | s/period, first tenth | s/period, last tenth | "
+              "e_rms um, second tenth | e_rms um, last tenth | noise floor um |", "|---" * 9 + "|"]
+    for n, r in jobs["continuous_scan"].items():
+        lines.append(f"| {n} | {r['status']} | {r['wall_seconds']:.1f} | {r['peak_memory_mib']:.0f} | "
+                     f"{r['seconds_per_period_first']:.4f} | {r['seconds_per_period_last']:.4f} | "
+                     f"{r['e_rms_second_tenth']:.4g} | {r['e_rms_last_tenth']:.4g} | {r['noise_floor_rms']:.4g} |")
     return lines + [""]
