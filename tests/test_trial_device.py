@@ -1,5 +1,6 @@
-"""`reflearn trial run --device command:...` (issue 29, first device): the trial loop of docs/real-stage.md as one
-command, with scripts/simulated_stage.py (the bundled FMU played by fmpy, outside reflearn) as the device."""
+"""`reflearn trial run --device command:... | fmu:...` (issue 29): the trial loop of docs/real-stage.md as one
+command, with scripts/simulated_stage.py (the bundled FMU played by fmpy, outside reflearn) or the bundled FMU in
+reflearn's process (fmu:, never reset) as the device."""
 import json
 import sys
 from pathlib import Path
@@ -99,3 +100,21 @@ def test_a_trial_scenario_with_a_plant_is_refused_naming_it(in_tmp, capsys):
     assert main(["trial", "start", str(path), "--out", "t", *SHORT]) == 1
     err = capsys.readouterr().err
     assert "t.toml: plant: a trial scenario drives a real stage" in err and not (in_tmp / "t").exists()
+
+
+def test_an_fmu_device_keeps_the_stage_between_trials_and_between_trial_runs(fmus, in_tmp, capsys):
+    """--device fmu:bundled:PiezoStage: the stage is never reset. Two `trial run`s (2 trials, then 1: the second
+    continues the stage from device/stage.npz) give exactly the e_rms of one `trial run` of 3 trials; trial 1 is
+    the command device's (both from rest, the same noise seed), later trials are not (the stage carried over)."""
+    dev = ["--device", "fmu:bundled:PiezoStage"]
+    assert main(["trial", "run", SCENARIO, "--out", "split", *dev, "--trials", "2", *SHORT]) == 0
+    assert (in_tmp / "split" / "device" / "stage.npz").is_file()
+    assert main(["trial", "run", SCENARIO, "--out", "split", *dev, "--trials", "1", *SHORT]) == 0
+    assert main(["trial", "run", SCENARIO, "--out", "whole", *dev, "--trials", "3", *SHORT]) == 0
+    assert main(["trial", "run", SCENARIO, "--out", "reset", "--device", STAGE, "--trials", "2", *SHORT]) == 0
+    split, whole, reset = _e_rms(in_tmp / "split"), _e_rms(in_tmp / "whole"), _e_rms(in_tmp / "reset")
+    assert len(split) == 3 and split == whole and split[2] < split[0] / 3
+    assert abs(split[0] / reset[0] - 1) < 1e-6 and abs(split[1] / reset[1] - 1) > 1e-3, (split, reset)
+    capsys.readouterr()
+    assert main(["trial", "run", SCENARIO, "--out", "bad", "--device", "fmu:", *SHORT]) == 1
+    assert "expected fmu:FMU" in capsys.readouterr().err

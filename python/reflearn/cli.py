@@ -11,7 +11,7 @@
   reflearn export MODEL --generator fmu
   reflearn sweep SCENARIO --grid K=V1,V2 [--random K=DIST] [--workers W | --scheduler ADDR]
   reflearn trial start SCENARIO --out DIR | update DIR RECORDING | status DIR | excite SCENARIO --out DIR
-  reflearn trial run SCENARIO --out DIR --device 'command:PROGRAM {table} {recording} ...' [--trials N]
+  reflearn trial run SCENARIO --out DIR --device 'command:PROGRAM {table} {recording} ...' | fmu:FMU [--trials N]
   reflearn train SCENARIO --from-recordings DIR   the DNN from the recordings of `trial excite`'s tables
   reflearn train SCENARIO --from-runs RUN_DIR...   the DNN with the references earlier runs' learners found added
 """
@@ -461,7 +461,8 @@ def _trial_arguments(p) -> None:
     q.add_argument("--out", required=True, metavar="DIR", help="the trial folder to write or to continue")
     q.add_argument("--device", required=True, metavar="SPEC",
                    help="command:PROGRAM ARG ... with {table} (or {table_x} {table_y}), {recording}, {trial}, "
-                        "{method}, e.g. 'command:python scripts/simulated_stage.py {table} {recording} --seed {trial}'")
+                        "{method}, e.g. 'command:python scripts/simulated_stage.py {table} {recording} --seed {trial}'; "
+                        "or fmu:FMU, a plant FMU (bundled:NAME or a path) played here, never reset between trials")
     q.add_argument("--trials", type=int, help="play at most this many trials now (default: until converged or stopped)")
     q.add_argument("--method", help="which method to play (when DIR holds several)")
     q.add_argument("--recording-suffix", default=".csv", help="the recording's file suffix: .csv (default) or .mat")

@@ -1,7 +1,7 @@
-"""Trials played by the stage's controller itself (issue 29, the `command:` device): `reflearn trial run`
-starts a trial folder (or continues one), then per trial has the device play the trial's table(s) with its
-recorder armed and hand back the recording, and learns from it (`trial update`), until the method converges
-or stops, or --trials trials were played.
+"""Trials played by the stage's controller itself (issue 29: the `command:` device) or by a plant FMU (`fmu:`):
+`reflearn trial run` starts a trial folder (or continues one), then per trial has the device play the trial's
+table(s) with its recorder armed and hand back the recording, and learns from it (`trial update`), until the
+method converges or stops, or --trials trials were played.
 
 A device is given as SPEC:
 
@@ -10,6 +10,12 @@ A device is given as SPEC:
                                {table_y} for a scan), {recording} (where it must write the recording), {trial}
                                (the trial's number, 1, 2, ...), {method}. scripts/simulated_stage.py is one:
                                command:python scripts/simulated_stage.py {table} {recording} --seed {trial}
+    fmu:FMU                    a plant FMU played in this process (bundled:NAME or a path; an FMU with our
+                               variable names: x_r, x, u, and y_r, y, u_y for a scan), never reset between
+                               trials, as a stage is not: its FMU state is kept in DIR/device/stage.npz, so a
+                               later `trial run` continues the stage where the last one left it. It records what
+                               [trial.recording] names (time, x, x_r, u; y, y_r, u_y) in their units at the
+                               table's rate from the table's first sample, as a CSV.
 
 The trial folder stays the state. The device writes DIR/device/<method>_trial_NNN.partial<suffix>, renamed to
 <method>_trial_NNN<suffix> once the program exited 0: a kill while it plays leaves no recording and the trial is
@@ -25,10 +31,12 @@ import re
 import shlex
 import subprocess
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from .recording import RecordingError
+import numpy as np
+
+from .recording import SIGNAL_ORDER, RecordingError
 from .state import TrialError, TrialFolder
 
 DEVICE_DIR = "device"
@@ -43,7 +51,7 @@ class CommandDevice:
     def parse(cls, spec: str, timeout: float = 3600.0) -> "CommandDevice":
         kind, _, rest = spec.partition(":")
         if kind != "command" or not rest.strip():
-            raise TrialError(f"--device {spec!r}: expected command:PROGRAM ARG ... (the only device kind so far)")
+            raise TrialError(f"--device {spec!r}: expected command:PROGRAM ARG ... or fmu:FMU")
         try:
             words = tuple(shlex.split(rest))
         except ValueError as e:
@@ -82,8 +90,91 @@ class CommandDevice:
             raise TrialError(f"--device: {argv[0]} exited 0 but wrote no recording at {partial}")
         os.replace(partial, recording)
 
+    def prepare(self, resolved, root: Path) -> None:
+        """Nothing to set up: the program is the user's."""
 
-def run_trials(scenario_path, out, device: CommandDevice, trials: int | None = None, method: str | None = None,
+
+@dataclass
+class FmuDevice:
+    """fmu:FMU (the module's docstring): prepare() opens the FMU for the scenario's trials, play() plays one."""
+    fmu: str
+    plant: object = None
+    state_path: Path | None = None
+    running: bool = False
+    resolved: object = field(default=None, repr=False)
+
+    def prepare(self, resolved, root: Path) -> None:
+        from ..fmi.component import FmuComponent, FmuError
+        from ..fmi.isolation import IsolatedFmu
+        from ..wiring import resolve_fmu
+        trial, axes = resolved.trial, resolved.axes
+        if trial.table_unit == "V":
+            raise TrialError("--device fmu: plays position tables; trial.table_unit is 'V'")
+        rec = trial.recording
+        if "time" not in rec.columns and abs(rec.sample_time - trial.sample_time) > 1e-12 * trial.sample_time:
+            raise TrialError(f"--device fmu: records at the table's rate ({trial.sample_time:g} s), and "
+                             f"trial.recording.sample_time is {rec.sample_time:g} s with no time column")
+        outputs = tuple(n for s in axes.signals for n in (s.measured, s.voltage))
+        signals = dict(inputs=tuple(s.reference for s in axes.signals), outputs=outputs, required=axes.required())
+        try:
+            path = resolve_fmu(self.fmu)
+            self.plant = (FmuComponent if self.fmu.startswith("bundled:") else IsolatedFmu)(path, **signals)
+        except FmuError as e:
+            raise TrialError(f"--device fmu:{self.fmu}: {e}") from None
+        if abs(self.plant.step - trial.sample_time) > 1e-12 * trial.sample_time:
+            raise TrialError(f"--device fmu:{self.fmu}: its step is {self.plant.step:g} s, the table's "
+                             f"trial.sample_time {trial.sample_time:g} s")
+        self.resolved, self.state_path = resolved, Path(root) / DEVICE_DIR / "stage.npz"
+
+    def play(self, tables_: dict[str, Path], recording: Path, trial: int, method: str) -> None:
+        """The table(s) played on the running stage (started, or continued from stage.npz), the recording
+        written to `recording` (through a .partial file, as a program's)."""
+        from ..fmi.component import FmuError
+        from ..results import atomic_write_text, write_npz
+        from .tables import um_per_unit
+        spec, axes = self.resolved.trial, self.resolved.axes
+        f = um_per_unit(spec)
+        inputs = {s.reference: np.loadtxt(tables_[a], ndmin=1) * f for a, s in zip(axes.names, axes.signals)}
+        try:
+            if not self.running and self.state_path.exists() and self.plant.can_serialize:
+                with np.load(self.state_path, allow_pickle=False) as z:
+                    self.plant.set_state(z["fmu_state"].tobytes(), int(z["steps"]))
+                self.running = True
+            out = self.plant.simulate(inputs, mode="continue" if self.running else "start")
+            self.running = True
+            if self.plant.can_serialize:
+                data, steps = self.plant.get_state()
+                write_npz(self.state_path, {"fmu_state": np.frombuffer(data, np.uint8), "steps": np.array(steps)})
+        except FmuError as e:
+            self.running = False
+            raise TrialError(f"--device fmu:{self.fmu}: trial {trial}: {e}; nothing was learnt from it") from None
+        n = len(next(iter(inputs.values())))
+        ours = {"time": np.arange(n) * spec.sample_time, **{s.reference: inputs[s.reference] for s in axes.signals}}
+        ours.update({k: v for k, v in out.items()})
+        columns = spec.recording.columns
+        missing = [sig for sig in columns if sig not in ours]
+        if missing:
+            raise TrialError(f"--device fmu:{self.fmu}: trial.recording names {', '.join(missing)}, which the FMU "
+                             "does not give")
+        names = [sig for sig in SIGNAL_ORDER if sig in columns]
+        rows = np.column_stack([ours[sig] / columns[sig].scale for sig in names])
+        partial = recording.with_name(recording.stem + ".partial" + recording.suffix)
+        atomic_write_text(partial, ",".join(columns[sig].name for sig in names) + "\n" +
+                          "\n".join(",".join(f"{v:.12g}" for v in row) for row in rows) + "\n")
+        os.replace(partial, recording)
+
+
+def parse_device(spec: str, timeout: float = 3600.0):
+    """The device of --device SPEC: command:PROGRAM ARG ... or fmu:FMU."""
+    kind, _, rest = spec.partition(":")
+    if kind == "fmu":
+        if not rest.strip():
+            raise TrialError(f"--device {spec!r}: expected fmu:FMU (bundled:NAME or a path)")
+        return FmuDevice(rest.strip())
+    return CommandDevice.parse(spec, timeout)
+
+
+def run_trials(scenario_path, out, device, trials: int | None = None, method: str | None = None,
                suffix: str = ".csv", model=None, overrides=()) -> int:
     """`reflearn trial run`: start OUT from SCENARIO (or continue it: the same scenario), then play, record
     and learn trial after trial. Returns the exit status of the last `trial update` (0, or session.STOPPED)."""
@@ -100,6 +191,7 @@ def run_trials(scenario_path, out, device: CommandDevice, trials: int | None = N
     meta = folder.meta()
     name = session._pick_method(meta, method, folder.root)
     (folder.root / DEVICE_DIR).mkdir(exist_ok=True)
+    device.prepare(resolved, folder.root)
     played, status = 0, 0
     while trials is None or played < trials:
         state = folder.state(name)
@@ -122,7 +214,7 @@ def run_trials(scenario_path, out, device: CommandDevice, trials: int | None = N
 
 
 def command(args) -> int:
-    device = CommandDevice.parse(args.device, args.device_timeout)
+    device = parse_device(args.device, args.device_timeout)
     if args.trials is not None and args.trials < 1:
         print("reflearn trial run: error: --trials must be at least 1", file=sys.stderr)
         return 2
