@@ -19,6 +19,7 @@ from libcosimpy.CosimExecution import CosimExecution
 from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
 from libcosimpy.CosimObserver import CosimObserver
 
+from reflearn.continuous import return_samples
 from reflearn.export import system as system_export
 from reflearn.metrics import tracking_metrics
 from reflearn.results import RunFolder
@@ -54,7 +55,7 @@ def cosim_e_rms(run_dir: Path, method: str, multiple: int = 1) -> list[float]:
 def _gap(run_dir: Path, step: float) -> int:
     """Samples between repetitions: a continuous run's return move (run.return_time), else none."""
     run = json.loads((run_dir / "scenario.json").read_text())["run"]
-    return 0 if run.get("reset", True) else round(run.get("return_time", 0.0) / step)
+    return 0 if run.get("reset", True) else return_samples(run.get("return_time", 0.0), step)
 
 
 def main(run_dir: str, method: str, multiple: str = "1") -> None:

@@ -47,25 +47,32 @@ def _simulate(stage, state, **kwargs):
     to it); without `state`, from rest."""
     if state is None:
         return simulate_fmu(str(_fmu(stage)), **kwargs)
+    import shutil
+    import sys
     from fmpy import extract, instantiate_fmu, read_model_description
     state, unzipdir = Path(state), extract(str(_fmu(stage)))
-    md = read_model_description(unzipdir)
-    fmu = instantiate_fmu(unzipdir, md, "CoSimulation")
-    saved, t0 = None, 0.0
-    if state.exists():
-        with np.load(state, allow_pickle=False) as z:
-            saved, t0 = z["fmu_state"].tobytes(), float(z["time"])
-    table = kwargs["input"].copy()
-    table["time"] += t0
-    if saved is not None:       # a running stage takes no parameters: its seed and settings are the first trial's
-        kwargs = {k: v for k, v in kwargs.items() if k != "start_values"}
-    res = simulate_fmu(unzipdir, fmu_instance=fmu, fmu_state=saved, terminate=False, **{
-        **kwargs, "input": table, "start_time": t0, "stop_time": t0 + kwargs["stop_time"]})
-    st = fmu.getFMUState()
-    np.savez(state, fmu_state=np.frombuffer(fmu.serializeFMUState(st), np.uint8), time=t0 + kwargs["stop_time"])
-    fmu.freeFMUState(st)
-    fmu.terminate()
-    fmu.freeInstance()
+    try:
+        fmu = instantiate_fmu(unzipdir, read_model_description(unzipdir), "CoSimulation")
+        saved, t0 = None, 0.0
+        if state.exists():
+            with np.load(state, allow_pickle=False) as z:
+                saved, t0 = z["fmu_state"].tobytes(), float(z["time"])
+        table = kwargs["input"].copy()
+        table["time"] += t0
+        if saved is not None:   # a running stage takes no parameters: its seed and settings are the first trial's
+            given = {k: v for k, v in kwargs.pop("start_values").items() if k != "noise_seed"}
+            if given:
+                print(f"simulated_stage: {', '.join(given)} not set: the stage runs on from {state}", file=sys.stderr)
+        res = simulate_fmu(unzipdir, fmu_instance=fmu, fmu_state=saved, terminate=False, **{
+            **kwargs, "input": table, "start_time": t0, "stop_time": t0 + kwargs["stop_time"]})
+        st = fmu.getFMUState()
+        with open(state, "wb") as f:     # the name as given (np.savez would add .npz to a path without it)
+            np.savez(f, fmu_state=np.frombuffer(fmu.serializeFMUState(st), np.uint8), time=t0 + kwargs["stop_time"])
+        fmu.freeFMUState(st)
+        fmu.terminate()
+        fmu.freeInstance()
+    finally:
+        shutil.rmtree(unzipdir, ignore_errors=True)
     return res
 
 

@@ -145,6 +145,11 @@ def test_the_back_to_back_forms_are_the_steady_state_of_trials_played_one_after_
     learner.back_to_back = g
     after = np.convolve(taps, np.r_[cycle, np.zeros(n)])[n + g:2 * n + g]
     assert np.allclose(learner.carried(u), after)
+    held = LiftedModel(_taps_model(taps), n, periodic=True, gap=g, hold=True)     # u_ff: held at its first value
+    cycle = np.r_[u, np.full(g, u[0])]
+    assert np.allclose(held.apply(u), LiftedModel(_taps_model(taps), 5 * (n + g)).apply(np.tile(cycle, 5))
+                       [3 * (n + g):3 * (n + g) + n])
+    assert np.dot(held.apply(u), y) == pytest.approx(np.dot(u, held.adjoint(y)))
 
 
 STEADY = 'kind = "triangle"\nwave = { frequency = 100.0, amplitude = 10.0, periods = 4, steady = true }'
@@ -179,3 +184,14 @@ def test_an_iteration_of_several_cycles_learns_from_their_mean(fmus, in_tmp):
     assert np.max(np.abs(RunFolder(root).read_iteration("PID", 1)["x"] - x1)) > 1e-6    # a mean, not cycle 1
     with pytest.raises(ScenarioError, match=r"run.cycles.*only for a continuous run"):
         _run(in_tmp, "bad", "cycles = 2")
+    from reflearn.export import system as system_export
+    from reflearn.export.reference import ExportError
+    with pytest.raises(ExportError, match=r"run.cycles = 3.*mean of several cycles"):
+        system_export.export_learning_system(root, "osp", in_tmp / "osp", method="Online-RBFNN")
+
+
+def test_a_return_time_off_the_sample_grid_is_refused(fmus, in_tmp):
+    with pytest.raises(ScenarioError, match=r"run.return_time.*0.00015 s is not a whole number"):
+        _run(in_tmp, "off", "reset = false\nreturn_time = 0.00015")
+    with pytest.raises(ScenarioError, match=r"run.return_time.*not a whole number"):
+        _run(in_tmp, "tiny", "reset = false\nreturn_time = 0.00001")

@@ -374,3 +374,10 @@ def test_a_steady_wave_is_its_periods_alone_and_repeats_seamlessly():
     assert e.value.param == "steady"
     with pytest.raises(waves.WaveError, match="steady"):
         waves.spec("sine", {"steady": 1})
+    for params, key in (({"periods": 2, "ramp": 0.01}, "ramp"), ({"duration": 0.0125}, "duration"),
+                        ({"periods": 1.5}, "periods")):
+        with pytest.raises(waves.WaveError) as e:
+            waves.check("sine", {"frequency": 100.0, "steady": True, **params})
+        assert e.value.param == key
+    with pytest.raises(waves.WaveError, match="a chirp does not repeat"):
+        waves.check("chirp", {"steady": True})

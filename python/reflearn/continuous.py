@@ -39,6 +39,14 @@ def return_move(previous: Command, samples: int) -> Command:
     return Command(x_r, u_ff)
 
 
+def return_samples(return_time: float, step: float) -> int:
+    """run.return_time in samples of `step`; ValueError unless it is 0 or a whole number of samples (at least one)."""
+    n = round(return_time / step)
+    if return_time and (n < 1 or abs(n * step - return_time) > 1e-9 * max(return_time, step)):
+        raise ValueError(f"{return_time:g} s is not a whole number of the plant's {step:g} s steps")
+    return n
+
+
 def task_join_error(x_d: np.ndarray, return_samples: int) -> str | None:
     """Why a task cannot be repeated back to back with no return move (its end is not next to its start:
     the reference would jump), or None."""

@@ -22,7 +22,7 @@ from .metrics import band_split, run_metrics
 from .waves import scan_window
 from .outputs import claim_run_folder
 from .results import BackgroundWrites, IterationMetrics, MethodResult, RunFolder, RunMetrics, write_json, write_signals
-from .continuous import Stream, task_join_error
+from .continuous import Stream, return_samples, task_join_error
 from .loop import LearningLoop
 from .roles import IterationRecord, LearningStopped, Plant
 from .scenario import MethodSpec, Scenario, ScenarioError
@@ -78,7 +78,7 @@ class MethodRun:
         self.window = scan_window(resolved.trajectory.kind, resolved.trajectory.wave, plant.step)
         self.next_iteration = 1
         run = resolved.run    # a continuous run: one plant instance for all iterations, with its return moves
-        self.stream = None if run.reset else Stream(plant, resolved.axes, round(run.return_time / plant.step),
+        self.stream = None if run.reset else Stream(plant, resolved.axes, return_samples(run.return_time, plant.step),
                                                     run.cycles, run.settle_cycles)
         if self.stream is not None and not resolved.axes.multi and hasattr(self.learner, "back_to_back"):
             self.learner.back_to_back = self.stream.return_samples   # each trial starts where the last left
@@ -361,7 +361,10 @@ def _run_methods(resolved: Scenario, folder: RunFolder, base_plant: Plant, file,
     t, x_d = make_trajectory(resolved.trajectory, base_plant.step, file, base_plant.profile)
     identity = checkpoint.run_identity(resolved, {"plant": base_plant.path, **run_fmus(resolved, file)}, x_d)
     if not resolved.run.reset:
-        why = task_join_error(x_d, round(resolved.run.return_time / base_plant.step))
+        try:
+            why = task_join_error(x_d, return_samples(resolved.run.return_time, base_plant.step))
+        except ValueError as e:
+            why = str(e)
         if why:
             raise ScenarioError(file, "run.return_time", why)
     saved = {}

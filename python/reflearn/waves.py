@@ -368,7 +368,9 @@ def check(kind: str, params: dict) -> Pattern:
     if kind == "multisine" and "amplitude" in params and "amplitudes" in params:
         raise WaveError("amplitude", "give amplitude (the sum's, equal tones) or amplitudes (each tone's), not both")
     p = _BUILDERS[kind](s)
-    if p.ramp > p.length * (1 + 1e-12):
+    if s.steady:
+        _check_steady(kind, params, p)
+    elif p.ramp > p.length * (1 + 1e-12):
         raise WaveError("ramp", f"{p.ramp:g} s is longer than the {kind} itself ({p.length:g} s): a shorter ramp, "
                         "or more periods")
     if not s.approach:
@@ -380,6 +382,22 @@ def check(kind: str, params: dict) -> Pattern:
                                 f"{b:.6g} um); turn the approach on (the default), or move the wave (offset) or "
                                 "the rest (rest_position)")
     return p
+
+
+STEADY_UNUSED = ("ramp", "rest", "approach", "approach_speed")   # what a steady wave has none of
+
+
+def _check_steady(kind: str, params: dict, p: Pattern) -> None:
+    """A steady wave repeats: whole periods of a periodic kind, and none of the keys of the moves from and to rest."""
+    given = [k for k in STEADY_UNUSED if k in params]
+    if given:
+        raise WaveError(given[0], "a steady wave has no ramps, approach or rest: leave it out, or steady = false")
+    if kind == "chirp":
+        raise WaveError("steady", "a chirp does not repeat: a steady wave is a sine, triangle, sawtooth or multisine")
+    cycles = p.length * p.low_frequency
+    if abs(cycles - round(cycles)) > 1e-9 * max(cycles, 1.0):
+        raise WaveError("duration" if "duration" in params else "periods",
+                        f"{cycles:.6g} periods of the {kind}: a steady wave is whole periods, so that it repeats")
 
 
 @dataclass(frozen=True)

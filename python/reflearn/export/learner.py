@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import registry
+from ..continuous import return_samples
 from ..fmi import build as fmubuild
 from ..fmi.description import DescriptionError, editor
 from ..learn.fmu_learner import METHODS, table_bytes
@@ -116,7 +117,11 @@ def learner_task(run_dir, method: str | None = None, axis: str | None = None) ->
         spec = dataclasses.replace(spec, learner_options=axis_options(spec.learner_options, start.axis))
     params = learner_parameters(spec, start.step, len(start.t))
     if not scenario.run.reset:      # a continuous run's return move between repetitions: the FMU's gap
-        params["gap"] = round(scenario.run.return_time / start.step)
+        if scenario.run.cycles != 1 or scenario.run.settle_cycles:
+            raise ExportError(f"{run_dir / 'scenario.json'}: run.cycles = {scenario.run.cycles}, run.settle_cycles = "
+                              f"{scenario.run.settle_cycles}: the learner FMU learns after every repetition, not from "
+                              "the mean of several cycles")
+        params["gap"] = return_samples(scenario.run.return_time, start.step)
     if params.get("method") == 2 and np.any(start.u_ff != 0):
         raise ExportError(f"{start.source}: the learner FMU's u_ff form starts from u_ff = 0")
     iterations = len(read_run_metrics(run_dir).methods[method].iterations)

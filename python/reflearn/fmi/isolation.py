@@ -98,6 +98,7 @@ class IsolatedFmu(FmuInterface):
         self._proc = None
         self._unzipdir = None
         self._progress = self._ctx.Value(ctypes.c_size_t, 0)
+        self._k0, self._elapsed = 0, None        # a continued run's start, and where it is now [steps]
 
     def _spawn(self):
         self._conn, child = self._ctx.Pipe()
@@ -121,7 +122,12 @@ class IsolatedFmu(FmuInterface):
         """FmuComponent.simulate in the child; a "continue" after the child was lost is refused there."""
         if self._proc is None or not self._proc.is_alive():
             self._spawn()
-        return self._call("simulate", (inputs, n, overrides, mode))
+        self._k0 = self._elapsed if mode == "continue" and self._elapsed is not None else 0
+        self._elapsed = None
+        out = self._call("simulate", (inputs, n, overrides, mode))
+        if mode != "reset":       # where the stream is now (the child's FmuComponent.elapsed), for messages
+            self._elapsed = self._k0 + len(next(iter(out.values()))) if out else None
+        return out
 
     def get_state(self) -> tuple[bytes, int]:
         """FmuComponent.get_state in the child."""
@@ -133,7 +139,9 @@ class IsolatedFmu(FmuInterface):
         """FmuComponent.set_state in the child (a new one where there is none)."""
         if self._proc is None or not self._proc.is_alive():
             self._spawn()
+        self._k0 = 0
         self._call("set_state", (data, elapsed, overrides))
+        self._elapsed = int(elapsed)
 
     def _call(self, verb: str, args: tuple):
         """One request to the child, watched for hangs and crashes as a simulation is."""
@@ -153,7 +161,7 @@ class IsolatedFmu(FmuInterface):
                 self._kill()
                 why = (f"no progress for {now - last_change:.1f} s (a step hangs)" if stuck
                        else f"the iteration took over {self.iteration_timeout:g} s (plant.iteration_timeout)")
-                raise FmuError(f"{self.path.name}: {why}; last good time t = {last * self.step:.6g} s")
+                raise FmuError(f"{self.path.name}: {why}; last good time t = {(self._k0 + last) * self.step:.6g} s")
         if self._conn.poll(0):
             try:
                 status, payload = self._conn.recv()
@@ -169,9 +177,11 @@ class IsolatedFmu(FmuInterface):
                else f"ended with exit status {code}")
         self._kill()
         raise FmuError(f"{self.path.name}: the {self.role} process {why} (memory limit "
-                       f"{self.memory_limit // 1024 ** 2} MiB); last good time t = {self._progress.value * self.step:.6g} s")
+                       f"{self.memory_limit // 1024 ** 2} MiB); last good time t = "
+                       f"{(self._k0 + self._progress.value) * self.step:.6g} s")
 
     def _kill(self):
+        self._elapsed = None
         if self._proc is not None:
             self._proc.kill()
             self._proc.join(2.0)

@@ -68,17 +68,19 @@ class LiftedModel(_Lifted):
     """y = G u over N samples from rest (u, y of shape (N,)), with G' for the adjoint.
 
     periodic: u is played trial after trial with no rest between, `gap` samples apart in which the input moves
-    from u's last value back to its first along signals.minimum_jerk_shape (a continuous run's return move). G
+    from u's last value back to its first along signals.minimum_jerk_shape (a continuous run's return move of
+    x_r; hold: it holds its first value instead, as u_ff does there). G
     is then the steady-state response over the trial: the circulant of the taps folded onto the cycle of
     N + gap samples, applied to u extended by that move (E), the trial's samples taken (P): G = P C E, and
     G' = E' C' P'."""
 
-    def __init__(self, model: FirModel, n: int, periodic: bool = False, gap: int = 0):
+    def __init__(self, model: FirModel, n: int, periodic: bool = False, gap: int = 0, hold: bool = False):
         self.n, self.taps, self.periodic, self.gap = n, np.asarray(model.taps, float), periodic, int(gap)
         self.shape = (n,)
         self.n_fft = n + self.gap if periodic else _fft_length(n, len(self.taps))
         self.spectrum = model.on_fft_grid(self.n_fft)
-        self.move = minimum_jerk_shape(np.arange(1, self.gap + 1) / (self.gap + 1))
+        # the gap's samples as u[-1] (1 - move) + u[0] move: the return move, or u[0] held
+        self.move = np.ones(self.gap) if hold else minimum_jerk_shape(np.arange(1, self.gap + 1) / (self.gap + 1))
 
     def apply(self, u: np.ndarray) -> np.ndarray:
         """G u: the model's response over the trial, shape (N,)."""

@@ -19,7 +19,7 @@ whole command, against the rest before it; of a trial of several cycles, whose f
 share that cycle has in the mean learnt from), on G_s (the change repeated in every trial after it), with Q
 circular where no return move breaks the repetition. On a steady 100 Hz triangle scan of 10 periods per trial
 (scenarios/periodic_triangle.toml) the combined method then reaches 2.5 nm at trial 10; with the trial-from-rest
-forms it stalled at 13 nm, with the circulant alone it oscillated between 8 and 42 nm.
+forms (commit f71df26) it stalled at 13 nm. Trial 1's change is counted from the stage at rest at x_d's start.
 """
 from __future__ import annotations
 
@@ -153,11 +153,11 @@ class CorrectionLearner:
     def update(self, record: IterationRecord) -> Command:
         self.guard.check(record.iteration, record.metrics["e_rms"])
         e = record.x - record.x_d
+        before = self.correction          # what was played (a Q back-off below changes the correction)
         self._fit_q_to_task(e)
         self._back_off_q(e)
         if self.back_to_back is not None and self.last_change is not None:
             e = e + self.carried_share * self.carried(self.last_change)
-        before = self.correction
         self.correction = self.bound(self.lowpass(self.correction + self.step(e), self.q_cutoff))
         self.last_change = self.correction - before
         return self.command()
@@ -166,7 +166,8 @@ class CorrectionLearner:
         """H d: what a change d of the command makes in the next trial, played back_to_back samples after it
         (the steady-state response to d repeated, less d's own response within its trial)."""
         n = len(d)
-        return LiftedModel(self.model, n, True, self.back_to_back).apply(d) - LiftedModel(self.model, n).apply(d)
+        steady = LiftedModel(self.model, n, True, self.back_to_back, hold=self.target == "u_ff")
+        return steady.apply(d) - LiftedModel(self.model, n).apply(d)
 
     def bound(self, correction: np.ndarray) -> np.ndarray:
         """The correction as it may be applied (unbounded here; the constrained learner projects)."""

@@ -35,7 +35,8 @@ class NormOptimalIlcLearner(CorrectionLearner):
     def lift(self, n: int):
         """The model as a lifted operator over n samples; for trials back to back the circulant, the response
         to the change repeated in every trial after it (learn.correction)."""
-        return LiftedModel(self.model, n, self.back_to_back is not None, self.back_to_back or 0)
+        return LiftedModel(self.model, n, self.back_to_back is not None, self.back_to_back or 0,
+                           hold=self.target == "u_ff")
 
     def lifted_for(self, n: int):
         """lift(n), kept while the trial length stays n."""

@@ -113,7 +113,10 @@ def continuous_scan(tmp: Path, counts, sets=(), log=print) -> dict:
         log(f"  continuous scan: {n} periods")
         r = run_child("long_scan.toml", f"scan_{n}", tmp / "continuous", [*sets, f"run.iterations={n}"])
         entry = r["metrics"].methods["Combined"]
-        secs, e = entry.iteration_seconds, [it.e_rms for it in entry.iterations]
+        secs, e = entry.iteration_seconds or [], [it.e_rms for it in entry.iterations]
+        if len(e) < 2:
+            raise RuntimeError(f"bench: scenarios/long_scan.toml over {n} periods: {entry.status} after {len(e)} "
+                               f"({entry.message})")
         tenth = max(1, len(e) // 10)
         out[str(n)] = {"periods": len(e), "status": entry.status, "wall_seconds": r["wall_seconds"],
                        "peak_memory_mib": r["peak_memory_mib"], "noise_floor_rms": r["metrics"].noise_floor_rms,
