@@ -101,6 +101,8 @@ def test_a_continuous_run_carries_the_stage_state_and_still_learns(fmus, in_tmp)
     e = [i["e_rms"] for i in json.loads((cont / "metrics.json").read_text())["methods"]["Online-RBFNN"]["iterations"]]
     assert e[2] < 0.2 * e[0], e
     assert json.loads((cont / "scenario.json").read_text())["run"]["reset"] is False
+    assert "never reset; each method's iterations ran back to back, with a 0.05 s return move" in \
+        (cont / "report.md").read_text() and "never reset" not in (reset / "report.md").read_text()
 
 
 def test_a_periodic_task_runs_its_periods_back_to_back(fmus, in_tmp):

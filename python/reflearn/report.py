@@ -1,6 +1,7 @@
 """Plots and report.md of a run folder, in the manner of the paper's Figs. 9-12."""
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import matplotlib
@@ -185,6 +186,22 @@ def _quoted_rows(metrics: RunMetrics, methods: list[str]) -> list[str]:
     return rows
 
 
+def _protocol(root: Path) -> list[str]:
+    """A line saying that the plant was never reset (run.reset = false in the run's scenario.json), or none."""
+    try:
+        run = json.loads((Path(root) / "scenario.json").read_text()).get("run", {})
+    except (OSError, ValueError, AttributeError):
+        return []
+    if run.get("reset", True):
+        return []
+    back = run.get("return_time", 0.0)
+    cycles = run.get("cycles", 1)
+    return ["Continuous run: the plant was never reset; each method's iterations ran back to back"
+            + (f", with a {back:g} s return move between them" if back else "")
+            + (f", each playing its command {cycles} times (the learner saw their mean; e_rms_cycle: the last "
+               "cycle's)" if cycles > 1 else "") + ".", ""]
+
+
 def write_report(root: str | Path) -> Path:
     """report.md with its plots, from a run folder's metrics.json and iteration files."""
     folder = RunFolder(root)
@@ -201,6 +218,7 @@ def write_report(root: str | Path) -> Path:
         text += [metrics.description, ""]
     text += [f"Plant: `{metrics.plant}`, sample time {metrics.step:g} s, "
              f"{metrics.samples} samples per iteration.", ""]
+    text += _protocol(folder.root)
     if metrics.noise_floor_rms:
         which = ("the contour error's, from each axis's sensor-noise parameter (" + ", ".join(axes) + ")") \
             if axes else "the plant's sensor-noise parameter"
