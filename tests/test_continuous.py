@@ -197,3 +197,23 @@ def test_a_return_time_off_the_sample_grid_is_refused(fmus, in_tmp):
         _run(in_tmp, "off", "reset = false\nreturn_time = 0.00015")
     with pytest.raises(ScenarioError, match=r"run.return_time.*not a whole number"):
         _run(in_tmp, "tiny", "reset = false\nreturn_time = 0.00001")
+
+
+def test_a_stream_continues_from_its_serialized_state_in_another_process(fmus):
+    """get_state after a start, set_state into a fresh isolated plant (its FMU in a child process, as a vendor's
+    runs), then continue: the same samples as one stream that was never interrupted."""
+    from reflearn.fmi.isolation import IsolatedFmu
+    u = 30 + 20 * np.sin(2 * np.pi * 50 * np.arange(3000) * 1e-4)
+    one = FmuComponent(fmus[2])
+    whole = np.r_[one.simulate({"x_r": u[:1000]}, mode="start")["x"],
+                  one.simulate({"x_r": u[1000:]}, mode="continue")["x"]]
+    one.close()
+    first = IsolatedFmu(fmus[2])
+    head = first.simulate({"x_r": u[:1000]}, mode="start")["x"]
+    data, steps = first.get_state()
+    first.close()
+    second = IsolatedFmu(fmus[2])
+    second.set_state(data, steps)
+    tail = second.simulate({"x_r": u[1000:]}, mode="continue")["x"]
+    second.close()
+    assert steps == 1000 and np.array_equal(np.r_[head, tail], whole)

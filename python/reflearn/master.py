@@ -171,7 +171,8 @@ class MethodRun:
         self.x = axes.stack([out[s.measured] for s in axes.signals])
         m = run_metrics(axes, self.x, self.x_d, self.window)
         if last is not None and self.stream.cycles > 1:
-            m["e_rms_cycle"] = run_metrics(axes, axes.stack([last[s.measured] for s in axes.signals]), self.x_d)["e_rms"]
+            one = axes.stack([last[s.measured] for s in axes.signals])      # the last cycle's x
+            m["e_rms_cycle"] = run_metrics(axes, one, self.x_d)["e_rms"]
         band = getattr(self.learner, "band_hz", 0.0)
         if band > 0 and not axes.multi:        # the error the learner can still learn, and the rest
             m.update(band_split(self.x, self.x_d, band, plant.step))

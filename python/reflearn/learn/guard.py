@@ -29,8 +29,8 @@ class DivergenceGuard:
     `floor` [um] (0: none; the master sets the noise floor for a continuous run's model-based learners): an e_rms
     within FLOOR_BAND times it never counts as growing or drifting. At the floor e_rms moves by a few % each
     iteration, and over hundreds of iterations three growths in a row and a low median are bound to come:
-    without it (commit 8d14092), a 10 Hz scan learnt per period (scenarios/long_scan.toml) stopped at period 451 at 2.29 nm,
-    the floor 2 nm."""
+    without it (commit 8d14092), a 10 Hz scan learnt per period (scenarios/long_scan.toml) stopped at period 451
+    at 2.29 nm, the floor 2 nm."""
 
     def __init__(self, patience: int = 3, growth: float = 1.02, drift: float = 1.1):
         if patience < 1:
