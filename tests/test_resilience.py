@@ -180,3 +180,17 @@ def test_a_reference_outside_the_declared_range_stops_and_keeps_the_best(fmus, i
     assert entry["status"] == "stopped" and "outside x_r's declared range [-1000, 1000]" in entry["message"]
     its = entry["iterations"]
     assert entry["final_iteration"] == 1 + min(range(len(its)), key=lambda i: its[i]["e_rms"])
+
+
+def test_the_checkpoint_log_is_appended_and_a_changed_line_is_refused(fmus, in_tmp):
+    """The checkpoint's per-iteration lists are a log of one line an iteration (the last one's in the JSON until
+    the method ends); a line changed after it was written makes the resume refuse the checkpoint, naming the log."""
+    from reflearn.checkpoint import CheckpointError
+    over = ['run.out="r"', "run.iterations=3", "trajectory.duration=0.3"]
+    root = run_scenario(scenario.load(SCEN, over), quiet=True)
+    log = root / "checkpoint" / "Online-RBFNN.log"
+    lines = log.read_text().splitlines()
+    assert len(lines) == 3 and json.loads(lines[0])["metrics"]["e_rms"] > json.loads(lines[2])["metrics"]["e_rms"]
+    log.write_text("\n".join([lines[0].replace('"e_rms": ', '"e_rms": 1', 1), *lines[1:]]) + "\n")
+    with pytest.raises(CheckpointError, match=r"Online-RBFNN.log: does not match the log sha256"):
+        run_scenario(scenario.load(SCEN, over), quiet=True, resume=True)

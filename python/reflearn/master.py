@@ -87,6 +87,7 @@ class MethodRun:
             self.learner.guard.floor = metrics.noise_floor_rms or 0.0     # a long run at the floor is not diverging
         self.writes = BackgroundWrites()     # checkpoints, written while the plant runs the next iteration
         self.metrics_written = 0.0           # when metrics.json was last written (time.monotonic)
+        self.log = checkpoint.IterationLog(folder, self.name)    # the checkpoints' per-iteration lists
 
     def _timed(self, part: str, t0: float) -> None:
         """Seconds of one part of an iteration (plant, metrics, write, learner, checkpoint): docs/speed.md."""
@@ -119,6 +120,8 @@ class MethodRun:
         self.learner.set_state(saved["learner"])
         self.command, self.learning.best = saved["command"], saved["best"]
         self.next_iteration = saved["iteration"] + 1
+        if saved.get("log"):            # where the checkpoint's log ends (checkpoint.load cut off what followed)
+            self.log.lines, self.log.chain = saved["log"]
         if not self.quiet:
             print(f"  {self.name}: resuming after iteration {saved['iteration']}", file=sys.stderr)
         if self.stream is not None:
@@ -231,7 +234,7 @@ class MethodRun:
     def _write_checkpoint(self, j: int, entry, learner_state, command, best, plant) -> None:
         """checkpoint.save on the background thread; a failure names its iteration."""
         try:
-            checkpoint.save(self.folder, self.name, j, entry, learner_state, command, best, plant)
+            checkpoint.save(self.folder, self.name, j, entry, learner_state, command, best, plant, self.log)
         except OSError as e:
             e.checkpoint = j
             raise
@@ -305,7 +308,7 @@ class MethodRun:
                       {"time": self.t, **self.axes.named_columns(reference=cmd.x_r, feedforward=u_ff)})
         if self.entry.status != "failed":     # a failed iteration is retried on resume from the last checkpoint
             checkpoint.save(self.folder, self.name, len(self.entry.iterations), self.entry, self.learner.state(),
-                            cmd, self.best, self._plant_state())
+                            cmd, self.best, self._plant_state(), self.log, final=True)
 
 
 def run_method(method: MethodSpec, resolved: Scenario, folder: RunFolder, metrics: RunMetrics, t, x_d,
