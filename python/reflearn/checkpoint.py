@@ -234,7 +234,7 @@ def save(folder: RunFolder, method: str, iteration: int, entry: MethodResult, le
     # and a second pass, 52 ms an iteration at 1000 iterations)
     body = _canonical(meta)
     digest = hashlib.sha256(body.encode()).hexdigest()
-    atomic_write_text(meta_path, body[:-1] + (", " if len(meta) else "") + f'"digest": "{digest}"}}')
+    atomic_write_text(meta_path, body[:-1] + f', "digest": "{digest}"}}')
     for old in arr_dir.glob("iter_*.npz"):          # only the arrays the JSON names are kept
         if old != arr_path:
             old.unlink(missing_ok=True)

@@ -119,4 +119,3 @@ class Stream:
         if not quiet:
             print(f"  replayed {len(iterations)} iteration(s) to bring the plant back to its state (continuous "
                   f"run): measured position within {worst:.3g} um of the recorded", file=sys.stderr)
-        self.replay_difference = worst

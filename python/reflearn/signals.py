@@ -15,15 +15,25 @@ def zero_phase_lowpass(x: np.ndarray, cutoff: float, sample_time: float, order: 
     nyquist = 0.5 / sample_time
     if cutoff >= nyquist:
         raise ValueError(f"cut-off {cutoff} Hz is at or above the Nyquist frequency {nyquist} Hz")
+    if periodic:
+        n = np.shape(x)[axis]
+        gain = lowpass_response(np.fft.rfftfreq(n, sample_time), cutoff, sample_time, order)
+        shape = [1] * np.ndim(x)
+        shape[axis] = len(gain)
+        return np.fft.irfft(np.fft.rfft(x, axis=axis) * gain.reshape(shape), n, axis=axis)
     from scipy import signal      # deferred: scipy.signal takes longer to import than numpy itself
     sos = signal.butter(order, cutoff, fs=1.0 / sample_time, output="sos")
-    if not periodic:
-        return signal.sosfiltfilt(sos, x, axis=axis)
-    n = np.shape(x)[axis]
-    _, h = signal.sosfreqz(sos, worN=np.fft.rfftfreq(n, sample_time), fs=1.0 / sample_time)
-    shape = [1] * np.ndim(x)
-    shape[axis] = len(h)
-    return np.fft.irfft(np.fft.rfft(x, axis=axis) * (np.abs(h) ** 2).reshape(shape), n, axis=axis)
+    return signal.sosfiltfilt(sos, x, axis=axis)
+
+
+def lowpass_response(freqs: np.ndarray, cutoff: float, sample_time: float, order: int = 2) -> np.ndarray:
+    """|B(f)|^2 of zero_phase_lowpass (Butterworth run forward and backward) at freqs [Hz]: real, >= 0."""
+    if cutoff <= 0:
+        return np.ones_like(freqs, dtype=float)
+    from scipy import signal
+    sos = signal.butter(order, cutoff, fs=1.0 / sample_time, output="sos")
+    _, h = signal.sosfreqz(sos, worN=np.asarray(freqs, float), fs=1.0 / sample_time)
+    return np.abs(h) ** 2
 
 
 def minimum_jerk_shape(s: np.ndarray) -> np.ndarray:

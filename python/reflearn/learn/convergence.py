@@ -17,16 +17,7 @@ import numpy as np
 
 from ..axes import single_axis_name
 from ..ident.model import FirModel
-
-
-def lowpass_response(freqs: np.ndarray, cutoff: float, sample_time: float, order: int = 2) -> np.ndarray:
-    """|B(f)|^2 of signals.zero_phase_lowpass (Butterworth run forward and backward): real, >= 0."""
-    if cutoff <= 0:
-        return np.ones_like(freqs, dtype=float)
-    from scipy import signal      # deferred: scipy.signal takes longer to import than numpy itself
-    sos = signal.butter(order, cutoff, fs=1.0 / sample_time, output="sos")
-    _, h = signal.sosfreqz(sos, worN=np.asarray(freqs, float), fs=1.0 / sample_time)
-    return np.abs(h) ** 2
+from ..signals import lowpass_response    # the learners call it here, beside their other convergence figures
 
 
 def frequency_grid(sample_time: float, points: int = 2000) -> np.ndarray:

@@ -124,11 +124,16 @@ class FmuDevice:
         if abs(self.plant.step - trial.sample_time) > 1e-12 * trial.sample_time:
             raise TrialError(f"--device fmu:{self.fmu}: its step is {self.plant.step:g} s, the table's "
                              f"trial.sample_time {trial.sample_time:g} s")
+        given = {"time", *signals["inputs"], *self.plant.outputs}     # what a recording of it can hold
+        missing = [sig for sig in rec.columns if sig not in given]
+        if missing:
+            raise TrialError(f"--device fmu:{self.fmu}: trial.recording names {', '.join(missing)}, which the FMU "
+                             "does not give")
         self.resolved, self.state_path = resolved, Path(root) / DEVICE_DIR / "stage.npz"
 
     def play(self, tables_: dict[str, Path], recording: Path, trial: int, method: str) -> None:
         """The table(s) played on the running stage (started, or continued from stage.npz), the recording
-        written to `recording` (through a .partial file, as a program's)."""
+        written to `recording` (atomically: a kill leaves none, as a program's .partial file does)."""
         from ..fmi.component import FmuError
         from ..results import atomic_write_text, write_npz
         from .tables import um_per_unit
@@ -150,18 +155,12 @@ class FmuDevice:
             raise TrialError(f"--device fmu:{self.fmu}: trial {trial}: {e}; nothing was learnt from it") from None
         n = len(next(iter(inputs.values())))
         ours = {"time": np.arange(n) * spec.sample_time, **{s.reference: inputs[s.reference] for s in axes.signals}}
-        ours.update({k: v for k, v in out.items()})
+        ours.update(out)
         columns = spec.recording.columns
-        missing = [sig for sig in columns if sig not in ours]
-        if missing:
-            raise TrialError(f"--device fmu:{self.fmu}: trial.recording names {', '.join(missing)}, which the FMU "
-                             "does not give")
         names = [sig for sig in SIGNAL_ORDER if sig in columns]
         rows = np.column_stack([ours[sig] / columns[sig].scale for sig in names])
-        partial = recording.with_name(recording.stem + ".partial" + recording.suffix)
-        atomic_write_text(partial, ",".join(columns[sig].name for sig in names) + "\n" +
+        atomic_write_text(recording, ",".join(columns[sig].name for sig in names) + "\n" +
                           "\n".join(",".join(f"{v:.12g}" for v in row) for row in rows) + "\n")
-        os.replace(partial, recording)
 
 
 def parse_device(spec: str, timeout: float = 3600.0):
