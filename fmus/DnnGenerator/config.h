@@ -4,7 +4,9 @@
 #define DNNGENERATOR_CONFIG_H
 #include <stdint.h>
 
-#define RING 16   /* power of two >= the 11 samples x_d(k-1) .. x_d(k+9) the features need */
+/* A power of two holding x_d(k - the longest lag) .. x_d(k+9): lags up to RING - 16 samples (the tasks
+ * family's 50 ms at 100 kHz); 64 KiB of state, which get/set FMU state copy whole. */
+#define RING 8192
 
 typedef struct {
     double ring[RING];   /* the last x_d samples: x_d(j) at ring[j % RING] */

@@ -3,7 +3,8 @@
  * Features (reflearn.dnn.features.desired_features): at sample k, x, x', x'' at k .. k+8,
  * by central differences of x_d, x_d(j < 0) = x_d(0):
  *   x'(j) = (x_d(j+1) - x_d(j-1)) / (2 Ts),  x''(j) = (x_d(j+1) - 2 x_d(j) + x_d(j-1)) / Ts^2,
- * laid out [x(k), x'(k), x''(k), x(k+1), ...] (27 values). Network (the ONNX graph of
+ * laid out [x(k), x'(k), x''(k), x(k+1), ...] (27 values), then x_d(k - l) - x_d(k) for each lag l
+ * of the network's history (none, or the tasks family's). Network (the ONNX graph of
  * reflearn.dnn.network.Network.to_onnx):
  *   h0 = (f - mean) / std,  h(i+1) = tanh(W_i h_i + b_i) (last layer without tanh),
  *   x_r_off(k) = f[0] + y_scale * h_L,  all in double precision.
@@ -19,9 +20,10 @@
 
 #define WEIGHTS_FILE "weights.bin"
 #define MAGIC "RLDNNGEN"
-#define FORMAT_VERSION 1u
+#define FORMAT_VERSION 2u
 #define LOOKAHEAD 8
-#define N_FEATURES (3 * (LOOKAHEAD + 1))
+#define N_FEATURES (3 * (LOOKAHEAD + 1))      /* without a history */
+#define MAX_LAG (RING - LOOKAHEAD - 8)         /* the ring holds x_d(k - lag) .. x_d(k + 9) */
 #define DESIRED_DELAY (LOOKAHEAD + 1)
 #define MAX_LAYERS 64
 #define MAX_WIDTH 65536
@@ -29,12 +31,13 @@
 #define S (inst->s.model)
 
 typedef struct {
-    unsigned n_layers;
+    unsigned n_layers, n_features, n_history;
     unsigned sizes[MAX_LAYERS + 1];
+    unsigned *lags;           /* n_history lags [samples], increasing */
     double sample_time;
     double *mean, *std, y_scale;
     double *W[MAX_LAYERS], *b[MAX_LAYERS];
-    double *h, *z;            /* scratch: the widest layer, twice */
+    double *h, *z, *f;        /* scratch: the widest layer, twice; the features */
     double *values;           /* everything after the header, decoded; the pointers above point into it */
 } Net;
 
@@ -44,6 +47,8 @@ static void net_free(void *p) {
     free(net->values);
     free(net->h);
     free(net->z);
+    free(net->f);
+    free(net->lags);
     free(net);
 }
 
@@ -84,41 +89,54 @@ static Net *net_read(Instance *inst) {
     uint32_t version = le32(bytes + 8), L = le32(bytes + 12);
     if (version != FORMAT_VERSION) FAIL("%s: format version %u, this FMU reads version %u", path, version, FORMAT_VERSION);
     if (L < 1 || L > MAX_LAYERS) FAIL("%s: %u layers, expected 1 to %d", path, L, MAX_LAYERS);
-    size_t off = 16 + 4 * ((size_t)L + 1);
+    uint32_t H = le32(bytes + 16);
+    if (H > 64) FAIL("%s: a history of %u lags, expected at most 64", path, H);
+    size_t off = 20 + 4 * ((size_t)L + 1) + 4 * (size_t)H;
     off = (off + 7) / 8 * 8;
-    if (n < off) FAIL("%s: %zu bytes, too short for the header of %u layers", path, n, L);
+    if (n < off) FAIL("%s: %zu bytes, too short for the header of %u layers and %u lags", path, n, L, H);
     net = (Net *)calloc(1, sizeof *net);
     if (!net) FAIL("out of memory");
     net->n_layers = L;
-    size_t count = 1 + 2 * (size_t)N_FEATURES + 1, widest = 1;   /* sample time, mean, std, y_scale */
+    net->n_history = H;
+    net->n_features = N_FEATURES + H;
+    net->lags = (unsigned *)calloc(H + 1, sizeof(unsigned));
+    if (!net->lags) FAIL("out of memory");
+    for (uint32_t i = 0; i < H; i++) {
+        net->lags[i] = le32(bytes + 20 + 4 * ((size_t)L + 1) + 4 * i);
+        if (net->lags[i] < 1 || net->lags[i] > MAX_LAG || (i > 0 && net->lags[i] <= net->lags[i - 1]))
+            FAIL("%s: lag %u is %u samples, expected increasing lags of 1 to %d", path, i, net->lags[i], MAX_LAG);
+    }
+    size_t count = 1 + 2 * (size_t)net->n_features + 1, widest = 1;   /* sample time, mean, std, y_scale */
     for (uint32_t i = 0; i <= L; i++) {
-        net->sizes[i] = le32(bytes + 16 + 4 * i);
+        net->sizes[i] = le32(bytes + 20 + 4 * i);
         if (net->sizes[i] < 1 || net->sizes[i] > MAX_WIDTH) FAIL("%s: layer size %u is %u, expected 1 to %d", path, i, net->sizes[i], MAX_WIDTH);
         if (net->sizes[i] > widest) widest = net->sizes[i];
         if (i > 0) count += (size_t)net->sizes[i] * (net->sizes[i - 1] + 1);
     }
-    if (net->sizes[0] != N_FEATURES) FAIL("%s: the network takes %u inputs, the features are %d", path, net->sizes[0], N_FEATURES);
+    if (net->sizes[0] != net->n_features)
+        FAIL("%s: the network takes %u inputs, the features are %u", path, net->sizes[0], net->n_features);
     if (net->sizes[L] != 1) FAIL("%s: the network has %u outputs, expected 1", path, net->sizes[L]);
     if (n != off + 8 * count) FAIL("%s: %zu bytes, the header of layer sizes needs exactly %zu", path, n, off + 8 * count);
     net->values = (double *)malloc(count * sizeof(double));
     net->h = (double *)malloc(widest * sizeof(double));
     net->z = (double *)malloc(widest * sizeof(double));
-    if (!net->values || !net->h || !net->z) FAIL("out of memory for the network (%zu values)", count);
+    net->f = (double *)malloc(net->n_features * sizeof(double));
+    if (!net->values || !net->h || !net->z || !net->f) FAIL("out of memory for the network (%zu values)", count);
     for (size_t i = 0; i < count; i++) {
         net->values[i] = le64f(bytes + off + 8 * i);
         if (!isfinite(net->values[i])) FAIL("%s: value %zu (byte %zu) is not finite", path, i, off + 8 * i);
     }
     double *v = net->values;
     net->sample_time = *v++;
-    net->mean = v; v += N_FEATURES;
-    net->std = v; v += N_FEATURES;
+    net->mean = v; v += net->n_features;
+    net->std = v; v += net->n_features;
     net->y_scale = *v++;
     for (uint32_t i = 0; i < L; i++) {
         net->W[i] = v; v += (size_t)net->sizes[i + 1] * net->sizes[i];
         net->b[i] = v; v += net->sizes[i + 1];
     }
     if (!(net->sample_time > 0)) FAIL("%s: sample time %g s, expected > 0", path, net->sample_time);
-    for (int j = 0; j < N_FEATURES; j++)
+    for (unsigned j = 0; j < net->n_features; j++)
         if (!(net->std[j] > 0)) FAIL("%s: std of feature %d is %g, expected > 0", path, j, net->std[j]);
     free(bytes);
     return net;
@@ -177,15 +195,16 @@ const char *model_sample(Instance *inst) {
     S.count++;
     if (k < 0) return NULL;
     Net *net = (Net *)inst->data;
-    double ts = V(inst, Ts), w[LOOKAHEAD + 3], f[N_FEATURES];
+    double ts = V(inst, Ts), w[LOOKAHEAD + 3], *f = net->f;
     for (int i = 0; i < LOOKAHEAD + 3; i++) w[i] = sample_at(inst, k - 1 + i);
     for (int i = 0; i <= LOOKAHEAD; i++) {
         f[3 * i] = w[i + 1];
         f[3 * i + 1] = (w[i + 2] - w[i]) / (2 * ts);
         f[3 * i + 2] = (w[i + 2] - 2 * w[i + 1] + w[i]) / (ts * ts);
     }
+    for (unsigned i = 0; i < net->n_history; i++) f[N_FEATURES + i] = sample_at(inst, k - (int64_t)net->lags[i]) - f[0];
     double *h = net->h, *z = net->z;
-    for (int j = 0; j < N_FEATURES; j++) h[j] = (f[j] - net->mean[j]) / net->std[j];
+    for (unsigned j = 0; j < net->n_features; j++) h[j] = (f[j] - net->mean[j]) / net->std[j];
     for (unsigned i = 0; i < net->n_layers; i++) {
         unsigned n_in = net->sizes[i], n_out = net->sizes[i + 1];
         const double *W = net->W[i], *b = net->b[i];

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .dnn.family import BAND_PER_BANDWIDTH, Family, default_speed
+from .dnn.family import BAND_PER_BANDWIDTH, Family, default_speed, history_lags
 from .dnn.generator import DnnGenerator, ForwardDnnGenerator
 from .dnn.store import StoredModel, ensure_axis_models, ensure_model, key_digest, plant_identity
 from .fmi import build as fmubuild
@@ -272,7 +272,7 @@ def training_family(resolved: Scenario, plant: Plant, file="<scenario>") -> Fami
                             f"{0.5 / plant.step:g} Hz of the plant's {plant.step:g} s step")
     rest = float(plant.profile.rest_position[0]) if plant.profile.rest_position else 0.0
     return Family(band, (float(stroke[0]), float(stroke[1])), cfg.speed or default_speed(band, stroke),
-                  min(max(rest, stroke[0]), stroke[1]))
+                  min(max(rest, stroke[0]), stroke[1]), history=history_lags(plant.step))
 
 
 @dataclass

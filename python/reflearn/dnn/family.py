@@ -26,21 +26,35 @@ BAND_PER_BANDWIDTH = 3.0     # the default band: 3x the loop's identified -3 dB 
 # DNN was fitted on must not be either: at 300 Hz the 300 Hz sine's first trial was 6.0 um, at 2 kHz
 # 0.39 um (the 2 nm sensor noise is still far below the signal's x'' there).
 DERIVATIVE_CUTOFF = 2000.0   # [Hz]
+# The family's DNN also sees where x was 0.5 to 50 ms ago (dnn.features.history_columns): the stage's hysteresis
+# depends on the path to x(k), which the 0.9 ms of x, x', x'' ahead do not hold. Measured on the nominal
+# PiezoStage's task table (first trial, nm, against the linear inverse): without the history the DNN lost to
+# the linear inverse on 5 of 15 rows (100 Hz sine 474 against 198, 100 Hz triangle 840 against 231); with
+# lags of 1, 3, 10, 30 ms it won on every row, with 0.5-50 ms (below) on every row by more (100 Hz sine 113,
+# 100 Hz triangle 112 nm). Chosen on the nominal rows; the held-out rows and the Ki = 3000 stage not used.
+HISTORY = (0.5e-3, 1e-3, 2e-3, 5e-3, 10e-3, 20e-3, 50e-3)    # [s]
+
+
+def history_lags(sample_time: float) -> tuple[int, ...]:
+    """HISTORY in samples of `sample_time` (at least 1, each once)."""
+    return tuple(sorted({max(1, round(h / sample_time)) for h in HISTORY}))
 
 
 @dataclass(frozen=True)
 class Family:
-    """The resolved family: band [Hz], stroke (low, high) [um], peak speed [um/s], rest position [um]."""
+    """The resolved family: band [Hz], stroke (low, high) [um], peak speed [um/s], rest position [um], and
+    what its DNN is trained with: the derivatives' cut-off and the history."""
     band: float
     stroke: tuple
     speed: float
     rest: float = 0.0
     derivative_cutoff: float = DERIVATIVE_CUTOFF
+    history: tuple = ()          # the features' lags [samples] (history_lags of the plant's step)
 
     def as_key(self) -> dict:
         return {"kind": "tasks", "band_hz": round(self.band, 6), "stroke_um": [float(v) for v in self.stroke],
                 "speed_um_s": round(self.speed, 6), "rest_um": self.rest,
-                "derivative_cutoff_hz": self.derivative_cutoff}
+                "derivative_cutoff_hz": self.derivative_cutoff, "history_samples": list(self.history)}
 
 
 def default_speed(band: float, stroke: tuple) -> float:

@@ -1,4 +1,5 @@
-"""The DNN's inputs (NARX-style, 27 of them): (x, x', x'') at k, k+1, ..., k+LOOKAHEAD.
+"""The DNN's inputs (NARX-style, 27 of them): (x, x', x'') at k, k+1, ..., k+LOOKAHEAD; a model
+with a history (the tasks family's, dnn.family) has one more per lag l of it: x(k - l) - x(k).
 
 Measured x (training): derivatives from a zero-phase low-pass (cut-off DERIVATIVE_CUTOFF)
 and central differences, which keeps the 2 nm sensor noise out of them. Desired x_d
@@ -13,6 +14,7 @@ from ..signals import zero_phase_lowpass
 LOOKAHEAD = 8
 DERIVATIVE_CUTOFF = 300.0  # Hz
 DESIRED_DELAY = LOOKAHEAD + 1
+N_BASE_FEATURES = 3 * (LOOKAHEAD + 1)     # without a history
 
 
 def _stack_lookahead(base: np.ndarray, n: int) -> np.ndarray:
@@ -22,14 +24,22 @@ def _stack_lookahead(base: np.ndarray, n: int) -> np.ndarray:
     return base[idx].reshape(n, 3 * (LOOKAHEAD + 1))
 
 
-def features(x: np.ndarray, sample_time: float, cutoff: float = DERIVATIVE_CUTOFF) -> np.ndarray:
-    """(N, 27): x, x', x'' at k..k+8 (units um, um/s, um/s^2), last samples held at the end; the
-    derivatives of x low-passed at `cutoff` [Hz]."""
+def history_columns(x: np.ndarray, history=()) -> np.ndarray:
+    """(N, len(history)): x(k - l) - x(k) for each lag l [samples] of `history`, x(j < 0) = x(0) (the
+    stage at rest before the trajectory, as desired_base holds it)."""
+    x = np.asarray(x, float)
+    idx = np.maximum(np.arange(len(x))[:, None] - np.asarray(history, int)[None, :], 0)
+    return x[idx] - x[:, None]
+
+
+def features(x: np.ndarray, sample_time: float, cutoff: float = DERIVATIVE_CUTOFF, history=()) -> np.ndarray:
+    """(N, 27 + len(history)): x, x', x'' at k..k+8 (units um, um/s, um/s^2), last samples held at the
+    end, then history_columns; the derivatives of x low-passed at `cutoff` [Hz]."""
     x = np.asarray(x, float)
     xf = zero_phase_lowpass(x, cutoff, sample_time)
     d1 = np.gradient(xf, sample_time)
     d2 = np.gradient(d1, sample_time)
-    return _stack_lookahead(np.column_stack([x, d1, d2]), len(x))
+    return np.hstack([_stack_lookahead(np.column_stack([x, d1, d2]), len(x)), history_columns(x, history)])
 
 
 def desired_base(x_d: np.ndarray, sample_time: float) -> np.ndarray:
@@ -48,13 +58,15 @@ def lookahead_rows(base: np.ndarray, start: int, stop: int) -> np.ndarray:
     return _stack_lookahead(base[start:stop + LOOKAHEAD], stop - start)
 
 
-def desired_features(x_d: np.ndarray, sample_time: float) -> np.ndarray:
-    """(N, 27): the features of a desired trajectory, laid out as features()."""
-    return lookahead_rows(desired_base(x_d, sample_time), 0, len(x_d))
+def desired_features(x_d: np.ndarray, sample_time: float, history=()) -> np.ndarray:
+    """(N, 27 + len(history)): the features of a desired trajectory, laid out as features()."""
+    return np.hstack([lookahead_rows(desired_base(x_d, sample_time), 0, len(x_d)), history_columns(x_d, history)])
 
 
-def feature_names() -> list[str]:
-    return [f"{s}(k+{i})" for i in range(LOOKAHEAD + 1) for s in ("x", "dx", "ddx")]
+def feature_names(history=()) -> list[str]:
+    return [f"{s}(k+{i})" for i in range(LOOKAHEAD + 1) for s in ("x", "dx", "ddx")] + \
+        [f"x(k-{lag})-x(k)" for lag in history]
 
 
-FEATURE_UNITS = ["um", "um/s", "um/s2"] * (LOOKAHEAD + 1)
+def feature_units(history=()) -> list[str]:
+    return ["um", "um/s", "um/s2"] * (LOOKAHEAD + 1) + ["um"] * len(history)

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..roles import Command
 from ..signals import zero_phase_lowpass
-from .features import desired_base, lookahead_rows
+from .features import N_BASE_FEATURES, desired_base, history_columns, lookahead_rows
 from .network import ModelError
 
 FORMAT = "reflearn-dnn/2"         # model.json's format; /2: network.npz replaces weights.pt
@@ -58,9 +58,14 @@ class DnnGenerator:
         except Exception as e:      # onnxruntime's own exceptions: a graph it cannot load
             raise ModelError(f"{onnx_path}: refused by onnxruntime: {' '.join(str(e).split())[:300]}") from None
         self.sample_time = float(self.meta["sample_time"])
+        self.history = [int(v) for v in self.meta.get("history", [])]     # none before histories existed
+        width = self.session.get_inputs()[0].shape[1]
+        if width != N_BASE_FEATURES + len(self.history):
+            raise ModelError(f"{onnx_path}: takes {width} features, its model.json's history of "
+                             f"{len(self.history)} lags makes {N_BASE_FEATURES + len(self.history)}")
 
     def predict(self, feats: np.ndarray) -> np.ndarray:
-        """The network on every row of `feats` (N, 27)."""
+        """The network on every row of `feats` (N, 27 + the history's lags)."""
         try:
             return self.session.run(["x_r"], {"features": np.asarray(feats, np.float64)})[0][:, 0]
         except Exception as e:      # e.g. a graph that asks for more memory than there is
@@ -68,7 +73,7 @@ class DnnGenerator:
                              f"{' '.join(str(e).split())[:300]}") from None
 
     def generate(self, t, x_d) -> Command:
-        dt = float(t[1] - t[0])
+        dt, x_d = float(t[1] - t[0]), np.asarray(x_d, float)
         if abs(dt - self.sample_time) > 1e-12:
             raise ModelError(f"{self.model_dir}: trained at sample time {self.sample_time} s, the plant steps {dt} s")
         # a block of rows at a time (each row is independent): features and activations of a 60 s
@@ -76,9 +81,10 @@ class DnnGenerator:
         base, n = desired_base(x_d, dt), len(x_d)
         x_r = np.empty(n)
         for i in range(0, n, CHUNK):
-            x_r[i:i + CHUNK] = self.predict(lookahead_rows(base, i, min(i + CHUNK, n)))
+            j = min(i + CHUNK, n)
+            past = history_columns(x_d[max(0, i - max(self.history, default=0)):j], self.history)[-(j - i):]
+            x_r[i:j] = self.predict(np.hstack([lookahead_rows(base, i, j), past]))
         if self.band > 0:
-            x_d = np.asarray(x_d, float)
             x_r = x_d + zero_phase_lowpass(x_r - x_d, self.band, dt)
         return Command(x_r=x_r)
 

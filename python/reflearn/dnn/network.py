@@ -1,4 +1,5 @@
-"""The trained network as one object: x_r = f[0] + y_scale * MLP((f - mean) / std).
+"""The trained network as one object: x_r = f[0] + y_scale * MLP((f - mean) / std), f the features of
+dnn.features (27, and one per lag of its history).
 
 Everything else is derived from it: the ONNX graph onnxruntime runs (to_onnx), the C
 generator FMU's weights (reflearn.export.generator.weights_bytes), and the stored form in a
@@ -11,10 +12,11 @@ from pathlib import Path
 import numpy as np
 
 from ..results import atomic_write_bytes, write_npz
-from .features import LOOKAHEAD
+from .features import N_BASE_FEATURES
 
 FILE = "network.npz"
-N_FEATURES = 3 * (LOOKAHEAD + 1)
+N_FEATURES = N_BASE_FEATURES
+MAX_LAG = 1_000_000                 # [samples] of a history: 100 s at 10 kHz
 
 
 FOLD_EPS = 1e-6     # fold_linear's carrier scale: tanh(u) = u to 3e-11 relative where the linear part is below 10
@@ -49,19 +51,27 @@ class ModelError(RuntimeError):
 @dataclass
 class Network:
     sample_time: float            # [s] the plant's sample time it was trained at
-    mean: np.ndarray              # (27,) feature means
-    std: np.ndarray               # (27,) feature standard deviations (> 0)
+    mean: np.ndarray              # (n_features,) feature means
+    std: np.ndarray               # (n_features,) feature standard deviations (> 0)
     y_scale: float                # [um] (or [V] for a Forward-DNN) scale of the residual
     layers: list                  # [(W (n_out, n_in), b (n_out,))], tanh after all but the last
+    history: tuple = ()           # lags [samples] of the history features (dnn.features.history_columns)
+
+    @property
+    def n_features(self) -> int:
+        return N_FEATURES + len(self.history)
 
     def check(self, where: str) -> "Network":
-        width = N_FEATURES
+        lags = list(self.history)
+        if lags != sorted(set(lags)) or any(not 1 <= lag <= MAX_LAG for lag in lags):
+            raise ModelError(f"{where}: history {lags}: expected increasing lags of 1 to {MAX_LAG} samples")
+        width = n = self.n_features
         for i, (W, b) in enumerate(self.layers):
             if W.ndim != 2 or W.shape[1] != width or b.shape != (W.shape[0],):
                 raise ModelError(f"{where}: layer {i} has W {W.shape} and b {b.shape}, expected ({len(b)}, {width})")
             width = W.shape[0]
-        if not self.layers or width != 1 or self.mean.shape != (N_FEATURES,) or self.std.shape != (N_FEATURES,):
-            raise ModelError(f"{where}: expected {N_FEATURES} features and one output")
+        if not self.layers or width != 1 or self.mean.shape != (n,) or self.std.shape != (n,):
+            raise ModelError(f"{where}: expected {n} features and one output")
         values = np.concatenate([self.mean, self.std, [self.y_scale, self.sample_time]]
                                 + [np.r_[W.reshape(-1), b] for W, b in self.layers])
         if not np.all(np.isfinite(values)) or np.any(self.std <= 0) or not self.sample_time > 0:
@@ -70,7 +80,7 @@ class Network:
 
     def save(self, model_dir: Path) -> Path:
         arrays = {"sample_time": np.float64(self.sample_time), "mean": self.mean, "std": self.std,
-                  "y_scale": np.float64(self.y_scale)}
+                  "y_scale": np.float64(self.y_scale), "history": np.asarray(self.history, np.float64)}
         for i, (W, b) in enumerate(self.layers):
             arrays[f"W{i}"], arrays[f"b{i}"] = W, b
         path = Path(model_dir) / FILE
@@ -90,8 +100,11 @@ class Network:
         try:
             n = sum(1 for k in arrays if k.startswith("W"))
             layers = [(arrays[f"W{i}"], arrays[f"b{i}"].reshape(-1)) for i in range(n)]
+            lags = arrays.get("history", np.zeros(0)).reshape(-1)     # none in a model from before histories
+            if not np.all((lags == np.round(lags)) & (np.abs(lags) <= MAX_LAG)):
+                raise ModelError(f"{path}: history {lags.tolist()}: expected whole numbers of samples")
             net = cls(float(arrays["sample_time"]), arrays["mean"].reshape(-1), arrays["std"].reshape(-1),
-                      float(arrays["y_scale"]), layers)
+                      float(arrays["y_scale"]), layers, tuple(int(v) for v in lags))
         except KeyError as e:
             raise ModelError(f"{path}: missing array {e}") from None
         return net.check(str(path))
@@ -123,7 +136,7 @@ class Network:
                   helper.make_node("Slice", ["features", "start0", "end1", "axis1"], ["x_now"]),
                   helper.make_node("Add", ["x_now", "residual"], ["x_r"])]
         graph = helper.make_graph(nodes, "reflearn_dnn_generator",
-                                  [helper.make_tensor_value_info("features", TensorProto.DOUBLE, ["N", N_FEATURES])],
+                                  [helper.make_tensor_value_info("features", TensorProto.DOUBLE, ["N", self.n_features])],
                                   [helper.make_tensor_value_info("x_r", TensorProto.DOUBLE, ["N", 1])], inits)
         model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="reflearn")
         model.ir_version = 8

@@ -20,7 +20,7 @@ import numpy as np
 from ..results import save_figure, write_json, write_npz
 from .data import SCAN_TRAINING, collect, collect_axes, data_hash
 from .family import Family
-from .features import DERIVATIVE_CUTOFF, FEATURE_UNITS, LOOKAHEAD, feature_names
+from .features import DERIVATIVE_CUTOFF, LOOKAHEAD, feature_names, feature_units
 from .generator import FORMAT
 from .network import ModelError
 
@@ -210,7 +210,7 @@ def fit_and_save(cfg, data: dict, sample_time: float, model_dir: Path, key: dict
     _, network, history = train(data, sample_time, tuple(cfg.hidden), cfg.epochs, cfg.batch_size,
                                 cfg.learning_rate, cfg.patience, cfg.seed,
                                 schedule=cfg.schedule, log=log, linear=family is not None,
-                                derivative_cutoff=cutoff)
+                                derivative_cutoff=cutoff, lags=family.history if family else ())
     t2 = time.perf_counter()
     model_dir.mkdir(parents=True, exist_ok=True)
     network.save(model_dir)
@@ -219,8 +219,10 @@ def fit_and_save(cfg, data: dict, sample_time: float, model_dir: Path, key: dict
                                                  **{f"x_{i}": x for i, x in enumerate(data["x"])},
                                                  **{f"x_r_{i}": r for i, r in enumerate(data["x_r"])}})
     save_figure(loss_figure(history), model_dir / "training_loss.png")
-    meta = {"format": FORMAT, "key": key, "sample_time": sample_time, "features": feature_names(),
-            "feature_units": FEATURE_UNITS, "output": drive, "output_unit": "um" if drive == "x_r" else "V",
+    lags = network.history
+    meta = {"format": FORMAT, "key": key, "sample_time": sample_time, "features": feature_names(lags),
+            "feature_units": feature_units(lags), "history": list(lags), "output": drive,
+            "output_unit": "um" if drive == "x_r" else "V",
             "derivative_cutoff_hz": cutoff, "lookahead": LOOKAHEAD, "training_data_sha256": data_hash(data),
             "train_seeds": list(cfg.train_seeds), "hidden": list(cfg.hidden), "epochs_run": len(history["train"]),
             "best_val_loss": history["best_val"], "device": history["device"],

@@ -96,17 +96,18 @@ def _linear_part(Xn: np.ndarray, yn: np.ndarray, tr: np.ndarray, log) -> tuple[n
 
 def train(data: dict, sample_time: float, hidden=(64, 64, 64), epochs=300, batch_size=1024, learning_rate=1e-3,
           patience=30, seed=0, stride=2, schedule="one_cycle", log=print, linear: bool = False,
-          derivative_cutoff: float = DERIVATIVE_CUTOFF):
+          derivative_cutoff: float = DERIVATIVE_CUTOFF, lags=()):
     """Fit the MLP to data from dnn.data.collect; returns (torch net, Network, history).
 
     schedule "one_cycle": `epochs` is the length of the schedule, `learning_rate` its peak;
     "constant": Adam at `learning_rate` for at most `epochs`. Both stop after `patience` epochs
     without a better validation loss. derivative_cutoff: where the measured x is smoothed for its
-    derivatives (dnn.features). linear: the residual's linear part first (_linear_part)."""
+    derivatives (dnn.features). linear: the residual's linear part first (_linear_part). lags: the
+    features' history [samples] (dnn.features.history_columns; none: the paper's 27 features)."""
     import torch       # deferred: torch is needed only while training (inference is onnxruntime)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    X = np.concatenate([features(x, sample_time, derivative_cutoff)[::stride] for x in data["x"]])
+    X = np.concatenate([features(x, sample_time, derivative_cutoff, lags)[::stride] for x in data["x"]])
     y = np.concatenate([(r - x)[::stride] for x, r in zip(data["x"], data["x_r"])])
     mean, std = X.mean(0), X.std(0) + 1e-12
     y_scale = float(np.std(y) + 1e-12)
@@ -150,4 +151,4 @@ def train(data: dict, sample_time: float, hidden=(64, 64, 64), epochs=300, batch
     if lin is not None:
         W, b = layers[-1]
         layers = fold_linear(layers[:-1] + [(W * rem_scale, b * rem_scale)], lin[:-1], float(lin[-1]))
-    return net.cpu(), Network(sample_time, mean, std, y_scale, layers), history
+    return net.cpu(), Network(sample_time, mean, std, y_scale, layers, tuple(int(v) for v in lags)), history

@@ -16,13 +16,14 @@ GENERATOR = "DnnGenerator"
 WEIGHTS = "weights.bin"          # the generator's network under resources/ (fmus/DnnGenerator/README.md)
 
 WEIGHTS_MAGIC = b"RLDNNGEN"
-WEIGHTS_VERSION = 1
+WEIGHTS_VERSION = 2             # 2: the history's lags after the layer sizes
 
 
 def weights_bytes(net: Network) -> bytes:
     """resources/weights.bin: the little-endian layout of fmus/DnnGenerator/README.md."""
     sizes = [len(net.mean)] + [len(b) for _, b in net.layers]
-    head = WEIGHTS_MAGIC + np.array([WEIGHTS_VERSION, len(net.layers), *sizes], "<u4").tobytes()
+    head = WEIGHTS_MAGIC + np.array([WEIGHTS_VERSION, len(net.layers), len(net.history), *sizes, *net.history],
+                                    "<u4").tobytes()
     head += b"\0" * (-len(head) % 8)
     parts = [[net.sample_time], net.mean, net.std, [net.y_scale]]
     for W, b in net.layers:
@@ -34,18 +35,20 @@ def read_weights(data: bytes) -> Network:
     """Parse weights.bin (the inverse of weights_bytes)."""
     if data[:8] != WEIGHTS_MAGIC:
         raise ExportError("not a reflearn weights file")
-    version, n_layers = np.frombuffer(data, "<u4", 2, 8)
+    version, n_layers, n_history = np.frombuffer(data, "<u4", 3, 8)
     if version != WEIGHTS_VERSION:
         raise ExportError(f"weights format version {version}, expected {WEIGHTS_VERSION}")
-    sizes = np.frombuffer(data, "<u4", int(n_layers) + 1, 16).astype(int)
-    off = 16 + 4 * (int(n_layers) + 1)
+    sizes = np.frombuffer(data, "<u4", int(n_layers) + 1, 20).astype(int)
+    lags = np.frombuffer(data, "<u4", int(n_history), 20 + 4 * len(sizes)).astype(int)
+    off = 20 + 4 * (len(sizes) + len(lags))
     v = np.frombuffer(data, "<f8", offset=off + (-off % 8)).astype(float)
     n0, i = sizes[0], 2 * sizes[0] + 2
     layers = []
     for a, b in zip(sizes[:-1], sizes[1:]):
         layers.append((v[i:i + a * b].reshape(b, a), v[i + a * b:i + a * b + b]))
         i += a * b + b
-    return Network(float(v[0]), v[1:1 + n0], v[1 + n0:1 + 2 * n0], float(v[1 + 2 * n0]), layers)
+    return Network(float(v[0]), v[1:1 + n0], v[1 + n0:1 + 2 * n0], float(v[1 + 2 * n0]), layers,
+                   tuple(int(v) for v in lags))
 
 
 def load_network(model_dir) -> Network:
