@@ -9,7 +9,7 @@ twice the table's sample rate (each sample held); started LATE recorder samples 
 generators (one trigger for all channels); three header lines; ';' as delimiter. With a .mat output:
 tt [ms], xset [mm], xpos [nm], drive [V] (and yset, ypos, drive_y).
 
-    python scripts/simulated_stage.py TABLE.txt RECORDING.csv --seed N [--late 37] [--state STAGE.npz]
+    python scripts/simulated_stage.py TABLE.txt RECORDING.csv --seed N [--late 37] [--state STAGE.npz] [--cycles K]
     python scripts/simulated_stage.py TABLE_x.txt TABLE_y.txt RECORDING.csv --seed N     # the XYStage
 
 --seed is the FMU's noise_seed: `reflearn run` gives iteration j the seed j (reflearn.profile.PlantProfile.noise_seed_for),
@@ -19,6 +19,9 @@ so trial j played with --seed j is the same experiment as run's iteration j.
 state it holds (its serialized FMU state and time: hysteresis, creep, servo and noise stream as the last trial left
 them; --seed then changes nothing), and the state after the table is written back. Without it each trial starts
 from rest, as `reflearn run`'s iterations do by default (run.reset).
+
+--cycles K plays the table K times back to back (a wave generator's cycle count, a cyclic trial's
+trial.settle_cycles + trial.cycles), the recorder capturing all K.
 """
 import argparse
 from pathlib import Path
@@ -76,7 +79,7 @@ def _simulate(stage, state, **kwargs):
     return res
 
 
-def play(table_txt, seed, out, late=LATE, ratio=2, parameters=None, edit=None, fmt=None, state=None):
+def play(table_txt, seed, out, late=LATE, ratio=2, parameters=None, edit=None, fmt=None, state=None, cycles=1):
     """Play a wave-generator table (or a list of them, one per axis: the XYStage) on the simulated stage
     and write what its data recorder would.
 
@@ -84,10 +87,10 @@ def play(table_txt, seed, out, late=LATE, ratio=2, parameters=None, edit=None, f
     gives iteration `seed`. The recorder samples at `ratio` x the rate (holding each sample) and
     starts `late` of its samples after the tables (negative: before, the stage at rest at the first
     value). `edit(columns)` may spoil the columns (um, V, s) before they are written. `state`: the file that keeps
-    the stage between trials (the module's docstring)."""
+    the stage between trials (the module's docstring); `cycles`: the table played so many times back to back."""
     paths = list(table_txt) if isinstance(table_txt, (list, tuple)) else [table_txt]
     stage, axes = STAGES[len(paths)]
-    tables = [np.loadtxt(p) for p in paths]
+    tables = [np.tile(np.loadtxt(p), cycles) for p in paths]
     n = len(tables[0])
     if any(len(v) != n for v in tables):
         raise ValueError(f"{', '.join(map(str, paths))}: tables of {[len(v) for v in tables]} samples, not one length")
@@ -111,7 +114,9 @@ def play(table_txt, seed, out, late=LATE, ratio=2, parameters=None, edit=None, f
         rng = np.random.default_rng(seed + 10_000)
         cols = {k: np.concatenate([rest_at[k] + 0.002 * rng.standard_normal(-late) if k in rest_at
                                    else np.full(-late, v[0]), v]) for k, v in cols.items()}
-    cols = {k: v[:ratio * n] for k, v in cols.items()}    # it records as long as the table lasts
+    # it records as long as the table lasts (a table played back to back: a little longer, as its user would set
+    # it, so that the last cycle is whole although the recorder started late)
+    cols = {k: v[:ratio * n + (max(late, 0) if cycles > 1 else 0)] for k, v in cols.items()}
     cols["t"] = np.arange(len(cols["pos"])) * TS / ratio
     if edit:
         edit(cols)
@@ -148,13 +153,16 @@ def main(argv=None):
     p.add_argument("--set", action="append", default=[], metavar="PARAMETER=VALUE", help="an FMU parameter")
     p.add_argument("--state", metavar="STAGE.npz", help="keep the stage between trials in this file (it is read "
                                                         "where it exists and written after the table)")
+    p.add_argument("--cycles", type=int, default=1, help="play the table this many times back to back")
     a = p.parse_args(argv)
+    if a.cycles < 1:
+        p.error(f"--cycles {a.cycles}: expected at least 1")
     if len(a.files) not in (2, 3):
         p.error("expected TABLE RECORDING (the PiezoStage) or TABLE_X TABLE_Y RECORDING (the XYStage)")
     params = {k: float(v) for k, v in (s.split("=", 1) for s in a.set)}
     tables = a.files[:-1]
     print(play(tables if len(tables) > 1 else tables[0], a.seed, a.files[-1], late=a.late, parameters=params,
-               state=a.state))
+               state=a.state, cycles=a.cycles))
 
 
 if __name__ == "__main__":

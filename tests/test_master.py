@@ -197,7 +197,7 @@ def test_the_key_table_in_scenarios_readme_is_the_schema():
 
 # sha256 of each bundled scenario as resolved (its to_dict, scenario.json's table, with this checkout's path as "<repo>" where
 # a resolved path holds it; the typing left them as the dicts had them, issue 20's [dnn] defaults changed
-# them once more, issue 27's [dnn] family, band, stroke and speed once more and its from_runs once more, run.reset, return_time, cycles and settle_cycles once more, the identities below not; a single-axis scenario's table has no trajectory.scan, so issue 18's scans left them): run folders,
+# them once more, issue 27's [dnn] family, band, stroke and speed once more and its from_runs once more, run.reset, return_time, cycles and settle_cycles once more, trial.cycles and settle_cycles once more, the identities below not; a single-axis scenario's table has no trajectory.scan, so issue 18's scans left them): run folders,
 # checkpoints, sweeps and cached models compare these digests, so the objects must serialise exactly as the
 # dicts did
 BUNDLED_DIGESTS = {
@@ -213,8 +213,8 @@ BUNDLED_DIGESTS = {
     "raster_xy_strong_coupling.toml": "d6f3afe103f1bd6cc55b0d4f1324ca7b6ac18c99360668004130a1ac52a2e55c",
     "robustness_sweep.toml": "6fd29e3355888bd96a8ac85ff5121d88517dfc1b1e694f0f8916368e47a3d05b",
     "sine_100hz.toml": "0f3f68e9933b7319c3cb2d5de11fa99b0f1aded88e6b5f57d2aa158de9f25cfe",
-    "trial_hybrid.toml": "188379467ed39c7cc5cb295c1d4f9ee8c13c74c655e8ccc6033c502c80651258",
-    "trial_raster_xy.toml": "ec98c84be3435e3722f87deee787dd4962cb962c77a740803d3e85b3dbdb4c89",
+    "trial_hybrid.toml": "2a7752d203875f88f3cb1598ac3c7def12a4dee87e78cd2ef1053aa03e4ab5d8",
+    "trial_raster_xy.toml": "9597fef3e6f2b12e00b23ed0e2b92bf8960a3f7cf4699d0e17ce2e4a2730cd04",
     "vendor_swap.toml": "7584001b2a78e8926298c0ee744d24260d899fdf046d2c2d3a6130e7b5a4d5de",
 }
 

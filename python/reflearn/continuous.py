@@ -61,6 +61,15 @@ def task_join_error(x_d: np.ndarray, return_samples: int) -> str | None:
             f"{step:.3g} um); give run.return_time [s] for the move back")
 
 
+def tell_back_to_back(learner, return_samples: int, cycles: int = 1, settle_cycles: int = 0) -> None:
+    """Tell a model-based learner (learn.correction's back_to_back) that its trials are played back to back,
+    `return_samples` apart: each starts where the last left the stage, and of the cycles averaged only the first
+    lacks the change carried in from the trial before (none of them after a settling cycle). Others: nothing."""
+    if hasattr(learner, "back_to_back"):
+        learner.back_to_back = return_samples
+        learner.carried_share = 0.0 if settle_cycles else 1.0 / cycles
+
+
 class Stream:
     """A method's iterations on one plant instance: the first starts it, each later one continues it after the
     return move. play() returns the plant's outputs over the iteration's samples only."""

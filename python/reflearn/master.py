@@ -22,7 +22,7 @@ from .metrics import band_split, run_metrics
 from .waves import scan_window
 from .outputs import claim_run_folder
 from .results import BackgroundWrites, IterationMetrics, MethodResult, RunFolder, RunMetrics, write_json, write_signals
-from .continuous import Stream, return_samples, task_join_error
+from .continuous import Stream, return_samples, task_join_error, tell_back_to_back
 from .loop import LearningLoop
 from .roles import IterationRecord, LearningStopped, Plant
 from .scenario import MethodSpec, Scenario, ScenarioError
@@ -81,9 +81,7 @@ class MethodRun:
         self.stream = None if run.reset else Stream(plant, resolved.axes, return_samples(run.return_time, plant.step),
                                                     run.cycles, run.settle_cycles)
         if self.stream is not None and not resolved.axes.multi and hasattr(self.learner, "back_to_back"):
-            self.learner.back_to_back = self.stream.return_samples   # each trial starts where the last left
-            # the stage, a return move after it; of the cycles averaged, only the first lacks the carried change
-            self.learner.carried_share = 0.0 if run.settle_cycles else 1.0 / run.cycles   # (learn.correction)
+            tell_back_to_back(self.learner, self.stream.return_samples, run.cycles, run.settle_cycles)
             self.learner.guard.floor = metrics.noise_floor_rms or 0.0     # a long run at the floor is not diverging
         self.writes = BackgroundWrites()     # checkpoints, written while the plant runs the next iteration
         self.metrics_written = 0.0           # when metrics.json was last written (time.monotonic)

@@ -404,6 +404,12 @@ class TrialSpec(_Spec):
                          "(negative: trigger_window)", min=-1, max=100)
     lead_out: float = key(-1.0, doc="rest at the last value after the reference, in the table [s] "
                           "(negative: trigger_window)", min=-1, max=100)
+    cycles: int = key(1, doc="a cyclic trial: the wave generator plays the table this many times back to back after "
+                      "the settling cycles, the recorder captures them all, and the learner learns from their mean "
+                      "(its sensor noise falls as 1 / sqrt(cycles)); the trajectory must end where it starts "
+                      "(a periodic task: trajectory.wave.steady = true)", min=1, max=1000)
+    settle_cycles: int = key(0, doc="a cyclic trial: cycles played first, while the stage settles into the changed "
+                             "table, recorded but not averaged", min=0, max=1000)
     max_growth: float = key(2.0, doc="a trial whose e_rms exceeds this times the best so far stops the method "
                             "and hands back the best reference", min=1, max=BIG)
     saturation_time: float = key(0.001, doc="a recorded signal flat at its extreme this long while the reference "
@@ -651,9 +657,14 @@ def _check_trial(file, trial: dict) -> dict:
     trial["limits"] = _check_limits(file, dict(trial["limits"]))
     if trial["table_unit"] == "V" and not trial["table_um_per_volt"]:
         raise ScenarioError(file, "trial.table_um_per_volt", "required when table_unit = 'V'")
+    cyclic = trial["cycles"] + trial["settle_cycles"] > 1
     for key in ("lead_in", "lead_out"):
+        if cyclic and trial[key] > 0:
+            raise ScenarioError(file, f"trial.{key}", "a cyclic trial's table is played back to back (trial.cycles, "
+                                "trial.settle_cycles): a rest in it would be in every cycle; leave it out (the "
+                                "settling cycles take its place)")
         if trial[key] < 0:
-            trial[key] = trial["trigger_window"]
+            trial[key] = 0.0 if cyclic else trial["trigger_window"]
     return trial
 
 

@@ -8,7 +8,9 @@ A device is given as SPEC:
     command:PROGRAM ARG ...    a program of the user's, run once per trial (no shell: the words are split as a
                                shell would, then each placeholder is filled): {table} (one axis; {table_x},
                                {table_y} for a scan), {recording} (where it must write the recording), {trial}
-                               (the trial's number, 1, 2, ...), {method}. scripts/simulated_stage.py is one:
+                               (the trial's number, 1, 2, ...), {method}, {cycles} (how many times to play the
+                               table back to back: 1, or a cyclic trial's trial.settle_cycles + trial.cycles, the
+                               recorder capturing them all). scripts/simulated_stage.py is one:
                                command:python scripts/simulated_stage.py {table} {recording} --seed {trial}
     fmu:FMU                    a plant FMU played in this process (bundled:NAME or a path; an FMU with our
                                variable names: x_r, x, u, and y_r, y, u_y for a scan), never reset between
@@ -60,9 +62,9 @@ class CommandDevice:
             raise TrialError(f"--device {spec!r}: no {{recording}}: where would the program write the recording?")
         return cls(words, timeout)
 
-    def argv(self, tables_: dict[str, Path], recording: Path, trial: int, method: str) -> list[str]:
+    def argv(self, tables_: dict[str, Path], recording: Path, trial: int, method: str, cycles: int = 1) -> list[str]:
         """The program's words with the placeholders filled ({table} for one axis, {table_x}, {table_y})."""
-        fill = {"recording": str(recording), "trial": str(trial), "method": method,
+        fill = {"recording": str(recording), "trial": str(trial), "method": method, "cycles": str(cycles),
                 **{f"table_{a}": str(p) for a, p in tables_.items()}}
         if len(tables_) == 1:
             fill["table"] = str(next(iter(tables_.values())))
@@ -72,11 +74,11 @@ class CommandDevice:
             raise TrialError(f"--device: placeholder {e} is not one of {', '.join('{' + k + '}' for k in fill)}") \
                 from None
 
-    def play(self, tables_: dict[str, Path], recording: Path, trial: int, method: str) -> None:
+    def play(self, tables_: dict[str, Path], recording: Path, trial: int, method: str, cycles: int = 1) -> None:
         """Run the program for one trial; the recording is at `recording` afterwards (TrialError otherwise)."""
         partial = recording.with_name(recording.stem + ".partial" + recording.suffix)
         partial.unlink(missing_ok=True)
-        argv = self.argv(tables_, partial, trial, method)
+        argv = self.argv(tables_, partial, trial, method, cycles)
         try:
             done = subprocess.run(argv, timeout=self.timeout, stdin=subprocess.DEVNULL)
         except FileNotFoundError:
@@ -91,7 +93,12 @@ class CommandDevice:
         os.replace(partial, recording)
 
     def prepare(self, resolved, root: Path) -> None:
-        """Nothing to set up: the program is the user's."""
+        """Nothing to set up (the program is the user's) but a check: a cyclic trial's program is told its cycles."""
+        from .tables import played_cycles
+        n = played_cycles(resolved.trial)
+        if n > 1 and not any("{cycles}" in w for w in self.words):
+            raise TrialError(f"--device: a cyclic trial plays its table {n} times back to back (trial.settle_cycles + "
+                             "trial.cycles), and the command has no {cycles} to tell its program so")
 
 
 @dataclass
@@ -131,15 +138,17 @@ class FmuDevice:
                              "does not give")
         self.resolved, self.state_path = resolved, Path(root) / DEVICE_DIR / "stage.npz"
 
-    def play(self, tables_: dict[str, Path], recording: Path, trial: int, method: str) -> None:
-        """The table(s) played on the running stage (started, or continued from stage.npz), the recording
-        written to `recording` (atomically: a kill leaves none, as a program's .partial file does)."""
+    def play(self, tables_: dict[str, Path], recording: Path, trial: int, method: str, cycles: int = 1) -> None:
+        """The table(s) played `cycles` times back to back on the running stage (started, or continued from
+        stage.npz), the recording written to `recording` (atomically: a kill leaves none, as a program's
+        .partial file does)."""
         from ..fmi.component import FmuError
         from ..results import atomic_write_text, write_npz
         from .tables import um_per_unit
         spec, axes = self.resolved.trial, self.resolved.axes
         f = um_per_unit(spec)
-        inputs = {s.reference: np.loadtxt(tables_[a], ndmin=1) * f for a, s in zip(axes.names, axes.signals)}
+        inputs = {s.reference: np.tile(np.loadtxt(tables_[a], ndmin=1) * f, cycles)
+                  for a, s in zip(axes.names, axes.signals)}
         try:
             if not self.running and self.state_path.exists() and self.plant.can_serialize:
                 with np.load(self.state_path, allow_pickle=False) as z:
@@ -178,6 +187,7 @@ def run_trials(scenario_path, out, device, trials: int | None = None, method: st
     """`reflearn trial run`: start OUT from SCENARIO (or continue it: the same scenario), then play, record
     and learn trial after trial. Returns the exit status of the last `trial update` (0, or session.STOPPED)."""
     from . import session
+    from .tables import played_cycles
     folder = TrialFolder(out)
     resolved = session.load_trial_scenario(scenario_path, overrides)
     if folder.exists():
@@ -202,7 +212,8 @@ def run_trials(scenario_path, out, device, trials: int | None = None, method: st
         if recording.exists():
             session._say(f"{name} trial {k}: recorded before the last stop, learning from {recording}")
         else:
-            device.play(session.trial_tables(folder, name, k, resolved.axes), recording, k, name)
+            device.play(session.trial_tables(folder, name, k, resolved.axes), recording, k, name,
+                        played_cycles(resolved.trial))
         try:
             status = session.update(folder.root, recording, name)
         except (TrialError, RecordingError):     # refused: set aside, or every later `trial run` would retry it

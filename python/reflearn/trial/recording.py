@@ -255,7 +255,10 @@ def align(rec: Recording, table: np.ndarray, table_step: float, window: float,
         recorded = rec.signals[sig]
         lags, m = mismatch(expected, recorded, max(3, min(len(expected), len(recorded)) // 2))
         msd = msd + m / len(used)
-    best = int(np.argmin(msd))
+    # the least mismatch, and of equal ones the smallest offset: a table played back to back (a cyclic trial) matches
+    # its recording as well one period later (1e-9 of the largest mismatch: the FFT's rounding)
+    near = np.flatnonzero(msd <= msd.min() + 1e-9 * max(float(msd.max()), 1e-30))
+    best = int(near[np.argmin(np.abs(lags[near]))])
     lag = int(lags[best])
     offset = lag * rec.sample_time
     if abs(offset) > window + 0.5 * rec.sample_time:

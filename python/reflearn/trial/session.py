@@ -29,6 +29,7 @@ from ..results import IterationMetrics, MethodResult, RunMetrics, atomic_write_t
 from ..per_axis import PerAxisGenerator
 from ..scenario import Scenario, ScenarioError, TrialSpec, recorded_axes
 from ..dnn.data import SCAN_TRAINING, training_trajectory
+from ..continuous import task_join_error, tell_back_to_back
 from ..wiring import Prepared, make_learner, make_trajectory
 from . import limits, recording, tables
 from .state import FORMAT, TrialError, TrialFolder, learner_state
@@ -67,16 +68,20 @@ def _write_reference(folder: TrialFolder, resolved, method: str, trial_no: int, 
     table, text, where = _prepare(resolved, x_r)
     stem = folder.reference_stem(method, trial_no)
     paths = tables.write(stem.parent, stem.name, table, text, resolved.trial,
-                         {"method": method, "trial": trial_no, "note": note, "clamped": where.describe()},
-                         resolved.axes)
+                         {"method": method, "trial": trial_no, "note": note, "clamped": where.describe(),
+                          "play_cycles": tables.played_cycles(resolved.trial)}, resolved.axes)
     return table, where, paths
 
 
-def _play(paths, axes) -> str:
-    """What to play: the table, or each axis's table on its axis's wave generator."""
-    if not axes.multi:
-        return str(paths[0])
-    return " and ".join(f"{p} on axis {a}" for p, a in zip(paths, axes.names))
+def _play(paths, axes, trial=None) -> str:
+    """What to play: the table, or each axis's table on its axis's wave generator (a cyclic trial's so many
+    times back to back)."""
+    what = str(paths[0]) if not axes.multi else " and ".join(f"{p} on axis {a}" for p, a in zip(paths, axes.names))
+    n = 1 if trial is None else tables.played_cycles(trial)
+    if n == 1:
+        return what
+    return (f"{what} {n} times back to back, the recorder capturing all {n} ({trial.settle_cycles} settling, "
+            f"{trial.cycles} averaged)")
 
 
 def _positions(sig: dict, axes) -> np.ndarray:
@@ -101,6 +106,11 @@ def start(scenario_path, out, model=None, overrides=(), then: bool = True) -> in
                          "go on with `reflearn trial update`, or start in another --out")
     axes = resolved.axes
     t, x_d = make_trajectory(resolved.trajectory, ts, scenario_path)
+    if tables.played_cycles(resolved.trial) > 1 and task_join_error(x_d, 0):
+        raise ScenarioError(scenario_path, "trial.cycles", f"the task ends at {np.ravel(x_d[-1])[0]:.6g} um and starts "
+                            f"at {np.ravel(x_d[0])[0]:.6g} um: a table played back to back would jump between cycles; "
+                            "a cyclic trial needs a task that ends where it starts (a periodic one, "
+                            "trajectory.wave.steady = true, or one from rest to rest)")
     first_refs = {}
     for i, method in enumerate(resolved.methods):
         usable = registry.trial_generators()
@@ -112,7 +122,7 @@ def start(scenario_path, out, model=None, overrides=(), then: bool = True) -> in
             raise ScenarioError(scenario_path, f"method[{i}].learner", f"{method.learner} ({entry.doc}) cannot learn "
                                 "from trials: a stage driven through its wave generator takes x_r only")
         generator = _generator(method, model, resolved, scenario_path, i)
-        learner = make_learner(method, ts, scenario_path, axes)
+        learner = _learner(method, resolved, scenario_path)
         command = learner.start(t, x_d, generator.generate(t, x_d))
         first_refs[method.name] = (learner, command)
     folder.root.mkdir(parents=True, exist_ok=True)
@@ -129,7 +139,7 @@ def start(scenario_path, out, model=None, overrides=(), then: bool = True) -> in
         state = {"method": name, "trials_done": 0, "status": "learning", "message": "", "best": None,
                  "recordings": [], "entry": entry.to_json(), "next_clamped": where.to_json()}
         folder.commit(name, state, {"x_r_next": table.core, "best_x_r": table.core}, learner.state())
-        lines.append(f"{name}: play {_play(paths, axes)} ({len(table.values)} samples at {1 / ts:g} Hz, "
+        lines.append(f"{name}: play {_play(paths, axes, resolved.trial)} ({len(table.values)} samples at {1 / ts:g} Hz, "
                      f"{table.lead_in} lead-in, {table.lead_out} lead-out; {where.describe()})")
     _write_metrics(folder, resolved)
     write_json(folder.meta_path, {"format": FORMAT, "scenario": resolved.to_dict(),
@@ -140,6 +150,17 @@ def start(scenario_path, out, model=None, overrides=(), then: bool = True) -> in
     if then:
         _say(f"then: reflearn trial update {folder.root} RECORDING" + ("" if len(lines) == 1 else " --method NAME"))
     return 0
+
+
+def _learner(method, resolved: Scenario, file):
+    """The method's learner; a model-based one of a cyclic trial told that the table is played back to back with
+    no gap between its cycles (continuous.tell_back_to_back), as a continuous run's is: the cycles averaged are
+    in the periodic steady state, not a trial from rest."""
+    trial = resolved.trial
+    learner = make_learner(method, trial.sample_time, file, resolved.axes)
+    if tables.played_cycles(trial) > 1 and not resolved.axes.multi:
+        tell_back_to_back(learner, 0, trial.cycles, trial.settle_cycles)
+    return learner
 
 
 def _model_dir(method, model, file, i, axes=None):
@@ -218,16 +239,19 @@ def _update(folder: TrialFolder, meta: dict, path: Path, method: str | None) -> 
     ts = trial.sample_time
     table = tables.Table(np.array([]), int(round(trial.lead_in / ts)), int(round(trial.lead_out / ts)), ts)
     table.values = _full(arrays["x_r_next"], table)
-    rec, al, sig, data_sha = _checked_recording(folder, name, k, path, state, table, trial, expects, axes)
+    rec, al, sig, data_sha, cycles = _checked_recording(folder, name, k, path, state, table, trial, expects, axes)
     spec = resolved.method(name)
     t, x_d = folder.trajectory()
     x = _positions(sig, axes)
     m = run_metrics(axes, x, x_d)
-    outcome = _learn(spec, resolved, state, arrays, k, t, x_d, table.core, x, m, path, rec)
     recorded = {"trial": k, "file": str(path.resolve()), "sha256": rec.sha256, "data_sha256": data_sha}
+    if cycles is not None:
+        recorded["cycles"] = _cycles_info(cycles, trial, axes, x_d)
+        m["e_rms_cycle"] = recorded["cycles"]["e_rms_per_cycle"][-1]
+    outcome = _learn(spec, resolved, state, arrays, k, t, x_d, table.core, x, m, path, rec)
     paths, where = _record_trial(folder, resolved, name, state, arrays, outcome, recorded, al, rec, t, x_d,
                                  table.core, x, m)
-    return _say_outcome(name, k, m, al, rec, outcome, paths, where, axes)
+    return _say_outcome(name, k, m, al, rec, outcome, paths, where, axes, trial, recorded.get("cycles"))
 
 
 def trial_tables(folder, name, k, axes) -> dict[str, Path]:
@@ -243,22 +267,58 @@ def _tables(folder, name, k, axes) -> str:
 
 def _checked_recording(folder, name, k, path, state, table, trial, expects, axes):
     """The recording of trial k, read, checked (new, long enough, aligned, not saturated, not an
-    older trial's) and resampled onto the reference's samples: (rec, alignment, signals, digest)."""
+    older trial's) and resampled onto the reference's samples: (rec, alignment, signals, digest, cycles).
+    A cyclic trial's signals are the mean of its averaged cycles, `cycles` the positions of every cycle
+    ((N,) or (N, axes) each; None for a settling cycle the recording does not cover; `cycles` None for a
+    trial played once)."""
     rec = recording.read(path, trial.recording)
     for used in state["recordings"]:
         if used["sha256"] == rec.sha256:
             raise TrialError(f"{path}: the same file as the recording of trial {used['trial']} ({used['file']}); {expects}")
-    ts = trial.sample_time
-    recording.check_length(rec, (len(table.core) - 1) * ts)
-    al = _align_to_this_trial(folder, name, k, rec, table, trial, expects, axes)
-    recording.check_saturation(rec, al, table.values, ts, trial.saturation_time, axes)
-    sig = recording.resample(rec, al, table.core_times())
-    _check_positions_are_new(folder, name, k, rec, sig, expects, axes)
+    ts, n = trial.sample_time, tables.played_cycles(trial)
+    played = tables.as_played(table.core, table.lead_in, table.lead_out, ts, n)
+    recording.check_length(rec, (len(table.core) * (n - trial.settle_cycles) - 1) * ts)
+    al = _align_to_this_trial(folder, name, k, rec, played, trial, expects, axes)
+    recording.check_saturation(rec, al, played.values, ts, trial.saturation_time, axes)
+    sig, cycles = _resampled(rec, al, played, n, trial.settle_cycles, axes)
     data_sha = recording.data_digest(sig)
+    _check_positions_are_new(folder, name, k, rec, sig, expects, axes)
     for used in state["recordings"]:
         if used["data_sha256"] == data_sha:
             raise TrialError(f"{path}: the same data as the recording of trial {used['trial']} ({used['file']}); {expects}")
-    return rec, al, sig, data_sha
+    return rec, al, sig, data_sha, cycles
+
+
+def _resampled(rec, al, played: tables.Table, n: int, settle: int, axes) -> tuple[dict, list | None]:
+    """The recording at the played table's samples: (its signals, None) for a table played once; for one
+    played n times back to back, (each signal's mean over the cycles after the `settle` first, the positions of
+    every cycle, None for a settling cycle the recording does not cover: a recorder started after the wave
+    generator misses the first's start)."""
+    if n == 1:
+        return recording.resample(rec, al, played.core_times()), None
+    times = played.core_times().reshape(n, -1)
+    sigs = []
+    for c in range(n):
+        try:
+            sigs.append(recording.resample(rec, al, times[c]))
+        except recording.RecordingError:
+            if c >= settle:
+                raise
+            sigs.append(None)
+    kept = sigs[settle:]
+    mean = {key: np.mean([sg[key] for sg in kept], axis=0) for key in kept[0]}
+    return mean, [None if sg is None else _positions(sg, axes) for sg in sigs]
+
+
+def _cycles_info(cycles: list, trial, axes, x_d) -> dict:
+    """What a cyclic trial's cycles say: the e_rms of each (the settling ones first; None where not recorded)
+    and the noise left in their mean, from the averaged cycles' spread at each sample (the sensor's noise and
+    any drift between cycles) over sqrt(cycles)."""
+    kept = np.stack(cycles[trial.settle_cycles:])
+    spread = float(np.sum(np.mean(np.var(kept, axis=0, ddof=1), axis=0))) if len(kept) > 1 else float("nan")
+    return {"played": len(cycles), "settle": trial.settle_cycles, "averaged": len(kept),
+            "e_rms_per_cycle": [None if c is None else float(run_metrics(axes, c, x_d)["e_rms"]) for c in cycles],
+            "noise_rms_of_mean_um": float(np.sqrt(spread / len(kept))) if len(kept) > 1 else None}
 
 
 @dataclass
@@ -277,7 +337,7 @@ def _learn(spec, resolved, state, arrays, k, t, x_d, played, x, m, path, rec) ->
     one when it converged."""
     trial, axes = resolved.trial, resolved.axes
     measured = _columns(rec, [r.measured for r in recorded_axes(axes)])
-    learner = make_learner(spec, trial.sample_time, "trial.json", axes)
+    learner = _learner(spec, resolved, "trial.json")
     learner.set_state(learner_state(state, arrays))
     best = state["best"]
     loop = LearningLoop(learner, resolved.run.threshold, trial.max_growth, "trial.max_growth",
@@ -326,20 +386,24 @@ def _record_trial(folder, resolved, name, state, arrays, o: _Outcome, recorded, 
     return paths, where
 
 
-def _say_outcome(name, k, m, al, rec, o: _Outcome, paths, where, axes) -> int:
-    side = "after" if al.offset >= 0 else "before"
+def _say_outcome(name, k, m, al, rec, o: _Outcome, paths, where, axes, trial, cycles=None) -> int:
+    side = "after" if al.offset > 0 else "before" if al.offset < 0 else "with"
     per_axis = "".join(f"; {a}: e_rms {ma['e_rms']:.4g} um" for a, ma in m.get("axes", {}).items())
+    if cycles:
+        noise = cycles["noise_rms_of_mean_um"]
+        per_axis += (f"; the mean of {cycles['averaged']} cycles (the last one's e_rms {m['e_rms_cycle']:.4g} um"
+                     + ("" if noise is None else f", the noise left in the mean {noise * 1e3:.3g} nm") + ")")
     _say(f"{name} trial {k}: {'contour ' if axes.multi else ''}e_rms {m['e_rms']:.4g} um, e_max {m['e_max']:.4g} um, "
          f"e_raver {m['e_raver']:.4g} %{per_axis}  "
          f"(trigger offset {al.offset * 1e3:+.4g} ms: the recorder started {side} the wave generator; aligned on "
          f"{_aligned_on(rec, al)!r})")
     if o.status == "learning":
-        _say(f"next: play {_play(paths, axes)} ({where.describe()})")
+        _say(f"next: play {_play(paths, axes, trial)} ({where.describe()})")
         return 0
     if o.status == "converged":
-        _say(f"{name} converged: {o.message}; {_play(paths, axes)} is the same reference")
+        _say(f"{name} converged: {o.message}; {_play(paths, axes, trial)} is the same reference")
         return 0
-    print(f"reflearn trial update: {o.message}: play {_play(paths, axes)}", file=sys.stderr)
+    print(f"reflearn trial update: {o.message}: play {_play(paths, axes, trial)}", file=sys.stderr)
     return STOPPED
 
 
@@ -360,18 +424,19 @@ def _align_to_this_trial(folder, name, k, rec, table, trial, expects, axes) -> r
     if al is not None and al.residual_rms <= tol:
         return al
     run = folder.run_folder()
+    n = tables.played_cycles(trial)
     for j in range(k - 1, 0, -1):
-        old = tables.Table(np.array([]), table.lead_in, table.lead_out, ts)
         signals = run.read_iteration(name, j)
-        old.values = _full(axes.stack([signals[s.reference] for s in axes.signals]), old)
+        old = tables.as_played(axes.stack([signals[s.reference] for s in axes.signals]), table.lead_in,
+                               table.lead_out, ts, n)
         try:
             al_j = recording.align(rec, old.values, ts, trial.trigger_window, axes=axes)
         except recording.RecordingError:
             continue
         if al_j.residual_rms <= tol:
             try:
-                same = np.max(np.abs(_positions(recording.resample(rec, al_j, old.core_times()), axes)
-                                     - _positions(signals, axes))) < 1e-6
+                mean, _ = _resampled(rec, al_j, old, n, trial.settle_cycles, axes)
+                same = np.max(np.abs(_positions(mean, axes) - _positions(signals, axes))) < 1e-6
             except recording.RecordingError:
                 same = False
             what = (f"the same data as the recording of trial {j}" if same
@@ -427,6 +492,11 @@ def _write_report(folder: TrialFolder, resolved: Scenario) -> None:
                          f"{info['aligned_on']} | {it.e_rms:.4g} |{cells} {info['next_reference']} |")
             if clamped.any:
                 notes.append(f"- {m.name}, reference after trial {info['trial']}: {clamped.describe()}")
+    n = tables.played_cycles(resolved.trial)
+    if n > 1:
+        notes.insert(0, f"Each trial played its table {n} times back to back ({resolved.trial.settle_cycles} to settle, "
+                     f"then {resolved.trial.cycles} averaged): e_rms is that of their mean, which the learner "
+                     "learnt from; metrics.json's trials hold each cycle's e_rms and the noise left in the mean.")
     lines += [""] + (notes or ["No reference was clamped to the stage's limits."]) + [""]
     atomic_write_text(path, path.read_text() + "\n".join(lines))
 

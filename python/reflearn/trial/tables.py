@@ -67,6 +67,19 @@ def with_leads(core: np.ndarray, lead_in: int, lead_out: int) -> np.ndarray:
     return np.concatenate([np.repeat(core[:1], lead_in, axis=0), core, np.repeat(core[-1:], lead_out, axis=0)])
 
 
+def played_cycles(trial: TrialSpec) -> int:
+    """How many times the stage plays a trial's table back to back: 1, or a cyclic trial's settling and
+    averaged cycles."""
+    return trial.settle_cycles + trial.cycles
+
+
+def as_played(core: np.ndarray, lead_in: int, lead_out: int, sample_time: float, cycles: int = 1) -> Table:
+    """The table as the stage plays it: the reference's samples `core` ((N,) or (N, axes)) `cycles` times back
+    to back, with the leads (none in a cyclic trial)."""
+    reps = (cycles,) + (1,) * (np.ndim(core) - 1)
+    return Table(with_leads(np.tile(core, reps), lead_in, lead_out), lead_in, lead_out, sample_time)
+
+
 def make_table(x_r: np.ndarray, trial: TrialSpec) -> tuple[Table, list]:
     """The table of reference x_r [um] (already within the stage's limits): its values in um
     as the stage will read them, and their text in the table unit (for (N, axes): a list per axis)."""
