@@ -31,7 +31,9 @@ DERIVATIVE_CUTOFF = 2000.0   # [Hz]
 # PiezoStage's task table (first trial, nm, against the linear inverse): without the history the DNN lost to
 # the linear inverse on 5 of 15 rows (100 Hz sine 474 against 198, 100 Hz triangle 840 against 231); with
 # lags of 1, 3, 10, 30 ms it won on every row, with 0.5-50 ms (below) on every row by more (100 Hz sine 113,
-# 100 Hz triangle 112 nm). Chosen on the nominal rows; the held-out rows and the Ki = 3000 stage not used.
+# 100 Hz triangle 112 nm). Chosen among the three on the nominal rows (the prototype's runs showed the held-out
+# rows as well, within 10 % for all three); the Ki = 3000 stage was not looked at. It costs on the held-out
+# 0-60 um, 150 Hz sine (1360 against 651 nm without it; docs/tasks.md).
 HISTORY = (0.5e-3, 1e-3, 2e-3, 5e-3, 10e-3, 20e-3, 50e-3)    # [s]
 
 
