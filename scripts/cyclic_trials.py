@@ -31,7 +31,7 @@ def main(out: str = "results/cyclic_trials") -> None:
         entry = json.loads((folder / "metrics.json").read_text())["methods"]["NO-ILC"]
         cycle = [it.get("e_rms_cycle", it["e_rms"]) for it in entry["iterations"]]
         reached = next((j + 1 for j, v in enumerate(cycle) if v < 2 * FLOOR), None)
-        noise = entry["trials"][-1].get("cycles", {}).get("noise_rms_of_mean_um")
+        noise = entry["trials"][-1].get("cycles", {}).get("noise_in_mean_um")
         print(f"| {k} | {reached or '-'} | {' / '.join(f'{cycle[j - 1] * 1e3:.3g}' for j in (3, 5, 10))} | "
               f"{entry['iterations'][-1]['e_rms'] * 1e3:.3g} | {'-' if noise is None else f'{noise * 1e3:.3g}'} |",
               flush=True)

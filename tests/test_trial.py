@@ -219,7 +219,8 @@ def test_error_growth_hands_back_the_best_reference(folder, capsys):
     assert not np.allclose(proposed[lead:-lead], played2, atol=1e-3)
     after = folder_digest(trials)
     changed = {k for k in before if before[k] != after.get(k)}
-    assert changed <= {"metrics.json", "report.md", "Hybrid/state.json", "Hybrid/final_reference.csv"} | {
+    assert changed <= {"metrics.json", "report.md", "derived.json", "Hybrid/state.json",
+                       "Hybrid/final_reference.csv"} | {
         k for k in before if k.startswith("plots/")}, changed
     assert "Hybrid/iter_003.csv" in after                          # the trial itself is kept
     capsys.readouterr()

@@ -88,7 +88,7 @@ def test_the_noise_left_in_the_mean_falls_as_the_square_root_of_the_cycles(fmus,
     noise = {}
     for k in (2, 8, 32):
         assert main(["trial", "run", _scenario(in_tmp, k, 1), "--out", f"k{k}", "--device", FMU, "--trials", "1"]) == 0
-        noise[k] = _trials(in_tmp / f"k{k}")[0]["cycles"]["noise_rms_of_mean_um"]
+        noise[k] = _trials(in_tmp / f"k{k}")[0]["cycles"]["noise_in_mean_um"]
     assert 1.7 < noise[2] / noise[8] < 2.3 and 1.7 < noise[8] / noise[32] < 2.3, noise
     assert noise[2] * np.sqrt(2) == pytest.approx(0.002, rel=0.25)
 

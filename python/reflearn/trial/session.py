@@ -32,7 +32,7 @@ from ..dnn.data import SCAN_TRAINING, training_trajectory
 from ..continuous import task_join_error, tell_back_to_back
 from ..wiring import Prepared, make_learner, make_trajectory
 from . import limits, recording, tables
-from .state import FORMAT, TrialError, TrialFolder, learner_state
+from .state import DERIVED, FORMAT, TrialError, TrialFolder, learner_state
 
 STOPPED = 3
 EXCITE_FORMAT = "reflearn-excite/1"
@@ -141,7 +141,7 @@ def start(scenario_path, out, model=None, overrides=(), then: bool = True) -> in
         folder.commit(name, state, {"x_r_next": table.core, "best_x_r": table.core}, learner.state())
         lines.append(f"{name}: play {_play(paths, axes, resolved.trial)} ({len(table.values)} samples at {1 / ts:g} Hz, "
                      f"{table.lead_in} lead-in, {table.lead_out} lead-out; {where.describe()})")
-    _write_metrics(folder, resolved)
+    _derive(folder, resolved)
     write_json(folder.meta_path, {"format": FORMAT, "scenario": resolved.to_dict(),
                                   "scenario_sha256": resolved.digest(), "sample_time": ts, "samples": len(t),
                                   "methods": [m.name for m in resolved.methods]})
@@ -220,7 +220,47 @@ def update(root, recording_path, method: str | None = None) -> int:
     folder = TrialFolder(root)
     meta = folder.meta()
     with folder.lock():
-        return _update(folder, meta, Path(recording_path), method)
+        resolved = Scenario.from_dict(meta["scenario"], folder.meta_path)
+        _settle(folder, resolved)
+        try:
+            return _update(folder, meta, Path(recording_path), method)
+        except BaseException:       # nothing of a trial it did not commit stays (state.py)
+            folder.remove_uncommitted(meta["methods"])
+            raise
+
+
+def _settle(folder: TrialFolder, resolved: Scenario) -> None:
+    """The folder at its committed trials (state.py): what an interrupted update left of a trial it did not
+    commit removed, and the derived files written again where they do not show the committed states."""
+    names = [m.name for m in resolved.methods]
+    removed = folder.remove_uncommitted(names)
+    if removed:
+        _say(f"{folder.root}: removed {len(removed)} file{'s' if len(removed) != 1 else ''} of a trial an "
+             "interrupted update did not commit")
+    if not folder.derived_current(names):
+        stale = (folder.root / DERIVED).exists()        # none in a folder from before derived.json: no message
+        _derive(folder, resolved)
+        if stale:
+            _say(f"{folder.root}: wrote its metrics and report again (an update was interrupted after its commit)")
+
+
+def _derive(folder: TrialFolder, resolved: Scenario) -> None:
+    """What the committed states show, written from them: each method's final_reference.csv (its best
+    reference), metrics.json, and once a trial is done report.md and its plots; derived.json, naming the
+    states, last."""
+    t, _ = folder.trajectory()
+    axes, done = resolved.axes, 0
+    for m in resolved.methods:
+        state = folder.state(m.name)
+        done = max(done, state["trials_done"])
+        if state["trials_done"]:
+            best = folder.arrays(m.name, state)["best_x_r"]
+            write_signals(folder.method_dir(m.name) / "final_reference.csv",
+                          {"time": t, **axes.named_columns(reference=best, feedforward=np.zeros_like(best))})
+    _write_metrics(folder, resolved)
+    if done:
+        _write_report(folder, resolved)
+    folder.mark_derived([m.name for m in resolved.methods])
 
 
 def _update(folder: TrialFolder, meta: dict, path: Path, method: str | None) -> int:
@@ -244,6 +284,9 @@ def _update(folder: TrialFolder, meta: dict, path: Path, method: str | None) -> 
     t, x_d = folder.trajectory()
     x = _positions(sig, axes)
     m = run_metrics(axes, x, x_d)
+    if not np.isfinite(m["e_rms"]):
+        raise rec.error("x", f"the error overflows (e_rms {m['e_rms']}) though every value is finite: check "
+                        "the position column's unit and scale (trial.recording.x)")
     recorded = {"trial": k, "file": str(path.resolve()), "sha256": rec.sha256, "data_sha256": data_sha}
     if cycles is not None:
         recorded["cycles"] = _cycles_info(cycles, trial, axes, x_d)
@@ -318,7 +361,7 @@ def _cycles_info(cycles: list, trial, axes, x_d) -> dict:
     spread = float(np.sum(np.mean(np.var(kept, axis=0, ddof=1), axis=0))) if len(kept) > 1 else float("nan")
     return {"played": len(cycles), "settle": trial.settle_cycles, "averaged": len(kept),
             "e_rms_per_cycle": [None if c is None else float(run_metrics(axes, c, x_d)["e_rms"]) for c in cycles],
-            "noise_rms_of_mean_um": float(np.sqrt(spread / len(kept))) if len(kept) > 1 else None}
+            "noise_in_mean_um": float(np.sqrt(spread / len(kept))) if len(kept) > 1 else None}
 
 
 @dataclass
@@ -363,8 +406,6 @@ def _record_trial(folder, resolved, name, state, arrays, o: _Outcome, recorded, 
     folder.run_folder(resolved.run.signals).write_iteration(name, k, t, x_d, played, None, x, axes)
     next_table, where, paths = _write_reference(folder, resolved, name, k + 1, o.next_x_r,
                                                 f"after trial {k}" if o.status == "learning" else o.message)
-    write_signals(folder.method_dir(name) / "final_reference.csv",
-                  {"time": t, **axes.named_columns(reference=o.best_x_r, feedforward=np.zeros_like(o.best_x_r))})
     info = {**recorded, "offset_s": al.offset, "lag_samples": al.lag, "aligned_on": _aligned_on(rec, al),
             "recording_sample_time": rec.sample_time, "match_rms_um": al.residual_rms,
             "next_clamped": where.to_json(), "next_reference": str(paths[0].relative_to(folder.root))}
@@ -381,8 +422,12 @@ def _record_trial(folder, resolved, name, state, arrays, o: _Outcome, recorded, 
     new_state.pop("learner", None)
     folder.commit(name, new_state, {"x_r_next": next_table.core, "best_x_r": o.best_x_r},
                   o.learner.state() if o.status == "learning" else learner_state(state, arrays))
-    _write_metrics(folder, resolved)
-    _write_report(folder, resolved)
+    try:
+        _derive(folder, resolved)
+    except OSError as e:        # the trial is committed and its next table written: not a failed update
+        print(f"reflearn trial update: trial {k} of {name} is learnt and committed, but its report could not be "
+              f"written ({e.strerror or e}); `reflearn trial status {folder.root}` writes it again",
+              file=sys.stderr)
     return paths, where
 
 
@@ -390,7 +435,7 @@ def _say_outcome(name, k, m, al, rec, o: _Outcome, paths, where, axes, trial, cy
     side = "after" if al.offset > 0 else "before" if al.offset < 0 else "with"
     per_axis = "".join(f"; {a}: e_rms {ma['e_rms']:.4g} um" for a, ma in m.get("axes", {}).items())
     if cycles:
-        noise = cycles["noise_rms_of_mean_um"]
+        noise = cycles["noise_in_mean_um"]
         per_axis += (f"; the mean of {cycles['averaged']} cycles (the last one's e_rms {m['e_rms_cycle']:.4g} um"
                      + ("" if noise is None else f", the noise left in the mean {noise * 1e3:.3g} nm") + ")")
     _say(f"{name} trial {k}: {'contour ' if axes.multi else ''}e_rms {m['e_rms']:.4g} um, e_max {m['e_max']:.4g} um, "
@@ -514,6 +559,11 @@ def status(root) -> int:
     folder = TrialFolder(root)
     meta = folder.meta()
     resolved = Scenario.from_dict(meta["scenario"], folder.meta_path)
+    try:
+        with folder.lock():
+            _settle(folder, resolved)
+    except TrialError:          # an update is running: it settles the folder itself
+        _say(f"{folder.root}: an update is running; showing the last committed trial")
     trial = resolved.trial
     _say(f"{folder.root}: {resolved.run.name}, reference of {meta['samples']} samples at "
          f"{1 / meta['sample_time']:g} Hz, lead-in {trial.lead_in * 1e3:g} ms, trigger window "

@@ -13,15 +13,24 @@ DIR/
   <method>/state/trial_NNN.npz  after trial NNN: the next reference, the best one, the learner's arrays (a
                                 scan: (N, 2) references; PerAxisLearner's keys x.NAME, y.NAME)
 
-state.json is replaced atomically and last: it names (with its sha256) the arrays file it belongs to, so
-a crash at any point leaves the folder at the previous or the next trial, never between. Arrays files of
-earlier trials are kept. An update holds an exclusive lock (flock on trial.json) while it runs.
+  derived.json                  the sha256 of each method's state.json that final_reference.csv, metrics.json,
+                                report.md and plots/ show (written after them)
+
+A trial is committed when state.json is replaced (atomically, last): it names (with its sha256) the arrays file
+it belongs to. What an update writes before that for the trial it learns (iter_NNN, the next reference's tables,
+state/trial_NNN.npz) carries the trial's number, and is removed again if the update stops before its commit
+(remove_uncommitted, also run first by every later update and by `trial status`); what it writes after (the
+files derived.json names) is written again wherever derived.json does not name the committed states. So a kill,
+a full disk or an error at any point leaves the folder at the previous trial or the next, and the next command
+settles it there. Arrays files of earlier trials are kept. An update holds an exclusive lock (flock on
+trial.json) while it runs.
 """
 from __future__ import annotations
 
 import contextlib
 import hashlib
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +39,11 @@ from ..checkpoint import join_learner_state, split_learner_state
 from ..results import DigestMismatch, FolderBusy, RunFolder, exclusive_lock, read_npz, safe_name, write_json, write_npz
 
 FORMAT = "reflearn-trial/1"
+DERIVED = "derived.json"
+# the files of trial NNN (or of reference NNN) in a method's folder, by what makes them committed
+_NUMBERED = {"iteration": re.compile(r"iter_(\d{3,})\.(csv|npz)"),
+             "reference": re.compile(r"reference_(\d{3,})(_[A-Za-z0-9]+)?\.(txt|csv|mat)"),
+             "arrays": re.compile(r"trial_(\d{3,})\.npz")}
 
 
 class TrialError(ValueError):
@@ -108,6 +122,39 @@ class TrialFolder:
         state = {**state, "learner": scalars, "arrays": rel,
                  "arrays_sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
         write_json(self.method_dir(method) / "state.json", state)
+
+
+    # ---- what is committed, and what shows it ----
+    def states_sha256(self, methods) -> dict[str, str]:
+        return {m: hashlib.sha256((self.method_dir(m) / "state.json").read_bytes()).hexdigest() for m in methods}
+
+    def derived_current(self, methods) -> bool:
+        """Whether the derived files (DERIVED) show the committed states of `methods`."""
+        try:
+            return json.loads((self.root / DERIVED).read_text()).get("states_sha256") == self.states_sha256(methods)
+        except (OSError, ValueError, AttributeError):
+            return False
+
+    def mark_derived(self, methods) -> None:
+        write_json(self.root / DERIVED, {"states_sha256": self.states_sha256(methods)})
+
+    def remove_uncommitted(self, methods) -> list[Path]:
+        """Remove what an update that did not commit wrote: each method's iteration files and arrays past its
+        trials done, reference tables past the next one, and the temporary files of interrupted writes
+        (`.NAME.*.tmp`, but for the device's own folder). Returns what was removed."""
+        removed = [p for p in self.root.rglob(".*.tmp")      # not the device's: `trial run` writes it unlocked
+                   if p.is_file() and p.relative_to(self.root).parts[0] != "device"]
+        for method in methods:
+            done = self.state(method)["trials_done"]
+            folder = self.method_dir(method)
+            limits = {"iteration": done, "reference": done + 1, "arrays": done}
+            for kind, pattern in _NUMBERED.items():
+                where = folder / "state" if kind == "arrays" else folder
+                removed += [p for p in where.glob("*") if (hit := pattern.fullmatch(p.name))
+                            and int(hit.group(1)) > limits[kind]]
+        for p in removed:
+            p.unlink(missing_ok=True)
+        return removed
 
 
 def learner_state(state: dict, arrays: dict[str, np.ndarray]) -> dict:
