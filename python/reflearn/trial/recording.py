@@ -260,12 +260,45 @@ def align(rec: Recording, table: np.ndarray, table_step: float, window: float,
     near = np.flatnonzero(msd <= msd.min() + 1e-9 * max(float(msd.max()), 1e-30))
     best = int(near[np.argmin(np.abs(lags[near]))])
     lag = int(lags[best])
-    offset = lag * rec.sample_time
+    offset, rms = lag * rec.sample_time, float(math.sqrt(msd[best]))
+    r = ratio(table_step, rec.sample_time)
+    if not (r >= 1 and r == round(r)):     # a recording slower than the table, or not by a whole multiple
+        offset, rms = _refined_offset(rec, table, table_step, used, axes, offset)
+        lag = int(round(offset / rec.sample_time))
     if abs(offset) > window + 0.5 * rec.sample_time:
         raise rec.error(channel, f"trigger offset {offset * 1e3:+.4g} ms ({lag:+d} recording samples) is beyond the "
                         f"window of +-{window * 1e3:g} ms (trial.trigger_window): check the recorder's trigger, "
                         "or that this is the recording of this reference")
-    return Alignment(lag, offset, ",".join(sig for _, sig in used), float(math.sqrt(msd[best])))
+    return Alignment(lag, offset, ",".join(sig for _, sig in used), rms)
+
+
+REFINE_STEPS = 200      # sub-sample trigger offsets tried, over two recording samples
+
+
+def _refined_offset(rec, table, table_step: float, used, axes, coarse: float) -> tuple[float, float]:
+    """(offset [s], rms mismatch [um]) of a recording whose rate is not a whole multiple of the table's, to a
+    hundredth of a recording sample around the whole-sample `coarse` one: the recorder's and the
+    wave generator's dividers are independent, so the trigger falls between recording samples, and the held
+    table's steps land on other recording samples at each sub-sample offset (at the whole-sample one, a set
+    point changing by a table step between samples mismatched by that step, and was refused as another trial's).
+    Every offset of an interval gives the same recorded set point: the middle of the one nearest `coarse`."""
+    i = np.arange(len(rec))
+    deltas = coarse + rec.sample_time * np.linspace(-1.0, 1.0, REFINE_STEPS + 1)
+    msd = np.full(len(deltas), np.inf)
+    for n, delta in enumerate(deltas):
+        idx = np.floor((i * rec.sample_time + delta) / table_step + 1e-9).astype(int)
+        ok = (idx >= 0) & (idx < len(table))
+        if ok.sum() >= max(3, len(rec) // 2):
+            msd[n] = sum(float(np.mean((axes.column(table, k)[idx[ok]] - rec.signals[sig][ok]) ** 2))
+                         for k, sig in used) / len(used)
+    tied = np.flatnonzero(msd <= msd.min() + 1e-12)
+    at = tied[np.argmin(np.abs(deltas[tied] - coarse))]
+    lo = hi = at
+    while lo - 1 in tied:
+        lo -= 1
+    while hi + 1 in tied:
+        hi += 1
+    return float((deltas[lo] + deltas[hi]) / 2), float(math.sqrt(msd[at]))
 
 
 def resample(rec: Recording, alignment: Alignment, times: np.ndarray) -> dict[str, np.ndarray]:
