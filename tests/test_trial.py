@@ -345,3 +345,40 @@ def test_the_simulated_stage_keeps_its_state_between_trials_in_a_state_file(fmus
         assert float(z["time"]) == pytest.approx(2 * t1) and t1 > t[-1]
     assert np.array_equal(first, rest)
     assert np.max(np.abs(second - first)) * 1e6 > 0.1          # um: the stage did not start from rest
+
+
+# ---------------- the stage's DNN fine-tuned on its own trials ----------------
+
+def test_the_recordings_dnn_learns_from_the_stages_trial_folders(two_trials, tmp_path, capsys):
+    """`train --from-recordings EXC --from-runs TRIALS`: the stage's DNN trained with the kept trial of each
+    learning method of its trial folders added, into EXC/model+runs-HASH; its first trial on that task is better
+    than the recordings' DNN alone; a plant's run folder or a trial folder of another table rate is refused."""
+    s = sets(SHORT)
+    exc = tmp_path / "excite"
+    assert main(["trial", "excite", str(TRIAL_SCENARIO), "--out", str(exc)] + s) == 0
+    for seed in (1, 2):
+        play(exc / f"seed_{seed:04d}.txt", 1, exc / "recordings" / f"seed_{seed:04d}.csv")
+    assert main(["train", str(TRIAL_SCENARIO), "--from-recordings", str(exc)] + s) == 0
+    trials = two_trials / "trials"
+    capsys.readouterr()
+    assert main(["train", str(TRIAL_SCENARIO), "--from-recordings", str(exc), "--from-runs", str(trials)] + s) == 0
+    tuned = Path(capsys.readouterr().out.split()[-1])
+    assert tuned.parent == exc and tuned.name.startswith("model+runs-")
+    key = json.loads((tuned / "model.json").read_text())["key"]
+    assert key["from_runs"]["iterations"] == 1 and key["recordings_data_sha256"]
+    firsts = {}
+    for model in (exc / "model", tuned):
+        out = tmp_path / f"start_{model.name}"
+        assert main(["trial", "start", str(TRIAL_SCENARIO), "--out", str(out), "--model", str(model)] + s) == 0
+        rec = play(out / "Hybrid" / "reference_001.txt", 1, tmp_path / f"rec_{model.name}.csv")
+        assert main(["trial", "update", str(out), str(rec)]) == 0
+        firsts[model.name] = json.loads((out / "metrics.json").read_text())["methods"]["Hybrid"]["iterations"][0]
+    assert firsts[tuned.name]["e_rms"] < firsts["model"]["e_rms"], firsts
+    capsys.readouterr()
+    other = tmp_path / "other_rate"
+    shutil.copytree(trials, other)
+    data = json.loads((other / "scenario.json").read_text())
+    data["trial"]["sample_time"] = 5e-5
+    (other / "scenario.json").write_text(json.dumps(data))
+    assert main(["train", str(TRIAL_SCENARIO), "--from-recordings", str(exc), "--from-runs", str(other)] + s) == 1
+    assert "played at 5e-05 s, the model is trained at 0.0001 s" in capsys.readouterr().err

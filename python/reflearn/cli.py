@@ -104,12 +104,13 @@ def _cmd_train(args):
         if resolved.trial is None:
             raise scenario.ScenarioError(args.scenario, "trial", "--from-recordings needs a [trial] section (the "
                                          "recordings' columns, units and the stage's limits)")
+        from .run_folder import RunFolderError
         from .trial.recording import RecordingError
         from .trial.state import TrialError
         from .trial.training import train_from_recordings
         try:
             paths = train_from_recordings(resolved, args.from_recordings, force=args.force)
-        except (RecordingError, TrialError) as e:
+        except (RecordingError, TrialError, RunFolderError) as e:
             print(f"reflearn train: error: {e}", file=sys.stderr)
             return 1
         for path in paths:
@@ -335,7 +336,8 @@ def _run_commands(sub) -> None:
                                                             "tables in DIR (DIR/recordings/) instead of a plant FMU")
     p.add_argument("--from-runs", nargs="+", metavar="RUN_DIR",
                    help="add the kept iteration of every learning method of these run folders (its measured x and "
-                   "played x_r) to the inverse DNN's training runs, as [dnn] from_runs does")
+                   "played x_r) to the inverse DNN's training runs, as [dnn] from_runs does; with --from-recordings, "
+                   "trial folders of the same stage (the kept trial of each learning method)")
     p.set_defaults(func=_cmd_train)
 
 

@@ -108,35 +108,69 @@ def read_experience(run_dirs, plant, log=print) -> Experience:
     table, leaving one row out): 1.5x the training time for the first too, better on one row of three."""
     out, identity = Experience(), plant_identity(plant.path)
     for run_dir in map(Path, run_dirs):
-        if not run_dir.is_dir():
-            raise RunFolderError(f"{run_dir}: not a folder (a run folder of `reflearn run`)")
-        scenario, metrics = read_scenario(run_dir), read_run_metrics(run_dir)
+        scenario, metrics = _read_run(run_dir, "a run folder of `reflearn run`")
         if scenario.axes.multi:
             raise RunFolderError(f"{run_dir / 'scenario.json'}: a scan of the axes {', '.join(scenario.axes.names)}: "
                                  "its pairs are not of a single-axis DNN")
         _check_plant_fmu(run_dir, scenario, plant, identity)
-        specs = {m.name: m for m in scenario.methods}
-        before = len(out.x)
-        for name, entry in metrics.methods.items():
-            if name not in specs:
-                raise RunFolderError(f"{run_dir / 'metrics.json'}: method {name!r} is not in its scenario.json")
-            _check_parameters(run_dir, scenario, specs[name], plant)
-            if specs[name].learner == NO_LEARNER:
-                continue                    # a first trial: not a reference a learner converged to
-            path = _kept_file(run_dir / safe_name(name), entry)
-            if path is None:
-                continue
-            x, x_r, u_ff = _pair(path, plant.step)
-            if np.any(u_ff != 0):
-                continue                    # a feedforward method: its x is not the closed loop's answer to x_r
-            out.x.append(x)
-            out.x_r.append(x_r)
-            out.sources.append(str(path))
-        if len(out.x) == before:
-            raise RunFolderError(f"{run_dir}: no kept iteration to learn from (iter_NNN.csv or .npz of a method "
-                                 "with a learner and without feedforward)")
-        log(f"  {run_dir}: {len(out.x) - before} iterations")
+        _add_kept(out, run_dir, scenario, metrics, plant.step, lambda m: _check_parameters(run_dir, scenario, m, plant),
+                  log)
     return _thinned(out, log)
+
+
+def read_trial_experience(trial_dirs, sample_time: float, log=print) -> Experience:
+    """The pairs of the kept trial of every method with a learner of `trial_dirs` (folders of `reflearn trial`:
+    a real stage's own trials, `trial.training`'s DNN fine-tuned on them), each a pair of the stage's recorded x
+    and the x_r its wave generator played. A folder that is not a single-axis trial folder, was played at
+    another table rate than `sample_time` or holds no learner's trial is refused (RunFolderError). Which stage
+    played it the folder cannot tell: the same stage's trials are the user's to give."""
+    out = Experience()
+    for trial_dir in map(Path, trial_dirs):
+        scenario, metrics = _read_run(trial_dir, "a trial folder of `reflearn trial`")
+        where = trial_dir / "scenario.json"
+        if scenario.trial is None:
+            raise RunFolderError(f"{where}: a run of a plant FMU, not a stage's trials: train the plant's DNN with "
+                                 "`reflearn train SCENARIO --from-runs` and no --from-recordings")
+        if scenario.axes.multi:
+            raise RunFolderError(f"{where}: trials of a scan ({', '.join(scenario.axes.names)}): their pairs are not "
+                                 "of a single-axis DNN")
+        if abs(scenario.trial.sample_time - sample_time) > 1e-12 * sample_time:
+            raise RunFolderError(f"{where}: its tables were played at {scenario.trial.sample_time:g} s, the model is "
+                                 f"trained at {sample_time:g} s")
+        _add_kept(out, trial_dir, scenario, metrics, sample_time, lambda m: None, log)
+    return _thinned(out, log)
+
+
+def _read_run(folder: Path, what: str):
+    if not folder.is_dir():
+        raise RunFolderError(f"{folder}: not a folder ({what})")
+    return read_scenario(folder), read_run_metrics(folder)
+
+
+def _add_kept(out: Experience, folder: Path, scenario, metrics, step: float, check, log) -> None:
+    """The kept iteration of each method with a learner and no feedforward of one folder, into `out`
+    (check(method): raises RunFolderError for a method that may not be used)."""
+    specs = {m.name: m for m in scenario.methods}
+    before = len(out.x)
+    for name, entry in metrics.methods.items():
+        if name not in specs:
+            raise RunFolderError(f"{folder / 'metrics.json'}: method {name!r} is not in its scenario.json")
+        check(specs[name])
+        if specs[name].learner == NO_LEARNER:
+            continue                    # a first trial: not a reference a learner converged to
+        path = _kept_file(folder / safe_name(name), entry)
+        if path is None:
+            continue
+        x, x_r, u_ff = _pair(path, step)
+        if np.any(u_ff != 0):
+            continue                    # a feedforward method: its x is not the closed loop's answer to x_r
+        out.x.append(x)
+        out.x_r.append(x_r)
+        out.sources.append(str(path))
+    if len(out.x) == before:
+        raise RunFolderError(f"{folder}: no kept iteration to learn from (iter_NNN.csv or .npz of a method "
+                             "with a learner and without feedforward)")
+    log(f"  {folder}: {len(out.x) - before} iterations")
 
 
 def _thinned(found: Experience, log) -> Experience:
