@@ -118,6 +118,24 @@ def test_a_csv_of_the_learnt_reference_carries_as_the_run_folder_does(source, tm
                                  _source_model(source), span=wave_span)
     exported.source.span = wave_span
     assert np.max(np.abs(exported.generate(src.t, target).x_r - from_run.generate(src.t, target).x_r)) < 1e-9
+    # and a reference-player FMU of it (its table holds x_d; read from the checked archive, never run)
+    player = export_reference(source / "results" / "src", "fmu", tmp_path / "player.fmu")
+    from_player = ReferenceTransfer(str(player), _source_model(source), span=wave_span)
+    from_player.source.span = wave_span
+    assert np.max(np.abs(from_player.generate(src.t, target).x_r - from_run.generate(src.t, target).x_r)) < 1e-9
+    import zipfile
+    with zipfile.ZipFile(player) as z, zipfile.ZipFile(tmp_path / "old_player.fmu", "w") as old:
+        for item in z.infolist():           # a player exported before the table held x_d
+            data = z.read(item)
+            if item.filename == "resources/reference.csv":
+                data = "\n".join(",".join(row.split(",")[:3]) for row in data.decode().splitlines()).encode()
+            old.writestr(item, data)
+    with pytest.raises(TransferError,
+                       match=r"old_player.fmu: resources/reference.csv: no column 'x_d'.*export it again"):
+        read_source(tmp_path / "old_player.fmu")
+    (tmp_path / "not.fmu").write_bytes(b"not a zip")
+    with pytest.raises(TransferError, match=r"not.fmu: .*not a readable zip archive"):
+        read_source(tmp_path / "not.fmu")
     write_signals(tmp_path / "no_xd.csv", {"time": src.t, "x_r": src.x_r})
     with pytest.raises(TransferError, match=r"no_xd.csv: no column 'x_d'"):
         read_source(tmp_path / "no_xd.csv")

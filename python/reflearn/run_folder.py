@@ -16,6 +16,8 @@ from .results import RunMetrics, read_signals, safe_name
 from .scenario import PlantSpec, RunSpec, Scenario, ScenarioError, TrajectorySpec
 from .wiring import plant_profile, resolve_fmu
 
+PLAYER_TABLE = "reference.csv"      # a reference-player FMU's table under resources/ (fmus/ReferencePlayer)
+
 
 class RunFolderError(RuntimeError):
     """A run folder that cannot be read: the message names the file."""

@@ -312,8 +312,8 @@ class MethodSpec(_Spec):
     generator_options: dict = key({}, doc="generator = 'linear_inverse': weight (regularisation, default 0.01); "
                                   "generator = 'dnn': band [Hz] (keep only the DNN's departure from x_d below it; "
                                   "0, the default: all of it), family and from_runs (its training runs, in place "
-                                  "of [dnn]'s); generator = 'reference': source (a run folder or a CSV of time, "
-                                  "x_d, x_r, relative to the scenario), method and iteration (of a run folder), "
+                                  "of [dnn]'s); generator = 'reference': source (a run folder, a CSV of time, "
+                                  "x_d, x_r or a reference-player FMU, relative to the scenario), method and iteration (of a run folder), "
                                   "weight (of the linear inverse it adds)")
     reuse_model: bool = key(False, doc="use `model` even if it was trained on another plant or data set "
                             "(robustness studies); the mismatch is written to metrics.json")

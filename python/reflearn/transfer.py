@@ -5,8 +5,8 @@ converged to on a task, carried to the same waveform at another amplitude, offse
     generator_options = { source = "results/sine100", method = "Combined" }    # or source = "learnt.csv"
 
 The source is a finished run folder (its method's kept reference, reflearn.run_folder; `method` and
-`iteration` as `reflearn export` takes them) or a CSV with the columns time, x_d and x_r, both at the
-plant's sample time and learnt on the same stage.
+`iteration` as `reflearn export` takes them), a CSV with the columns time, x_d and x_r, or a reference-player
+FMU (its table, read from the checked archive), each at the plant's sample time and learnt on the same stage.
 
 How it carries (map, then add): the new task x_d is matched to the source's as
 
@@ -36,7 +36,7 @@ from .ident.inverse import LinearInverseGenerator
 from .results import read_given_signals
 from .roles import Command
 from .scenario import ScenarioError
-from .run_folder import RunFolderError, load_reference
+from .run_folder import PLAYER_TABLE, RunFolderError, load_reference
 from .waves import KINDS as WAVE_KINDS, WaveError, wave
 
 FIT_TOLERANCE = 0.02      # the largest rms misfit of the mapped source task, a share of the new task's peak-to-peak
@@ -64,8 +64,8 @@ class Source:
 
 
 def read_source(source: str | Path, method: str | None = None, iteration: int | None = None) -> Source:
-    """The learnt reference in `source`: a run folder's (its method's kept or asked-for iteration) or a CSV's
-    (columns time, x_d, x_r)."""
+    """The learnt reference in `source`: a run folder's (its method's kept or asked-for iteration), a CSV's
+    (columns time, x_d, x_r) or a reference-player FMU's table."""
     path = Path(source)
     if path.is_dir():
         try:
@@ -80,15 +80,37 @@ def read_source(source: str | Path, method: str | None = None, iteration: int | 
     if method is not None or iteration is not None:
         raise TransferError(f"{path}: method and iteration pick from a run folder; this is not one")
     if not path.exists():
-        raise TransferError(f"{path}: not found (a run folder, or a CSV of time, x_d, x_r)")
+        raise TransferError(f"{path}: not found (a run folder, a CSV of time, x_d, x_r, or a player FMU)")
     try:
-        cols = read_given_signals(path, MAX_CSV_BYTES, ("time", "x_d", "x_r"))
+        cols = _player_table(path) if path.suffix == ".fmu" else \
+            read_given_signals(path, MAX_CSV_BYTES, ("time", "x_d", "x_r"))
     except (OSError, ValueError, UnicodeDecodeError) as e:
         raise TransferError(f"{path}: {e}") from None
     t, x_d, x_r = cols["time"], cols["x_d"], cols["x_r"]
     if len(t) < 3 or not all(np.all(np.isfinite(c)) for c in (t, x_d, x_r)) or np.any(np.diff(t) <= 0):
         raise TransferError(f"{path}: needs at least 3 rows of finite values with increasing time")
     return Source(t, x_d, x_r, str(path))
+
+
+def _player_table(path: Path) -> dict[str, np.ndarray]:
+    """The table of a reference-player FMU (`reflearn export RUN --reference fmu`: resources/reference.csv),
+    read from the archive after its checks (fmi.archive), never run; ValueError naming what is missing."""
+    import tempfile
+    import zipfile
+    from .fmi.archive import check_archive
+    member = f"resources/{PLAYER_TABLE}"
+    if member not in check_archive(path):
+        raise ValueError(f"no {member}: not a reference-player FMU of `reflearn export RUN --reference fmu`")
+    with zipfile.ZipFile(path) as z, tempfile.TemporaryDirectory(prefix="reflearn_player_") as tmp:
+        if z.getinfo(member).file_size > MAX_CSV_BYTES:
+            raise ValueError(f"{member} is over {MAX_CSV_BYTES} bytes")
+        table = Path(tmp) / PLAYER_TABLE
+        table.write_bytes(z.read(member))
+        try:
+            return read_given_signals(table, MAX_CSV_BYTES, ("time", "x_d", "x_r"))
+        except ValueError as e:
+            raise ValueError(f"{member}: {e}" + ("; a player exported before its table held the task x_d: "
+                                                  "export it again" if "'x_d'" in str(e) else "")) from None
 
 
 def wave_span(kind: str, params: dict, sample_time: float) -> tuple[float, float] | None:

@@ -21,11 +21,11 @@ from ..axes import axis_signals
 from ..fmi import build as fmubuild
 from ..fmi.description import editor
 from ..results import atomic_write_bytes, atomic_write_text, safe_name, write_json
-from ..run_folder import Kept, RunFolderError, load_reference, plant_fmu
+from ..run_folder import PLAYER_TABLE, Kept, RunFolderError, load_reference, plant_fmu
 
 UNITS = {"time": "s", "x_r": "um", "u_ff": "V"}
 PLAYER = "ReferencePlayer"
-TABLE = "reference.csv"          # the player's table under resources/ (fmus/ReferencePlayer/model.c)
+TABLE = PLAYER_TABLE             # the player's table under resources/ (fmus/ReferencePlayer/model.c)
 REFERENCE_FORMATS = ("csv", "mat", "fmu")
 
 
@@ -106,12 +106,13 @@ def _default_experiment(kept: Kept, fmi_version: int):
 
 
 def player_fmu(kept: Kept, out: Path, fmi_version: int = 2, edit=None) -> Path:
-    """The built ReferencePlayer FMU with this reference as its table (resources/reference.csv)
-    and a DefaultExperiment that spans it; edit: a further change to its modelDescription.xml."""
+    """The built ReferencePlayer FMU with this reference as its table (resources/reference.csv: time, x_r, u_ff,
+    and the task x_d, which the player skips and which makes the FMU a transfer source, generator =
+    "reference") and a DefaultExperiment that spans it; edit: a further change to its modelDescription.xml."""
     fmubuild.build_all(log=lambda *_: None)
     template = fmubuild.fmu_path(PLAYER, fmi_version)
     experiment = _default_experiment(kept, fmi_version)
-    return fmubuild.repack(template, out, {TABLE: csv_text(kept).encode()},
+    return fmubuild.repack(template, out, {TABLE: csv_text(kept, desired="x_d").encode()},
                            experiment if edit is None else (lambda xml: edit(experiment(xml))))
 
 
