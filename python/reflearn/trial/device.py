@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .recording import SIGNAL_ORDER, RecordingError
+from .recording import RecordingError, write_recording
 from .state import TrialError, TrialFolder
 
 DEVICE_DIR = "device"
@@ -53,7 +53,7 @@ class CommandDevice:
     def parse(cls, spec: str, timeout: float = 3600.0) -> "CommandDevice":
         kind, _, rest = spec.partition(":")
         if kind != "command" or not rest.strip():
-            raise TrialError(f"--device {spec!r}: expected command:PROGRAM ARG ... or fmu:FMU")
+            raise TrialError(f"--device {spec!r}: expected command:PROGRAM ARG ..., fmu:FMU or pi-gcs:HOST[:PORT]")
         try:
             words = tuple(shlex.split(rest))
         except ValueError as e:
@@ -143,7 +143,7 @@ class FmuDevice:
         stage.npz), the recording written to `recording` (atomically: a kill leaves none, as a program's
         .partial file does)."""
         from ..fmi.component import FmuError
-        from ..results import atomic_write_text, write_npz
+        from ..results import write_npz
         from .tables import um_per_unit
         spec, axes = self.resolved.trial, self.resolved.axes
         f = um_per_unit(spec)
@@ -164,17 +164,15 @@ class FmuDevice:
             raise TrialError(f"--device fmu:{self.fmu}: trial {trial}: {e}; nothing was learnt from it") from None
         n = len(next(iter(inputs.values())))
         ours = {"time": np.arange(n) * spec.sample_time, **{s.reference: inputs[s.reference] for s in axes.signals}}
-        ours.update(out)
-        columns = spec.recording.columns
-        names = [sig for sig in SIGNAL_ORDER if sig in columns]
-        rows = np.column_stack([ours[sig] / columns[sig].scale for sig in names])
-        atomic_write_text(recording, ",".join(columns[sig].name for sig in names) + "\n" +
-                          "\n".join(",".join(f"{v:.12g}" for v in row) for row in rows) + "\n")
+        write_recording(recording, spec.recording, {**ours, **out})
 
 
 def parse_device(spec: str, timeout: float = 3600.0):
-    """The device of --device SPEC: command:PROGRAM ARG ... or fmu:FMU."""
+    """The device of --device SPEC: command:PROGRAM ARG ..., fmu:FMU or pi-gcs:HOST[:PORT]."""
     kind, _, rest = spec.partition(":")
+    if kind == "pi-gcs":
+        from .pi_gcs import PiGcsDevice
+        return PiGcsDevice.parse(spec)
     if kind == "fmu":
         if not rest.strip():
             raise TrialError(f"--device {spec!r}: expected fmu:FMU (bundled:NAME or a path)")
@@ -187,7 +185,6 @@ def run_trials(scenario_path, out, device, trials: int | None = None, method: st
     """`reflearn trial run`: start OUT from SCENARIO (or continue it: the same scenario), then play, record
     and learn trial after trial. Returns the exit status of the last `trial update` (0, or session.STOPPED)."""
     from . import session
-    from .tables import played_cycles
     folder = TrialFolder(out)
     resolved = session.load_trial_scenario(scenario_path, overrides)
     if folder.exists():
@@ -200,7 +197,17 @@ def run_trials(scenario_path, out, device, trials: int | None = None, method: st
     meta = folder.meta()
     name = session._pick_method(meta, method, folder.root)
     (folder.root / DEVICE_DIR).mkdir(exist_ok=True)
-    device.prepare(resolved, folder.root)
+    try:
+        device.prepare(resolved, folder.root)
+        return _trials(folder, resolved, name, device, trials, suffix)
+    finally:
+        getattr(device, "close", lambda: None)()       # a connection to a controller (pi_gcs), once
+
+
+def _trials(folder, resolved, name, device, trials, suffix) -> int:
+    """run_trials' loop: play, record and learn until the method stops or `trials` were played."""
+    from . import session
+    from .tables import played_cycles
     played, status = 0, 0
     while trials is None or played < trials:
         state = folder.state(name)

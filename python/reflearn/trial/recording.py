@@ -373,3 +373,14 @@ def data_digest(signals: dict[str, np.ndarray]) -> str:
         h.update(k.encode())
         h.update(np.round(np.asarray(signals[k], float), 9).tobytes())
     return h.hexdigest()
+
+
+def write_recording(path: Path, spec: RecordingSpec, signals: dict[str, np.ndarray]) -> None:
+    """What a device hands back: `signals` (our names and units) as a CSV with [trial.recording]'s column names,
+    in their units, written atomically (a kill leaves none)."""
+    from ..results import atomic_write_text
+    columns = spec.columns
+    names = [sig for sig in SIGNAL_ORDER if sig in columns]
+    rows = np.column_stack([signals[sig] / columns[sig].scale for sig in names])
+    atomic_write_text(path, ",".join(columns[sig].name for sig in names) + "\n" +
+                      "\n".join(",".join(f"{v:.12g}" for v in row) for row in rows) + "\n")

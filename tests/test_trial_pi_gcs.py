@@ -1,0 +1,81 @@
+"""`reflearn trial run --device pi-gcs:HOST:PORT` (trial/pi_gcs.py): PI's own client, pipython, over TCP against
+scripts/gcs_simulator.py (the bundled PiezoStage behind the subset of GCS 2.0 the adapter sends, refusing what a
+controller refuses), as a user with a PI controller runs it; each refusal one line, the trial folder unchanged."""
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from reflearn.cli import main
+from reflearn.trial.state import folder_digest
+
+pytest.importorskip("pipython")
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+from gcs_simulator import GcsSimulator  # noqa: E402  (the simulated controller, docs/real-stage.md)
+
+SCENARIO = str(ROOT / "scenarios" / "trial_pi.toml")
+SHORT = ["--set", "trajectory.duration=0.3", "--set", 'method.generator="identity"']
+
+
+def _e_rms(folder: Path) -> list[float]:
+    return [it["e_rms"] for it in json.loads((folder / "metrics.json").read_text())["methods"]["Hybrid"]["iterations"]]
+
+
+def _run(out: str, device: str, trials: int = 1, *extra) -> int:
+    return main(["trial", "run", SCENARIO, "--out", out, "--device", device, "--trials", str(trials), *SHORT, *extra])
+
+
+def test_trials_on_the_gcs_simulator_are_those_of_the_stage_in_process(fmus, in_tmp, capsys):
+    """Three trials through pipython and the simulated controller give the fmu: device's e_rms within 1 %
+    (the same stage, never reset; the controller also moves it to the table's first value around each trial)."""
+    sim = GcsSimulator().start()
+    try:
+        assert _run("gcs", f"pi-gcs:127.0.0.1:{sim.port}", 3) == 0
+    finally:
+        sim.stop()
+    assert _run("fmu", "fmu:bundled:PiezoStage", 3) == 0
+    gcs, fmu = _e_rms(in_tmp / "gcs"), _e_rms(in_tmp / "fmu")
+    assert len(gcs) == 3 and gcs[2] < gcs[0] / 3
+    assert all(abs(a / b - 1) < 0.01 for a, b in zip(gcs, fmu)), (gcs, fmu)
+    assert sim.controller.target == pytest.approx(float((in_tmp / "gcs" / "Hybrid" / "reference_003.txt")
+                                                        .read_text().split()[0]))     # left at the first value
+
+
+@pytest.mark.parametrize("controller, message", [
+    ({"servo": False}, "the servo of axis 1 is off before trial 1"),
+    ({"max_points": 1000}, "WAV in trial 1: GCS error 67"),
+    ({"drop_after": 30}, "in trial 1: no answer within")])
+def test_what_the_controller_refuses_is_one_line_and_the_trial_is_played_again(fmus, in_tmp, capsys, controller,
+                                                                                 message):
+    assert main(["trial", "start", SCENARIO, "--out", "t", *SHORT]) == 0
+    before = folder_digest(in_tmp / "t")
+    sim = GcsSimulator(**controller).start()
+    try:
+        assert _run("t", f"pi-gcs:127.0.0.1:{sim.port}") == 1
+    finally:
+        sim.stop()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0] and "nothing was learnt" in err[0], err
+    after = folder_digest(in_tmp / "t")
+    assert {k: v for k, v in after.items() if not k.startswith("device")} == before
+    sim = GcsSimulator().start()           # the controller put right: the same trial is played and learnt
+    try:
+        assert _run("t", f"pi-gcs:127.0.0.1:{sim.port}") == 0
+    finally:
+        sim.stop()
+    assert len(_e_rms(in_tmp / "t")) == 1
+
+
+def test_a_stroke_outside_the_controllers_travel_or_no_controller_is_refused_before_a_trial(fmus, in_tmp, capsys):
+    sim = GcsSimulator().start()
+    try:
+        assert _run("t", f"pi-gcs:127.0.0.1:{sim.port}", 1, "--set", "trial.limits.stroke=[-20.0, 70.0]") == 1
+    finally:
+        sim.stop()
+    assert "reaches outside axis 1's travel range -10 to 110 um (TMN?, TMX?)" in capsys.readouterr().err
+    assert _run("u", f"pi-gcs:127.0.0.1:{sim.port}") == 1            # the server is gone
+    assert "cannot connect" in capsys.readouterr().err
+    assert main(["trial", "run", SCENARIO, "--out", "v", "--device", "pi-gcs:", *SHORT]) == 1
+    assert "expected pi-gcs:HOST or pi-gcs:HOST:PORT" in capsys.readouterr().err
