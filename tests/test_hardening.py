@@ -375,7 +375,43 @@ def test_4_a_killed_master_takes_its_hung_plant_along_and_its_extraction_goes(en
     assert env.leftovers() == []          # swept by the next run, and the next run's own removed
 
 
+def test_4_a_killed_master_with_an_in_process_plant_leaves_nothing_once_another_runs(env):
+    """The bundled plant runs in the master's own process, extracted to reflearn_fmu_<pid>_*: a SIGKILL leaves that
+    folder, which the next run of any master sweeps (every temporary folder is named after its process)."""
+    text = BASE.replace("iterations = 2", "iterations = 10000").replace("duration = 0.3", "duration = 2.0")
+    master = env.start("run", env.scenario(text), "--quiet", "--out", "r")
+    deadline = time.time() + 120
+    while time.time() < deadline and not (env.root / "r" / "PID" / "iter_002.csv").exists():
+        time.sleep(0.1)
+    os.kill(master.pid, signal.SIGKILL)
+    master.wait()
+    assert any(n.startswith(f"reflearn_fmu_{master.pid}_") for n in env.leftovers()), env.leftovers()
+    rc, _, err = env.cli("run", env.scenario(BASE, "ok.toml"), "--out", "ok", "--quiet")
+    assert rc == 0, err
+    assert env.leftovers() == []
+
+
 # ---- 7: resource limits ----
+@pytest.mark.parametrize("trajectory, key", [
+    ('kind = "raster"\nscan = { line_rate = 10.0, lines = 1000000000, x_range = [0.0, 60.0], y_range = [0.0, 60.0] }',
+     "trajectory.scan: the scan is 1e+12 samples"),
+    ('kind = "sine"\nwave = { frequency = 10.0, amplitude = 10.0, periods = 1000000 }',
+     "trajectory.wave.periods: the sine is 1e+09 samples")])
+def test_7_a_trajectory_over_the_sample_cap_is_refused_before_it_is_made(fmus, in_tmp, capsys, trajectory, key):
+    """Checked before the arrays are allocated (the raster asked numpy for 7.3 TiB and failed on it), and a sweep's
+    cases before they are drawn."""
+    from reflearn.cli import main
+    plant = "bundled:XYStage" if "raster" in trajectory else "bundled:PiezoStage"
+    (in_tmp / "big.toml").write_text(f'[run]\nname = "big"\n[plant]\nfmu = "{plant}"\n[trajectory]\n{trajectory}\n'
+                                     '[[method]]\nname = "PID"\n')
+    assert main(["run", "big.toml", "--out", "big"]) == 1
+    err = capsys.readouterr().err
+    assert key in err and "out of memory" not in err
+    assert main(["sweep", "big.toml", "--random", "plant.parameters.Kp=uniform(0,1)", "--samples", "100000000",
+                 "--out", "sw"]) == 1
+    assert "100000000 cases (samples x grid points), more than the 100000 a sweep runs" in capsys.readouterr().err
+    assert not (in_tmp / "sw").exists()
+
 def test_7_a_plant_that_allocates_without_bound_hits_its_memory_limit(env, broken):
     text = BASE + f'[plant]\nfmu = "{broken["HogStage"]}"\nmemory_limit = 512\n'
     rc, _, err = env.cli("run", env.scenario(text), "--out", "r", "--quiet", timeout=120)

@@ -31,7 +31,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from .signals import minimum_jerk_shape
-from .trajectories import _nurbs_curve, rest_shaped
+from .trajectories import _nurbs_curve, check_samples, rest_shaped
 
 
 @dataclass(frozen=True)
@@ -140,7 +140,7 @@ def check_limits(kind: str, t: np.ndarray, xy: np.ndarray, limits: ScanLimits,
 
 def _grid(moving: float, rest: float, sample_time: float):
     """Sample times of rest + moving + rest, and the moving part's time from 0 at each sample."""
-    n = int(round((moving + 2 * rest) / sample_time)) + 1
+    n = check_samples(round((moving + 2 * rest) / sample_time) + 1, "the scan")
     t = np.arange(n) * sample_time
     return t, np.clip(t - rest, 0.0, moving)
 
@@ -321,7 +321,7 @@ def random_nurbs_2d(spec: Nurbs2DSpec = Nurbs2DSpec(), limits: ScanLimits = Scan
     pts[:2] = pts[-2:] = pts.min(axis=0)                 # rest at the bottom corner at both ends
     weights = rng.uniform(0.5, 1.5, len(ts))
     curve = _nurbs_curve(np.column_stack([ts, pts]), weights, 20 * len(ts) + 1000)
-    t = np.arange(int(round(spec.duration / spec.sample_time))) * spec.sample_time
+    t = np.arange(check_samples(round(spec.duration / spec.sample_time), "the scan")) * spec.sample_time
     xy = np.column_stack([rest_shaped(curve[:, 0], curve[:, 1 + j], spec, *rng_)
                           for j, rng_ in enumerate((spec.x_range, spec.y_range))])
     check_limits(kind, t, xy, limits)

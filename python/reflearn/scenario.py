@@ -29,7 +29,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from . import profile, registry
+from . import profile, registry, trajectories
 from .axes import SINGLE, XY, Axes, axis_signals
 
 
@@ -61,7 +61,7 @@ SET_HELP = "override a scenario key with a TOML value, e.g. --set run.iterations
 SCENARIO_HELP = "a scenario file (TOML; keys in scenarios/README.md)"
 SEED = dict(min=0, max=2 ** 32 - 1)
 BIG = 1e6                  # positions [um], speeds [um/s]: far beyond any stage
-MAX_SAMPLES = 10_000_000   # samples of a trajectory (NURBS or CSV): 1000 s at 0.1 ms
+MAX_SAMPLES = trajectories.MAX_SAMPLES     # samples of a trajectory
 MIN_SAMPLES = 100          # the shortest trajectory the learners take (their zero-phase filters need room)
 MAX_CSV_BYTES = 512 * 1024 ** 2
 MAX_ITERATIONS = 10_000

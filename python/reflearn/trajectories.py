@@ -16,6 +16,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+MAX_SAMPLES = 10_000_000   # samples of a trajectory (NURBS, CSV, wave or scan): 1000 s at 0.1 ms
+
+
+def check_samples(n: float, what: str) -> int:
+    """n as a sample count, or ValueError naming `what` when it is over MAX_SAMPLES: checked before the arrays are
+    made (a scan of 1e9 lines asked numpy for 7.3 TiB)."""
+    if not n <= MAX_SAMPLES:
+        raise ValueError(f"{what} is {n:.6g} samples, more than the {MAX_SAMPLES} a trajectory may have")
+    return int(n)
+
 
 @dataclass(frozen=True)
 class NurbsSpec:

@@ -55,6 +55,7 @@ from typing import Callable
 import numpy as np
 
 from .signals import minimum_jerk_shape
+from .trajectories import check_samples
 
 KINDS = ("sine", "triangle", "sawtooth", "multisine", "chirp")
 SCAN_LINES = ("triangle", "sawtooth")      # the kinds with a scan window
@@ -431,6 +432,14 @@ def _move(a: float, b: float, speed: float, dt: float, leading: bool) -> np.ndar
     return a + dist * minimum_jerk_shape(r)
 
 
+def _samples(n: float, kind: str) -> int:
+    """check_samples, as the WaveError of the parameters that set the length."""
+    try:
+        return check_samples(n, f"the {kind}")
+    except ValueError as e:
+        raise WaveError("periods", f"{e} (periods, duration, frequency)") from None
+
+
 def wave(kind: str, params: dict, sample_time: float) -> Wave:
     """The task `kind` with `params` (trajectory.wave) on the grid of `sample_time` [s]; see the module's
     docstring. WaveError names a bad parameter."""
@@ -443,7 +452,7 @@ def wave(kind: str, params: dict, sample_time: float) -> Wave:
     if s.steady:
         return _steady(p, dt)
     moving = p.length + p.ramp
-    n = int(math.ceil(moving / dt - 1e-9)) + 1
+    n = _samples(math.ceil(moving / dt - 1e-9) + 1, kind)
     sm = np.minimum(np.arange(n) * dt, moving)
     w = _warped(sm, p.length, p.ramp)
     x = p.shape(w)
@@ -461,7 +470,7 @@ def wave(kind: str, params: dict, sample_time: float) -> Wave:
 
 def _steady(p: Pattern, dt: float) -> Wave:
     """The wave's periods on the sample grid, w = k dt for k < length / dt (a whole number of samples)."""
-    n = int(round(p.length / dt))
+    n = _samples(round(p.length / dt), p.kind)
     if n < 2 or abs(n * dt - p.length) > 1e-9 * max(p.length, 1.0):
         raise WaveError("steady", f"the {p.kind}'s {p.length:g} s is not a whole number of {dt:g} s samples: "
                         "a steady wave repeats only on the sample grid (choose periods, duration or the frequency)")

@@ -6,6 +6,8 @@ total uncompressed size (zip bombs).
 """
 from __future__ import annotations
 
+import os
+import re
 import shutil
 import stat
 import tempfile
@@ -49,10 +51,30 @@ def check_archive(path: str | Path, max_total: int = MAX_TOTAL_BYTES) -> list[st
     return names
 
 
+# The temporary folders this package makes, each named PREFIX<pid of its maker>_<random>: an FMU extracted in this
+# process, a plant's child process's, a learner FMU's private copy
+TEMP_PREFIXES = ("reflearn_fmu_", "reflearn_child_", "reflearn_learner_")
+
+
+def owned_tempdir(prefix: str) -> Path:
+    """A fresh temporary folder PREFIX<this pid>_*, the stale ones of processes that no longer run removed first."""
+    sweep_stale()
+    return Path(tempfile.mkdtemp(prefix=f"{prefix}{os.getpid()}_"))
+
+
+def sweep_stale() -> None:
+    """Remove the temporary folders (TEMP_PREFIXES) of processes that no longer run (a SIGKILLed master's)."""
+    for prefix in TEMP_PREFIXES:
+        for d in Path(tempfile.gettempdir()).glob(f"{prefix}*_*"):
+            m = re.fullmatch(rf"{prefix}(\d+)_.*", d.name)
+            if m and d.is_dir() and not Path(f"/proc/{m.group(1)}").exists():
+                shutil.rmtree(d, ignore_errors=True)
+
+
 def safe_extract(path: str | Path, target: str | Path | None = None) -> Path:
     """Extract an FMU after check_archive(); returns the folder."""
     check_archive(path)
-    target = Path(target) if target else Path(tempfile.mkdtemp(prefix="reflearn_fmu_"))
+    target = Path(target) if target else owned_tempdir("reflearn_fmu_")
     root = target.resolve()
     with zipfile.ZipFile(path) as zf:
         for info in zf.infolist():

@@ -13,21 +13,20 @@ Every child that loads an untrusted FMU (this one for the plant and a generator 
 an FMU that allocates without bound fails in its own process) and a parent-death signal (a
 killed master takes its children with it). The parent creates the extraction folder
 (`extraction_dir`) and removes it whatever the child did; folders left by a master that was
-itself killed are removed by the next one (`sweep_stale`).
+itself killed are removed by the next one (`fmi.archive.sweep_stale`, which sweeps every temporary folder the package names after its process).
 """
 from __future__ import annotations
 
 import ctypes
 import multiprocessing as mp
 import os
-import re
 import resource
 import shutil
 import signal
-import tempfile
 import time
 from pathlib import Path
 
+from .archive import owned_tempdir
 from .component import FmuComponent, FmuError, FmuInterface
 
 STARTUP_TIMEOUT = 120.0    # s for the child to import Python and open the FMU
@@ -47,16 +46,7 @@ def limit_child(memory_limit: int, parent: int) -> None:
 
 def extraction_dir() -> Path:
     """A fresh folder for a child's extracted FMU, named after this (the parent) process."""
-    sweep_stale()
-    return Path(tempfile.mkdtemp(prefix=f"{PREFIX}{os.getpid()}_"))
-
-
-def sweep_stale() -> None:
-    """Remove the extraction folders of parents that no longer run (a SIGKILLed master's)."""
-    for d in Path(tempfile.gettempdir()).glob(f"{PREFIX}*_*"):
-        m = re.fullmatch(rf"{PREFIX}(\d+)_.*", d.name)
-        if m and d.is_dir() and not Path(f"/proc/{m.group(1)}").exists():
-            shutil.rmtree(d, ignore_errors=True)
+    return owned_tempdir(PREFIX)
 
 
 def _serve(conn, args: dict, progress, memory_limit: int, parent: int):

@@ -22,13 +22,12 @@ from __future__ import annotations
 
 import ctypes
 import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 from fmpy import read_model_description
 
-from ..fmi.archive import UnsafeArchive, check_archive, safe_extract
+from ..fmi.archive import UnsafeArchive, check_archive, owned_tempdir, safe_extract
 from ..fmi.component import free_instance, set_values
 from ..roles import Command, IterationRecord, LearningStopped
 from .rbfnn import gain_only_changes, gain_only_message
@@ -200,7 +199,7 @@ class FmuLearner:
         """A private copy of the FMU with the task's tables, instantiated and initialised."""
         self.close()
         self.x_d, self.x_init, self.u_ff = x_d, x_init, u_ff
-        self._dir = safe_extract(self.path, tempfile.mkdtemp(prefix="reflearn_learner_"))    # archive checks first
+        self._dir = safe_extract(self.path, owned_tempdir("reflearn_learner_"))    # archive checks first
         res = self._dir / "resources"
         res.mkdir(exist_ok=True)
         tt = np.arange(len(self.x_d)) * self.sample_time

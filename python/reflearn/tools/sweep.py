@@ -58,6 +58,7 @@ import hashlib
 import io
 import itertools
 import json
+import math
 import os
 import re
 import sys
@@ -77,6 +78,7 @@ from ..fmi import build as fmubuild
 from ..master import run_scenario
 from ..wiring import make_plant, prepare as prepare_method
 
+MAX_CASES = 100_000     # cases of one sweep (each a run folder)
 COLUMNS = ("case", "method", "status", "final_iteration", "iterations", "e_max", "e_rms", "e_raver", "error", "message")
 METRICS = (("e_max", "um"), ("e_rms", "um"), ("e_raver", "%"))
 
@@ -178,6 +180,10 @@ def expand(grid: list[str] = (), random: list[str] = (), samples: int | None = N
     n = (samples if samples is not None else 10) if dists else 1
     if n < 1:
         raise ScenarioError("--samples", str(n), "must be at least 1")
+    total = n * math.prod(len(vals) for _, vals in axes)
+    if total > MAX_CASES:        # checked before drawing: --samples 1e8 ran on without bound
+        raise ScenarioError("--samples", str(n), f"{total} cases (samples x grid points), more than the {MAX_CASES} "
+                            "a sweep runs")
     rng = np.random.default_rng(seed)
     draws = [{key: DISTRIBUTIONS[name][2](rng, *args) for key, name, args in dists} for _ in range(n)]
     cases, seen = [], set()
