@@ -118,3 +118,15 @@ def test_an_fmu_device_keeps_the_stage_between_trials_and_between_trial_runs(fmu
     capsys.readouterr()
     assert main(["trial", "run", SCENARIO, "--out", "bad", "--device", "fmu:", *SHORT]) == 1
     assert "expected fmu:FMU" in capsys.readouterr().err
+
+
+def test_a_dry_run_prints_the_command_of_the_next_trial_and_writes_nothing(fmus, in_tmp, capsys):
+    assert main(["trial", "run", SCENARIO, "--out", "dry", "--device", STAGE, "--dry-run", *SHORT]) == 0
+    out = capsys.readouterr().out
+    assert not (in_tmp / "dry").exists()
+    line = out.splitlines()[-1].strip()
+    assert line.startswith(sys.executable) and "simulated_stage.py" in line and "reference_001.txt" in line
+    assert "'<recording of trial 1>' --seed 1" in line
+    assert main(["trial", "run", SCENARIO, "--out", "dry", "--device", "fmu:bundled:PiezoStage", "--dry-run",
+                 *SHORT]) == 0
+    assert "time(s) on bundled:PiezoStage, never reset" in capsys.readouterr().out

@@ -79,3 +79,22 @@ def test_a_stroke_outside_the_controllers_travel_or_no_controller_is_refused_bef
     assert "cannot connect" in capsys.readouterr().err
     assert main(["trial", "run", SCENARIO, "--out", "v", "--device", "pi-gcs:", *SHORT]) == 1
     assert "expected pi-gcs:HOST or pi-gcs:HOST:PORT" in capsys.readouterr().err
+
+
+def test_a_dry_run_prints_the_next_trials_commands_and_sends_none_that_change_the_stage(fmus, in_tmp, capsys):
+    sim = GcsSimulator().start()
+    try:
+        assert _run("t", f"pi-gcs:127.0.0.1:{sim.port}", 1, "--dry-run") == 0
+        out = capsys.readouterr().out
+        assert not (in_tmp / "t").exists()                       # nothing started, nothing written
+        assert sim.controller.tables == {} and sim.controller.stage.elapsed is None      # nothing sent, nothing moved
+        lines = [line.strip() for line in out.splitlines()]
+        assert lines[0].startswith("Hybrid trial 1, dry run") and "WCL 1" in lines
+        assert lines.index("WCL 1") < lines.index("WSL 1 1") < lines.index("WGO 1 1") < lines.index("DRR? 1 3100 1 2")
+        assert sum(line.startswith("WAV 1 ") for line in lines) == 31           # 3100 points in bunches of 100
+        assert _run("t", f"pi-gcs:127.0.0.1:{sim.port}", 1) == 0      # then a trial, and the dry run of the next
+        assert _run("t", f"pi-gcs:127.0.0.1:{sim.port}", 1, "--dry-run") == 0
+        assert "Hybrid trial 2, dry run" in capsys.readouterr().out
+        assert len(_e_rms(in_tmp / "t")) == 1
+    finally:
+        sim.stop()

@@ -469,6 +469,8 @@ def _trial_arguments(p) -> None:
     q.add_argument("--method", help="which method to play (when DIR holds several)")
     q.add_argument("--recording-suffix", default=".csv", help="the recording's file suffix: .csv (default) or .mat")
     q.add_argument("--device-timeout", type=_seconds, default=3600.0, help="seconds one trial may take (3600)")
+    q.add_argument("--dry-run", action="store_true", help="print what the device would be sent for the next trial "
+                   "(a controller is asked only what it is: its axes, units, limits, servo) and change nothing")
     q.add_argument("--model", help="the DNN model folder (from `reflearn train --from-recordings`) for generator 'dnn'")
     q.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     q = sub.add_parser("status", help="where the trials in DIR stand, and what to play next")

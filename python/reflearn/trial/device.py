@@ -92,6 +92,10 @@ class CommandDevice:
             raise TrialError(f"--device: {argv[0]} exited 0 but wrote no recording at {partial}")
         os.replace(partial, recording)
 
+    def dry(self, tables_: dict[str, Path], trial: int, method: str, cycles: int = 1) -> list[str]:
+        """What play() would run (the table's path is that of the dry run's temporary copy)."""
+        return [shlex.join(self.argv(tables_, Path(f"<recording of trial {trial}>"), trial, method, cycles))]
+
     def prepare(self, resolved, root: Path) -> None:
         """Nothing to set up (the program is the user's) but a check: a cyclic trial's program is told its cycles."""
         from .tables import played_cycles
@@ -137,6 +141,10 @@ class FmuDevice:
             raise TrialError(f"--device fmu:{self.fmu}: trial.recording names {', '.join(missing)}, which the FMU "
                              "does not give")
         self.resolved, self.state_path = resolved, Path(root) / DEVICE_DIR / "stage.npz"
+
+    def dry(self, tables_: dict[str, Path], trial: int, method: str, cycles: int = 1) -> list[str]:
+        """What play() would do."""
+        return [f"play {', '.join(map(str, tables_.values()))} {cycles} time(s) on {self.fmu}, never reset"]
 
     def play(self, tables_: dict[str, Path], recording: Path, trial: int, method: str, cycles: int = 1) -> None:
         """The table(s) played `cycles` times back to back on the running stage (started, or continued from
@@ -239,5 +247,40 @@ def command(args) -> int:
         print(f"reflearn trial run: error: --recording-suffix {args.recording_suffix!r}: expected a file suffix "
               "such as .csv or .mat", file=sys.stderr)
         return 2
+    if args.dry_run:
+        return dry_run(args.scenario, args.out, device, args.method, args.model, args.set)
     return run_trials(args.scenario, args.out, device, args.trials, args.method, args.recording_suffix, args.model,
                       args.set)
+
+
+def dry_run(scenario_path, out, device, method=None, model=None, overrides=()) -> int:
+    """`trial run --dry-run`: the next trial's tables made as `trial run` would make them (in a temporary copy of
+    OUT, or a temporary start of it), and what the device would be sent for them printed; OUT is left as it is."""
+    import contextlib
+    import io
+    import shutil
+    import tempfile
+    from . import session
+    from .tables import played_cycles
+    resolved = session.load_trial_scenario(scenario_path, overrides)
+    with tempfile.TemporaryDirectory(prefix="reflearn_dry_run_") as tmp:
+        folder = TrialFolder(Path(tmp) / "trial")
+        if TrialFolder(out).exists():
+            if TrialFolder(out).meta().get("scenario_sha256") != resolved.digest():
+                raise TrialError(f"{out}: started from another scenario than {scenario_path} (or other --set)")
+            shutil.copytree(out, folder.root, ignore=shutil.ignore_patterns(DEVICE_DIR))
+        else:
+            with contextlib.redirect_stdout(io.StringIO()):     # its "play ..." names the temporary copy
+                session.start(scenario_path, folder.root, model, overrides, then=False)
+        name = session._pick_method(folder.meta(), method, folder.root)
+        k = folder.state(name)["trials_done"] + 1
+        try:
+            device.prepare(resolved, folder.root)
+            lines = device.dry(session.trial_tables(folder, name, k, resolved.axes), k, name,
+                               played_cycles(resolved.trial))
+        finally:
+            getattr(device, "close", lambda: None)()
+    print(f"{name} trial {k}, dry run: nothing was sent that changes the stage, nothing was written to {out}")
+    for line in lines:
+        print(f"  {line}")
+    return 0

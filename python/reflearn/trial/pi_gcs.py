@@ -50,6 +50,7 @@ class PiGcsDevice:
     travel: tuple = ()
     divider: int = 1
     resolved: object = field(default=None, repr=False)
+    sent: list | None = None        # a dry run's GCS lines (None: the commands are sent)
 
     @classmethod
     def parse(cls, spec: str) -> "PiGcsDevice":
@@ -144,6 +145,8 @@ class PiGcsDevice:
                              "was learnt from it") from None
 
     def _check_servo(self, trial: int, when: str) -> None:
+        if self.sent is not None:
+            self.sent.append(f"SVO? {self.axis}  (asked in a dry run too)")
         if not self._gcs(lambda d: d.qSVO(self.axis)[self.axis], "SVO?", trial):
             raise TrialError(f"{self.name}: the servo of axis {self.axis} is off {when} trial {trial} (the stage "
                              "tripped it, or it was never on): switch it on (SVO) and run again; nothing was "
@@ -151,6 +154,23 @@ class PiGcsDevice:
 
     def play(self, tables_: dict[str, Path], recording: Path, trial: int, method: str, cycles: int = 1) -> None:
         """Play one trial's table `cycles` times with the recorder armed and write the recording to `recording`."""
+        points = self._checked(tables_, cycles)
+        x_r, x = self._run(points, cycles, trial)
+        spec = self.resolved.trial
+        write_recording(recording, spec.recording, {"time": np.arange(len(points) * cycles) * spec.sample_time,
+                                                    "x_r": np.asarray(x_r) * self.um_per_unit,
+                                                    "x": np.asarray(x) * self.um_per_unit})
+
+    def dry(self, tables_: dict[str, Path], trial: int, method: str, cycles: int = 1) -> list[str]:
+        """The GCS lines play() would send for this trial (the queries it would ask, too), sending only those."""
+        points = self._checked(tables_, cycles)
+        self.sent = []
+        self._run(points, cycles, trial)
+        return self.sent
+
+    def _checked(self, tables_: dict[str, Path], cycles: int) -> np.ndarray:
+        """The table's points in the axis's unit, refused (TrialError naming the line) where a point lies outside
+        [trial.limits] or the travel range, or the record would be longer than the recorder holds."""
         from .tables import um_per_unit
         spec = self.resolved.trial
         path = next(iter(tables_.values()))
@@ -164,31 +184,39 @@ class PiGcsDevice:
         if n > MAX_RECORD:
             raise TrialError(f"{path}: {cycles} x {len(um)} = {n} points to record, more than the {MAX_RECORD} the "
                              "controller's data recorder holds")
-        self._check_servo(trial, "before")
-        points = um / self.um_per_unit
-        x_r, x = self._run(points, cycles, trial)
-        self._check_servo(trial, "after")
-        self._gcs(lambda d: d.MOV(self.axis, float(points[0])), "MOV", trial)
-        write_recording(recording, spec.recording, {"time": np.arange(n) * spec.sample_time,
-                                                    "x_r": np.asarray(x_r) * self.um_per_unit,
-                                                    "x": np.asarray(x) * self.um_per_unit})
+        return um / self.um_per_unit
+
+    def _send(self, text: str, call, trial: int):
+        """One command to the controller (`text`, the GCS line, as a dry run lists it instead of sending it)."""
+        if self.sent is not None:
+            self.sent.append(text)
+            return None
+        return self._gcs(call, text.split()[0], trial)
 
     def _run(self, points: np.ndarray, cycles: int, trial: int) -> tuple[list, list]:
-        """The wave generator and the data recorder for one trial (the module's sequence); (target, position)."""
-        ax, k = self.axis, trial
-        self._gcs(lambda d: d.WCL(1), "WCL", k)
+        """The trial on the controller (the module's sequence); (target, position) as recorded."""
+        ax, k, n = self.axis, trial, len(points) * cycles
+        self._check_servo(k, "before")
+        self._send("WCL 1", lambda d: d.WCL(1), k)
         for i in range(0, len(points), BUNCH):
             part = [float(v) for v in points[i:i + BUNCH]]
-            self._gcs(lambda d: d.WAV_PNT(1, 1, len(part), "X" if i == 0 else "&", part), "WAV", k)
-        for cmd, call in (("WSL", lambda d: d.WSL(1, 1)), ("WGC", lambda d: d.WGC(1, cycles)),
-                          ("WTR", lambda d: d.WTR(1, self.divider, 0)),
-                          ("DRC", lambda d: d.DRC([1, 2], [ax, ax], [1, 2])), ("RTR", lambda d: d.RTR(self.divider)),
-                          ("MOV", lambda d: d.MOV(ax, float(points[0]))), ("WGO", lambda d: d.WGO(1, 1))):
-            self._gcs(call, cmd, k)
+            flag = "X" if i == 0 else "&"
+            self._send(f"WAV 1 {flag} PNT 1 {len(part)} {part[0]:.6g} ... {part[-1]:.6g}",
+                       lambda d: d.WAV_PNT(1, 1, len(part), flag, part), k)
+        first = float(points[0])
+        for text, call in (("WSL 1 1", lambda d: d.WSL(1, 1)), (f"WGC 1 {cycles}", lambda d: d.WGC(1, cycles)),
+                           (f"WTR 1 {self.divider} 0", lambda d: d.WTR(1, self.divider, 0)),
+                           (f"DRC 1 {ax} 1 2 {ax} 2", lambda d: d.DRC([1, 2], [ax, ax], [1, 2])),
+                           (f"RTR {self.divider}", lambda d: d.RTR(self.divider)),
+                           (f"MOV {ax} {first:.6g}", lambda d: d.MOV(ax, first)), ("WGO 1 1", lambda d: d.WGO(1, 1))):
+            self._send(text, call, k)
+        if self.sent is not None:
+            self.sent += ["chr(9): generators running? (polled until they stop)", "WGO 1 0", f"DRR? 1 {n} 1 2",
+                          f"SVO? {ax}", f"MOV {ax} {first:.6g}"]
+            return [], []
         while any(self._gcs(lambda d: d.IsGeneratorRunning([1]), "#9", k).values()):
             time.sleep(POLL)
         self._gcs(lambda d: d.WGO(1, 0), "WGO", k)
-        n = len(points) * cycles
         self._gcs(lambda d: d.qDRR([1, 2], 1, n), "DRR?", k)
         while self._gcs(lambda d: d.bufstate, "DRR?", k) is not True:
             time.sleep(POLL)
@@ -196,4 +224,6 @@ class PiGcsDevice:
         if len(target) < n:
             raise TrialError(f"{self.name}: DRR? in trial {k}: {len(target)} points recorded, {n} asked for; "
                              "nothing was learnt from it")
+        self._check_servo(k, "after")
+        self._gcs(lambda d: d.MOV(ax, first), "MOV", k)       # left at rest at the table's first value
         return target, position
