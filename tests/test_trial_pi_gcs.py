@@ -98,3 +98,61 @@ def test_a_dry_run_prints_the_next_trials_commands_and_sends_none_that_change_th
         assert len(_e_rms(in_tmp / "t")) == 1
     finally:
         sim.stop()
+
+
+def _killed_run(sim, out: Path, when: str) -> None:
+    """`trial run` of 3 trials in a child process, SIGKILLed in trial 2: while the controller receives its table
+    ("upload"), while the stage plays it ("play"), or once its recording is written ("update")."""
+    import os
+    import signal
+    import subprocess
+    import threading
+    import time
+    args = [sys.executable, "-m", "reflearn.cli", "trial", "run", SCENARIO, "--out", str(out), "--device",
+            f"pi-gcs:127.0.0.1:{sim.port}", "--trials", "3", *SHORT]
+    child = subprocess.Popen(args, env={**os.environ, "PYTHONPATH": str(ROOT / "python")},
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+    def hook(line, ctl):
+        if ctl.plays == 1 and ((when == "upload" and line.startswith("WAV 1 &")) or
+                               (when == "play" and line.startswith("WGO 1 1"))):
+            threading.Timer(0.3 if when == "play" else 0.0, child.kill).start()
+    sim.hook = hook
+    if when == "update":
+        recording = out / "device" / "Hybrid_trial_002.csv"
+        deadline = time.time() + 120
+        while not recording.exists() and time.time() < deadline:
+            time.sleep(0.001)
+        os.kill(child.pid, signal.SIGKILL)
+    child.wait(timeout=120)
+    sim.hook = None
+    assert child.returncode == -signal.SIGKILL, child.stderr.read()
+
+
+@pytest.mark.parametrize("when", ["upload", "play", "update"])
+def test_a_killed_trial_run_goes_on_where_it_stopped(fmus, in_tmp, capsys, when):
+    """kill -9 during trial 2's upload, play or update, then `trial run` again: three trials learnt, each from one
+    recording; the stage played trial 2 once when the kill came before its play (upload) or after its recording
+    (update: learnt from the kept recording, the final table the uninterrupted run's), twice when the kill came
+    while it played (there was no recording to learn from)."""
+    whole = GcsSimulator().start()
+    try:
+        assert _run("whole", f"pi-gcs:127.0.0.1:{whole.port}", 3) == 0
+    finally:
+        whole.stop()
+    sim = GcsSimulator(play_seconds=1.0 if when == "play" else 0.0).start()
+    try:
+        _killed_run(sim, in_tmp / "killed", when)
+        done = json.loads((in_tmp / "killed" / "Hybrid" / "state.json").read_text())["trials_done"]
+        assert done in (1, 2)               # trial 2 committed (or not) when the update was killed
+        assert _run("killed", f"pi-gcs:127.0.0.1:{sim.port}", 3 - done) == 0
+    finally:
+        sim.stop()
+    trials = json.loads((in_tmp / "killed" / "metrics.json").read_text())["methods"]["Hybrid"]["trials"]
+    assert [t["trial"] for t in trials] == [1, 2, 3] and len({t["sha256"] for t in trials}) == 3
+    assert sim.controller.plays == (4 if when == "play" else 3)
+    final = (in_tmp / "killed" / "Hybrid" / "reference_004.txt").read_text()
+    if when != "play":
+        assert final == (in_tmp / "whole" / "Hybrid" / "reference_004.txt").read_text()
+    else:
+        assert all(abs(a / b - 1) < 0.01 for a, b in zip(_e_rms(in_tmp / "killed"), _e_rms(in_tmp / "whole")))
