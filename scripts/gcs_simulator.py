@@ -18,8 +18,8 @@ started or a MOV with the servo off (5, E5_PI_CNTR_MOVE_WITHOUT_REF_OR_NO_SERVO)
 play (17), reading more points than were recorded (77, E77_PI_CNTR_NOT_ENOUGH_RECORDED_DATA). Its axis is "1" in
 um; the servo cycle 20 us (the stage's 10 kHz is a wave table and record rate divider of 5); two data recorder
 tables (DRC options 1: the target position, 2: the position measured). `--drop-after N` closes the connection
-after N commands (a link lost mid-trial), `--play-seconds S` makes a run of the wave generator last S (for the
-tests).
+after N commands (a link lost mid-trial), `--play-seconds S` makes a run of the wave generator last S,
+`--trip-at-play N` trips the servo during the Nth (for the tests).
 """
 from __future__ import annotations
 
@@ -49,7 +49,8 @@ class GcsError(Exception):
 class Controller:
     """The controller's state and its stage: what the commands set, and the wave generator's run."""
 
-    def __init__(self, servo: bool = True, max_points: int = MAX_POINTS, play_seconds: float = 0.0):
+    def __init__(self, servo: bool = True, max_points: int = MAX_POINTS, play_seconds: float = 0.0,
+                 trip_at_play: int = 0):
         from reflearn.fmi import build as fmubuild
         from reflearn.fmi.component import FmuComponent
         self.stage = FmuComponent(fmubuild.bundled_fmu("PiezoStage", 2), inputs=("x_r",), outputs=("x",),
@@ -57,6 +58,7 @@ class Controller:
         self.servo, self.max_points, self.error = servo, max_points, 0
         self.play_seconds = play_seconds      # how long a run of the wave generator takes at least (a slow stage)
         self.plays = 0                        # runs of the wave generator
+        self.trip_at_play = trip_at_play      # the servo trips during this run (0: never)
         self.tables: dict[int, list[float]] = {}
         self.connected: dict[int, int] = {}     # wave generator -> table
         self.cycles, self.rate, self.rec_rate = 1, 1, 1
@@ -83,6 +85,8 @@ class Controller:
         out = self.stage.simulate({"x_r": table}, mode=mode)
         self.plays += 1
         time.sleep(self.play_seconds)
+        if self.plays == self.trip_at_play:
+            self.servo = False                # the stage tripped its servo: the run ends, SVO? says 0
         self.target, self.position = float(table[-1]), float(out["x"][-1])
         self.recorded = {k: table if opt == 1 else np.asarray(out["x"]) for k, opt in self.recorder.items()}
 
@@ -275,9 +279,9 @@ class GcsSimulator(socketserver.ThreadingTCPServer):
     daemon_threads = True
 
     def __init__(self, port: int = 0, servo: bool = True, max_points: int = MAX_POINTS, drop_after: int = 0,
-                 play_seconds: float = 0.0):
+                 play_seconds: float = 0.0, trip_at_play: int = 0):
         super().__init__(("127.0.0.1", port), _Handler)
-        self.controller = Controller(servo, max_points, play_seconds)
+        self.controller = Controller(servo, max_points, play_seconds, trip_at_play)
         self.commands, self.drop_after = 0, drop_after
         self.hook = None        # hook(line, controller): called before each line is answered
         self.port = self.server_address[1]
@@ -299,8 +303,9 @@ def main(argv=None):
     p.add_argument("--max-points", type=int, default=MAX_POINTS, help="wave table and record points it holds")
     p.add_argument("--drop-after", type=int, default=0, help="close the connection after this many commands")
     p.add_argument("--play-seconds", type=float, default=0.0, help="a run of the wave generator takes this long")
+    p.add_argument("--trip-at-play", type=int, default=0, help="the servo trips during this run of the generator")
     a = p.parse_args(argv)
-    server = GcsSimulator(a.port, not a.servo_off, a.max_points, a.drop_after, a.play_seconds)
+    server = GcsSimulator(a.port, not a.servo_off, a.max_points, a.drop_after, a.play_seconds, a.trip_at_play)
     print(f"GCS simulator on localhost:{server.port} (Ctrl-C ends it)", flush=True)
     try:
         server.serve_forever()
