@@ -7,7 +7,8 @@ PiezoStage FMU as its stage, never reset between runs of its wave generator.
 What it answers and refuses follows PI's GCS conventions (commands and queries one per line; a multi-line answer
 ends each line but the last with a space before the linefeed; `ERR?` returns and clears the last error code):
 
-    *IDN?  CSV?  SAI?  PUN?  TMN?  TMX?  SVO?  SVO  POS?  MOV  ONT?  SPA? <axis> 0x0E000200 (servo update time)
+    *IDN?  CSV?  SAI?  PUN?  TMN?  TMX?  SVO?  SVO  OVF?  POS?  MOV  ONT?
+    SPA? <axis> 0x0E000200 (the servo update time)
     WCL  WAV <t> X|& PNT <first> <n> <v>...
     WSL  WGC  WTR  WGO  WGO?  #9 (generator running, a hex bit mask)  DRC  RTR  RTR?  TNR?  DRR? <first> <n> <t>...
 
@@ -19,7 +20,8 @@ play (17), reading more points than were recorded (77, E77_PI_CNTR_NOT_ENOUGH_RE
 um; the servo cycle 20 us (the stage's 10 kHz is a wave table and record rate divider of 5); two data recorder
 tables (DRC options 1: the target position, 2: the position measured). `--drop-after N` closes the connection
 after N commands (a link lost mid-trial), `--play-seconds S` makes a run of the wave generator last S,
-`--trip-at-play N` trips the servo during the Nth (for the tests).
+`--trip-at-play N` trips the servo during the Nth, `--overflow-at-play N` overflows the control output during
+the Nth (for the tests).
 """
 from __future__ import annotations
 
@@ -50,7 +52,7 @@ class Controller:
     """The controller's state and its stage: what the commands set, and the wave generator's run."""
 
     def __init__(self, servo: bool = True, max_points: int = MAX_POINTS, play_seconds: float = 0.0,
-                 trip_at_play: int = 0):
+                 trip_at_play: int = 0, overflow_at_play: int = 0):
         from reflearn.fmi import build as fmubuild
         from reflearn.fmi.component import FmuComponent
         self.stage = FmuComponent(fmubuild.bundled_fmu("PiezoStage", 2), inputs=("x_r",), outputs=("x",),
@@ -59,6 +61,8 @@ class Controller:
         self.play_seconds = play_seconds      # how long a run of the wave generator takes at least (a slow stage)
         self.plays = 0                        # runs of the wave generator
         self.trip_at_play = trip_at_play      # the servo trips during this run (0: never)
+        self.overflow_at_play = overflow_at_play      # the control output overflows during this run (0: never)
+        self.overflow = False
         self.tables: dict[int, list[float]] = {}
         self.connected: dict[int, int] = {}     # wave generator -> table
         self.cycles, self.rate, self.rec_rate = 1, 1, 1
@@ -87,6 +91,8 @@ class Controller:
         time.sleep(self.play_seconds)
         if self.plays == self.trip_at_play:
             self.servo = False                # the stage tripped its servo: the run ends, SVO? says 0
+        if self.plays == self.overflow_at_play:
+            self.overflow = True              # OVF? says 1 until the controller is reset
         self.target, self.position = float(table[-1]), float(out["x"][-1])
         self.recorded = {k: table if opt == 1 else np.asarray(out["x"]) for k, opt in self.recorder.items()}
 
@@ -120,8 +126,8 @@ def answer(ctl: Controller, line: str) -> str | None:
                "SAI?": lambda: f"{AXIS}\n", "PUN?": lambda: f"{AXIS}=um\n", "TMN?": lambda: f"{AXIS}={TRAVEL[0]}\n",
                "TMX?": lambda: f"{AXIS}={TRAVEL[1]}\n", "SVO?": lambda: f"{AXIS}={int(ctl.servo)}\n",
                "POS?": lambda: f"{AXIS}={ctl.position:.6f}\n", "ONT?": lambda: f"{AXIS}=1\n",
-               "WGO?": lambda: f"1={int(ctl.running)}\n", "RTR?": lambda: f"{ctl.rec_rate}\n",
-               "TNR?": lambda: f"{RECORDER_TABLES}\n"}
+               "WGO?": lambda: f"1={int(ctl.running)}\n", "OVF?": lambda: f"{AXIS}={int(ctl.overflow)}\n",
+               "RTR?": lambda: f"{ctl.rec_rate}\n", "TNR?": lambda: f"{RECORDER_TABLES}\n"}
     if cmd in queries:
         return queries[cmd]()
     if cmd == "DRR?":
@@ -279,9 +285,9 @@ class GcsSimulator(socketserver.ThreadingTCPServer):
     daemon_threads = True
 
     def __init__(self, port: int = 0, servo: bool = True, max_points: int = MAX_POINTS, drop_after: int = 0,
-                 play_seconds: float = 0.0, trip_at_play: int = 0):
+                 play_seconds: float = 0.0, trip_at_play: int = 0, overflow_at_play: int = 0):
         super().__init__(("127.0.0.1", port), _Handler)
-        self.controller = Controller(servo, max_points, play_seconds, trip_at_play)
+        self.controller = Controller(servo, max_points, play_seconds, trip_at_play, overflow_at_play)
         self.commands, self.drop_after = 0, drop_after
         self.hook = None        # hook(line, controller): called before each line is answered
         self.port = self.server_address[1]
@@ -304,8 +310,10 @@ def main(argv=None):
     p.add_argument("--drop-after", type=int, default=0, help="close the connection after this many commands")
     p.add_argument("--play-seconds", type=float, default=0.0, help="a run of the wave generator takes this long")
     p.add_argument("--trip-at-play", type=int, default=0, help="the servo trips during this run of the generator")
+    p.add_argument("--overflow-at-play", type=int, default=0, help="the control output overflows during this run")
     a = p.parse_args(argv)
-    server = GcsSimulator(a.port, not a.servo_off, a.max_points, a.drop_after, a.play_seconds, a.trip_at_play)
+    server = GcsSimulator(a.port, not a.servo_off, a.max_points, a.drop_after, a.play_seconds, a.trip_at_play,
+                          a.overflow_at_play)
     print(f"GCS simulator on localhost:{server.port} (Ctrl-C ends it)", flush=True)
     try:
         server.serve_forever()

@@ -47,7 +47,8 @@ def test_trials_on_the_gcs_simulator_are_those_of_the_stage_in_process(fmus, in_
     ({"servo": False}, "the servo of axis 1 is off before trial 1"),
     ({"max_points": 1000}, "WAV in trial 1: GCS error 67"),
     ({"drop_after": 30}, "in trial 1: no answer within"),
-    ({"trip_at_play": 1}, "the servo of axis 1 is off after trial 1 (the stage tripped it")])
+    ({"trip_at_play": 1}, "the servo of axis 1 is off after trial 1 (the stage tripped it"),
+    ({"overflow_at_play": 1}, "axis 1's control output is in overflow after trial 1")])
 def test_what_the_controller_refuses_is_one_line_and_the_trial_is_played_again(fmus, in_tmp, capsys, controller,
                                                                                  message):
     assert main(["trial", "start", SCENARIO, "--out", "t", *SHORT]) == 0

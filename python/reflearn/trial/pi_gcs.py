@@ -4,15 +4,17 @@ proprietary licence, docs/real-stage.md), imported only here.
 
 Per trial, the sequence of PI's pipython samples (wavegenerator.py: WCL, WAV_PNT in bunches, WSL, WGC, WTR, MOV
 to the first point and wait on target, WGO, poll the generator, WGO 0; datarecorder.py: DRC, RTR, qDRR and its
-buffer), as the GCS 2.0 commands manual (PI MS163E, "Wave Generator" and "Data Recorder") describes them:
+buffer), as PI's GCS 2.0 commands manual describes them in its wave generator and data recorder sections:
 
-    connect      *IDN?, SAI? (the first axis), PUN? (its unit), TMN?/TMX? (its travel range), SPA? axis 0x0E000200
-                 (the servo update time: the wave table and record rate dividers are the table's sample time over it)
-    each trial   SVO? (on, or refused), the table checked against TMN..TMX and [trial.limits] and the record
-                 length against MAX_RECORD, then WCL 1, WAV 1 X|& PNT ... (BUNCH points a line), WSL 1 1,
-                 WGC 1 cycles, WTR 1 divider 0, DRC 1 axis 1 (target), DRC 2 axis 2 (position), RTR divider,
-                 MOV axis first, ONT?, WGO 1 1, #9 until the generator stops, WGO 1 0, DRR? 1 N 1 2, SVO? again,
-                 MOV axis first (the stage left at rest at the table's first value)
+    connect      (pipython's own CSV? and *IDN?), SAI? (the first axis), PUN? (its unit), TMN?/TMX? (its travel
+                 range), SPA? axis 0x0E000200 (the servo update time: the wave table and record rate dividers are
+                 the table's sample time over it)
+    each trial   SVO?, OVF? (closed loop, no overflow, or refused), the table checked against TMN..TMX and
+                 [trial.limits] and the record length against MAX_RECORD, then WCL 1, WAV 1 X|& PNT ... (BUNCH
+                 points a line), WSL 1 1, WGC 1 cycles, WTR 1 divider 0, DRC 1 axis 1 (target), DRC 2 axis 2
+                 (position), RTR divider, MOV axis first, ONT? until on target, WGO 1 1, #9 until the generator
+                 stops, WGO 1 0, DRR? 1 N 1 2, SVO? and OVF? again, MOV axis first (the stage left at rest at the
+                 table's first value)
 
 and writes the recording as [trial.recording] names its columns (time, x the position, x_r the target, in
 their units; the controller records no voltage here, so a recording spec naming u is refused). A GCS error, a
@@ -145,12 +147,17 @@ class PiGcsDevice:
                              "was learnt from it") from None
 
     def _check_servo(self, trial: int, when: str) -> None:
+        """The axis in closed loop and its control output within range (SVO?, OVF?), or a TrialError."""
         if self.sent is not None:
-            self.sent.append(f"SVO? {self.axis}  (asked in a dry run too)")
+            self.sent.append(f"SVO? {self.axis}, OVF? {self.axis}  (asked in a dry run too)")
         if not self._gcs(lambda d: d.qSVO(self.axis)[self.axis], "SVO?", trial):
             raise TrialError(f"{self.name}: the servo of axis {self.axis} is off {when} trial {trial} (the stage "
                              "tripped it, or it was never on): switch it on (SVO) and run again; nothing was "
                              "learnt from it")
+        if self._gcs(lambda d: d.qOVF(self.axis)[self.axis], "OVF?", trial):
+            raise TrialError(f"{self.name}: axis {self.axis}'s control output is in overflow {when} trial {trial} "
+                             "(OVF?: the reference asks more than the amplifier gives): clear it and run again; "
+                             "nothing was learnt from it")
 
     def play(self, tables_: dict[str, Path], recording: Path, trial: int, method: str, cycles: int = 1) -> None:
         """Play one trial's table `cycles` times with the recorder armed and write the recording to `recording`."""
@@ -208,12 +215,16 @@ class PiGcsDevice:
                            (f"WTR 1 {self.divider} 0", lambda d: d.WTR(1, self.divider, 0)),
                            (f"DRC 1 {ax} 1 2 {ax} 2", lambda d: d.DRC([1, 2], [ax, ax], [1, 2])),
                            (f"RTR {self.divider}", lambda d: d.RTR(self.divider)),
-                           (f"MOV {ax} {first:.6g}", lambda d: d.MOV(ax, first)), ("WGO 1 1", lambda d: d.WGO(1, 1))):
+                           (f"MOV {ax} {first:.6g}", lambda d: d.MOV(ax, first))):
             self._send(text, call, k)
         if self.sent is not None:
-            self.sent += ["chr(9): generators running? (polled until they stop)", "WGO 1 0", f"DRR? 1 {n} 1 2",
-                          f"SVO? {ax}", f"MOV {ax} {first:.6g}"]
+            self.sent += [f"ONT? {ax} (polled until on target)", "WGO 1 1",
+                          "chr(9): generators running? (polled until they stop)", "WGO 1 0", f"DRR? 1 {n} 1 2",
+                          f"SVO? {ax}, OVF? {ax}", f"MOV {ax} {first:.6g}"]
             return [], []
+        while not self._gcs(lambda d: d.qONT(ax)[ax], "ONT?", k):
+            time.sleep(POLL)
+        self._gcs(lambda d: d.WGO(1, 1), "WGO", k)
         while any(self._gcs(lambda d: d.IsGeneratorRunning([1]), "#9", k).values()):
             time.sleep(POLL)
         self._gcs(lambda d: d.WGO(1, 0), "WGO", k)
