@@ -196,3 +196,26 @@ def fmpy_start_error(fmu, start_values: dict) -> str:
         capture_output=True, text=True)
     assert proc.returncode != 0
     return proc.stdout + proc.stderr
+
+
+@pytest.fixture(scope="module")
+def hybrid_trial(fmus, tmp_path_factory):
+    """A trial folder of scenarios/trial_hybrid.toml (shortened, x_r = x_d first) after trial 1 played on
+    scripts/simulated_stage.py ("one"), and the recording of its trial 2 ("rec_2.csv"), in a fresh folder."""
+    import os
+    import sys
+    from reflearn.cli import main
+    sys.path.insert(0, str(REPO / "scripts"))
+    from simulated_stage import play
+    root = tmp_path_factory.mktemp("hybrid_trial")
+    here = os.getcwd()
+    os.chdir(root)
+    try:
+        assert main(["trial", "start", str(REPO / "scenarios" / "trial_hybrid.toml"), "--out", "one",
+                     "--set", "trajectory.duration=0.3", "--set", 'method.generator="identity"']) == 0
+        play(root / "one" / "Hybrid" / "reference_001.txt", 1, root / "rec_1.csv")
+        assert main(["trial", "update", "one", str(root / "rec_1.csv")]) == 0
+        play(root / "one" / "Hybrid" / "reference_002.txt", 2, root / "rec_2.csv")
+    finally:
+        os.chdir(here)
+    return root

@@ -391,6 +391,31 @@ def test_4_a_killed_master_with_an_in_process_plant_leaves_nothing_once_another_
     assert env.leftovers() == []
 
 
+# ---- 3: no traceback on any input ----
+def test_3_a_tampered_metrics_json_is_refused_by_export_in_one_line(env):
+    rc, _, err = env.cli("run", env.scenario(BASE), "--out", "r", "--quiet")
+    assert rc == 0, err
+    path = env.root / "r" / "metrics.json"
+    m = json.loads(path.read_text())
+    m["methods"]["PID"]["final_iteration"] = "x"
+    path.write_text(json.dumps(m))
+    rc, _, err = env.cli("export", "r", "--reference", "csv", "--out", "x.csv")
+    assert rc == 1
+    one_line(err, "metrics.json", "final_iteration 'x' is not an iteration number")
+
+
+def test_3_validate_under_a_ulimit_below_the_childs_memory_limit_still_runs_its_child(env, fmus):
+    """A child's address-space limit is at most the hard limit it inherits (under `ulimit -v` below
+    plant.memory_limit's 4 GiB, setrlimit failed in every child: 'did not start within 120 s')."""
+    import resource
+
+    def low():
+        resource.setrlimit(resource.RLIMIT_AS, (3 * 1024 ** 3, 3 * 1024 ** 3))
+    rc, out, err = env.cli("validate", str(fmus[2]), preexec=low)
+    assert rc == 0 and "Traceback" not in err, err
+    assert "learner = " in out
+
+
 # ---- 7: resource limits ----
 @pytest.mark.parametrize("trajectory, key", [
     ('kind = "raster"\nscan = { line_rate = 10.0, lines = 1000000000, x_range = [0.0, 60.0], y_range = [0.0, 60.0] }',

@@ -15,10 +15,6 @@ import pytest
 from reflearn.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
-from simulated_stage import play  # noqa: E402  (the worked example's stage, docs/real-stage.md)
-SCENARIO = str(ROOT / "scenarios" / "trial_hybrid.toml")
-SHORT = ["--set", "trajectory.duration=0.3", "--set", 'method.generator="identity"']
 # the update in a child process whose Nth os.replace (every file the package writes ends in one: results.
 # atomic_output) is a kill -9 of itself (KILL_AT=N), or that counts them (KILL_AT=0, printed at exit)
 CHILD = """
@@ -51,20 +47,12 @@ def _done(folder: Path) -> int:
 
 
 @pytest.fixture(scope="module")
-def trials(fmus, tmp_path_factory):
+def trials(hybrid_trial):
     """A folder after trial 1 ("one"), the recording of trial 2, and the same folder after trial 2 ("two")."""
-    root = tmp_path_factory.mktemp("commit")
-    here = os.getcwd()
-    os.chdir(root)
-    try:
-        assert main(["trial", "start", SCENARIO, "--out", "one", *SHORT]) == 0
-        play(root / "one" / "Hybrid" / "reference_001.txt", 1, root / "rec_1.csv")
-        assert main(["trial", "update", "one", str(root / "rec_1.csv")]) == 0
+    root = hybrid_trial
+    if not (root / "two").exists():
         shutil.copytree(root / "one", root / "two")
-        play(root / "two" / "Hybrid" / "reference_002.txt", 2, root / "rec_2.csv")
-        assert main(["trial", "update", "two", str(root / "rec_2.csv")]) == 0
-    finally:
-        os.chdir(here)
+        assert main(["trial", "update", str(root / "two"), str(root / "rec_2.csv")]) == 0
     return root
 
 

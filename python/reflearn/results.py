@@ -337,7 +337,13 @@ class MethodResult:
 
     @classmethod
     def from_json(cls, data: dict) -> MethodResult:
+        """TypeError naming the field whose value a metrics.json cannot hold (a final_iteration that is no count)."""
         known = {"iterations", "status", *_METHOD_OPTIONAL}
+        j = data.get("final_iteration")
+        if j is not None and (not isinstance(j, int) or isinstance(j, bool) or j < 0):
+            raise TypeError(f"final_iteration {j!r} is not an iteration number")
+        if not isinstance(data.get("iterations", []), list) or not isinstance(data.get("status", ""), str):
+            raise TypeError("iterations (a list) or status (a string) of another type")
         return cls([IterationMetrics.from_json(it) for it in data.get("iterations", [])], data.get("status", ""),
                    **{k: copy.deepcopy(data[k]) for k in _METHOD_OPTIONAL if k in data},
                    extra={k: copy.deepcopy(v) for k, v in data.items() if k not in known})
@@ -373,7 +379,7 @@ class RunMetrics:
                        methods={n: MethodResult.from_json(m) for n, m in (data.get("methods") or {}).items()},
                        extra={k: copy.deepcopy(v) for k, v in data.items() if k not in (*_RUN_FIELDS, "methods")})
         except (TypeError, AttributeError, KeyError) as e:
-            raise ValueError(f"not the table of a metrics.json ({e!r})") from None
+            raise ValueError(f"not the table of a metrics.json: {e}") from None
 
 
 def read_metrics(root: str | Path) -> RunMetrics:

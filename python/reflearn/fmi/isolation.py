@@ -36,7 +36,12 @@ PREFIX = "reflearn_child_"      # <parent pid>_<random>: distinct from safe_extr
 
 
 def limit_child(memory_limit: int, parent: int) -> None:
-    """In a child, before any FMU code runs: the memory limit, and SIGKILL when the parent dies."""
+    """In a child, before any FMU code runs: the memory limit (no more than the hard limit it inherits: a parent
+    under `ulimit -v` below it would make setrlimit fail and every child with it), and SIGKILL when the parent
+    dies."""
+    hard = resource.getrlimit(resource.RLIMIT_AS)[1]
+    if hard != resource.RLIM_INFINITY:
+        memory_limit = min(memory_limit, hard)
     resource.setrlimit(resource.RLIMIT_AS, (memory_limit, memory_limit))
     libc = ctypes.CDLL(None, use_errno=True)
     libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)

@@ -151,12 +151,12 @@ def _read_text(path: Path, raw: bytes, wanted: dict) -> tuple[dict, list]:
 
 def _read_mat(path: Path, wanted: dict) -> tuple[dict, list]:
     from scipy.io import loadmat
-    from scipy.io.matlab import MatReadError
     try:
         data = loadmat(path, squeeze_me=True, struct_as_record=False)
     except NotImplementedError:
         raise RecordingError(path, None, "a MATLAB v7.3 (HDF5) file: save it with -v7 (or -v6)") from None
-    except (MatReadError, ValueError, OSError, TypeError) as e:
+    except Exception as e:      # noqa: BLE001 - scipy's reader of untrusted bytes raises whatever it met
+        # (MatReadError, ValueError, IndexError, KeyError, zlib.error, EOFError, ... on a damaged file)
         raise RecordingError(path, None, f"not a readable .mat file ({str(e).splitlines()[0] if str(e) else e!r})") \
             from None
     out = {}
@@ -254,6 +254,10 @@ def align(rec: Recording, table: np.ndarray, table_step: float, window: float,
         expected = on_recording_grid(axes.column(table, i), table_step, rec.sample_time)
         recorded = rec.signals[sig]
         lags, m = mismatch(expected, recorded, max(3, min(len(expected), len(recorded)) // 2))
+        if not len(lags):
+            raise rec.error(sig, f"{len(recorded)} samples {rec.sample_time:.4g} s apart against a table of "
+                            f"{len(table)} samples {table_step:g} s apart: too few on each other's grid to align "
+                            "(check the time column's unit, or trial.recording.sample_time)")
         msd = msd + m / len(used)
     # the least mismatch, and of equal ones the smallest offset: a table played back to back (a cyclic trial) matches
     # its recording as well one period later (1e-9 of the largest mismatch: the FFT's rounding)

@@ -471,7 +471,7 @@ def _align_to_this_trial(folder, name, k, rec, table, trial, expects, axes) -> r
     run = folder.run_folder()
     n = tables.played_cycles(trial)
     for j in range(k - 1, 0, -1):
-        signals = run.read_iteration(name, j)
+        signals = _iteration(run, name, j)
         old = tables.as_played(axes.stack([signals[s.reference] for s in axes.signals]), table.lead_in,
                                table.lead_out, ts, n)
         try:
@@ -494,6 +494,17 @@ def _align_to_this_trial(folder, name, k, rec, table, trial, expects, axes) -> r
                     "recording of this reference")
 
 
+def _iteration(run, name: str, j: int) -> dict:
+    """Trial j's iteration file of method `name`, or a TrialError naming it where it is damaged."""
+    try:
+        signals = run.read_iteration(name, j)
+        if not all(len(v) == len(next(iter(signals.values()))) for v in signals.values()):
+            raise ValueError("columns of different lengths")
+        return signals
+    except (OSError, ValueError, KeyError) as e:
+        raise TrialError(f"{run.iteration_csv(name, j)}: damaged: {' '.join(str(e).split())[:200]}") from None
+
+
 def _aligned_on(rec, al) -> str:
     return "trial.recording.offset" if al.channel == "fixed" else ", ".join(rec.columns[c] for c in al.channels)
 
@@ -503,7 +514,7 @@ def _check_positions_are_new(folder, name, k, rec, sig, expects, axes):
     run = folder.run_folder()
     x = _positions(sig, axes)
     for j in range(k - 1, 0, -1):
-        if np.max(np.abs(x - _positions(run.read_iteration(name, j), axes))) < 1e-6:
+        if np.max(np.abs(x - _positions(_iteration(run, name, j), axes))) < 1e-6:
             raise TrialError(f"{rec.path}: {_columns(rec, [r.measured for r in recorded_axes(axes)])}: the same "
                              f"positions as trial {j}, an older trial; {expects}")
 

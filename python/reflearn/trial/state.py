@@ -31,6 +31,7 @@ import contextlib
 import hashlib
 import json
 import re
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -66,12 +67,13 @@ class TrialFolder:
         if not self.exists():
             raise TrialError(f"{self.root}: not a trial folder (no trial.json): start one with "
                              "`reflearn trial start SCENARIO --out DIR`")
-        try:
-            meta = json.loads(self.meta_path.read_text())
-        except ValueError as e:
-            raise TrialError(f"{self.meta_path}: not readable as JSON ({e})") from None
+        meta = _read_object(self.meta_path)
         if meta.get("format") != FORMAT:
             raise TrialError(f"{self.meta_path}: format {meta.get('format')!r}, expected {FORMAT!r}")
+        methods = meta.get("methods")
+        if not isinstance(methods, list) or not methods or not all(isinstance(m, str) for m in methods) or \
+                not isinstance(meta.get("scenario"), dict):
+            raise TrialError(f"{self.meta_path}: damaged: 'methods' (a list of names) and 'scenario' are required")
         return meta
 
     def run_folder(self, signals: str = "csv") -> RunFolder:
@@ -88,8 +90,15 @@ class TrialFolder:
             raise TrialError(f"{self.root}: another `reflearn trial update` is running on this folder") from None
 
     def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
-        with np.load(self.root / "trajectory.npz", allow_pickle=False) as z:
-            return np.array(z["t"]), np.array(z["x_d"])
+        path = self.root / "trajectory.npz"
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                t, x_d = np.array(z["t"], float), np.array(z["x_d"], float)
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+            raise TrialError(f"{path}: damaged: {' '.join(str(e).split()) or type(e).__name__}") from None
+        if t.ndim != 1 or len(t) < 2 or len(x_d) != len(t):
+            raise TrialError(f"{path}: damaged: t and x_d of {len(t)} and {len(x_d)} samples")
+        return t, x_d
 
     # ---- one method ----
     def method_dir(self, method: str) -> Path:
@@ -99,10 +108,15 @@ class TrialFolder:
         return self.method_dir(method) / f"reference_{trial:03d}"
 
     def state(self, method: str) -> dict:
+        """state.json of `method`, checked: TrialError naming the file and the field where it is damaged."""
         path = self.method_dir(method) / "state.json"
         if not path.exists():
             raise TrialError(f"{path}: missing: the folder has no state for method {method!r}")
-        return json.loads(path.read_text())
+        state = _read_object(path)
+        for key, ok in _STATE_FIELDS.items():
+            if not ok(state.get(key)):
+                raise TrialError(f"{path}: damaged: {key!r} is {state.get(key)!r}")
+        return state
 
     def arrays(self, method: str, state: dict) -> dict[str, np.ndarray]:
         path = self.method_dir(method) / state["arrays"]
@@ -111,6 +125,8 @@ class TrialFolder:
         except DigestMismatch:
             raise TrialError(f"{path}: does not match the sha256 in state.json: the folder was changed by hand") \
                 from None
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+            raise TrialError(f"{path}: damaged: {' '.join(str(e).split()) or type(e).__name__}") from None
 
     def commit(self, method: str, state: dict, arrays: dict[str, np.ndarray], learner_state: dict) -> None:
         """Write the arrays of state['trials_done'] and then, atomically, state.json naming them."""
@@ -155,6 +171,29 @@ class TrialFolder:
         for p in removed:
             p.unlink(missing_ok=True)
         return removed
+
+
+def _read_object(path: Path) -> dict:
+    """A JSON object from `path`, or a TrialError naming it (not JSON, not an object, unreadable)."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError, UnicodeDecodeError) as e:
+        raise TrialError(f"{path}: damaged: not readable as JSON ({' '.join(str(e).split())})") from None
+    if not isinstance(data, dict):
+        raise TrialError(f"{path}: damaged: a JSON {type(data).__name__}, not an object")
+    return data
+
+
+_count = lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0  # noqa: E731
+# state.json's fields and what each must be (an arrays path stays inside the method's state/ folder)
+_STATE_FIELDS = {"trials_done": _count, "status": lambda v: v in ("learning", "converged", "stopped"),
+                 "message": lambda v: isinstance(v, str), "recordings": lambda v: isinstance(v, list) and
+                 all(isinstance(r, dict) and _count(r.get("trial")) for r in v),
+                 "best": lambda v: v is None or (isinstance(v, dict) and _count(v.get("trial")) and
+                                                 isinstance(v.get("e_rms"), (int, float))),
+                 "entry": lambda v: isinstance(v, dict), "arrays_sha256": lambda v: isinstance(v, str),
+                 "arrays": lambda v: isinstance(v, str) and _NUMBERED["arrays"].fullmatch(v.removeprefix("state/"))
+                 is not None and v.startswith("state/")}
 
 
 def learner_state(state: dict, arrays: dict[str, np.ndarray]) -> dict:
