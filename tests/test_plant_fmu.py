@@ -234,3 +234,25 @@ def test_win64_binaries_export_the_fmi_functions(fmus, tmp_path, version, folder
     dump = win64_dll_dump(fmus[version], folder, "PiezoStage", tmp_path)
     for name in fmi_names(version, ("Instantiate", "DoStep", "FreeInstance", "Reset")):
         assert name in dump, name
+
+def test_every_built_fmu_says_its_copyright_and_licence_and_a_build_date_only_when_asked(tmp_path, monkeypatch):
+    """copyright and license on every modelDescription; generationDateAndTime from SOURCE_DATE_EPOCH (the
+    reproducible-builds convention) and none without it, so that two builds of the same sources are the same bytes
+    (the binaries compiled, the archive's dates fixed)."""
+    import xml.etree.ElementTree as ET
+    import zipfile
+    from reflearn.fmi.build import FMU_SOURCE_DIR, build_folder
+    folder = FMU_SOURCE_DIR / "Passthrough"
+    first = build_folder(folder, tmp_path / "a")
+    second = build_folder(folder, tmp_path / "b")
+    for a, b in zip(first, second):
+        assert a.read_bytes() == b.read_bytes(), a.name
+        root = ET.fromstring(zipfile.ZipFile(a).read("modelDescription.xml"))
+        assert root.get("copyright") and root.get("license", "").startswith("MIT")
+        assert root.get("generationDateAndTime") is None
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", "1766534400")
+    dated = build_folder(folder, tmp_path / "c")
+    for path in dated:
+        root = ET.fromstring(zipfile.ZipFile(path).read("modelDescription.xml"))
+        assert root.get("generationDateAndTime") == "2025-12-24T00:00:00Z"
+        assert validate_fmu(str(path)) == []

@@ -10,8 +10,10 @@ An FMU is rebuilt only when one of its inputs is newer than the archive.
 """
 from __future__ import annotations
 
+import datetime
 import hashlib
 import json
+import os
 import shutil
 import subprocess
 import tempfile
@@ -40,6 +42,18 @@ COMMON_DIR = FMU_SOURCE_DIR / "common"
 FMI_HEADERS = Path(fmpy.__file__).parent / "c-code"
 
 GENERATION_TOOL = "reflearn build"     # the modelDescription's generationTool of the FMUs built here
+COPYRIGHT = "Copyright the reflearn authors"
+LICENSE = "MIT (the reflearn project's licence, pyproject.toml)"
+
+
+def _generation_time() -> str:
+    """generationDateAndTime from SOURCE_DATE_EPOCH (the reproducible-builds convention) where it is set; none
+    otherwise, so that building the same sources twice gives the same bytes."""
+    epoch = os.environ.get("SOURCE_DATE_EPOCH", "")
+    if not epoch.isdigit():
+        return ""
+    stamp = datetime.datetime.fromtimestamp(int(epoch), datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    return f'generationDateAndTime="{stamp}" '
 CAUSALITIES = ["parameter", "input", "output", "independent"]
 VARIABILITIES = ["constant", "fixed", "tunable", "discrete", "continuous"]
 COMMON_SOURCES = {2: ["instance.c", "fmi2_api.c"], 3: ["instance.c", "fmi3_api.c"]}
@@ -317,7 +331,8 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
     outputs = [v for v in spec.variables if v.causality == "output"]
     head = (f'<?xml version="1.0" encoding="UTF-8"?>\n<fmiModelDescription fmiVersion="{fmi_version}.0" '
             f"modelName={quoteattr(spec.name)} description={quoteattr(full_description(spec))} "
-            f"author={quoteattr(spec.author)} version={quoteattr(spec.version)} generationTool={quoteattr(GENERATION_TOOL)} ")
+            f"author={quoteattr(spec.author)} version={quoteattr(spec.version)} generationTool={quoteattr(GENERATION_TOOL)} "
+            f"copyright={quoteattr(COPYRIGHT)} license={quoteattr(LICENSE)} {_generation_time()}")
     if fmi_version == 2:
         lines = [head + f'guid="{spec.guid}" variableNamingConvention="structured" numberOfEventIndicators="0">']
         lines.append(f'  <CoSimulation modelIdentifier="{spec.name}" canHandleVariableCommunicationStepSize="true" '
