@@ -417,6 +417,33 @@ def test_3_validate_under_a_ulimit_below_the_childs_memory_limit_still_runs_its_
 
 
 # ---- 7: resource limits ----
+def test_7_a_huge_model_description_recording_or_method_list_is_refused_before_it_is_read(fmus, in_tmp, capsys):
+    """A modelDescription.xml over 32 MiB (an FMU of 10^6 variables took validate 67 s and 3.7 GB) is refused by
+    the archive check, before any XML is parsed; a recording over 200 MiB (a 618 MB one took 5.1 GB) before it is
+    read; a scenario of more than 1000 methods (60,000 were accepted)."""
+    from reflearn.cli import main
+    big = in_tmp / "big.fmu"
+    with zipfile.ZipFile(fmus[2]) as src, zipfile.ZipFile(big, "w", zipfile.ZIP_DEFLATED) as out:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == "modelDescription.xml":
+                data = data.replace(b"<ModelVariables>", b"<ModelVariables><!--" + b" " * (33 * 1024 ** 2) + b"-->")
+            out.writestr(item, data)
+    assert main(["validate", str(big)]) == 1
+    out = capsys.readouterr().out
+    assert "[FAIL] archive" in out and "modelDescription.xml is 34614" in out and "more than the 33554432" in out
+    from reflearn.trial import recording
+    rec = in_tmp / "huge.csv"
+    with open(rec, "wb") as f:          # sparse: the size is checked before anything is read
+        f.truncate(recording.MAX_RECORDING_BYTES + 1)
+    with pytest.raises(recording.RecordingError, match=r"huge.csv: \d+ bytes, more than the 209715200"):
+        recording.read(rec, None)
+    (in_tmp / "many.toml").write_text('[run]\nname = "many"\n' + "".join(f'[[method]]\nname = "m{i}"\n'
+                                                                        for i in range(1001)))
+    assert main(["run", "many.toml", "--out", "many"]) == 1
+    assert "1001 [[method]] tables, more than the 1000" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("trajectory, key", [
     ('kind = "raster"\nscan = { line_rate = 10.0, lines = 1000000000, x_range = [0.0, 60.0], y_range = [0.0, 60.0] }',
      "trajectory.scan: the scan is 1e+12 samples"),

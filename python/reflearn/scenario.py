@@ -65,6 +65,7 @@ MAX_SAMPLES = trajectories.MAX_SAMPLES     # samples of a trajectory
 MIN_SAMPLES = 100          # the shortest trajectory the learners take (their zero-phase filters need room)
 MAX_CSV_BYTES = 512 * 1024 ** 2
 MAX_ITERATIONS = 10_000
+MAX_METHODS = 1000         # [[method]] tables of one scenario (each a folder; 60,000 were accepted)
 MAX_SCENARIO_BYTES = 1_000_000
 BUNDLED = re.compile(r"bundled:[A-Za-z][A-Za-z0-9_]*")
 FOLDER_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9 _.,+()-]*")
@@ -715,6 +716,9 @@ def _resolve(data: dict, file, base_dir: Path | None) -> dict:
             items = data.get(section, [{"name": "PID"}])
             if not isinstance(items, list) or not items:
                 raise ScenarioError(file, section, "expected one or more [[method]] tables")
+            if len(items) > MAX_METHODS:
+                raise ScenarioError(file, section, f"{len(items)} [[method]] tables, more than the {MAX_METHODS} a "
+                                    "scenario may have (a sweep varies one method's keys: reflearn sweep)")
             out[section] = [_check_table(file, f"{section}[{i}].", item, schema[0]) if isinstance(item, dict)
                             else _raise(file, f"{section}[{i}]", "expected a table") for i, item in enumerate(items)]
             _check_folder_names(file, [m["name"] for m in out[section]])

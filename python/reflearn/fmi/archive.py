@@ -16,6 +16,9 @@ import zlib
 from pathlib import Path, PurePosixPath
 
 MAX_TOTAL_BYTES = 2 * 1024 ** 3
+# the largest modelDescription.xml read: one of 10^6 variables (about 150 MB) took validate 67 s and 3.7 GB; the
+# bundled stages' are under 30 kB, a vendor stage's a few MB at most
+MAX_DESCRIPTION_BYTES = 32 * 1024 ** 2
 
 
 class UnsafeArchive(ValueError):
@@ -44,6 +47,9 @@ def check_archive(path: str | Path, max_total: int = MAX_TOTAL_BYTES) -> list[st
             mode = info.external_attr >> 16
             if stat.S_ISLNK(mode):
                 raise UnsafeArchive(f"{path}: entry {name!r} is a symbolic link")
+            if name == "modelDescription.xml" and info.file_size > MAX_DESCRIPTION_BYTES:
+                raise UnsafeArchive(f"{path}: modelDescription.xml is {info.file_size} bytes, more than the "
+                                    f"{MAX_DESCRIPTION_BYTES} reflearn reads")
             total += info.file_size
             if total > max_total:
                 raise UnsafeArchive(f"{path}: uncompressed size exceeds {max_total} bytes")

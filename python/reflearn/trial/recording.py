@@ -37,6 +37,9 @@ import numpy as np
 from ..axes import SINGLE, Axes
 from ..scenario import RecordingSpec, recorded_axes
 
+# The largest recording read: a 618 MB CSV of 10^7 rows took 5.1 GB to parse; 200 MB is 3 million rows of four
+# columns, ten E-727 data recorder lengths
+MAX_RECORDING_BYTES = 200 * 1024 ** 2
 SIGNAL_ORDER = ("time", "x", "x_r", "u", "y", "y_r", "u_y")
 
 
@@ -77,6 +80,10 @@ def read(path: str | Path, spec: RecordingSpec) -> Recording:
     path = Path(path)
     if not path.is_file():
         raise RecordingError(path, None, "no such file")
+    size = path.stat().st_size
+    if size > MAX_RECORDING_BYTES:
+        raise RecordingError(path, None, f"{size} bytes, more than the {MAX_RECORDING_BYTES} a recording may have "
+                             "(its parsing takes several times that in memory: record fewer points or columns)")
     raw = path.read_bytes()
     wanted = {sig: spec.columns[sig] for sig in SIGNAL_ORDER if sig in spec.columns}
     if raw[:128].lstrip().startswith(b"MATLAB") or path.suffix.lower() == ".mat":
