@@ -37,8 +37,8 @@ name = "PID"
 @pytest.fixture(scope="module")
 def broken(tmp_path_factory):
     out = tmp_path_factory.mktemp("broken")
-    names = ("SegfaultStage", "HangStage", "HogStage", "StdoutStage", "SegfaultGenerator", "ExitGenerator",
-             "HangGenerator")
+    names = ("SegfaultStage", "HangStage", "HogStage", "StdoutStage", "LogFloodStage", "SegfaultGenerator",
+             "ExitGenerator", "HangGenerator")
     return {name: build_folder(BROKEN / name, out, (2,))[0] for name in names}
 
 
@@ -309,6 +309,17 @@ def test_11_an_fmu_that_logs_bytes_that_are_not_utf8_and_closes_stdout(env, brok
     assert rc == 0 and "report:" in out
     one_line(err, "[WARNING] closing stdout \ufffd\ufffd now")
     assert len(json.loads((env.root / "r" / "metrics.json").read_text())["methods"]["PID"]["iterations"]) == 2
+
+
+def test_7_a_plant_that_floods_its_log_is_capped_and_the_run_goes_on(env, broken):
+    """A 500-character log line a step, 6000 steps: about 3 MB, of which 1 MiB is printed, then one line saying the
+    rest is dropped (a plant logged 18 MB in 3 short iterations)."""
+    from reflearn.fmi.component import LOG_CAP
+    rc, out, err = env.cli("run", env.scenario(BASE + f'[plant]\nfmu = "{broken["LogFloodStage"]}"\n'), "--quiet",
+                           "--out", "r")
+    assert rc == 0 and "report:" in out, err[-500:]
+    assert LOG_CAP * 0.9 < len(err.encode()) < LOG_CAP * 1.1
+    assert err.count("their further log messages are dropped") == 1 and "Traceback" not in err
 
 
 # ---- 9: a lock on the run folder ----

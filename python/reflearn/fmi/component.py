@@ -109,13 +109,26 @@ def set_values(slave, variables: dict, values: dict, fmi_version: int = 2) -> No
             (slave.setReal if fmi_version == 2 else slave.setFloat64)(vr, [float(value)])
 
 
+LOG_CAP = 1024 ** 2         # bytes of FMU log messages a process prints (a plant logged 18 MB in 3 short iterations)
+_LOGGED = {"bytes": 0, "dropped": False}
+
+
 def log_message(*args) -> None:
     """An FMU's log message (FMI 2 and 3 loggers alike: status, category and message last) on stderr, one
-    line; bytes that are not UTF-8 are replaced, never a traceback from inside the callback."""
+    line; bytes that are not UTF-8 are replaced, never a traceback from inside the callback. Past LOG_CAP bytes
+    in this process the messages are dropped, and that is said once."""
     status, message = args[-3], args[-1]
     label = {0: "OK", 1: "WARNING", 2: "DISCARD", 3: "ERROR", 4: "FATAL", 5: "PENDING"}.get(status, str(status))
     text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
-    print(f"[{label}] {' '.join(text.split())}", file=sys.stderr, flush=True)
+    line = f"[{label}] {' '.join(text.split())}"
+    _LOGGED["bytes"] += len(line) + 1
+    if _LOGGED["bytes"] > LOG_CAP:
+        if not _LOGGED["dropped"]:
+            _LOGGED["dropped"] = True
+            print(f"[reflearn] the FMUs of this process logged more than {LOG_CAP} bytes: their further log messages "
+                  "are dropped", file=sys.stderr, flush=True)
+        return
+    print(line, file=sys.stderr, flush=True)
 
 
 _CALLBACKS = []

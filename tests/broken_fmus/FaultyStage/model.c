@@ -36,6 +36,8 @@ const char *model_sample(Instance *inst) {
             close(1);
             closed_stdout = 1;
         }
+        if (fault == 9)                                  /* a log line of 500 characters every step */
+            logf_(inst, RS_WARNING, "%0500d", 9);
     }
     return NULL;
 }
