@@ -45,15 +45,6 @@ GENERATION_TOOL = "reflearn build"     # the modelDescription's generationTool o
 COPYRIGHT = "Copyright the reflearn authors"
 LICENSE = "MIT (the reflearn project's licence, pyproject.toml)"
 
-
-def _generation_time() -> str:
-    """generationDateAndTime from SOURCE_DATE_EPOCH (the reproducible-builds convention) where it is set; none
-    otherwise, so that building the same sources twice gives the same bytes."""
-    epoch = os.environ.get("SOURCE_DATE_EPOCH", "")
-    if not epoch.isdigit():
-        return ""
-    stamp = datetime.datetime.fromtimestamp(int(epoch), datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
-    return f'generationDateAndTime="{stamp}" '
 CAUSALITIES = ["parameter", "input", "output", "independent"]
 VARIABILITIES = ["constant", "fixed", "tunable", "discrete", "continuous"]
 COMMON_SOURCES = {2: ["instance.c", "fmi2_api.c"], 3: ["instance.c", "fmi3_api.c"]}
@@ -324,6 +315,16 @@ def _model_structure(spec: ModelSpec, outputs: list, fmi_version: int, ref: dict
     return (["  <ModelStructure>"] + [f'    <Output valueReference="{v.vr}"{deps(v, v.depends_on)}/>' for v in outputs]
             + [f'    <InitialUnknown valueReference="{v.vr}"{deps(v, _initial_knowns(spec, v))}/>' for v in outputs]
             + ["  </ModelStructure>"])
+
+
+def _generation_time() -> str:
+    """generationDateAndTime from SOURCE_DATE_EPOCH (the reproducible-builds convention) where it is set; none
+    otherwise, so that building the same sources twice gives the same bytes."""
+    epoch = os.environ.get("SOURCE_DATE_EPOCH", "")
+    if not epoch.isdigit():
+        return ""
+    stamp = datetime.datetime.fromtimestamp(int(epoch), datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    return f'generationDateAndTime="{stamp}" '
 
 
 def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]) -> str:

@@ -96,6 +96,9 @@ class CommandDevice:
         """What play() would run (the table's path is that of the dry run's temporary copy)."""
         return [shlex.join(self.argv(tables_, Path(f"<recording of trial {trial}>"), trial, method, cycles))]
 
+    def close(self) -> None:
+        """Nothing to close: each trial's program has ended."""
+
     def prepare(self, resolved, root: Path) -> None:
         """Nothing to set up (the program is the user's) but a check: a cyclic trial's program is told its cycles."""
         from .tables import played_cycles
@@ -141,6 +144,12 @@ class FmuDevice:
             raise TrialError(f"--device fmu:{self.fmu}: trial.recording names {', '.join(missing)}, which the FMU "
                              "does not give")
         self.resolved, self.state_path = resolved, Path(root) / DEVICE_DIR / "stage.npz"
+
+    def close(self) -> None:
+        """The stage FMU closed (its state is in stage.npz after every trial)."""
+        if self.plant is not None:
+            self.plant.close()
+            self.plant, self.running = None, False
 
     def dry(self, tables_: dict[str, Path], trial: int, method: str, cycles: int = 1) -> list[str]:
         """What play() would do."""
@@ -196,9 +205,7 @@ def run_trials(scenario_path, out, device, trials: int | None = None, method: st
     folder = TrialFolder(out)
     resolved = session.load_trial_scenario(scenario_path, overrides)
     if folder.exists():
-        if folder.meta().get("scenario_sha256") != resolved.digest():
-            raise TrialError(f"{folder.root}: started from another scenario than {scenario_path} (or other --set): "
-                             "continue it with the scenario it was started from, or give a new --out")
+        _check_same_scenario(folder, resolved, scenario_path)
         session._say(f"{folder.root}: continuing ({session._where_text(folder)})")
     else:
         session.start(scenario_path, out, model, overrides, then=False)
@@ -209,7 +216,14 @@ def run_trials(scenario_path, out, device, trials: int | None = None, method: st
         device.prepare(resolved, folder.root)
         return _trials(folder, resolved, name, device, trials, suffix)
     finally:
-        getattr(device, "close", lambda: None)()       # a connection to a controller (pi_gcs), once
+        device.close()
+
+
+def _check_same_scenario(folder: TrialFolder, resolved, scenario_path) -> None:
+    """TrialError unless the trial folder was started from this scenario (with the same --set)."""
+    if folder.meta().get("scenario_sha256") != resolved.digest():
+        raise TrialError(f"{folder.root}: started from another scenario than {scenario_path} (or other --set): "
+                         "continue it with the scenario it was started from, or give a new --out")
 
 
 def _trials(folder, resolved, name, device, trials, suffix) -> int:
@@ -266,8 +280,7 @@ def dry_run(scenario_path, out, device, method=None, model=None, overrides=()) -
     with tempfile.TemporaryDirectory(prefix="reflearn_dry_run_") as tmp:
         folder = TrialFolder(Path(tmp) / "trial")
         if TrialFolder(out).exists():
-            if TrialFolder(out).meta().get("scenario_sha256") != resolved.digest():
-                raise TrialError(f"{out}: started from another scenario than {scenario_path} (or other --set)")
+            _check_same_scenario(TrialFolder(out), resolved, scenario_path)
             shutil.copytree(out, folder.root, ignore=shutil.ignore_patterns(DEVICE_DIR))
         else:
             with contextlib.redirect_stdout(io.StringIO()):     # its "play ..." names the temporary copy
@@ -279,7 +292,7 @@ def dry_run(scenario_path, out, device, method=None, model=None, overrides=()) -
             lines = device.dry(session.trial_tables(folder, name, k, resolved.axes), k, name,
                                played_cycles(resolved.trial))
         finally:
-            getattr(device, "close", lambda: None)()
+            device.close()
     print(f"{name} trial {k}, dry run: nothing was sent that changes the stage, nothing was written to {out}")
     for line in lines:
         print(f"  {line}")

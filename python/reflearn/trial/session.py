@@ -223,7 +223,7 @@ def update(root, recording_path, method: str | None = None) -> int:
         resolved = Scenario.from_dict(meta["scenario"], folder.meta_path)
         _settle(folder, resolved)
         try:
-            return _update(folder, meta, Path(recording_path), method)
+            return _update(folder, meta, resolved, Path(recording_path), method)
         except BaseException:       # nothing of a trial it did not commit stays (state.py)
             folder.remove_uncommitted(meta["methods"])
             raise
@@ -263,8 +263,7 @@ def _derive(folder: TrialFolder, resolved: Scenario) -> None:
     folder.mark_derived([m.name for m in resolved.methods])
 
 
-def _update(folder: TrialFolder, meta: dict, path: Path, method: str | None) -> int:
-    resolved = Scenario.from_dict(meta["scenario"], folder.meta_path)
+def _update(folder: TrialFolder, meta: dict, resolved: Scenario, path: Path, method: str | None) -> int:
     trial = resolved.trial
     axes = resolved.axes
     name = _pick_method(meta, method, folder.root)

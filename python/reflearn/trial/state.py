@@ -139,7 +139,6 @@ class TrialFolder:
                  "arrays_sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
         write_json(self.method_dir(method) / "state.json", state)
 
-
     # ---- what is committed, and what shows it ----
     def states_sha256(self, methods) -> dict[str, str]:
         return {m: hashlib.sha256((self.method_dir(m) / "state.json").read_bytes()).hexdigest() for m in methods}
