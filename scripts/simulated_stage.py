@@ -9,21 +9,22 @@ twice the table's sample rate (each sample held); started LATE recorder samples 
 generators (one trigger for all channels); three header lines; ';' as delimiter. With a .mat output:
 tt [ms], xset [mm], xpos [nm], drive [V] (and yset, ypos, drive_y).
 
-    python scripts/simulated_stage.py TABLE.txt RECORDING.csv --seed N [--late 37] [--state STAGE.npz] [--cycles K]
+    python scripts/simulated_stage.py TABLE.txt RECORDING.csv --seed N [--late 37] [--state STAGE.npz | --reset] [--cycles K]
     python scripts/simulated_stage.py TABLE_x.txt TABLE_y.txt RECORDING.csv --seed N     # the XYStage
 
---seed is the FMU's noise_seed: `reflearn run` gives iteration j the seed j (reflearn.profile.PlantProfile.noise_seed_for),
-so trial j played with --seed j is the same experiment as run's iteration j.
-
---state STAGE.npz keeps the stage between trials, as hardware does: where the file exists the FMU starts from the
-state it holds (its serialized FMU state and time: hysteresis, creep, servo and noise stream as the last trial left
-them; --seed then changes nothing), and the state after the table is written back. Without it each trial starts
-from rest, as `reflearn run`'s iterations do by default (run.reset).
+The stage is never reset between trials, as hardware is not: its FMU state (hysteresis, creep, servo, noise
+stream and time) is kept in a state file, by default simulated_stage.npz in the recording's folder (--state
+names another). Where the file exists the FMU starts from the state it holds (--seed then changes nothing), and
+the state after the table is written back. --reset plays each trial from rest instead, as `reflearn run`'s
+iterations are by default (run.reset): --seed N is then its noise_seed, and `reflearn run` gives iteration j
+the seed j (reflearn.profile.PlantProfile.noise_seed_for), so trial j played with --reset --seed j is the same
+experiment as run's iteration j.
 
 --cycles K plays the table K times back to back (a wave generator's cycle count, a cyclic trial's
 trial.settle_cycles + trial.cycles), the recorder capturing all K.
 """
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +35,7 @@ from reflearn.axes import SINGLE, XY
 
 TS = 1e-4          # the table's sample time (scenarios/trial_hybrid.toml: trial.sample_time)
 LATE = 37          # recorder samples (at twice the rate) between the wave generator's start and the recorder's
+STATE_FILE = "simulated_stage.npz"    # the stage's state between trials, in the recording's folder by default
 STAGES = {1: ("PiezoStage", SINGLE), 2: ("XYStage", XY)}     # the FMU that plays one table, or one per axis
 # the recorder's channels per axis: CSV columns (set point, position, voltage) and .mat variables
 COLUMNS = [("target", "pos", "volt"), ("target_y", "pos_y", "volt_y")]
@@ -51,7 +53,6 @@ def _simulate(stage, state, **kwargs):
     if state is None:
         return simulate_fmu(str(_fmu(stage)), **kwargs)
     import shutil
-    import sys
     from fmpy import extract, instantiate_fmu, read_model_description
     state, unzipdir = Path(state), extract(str(_fmu(stage)))
     try:
@@ -69,8 +70,10 @@ def _simulate(stage, state, **kwargs):
         res = simulate_fmu(unzipdir, fmu_instance=fmu, fmu_state=saved, terminate=False, **{
             **kwargs, "input": table, "start_time": t0, "stop_time": t0 + kwargs["stop_time"]})
         st = fmu.getFMUState()
-        with open(state, "wb") as f:     # the name as given (np.savez would add .npz to a path without it)
+        partial = state.with_name(state.name + ".partial")    # renamed into place: a kill leaves the last state whole
+        with open(partial, "wb") as f:     # the name as given (np.savez would add .npz to a path without it)
             np.savez(f, fmu_state=np.frombuffer(fmu.serializeFMUState(st), np.uint8), time=t0 + kwargs["stop_time"])
+        partial.replace(state)
         fmu.freeFMUState(st)
         fmu.terminate()
         fmu.freeInstance()
@@ -86,8 +89,9 @@ def play(table_txt, seed, out, late=LATE, ratio=2, parameters=None, edit=None, f
     A table (one value per line, um) is its axis's reference input; noise_seed = seed, as `reflearn run`
     gives iteration `seed`. The recorder samples at `ratio` x the rate (holding each sample) and
     starts `late` of its samples after the tables (negative: before, the stage at rest at the first
-    value). `edit(columns)` may spoil the columns (um, V, s) before they are written. `state`: the file that keeps
-    the stage between trials (the module's docstring); `cycles`: the table played so many times back to back."""
+    value). `edit(columns)` may spoil the columns (um, V, s) before they are written. `state`: the file that
+    keeps the stage between trials (the module's docstring; None: from rest, as --reset); `cycles`: the table
+    played so many times back to back."""
     paths = list(table_txt) if isinstance(table_txt, (list, tuple)) else [table_txt]
     stage, axes = STAGES[len(paths)]
     tables = [np.tile(np.loadtxt(p), cycles) for p in paths]
@@ -151,8 +155,12 @@ def main(argv=None):
     p.add_argument("--late", type=int, default=LATE, help="recorder samples the recorder starts after the table "
                                                           "(negative: before)")
     p.add_argument("--set", action="append", default=[], metavar="PARAMETER=VALUE", help="an FMU parameter")
-    p.add_argument("--state", metavar="STAGE.npz", help="keep the stage between trials in this file (it is read "
-                                                        "where it exists and written after the table)")
+    kept = p.add_mutually_exclusive_group()
+    kept.add_argument("--state", metavar="STAGE.npz", help="keep the stage between trials in this file (it is read "
+                                                           f"where it exists and written after the table; default "
+                                                           f"{STATE_FILE} in the recording's folder)")
+    kept.add_argument("--reset", action="store_true", help="play the table on the stage from rest (--seed is its "
+                                                           "noise seed), not where the last trial left it")
     p.add_argument("--cycles", type=int, default=1, help="play the table this many times back to back")
     a = p.parse_args(argv)
     if a.cycles < 1:
@@ -160,9 +168,13 @@ def main(argv=None):
     if len(a.files) not in (2, 3):
         p.error("expected TABLE RECORDING (the PiezoStage) or TABLE_X TABLE_Y RECORDING (the XYStage)")
     params = {k: float(v) for k, v in (s.split("=", 1) for s in a.set)}
-    tables = a.files[:-1]
-    print(play(tables if len(tables) > 1 else tables[0], a.seed, a.files[-1], late=a.late, parameters=params,
-               state=a.state, cycles=a.cycles))
+    tables, recording = a.files[:-1], Path(a.files[-1])
+    state = None if a.reset else Path(a.state) if a.state else recording.parent / STATE_FILE
+    if state is not None and not state.exists():
+        print(f"simulated_stage: the stage starts from rest; its state is kept in {state} (--reset: from rest "
+              "every time)", file=sys.stderr)
+    print(play(tables if len(tables) > 1 else tables[0], a.seed, recording, late=a.late, parameters=params,
+               state=state, cycles=a.cycles))
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ header lines, ';' as delimiter; or as a .mat file in other units.
 """
 import json
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 
@@ -22,7 +23,7 @@ from reflearn.trial.state import folder_digest
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))
-from simulated_stage import LATE, TS, play  # noqa: E402  (the worked example's stage, docs/real-stage.md)
+from simulated_stage import LATE, STATE_FILE, TS, play  # noqa: E402  (the worked example's stage, docs/real-stage.md)
 
 TRIAL_SCENARIO = REPO / "scenarios" / "trial_hybrid.toml"
 # the same shortened task and DNN settings in `reflearn run scenarios/hybrid.toml` and in the trials
@@ -345,6 +346,15 @@ def test_the_simulated_stage_keeps_its_state_between_trials_in_a_state_file(fmus
         assert float(z["time"]) == pytest.approx(2 * t1) and t1 > t[-1]
     assert np.array_equal(first, rest)
     assert np.max(np.abs(second - first)) * 1e6 > 0.1          # um: the stage did not start from rest
+    # its command line keeps the stage by default (in the recording's folder), and --reset plays from rest
+    script = [sys.executable, str(REPO / "scripts" / "simulated_stage.py"), str(in_tmp / "table.txt")]
+    (in_tmp / "cli").mkdir()
+    for name in ("one.csv", "two.csv"):
+        subprocess.run(script + [str(in_tmp / "cli" / name), "--seed", "1"], check=True, capture_output=True)
+    subprocess.run(script + [str(in_tmp / "cli" / "rest.csv"), "--seed", "1", "--reset"], check=True)
+    assert (in_tmp / "cli" / STATE_FILE).exists()
+    assert np.array_equal(read(in_tmp / "cli" / "two.csv"), second)
+    assert np.array_equal(read(in_tmp / "cli" / "rest.csv"), rest)
 
 
 # ---------------- the stage's DNN fine-tuned on its own trials ----------------

@@ -1,9 +1,11 @@
 """`reflearn trial run --device command:... | fmu:...` (issue 29): the trial loop of docs/real-stage.md as one
 command, with scripts/simulated_stage.py (the bundled FMU played by fmpy, outside reflearn) or the bundled FMU in
-reflearn's process (fmu:, never reset) as the device."""
+reflearn's process (fmu:) as the device, neither reset between trials."""
 import json
 import sys
 from pathlib import Path
+
+import numpy as np
 
 from reflearn.cli import main
 
@@ -28,25 +30,34 @@ def _e_rms(folder: Path) -> list[float]:
     return [it["e_rms"] for it in entry["iterations"]]
 
 
+def _positions(recording: Path):
+    return np.genfromtxt(recording, delimiter=";", skip_header=4)[:, 2]
+
+
 def _state(folder: Path) -> dict:
     return json.loads((folder / "Hybrid" / "state.json").read_text())
 
 
 def test_trial_run_is_the_file_by_file_loop(fmus, in_tmp, capsys):
-    """Three trials by `trial run` give the e_rms of three trials played and updated by hand, exactly; a second
-    `trial run` continues where the first stopped."""
+    """Three trials by `trial run` give the e_rms of three trials played and updated by hand, exactly, on a stage
+    never reset (simulated_stage.py keeps it in the recordings' folder by default); a second `trial run`
+    continues where the first stopped, the stage as well."""
     assert main(["trial", "run", SCENARIO, "--out", "auto", "--device", STAGE, "--trials", "2", *SHORT]) == 0
     assert main(["trial", "run", SCENARIO, "--out", "auto", "--device", STAGE, "--trials", "1", *SHORT]) == 0
     assert "auto: continuing (Hybrid: 2 trials, learning)" in capsys.readouterr().out
     assert main(["trial", "start", SCENARIO, "--out", "hand", *SHORT]) == 0
     simulated_stage = _simulated_stage()
     for k in (1, 2, 3):
-        simulated_stage.play(in_tmp / "hand" / "Hybrid" / f"reference_{k:03d}.txt", k, in_tmp / f"rec_{k}.csv")
+        simulated_stage.play(in_tmp / "hand" / "Hybrid" / f"reference_{k:03d}.txt", k, in_tmp / f"rec_{k}.csv",
+                             state=in_tmp / "hand_stage.npz")
         assert main(["trial", "update", "hand", str(in_tmp / f"rec_{k}.csv")]) == 0
     auto = _e_rms(in_tmp / "auto")
     assert len(auto) == 3 and auto == _e_rms(in_tmp / "hand") and auto[2] < auto[0] / 3
     assert sorted(p.name for p in (in_tmp / "auto" / "device").iterdir()) == [
-        f"Hybrid_trial_00{k}.csv" for k in (1, 2, 3)]
+        f"Hybrid_trial_00{k}.csv" for k in (1, 2, 3)] + ["simulated_stage.npz"]
+    for k in (2, 3):     # the same trials from rest are other experiments
+        simulated_stage.play(in_tmp / "hand" / "Hybrid" / f"reference_{k:03d}.txt", k, in_tmp / f"rest_{k}.csv")
+        assert not np.array_equal(_positions(in_tmp / f"rest_{k}.csv"), _positions(in_tmp / f"rec_{k}.csv"))
 
 
 def test_a_failing_device_changes_nothing_and_a_kept_recording_is_not_played_again(fmus, in_tmp, capsys):
@@ -105,13 +116,15 @@ def test_a_trial_scenario_with_a_plant_is_refused_naming_it(in_tmp, capsys):
 def test_an_fmu_device_keeps_the_stage_between_trials_and_between_trial_runs(fmus, in_tmp, capsys):
     """--device fmu:bundled:PiezoStage: the stage is never reset. Two `trial run`s (2 trials, then 1: the second
     continues the stage from device/stage.npz) give exactly the e_rms of one `trial run` of 3 trials; trial 1 is
-    the command device's (both from rest, the same noise seed), later trials are not (the stage carried over)."""
+    the command device's played with --reset (both from rest, the same noise seed), later trials are not
+    (the stage carried over)."""
     dev = ["--device", "fmu:bundled:PiezoStage"]
     assert main(["trial", "run", SCENARIO, "--out", "split", *dev, "--trials", "2", *SHORT]) == 0
     assert (in_tmp / "split" / "device" / "stage.npz").is_file()
     assert main(["trial", "run", SCENARIO, "--out", "split", *dev, "--trials", "1", *SHORT]) == 0
     assert main(["trial", "run", SCENARIO, "--out", "whole", *dev, "--trials", "3", *SHORT]) == 0
-    assert main(["trial", "run", SCENARIO, "--out", "reset", "--device", STAGE, "--trials", "2", *SHORT]) == 0
+    assert main(["trial", "run", SCENARIO, "--out", "reset", "--device", STAGE + " --reset", "--trials", "2",
+                 *SHORT]) == 0
     split, whole, reset = _e_rms(in_tmp / "split"), _e_rms(in_tmp / "whole"), _e_rms(in_tmp / "reset")
     assert len(split) == 3 and split == whole and split[2] < split[0] / 3
     assert abs(split[0] / reset[0] - 1) < 1e-6 and abs(split[1] / reset[1] - 1) > 1e-3, (split, reset)
