@@ -38,7 +38,7 @@ name = "PID"
 def broken(tmp_path_factory):
     out = tmp_path_factory.mktemp("broken")
     names = ("SegfaultStage", "HangStage", "HogStage", "StdoutStage", "LogFloodStage", "SegfaultGenerator",
-             "ExitGenerator", "HangGenerator")
+             "ExitGenerator", "HangGenerator", "FaultyLearner")
     return {name: build_folder(BROKEN / name, out, (2,))[0] for name in names}
 
 
@@ -348,6 +348,28 @@ def test_1_a_failing_generator_fmu_fails_its_method_only(env, broken, name, word
     assert m["PID"]["status"] == "done" and len(m["PID"]["iterations"]) == 2     # the other method's results
     assert m["gen"]["status"] == "failed"
     assert (env.root / "r" / "report.md").exists() and env.leftovers() == []
+
+
+LEARNER = BASE.replace("iterations = 2", "iterations = 3") + \
+    '[[method]]\nname = "lrn"\nlearner = "fmu"\nlearner_fmu = "{fmu}"\nlearner_options = {{ fault = {fault} }}\n' \
+    '[plant]\nstep_timeout = 2.0\n'
+
+
+@pytest.mark.parametrize("fault,words", [(1, "the learner's update failed"), (2, "killed by SIGSEGV"),
+                                         (3, "no progress"), (4, "ended with exit status 3")])
+def test_1_a_failing_learner_fmu_fails_its_method_only_and_keeps_its_best(env, broken, fault, words):
+    """A learner FMU is someone else's code as a plant is: an error it returns, a crash, a hang or exit(3) in its
+    update after iteration 1 fails that method (one line, exit 1, not the learner's own exit status), its
+    iteration 1 and the report kept, the other method's results whole, nothing left in the temporary folder."""
+    text = LEARNER.format(fmu=broken["FaultyLearner"], fault=fault)
+    rc, _, err = env.cli("run", env.scenario(text), "--out", "r", "--quiet", timeout=120)
+    assert rc == 1
+    one_line(err, "lrn", "learner failed after iteration 1", words, "FaultyLearner")
+    m = json.loads((env.root / "r" / "metrics.json").read_text())["methods"]
+    assert m["PID"]["status"] == "done" and len(m["PID"]["iterations"]) == 3
+    assert m["lrn"]["status"] == "failed" and len(m["lrn"]["iterations"]) == 1
+    assert (env.root / "r" / "lrn" / "final_reference.csv").exists()
+    assert "lrn" in (env.root / "r" / "report.md").read_text() and env.leftovers() == []
 
 
 def _children(pid: int) -> list[int]:

@@ -24,7 +24,7 @@ from .outputs import claim_run_folder
 from .results import BackgroundWrites, IterationMetrics, MethodResult, RunFolder, RunMetrics, write_json, write_signals
 from .continuous import Stream, return_samples, task_join_error, tell_back_to_back
 from .loop import LearningLoop
-from .roles import IterationRecord, LearningStopped, Plant
+from .roles import IterationRecord, LearnerFailed, LearningStopped, Plant
 from .scenario import MethodSpec, Scenario, ScenarioError
 from .transfer import TransferError
 from .wiring import Prepared, make_generator, make_learner, make_plant, make_trajectory, prepare, run_fmus
@@ -72,7 +72,7 @@ class MethodRun:
         self.t, self.x_d, self.plant, self.file, self.quiet = t, x_d, plant, file, quiet
         self.name, self.axes = method.name, resolved.axes
         self.n_iter = method.iterations or resolved.run.iterations
-        self.learner = make_learner(method, plant.step, file, resolved.axes)
+        self.learner = make_learner(method, plant.step, file, resolved.axes, resolved.plant)
         self.learning = LearningLoop(self.learner, resolved.run.threshold)
         # the scan window of a triangle or sawtooth task (its metrics e_rms_window, e_max_window); None otherwise
         self.window = scan_window(resolved.trajectory.kind, resolved.trajectory.wave, plant.step)
@@ -268,12 +268,14 @@ class MethodRun:
             kept = f"kept the reference of iteration {self.best[0]} (e_rms {self.best[1]['e_rms']:.4g} um)" \
                 if self.best else "nothing ran"
             entry.message = f"{e}; {kept}"
-        except (FmuError, OSError) as e:        # the plant failed, or its results could not be written (disk full)
-            entry.status = "failed"
+        except (FmuError, LearnerFailed, OSError) as e:   # the plant or a learner FMU failed, or the results could
+            entry.status = "failed"                         # not be written (disk full)
             kept = f"; kept the reference of iteration {self.best[0]}" if self.best else ""
             what = "plant failed in" if isinstance(e, FmuError) else "cannot write the checkpoint of" \
                 if hasattr(e, "checkpoint") else "cannot write the results of"
             done = getattr(e, "checkpoint", len(entry.iterations) + 1)
+            if isinstance(e, LearnerFailed):         # in its update after the last iteration recorded
+                what, done = "learner failed after", len(entry.iterations)
             entry.message = (f"{what} iteration {done}: {e}{kept}; "
                              f"`reflearn run SCENARIO --resume {self.folder.root}` retries from there")
             if not self.quiet:      # `reflearn run` names every failed method once more at the end
@@ -328,8 +330,9 @@ def run_method(method: MethodSpec, resolved: Scenario, folder: RunFolder, metric
     else:
         try:
             run.start()
-        except (FmuError, ModelError, TransferError, LearningStopped) as e:   # a generator that failed, or a
-            who = "learner" if isinstance(e, LearningStopped) else "generator"   # learner that cannot take the task
+        except (FmuError, ModelError, TransferError, LearningStopped, LearnerFailed) as e:  # a generator that
+            who = "learner" if isinstance(e, (LearningStopped, LearnerFailed)) else "generator"  # failed, or a learner
+            #                                                                      that cannot take the task or failed
             run.entry.status, run.entry.message = "failed", f"{who} failed: {e}; nothing ran"
             folder.write_metrics(metrics)
             return run.entry

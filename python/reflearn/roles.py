@@ -40,6 +40,11 @@ class LearningStopped(Exception):
     """A learner gave up (divergence, NaN): the message says why; the master keeps the best."""
 
 
+class LearnerFailed(Exception):
+    """A learner's own code failed (its FMU crashed, hung, exited or returned an error): the method fails, the
+    best reference so far kept; the message says what happened."""
+
+
 class Plant(Protocol):
     """What the master, the DNN's data collection and the tools use of a plant."""
     path: Path                       # the FMU file

@@ -18,7 +18,7 @@ from .ident.coupled import FILE as COUPLED_FILE, CoupledModel, identify_coupled
 from .ident.experiment import identify_plant
 from .ident.inverse import LinearInverseGenerator
 from .ident.model import load_model
-from .learn.fmu_learner import FmuLearner
+from .learn.fmu_learner import IsolatedLearner
 from .results import read_given_signals
 from .axes import SINGLE, Axes
 from .per_axis import PerAxisGenerator, PerAxisLearner, axis_options
@@ -374,9 +374,10 @@ def fmu_generator(prepared, resolved, plant, file):
     return generator_fmu(prepared.method, plant.step, resolved.plant, file)
 
 
-def make_learner(method: MethodSpec, step: float, file, axes: Axes = SINGLE) -> Learner:
+def make_learner(method: MethodSpec, step: float, file, axes: Axes = SINGLE,
+                 plant: PlantSpec | None = None) -> Learner:
     """The method's learner (reflearn.registry's entry): one per axis for a scan (PerAxisLearner), or the
-    one across its axes."""
+    one across its axes. `plant`: the [plant] whose watchdog and memory limit a learner FMU runs under."""
     kind = method.learner
     if kind == registry.NO_LEARNER:              # keeps (N, axes) commands as they are
         return NoLearner()
@@ -390,19 +391,20 @@ def make_learner(method: MethodSpec, step: float, file, axes: Axes = SINGLE) -> 
             raise ScenarioError(file, "method.learner_options.model", f"method {method.name}: on a scan, the "
                                 f"folder of an identified coupled model (ident.coupled): {e}") from None
         return PerAxisLearner(axes, [_axis_learner(replace(method, learner_options={**method.learner_options,
-                                                                                    "model": m}), step, file)
+                                                                                    "model": m}), step, file, plant)
                                      for m in diagonal])
     if axes.multi:
         return PerAxisLearner(axes, [_axis_learner(replace(method, learner_options=axis_options(
-            method.learner_options, a)), step, file) for a in axes.names])
-    return _axis_learner(method, step, file)
+            method.learner_options, a)), step, file, plant) for a in axes.names])
+    return _axis_learner(method, step, file, plant)
 
 
-def _axis_learner(method: MethodSpec, step: float, file) -> Learner:
+def _axis_learner(method: MethodSpec, step: float, file, plant: PlantSpec | None) -> Learner:
     kind, opts = method.learner, dict(method.learner_options)
-    if kind == registry.FMU_LEARNER:     # the C learner FMU, the same code a Simulink or libcosim host runs
-        try:
-            return FmuLearner(resolve_fmu(method.learner_fmu), step, **opts)
+    if kind == registry.FMU_LEARNER:     # the C learner FMU, the same code a Simulink or libcosim host runs: someone
+        try:                             # else's code, in a child process with [plant]'s watchdog, as a generator FMU
+            return IsolatedLearner(resolve_fmu(method.learner_fmu), step,
+                                   limits=_child_limits(plant if plant is not None else PlantSpec()), **opts)
         except (KeyError, ValueError, OSError) as e:
             raise ScenarioError(file, "method.learner_fmu", f"method {method.name}: {e}") from None
     if kind not in registry.LEARNERS:

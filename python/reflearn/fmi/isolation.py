@@ -26,7 +26,7 @@ import signal
 import time
 from pathlib import Path
 
-from .archive import owned_tempdir
+from .archive import owned_tempdir, sweep_stale
 from .component import FmuComponent, FmuError, FmuInterface
 
 STARTUP_TIMEOUT = 120.0    # s for the child to import Python and open the FMU
@@ -54,14 +54,17 @@ def extraction_dir() -> Path:
     return owned_tempdir(PREFIX)
 
 
-def _serve(conn, args: dict, progress, memory_limit: int, parent: int):
+def _serve(conn, factory, args: dict, progress, memory_limit: int, parent: int, passed: tuple):
+    """The child: factory(**args) (an FmuComponent, a learn.fmu_learner.FmuLearner), then one request after
+    another: (verb, args) calls its method `verb` (or reads the attribute), None closes it. An exception of a
+    `passed` class goes back as itself, any other as its message."""
     limit_child(memory_limit, parent)
     try:
-        comp = FmuComponent(**args)
+        obj = factory(**args)
     except Exception as e:
         conn.send(("error", str(e)))
         return
-    comp.progress = progress.get_obj()      # the C stepper writes into shared memory
+    obj.progress = progress.get_obj()       # the stepper writes into shared memory
     conn.send("ready")                      # the step clock starts now, not while Python imports
     while True:
         try:
@@ -69,13 +72,108 @@ def _serve(conn, args: dict, progress, memory_limit: int, parent: int):
         except EOFError:
             return
         if request is None:
-            comp.close()
+            obj.close()
             return
         verb, args = request
         try:
-            conn.send(("ok", getattr(comp, verb)(*args)))
+            value = getattr(obj, verb)
+            conn.send(("ok", value(*args) if callable(value) else value))
+        except passed as e:
+            conn.send(("raised", e))
         except Exception as e:      # FmuError, or an FMI call that failed: a message, not a dead child
             conn.send(("error", str(e)))
+
+
+class Child:
+    """One object made and called in a spawned child process (limit_child), each call watched: a crash, exit()
+    or hang in the child is an FmuError naming the last good time, not the end of the caller. `progress` counts
+    the steps of the current call (shared memory); `step` [s] turns it into the time named."""
+
+    def __init__(self, factory, args: dict, name: str, role: str, step: float, memory_limit: int,
+                 step_timeout: float, call_timeout: float, timeout_key: str, passed: tuple = ()):
+        self.factory, self.args, self.name, self.role, self.step = factory, args, name, role, step
+        self.memory_limit, self.step_timeout, self.call_timeout = int(memory_limit), step_timeout, call_timeout
+        self.timeout_key, self.passed = timeout_key, passed
+        self._ctx = mp.get_context("spawn")
+        self._proc = None
+        self.progress = self._ctx.Value(ctypes.c_size_t, 0)
+
+    @property
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.is_alive()
+
+    def spawn(self, **more):
+        """A new child, its object made from the arguments and `more`."""
+        self._conn, child = self._ctx.Pipe()
+        self._proc = self._ctx.Process(target=_serve, args=(child, self.factory, {**self.args, **more}, self.progress,
+                                                            self.memory_limit, os.getpid(), self.passed), daemon=True)
+        self._proc.start()
+        child.close()
+        try:
+            hello = self._conn.recv() if self._conn.poll(STARTUP_TIMEOUT) else None
+        except EOFError:
+            hello = None
+        if hello != "ready":
+            self.kill()
+            if isinstance(hello, tuple):         # the child could not open the FMU: its message
+                raise FmuError(hello[1])
+            raise FmuError(f"{self.name}: the {self.role} process did not start within {STARTUP_TIMEOUT:g} s")
+
+    def call(self, verb: str, args: tuple = (), k0: int = 0):
+        """One request to the child, watched for hangs and crashes; k0: the steps done before this call (for the
+        time a message names)."""
+        self.progress.value = 0
+        self._conn.send((verb, args))
+        start = last_change = time.monotonic()
+        last = 0
+        while not self._conn.poll(0.02):
+            now = time.monotonic()
+            done = self.progress.value
+            if done != last:
+                last, last_change = done, now
+            if not self._proc.is_alive():
+                break
+            stuck, too_long = now - last_change > self.step_timeout, now - start > self.call_timeout
+            if stuck or too_long:
+                self.kill()
+                why = (f"no progress for {now - last_change:.1f} s (a step hangs)" if stuck
+                       else f"the iteration took over {self.call_timeout:g} s ({self.timeout_key})")
+                raise FmuError(f"{self.name}: {why}; last good time t = {(k0 + last) * self.step:.6g} s")
+        if self._conn.poll(0):
+            try:
+                status, payload = self._conn.recv()
+            except EOFError:
+                status, payload = "dead", None
+            if status == "ok":
+                return payload
+            if status == "raised":
+                raise payload
+            if status == "error":
+                raise FmuError(payload)
+        self._proc.join(1.0)
+        code = self._proc.exitcode
+        why = (f"was killed by {signal.Signals(-code).name}" if code is not None and code < 0
+               else f"ended with exit status {code}")
+        self.kill()
+        raise FmuError(f"{self.name}: the {self.role} process {why} (memory limit "
+                       f"{self.memory_limit // 1024 ** 2} MiB); last good time t = "
+                       f"{(k0 + self.progress.value) * self.step:.6g} s")
+
+    def kill(self):
+        if self._proc is not None:
+            self._proc.kill()
+            self._proc.join(2.0)
+            self._proc = None
+            sweep_stale()           # what the child extracted for itself, now that it is gone
+
+    def close(self):
+        if self.alive:
+            try:
+                self._conn.send(None)
+                self._proc.join(2.0)
+            except (OSError, BrokenPipeError):
+                pass
+        self.kill()
 
 
 class IsolatedFmu(FmuInterface):
@@ -86,36 +184,23 @@ class IsolatedFmu(FmuInterface):
                  iteration_timeout: float = 600.0, memory_limit: int = MEMORY_LIMIT, role: str = "plant", **kwargs):
         described = {k: v for k, v in kwargs.items() if k in ("inputs", "outputs", "required", "step")}
         super().__init__(path, varmap, parameters, **described)
-        self._args = dict(path=path, varmap=varmap, parameters=parameters, **kwargs)
-        self.step_timeout, self.iteration_timeout = step_timeout, iteration_timeout
-        self.memory_limit, self.role = int(memory_limit), role
-        self._ctx = mp.get_context("spawn")
-        self._proc = None
+        self._child = Child(FmuComponent, dict(path=path, varmap=varmap, **kwargs), self.path.name, role, self.step,
+                            memory_limit, step_timeout, iteration_timeout, "plant.iteration_timeout")
+        self.role = role
         self._unzipdir = None
-        self._progress = self._ctx.Value(ctypes.c_size_t, 0)
         self._k0, self._elapsed = 0, None        # a continued run's start, and where it is now [steps]
 
     def _spawn(self):
-        self._conn, child = self._ctx.Pipe()
         self._unzipdir = extraction_dir()
-        args = {**self._args, "parameters": self.parameters, "unzipdir": self._unzipdir}
-        self._proc = self._ctx.Process(target=_serve, args=(child, args, self._progress, self.memory_limit,
-                                                            os.getpid()), daemon=True)
-        self._proc.start()
-        child.close()
         try:
-            hello = self._conn.recv() if self._conn.poll(STARTUP_TIMEOUT) else None
-        except EOFError:
-            hello = None
-        if hello != "ready":
+            self._child.spawn(parameters=self.parameters, unzipdir=self._unzipdir)
+        except FmuError:
             self._kill()
-            if isinstance(hello, tuple):         # the child could not open the FMU: its message
-                raise FmuError(hello[1])
-            raise FmuError(f"{self.path.name}: the {self.role} process did not start within {STARTUP_TIMEOUT:g} s")
+            raise
 
     def simulate(self, inputs, n=None, overrides=None, mode="reset"):
         """FmuComponent.simulate in the child; a "continue" after the child was lost is refused there."""
-        if self._proc is None or not self._proc.is_alive():
+        if not self._child.alive:
             self._spawn()
         self._k0 = self._elapsed if mode == "continue" and self._elapsed is not None else 0
         self._elapsed = None
@@ -126,70 +211,33 @@ class IsolatedFmu(FmuInterface):
 
     def get_state(self) -> tuple[bytes, int]:
         """FmuComponent.get_state in the child."""
-        if self._proc is None or not self._proc.is_alive():
+        if not self._child.alive:
             raise FmuError(f"{self.path.name}: no running stream to take the state of (the {self.role} process is gone)")
         return self._call("get_state", ())
 
     def set_state(self, data: bytes, elapsed: int, overrides: dict | None = None) -> None:
         """FmuComponent.set_state in the child (a new one where there is none)."""
-        if self._proc is None or not self._proc.is_alive():
+        if not self._child.alive:
             self._spawn()
         self._k0 = 0
         self._call("set_state", (data, elapsed, overrides))
         self._elapsed = int(elapsed)
 
     def _call(self, verb: str, args: tuple):
-        """One request to the child, watched for hangs and crashes as a simulation is."""
-        self._progress.value = 0
-        self._conn.send((verb, args))
-        start = last_change = time.monotonic()
-        last = 0
-        while not self._conn.poll(0.02):
-            now = time.monotonic()
-            done = self._progress.value
-            if done != last:
-                last, last_change = done, now
-            if not self._proc.is_alive():
-                break
-            stuck, too_long = now - last_change > self.step_timeout, now - start > self.iteration_timeout
-            if stuck or too_long:
+        try:
+            return self._child.call(verb, args, self._k0)
+        except FmuError:
+            if not self._child.alive:
                 self._kill()
-                why = (f"no progress for {now - last_change:.1f} s (a step hangs)" if stuck
-                       else f"the iteration took over {self.iteration_timeout:g} s (plant.iteration_timeout)")
-                raise FmuError(f"{self.path.name}: {why}; last good time t = {(self._k0 + last) * self.step:.6g} s")
-        if self._conn.poll(0):
-            try:
-                status, payload = self._conn.recv()
-            except EOFError:
-                status, payload = "dead", None
-            if status == "ok":
-                return payload
-            if status == "error":
-                raise FmuError(payload)
-        self._proc.join(1.0)
-        code = self._proc.exitcode
-        why = (f"was killed by {signal.Signals(-code).name}" if code is not None and code < 0
-               else f"ended with exit status {code}")
-        self._kill()
-        raise FmuError(f"{self.path.name}: the {self.role} process {why} (memory limit "
-                       f"{self.memory_limit // 1024 ** 2} MiB); last good time t = "
-                       f"{(self._k0 + self._progress.value) * self.step:.6g} s")
+            raise
 
     def _kill(self):
         self._elapsed = None
-        if self._proc is not None:
-            self._proc.kill()
-            self._proc.join(2.0)
-            self._proc = None
+        self._child.kill()
         if self._unzipdir is not None:
             shutil.rmtree(self._unzipdir, ignore_errors=True)
             self._unzipdir = None
 
     def close(self):
-        if self._proc is not None and self._proc.is_alive():
-            try:
-                self._conn.send(None)
-                self._proc.join(2.0)
-            except (OSError, BrokenPipeError):
-                pass
+        self._child.close()
         self._kill()

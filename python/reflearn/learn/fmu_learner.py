@@ -17,6 +17,10 @@ How the FMU is fed (table mode, gap = 0):
   (gap = 0), and the preview then gives the next repetition's reference.
 The FMU's own guard stops learning: `update` then raises LearningStopped (as the Python
 learners do) and the FMU keeps playing its best reference.
+
+A learner FMU is someone else's code, as a plant is: the master runs it as `IsolatedLearner`, an FmuLearner in
+a child process (fmi.isolation.Child: memory limit, watchdog), so that a crash, exit() or hang in it fails that
+method (LearnerFailed, the best reference kept, the report written) instead of ending the master.
 """
 from __future__ import annotations
 
@@ -28,8 +32,9 @@ import numpy as np
 from fmpy import read_model_description
 
 from ..fmi.archive import UnsafeArchive, check_archive, owned_tempdir, safe_extract
-from ..fmi.component import free_instance, set_values
-from ..roles import Command, IterationRecord, LearningStopped
+from ..fmi.component import FmuError, free_instance, set_values
+from ..fmi.isolation import MEMORY_LIMIT, Child
+from ..roles import Command, IterationRecord, LearnerFailed, LearningStopped
 from .rbfnn import gain_only_changes, gain_only_message
 
 METHODS = {"rbfnn": 0, "ilc_x_r": 1, "ilc_reference": 1, "ilc_u_ff": 2, "ilc_uff": 2}
@@ -125,6 +130,7 @@ class FmuLearner:
         self.vr = {n: self.variables[n].valueReference for n in
                    ("x", "x_d", "x_r", "u_ff", "repetition", "e_rms_last", "stopped", "best_repetition")}
         self.log: list[str] = []
+        self.progress = None      # a ctypes counter of the samples stepped in a call, where a watchdog reads it
         self._slave = None
         self._dir = None
 
@@ -168,6 +174,8 @@ class FmuLearner:
     def _step(self):
         self._call(self._slave.doStep, self._t, self.sample_time, what=f"doStep at t = {self._t:.6g} s")
         self._k += 1
+        if self.progress is not None:
+            self.progress.value += 1
         self._t = self._k * self.sample_time
 
     def _preview(self) -> Command:
@@ -276,6 +284,72 @@ class FmuLearner:
         if self._dir is not None:
             shutil.rmtree(self._dir, ignore_errors=True)
             self._dir = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+class IsolatedLearner:
+    """FmuLearner's interface with the FMU in a child process. The description is checked here (FmuLearner's
+    constructor runs no native code); the binary is loaded and stepped only in the child. A crash, exit(), hang
+    (`limits`: no sample stepped for step_timeout s, a call over iteration_timeout s; [plant]'s, as for a
+    generator FMU)
+    or an error the FMU returns is a LearnerFailed naming it; LearningStopped (its guard) and ValueError (a task
+    it cannot take) come through."""
+
+    def __init__(self, path, sample_time: float, method="rbfnn", limits: dict | None = None, **params):
+        checked = FmuLearner(path, sample_time, method, **params)
+        self.path, self.params = checked.path, checked.params
+        limits = {"step_timeout": 10.0, "iteration_timeout": 600.0, "memory_limit": MEMORY_LIMIT, **(limits or {})}
+        self._child = Child(FmuLearner, dict(path=path, sample_time=sample_time, method=method, **params),
+                            self.path.name, "learner", checked.sample_time, limits["memory_limit"],
+                            limits["step_timeout"], limits["iteration_timeout"], "plant.iteration_timeout",
+                            passed=(LearningStopped, ValueError))
+        self._k = 0           # samples the learner has stepped, for the time a message names
+
+    def _call(self, verb: str, *args):
+        if not self._child.alive:
+            if verb not in ("start", "set_state"):
+                raise LearnerFailed(f"{self.path.name}: the learner process is gone (it failed before)")
+            self._child.spawn()
+        try:
+            return self._child.call(verb, args, self._k)
+        except FmuError as e:
+            raise LearnerFailed(str(e)) from None
+
+    def start(self, t, x_d, first: Command) -> Command:
+        self.command = self._call("start", t, x_d, first)
+        return self.command
+
+    def update(self, record: IterationRecord) -> Command:
+        self.command = self._call("update", record)
+        self._k += len(record.x)
+        return self.command
+
+    @property
+    def repetition(self) -> int:
+        return self._call("repetition")
+
+    @property
+    def e_rms_last(self) -> float:
+        return self._call("e_rms_last")
+
+    def state(self) -> dict:
+        return self._call("state")
+
+    def set_state(self, state: dict) -> None:
+        self._call("set_state", state)
+        self._k = int(state["k"])
+        self.command = self._call("command")
+
+    def terminate(self) -> None:
+        self._call("terminate")
+
+    def close(self) -> None:
+        self._child.close()
 
     def __del__(self):
         try:
