@@ -219,3 +219,18 @@ def hybrid_trial(fmus, tmp_path_factory):
     finally:
         os.chdir(here)
     return root
+
+
+def assert_omsimulator_reads(ssd_text: str, step: float, provenance: bool) -> None:
+    """What OMSimulator (3.0, checked by hand: docs/other-hosts.md) needs of an SSD: no annotation at the root
+    (it refuses any as a "wrong xml schema"), and the system's first annotation its fixed-step master at the
+    run's step (it reads only the first; without one it cannot make the system); our provenance after it."""
+    import xml.etree.ElementTree as ET
+    from reflearn.export.system import NS
+    root = ET.fromstring(ssd_text)
+    assert root.find("ssd:Annotations", NS) is None
+    annotations = root.find("ssd:System/ssd:Annotations", NS).findall("ssc:Annotation", NS)
+    assert annotations[0].get("type") == "org.openmodelica"
+    master = annotations[0].find("oms:Annotations/oms:SimulationInformation/oms:FixedStepMaster", NS)
+    assert float(master.get("stepSize")) == step
+    assert [a.get("type") for a in annotations[1:]] == (["org.reflearn.provenance"] if provenance else [])

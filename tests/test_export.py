@@ -18,6 +18,7 @@ from reflearn.fmi.component import FmuComponent
 from reflearn.master import run_scenario
 from reflearn.metrics import tracking_metrics
 from reflearn.results import RunFolder
+from conftest import assert_omsimulator_reads
 
 REPO = fmubuild.REPO_ROOT
 
@@ -183,6 +184,7 @@ def test_ssp_archive_is_well_formed(run_dir, kept, in_tmp):
     assert unit[("x_r", "output")] == "um" and unit[("u_ff", "input")] == "V"
     assert {u.name for u in ssd.units} == {"um", "V"}
     assert [(p.name, p.value) for p in system_export.ssp_parameter_set(ssp).parameters] == [("plant.noise_seed", "3")]
+    assert_omsimulator_reads(ssd_text, kept.step, provenance=True)
 
 
 @pytest.mark.parametrize("method", [None, "Online-RBFNN, periodic disturbance"])

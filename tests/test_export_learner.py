@@ -25,6 +25,7 @@ What holds, and why (measured, bundled PiezoStage, learner rbfnn from x_r = x_d)
 """
 import json
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -38,6 +39,7 @@ from reflearn.export.reference import ExportError
 from reflearn.master import run_scenario
 from reflearn.metrics import tracking_metrics
 from reflearn.results import RunFolder
+from conftest import assert_omsimulator_reads
 
 SCENARIO = """
 [run]
@@ -181,11 +183,13 @@ def test_ssp_learning_system_is_well_formed(run_dir, in_tmp):
     with zipfile.ZipFile(ssp) as z:
         assert set(z.namelist()) == {"SystemStructure.ssd", "resources/ReferenceLearner.fmu",
                                      "resources/PiezoStage.fmu"}
+        ssd_text = z.read("SystemStructure.ssd").decode()
     ssd = read_ssd(str(ssp))     # validates against the SSP 1.0 schema
     links = {(c.startElement, c.startConnector, c.endElement, c.endConnector) for c in ssd.system.connections}
     assert links == {("learner", "x_r", "plant", "x_r"), ("learner", "u_ff", "plant", "u_ff"),
                      ("plant", "x", "learner", "x")}
     assert [(p.name, p.value) for p in system_export.ssp_parameter_set(ssp).parameters] == [("plant.noise_seed", "1")]
+    assert_omsimulator_reads(ssd_text, 1e-4, provenance=False)
 
 
 def test_libcosim_loop_equals_the_master_on_a_memoryless_plant(memoryless_run, in_tmp):
@@ -384,22 +388,29 @@ def test_the_20khz_stage_in_metres_learns_in_libcosim_and_fmpy_with_nothing_set(
     --learner, run by libcosim and by fmpy's simulate_ssp with no parameter set by hand, gives the master's ILC
     figures (before the binaries applied their start values: libcosim stopped at the learner's x_d.csv, rows at
     5e-05 s against its compiled 1e-4)."""
-    from fmpy.ssp.simulation import simulate_ssp
-    from libcosimpy.CosimExecution import CosimExecution
     method = "Online-RBFNN"      # the method's name in SCENARIO; its learner here is ilc_reference
     master = np.array(_master_e_rms(vendor_20khz_run, method))
     assert master[-1] < master[0] / 3           # the ILC learns on this stage
-    ssp = system_export.export_learning_system(vendor_20khz_run, "ssp", in_tmp / "learning.ssp")
-    osp = system_export.export_learning_system(vendor_20khz_run, "osp", in_tmp / "osp")
-    for ex in (_libcosim_ssp(ssp), CosimExecution.from_osp_config_file(str(osp.parent))):
-        ours, _ = _cosim_e_rms(ex, vendor_20khz_run, "position", 1e-6, method)
-        assert np.all(np.abs(ours / master - 1) < 1e-5), (ours, master)
-    sig = RunFolder(vendor_20khz_run).read_iteration(method, 1)
-    P, step = len(sig["x_d"]), 5e-5
-    res = simulate_ssp(str(ssp), stop_time=4 * P * step - step / 2, step_size=step)     # no parameter_set
-    x = np.concatenate([[sig["x"][0]], res["plant.position"] * 1e6])[: 4 * P]          # one step late (fmpy)
-    fm = np.array([tracking_metrics(x[j * P:(j + 1) * P], sig["x_d"])["e_rms"] for j in range(4)])
+    ours, fm = _metres_20khz_hosts(vendor_20khz_run, method, in_tmp)
+    assert all(np.all(np.abs(o / master - 1) < 1e-5) for o in ours), (ours, master)
     assert np.all(np.abs(fm / master - 1) < 0.01), (fm, master)
+
+
+def _metres_20khz_hosts(run_dir, method, tmp):
+    """The run's learning system (a stage in metres, 20 kHz) exported as --system ssp and osp --learner and run
+    with nothing set by hand: libcosim's e_rms per repetition for each ([ssp, osp]), and fmpy's simulate_ssp's
+    for the SSP (no parameter_set; its results one step late)."""
+    from fmpy.ssp.simulation import simulate_ssp
+    from libcosimpy.CosimExecution import CosimExecution
+    ssp = system_export.export_learning_system(run_dir, "ssp", tmp / "learning.ssp")
+    osp = system_export.export_learning_system(run_dir, "osp", tmp / "osp")
+    ours = [_cosim_e_rms(ex, run_dir, "position", 1e-6, method)[0]
+            for ex in (_libcosim_ssp(ssp), CosimExecution.from_osp_config_file(str(osp.parent)))]
+    sig = RunFolder(run_dir).read_iteration(method, 1)
+    P, step, n = len(sig["x_d"]), 5e-5, len(_master_e_rms(run_dir, method))
+    res = simulate_ssp(str(ssp), stop_time=n * P * step - step / 2, step_size=step)
+    x = np.concatenate([[sig["x"][0]], res["plant.position"] * 1e6])[: n * P]
+    return ours, np.array([tracking_metrics(x[j * P:(j + 1) * P], sig["x_d"])["e_rms"] for j in range(n)])
 
 
 def test_an_export_gives_the_same_bytes_again(run_dir, in_tmp):
@@ -425,7 +436,7 @@ def test_a_learner_exported_in_the_plants_units_learns_in_a_host_loop_in_metres(
     method = "Online-RBFNN"
     assert main(["export", str(vendor_20khz_run), "--learner", "fmu", "--plant-units", "--out", "l.fmu"]) == 0
     kept = system_export.load_reference(vendor_20khz_run, 1, method)
-    plant = system_export.plant_with_start_values(system_export._wiring(kept).plant_path, kept.parameters,
+    plant = system_export.plant_with_start_values(system_export.plant_wiring(kept).plant_path, kept.parameters,
                                                   in_tmp / "plant.fmu")
     slaves = []
     for path in (in_tmp / "l.fmu", plant):
@@ -458,3 +469,29 @@ def test_a_learner_exported_in_the_plants_units_learns_in_a_host_loop_in_metres(
 def test_plant_units_on_a_stage_in_um_is_refused_naming_its_variables(run_dir, in_tmp):
     with pytest.raises(ExportError, match=r"PiezoStage.*x_r \(x_r, um\) and x \(x, um\).*in um"):
         lx.export_learner(run_dir, in_tmp / "l.fmu", plant_units=True)
+
+
+@pytest.fixture(scope="module")
+def hosts_20khz_run(fmus, tmp_path_factory):
+    """scenarios/hosts_20khz.toml shortened: the hybrid job on the VendorStage (m, hysteresis, creep, noise) with its
+    servo at 20 kHz, never reset."""
+    root = tmp_path_factory.mktemp("hosts")
+    path = Path(__file__).resolve().parents[1] / "scenarios" / "hosts_20khz.toml"
+    over = [f'run.out="{root / "run"}"', "trajectory.duration=0.3", "dnn.epochs=5", "dnn.train_duration=1.0",
+            "dnn.train_seeds=[1, 2]"]
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(root)
+        return run_scenario(scenario.load(str(path), over), file=str(path), quiet=True).resolve()
+
+
+def test_the_20khz_hybrid_in_metres_learns_to_the_floor_in_libcosim_and_fmpy(hosts_20khz_run, in_tmp):
+    """The hybrid run of the stage in metres at 20 kHz exported as --system ssp and osp --learner: libcosim's loop
+    (nothing set by hand) is the master's per repetition; fmpy's simulate_ssp (no parameter_set; its connectors
+    start at 0 and its results come one step late) reaches 2x the noise floor by repetition 10 as the master does."""
+    method = "Hybrid"
+    metrics = json.loads((hosts_20khz_run / "metrics.json").read_text())
+    master, floor = np.array(_master_e_rms(hosts_20khz_run, method)), metrics["noise_floor_rms"]
+    assert len(master) == 10 and master[-1] < 2 * floor < master[0]
+    ours, fm = _metres_20khz_hosts(hosts_20khz_run, method, in_tmp)
+    assert all(np.all(np.abs(o / master - 1) < 1e-6) for o in ours), (ours, master)
+    assert fm[-1] < 2 * floor and np.all(np.abs(fm / master - 1) < 0.01), (fm, master)     # measured: 0.2 %

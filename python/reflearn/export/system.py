@@ -32,7 +32,8 @@ class Wiring:
     player_units: dict = field(default_factory=lambda: dict(UNITS))   # the player's output units
 
 
-def _wiring(kept: Kept) -> Wiring:
+def plant_wiring(kept: Kept) -> Wiring:
+    """The run's plant FMU (FMI 2.0) and how our signals reach it (its variables for x_r, u_ff, x and scales)."""
     from fmpy import read_model_description
     path = plant_fmu(kept.plant, 2)
     md = read_model_description(str(path), validate=False)
@@ -61,6 +62,7 @@ NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
       "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
       "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
       "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+      "oms": "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd",
       "reflearn": "https://reflearn.invalid/provenance"}
 for _prefix, _uri in NS.items():
     ET.register_namespace(_prefix, _uri)
@@ -107,8 +109,10 @@ def _ssd_xml(name: str, system: str, description: str, components: list, connect
              start: float, stop: float, step: float, provenance: dict | None = None) -> str:
     """SystemStructure.ssd (SSP 1.0), built as an XML tree: components with connectors and
     parameter bindings, connections (a LinearTransformation where the factor is not 1), units,
-    a DefaultExperiment with the OSP fixed-step annotation (libcosim's base step), and an
-    annotation with what reproduces the run (`provenance`)."""
+    a DefaultExperiment with the OSP fixed-step annotation (libcosim's base step), and the system's
+    annotations: OMSimulator's fixed-step master at the same step (first: OMSimulator reads only the first, and
+    without it cannot make the system), then what reproduces the run (`provenance`; not at the root, where
+    OMSimulator refuses any annotation as a "wrong xml schema")."""
     root = ET.Element(_q("ssd:SystemStructureDescription"), version="1.0", name=name, generationTool="reflearn export")
     sys_el = ET.SubElement(root, _q("ssd:System"), name=system, description=description)
     elements = ET.SubElement(sys_el, _q("ssd:Elements"))
@@ -133,16 +137,19 @@ def _ssd_xml(name: str, system: str, description: str, components: list, connect
                              endConnector=bc)
         if factor != 1.0:
             ET.SubElement(link, _q("ssc:LinearTransformation"), factor=repr(float(factor)))
+    sys_ann = ET.SubElement(sys_el, _q("ssd:Annotations"))
+    oms = ET.SubElement(ET.SubElement(ET.SubElement(sys_ann, _q("ssc:Annotation"), type="org.openmodelica"),
+                                      _q("oms:Annotations")), _q("oms:SimulationInformation"))
+    ET.SubElement(oms, _q("oms:FixedStepMaster"), description="oms-ma", stepSize=repr(float(step)))
+    if provenance:
+        ann = ET.SubElement(sys_ann, _q("ssc:Annotation"), type="org.reflearn.provenance")
+        ET.SubElement(ann, _q("reflearn:Provenance"), **{k: str(v) for k, v in provenance.items()})
     units_el = ET.SubElement(root, _q("ssd:Units"))
     for uname, attrs in units:
         ET.SubElement(ET.SubElement(units_el, _q("ssc:Unit"), name=uname), _q("ssc:BaseUnit"), **attrs)
     exp = ET.SubElement(root, _q("ssd:DefaultExperiment"), startTime=repr(float(start)), stopTime=repr(float(stop)))
     ann = ET.SubElement(ET.SubElement(exp, _q("ssd:Annotations")), _q("ssc:Annotation"), type="com.opensimulationplatform")
     ET.SubElement(ET.SubElement(ann, _q("osp:Algorithm")), _q("osp:FixedStepAlgorithm"), baseStepSize=repr(float(step)))
-    if provenance:
-        ann = ET.SubElement(ET.SubElement(root, _q("ssd:Annotations")), _q("ssc:Annotation"),
-                            type="org.reflearn.provenance")
-        ET.SubElement(ann, _q("reflearn:Provenance"), **{k: str(v) for k, v in provenance.items()})
     ET.indent(root, "  ")
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 
@@ -301,7 +308,7 @@ def export_system(run_dir, kind: str = "ssp", out=None, iteration: int | None = 
         raise ExportError(f"system kind {kind!r}: expected one of {', '.join(SYSTEM_KINDS)}")
     _refuse_scan(run_dir)
     kept = load_reference(run_dir, iteration, method)
-    wiring = _wiring(kept)
+    wiring = plant_wiring(kept)
     plant_name = wiring.plant_md.coSimulation.modelIdentifier + ".fmu"
     if plant_name == PLAYER + ".fmu":
         plant_name = "plant_" + plant_name
@@ -350,7 +357,7 @@ def learner_in_plant_units(task, wiring: Wiring | None = None, required: bool = 
     """The learner in the plant's own position unit where x_r and x share one (VendorStage: m),
     so that no connection needs a unit conversion; else the task as it is (um), or, when
     `required`, an ExportError saying why it cannot be."""
-    wiring = wiring or _wiring(task.start)
+    wiring = wiring or plant_wiring(task.start)
     variables = {v.name: v for v in wiring.plant_md.modelVariables}
     xr = next((var, scale) for sig, var, scale in wiring.links if sig == "x_r")
     x_unit = declared_unit(variables[wiring.outputs[0][0]])
@@ -408,7 +415,7 @@ def export_learning_system(run_dir, kind: str = "ssp", out=None, method: str | N
     _refuse_scan(run_dir)
     task = learner_task(run_dir, method)
     reps = int(repetitions or task.iterations)
-    wiring = _wiring(task.start)
+    wiring = plant_wiring(task.start)
     task = learner_in_plant_units(task, wiring, required=False)
     plant_name = wiring.plant_md.coSimulation.modelIdentifier + ".fmu"
     if plant_name == LEARNER + ".fmu":
