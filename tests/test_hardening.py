@@ -516,7 +516,9 @@ from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E
 
 from reflearn.scenario import SCHEMA  # noqa: E402
 
-FUZZ = settings(max_examples=8, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True)
+# seeded; REFLEARN_FUZZ_EXAMPLES=N runs N cases per strategy (the long run of the note)
+FUZZ = settings(max_examples=int(os.environ.get("REFLEARN_FUZZ_EXAMPLES", "8")), deadline=None,
+                suppress_health_check=list(HealthCheck), derandomize=True)
 SHORT = ["--set", "run.iterations=1", "--set", "trajectory.duration=0.3", "--set", "dnn.epochs=1"]
 ATOMS = st.one_of(st.integers(-2 ** 70, 2 ** 70), st.floats(), st.booleans(), st.text(max_size=12),
                   st.sampled_from(["identity", "fmu", "rbfnn", "ilc_reference", "csv", "nurbs", "bundled:PiezoStage",
@@ -568,14 +570,16 @@ def csvs(draw) -> bytes:
     return (head + "\n" + "".join(f"{a},{b}\n" for a, b in rows)).encode()
 
 
-def _attack(args, files: dict) -> None:
-    """Run the command in a fresh folder and check what the issue asks of every input."""
+def _attack(args, files: dict, keep=frozenset()) -> None:
+    """Run the command in a fresh folder and check what the issue asks of every input (`keep`: folders of the
+    files beside the command's)."""
     import tempfile
     import uuid
     root = Path(tempfile.mkdtemp(prefix="fuzz_"))
     try:
         e, mark = Env(root), uuid.uuid4().hex
         for name, data in files.items():
+            (root / name).parent.mkdir(parents=True, exist_ok=True)
             (root / name).write_bytes(data)
         p = subprocess.Popen([sys.executable, "-m", "reflearn.cli", *args], cwd=root,
                              env={**e.env(), "REFLEARN_FUZZ_MARK": mark}, stdout=subprocess.PIPE,
@@ -587,7 +591,7 @@ def _attack(args, files: dict) -> None:
             raise
         assert p.returncode in (0, 1, 2), (p.returncode, err)
         assert "Traceback" not in err, err
-        assert set(os.listdir(root)) <= set(files) | {"out", "tmp"}, os.listdir(root)
+        assert set(os.listdir(root)) <= set(files) | {"out", "tmp"} | set(keep), os.listdir(root)
         assert e.leftovers() == []
         assert not _marked(mark), "a process of the run outlived it"
     finally:
@@ -639,3 +643,39 @@ def archives(draw) -> bytes:
 @given(fmu=archives(), timeout=st.sampled_from(["20", "nan", "0", "-1", "x"]))
 def test_fuzz_validate_with_random_archives(fmus, fmu, timeout):
     _attack(["validate", "x.fmu", "--timeout", timeout, "--map", "x_r=x_r"], {"x.fmu": fmu})
+
+
+@st.composite
+def tampered_metrics(draw, text: str) -> bytes:
+    """A finished run's metrics.json with random values at random places (or cut, or random bytes)."""
+    how = draw(st.sampled_from(["value", "value", "value", "cut", "bytes"]))
+    if how == "bytes":
+        return draw(st.binary(max_size=200))
+    if how == "cut":
+        return text.encode()[:draw(st.integers(0, len(text)))]
+    doc = json.loads(text)
+    for _ in range(draw(st.integers(1, 3))):
+        node, keys = doc, []
+        while isinstance(node, (dict, list)) and node and draw(st.booleans()):
+            key = draw(st.sampled_from(sorted(node) if isinstance(node, dict) else range(len(node))))
+            keys.append(key)
+            node = node[key]
+        parent = doc
+        for key in keys[:-1]:
+            parent = parent[key]
+        if keys:
+            parent[keys[-1]] = draw(VALUES)
+    return json.dumps(doc).encode()
+
+
+@FUZZ
+@given(data=st.data())
+def test_fuzz_export_with_tampered_metrics(finished, data):
+    """export reads metrics.json (a user's file once written): tampered, it gives exit 0, 1 or 2, no traceback."""
+    text = (finished / "metrics.json").read_text()
+    files = {f"done/{p.relative_to(finished)}": p.read_bytes() for p in finished.rglob("*") if p.is_file()}
+    files["done/metrics.json"] = data.draw(tampered_metrics(text))
+    kind = data.draw(st.sampled_from([["--reference", "csv", "--out", "out/x.csv"], ["--system", "ssp", "--out",
+                                      "out/x.ssp"], ["--learner", "fmu", "--out", "out/l.fmu"]]))
+    _attack(["export", "done", *kind], files, keep={"done"})
+
