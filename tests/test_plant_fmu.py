@@ -1,5 +1,7 @@
 """The bundled PiezoStage FMUs, driven for real: FMI conformance, physics, semantics."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from fmpy import read_model_description, simulate_fmu
@@ -235,6 +237,20 @@ def test_win64_binaries_export_the_fmi_functions(fmus, tmp_path, version, folder
     for name in fmi_names(version, ("Instantiate", "DoStep", "FreeInstance", "Reset")):
         assert name in dump, name
 
+def test_every_real_variable_has_a_unit_and_the_vendor_stage_shows_metres_in_um(fmus):
+    """A host shows what modelDescription says: every Real (Float64) variable of every bundled FMU has a unit
+    (dimensionless ones "1"), and the VendorStage's positions in m carry the display unit um (factor 1e6)."""
+    for path in sorted(Path(fmus[2]).parent.glob("*.fmu")):
+        md = read_model_description(str(path))
+        real = ("Real", "Float64")
+        assert [v.name for v in md.modelVariables if v.type in real and not v.unit] == [], path.name
+        if path.name.startswith("VendorStage"):
+            shown = {u.name: {d.name: d.factor for d in u.displayUnits} for u in md.unitDefinitions}
+            assert shown["m"] == {"um": 1e6}
+            assert {v.name: v.displayUnit for v in md.modelVariables if v.unit == "m"} == {
+                "setpoint": "um", "position": "um", "position_true": "um"}
+
+
 def test_every_built_fmu_says_its_copyright_and_licence_and_a_build_date_only_when_asked(tmp_path, monkeypatch):
     """copyright and license on every modelDescription; generationDateAndTime from SOURCE_DATE_EPOCH (the
     reproducible-builds convention) and none without it, so that two builds of the same sources are the same bytes
@@ -256,3 +272,17 @@ def test_every_built_fmu_says_its_copyright_and_licence_and_a_build_date_only_wh
         root = ET.fromstring(zipfile.ZipFile(path).read("modelDescription.xml"))
         assert root.get("generationDateAndTime") == "2025-12-24T00:00:00Z"
         assert validate_fmu(str(path)) == []
+
+
+@pytest.mark.parametrize("entry,words", [('"um2" = { unit = "s", factor = 1e6 }', "is not a display unit of its unit"),
+                                         ('"um2" = { unit = "um", factor = 0 }', "a finite non-zero number")])
+def test_a_display_unit_of_another_unit_or_a_zero_factor_is_refused_by_the_build(tmp_path, entry, words):
+    import shutil
+    from reflearn.fmi.build import BuildError, build_folder
+    folder = tmp_path / "FaultyStage"
+    shutil.copytree(Path(__file__).parent / "broken_fmus" / "FaultyStage", folder)
+    text = (folder / "model.toml").read_text().replace("[[variable]]", f"[display_units]\n{entry}\n\n[[variable]]", 1)
+    (folder / "model.toml").write_text(text.replace('name = "x"\ncausality = "output"',
+                                                    'name = "x"\ncausality = "output"\ndisplay_unit = "um2"'))
+    with pytest.raises(BuildError, match=words):
+        build_folder(folder, tmp_path / "out", (2,))

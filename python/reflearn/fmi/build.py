@@ -13,6 +13,7 @@ from __future__ import annotations
 import datetime
 import hashlib
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -96,6 +97,7 @@ class Variable:
     internal: str = ""   # the name model.c uses (a variant may rename)
     scale: float = 1.0   # exposed value = internal value * scale (a variant may change units)
     depends_on: list | None = None   # an output's inputs (None: all; []: none, no direct feedthrough)
+    display_unit: str | None = None  # the unit a host shows the value in ([display_units]), e.g. um for m
 
 
 @dataclass
@@ -114,6 +116,7 @@ class ModelSpec:
     extra_inputs: list = field(default_factory=list)
     common: list = field(default_factory=list)   # files of fmus/common this model uses beyond the FMI plumbing
     profile: dict | None = None   # [profile]: the plant's conventions (reflearn.profile), into resources/
+    display_units: dict = field(default_factory=dict)   # [display_units]: name -> {unit, factor} (shown = factor x)
 
     @property
     def sources(self) -> list[Path]:
@@ -145,10 +148,25 @@ def _variable(path: Path, vr: int, v: dict, units: dict) -> Variable:
     var = Variable(
         name=v["name"], vr=vr, causality=causality, variability=variability, type=vtype,
         unit=v.get("unit"), start=start, min=v.get("min"), max=v.get("max"),
-        description=v.get("description", ""), internal=v["name"], depends_on=depends_on)
+        description=v.get("description", ""), internal=v["name"], depends_on=depends_on,
+        display_unit=v.get("display_unit"))
     if var.unit and var.unit not in units:
         raise BuildError(f"{path}: variable {v['name']}: unit {v['unit']!r} is not in [units]")
     return var
+
+
+def _check_display_units(path: Path, variables: list, units: dict, display_units: dict) -> None:
+    """Each [display_units] entry names a unit of [units] and a finite factor; each variable's display_unit is one
+    of those of its own unit."""
+    for name, d in display_units.items():
+        if not isinstance(d, dict) or d.get("unit") not in units or not isinstance(d.get("factor"), (int, float)) \
+                or not math.isfinite(d["factor"]) or d["factor"] == 0:
+            raise BuildError(f"{path}: [display_units] {name}: expected {{ unit = a unit of [units], factor = "
+                             f"a finite non-zero number }}, got {d!r}")
+    for v in variables:
+        if v.display_unit and display_units.get(v.display_unit, {}).get("unit") != v.unit:
+            raise BuildError(f"{path}: variable {v.name}: display_unit {v.display_unit!r} is not a display unit of "
+                             f"its unit {v.unit!r} in [display_units]")
 
 
 def load_spec(folder: Path) -> ModelSpec:
@@ -164,27 +182,33 @@ def load_spec(folder: Path) -> ModelSpec:
             r = data.get("rename", {}).get(v.internal)
             if r:
                 sc = float(r.get("scale", 1.0))
+                kept = v.display_unit if r.get("unit", v.unit) == v.unit else None   # a new unit: not its display
                 v.name, v.unit, v.scale = r["name"], r.get("unit", v.unit), sc
                 v.description = r.get("description", v.description)
+                v.display_unit = r.get("display_unit", kept)
         for name, value in data.get("start", {}).items():   # variant start values
             match = [v for v in base.variables if v.internal == name]
             if not match:
                 raise BuildError(f"{path}: [start] {name}: no such variable in {model['base']}")
             match[0].start = value
         units = {**base.units, **data.get("units", {})}
+        display_units = {**base.display_units, **data.get("display_units", {})}
         for v in base.variables:
             if v.unit and v.unit not in units:
                 raise BuildError(f"{path}: unit {v.unit!r} of {v.name} is not in [units]")
+        _check_display_units(path, base.variables, units, display_units)
         guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, hashlib.sha256(raw + base.guid.encode()).hexdigest())) + "}"
         return ModelSpec(folder=base.folder, name=model["name"], description=model.get("description", base.description),
                          author=base.author, version=base.version, start_time=base.start_time,
                          stop_time=base.stop_time, step_size=base.step_size, units=units,
                          variables=base.variables, guid=guid, extra_inputs=[path], common=base.common,
-                         profile=_profile(path, {**(base.profile or {}), **data.get("profile", {})} or None))
+                         profile=_profile(path, {**(base.profile or {}), **data.get("profile", {})} or None),
+                         display_units=display_units)
     for field_ in ("description", "author", "version"):
         if not model.get(field_):
             raise BuildError(f"{path}: [model] {field_} is missing")
     variables = [_variable(path, i, v, data["units"]) for i, v in enumerate(data["variable"], start=1)]
+    _check_display_units(path, variables, data["units"], data.get("display_units", {}))
     names = {v.name: v for v in variables}
     for v in variables:
         for d in v.depends_on or []:
@@ -199,7 +223,8 @@ def load_spec(folder: Path) -> ModelSpec:
                      author=model.get("author", ""), version=model.get("version", "1.0"),
                      start_time=model.get("start_time", 0.0), stop_time=model["stop_time"],
                      step_size=model["step_size"], units=data["units"], variables=variables, guid=guid,
-                     common=common, profile=_profile(path, data.get("profile")))
+                     common=common, profile=_profile(path, data.get("profile")),
+                     display_units=data.get("display_units", {}))
 
 
 def _profile(path: Path, table: dict | None) -> dict | None:
@@ -254,14 +279,20 @@ def variables_header(spec: ModelSpec) -> str:
     return "\n".join(lines)
 
 
+SECOND = {"s": [1.0, 0, 0, 1, 0, 0]}     # the unit of FMI 3's independent variable, where a model has none
+
+
 def _unit_definitions(spec: ModelSpec, used: set[str]) -> list[str]:
     out = ["  <UnitDefinitions>"]
-    for name, (factor, kg, m, s, a, rad) in spec.units.items():
+    for name, (factor, kg, m, s, a, rad) in {**SECOND, **spec.units}.items():
         if name not in used:
             continue
         attrs = " ".join(f'{k}="{v}"' for k, v in (("kg", kg), ("m", m), ("s", s), ("A", a), ("rad", rad)) if v)
         fac = f' factor="{factor!r}"' if factor != 1.0 else ""
-        out.append(f"    <Unit name={quoteattr(name)}><BaseUnit {attrs}{fac}/></Unit>".replace("<BaseUnit />", "<BaseUnit/>"))
+        shown = "".join(f"<DisplayUnit name={quoteattr(d)} factor=\"{float(e['factor'])!r}\"/>"
+                        for d, e in spec.display_units.items() if e["unit"] == name)
+        out.append(f"    <Unit name={quoteattr(name)}><BaseUnit {attrs}{fac}/>{shown}</Unit>".replace(
+            "<BaseUnit />", "<BaseUnit/>"))
     out.append("  </UnitDefinitions>")
     return out
 
@@ -281,6 +312,8 @@ def _value_attributes(v, tag: str, real_tag: str, int_tag: str) -> str:
     """unit (reals only), min, max and start of a variable as XML attributes; a string's start is
     written by the caller (FMI 2 and FMI 3 put it in different places)."""
     attrs = f" unit={quoteattr(v.unit)}" if v.unit and tag == real_tag else ""
+    if v.display_unit and tag == real_tag:
+        attrs += f" displayUnit={quoteattr(v.display_unit)}"
     for key in ("min", "max", "start"):
         val = _exposed(v, key)
         if val is not None:
@@ -361,11 +394,11 @@ def model_description(spec: ModelSpec, fmi_version: int, source_files: list[str]
         lines.append(f'  <CoSimulation modelIdentifier="{spec.name}" canHandleVariableCommunicationStepSize="true" '
                      'canGetAndSetFMUState="true" canSerializeFMUState="true" hasEventMode="false" '
                      f'fixedInternalStepSize="{spec.step_size}"/>')
-        lines += _unit_definitions(spec, used) + _log_categories()
+        lines += _unit_definitions(spec, used | {"s"}) + _log_categories()
         lines.append(f'  <DefaultExperiment startTime="{spec.start_time}" stopTime="{spec.stop_time}" stepSize="{spec.step_size}"/>')
         lines.append("  <ModelVariables>")
         lines.append('    <Float64 name="time" valueReference="0" causality="independent" variability="continuous" '
-                     'description="Simulation time"/>')
+                     'description="Simulation time" unit="s"/>')
         for v in spec.variables:
             tag = {"integer": "Int32", "string": "String"}.get(v.type, "Float64")
             attrs = _value_attributes(v, tag, "Float64", "Int32")
