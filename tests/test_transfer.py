@@ -14,6 +14,7 @@ from reflearn.master import run_scenario
 from reflearn.results import RunFolder, write_signals
 from reflearn.scenario import ScenarioError
 from reflearn.transfer import FIT_TOLERANCE, ReferenceTransfer, Source, TransferError, fit_map, read_source
+from reflearn.ident.inverse import LinearInverseGenerator
 from reflearn.waves import wave
 
 SINE = {"frequency": 100.0, "amplitude": 10.0, "periods": 10}
@@ -83,7 +84,7 @@ def _source_model(source):
 
 def test_at_the_same_rate_the_reference_is_the_learnt_one_scaled_and_shifted(source):
     src = read_source(source / "results" / "src")
-    gen = ReferenceTransfer(str(source / "results" / "src"), _source_model(source))
+    gen = ReferenceTransfer(str(source / "results" / "src"), LinearInverseGenerator(_source_model(source)))
     x_r = gen.generate(src.t, 2.0 * src.x_d + 5.0).x_r
     want = 2.0 * src.x_r + 5.0 - 2.0 * (src.x_r[0] - src.x_d[0])
     assert (gen.map.amplitude, gen.map.offset, gen.map.rate) == pytest.approx((2.0, 5.0, 1.0), rel=1e-5)
@@ -107,20 +108,20 @@ def test_a_csv_of_the_learnt_reference_carries_as_the_run_folder_does(source, tm
     csv = tmp_path / "learnt.csv"
     write_signals(csv, {"time": src.t, "x_d": src.x_d, "x_r": src.x_r})
     wave_span = src.span
-    from_csv, from_run = (ReferenceTransfer(str(p), _source_model(source), span=wave_span)
-                          for p in (csv, source / "results" / "src"))
+    inverse = LinearInverseGenerator(_source_model(source))
+    from_csv, from_run = (ReferenceTransfer(str(p), inverse, span=wave_span) for p in (csv, source / "results" / "src"))
     from_csv.source.span = wave_span          # a CSV has no scenario to take the wave's span from
     target = 1.5 * src.x_d
     assert np.max(np.abs(from_csv.generate(src.t, target).x_r - from_run.generate(src.t, target).x_r)) < 1e-9
     # what `reflearn export RUN --reference csv` writes is such a source too (it lacked x_d)
     from reflearn.export.reference import export_reference
     exported = ReferenceTransfer(str(export_reference(source / "results" / "src", "csv", tmp_path / "exported.csv")),
-                                 _source_model(source), span=wave_span)
+                                 inverse, span=wave_span)
     exported.source.span = wave_span
     assert np.max(np.abs(exported.generate(src.t, target).x_r - from_run.generate(src.t, target).x_r)) < 1e-9
     # and a reference-player FMU of it (its table holds x_d; read from the checked archive, never run)
     player = export_reference(source / "results" / "src", "fmu", tmp_path / "player.fmu")
-    from_player = ReferenceTransfer(str(player), _source_model(source), span=wave_span)
+    from_player = ReferenceTransfer(str(player), inverse, span=wave_span)
     from_player.source.span = wave_span
     assert np.max(np.abs(from_player.generate(src.t, target).x_r - from_run.generate(src.t, target).x_r)) < 1e-9
     import zipfile
@@ -163,3 +164,42 @@ def test_a_reference_method_without_a_source_or_with_an_unknown_option_is_refuse
         with pytest.raises(ScenarioError, match=key.replace(".", r"\.")):
             _run(source, "bad", f'[[method]]\nname = "T"\ngenerator = "reference"\n'
                                 f'generator_options = {options}\n')
+
+
+DNN = """
+[dnn]
+family = "tasks"
+train_duration = 1.0
+epochs = 15
+patience = 5
+[[method]]
+name = "PID"
+[[method]]
+name = "Tasks-DNN"
+generator = "dnn"
+[[method]]
+name = "DNN-transferred"
+generator = "dnn_reference"
+generator_options = { source = "results/src" }
+"""
+
+
+def test_dnn_reference_carries_what_was_learnt_beyond_the_dnn(source, monkeypatch):
+    """generator = "dnn_reference": the DNN's reference for the changed task plus the source's learnt residual
+    over the DNN. On the source task itself it gives the learnt reference (shifted by the residual's first
+    value); on the 150 Hz task it starts better than the DNN alone and than the PID by 10x (a small DNN here;
+    docs/transfer.md has the table's). An option neither the DNN nor the transfer takes is refused."""
+    monkeypatch.chdir(source)
+    same = _run(source, "same", DNN).methods
+    kept = RunFolder(source / "results" / "src").read_iteration("Combined", 4)
+    again = RunFolder(source / "results" / "same").read_iteration("DNN-transferred", 1)
+    dnn = RunFolder(source / "results" / "same").read_iteration("Tasks-DNN", 1)
+    shift = (kept["x_r"][0] - dnn["x_r"][0])
+    assert np.max(np.abs(again["x_r"] - (kept["x_r"] - shift))) < 1e-6 * np.ptp(kept["x_r"])
+    assert same["DNN-transferred"].iterations[0].e_rms < same["Tasks-DNN"].iterations[0].e_rms
+    ms = _run(source, "faster", DNN, params={**SINE, "frequency": 150.0}).methods
+    first = {n: ms[n].iterations[0].e_rms for n in ("PID", "Tasks-DNN", "DNN-transferred")}
+    assert first["DNN-transferred"] < min(first["Tasks-DNN"], first["PID"] / 10), first
+    with pytest.raises(ScenarioError, match=r"method\.generator_options"):
+        _run(source, "bad", DNN.replace('{ source = "results/src" }', '{ source = "results/src", weight = 2.0 }'))
+

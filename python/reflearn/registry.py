@@ -84,7 +84,8 @@ class GeneratorEntry:
       generators' makers live; `prepared` (wiring.Prepared) holds the method and what `prepares` made.
     prepares: what making it may need first: "inverse" (a trained DNN of the closed loop's inverse),
       "forward" (a trained DNN of the open-loop stage's inverse), "identified" (an identified model), or None.
-    per_axis: a scan takes it, one per axis. trial: usable by `reflearn trial`.
+    per_axis: a scan takes it, one per axis. trial: usable by `reflearn trial`. carries: it starts from a
+      reference learnt on another task (generator_options.source; a task table gives it the source row's run).
     """
     name: str
     make: str | Callable
@@ -92,6 +93,7 @@ class GeneratorEntry:
     prepares: str | None = None
     per_axis: bool = False
     trial: bool = False
+    carries: bool = False
 
     def build(self, prepared, resolved, plant, file):
         return _resolve(self.make)(prepared, resolved, plant, file)
@@ -225,6 +227,9 @@ for _entry in (
                        "the identified linear model inverted with preview", prepares="identified"),
         GeneratorEntry("reference", "transfer:reference_generator",
                        "a reference learnt on another task (generator_options.source), carried to this one",
-                       prepares="identified")):
+                       prepares="identified", carries=True),
+        GeneratorEntry("dnn_reference", "transfer:dnn_reference_generator",
+                       "the DNN's reference plus what a learner found beyond it on another task (generator_options."
+                       "source), carried", prepares="inverse", carries=True)):
     register_generator(_entry)
 del _entry

@@ -24,6 +24,14 @@ L the plant's identified linear loop inverted with preview (ident.inverse, as ge
 learner found beyond them (hysteresis, the model's error) is carried by the task's phase, scaled by its
 amplitude (before the source's first sample and after its last, R holds those). At the same rate and with
 the same approach this is a x_r,src + b: the learnt reference scaled and shifted.
+
+generator = "dnn_reference" carries over the offline DNN instead: L is the DNN (trained as generator = "dnn"
+trains it, with the same generator_options: family, from_runs), so R is what the learner found beyond the DNN,
+and the DNN's own answer to the new task (its hysteresis at the new amplitude, its dynamics at the new rate)
+takes the place of the linear one:
+
+    generator = "dnn_reference"
+    generator_options = { source = "results/sine100", family = "tasks" }
 """
 from __future__ import annotations
 
@@ -178,14 +186,14 @@ def fit_map(src: Source, t: np.ndarray, x_d: np.ndarray, span: tuple[float, floa
 
 
 class ReferenceTransfer:
-    """The generator of generator = "reference" (module docstring): source (a run folder or a CSV), method
-    and iteration (of a run folder), `model` the plant's identified x_r -> x model and `weight` its
-    inverse's regularisation (ident.inverse.LinearInverseGenerator's); span: the task's wave [s] (wave_span)."""
+    """The generator of generator = "reference" and "dnn_reference" (module docstring): source (a run folder or
+    a CSV), method and iteration (of a run folder), `base` the generator L the learnt residual is taken over
+    (the identified loop's inverse, or the DNN); span: the task's wave [s] (wave_span)."""
 
-    def __init__(self, source: str, model, method: str | None = None, iteration: int | None = None,
-                 weight: float = 0.01, sample_time: float | None = None, span: tuple[float, float] | None = None):
+    def __init__(self, source: str, base, method: str | None = None, iteration: int | None = None,
+                 sample_time: float | None = None, span: tuple[float, float] | None = None):
         self.source, self.span = read_source(source, method, iteration), span
-        self.inverse = LinearInverseGenerator(model, weight)
+        self.inverse = base
         step = self.source.step
         if sample_time is not None and abs(step - sample_time) > 1e-6 * sample_time:
             raise TransferError(f"{self.source.where}: learnt at a {step:g} s step; this plant steps at "
@@ -208,17 +216,36 @@ class ReferenceTransfer:
         return Command(x_r=self.inverse.generate(t, x_d).x_r + m.amplitude * carried)
 
 
-def reference_generator(prepared, resolved, plant, file):
-    """registry.GeneratorEntry's maker of "reference": the method's generator_options with the identified model
-    that `prepare` made (prepares = "identified")."""
+TRANSFER_OPTIONS = ("source", "method", "iteration")      # the generator_options that say what is carried
+
+
+def _transfer(prepared, resolved, plant, file, base_of):
+    """ReferenceTransfer with the method's generator_options: TRANSFER_OPTIONS for the transfer, the others
+    for `base_of(options)`, the base generator."""
     method = prepared.method
     opts = dict(method.generator_options)
     if not isinstance(opts.get("source"), str):
-        raise ScenarioError(file, "method.generator_options.source", f"method {method.name}: generator 'reference' "
-                            "needs the run folder or CSV of a learnt reference")
+        raise ScenarioError(file, "method.generator_options.source", f"method {method.name}: generator "
+                            f"{method.generator!r} needs the run folder or CSV of a learnt reference")
+    carried = {k: opts.pop(k) for k in TRANSFER_OPTIONS if k in opts}
     try:
         traj = resolved.trajectory
-        return ReferenceTransfer(model=prepared.models[0], sample_time=plant.step,
-                                 span=wave_span(traj.kind, traj.wave, plant.step), **opts)
+        return ReferenceTransfer(base=base_of(opts), sample_time=plant.step,
+                                 span=wave_span(traj.kind, traj.wave, plant.step), **carried)
     except TypeError as e:
         raise ScenarioError(file, "method.generator_options", f"method {method.name}: {e}") from None
+
+
+def reference_generator(prepared, resolved, plant, file):
+    """registry.GeneratorEntry's maker of "reference": over the identified model's inverse that `prepare` made
+    (prepares = "identified"; generator_options.weight its regularisation)."""
+    return _transfer(prepared, resolved, plant, file, lambda opts: LinearInverseGenerator(prepared.models[0], **opts))
+
+
+def dnn_reference_generator(prepared, resolved, plant, file):
+    """registry.GeneratorEntry's maker of "dnn_reference": over the DNN that `prepare` trained or found
+    (prepares = "inverse"; the DNN's own generator_options, family and from_runs, went into its training)."""
+    from .dnn.generator import DnnGenerator      # deferred: onnxruntime only where a DNN is used
+    from .wiring import DNN_OPTIONS
+    return _transfer(prepared, resolved, plant, file, lambda opts: DnnGenerator(
+        prepared.models[0], **{k: v for k, v in opts.items() if k not in DNN_OPTIONS}))

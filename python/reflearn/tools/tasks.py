@@ -25,8 +25,8 @@ tables, read here and taken off before the scenario is parsed:
 Each task on each stage is one run (reflearn.master.run_scenario) in OUT/<stage>/<task>/; a run folder that
 holds a finished run of the same resolved scenario is kept (tools.sweep.is_finished), so re-running the
 command runs only what is missing. A task with a `source` runs after the tasks without, its methods with
-generator = "reference" given generator_options.source = the source task's run folder on the same stage (a
-task without one runs without those methods). The methods of [table] from_other_tasks (generator = "dnn") are
+generator = "reference" or "dnn_reference" given generator_options.source = the source task's run folder on the
+same stage (a task without one runs without those methods). The methods of [table] from_other_tasks (generator = "dnn") are
 trained with the runs of every other task without a source on the same stage added ([dnn] from_runs:
 reflearn.experience), so each row is held out from its own; they run last, in OUT/<stage>/<task> + others/, from
 the other tasks' runs without them. A stage's first task runs alone (it trains the DNN and identifies the
@@ -42,7 +42,7 @@ from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
 
-from .. import scenario
+from .. import registry, scenario
 from ..results import RunFolder, atomic_write_text, safe_name
 from ..scenario import ScenarioError
 from .sweep import is_finished, usable_cores
@@ -107,7 +107,7 @@ def case(path: Path, data: dict, task: dict, stage: dict, out: Path, trained=(),
     trained with the runs of the other tasks among them, in the task's folder with `label` added."""
     raw = copy.deepcopy(data)
     raw["trajectory"] = copy.deepcopy(task["trajectory"])
-    carried = [m for m in raw.get("method", []) if m.get("generator") == "reference"]
+    carried = [m for m in raw.get("method", []) if (g := registry.GENERATORS.get(m.get("generator"))) and g.carries]
     if "source" in task:
         source = str(_folder(out, stage, task["source"]).resolve())
         for m in carried:
