@@ -75,15 +75,22 @@ def omsimulator_run(exe: str, ssp: Path, column: str, n: int) -> np.ndarray:
     with zipfile.ZipFile(ssp) as z:
         exp = ET.fromstring(z.read("SystemStructure.ssd")).find(f"{{{system_export.NS['ssd']}}}DefaultExperiment")
     result = ssp.with_name(ssp.stem + "_res.csv")
-    proc = subprocess.run([exe, ssp.name, f"--stopTime={exp.get('stopTime')}", f"--resultFile={result.name}"],
-                          cwd=ssp.parent, capture_output=True, text=True)
+    try:
+        proc = subprocess.run([exe, ssp.name, f"--stopTime={exp.get('stopTime')}", f"--resultFile={result.name}"],
+                              cwd=ssp.parent, capture_output=True, text=True, timeout=3600)
+    except (OSError, subprocess.TimeoutExpired) as e:
+        sys.exit(f"{exe} {ssp.name}: {e}")
     if proc.returncode != 0 or not result.exists():
         sys.exit(f"{exe} {ssp.name}: exit status {proc.returncode}\n{proc.stdout[-3000:]}{proc.stderr[-3000:]}")
     with open(result, newline="") as f:
         rows = csv.reader(f)
         names = [h.strip() for h in next(rows)]
-        col = next(i for i, h in enumerate(names) if h.endswith("." + column))
+        col = next((i for i, h in enumerate(names) if h.endswith("." + column)), None)
+        if col is None:
+            sys.exit(f"{result}: no column *.{column} (columns: {', '.join(names)})")
         last = {round(float(r[0]), 12): float(r[col]) for r in rows}
+    if len(last) < n:
+        sys.exit(f"{result}: {len(last)} time points, expected {n} (did {exe} stop early?)")
     return np.array([last[t] for t in sorted(last)][:n])
 
 

@@ -60,7 +60,11 @@ def _simulate(stage, state, **kwargs):
         saved, t0 = None, 0.0
         if state.exists():
             with np.load(state, allow_pickle=False) as z:
-                saved, t0 = z["fmu_state"].tobytes(), float(z["time"])
+                saved, t0, kept = z["fmu_state"].tobytes(), float(z["time"]), str(z["stage"]) if "stage" in z else None
+            if kept != stage:
+                sys.exit(f"simulated_stage: {state} holds the state of {kept or 'another stage'}, not {stage}: "
+                         "name another --state, or remove it to start from rest")
+            print(f"simulated_stage: {stage} runs on from {state} (t = {t0:.6g} s)", file=sys.stderr)
         table = kwargs["input"].copy()
         table["time"] += t0
         if saved is not None:   # a running stage takes no parameters: its seed and settings are the first trial's
@@ -72,7 +76,8 @@ def _simulate(stage, state, **kwargs):
         st = fmu.getFMUState()
         partial = state.with_name(state.name + ".partial")    # renamed into place: a kill leaves the last state whole
         with open(partial, "wb") as f:     # the name as given (np.savez would add .npz to a path without it)
-            np.savez(f, fmu_state=np.frombuffer(fmu.serializeFMUState(st), np.uint8), time=t0 + kwargs["stop_time"])
+            np.savez(f, fmu_state=np.frombuffer(fmu.serializeFMUState(st), np.uint8), time=t0 + kwargs["stop_time"],
+                     stage=np.array(stage))
         partial.replace(state)
         fmu.freeFMUState(st)
         fmu.terminate()

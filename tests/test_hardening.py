@@ -592,6 +592,8 @@ def _attack(args, files: dict, keep=frozenset()) -> None:
         assert p.returncode in (0, 1, 2), (p.returncode, err)
         assert "Traceback" not in err, err
         assert set(os.listdir(root)) <= set(files) | {"out", "tmp"} | set(keep), os.listdir(root)
+        inside = {str(p.relative_to(root)) for k in keep for p in (root / k).rglob("*") if p.is_file()}
+        assert inside <= set(files), inside - set(files)
         assert e.leftovers() == []
         assert not _marked(mark), "a process of the run outlived it"
     finally:

@@ -240,6 +240,8 @@ def test_win64_binaries_export_the_fmi_functions(fmus, tmp_path, version, folder
 def test_every_real_variable_has_a_unit_and_the_vendor_stage_shows_metres_in_um(fmus):
     """A host shows what modelDescription says: every Real (Float64) variable of every bundled FMU has a unit
     (dimensionless ones "1"), and the VendorStage's positions in m carry the display unit um (factor 1e6)."""
+    vendor = sorted(Path(fmus[2]).parent.glob("VendorStage_fmi*.fmu"))
+    assert [p.name for p in vendor] == ["VendorStage_fmi2.fmu", "VendorStage_fmi3.fmu"]
     for path in sorted(Path(fmus[2]).parent.glob("*.fmu")):
         md = read_model_description(str(path))
         real = ("Real", "Float64")

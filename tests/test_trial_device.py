@@ -57,7 +57,8 @@ def test_trial_run_is_the_file_by_file_loop(fmus, in_tmp, capsys):
         f"Hybrid_trial_00{k}.csv" for k in (1, 2, 3)] + ["simulated_stage.npz"]
     for k in (2, 3):     # the same trials from rest are other experiments
         simulated_stage.play(in_tmp / "hand" / "Hybrid" / f"reference_{k:03d}.txt", k, in_tmp / f"rest_{k}.csv")
-        assert not np.array_equal(_positions(in_tmp / f"rest_{k}.csv"), _positions(in_tmp / f"rec_{k}.csv"))
+        diff = _positions(in_tmp / f"rest_{k}.csv") - _positions(in_tmp / f"rec_{k}.csv")
+        assert np.max(np.abs(diff)) * 1e6 > 0.1       # um, 50x the sensor noise: the stage carried over
 
 
 def test_a_failing_device_changes_nothing_and_a_kept_recording_is_not_played_again(fmus, in_tmp, capsys):

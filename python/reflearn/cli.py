@@ -491,11 +491,12 @@ def _expected_errors() -> tuple:
     from .fmi.component import FmuError
     from .outputs import OutputRefused
     from .results import FolderBusy
+    from .roles import LearnerFailed
     from .scenario import ScenarioError
     from .trial.recording import RecordingError
     from .trial.state import TrialError
     return (ScenarioError, CheckpointError, FmuError, UnsafeArchive, ModelError, ExportError, BuildError,
-            FolderBusy, OutputRefused, RecordingError, TrialError, OSError, MemoryError)
+            FolderBusy, OutputRefused, RecordingError, TrialError, LearnerFailed, OSError, MemoryError)
 
 
 def _one_line(e: BaseException) -> str:

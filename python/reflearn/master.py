@@ -307,7 +307,13 @@ class MethodRun:
         write_signals(self.folder.method_dir(self.name) / "final_reference.csv",
                       {"time": self.t, **self.axes.named_columns(reference=cmd.x_r, feedforward=u_ff)})
         if self.entry.status != "failed":     # a failed iteration is retried on resume from the last checkpoint
-            checkpoint.save(self.folder, self.name, len(self.entry.iterations), self.entry, self.learner.state(),
+            try:
+                state = self.learner.state()
+            except LearnerFailed as e:        # the best reference is written; without its state no final checkpoint
+                self.entry.status, self.entry.message = "failed", f"learner failed at the end: {e}"
+                self.folder.write_metrics(self.metrics)
+                return
+            checkpoint.save(self.folder, self.name, len(self.entry.iterations), self.entry, state,
                             cmd, self.best, self._plant_state(), self.log, final=True)
 
 
@@ -326,7 +332,12 @@ def run_method(method: MethodSpec, resolved: Scenario, folder: RunFolder, metric
         return entry
     run = MethodRun(prepared, resolved, folder, metrics, t, x_d, plant, file, quiet)
     if saved:
-        run.restore(saved)
+        try:
+            run.restore(saved)
+        except LearnerFailed as e:      # a learner FMU that cannot take its checkpointed state back
+            run.entry.status, run.entry.message = "failed", f"learner failed on resume: {e}"
+            folder.write_metrics(metrics)
+            return run.entry
     else:
         try:
             run.start()

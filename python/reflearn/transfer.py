@@ -200,7 +200,7 @@ class ReferenceTransfer:
                                 f"{sample_time:g} s (a reference carries to the stage it was learnt on)")
         self.map: TaskMap | None = None
         residual = self.source.x_r - self.inverse.generate(self.source.t, self.source.x_d).x_r
-        self.residual = residual - residual[0]          # what the learner found beyond the linear inverse
+        self.residual = residual - residual[0]          # what the learner found beyond the base
 
     def generate(self, t, x_d) -> Command:
         t, x_d = np.asarray(t, float), np.asarray(x_d, float)

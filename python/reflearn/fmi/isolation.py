@@ -8,12 +8,14 @@ parent can name the last good time when the child dies, and can tell a hang (no 
 for `step_timeout` seconds, or an iteration over `iteration_timeout`) from a slow run.
 A dead child is replaced by a fresh one at the next call.
 
-Every child that loads an untrusted FMU (this one for the plant and a generator FMU, and the
-`reflearn validate` probe) starts through `limit_child`: an address-space limit (RLIMIT_AS, so
-an FMU that allocates without bound fails in its own process) and a parent-death signal (a
-killed master takes its children with it). The parent creates the extraction folder
-(`extraction_dir`) and removes it whatever the child did; folders left by a master that was
-itself killed are removed by the next one (`fmi.archive.sweep_stale`, which sweeps every temporary folder the package names after its process).
+Every child that loads an untrusted FMU (this one for the plant and a generator FMU, learn.fmu_learner's
+IsolatedLearner for a learner FMU, and the `reflearn validate` probe) starts through `limit_child`: an
+address-space limit (RLIMIT_AS, so an FMU that allocates without bound fails in its own process) and a
+parent-death signal (a killed master takes its children with it). For a plant or generator the parent
+creates the extraction folder (`extraction_dir`) and removes it whatever the child did; a learner's child
+extracts its own, named after the child, which `Child.kill` sweeps once the child is gone. Folders left by a
+master that was itself killed are removed by the next one (`fmi.archive.sweep_stale`, which sweeps every
+temporary folder the package names after a process that no longer runs).
 """
 from __future__ import annotations
 
@@ -31,6 +33,8 @@ from .component import FmuComponent, FmuError, FmuInterface
 
 STARTUP_TIMEOUT = 120.0    # s for the child to import Python and open the FMU
 MEMORY_LIMIT = 4 * 1024 ** 3     # bytes of address space for a child (plant.memory_limit)
+STEP_TIMEOUT = 10.0              # s without progress before a child counts as hung (plant.step_timeout)
+ITERATION_TIMEOUT = 600.0        # s one call may take (plant.iteration_timeout)
 PR_SET_PDEATHSIG = 1
 PREFIX = "reflearn_child_"      # <parent pid>_<random>: distinct from safe_extract's own reflearn_fmu_ folders
 
@@ -164,6 +168,7 @@ class Child:
             self._proc.kill()
             self._proc.join(2.0)
             self._proc = None
+            self._conn.close()
             sweep_stale()           # what the child extracted for itself, now that it is gone
 
     def close(self):
@@ -180,8 +185,9 @@ class IsolatedFmu(FmuInterface):
     """roles.Plant with its FMU in a child process: the description is read here, the binary
     is loaded and stepped only in the child (an FmuComponent there)."""
 
-    def __init__(self, path, varmap=None, parameters=None, step_timeout: float = 10.0,
-                 iteration_timeout: float = 600.0, memory_limit: int = MEMORY_LIMIT, role: str = "plant", **kwargs):
+    def __init__(self, path, varmap=None, parameters=None, step_timeout: float = STEP_TIMEOUT,
+                 iteration_timeout: float = ITERATION_TIMEOUT, memory_limit: int = MEMORY_LIMIT, role: str = "plant",
+                 **kwargs):
         described = {k: v for k, v in kwargs.items() if k in ("inputs", "outputs", "required", "step")}
         super().__init__(path, varmap, parameters, **described)
         self._child = Child(FmuComponent, dict(path=path, varmap=varmap, **kwargs), self.path.name, role, self.step,

@@ -33,7 +33,7 @@ from fmpy import read_model_description
 
 from ..fmi.archive import UnsafeArchive, check_archive, owned_tempdir, safe_extract
 from ..fmi.component import FmuError, free_instance, set_values
-from ..fmi.isolation import MEMORY_LIMIT, Child
+from ..fmi.isolation import ITERATION_TIMEOUT, MEMORY_LIMIT, STEP_TIMEOUT, Child
 from ..roles import Command, IterationRecord, LearnerFailed, LearningStopped
 from .rbfnn import gain_only_changes, gain_only_message
 
@@ -174,9 +174,13 @@ class FmuLearner:
     def _step(self):
         self._call(self._slave.doStep, self._t, self.sample_time, what=f"doStep at t = {self._t:.6g} s")
         self._k += 1
+        self._t = self._k * self.sample_time
+        self._tick()
+
+    def _tick(self):
+        """Progress for a watchdog (a sample stepped, or a stage of opening the FMU done)."""
         if self.progress is not None:
             self.progress.value += 1
-        self._t = self._k * self.sample_time
 
     def _preview(self) -> Command:
         """The coming repetition's x_r (and u_ff), without changing the FMU's state."""
@@ -208,12 +212,14 @@ class FmuLearner:
         self.close()
         self.x_d, self.x_init, self.u_ff = x_d, x_init, u_ff
         self._dir = safe_extract(self.path, owned_tempdir("reflearn_learner_"))    # archive checks first
+        self._tick()
         res = self._dir / "resources"
         res.mkdir(exist_ok=True)
         tt = np.arange(len(self.x_d)) * self.sample_time
         write_table(res / "x_d.csv", tt, self.x_d, "x_d")
         write_table(res / "x_init.csv", tt, x_init, "x_init")
         self._instantiate()
+        self._tick()
         s = self._slave
         if self.fmi_version == 2:
             s.setupExperiment(startTime=0.0)
@@ -303,7 +309,8 @@ class IsolatedLearner:
     def __init__(self, path, sample_time: float, method="rbfnn", limits: dict | None = None, **params):
         checked = FmuLearner(path, sample_time, method, **params)
         self.path, self.params = checked.path, checked.params
-        limits = {"step_timeout": 10.0, "iteration_timeout": 600.0, "memory_limit": MEMORY_LIMIT, **(limits or {})}
+        limits = {"step_timeout": STEP_TIMEOUT, "iteration_timeout": ITERATION_TIMEOUT, "memory_limit": MEMORY_LIMIT,
+                  **(limits or {})}
         self._child = Child(FmuLearner, dict(path=path, sample_time=sample_time, method=method, **params),
                             self.path.name, "learner", checked.sample_time, limits["memory_limit"],
                             limits["step_timeout"], limits["iteration_timeout"], "plant.iteration_timeout",
@@ -311,13 +318,13 @@ class IsolatedLearner:
         self._k = 0           # samples the learner has stepped, for the time a message names
 
     def _call(self, verb: str, *args):
-        if not self._child.alive:
-            if verb not in ("start", "set_state"):
-                raise LearnerFailed(f"{self.path.name}: the learner process is gone (it failed before)")
-            self._child.spawn()
         try:
+            if not self._child.alive:
+                if verb not in ("start", "set_state"):
+                    raise LearnerFailed(f"{self.path.name}: the learner process is gone (it failed before)")
+                self._child.spawn()
             return self._child.call(verb, args, self._k)
-        except FmuError as e:
+        except FmuError as e:          # it could not start, or crashed, hung or returned an error
             raise LearnerFailed(str(e)) from None
 
     def start(self, t, x_d, first: Command) -> Command:
