@@ -425,16 +425,24 @@ def test_4_a_killed_master_with_an_in_process_plant_leaves_nothing_once_another_
 
 
 # ---- 3: no traceback on any input ----
-def test_3_a_tampered_metrics_json_is_refused_by_export_in_one_line(env):
+@pytest.mark.parametrize("where,value,words", [(("methods", "PID", "final_iteration"), "x",
+                                                  "final_iteration 'x' is not an iteration number"),
+                                                 (("step",), ":", "step ':' is not a sample time"),
+                                                 (("samples",), -3, "samples -3 is not a sample count")])
+def test_3_a_tampered_metrics_json_is_refused_by_export_in_one_line(env, where, value, words):
+    """(The step case was found by the long fuzz run: float(':') raised.)"""
     rc, _, err = env.cli("run", env.scenario(BASE), "--out", "r", "--quiet")
     assert rc == 0, err
     path = env.root / "r" / "metrics.json"
     m = json.loads(path.read_text())
-    m["methods"]["PID"]["final_iteration"] = "x"
+    node = m
+    for k in where[:-1]:
+        node = node[k]
+    node[where[-1]] = value
     path.write_text(json.dumps(m))
     rc, _, err = env.cli("export", "r", "--reference", "csv", "--out", "x.csv")
     assert rc == 1
-    one_line(err, "metrics.json", "final_iteration 'x' is not an iteration number")
+    one_line(err, "metrics.json", words)
 
 
 def test_3_validate_under_a_ulimit_below_the_childs_memory_limit_still_runs_its_child(env, fmus):

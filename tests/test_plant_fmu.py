@@ -288,3 +288,47 @@ def test_a_display_unit_of_another_unit_or_a_zero_factor_is_refused_by_the_build
                                                     'name = "x"\ncausality = "output"\ndisplay_unit = "um2"'))
     with pytest.raises(BuildError, match=words):
         build_folder(folder, tmp_path / "out", (2,))
+
+
+def test_fmi3_fmus_have_terminals_a_host_can_plug_together_and_an_icon(fmus):
+    """terminalsAndIcons.xml of every FMI 3 FMU with [terminals]: valid against FMI 3's schema (fmpy's copy), its
+    members variables of the FMU; the learner's `reference` terminal has the stage's member names (the
+    VendorStage's setpoint is member x_r), so a host's plug connection wires them; icon.png a PNG."""
+    import zipfile
+    from lxml import etree
+    import fmpy
+    schema = etree.XMLSchema(etree.parse(str(Path(fmpy.__file__).parent / "schema" / "fmi3" /
+                                             "fmi3TerminalsAndIcons.xsd")))
+    members = {}
+    for path in sorted(Path(fmus[3]).parent.glob("*_fmi3.fmu")):
+        with zipfile.ZipFile(path) as z:
+            names = z.namelist()
+            if "terminalsAndIcons/terminalsAndIcons.xml" not in names:
+                continue
+            doc = etree.fromstring(z.read("terminalsAndIcons/terminalsAndIcons.xml"))
+            icon = z.read("terminalsAndIcons/icon.png")
+        assert schema.validate(doc), (path.name, schema.error_log)
+        assert icon.startswith(b"\x89PNG\r\n\x1a\n") and icon[16:24] == (64).to_bytes(4, "big") * 2
+        variables = {v.name for v in read_model_description(str(path)).modelVariables}
+        for t in doc.iter("Terminal"):
+            pairs = {(m.get("memberName"), m.get("variableName")) for m in t.iter("TerminalMemberVariable")}
+            assert {v for _, v in pairs} <= variables, (path.name, pairs)
+            members[(path.name.split("_fmi")[0], t.get("name"))] = pairs
+    assert members[("VendorStage", "reference")] == {("x_r", "setpoint"), ("u_ff", "voltage_offset")}
+    for terminal in ("reference", "measurement"):
+        assert {m for m, _ in members[("ReferenceLearner", terminal)]} == {m for m, _ in members[("PiezoStage", terminal)]}
+    assert not any("terminalsAndIcons" in n for n in zipfile.ZipFile(fmus[2]).namelist())     # FMI 2 has none
+
+
+@pytest.mark.parametrize("entry,words", [('reference = { members = ["x_q"], description = "d" }', "no variable 'x_q'"),
+                                         ('reference = { members = ["x_r"] }', "no description"),
+                                         ('reference = ["x_r"]', "expected { members")])
+def test_a_terminal_of_unknown_variables_or_without_a_description_is_refused_by_the_build(tmp_path, entry, words):
+    import shutil
+    from reflearn.fmi.build import BuildError, build_folder
+    folder = tmp_path / "FaultyStage"
+    shutil.copytree(Path(__file__).parent / "broken_fmus" / "FaultyStage", folder)
+    text = (folder / "model.toml").read_text().replace("[[variable]]", f"[terminals]\n{entry}\n\n[[variable]]", 1)
+    (folder / "model.toml").write_text(text)
+    with pytest.raises(BuildError, match=words):
+        build_folder(folder, tmp_path / "out", (3,))

@@ -30,6 +30,7 @@ import fmpy
 from .. import profile
 from ..results import atomic_output
 from .description import START_VALUES, start_values_file
+from .terminals import ICON, TERMINALS_XML, check_terminals, icon_png, terminals_xml
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
 # In a checkout the FMUs build from fmus/ into build/; an installed package (`pip install .`)
@@ -117,6 +118,7 @@ class ModelSpec:
     common: list = field(default_factory=list)   # files of fmus/common this model uses beyond the FMI plumbing
     profile: dict | None = None   # [profile]: the plant's conventions (reflearn.profile), into resources/
     display_units: dict = field(default_factory=dict)   # [display_units]: name -> {unit, factor} (shown = factor x)
+    terminals: dict = field(default_factory=dict)   # [terminals]: FMI 3 terminals (fmi.terminals)
 
     @property
     def sources(self) -> list[Path]:
@@ -197,18 +199,21 @@ def load_spec(folder: Path) -> ModelSpec:
             if v.unit and v.unit not in units:
                 raise BuildError(f"{path}: unit {v.unit!r} of {v.name} is not in [units]")
         _check_display_units(path, base.variables, units, display_units)
+        terminals = {**base.terminals, **data.get("terminals", {})}
+        check_terminals(path, terminals, base.variables)
         guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, hashlib.sha256(raw + base.guid.encode()).hexdigest())) + "}"
         return ModelSpec(folder=base.folder, name=model["name"], description=model.get("description", base.description),
                          author=base.author, version=base.version, start_time=base.start_time,
                          stop_time=base.stop_time, step_size=base.step_size, units=units,
                          variables=base.variables, guid=guid, extra_inputs=[path], common=base.common,
                          profile=_profile(path, {**(base.profile or {}), **data.get("profile", {})} or None),
-                         display_units=display_units)
+                         display_units=display_units, terminals=terminals)
     for field_ in ("description", "author", "version"):
         if not model.get(field_):
             raise BuildError(f"{path}: [model] {field_} is missing")
     variables = [_variable(path, i, v, data["units"]) for i, v in enumerate(data["variable"], start=1)]
     _check_display_units(path, variables, data["units"], data.get("display_units", {}))
+    check_terminals(path, data.get("terminals", {}), variables)
     names = {v.name: v for v in variables}
     for v in variables:
         for d in v.depends_on or []:
@@ -224,7 +229,7 @@ def load_spec(folder: Path) -> ModelSpec:
                      start_time=model.get("start_time", 0.0), stop_time=model["stop_time"],
                      step_size=model["step_size"], units=data["units"], variables=variables, guid=guid,
                      common=common, profile=_profile(path, data.get("profile")),
-                     display_units=data.get("display_units", {}))
+                     display_units=data.get("display_units", {}), terminals=data.get("terminals", {}))
 
 
 def _profile(path: Path, table: dict | None) -> dict | None:
@@ -473,6 +478,10 @@ def build_fmu(spec: ModelSpec, fmi_version: int, out_dir: Path, targets: list[st
         (stage / "modelDescription.xml").write_text(model_description(spec, fmi_version, c_files))
         if fmi_version == 3:
             (src / "buildDescription.xml").write_text(build_description(spec, c_files))
+            if spec.terminals:       # FMI 3's terminals and the icon (FMI 2 has neither)
+                (stage / TERMINALS_XML).parent.mkdir()
+                (stage / TERMINALS_XML).write_text(terminals_xml(spec.terminals, spec.variables))
+                (stage / ICON).write_bytes(icon_png())
         (stage / "documentation").mkdir()
         (stage / "documentation" / "index.html").write_text(documentation_html(spec))
         if spec.profile is not None:
@@ -507,7 +516,8 @@ def model_folders(root: Path = FMU_SOURCE_DIR) -> list[Path]:
 
 def _inputs(spec: ModelSpec) -> list[Path]:
     common = COMMON_SOURCES[2] + COMMON_SOURCES[3] + COMMON_HEADERS + spec.common
-    return spec.sources + [spec.folder / "README.md"] + [COMMON_DIR / f for f in common] + [Path(__file__)]
+    return spec.sources + [spec.folder / "README.md"] + [COMMON_DIR / f for f in common] + [
+        Path(__file__), Path(__file__).with_name("terminals.py")]
 
 
 def build_all(out_dir: Path = DEFAULT_OUT_DIR, force: bool = False, log=print, win64: bool | None = None,
