@@ -123,7 +123,7 @@ def _resets(run_dir: Path) -> bool:
 def _gap(run_dir: Path, step: float) -> int:
     """Samples between repetitions: a continuous run's return move (run.return_time), else none."""
     run = json.loads((run_dir / "scenario.json").read_text())["run"]
-    return 0 if _resets(run_dir) else return_samples(run.get("return_time", 0.0), step)
+    return 0 if run.get("reset", True) else return_samples(run.get("return_time", 0.0), step)
 
 
 def main(argv=None) -> None:

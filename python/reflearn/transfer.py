@@ -193,13 +193,13 @@ class ReferenceTransfer:
     def __init__(self, source: str, base, method: str | None = None, iteration: int | None = None,
                  sample_time: float | None = None, span: tuple[float, float] | None = None):
         self.source, self.span = read_source(source, method, iteration), span
-        self.inverse = base
+        self.base = base
         step = self.source.step
         if sample_time is not None and abs(step - sample_time) > 1e-6 * sample_time:
             raise TransferError(f"{self.source.where}: learnt at a {step:g} s step; this plant steps at "
                                 f"{sample_time:g} s (a reference carries to the stage it was learnt on)")
         self.map: TaskMap | None = None
-        residual = self.source.x_r - self.inverse.generate(self.source.t, self.source.x_d).x_r
+        residual = self.source.x_r - self.base.generate(self.source.t, self.source.x_d).x_r
         self.residual = residual - residual[0]          # what the learner found beyond the base
 
     def generate(self, t, x_d) -> Command:
@@ -213,7 +213,7 @@ class ReferenceTransfer:
                                 f"peak-to-peak, {100 * FIT_TOLERANCE:g} % allowed)")
         self.map = m
         carried = np.interp(m.source_time(t), self.source.t, self.residual)
-        return Command(x_r=self.inverse.generate(t, x_d).x_r + m.amplitude * carried)
+        return Command(x_r=self.base.generate(t, x_d).x_r + m.amplitude * carried)
 
 
 TRANSFER_OPTIONS = ("source", "method", "iteration")      # the generator_options that say what is carried
