@@ -27,7 +27,6 @@ from libcosimpy.CosimExecution import CosimExecution
 from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
 from libcosimpy.CosimObserver import CosimObserver
 
-from reflearn.continuous import return_samples
 from reflearn.export import system as system_export
 from reflearn.export.reference import load_reference
 from reflearn.metrics import tracking_metrics
@@ -52,7 +51,7 @@ def cosim_e_rms(run_dir: Path, method: str, multiple: int = 1) -> list[float]:
         sig = RunFolder(run_dir).read_iteration(method, 1)
         n_rep = len(json.loads((run_dir / "metrics.json").read_text())["methods"][method]["iterations"])
         period = len(sig["x_d"])
-        cycle = period + _gap(run_dir, sig["time"][1] - sig["time"][0])
+        cycle = period + (_gap(run_dir) or 0)
         x = np.full(cycle * n_rep + 1, np.nan)
         x[0] = sig["x"][0]          # the plant's output at t = 0, before libcosim's first step
         for k in range(multiple, cycle * n_rep + 1, multiple):
@@ -94,20 +93,21 @@ def omsimulator_run(exe: str, ssp: Path, column: str, n: int) -> np.ndarray:
     return np.array([last[t] for t in sorted(last)][:n])
 
 
-def omsimulator_e_rms(run_dir: Path, method: str, exe: str) -> tuple[list[float], float]:
-    """The run's learning.ssp in OMSimulator (e_rms per repetition) and its replay.ssp (the e_rms of the
-    iteration it replays)."""
+def omsimulator_e_rms(run_dir: Path, method: str, exe: str) -> tuple[list[float], list[float]]:
+    """The run's learning.ssp in OMSimulator and its replay.ssp (the kept iteration replayed: once, or from a run
+    never reset again and again with the return move between), e_rms per repetition of each."""
     sig = RunFolder(run_dir).read_iteration(method, 1)
     n_rep = len(json.loads((run_dir / "metrics.json").read_text())["methods"][method]["iterations"])
-    cycle = len(sig["x_d"]) + _gap(run_dir, sig["time"][1] - sig["time"][0])
+    cycle = len(sig["x_d"]) + (_gap(run_dir) or 0)
     with tempfile.TemporaryDirectory() as tmp:
         learning = system_export.export_learning_system(run_dir, "ssp", Path(tmp) / "learning.ssp", method=method)
         name, scale = _measured(run_dir, method)
         x = omsimulator_run(exe, learning, "plant." + name, cycle * n_rep) / scale
         learnt = _per_repetition(x, sig["x_d"], cycle, n_rep)
         replay = system_export.export_system(run_dir, "ssp", Path(tmp) / "replay.ssp", method=method)
-        x = omsimulator_run(exe, replay, "plant." + name, len(sig["x_d"])) / scale
-    return learnt, tracking_metrics(x, sig["x_d"])["e_rms"]
+        n_play = 1 if _gap(run_dir) is None else n_rep
+        x = omsimulator_run(exe, replay, "plant." + name, cycle * n_play) / scale
+    return learnt, _per_repetition(x, sig["x_d"], cycle, n_play)
 
 
 def _measured(run_dir: Path, method: str) -> tuple[str, float]:
@@ -116,14 +116,9 @@ def _measured(run_dir: Path, method: str) -> tuple[str, float]:
     return wiring.outputs[0][0], wiring.x_scale
 
 
-def _resets(run_dir: Path) -> bool:
-    return json.loads((run_dir / "scenario.json").read_text())["run"].get("reset", True)
-
-
-def _gap(run_dir: Path, step: float) -> int:
-    """Samples between repetitions: a continuous run's return move (run.return_time), else none."""
-    run = json.loads((run_dir / "scenario.json").read_text())["run"]
-    return 0 if run.get("reset", True) else return_samples(run.get("return_time", 0.0), step)
+def _gap(run_dir: Path) -> int | None:
+    """Samples between repetitions: a continuous run's return move (run.return_time); None for a run that resets."""
+    return load_reference(run_dir, 1).gap
 
 
 def main(argv=None) -> None:
@@ -147,9 +142,10 @@ def main(argv=None) -> None:
         print(f"| {name.split()[0]} / master | " + " | ".join(f"{a / b:.3f}" for a, b in zip(values, master)) + " |")
     if a.omsimulator:
         j = entry["final_iteration"]
-        rest = "" if _resets(a.run_dir) else " (played on the stage never reset)"
-        print(f"\nreplay.ssp in OMSimulator (iteration {j} replayed from rest): e_rms {replayed:.4g} um; the "
-              f"master's iteration {j}{rest}: {master[j - 1]:.4g} um")
+        played = ("replayed from rest" if len(replayed) == 1 else
+                  f"played {len(replayed)} times from rest, never reset, the run's return move between")
+        print(f"\nreplay.ssp in OMSimulator (iteration {j} {played}): e_rms "
+              f"{', '.join(f'{v:.4g}' for v in replayed)} um; the master's iteration {j}: {master[j - 1]:.4g} um")
 
 
 if __name__ == "__main__":

@@ -221,6 +221,19 @@ def hybrid_trial(fmus, tmp_path_factory):
     return root
 
 
+def libcosim_observe(ex, idx: int, vr: int, n: int) -> np.ndarray:
+    """Step a libcosim execution n - 1 times; slave idx's real variable vr after each step, at t_1 .. t_n-1
+    (x[0], before the first step, is not observable: NaN)."""
+    from libcosimpy.CosimObserver import CosimObserver
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(observer=obs)
+    x = np.full(n, np.nan)
+    for k in range(n - 1):
+        assert ex.step(), f"libcosim step {k} failed"
+        x[k + 1] = obs.last_real_values(idx, [vr])[0]
+    return x
+
+
 def assert_omsimulator_reads(ssd_text: str, step: float, provenance: bool) -> None:
     """What OMSimulator (3.0, checked by hand: docs/other-hosts.md) needs of an SSD: no annotation at the root
     (it refuses any as a "wrong xml schema"), and the system's first annotation its fixed-step master at the

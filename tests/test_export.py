@@ -18,7 +18,7 @@ from reflearn.fmi.component import FmuComponent
 from reflearn.master import run_scenario
 from reflearn.metrics import tracking_metrics
 from reflearn.results import RunFolder
-from conftest import assert_omsimulator_reads
+from conftest import assert_omsimulator_reads, libcosim_observe
 
 REPO = fmubuild.REPO_ROOT
 
@@ -131,18 +131,7 @@ def _libcosim_replay(player, plant, params, n, step):
         ex.integer_initial_value(iq, vq[name], int(value))
     for sig in ("x_r", "u_ff"):
         ex.connect_real_variables(ip, vp[sig], iq, vq[sig])
-    return _observe(ex, iq, vq["x"], n)
-
-
-def _observe(ex, idx, vr, n):
-    from libcosimpy.CosimObserver import CosimObserver
-    obs = CosimObserver.create_last_value()
-    ex.add_observer(observer=obs)
-    x = np.full(n, np.nan)
-    for k in range(n - 1):
-        assert ex.step(), f"libcosim step {k} failed"
-        x[k + 1] = obs.last_real_values(idx, [vr])[0]
-    return x
+    return libcosim_observe(ex, iq, vq["x"], n)
 
 
 def _check_replay(x, run_dir, kept, exact=True):
@@ -196,7 +185,7 @@ def test_ssp_runs_under_libcosim_like_our_master(run_dir, in_tmp, method):
     ex = CosimExecution.from_ssp_file(str(ssp))      # step size from the SSD's OSP annotation
     iq = ex.slave_index_from_instance_name("plant")
     vq = {v.name.decode(): v.reference for v in ex.slave_variables(iq)}
-    _check_replay(_observe(ex, iq, vq["x"], len(kept.t)), run_dir, kept)
+    _check_replay(libcosim_observe(ex, iq, vq["x"], len(kept.t)), run_dir, kept)
 
 
 def test_ssp_runs_under_fmpy_like_our_master(run_dir, kept, in_tmp):
@@ -218,7 +207,7 @@ def test_osp_system_runs_under_libcosim(run_dir, kept, in_tmp):
     ex = CosimExecution.from_osp_config_file(str(xml.parent))
     iq = ex.slave_index_from_instance_name("plant")
     vq = {v.name.decode(): v.reference for v in ex.slave_variables(iq)}
-    _check_replay(_observe(ex, iq, vq["x"], len(kept.t)), run_dir, kept)
+    _check_replay(libcosim_observe(ex, iq, vq["x"], len(kept.t)), run_dir, kept)
 
 
 def test_bad_run_folders_name_the_file(run_dir, tmp_path):
@@ -357,7 +346,7 @@ def test_vendor_systems_run_under_libcosim_and_fmpy_like_our_master(vendor_run, 
     for ex in (CosimExecution.from_ssp_file(str(ssp)), CosimExecution.from_osp_config_file(str(osp.parent))):
         iq = ex.slave_index_from_instance_name("plant")
         vq = {v.name.decode(): v.reference for v in ex.slave_variables(iq)}
-        assert np.max(np.abs(_observe(ex, iq, vq["position"], n)[1:] * 1e6 - sig["x"][1:])) < 1e-9
+        assert np.max(np.abs(libcosim_observe(ex, iq, vq["position"], n)[1:] * 1e6 - sig["x"][1:])) < 1e-9
     res = simulate_ssp(str(ssp), stop_time=float(kept.t[-1]), step_size=kept.step)
     x = np.concatenate([[np.nan], res["plant.position"][: n - 1] * 1e6])
     kept_um = export.load_reference(vendor_run)

@@ -6,7 +6,11 @@
  * (the last row after the table's end) and they stay there until t_k+1. Stepped by a
  * master that holds inputs over [t_k, t_k+1) and reads outputs at t_k (ours, libcosim,
  * fmpy), the plant connected to x_r receives row k during the step from t_k: exactly
- * the sequence the learning run fed it. */
+ * the sequence the learning run fed it.
+ *
+ * repeat = 1 plays the table periodically, as a stage never reset runs a task again and again: after
+ * the last row, `gap` samples in which x_r moves back to the first row's along the minimum-jerk path
+ * of reflearn.continuous.return_move (u_ff holds the first row's), then row 0 again. */
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -111,11 +115,21 @@ const char *model_prepare(Instance *inst) {
     return NULL;
 }
 
-/* Sample and hold: the row of the last table time <= t (clamped to the table). */
+/* Sample and hold: the row of the last table time <= t (clamped to the table, or, with repeat,
+ * the sample of t's place in the period of n rows and the gap). */
 static void publish(Instance *inst, double t) {
     const Table *tb = (const Table *)inst->data;
     double k = floor((t - tb->t[0]) / S.ts + 1e-6);
-    size_t i = k <= 0 ? 0 : (k >= (double)(tb->n - 1) ? tb->n - 1 : (size_t)k);
+    double n = (double)tb->n, gap = (double)V(inst, gap);
+    if (V(inst, repeat) && k > 0) k = fmod(k, n + gap);
+    if (k >= n && V(inst, repeat)) {      /* the move back: sample i = 1..gap of gap + 1 */
+        double s = (k - n + 1) / (gap + 1);
+        double from = tb->x_r[tb->n - 1], to = tb->x_r[0];
+        V(inst, x_r) = from + (to - from) * (s * s * s * (10.0 - 15.0 * s + 6.0 * s * s));
+        V(inst, u_ff) = tb->u_ff[0];
+        return;
+    }
+    size_t i = k <= 0 ? 0 : (k >= n - 1 ? tb->n - 1 : (size_t)k);
     V(inst, x_r) = tb->x_r[i];
     V(inst, u_ff) = tb->u_ff[i];
 }

@@ -260,12 +260,16 @@ def _cmd_export(args):
             print("reflearn export: error: one of --generator, --reference, --system, --learner is required",
                   file=sys.stderr)
             return 2
+        if args.plant_units and args.reference != "fmu":
+            print("reflearn export: error: --plant-units is for --learner fmu and --reference fmu (a --system export "
+                  "puts the player in the plant's units by itself)", file=sys.stderr)
+            return 2
         if args.generator:
             from .export.generator import export_generator
             return _exported(args, export_generator(args.run_dir, args.out, args.fmi_version), "")
         if args.reference:
             path = export_reference(args.run_dir, args.reference, args.out, args.iteration, args.method,
-                                    args.fmi_version, args.axis)
+                                    args.fmi_version, args.axis, args.plant_units)
         else:
             path = export_system(args.run_dir, args.system, args.out, args.iteration, args.method)
         kept = load_reference(args.run_dir, args.iteration, args.method, args.axis)
@@ -357,7 +361,8 @@ def _export_arguments(p) -> None:
                         "settings inside); with --system ssp|osp: that FMU and the plant FMU in a loop")
     p.add_argument("--plant-units", action="store_true",
                    help="--learner fmu: x, x_d, x_r and the tables in the unit the run's plant declares for them "
-                        "(e.g. m; scale set to match) instead of um")
+                        "(e.g. m; scale set to match) instead of um; --reference fmu: the player's x_r and u_ff "
+                        "in the units of the plant inputs they drive")
     p.add_argument("--repetitions", type=int, help="--learner: repetitions in the DefaultExperiment "
                                                    "(default: the run's iterations of the method)")
     p.add_argument("--iteration", type=int, help="default: the kept iteration (metrics.json final_iteration)")

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from .axes import AxisSignals
+from .continuous import return_samples
 from .results import RunMetrics, read_signals, safe_name
 from .scenario import PlantSpec, RunSpec, Scenario, ScenarioError, TrajectorySpec
 from .wiring import plant_profile, resolve_fmu
@@ -42,6 +43,8 @@ class Kept:
     axis: str = ""                # the axis of a scan (x or y); "" for a single-axis run
     noise_seed: int | None = None  # the sensor-noise seed of this iteration (its parameter: the plant's profile)
     trajectory: TrajectorySpec | None = None   # the run's [trajectory] (the task x_d is)
+    gap: int | None = None        # a run never reset: the samples of its return move between iterations, else None
+    repetitions: int = 1          # the method's iterations in the run
 
 
 def read_json(path: Path) -> dict:
@@ -153,9 +156,13 @@ def load_reference(run_dir: str | Path, iteration: int | None = None, method: st
     params = {**plant.parameters, **methods[name].parameters}
     it = entry.iterations[j - 1]
     e_rms = it.axes[sig.axis].e_rms if scenario.axes.multi and it.axes else it.e_rms
-    replay, seed = _replay_parameters(plant, params, scenario.run, j)
+    run = scenario.run
+    # a run never reset ran one noise stream, seeded in its iteration 1
+    replay, seed = _replay_parameters(plant, params, run, j if run.reset else 1)
+    gap = None if run.reset else return_samples(run.return_time, step)
     return Kept(run_dir, name, j, final, t, cols["x_r"], u_ff, cols["x_d"], float(e_rms), step, plant,
-                replay, source, sig.axis if scenario.axes.multi else "", seed, scenario.trajectory)
+                replay, source, sig.axis if scenario.axes.multi else "", seed, scenario.trajectory, gap,
+                len(entry.iterations))
 
 
 def _replay_parameters(plant: PlantSpec, params: dict, run: RunSpec, j: int) -> tuple[dict, int | None]:

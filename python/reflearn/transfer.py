@@ -106,9 +106,14 @@ def _player_table(path: Path) -> dict[str, np.ndarray]:
     import tempfile
     import zipfile
     from .fmi.archive import check_archive
+    from fmpy import read_model_description
     member = f"resources/{PLAYER_TABLE}"
     if member not in check_archive(path):
         raise ValueError(f"no {member}: not a reference-player FMU of `reflearn export RUN --reference fmu`")
+    unit = {v.name: v.unit for v in read_model_description(str(path), validate=False).modelVariables}.get("x_r")
+    if unit not in (None, "um"):
+        raise ValueError(f"its x_r is in {unit} (exported with --plant-units); a source is in um: export the "
+                         "player without --plant-units")
     with zipfile.ZipFile(path) as z, tempfile.TemporaryDirectory(prefix="reflearn_player_") as tmp:
         if z.getinfo(member).file_size > MAX_CSV_BYTES:
             raise ValueError(f"{member} is over {MAX_CSV_BYTES} bytes")

@@ -99,10 +99,21 @@ def write_mat(kept: Kept, out: Path) -> Path:
 
 # ---- the reference-player FMU ----
 
-def _default_experiment(kept: Kept, fmi_version: int):
-    """The player's DefaultExperiment spans the reference, at its step."""
-    return editor(fmi_version, f"{PLAYER} modelDescription.xml", fixed_step=kept.step,
-                  experiment={"startTime": kept.t[0], "stopTime": kept.t[-1], "stepSize": kept.step})
+def _player_editor(kept: Kept, fmi_version: int):
+    """The player's DefaultExperiment spans the reference, at its step. From a run never reset, the player repeats
+    the table with the run's return move between repetitions (its parameters repeat and gap), and its
+    DefaultExperiment spans the run's repetitions: played so, the stage runs as the run's stage ran."""
+    starts = {} if kept.gap is None else {"repeat": 1, "gap": kept.gap}
+    return editor(fmi_version, f"{PLAYER} modelDescription.xml", fixed_step=kept.step, starts=starts,
+                  experiment={"startTime": kept.t[0], "stopTime": replay_stop_time(kept), "stepSize": kept.step})
+
+
+def replay_stop_time(kept: Kept) -> float:
+    """The time of the last sample played: the table's, or, from a run never reset, that of the run's last
+    repetition (the return moves between them included)."""
+    if kept.gap is None:
+        return float(kept.t[-1])
+    return float(kept.t[0] + (kept.repetitions * (len(kept.t) + kept.gap) - kept.gap - 1) * kept.step)
 
 
 def player_fmu(kept: Kept, out: Path, fmi_version: int = 2, edit=None) -> Path:
@@ -111,7 +122,7 @@ def player_fmu(kept: Kept, out: Path, fmi_version: int = 2, edit=None) -> Path:
     "reference") and a DefaultExperiment that spans it; edit: a further change to its modelDescription.xml."""
     fmubuild.build_all(log=lambda *_: None)
     template = fmubuild.fmu_path(PLAYER, fmi_version)
-    experiment = _default_experiment(kept, fmi_version)
+    experiment = _player_editor(kept, fmi_version)
     return fmubuild.repack(template, out, {TABLE: csv_text(kept, desired="x_d").encode()},
                            experiment if edit is None else (lambda xml: edit(experiment(xml))))
 
@@ -122,11 +133,14 @@ def default_out(kept: Kept, suffix: str) -> Path:
 
 
 def export_reference(run_dir, fmt: str, out=None, iteration: int | None = None, method: str | None = None,
-                     fmi_version: int = 2, axis: str | None = None) -> Path:
-    """Write the reference as fmt = "csv", "mat" or "fmu"; returns the file written.
+                     fmi_version: int = 2, axis: str | None = None, plant_units: bool = False) -> Path:
+    """Write the reference as fmt = "csv", "mat" or "fmu"; returns the file written. plant_units (fmu only): the
+    player's outputs in the units of the plant inputs they drive (a stage in m: x_r in m), as --system puts them.
     Default out: RUN_DIR/export/<method>_iter_NNN.{csv,mat} or _fmi<V>.fmu."""
     if fmt not in REFERENCE_FORMATS:
         raise ExportError(f"reference format {fmt!r}: expected one of {', '.join(REFERENCE_FORMATS)}")
+    if plant_units and fmt != "fmu":
+        raise ExportError(f"plant units are for the player FMU; the {fmt} table is in the master's units (um, V)")
     kept = load_reference(run_dir, iteration, method, axis)
     suffix = {"csv": ".csv", "mat": ".mat", "fmu": f"_fmi{fmi_version}.fmu"}[fmt]
     out = Path(out) if out else default_out(kept, suffix)
@@ -134,4 +148,8 @@ def export_reference(run_dir, fmt: str, out=None, iteration: int | None = None, 
         return write_csv(kept, out)
     if fmt == "mat":
         return write_mat(kept, out)
+    if plant_units:
+        from .system import in_plant_units, plant_wiring     # deferred: system builds on this module
+        kept, _, edit = in_plant_units(kept, plant_wiring(kept), fmi_version)
+        return player_fmu(kept, out, fmi_version, edit)
     return player_fmu(kept, out, fmi_version)

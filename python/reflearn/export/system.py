@@ -12,7 +12,7 @@ from pathlib import Path
 
 from ..run_folder import read_scenario
 from .reference import (PLAYER, UNITS, ExportError, Kept, default_out, load_reference, plant_fmu, player_fmu,
-                        provenance)
+                        provenance, replay_stop_time)
 from ..fmi import build as fmubuild
 from ..fmi.description import DescriptionError, editor
 from ..fmi.component import FmuError, VariableMap, connect_signal, declared_unit
@@ -175,16 +175,19 @@ def system_description(kept: Kept, wiring: Wiring, player_source: str, plant_sou
     components = [player, plant]
     prov = {k: v for k, v in provenance(kept).items()
             if k in ("method", "iteration", "e_rms_um", "sensor_noise_seed", "plant_fmu_sha256")}
+    repeated = "" if kept.gap is None else f", {kept.repetitions} times, never reset, as the run played it"
     return _ssd_xml(safe_name(kept.run_dir.name) + "_replay", "replay",
-                    f"{kept.method}, iteration {kept.iteration}: the learned reference replayed to the closed loop",
-                    components, [("player", sig, "plant", var, scale) for sig, var, scale in wiring.links],
-                    _ssp_units(wiring.plant_md, _used_units(components), {}), kept.t[0], kept.t[-1], kept.step, prov)
+                    f"{kept.method}, iteration {kept.iteration}: the learned reference replayed to the closed "
+                    f"loop{repeated}", components,
+                    [("player", sig, "plant", var, scale) for sig, var, scale in wiring.links],
+                    _ssp_units(wiring.plant_md, _used_units(components), {}), kept.t[0], replay_stop_time(kept),
+                    kept.step, prov)
 
 
-def in_plant_units(kept: Kept, wiring: Wiring):
+def in_plant_units(kept: Kept, wiring: Wiring, fmi_version: int = 2):
     """The reference in the plant's own units: the player's table scaled and its outputs declared in
     the plant inputs' units, so that the system needs no unit conversion (fmpy's SSP runner applies
-    none). Returns (kept, wiring, edit of the player's modelDescription.xml)."""
+    none). Returns (kept, wiring, edit of the player's modelDescription.xml, FMI `fmi_version`)."""
     variables = {v.name: v for v in wiring.plant_md.modelVariables}
     scale = {sig: sc for sig, _, sc in wiring.links}
     units = {sig: declared_unit(variables[var]) for sig, var, _ in wiring.links}
@@ -192,18 +195,20 @@ def in_plant_units(kept: Kept, wiring: Wiring):
     wiring = dataclasses.replace(wiring, links=[(sig, var, 1.0) for sig, var, _ in wiring.links],
                                  player_units={**UNITS, **units})
     declared = {sig: u for sig, u in units.items() if u}
-    edit = editor(2, f"{PLAYER} modelDescription.xml", units=declared,
+    edit = editor(fmi_version, f"{PLAYER} modelDescription.xml", units=declared,
                   unit_defs=_base_units(wiring.plant_md, set(declared.values())))
     return kept, wiring, edit
 
 
 def plant_with_start_values(plant: Path, parameters: dict, out: Path) -> Path:
-    """A copy of the plant FMU whose modelDescription.xml has the run's parameters as start values. A plant
+    """A copy of the plant FMU (FMI 2 or 3) whose modelDescription.xml has the run's parameters as start values. A plant
     built here applies them itself (resources/start_values.txt, fmi.build.repack), so a host that ignores the
     SSD's parameter bindings and sets nothing (fmpy's simulate_ssp) still runs the run's plant; a vendor's
     binary runs its own compiled values whatever its XML says, and needs the bindings (libcosim applies them,
     fmpy takes them as simulate_ssp's parameter_set: ssp_parameter_set)."""
-    edit = editor(2, f"{plant.name}: modelDescription.xml", starts=parameters)
+    from fmpy import read_model_description
+    version = int(read_model_description(str(plant), validate=False).fmiVersion[0])
+    edit = editor(version, f"{plant.name}: modelDescription.xml", starts=parameters)
 
     def checked(xml: str) -> str:
         try:
