@@ -15,6 +15,13 @@ fi
 PY=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --retries 10 --upgrade pip
+# PyPI's torch for linux x86_64 pulls the CUDA (nvidia-*) wheels, about 2 GB of a 6.5 GB venv, for a job
+# that runs on the CPU. Where the machine reaches PyTorch's own index, TORCH_INDEX_URL (e.g.
+# https://download.pytorch.org/whl/cpu) installs its CPU-only torch first, and the install below keeps it.
+if [ -n "${TORCH_INDEX_URL:-}" ]; then
+  echo "setup: torch from $TORCH_INDEX_URL"
+  .venv/bin/python -m pip install -q --retries 10 "torch>=2.2" --index-url "$TORCH_INDEX_URL"
+fi
 # torch's CUDA wheels are hundreds of MB: an interrupted download failed a fresh setup once
 # (nvidia_cusolver, 192 of 228 MB after pip's 5 resumes; the disk was nearly full then, which may have
 # been the cause). More resumes, then the whole install again: pip's cache keeps what was downloaded.
