@@ -43,6 +43,7 @@ nav:
       - The paper's tables: results.md
       - The tasks stage users run: tasks.md
       - Changed tasks from learnt ones: transfer.md
+      - Changed tasks, held out: transfer-held-out.md
       - XY stage and raster scans: xy-scans.md
       - Speed: speed.md
   - Reference:

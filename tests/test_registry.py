@@ -163,7 +163,7 @@ def test_one_place_names_each_learner_and_generator():
         found += [f"{rel}:{c.lineno} {c.value!r}" for c in _named_in_comparisons(ast.parse(path.read_text()))
                   if c.value in names]
     assert not found, found
-    assert len(registry.LEARNERS) == 7 and len(registry.GENERATORS) == 7
+    assert len(registry.LEARNERS) == 7 and len(registry.GENERATORS) == 8
 
 
 def test_the_naming_check_finds_a_table_kept_by_hand():

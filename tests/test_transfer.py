@@ -203,3 +203,48 @@ def test_dnn_reference_carries_what_was_learnt_beyond_the_dnn(source, monkeypatc
     with pytest.raises(ScenarioError, match=r"method\.generator_options"):
         _run(source, "bad", DNN.replace('{ source = "results/src" }', '{ source = "results/src", weight = 2.0 }'))
 
+
+
+CHOSEN = DNN + """
+[[method]]
+name = "Transferred"
+generator = "reference"
+generator_options = { source = "results/src" }
+[[method]]
+name = "Chosen"
+generator = "best_start"
+generator_options = { source = "results/src" }
+[[method]]
+name = "Chosen, no source"
+generator = "best_start"
+"""
+
+
+@pytest.mark.parametrize("change, params, took", [
+    ("offset", {**SINE, "offset": 20.0}, "Transferred"),
+    ("2x amplitude", {**SINE, "amplitude": 20.0}, "DNN-transferred"),
+    ("1.5x rate", {**SINE, "frequency": 150.0}, "DNN-transferred"),
+    ("another waveform", {"frequency": 100.0, "amplitude": 10.0, "periods": 10, "kind": "triangle"}, "Tasks-DNN")])
+def test_best_start_takes_the_start_the_tasks_map_predicts_best(source, monkeypatch, change, params, took):
+    """generator = "best_start" (transfer.ChosenStart): the source's task shifted -> the reference carried over the
+    linear inverse; its amplitude or rate changed -> carried over the DNN; another waveform, or no source -> the
+    DNN. Its first command is that start's, sample for sample; metrics.json and the report say which and why."""
+    monkeypatch.chdir(source)
+    params = dict(params)
+    kind = params.pop("kind", "sine")
+    methods = CHOSEN if kind == "sine" else CHOSEN.replace(
+        '[[method]]\nname = "DNN-transferred"\ngenerator = "dnn_reference"\ngenerator_options = { source = '
+        '"results/src" }\n', "").replace('[[method]]\nname = "Transferred"\ngenerator = "reference"\n'
+                                         'generator_options = { source = "results/src" }\n', "")
+    ms = _run(source, "chosen", methods, kind=kind, params=params).methods
+    folder = RunFolder(source / "results" / "chosen")
+    chosen, expected = folder.read_iteration("Chosen", 1), folder.read_iteration(took, 1)
+    assert np.max(np.abs(chosen["x_r"] - expected["x_r"])) < 1e-9, change
+    start = ms["Chosen"].start
+    assert start.startswith({"Transferred": "the learnt reference carried over the linear inverse",
+                             "DNN-transferred": "the learnt reference carried over the DNN",
+                             "Tasks-DNN": "the DNN (the source's waveform leaves"}[took]), start
+    assert ms["Chosen, no source"].start == "the DNN (no source)"
+    assert np.max(np.abs(folder.read_iteration("Chosen, no source", 1)["x_r"]
+                         - folder.read_iteration("Tasks-DNN", 1)["x_r"])) < 1e-9
+    assert f"- Chosen started from {start}" in (source / "results" / "chosen" / "report.md").read_text()

@@ -10,6 +10,10 @@ the order of `Axes.names`; a single-axis run keeps its 1-D arrays.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:       # annotations only: this module runs without numpy
+    import numpy as np
 
 AXIS_NAMES = ("x", "y")
 

@@ -104,6 +104,9 @@ class MethodRun:
         t0 = time.perf_counter()
         first = generator.generate(self.t, self.x_d)
         entry.generator_seconds = time.perf_counter() - t0
+        entry.start = getattr(generator, "choice", None)       # a generator that chooses its start says which
+        if entry.start and not self.quiet:
+            print(f"  {self.name}: starts from {entry.start}", file=sys.stderr)
         for s in self.axes.signals:
             if first.u_ff is not None and s.feedforward not in self.plant.inputs:
                 raise ScenarioError(self.file, f"plant.map.{s.feedforward}",

@@ -83,20 +83,27 @@ class GeneratorEntry:
     make: called as make(prepared, resolved, plant, file) -> Generator by reflearn.wiring, where the
       generators' makers live; `prepared` (wiring.Prepared) holds the method and what `prepares` made.
     prepares: what making it may need first: "inverse" (a trained DNN of the closed loop's inverse),
-      "forward" (a trained DNN of the open-loop stage's inverse), "identified" (an identified model), or None.
+      "forward" (a trained DNN of the open-loop stage's inverse), "identified" (an identified model), a tuple
+      of those (made in its order), or None.
     per_axis: a scan takes it, one per axis. trial: usable by `reflearn trial`. carries: it starts from a
       reference learnt on another task (generator_options.source; a task table gives it the source row's run).
     """
     name: str
     make: str | Callable
     doc: str
-    prepares: str | None = None
+    prepares: str | tuple | None = None
     per_axis: bool = False
     trial: bool = False
     carries: bool = False
 
     def build(self, prepared, resolved, plant, file):
         return _resolve(self.make)(prepared, resolved, plant, file)
+
+    def prepared_kinds(self) -> tuple:
+        """What `prepares` names, as a tuple."""
+        if self.prepares is None:
+            return ()
+        return self.prepares if isinstance(self.prepares, tuple) else (self.prepares,)
 
 
 def _resolve(target: str | Callable) -> Callable:
@@ -230,6 +237,11 @@ for _entry in (
                        prepares="identified", carries=True),
         GeneratorEntry("dnn_reference", "transfer:dnn_reference_generator",
                        "the DNN's reference plus what a learner found beyond it on another task (generator_options."
-                       "source), carried", prepares="inverse", carries=True)):
+                       "source), carried", prepares="inverse", carries=True),
+        GeneratorEntry("best_start", "transfer:best_start_generator",
+                       "of the DNN and a reference learnt on another task (generator_options.source) carried over the "
+                       "linear inverse or the DNN, the start the task's map predicts best", prepares=("inverse",
+                                                                                                   "identified"),
+                       carries=True)):
     register_generator(_entry)
 del _entry

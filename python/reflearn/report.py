@@ -227,6 +227,8 @@ def write_report(root: str | Path) -> Path:
     for name, m in metrics.methods.items():
         if m.message:
             text.append(f"- {name}: {m.message}")
+        if m.start:
+            text.append(f"- {name} started from {m.start}")
         if m.convergence:
             c = m.convergence
             q = c.get("q_cutoff_hz")

@@ -310,6 +310,7 @@ class MethodResult:
     iteration_seconds: list[float] | None = None
     iteration_parts: dict[str, list[float]] | None = None   # seconds of each part of each iteration (master)
     message: str | None = None                # why it stopped or failed
+    start: str | None = None                  # what its generator chose to start from, and why (best_start)
     extra: dict = field(default_factory=dict)   # keys of another version, kept as they are
 
     def snapshot(self) -> MethodResult:
@@ -350,7 +351,7 @@ class MethodResult:
 
 
 _METHOD_OPTIONAL = ("trials", "model", "model_mismatch", "generator_seconds", "convergence", "final_iteration",
-                    "iteration_seconds", "iteration_parts", "message")
+                    "iteration_seconds", "iteration_parts", "message", "start")
 
 
 @dataclass

@@ -306,8 +306,9 @@ class MethodSpec(_Spec):
     generator: str = key("identity", choices=registry.GENERATOR_NAMES,
                          doc="offline generator: x_r = x_d, the DNN, the Forward-DNN feedforward, a generator FMU, "
                              "the identified linear model inverted with preview, a reference learnt on another "
-                             "task carried to this one (generator_options.source), or the DNN's reference plus "
-                             "what was learnt beyond it on another task, carried (dnn_reference)")
+                             "task carried to this one (generator_options.source), the DNN's reference plus "
+                             "what was learnt beyond it on another task, carried (dnn_reference), or the one of "
+                             "these the task's map onto a source predicts best (best_start)")
     model: str = key("", doc="DNN model folder (generator = 'dnn'; default models/dnn-HASH; trained first if absent), "
                      "or the x_r model of `reflearn identify` (generator = 'linear_inverse'; default or 'auto': the "
                      "plant identified once into models/ident-HASH)")
@@ -317,7 +318,9 @@ class MethodSpec(_Spec):
                                   "of [dnn]'s); generator = 'reference': source (a run folder, a CSV of time, "
                                   "x_d, x_r or a reference-player FMU, relative to the scenario), method and iteration (of a run folder), "
                                   "weight (of the linear inverse it adds); generator = 'dnn_reference': source, "
-                                  "method and iteration as 'reference', and the DNN's (band, family, from_runs)")
+                                  "method and iteration as 'reference', and the DNN's (band, family, from_runs); "
+                                  "generator = 'best_start': as 'dnn_reference', source optional (without one: "
+                                  "the DNN)")
     reuse_model: bool = key(False, doc="use `model` even if it was trained on another plant or data set "
                             "(robustness studies); the mismatch is written to metrics.json")
     generator_fmu: str = key("", doc="generator FMU path (generator = 'fmu')")

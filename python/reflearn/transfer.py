@@ -209,16 +209,67 @@ class ReferenceTransfer:
 
     def generate(self, t, x_d) -> Command:
         t, x_d = np.asarray(t, float), np.asarray(x_d, float)
-        if x_d.ndim != 1:
-            raise TransferError(f"{self.source.where}: a learnt reference carries to a task of one axis")
-        m = fit_map(self.source, t, x_d, self.span)
+        m = self.fit(t, x_d)
         if not m.misfit <= FIT_TOLERANCE:
             raise TransferError(f"{self.source.where}: this task is not the source's waveform at another amplitude, "
                                 f"offset or rate (the best such map leaves {100 * m.misfit:.1f} % of its "
                                 f"peak-to-peak, {100 * FIT_TOLERANCE:g} % allowed)")
+        return self.carry(t, x_d, m)
+
+    def fit(self, t: np.ndarray, x_d: np.ndarray) -> TaskMap:
+        """The map of the task (t, x_d) onto the source's task, its misfit not checked."""
+        if np.ndim(x_d) != 1:
+            raise TransferError(f"{self.source.where}: a learnt reference carries to a task of one axis")
+        return fit_map(self.source, t, x_d, self.span)
+
+    def carry(self, t: np.ndarray, x_d: np.ndarray, m: TaskMap) -> Command:
+        """The reference for the task under the map m: the base's, plus the learnt residual carried."""
         self.map = m
         carried = np.interp(m.source_time(t), self.source.t, self.residual)
         return Command(x_r=self.base.generate(t, x_d).x_r + m.amplitude * carried)
+
+
+SHAPE_KEPT = 0.05       # |amplitude - 1| and |rate - 1| of a map at most this: the source's task, shifted
+
+
+class ChosenStart:
+    """The generator of generator = "best_start": of the starts there are for a task, the one its map onto the
+    source's task predicts the lower first-trial error for.
+
+    - No source, or a task the source's waveform does not map onto (another waveform): the DNN.
+    - The source's task shifted (amplitude and rate within SHAPE_KEPT of the source's; the same task too): the
+      reference carried over the linear inverse. The stage's hysteresis depends on the path, not on where the
+      path lies, so the shifted task needs the learnt reference shifted, which is what the linear inverse's
+      part gives; the DNN's own error differs between the two centres, and carried over it that difference
+      stays.
+    - The amplitude or the rate changed: the reference carried over the DNN, which answers the new amplitude's
+      hysteresis and the new rate's dynamics itself, the learnt residual beyond it added.
+
+    `choice` says which it took and why once generate has run."""
+
+    def __init__(self, dnn, linear, source: str | None = None, method: str | None = None,
+                 iteration: int | None = None, sample_time: float | None = None,
+                 span: tuple[float, float] | None = None):
+        self.dnn, self.choice = dnn, None
+        self.carried = None if source is None else {
+            name: ReferenceTransfer(source, base, method, iteration, sample_time, span)
+            for name, base in (("linear", linear), ("dnn", dnn))}
+
+    def generate(self, t, x_d) -> Command:
+        t, x_d = np.asarray(t, float), np.asarray(x_d, float)
+        if self.carried is None:
+            self.choice = "the DNN (no source)"
+            return self.dnn.generate(t, x_d)
+        m = self.carried["linear"].fit(t, x_d)
+        if not m.misfit <= FIT_TOLERANCE:
+            self.choice = (f"the DNN (the source's waveform leaves {100 * m.misfit:.1f} % of this task's "
+                           "peak-to-peak: another waveform)")
+            return self.dnn.generate(t, x_d)
+        shifted = abs(m.amplitude - 1) <= SHAPE_KEPT and abs(m.rate - 1) <= SHAPE_KEPT
+        how = f"amplitude {m.amplitude:.3g}x, rate {m.rate:.3g}x, offset {m.offset:.2f} um"
+        self.choice = (f"the learnt reference carried over the linear inverse (the source's task shifted: {how})"
+                       if shifted else f"the learnt reference carried over the DNN ({how})")
+        return self.carried["linear" if shifted else "dnn"].carry(t, x_d, m)
 
 
 TRANSFER_OPTIONS = ("source", "method", "iteration")      # the generator_options that say what is carried
@@ -239,6 +290,26 @@ def _transfer(prepared, resolved, plant, file, base_of):
                                  span=wave_span(traj.kind, traj.wave, plant.step), **carried)
     except TypeError as e:
         raise ScenarioError(file, "method.generator_options", f"method {method.name}: {e}") from None
+
+
+def best_start_generator(prepared, resolved, plant, file):
+    """registry.GeneratorEntry's maker of "best_start" (prepares = ("inverse", "identified"): prepared.models
+    holds the DNN's folder, then the identified model); generator_options: TRANSFER_OPTIONS (source optional)
+    and the DNN's."""
+    from .dnn.generator import DnnGenerator      # deferred: onnxruntime only where a DNN is used
+    from .wiring import DNN_OPTIONS
+    opts = dict(prepared.method.generator_options)
+    carried = {k: opts.pop(k) for k in TRANSFER_OPTIONS if k in opts}
+    if "source" in carried and not isinstance(carried["source"], str):
+        raise ScenarioError(file, "method.generator_options.source", f"method {prepared.method.name}: the run "
+                            "folder or CSV of a learnt reference")
+    traj = resolved.trajectory
+    try:
+        dnn = DnnGenerator(prepared.models[0], **{k: v for k, v in opts.items() if k not in DNN_OPTIONS})
+        return ChosenStart(dnn, LinearInverseGenerator(prepared.models[1]), sample_time=plant.step,
+                           span=wave_span(traj.kind, traj.wave, plant.step), **carried)
+    except TypeError as e:
+        raise ScenarioError(file, "method.generator_options", f"method {prepared.method.name}: {e}") from None
 
 
 def reference_generator(prepared, resolved, plant, file):

@@ -308,29 +308,35 @@ def prepare(method: MethodSpec, resolved: Scenario, plant: Plant, x_d=None, file
         else:
             method = replace(method, learner_options={**opts, "model": ensure_identified(opts["model"], resolved,
                                                                                          plant)})
-    kind = registry.generator(method.generator).prepares if generator else None
-    if kind == "inverse" and resolved.axes.multi:
+    kinds = registry.generator(method.generator).prepared_kinds() if generator else ()
+    if "inverse" in kinds and resolved.axes.multi:
         folder, stored = ensure_axis_models(resolved, method, plant, resolved.axes, force=force, log=log)
         return Prepared(method, [m.path for m in stored], folder)
-    if kind in ("inverse", "forward"):
-        trained_on = plant if kind == "inverse" else open_loop_plant(resolved, plant, file)
-        family = experience = None
-        if kind == "inverse":
-            resolved = with_method_dnn(resolved, method, file)
-            family = training_family(resolved, plant, file)
-            experience = method_experience(resolved, plant, file, log)
-        stored = ensure_model(resolved, method, trained_on, force=force, log=log, kind=kind, family=family,
-                              experience=experience)
-        return Prepared(method, [stored.path], stored)
-    if kind == "identified":
-        if method.model in ("", AUTO_MODEL):
-            method = replace(method, model=identified_model_path(resolved, plant))
-        try:
-            return Prepared(method, [ensure_identified(method.model, resolved, plant)])
-        except (OSError, ValueError, TypeError) as e:
-            raise ScenarioError(file, "method.model", f"method {method.name}: {e} (an x_r model of "
-                                "`reflearn identify`)") from None
-    return Prepared(method)
+    models, stored = [], None
+    for kind in kinds:          # in the entry's order: Prepared.models holds theirs in it
+        if kind in ("inverse", "forward"):
+            trained_on = plant if kind == "inverse" else open_loop_plant(resolved, plant, file)
+            family = experience = None
+            dnn_resolved = resolved
+            if kind == "inverse":
+                dnn_resolved = with_method_dnn(resolved, method, file)
+                family = training_family(dnn_resolved, plant, file)
+                experience = method_experience(dnn_resolved, plant, file, log)
+            stored = ensure_model(dnn_resolved, method, trained_on, force=force, log=log, kind=kind, family=family,
+                                  experience=experience)
+            models.append(stored.path)
+        elif kind == "identified":
+            # method.model names the identified model, unless the generator has a DNN too: it names the DNN then
+            model = identified_model_path(resolved, plant) if "inverse" in kinds else method.model
+            if model in ("", AUTO_MODEL):
+                model = identified_model_path(resolved, plant)
+                method = replace(method, model=model)
+            try:
+                models.append(ensure_identified(model, resolved, plant))
+            except (OSError, ValueError, TypeError) as e:
+                raise ScenarioError(file, "method.model", f"method {method.name}: {e} (an x_r model of "
+                                    "`reflearn identify`)") from None
+    return Prepared(method, models, stored)
 
 
 def make_generator(prepared: Prepared, resolved: Scenario, plant: Plant, file) -> tuple[Generator, StoredModel | None]:
@@ -430,8 +436,9 @@ def train_models(resolved: Scenario, force=False, file="<scenario>") -> list[tup
     out = []
     plant = make_plant(resolved.plant, file=file, axes=resolved.axes)
     for method in resolved.methods:
-        kind = registry.generator(method.generator).prepares
-        if kind not in ("inverse", "forward"):
+        kind = next((k for k in registry.generator(method.generator).prepared_kinds() if k in ("inverse", "forward")),
+                    None)
+        if kind is None:
             continue
         p = make_plant(resolved.plant, method.parameters, file, resolved.axes) if method.parameters else plant
         stored = prepare(method, resolved, p, file=file, learner=False, force=force).stored

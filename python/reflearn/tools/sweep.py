@@ -245,8 +245,8 @@ def prepare(scenario_path: str, base: list[str]) -> list[str]:
     resolved = scenario.load(scenario_path, list(base))
     notes = []
     for method in resolved.methods:
-        kind = registry.generator(method.generator).prepares
-        if kind not in ("inverse", "forward") or not method.model:
+        kinds = registry.generator(method.generator).prepared_kinds()
+        if not {"inverse", "forward"} & set(kinds) or not method.model:
             continue
         plant = make_plant(resolved.plant, method.parameters, file=scenario_path, axes=resolved.axes)
         if resolved.axes.multi:         # a scan: a model per axis in method.model/x, /y
@@ -264,7 +264,7 @@ def prepare(scenario_path: str, base: list[str]) -> list[str]:
         if not meta.exists():
             prepare_method(method, resolved, plant, file=scenario_path, learner=False, log=lambda *_: None)
             notes.append(f"trained {method.model} on the unswept scenario")
-        elif kind == "inverse" and json.loads(meta.read_text()).get("key") != json.loads(
+        elif "inverse" in kinds and json.loads(meta.read_text()).get("key") != json.loads(
                 json.dumps(model_key(resolved.dnn, plant))):
             notes.append(f"warning: {method.model} was not trained on the unswept scenario; the cases use it "
                          "as it is (remove it to retrain)")
