@@ -291,13 +291,20 @@ def test_a_player_from_a_run_never_reset_repeats_its_table(runs, in_tmp):
 
 
 def test_the_player_in_the_plants_units_from_the_command_line(runs, in_tmp, capsys):
-    """`--reference fmu --plant-units` on the stage in metres: the player's x_r in m, its table in m; the flag is
-    refused with a table format (exit 2) and the system exports, which put the player in the plant's units."""
+    """`--reference fmu --plant-units` on the stage in metres: the player's x_r in m, its table in m, shown in um
+    (displayUnit, as the learner's in m); the flag is refused with a table format (exit 2) and the system exports,
+    which put the player in the plant's units."""
     from reflearn.cli import main
     run = runs["m_20kHz", "reset"]
     assert main(["export", str(run), "--reference", "fmu", "--plant-units", "--fmi-version", "3", "--out", "p.fmu"]) == 0
     md = read_model_description("p.fmu")
     assert md.fmiVersion == "3.0" and {v.name: v.unit for v in md.modelVariables}["x_r"] == "m"
+    for path in ("p.fmu", lx.export_learner(run, in_tmp / "l.fmu", plant_units=True)):       # shown in um
+        md = read_model_description(str(path))
+        shown = {v.name: v.displayUnit for v in md.modelVariables if v.unit == "m"}
+        assert shown and set(shown.values()) == {"um"}, (path, shown)
+        metre = next(u for u in md.unitDefinitions if u.name == "m")
+        assert [(d.name, d.factor) for d in metre.displayUnits] == [("um", 1e6)]
     kept = load_reference(run)
     with zipfile.ZipFile("p.fmu") as z:
         row = z.read("resources/reference.csv").decode().splitlines()[1].split(",")

@@ -38,9 +38,11 @@ def editor(fmi_version: int, where: str, *, starts: dict | None = None, causalit
 
     starts: variable -> start value (formatted by the variable's type; with `causality`, every
     one must have it). units: variable -> unit name; unit_defs: unit name -> factor to metres, or
-    the BaseUnit's attributes (added to UnitDefinitions when missing). experiment:
+    the BaseUnit's attributes (added to UnitDefinitions when missing; a unit of metres other than um
+    gets the display unit um, and the variables in it displayUnit="um"). experiment:
     DefaultExperiment attributes."""
     starts, units, unit_defs = dict(starts or {}), dict(units or {}), dict(unit_defs or {})
+    shown = {name: f for name, base in unit_defs.items() if (f := _um_per_unit(name, base)) is not None}
 
     def edit(xml: str) -> str:
         root = ET.fromstring(xml)
@@ -52,15 +54,21 @@ def editor(fmi_version: int, where: str, *, starts: dict | None = None, causalit
                                                       "VendorAnnotations", "ModelVariables")]
                 root.insert(list(root).index(after[0]), defs)
             for name, base in unit_defs.items():
-                if not any(u.get("name") == name for u in defs):
+                unit = next((u for u in defs if u.get("name") == name), None)
+                if unit is None:
                     attrs = base if isinstance(base, dict) else {"m": "1", "factor": repr(float(base))}
-                    ET.SubElement(ET.SubElement(defs, "Unit", name=name), "BaseUnit", **attrs)
+                    unit = ET.SubElement(defs, "Unit", name=name)
+                    ET.SubElement(unit, "BaseUnit", **attrs)
+                if name in shown and not any(d.get("name") == DISPLAY_POSITION for d in unit.iter("DisplayUnit")):
+                    ET.SubElement(unit, "DisplayUnit", name=DISPLAY_POSITION, factor=repr(shown[name]))
         found = set()
         for var in root.find("ModelVariables"):
             name = var.get("name")
             typed, kind = _typed(var, fmi_version)
             if name in units:
                 typed.set("unit", units[name])
+                if units[name] in shown:
+                    typed.set("displayUnit", DISPLAY_POSITION)
             if name in starts:
                 if causality and var.get("causality") != causality:
                     raise DescriptionError(f"{where}: {name!r} is not a {causality}")
@@ -82,6 +90,17 @@ def editor(fmi_version: int, where: str, *, starts: dict | None = None, causalit
         ET.indent(root, "  ")
         return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
     return edit
+
+
+DISPLAY_POSITION = "um"     # how a position in another unit of metres (m, mm) is shown
+
+
+def _um_per_unit(name: str, base) -> float | None:
+    """um per unit of a unit of metres other than um (its BaseUnit m = 1, no offset), else None."""
+    attrs = base if isinstance(base, dict) else {"m": "1", "factor": repr(float(base))}
+    if name == DISPLAY_POSITION or {k for k in attrs if k != "factor"} != {"m"} or str(attrs["m"]) != "1":
+        return None
+    return float(attrs.get("factor", 1.0)) / 1e-6
 
 
 START_VALUES = "start_values.txt"     # under resources/: what our binaries apply at instantiation (fmus/common)
