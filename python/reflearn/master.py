@@ -334,25 +334,29 @@ def run_method(method: MethodSpec, resolved: Scenario, folder: RunFolder, metric
         folder.write_metrics(metrics)
         return entry
     run = MethodRun(prepared, resolved, folder, metrics, t, x_d, plant, file, quiet)
-    if saved:
-        try:
-            run.restore(saved)
-        except LearnerFailed as e:      # a learner FMU that cannot take its checkpointed state back
-            run.entry.status, run.entry.message = "failed", f"learner failed on resume: {e}"
-            folder.write_metrics(metrics)
-            return run.entry
-    else:
-        try:
-            run.start()
-        except (FmuError, ModelError, TransferError, LearningStopped, LearnerFailed) as e:  # a generator that
-            who = "learner" if isinstance(e, (LearningStopped, LearnerFailed)) else "generator"  # failed, or a learner
-            #                                                                      that cannot take the task or failed
-            run.entry.status, run.entry.message = "failed", f"{who} failed: {e}; nothing ran"
-            folder.write_metrics(metrics)
-            return run.entry
-    run.loop()
-    run.finish()
-    return run.entry
+    try:
+        if saved:
+            try:
+                run.restore(saved)
+            except LearnerFailed as e:      # a learner FMU that cannot take its checkpointed state back
+                run.entry.status, run.entry.message = "failed", f"learner failed on resume: {e}"
+                folder.write_metrics(metrics)
+                return run.entry
+        else:
+            try:
+                run.start()
+            except (FmuError, ModelError, TransferError, LearningStopped, LearnerFailed) as e:  # a generator that
+                who = "learner" if isinstance(e, (LearningStopped, LearnerFailed)) else "generator"  # failed, or a
+                #                                                           learner that cannot take the task or failed
+                run.entry.status, run.entry.message = "failed", f"{who} failed: {e}; nothing ran"
+                folder.write_metrics(metrics)
+                return run.entry
+        run.loop()
+        run.finish()
+        return run.entry
+    finally:        # a learner FMU's instance (or its child process) goes with its method, not when collected
+        if hasattr(run.learner, "close"):
+            run.learner.close()
 
 
 def run_scenario(resolved: Scenario, file="<scenario>", quiet=False, resume=False, force=False) -> Path:

@@ -63,6 +63,12 @@ class PerAxisLearner:
     def state(self) -> dict:
         return {f"{name}.{k}": v for name, lrn in zip(self.axes.names, self.learners) for k, v in lrn.state().items()}
 
+    def close(self) -> None:
+        """Close the axes' learners that hold something (a learner FMU, its child process)."""
+        for lrn in self.learners:
+            if hasattr(lrn, "close"):
+                lrn.close()
+
     def set_state(self, state: dict) -> None:
         for name, lrn in zip(self.axes.names, self.learners):
             prefix = f"{name}."

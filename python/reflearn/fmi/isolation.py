@@ -164,12 +164,16 @@ class Child:
                        f"{(k0 + self.progress.value) * self.step:.6g} s")
 
     def kill(self):
+        """End the child now. One that did not exit by itself cannot have removed what it extracted for itself:
+        that is swept (a child that was told to stop and exited with status 0 cleaned up)."""
         if self._proc is not None:
+            exited = not self._proc.is_alive() and self._proc.exitcode == 0
             self._proc.kill()
             self._proc.join(2.0)
             self._proc = None
             self._conn.close()
-            sweep_stale()           # what the child extracted for itself, now that it is gone
+            if not exited:
+                sweep_stale()
 
     def close(self):
         if self.alive:
