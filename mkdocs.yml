@@ -44,6 +44,7 @@ nav:
       - The tasks stage users run: tasks.md
       - Changed tasks from learnt ones: transfer.md
       - Changed tasks, held out: transfer-held-out.md
+      - Changed tasks, held out from everything: transfer-held-out-2.md
       - XY stage and raster scans: xy-scans.md
       - Speed: speed.md
   - Reference:

@@ -173,3 +173,42 @@ def test_a_dnn_learns_from_the_other_rows_runs_and_never_its_own(fmus, tmp_path,
     path.write_text(OTHERS.replace('from_other_tasks = ["Runs-DNN"]', 'from_other_tasks = ["PID"]'))
     with pytest.raises(ScenarioError, match=r"table\.from_other_tasks.*PID"):
         read_table(path)
+
+
+FROM_SOURCE = BASE + """[dnn]
+train_seeds = [1, 2]
+train_duration = 1.0
+epochs = 10
+[[method]]
+name = "NO-ILC"
+learner = "ilc_norm_optimal"
+[[method]]
+name = "Source-DNN"
+generator = "dnn"
+iterations = 1
+[table]
+first = ["PID", "Source-DNN"]
+learning = ["NO-ILC"]
+trials = [1, 2]
+target = "NO-ILC"
+from_source = ["Source-DNN"]
+""" + sine_task(150, source="sine 100 Hz") + sine_task(100)
+
+
+def test_a_changed_tasks_dnn_learns_from_its_sources_run(fmus, tmp_path, monkeypatch):
+    """[table] from_source: on a changed row the method's DNN is trained with its source row's run added (the
+    NO-ILC's kept iteration there), on a source row it is left out; a method without a DNN is refused."""
+    monkeypatch.chdir(tmp_path)
+    path, out, cells = run_table(tmp_path, FROM_SOURCE)
+    stage = out / "scenario_s_plant"
+    rows = {r[0]: r[1:] for r in cells}
+    assert rows["sine 100 Hz"][1] == "-" and float(rows["sine 150 Hz"][1]) < float(rows["sine 150 Hz"][0])
+    source_methods = json.loads((stage / "sine_100_Hz" / "scenario.json").read_text())["method"]
+    assert [m["name"] for m in source_methods] == ["PID", "NO-ILC"]
+    changed = {m["name"]: m for m in json.loads((stage / "sine_150_Hz" / "scenario.json").read_text())["method"]}
+    assert changed["Source-DNN"]["generator_options"]["from_runs"] == [str((stage / "sine_100_Hz").resolve())]
+    model = json.loads((stage / "sine_150_Hz" / "metrics.json").read_text())["methods"]["Source-DNN"]["model"]
+    assert "from_runs" in json.loads((Path(model) / "model.json").read_text())["key"]
+    path.write_text(FROM_SOURCE.replace('from_source = ["Source-DNN"]', 'from_source = ["NO-ILC"]'))
+    with pytest.raises(ScenarioError, match=r"table\.from_source.*NO-ILC"):
+        read_table(path)

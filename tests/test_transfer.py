@@ -211,6 +211,14 @@ name = "Transferred"
 generator = "reference"
 generator_options = { source = "results/src" }
 [[method]]
+name = "Source-DNN"
+generator = "dnn"
+generator_options = { from_runs = ["results/src"] }
+[[method]]
+name = "Source-DNN-transferred"
+generator = "dnn_reference"
+generator_options = { source = "results/src", from_runs = ["results/src"] }
+[[method]]
 name = "Chosen"
 generator = "best_start"
 generator_options = { source = "results/src" }
@@ -218,32 +226,36 @@ generator_options = { source = "results/src" }
 name = "Chosen, no source"
 generator = "best_start"
 """
+CARRYING = ("DNN-transferred", "Transferred", "Source-DNN-transferred")     # they refuse another waveform
 
 
 @pytest.mark.parametrize("change, params, took", [
     ("offset", {**SINE, "offset": 20.0}, "Transferred"),
-    ("2x amplitude", {**SINE, "amplitude": 20.0}, "DNN-transferred"),
-    ("1.5x rate", {**SINE, "frequency": 150.0}, "DNN-transferred"),
-    ("another waveform", {"frequency": 100.0, "amplitude": 10.0, "periods": 10, "kind": "triangle"}, "Tasks-DNN")])
+    ("2x amplitude", {**SINE, "amplitude": 20.0}, "Source-DNN-transferred"),
+    ("1.5x rate", {**SINE, "frequency": 150.0}, "Source-DNN-transferred"),
+    ("another waveform", {"frequency": 100.0, "amplitude": 10.0, "periods": 10, "kind": "triangle"}, "Source-DNN")])
 def test_best_start_takes_the_start_the_tasks_map_predicts_best(source, monkeypatch, change, params, took):
-    """generator = "best_start" (transfer.ChosenStart): the source's task shifted -> the reference carried over the
-    linear inverse; its amplitude or rate changed -> carried over the DNN; another waveform, or no source -> the
-    DNN. Its first command is that start's, sample for sample; metrics.json and the report say which and why."""
+    """generator = "best_start" (transfer.ChosenStart), its DNN trained with the source's run added (as
+    from_runs = [source] trains it): the source's task shifted -> the reference carried over the linear inverse;
+    its amplitude or rate changed -> carried over that DNN; another waveform -> that DNN; no source -> the DNN
+    alone. Its first command is that start's, sample for sample; metrics.json and the report say which and why."""
+    import tomllib
     monkeypatch.chdir(source)
     params = dict(params)
     kind = params.pop("kind", "sine")
-    methods = CHOSEN if kind == "sine" else CHOSEN.replace(
-        '[[method]]\nname = "DNN-transferred"\ngenerator = "dnn_reference"\ngenerator_options = { source = '
-        '"results/src" }\n', "").replace('[[method]]\nname = "Transferred"\ngenerator = "reference"\n'
-                                         'generator_options = { source = "results/src" }\n', "")
+    methods = CHOSEN
+    if kind != "sine":
+        blocks = methods.split("[[method]]")
+        methods = "[[method]]".join(b for b in blocks if tomllib.loads("x=1\n" + b).get("name") not in CARRYING)
     ms = _run(source, "chosen", methods, kind=kind, params=params).methods
     folder = RunFolder(source / "results" / "chosen")
     chosen, expected = folder.read_iteration("Chosen", 1), folder.read_iteration(took, 1)
     assert np.max(np.abs(chosen["x_r"] - expected["x_r"])) < 1e-9, change
+    assert ms["Chosen"].model == ms["Source-DNN"].model != ms["Tasks-DNN"].model
     start = ms["Chosen"].start
     assert start.startswith({"Transferred": "the learnt reference carried over the linear inverse",
-                             "DNN-transferred": "the learnt reference carried over the DNN",
-                             "Tasks-DNN": "the DNN (the source's waveform leaves"}[took]), start
+                             "Source-DNN-transferred": "the learnt reference carried over the DNN",
+                             "Source-DNN": "the DNN (the source's waveform leaves"}[took]), start
     assert ms["Chosen, no source"].start == "the DNN (no source)"
     assert np.max(np.abs(folder.read_iteration("Chosen, no source", 1)["x_r"]
                          - folder.read_iteration("Tasks-DNN", 1)["x_r"])) < 1e-9

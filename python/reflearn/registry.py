@@ -87,6 +87,8 @@ class GeneratorEntry:
       of those (made in its order), or None.
     per_axis: a scan takes it, one per axis. trial: usable by `reflearn trial`. carries: it starts from a
       reference learnt on another task (generator_options.source; a task table gives it the source row's run).
+    learns_source: its DNN is trained with the pairs of that source's run added, where the source is a run folder
+      (as [dnn] from_runs adds runs: reflearn.experience).
     """
     name: str
     make: str | Callable
@@ -95,6 +97,7 @@ class GeneratorEntry:
     per_axis: bool = False
     trial: bool = False
     carries: bool = False
+    learns_source: bool = False
 
     def build(self, prepared, resolved, plant, file):
         return _resolve(self.make)(prepared, resolved, plant, file)
@@ -240,8 +243,7 @@ for _entry in (
                        "source), carried", prepares="inverse", carries=True),
         GeneratorEntry("best_start", "transfer:best_start_generator",
                        "of the DNN and a reference learnt on another task (generator_options.source) carried over the "
-                       "linear inverse or the DNN, the start the task's map predicts best", prepares=("inverse",
-                                                                                                   "identified"),
-                       carries=True)):
+                       "linear inverse or the DNN, the start the task's map predicts best (its DNN trained with "
+                       "the source's run)", prepares=("inverse", "identified"), carries=True, learns_source=True)):
     register_generator(_entry)
 del _entry

@@ -234,7 +234,8 @@ SHAPE_KEPT = 0.05       # |amplitude - 1| and |rate - 1| of a map at most this: 
 
 class ChosenStart:
     """The generator of generator = "best_start": of the starts there are for a task, the one its map onto the
-    source's task predicts the lower first-trial error for.
+    source's task predicts the lower first-trial error for. Its DNN is trained with the source run's pairs added
+    (registry's learns_source: what the source's learners converged to, reflearn.experience).
 
     - No source, or a task the source's waveform does not map onto (another waveform): the DNN.
     - The source's task shifted (amplitude and rate within SHAPE_KEPT of the source's; the same task too): the

@@ -222,7 +222,8 @@ DNN_OPTIONS = ("family", "from_runs")    # a DNN method's generator_options that
 def with_method_dnn(resolved: Scenario, method: MethodSpec, file="<scenario>") -> Scenario:
     """The scenario with [dnn] family and from_runs as the method's generator_options say (a DNN method's own
     training runs, so that one scenario can set the paper's DNN beside the tasks family's, or beside one trained
-    on earlier runs too)."""
+    on earlier runs too), and the source's run added for a generator that learns from it (registry's
+    learns_source)."""
     opts = method.generator_options
     family = opts.get("family", resolved.dnn.family)
     choices = type(resolved.dnn).KEYS["family"].choices
@@ -230,6 +231,9 @@ def with_method_dnn(resolved: Scenario, method: MethodSpec, file="<scenario>") -
         raise ScenarioError(file, "method.generator_options.family", f"method {method.name}: {family!r}, expected "
                             f"one of {', '.join(map(repr, choices))}")
     runs = tuple(opts.get("from_runs", resolved.dnn.from_runs))
+    source = opts.get("source")
+    if registry.generator(method.generator).learns_source and isinstance(source, str) and Path(source).is_dir():
+        runs = (*runs, source)          # what the source's learners converged to, learnt too
     if (family, runs) == (resolved.dnn.family, resolved.dnn.from_runs):
         return resolved
     return replace(resolved, dnn=replace(resolved.dnn, family=family, from_runs=runs))

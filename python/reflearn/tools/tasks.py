@@ -11,6 +11,7 @@ tables, read here and taken off before the scenario is parsed:
     trials = [3, 5, 10]
     target = "Hybrid"                       # the method (or list of them) whose trials to 2x the noise floor
     from_other_tasks = ["Runs-DNN"]         # DNN methods trained with the runs of the row's other tasks added
+    from_source = ["Source-DNN"]            # DNN methods trained with the run of the row's source task added
     [[task]]                                # one row: a name and the scenario's [trajectory] for it
     name = "sine 100 Hz"
     trajectory = { kind = "sine", wave = { frequency = 100.0, amplitude = 10.0, periods = 20 } }
@@ -26,8 +27,10 @@ Each task on each stage is one run (reflearn.master.run_scenario) in OUT/<stage>
 holds a finished run of the same resolved scenario is kept (tools.sweep.is_finished), so re-running the
 command runs only what is missing. A task with a `source` runs after the tasks without, its methods with
 generator = "reference" or "dnn_reference" given generator_options.source = the source task's run folder on the
-same stage (a task without one runs without those methods). The methods of [table] from_other_tasks (generator = "dnn") are
-trained with the runs of every other task without a source on the same stage added ([dnn] from_runs:
+same stage (a task without one runs without those methods), and its methods of [table] from_source (methods with a
+DNN) given the source task's run folder in generator_options.from_runs: their DNN is trained with what the source's
+learners converged to added (left out of the tasks without a source too). The methods of [table] from_other_tasks
+(generator = "dnn") are trained with the runs of every other task without a source on the same stage added ([dnn] from_runs:
 reflearn.experience), so each row is held out from its own; they run last, in OUT/<stage>/<task> + others/, from
 the other tasks' runs without them. A stage's first task runs alone (it trains the DNN and identifies the
 plant that the stage's other tasks reuse); the others run in W processes (default: the usable cores).
@@ -75,6 +78,12 @@ def read_table(path: str | Path) -> tuple[dict, dict, list[dict], list[dict]]:
     if not isinstance(others, list) or any(n not in dnn for n in others):
         raise ScenarioError(path, "table.from_other_tasks", f"expected a list of methods with generator = 'dnn', "
                             f"got {others!r}")
+    with_dnn = {m.get("name") for m in data.get("method", []) if m.get("generator") in registry.GENERATORS
+                and "inverse" in registry.generator(m["generator"]).prepared_kinds()}
+    from_source = table.get("from_source", [])
+    if not isinstance(from_source, list) or any(n not in with_dnn for n in from_source):
+        raise ScenarioError(path, "table.from_source", f"expected a list of methods with a DNN (generator = 'dnn', "
+                            f"'dnn_reference', 'best_start'), got {from_source!r}")
     for i, t in enumerate(tasks):
         if not isinstance(t.get("name"), str) or not isinstance(t.get("trajectory"), dict):
             raise ScenarioError(path, f"task[{i}]", "needs a name and a trajectory table")
@@ -101,19 +110,25 @@ def _folder(out: Path, stage: dict, task_name: str) -> Path:
 
 
 def case(path: Path, data: dict, task: dict, stage: dict, out: Path, trained=(), others: list | None = None,
-         label: str = OTHERS) -> tuple[scenario.Scenario, Path]:
+         label: str = OTHERS, from_source=()) -> tuple[scenario.Scenario, Path]:
     """The resolved scenario of one task on one stage, and its run folder: without the methods `trained` ([table]
     from_other_tasks), or, with `others` (the names of the table's tasks without a source), those methods alone,
-    trained with the runs of the other tasks among them, in the task's folder with `label` added."""
+    trained with the runs of the other tasks among them, in the task's folder with `label` added. A changed task's
+    carrying methods get its source's run as generator_options.source, the methods `from_source` ([table]
+    from_source) as one of their from_runs; a task without a source runs without either."""
     raw = copy.deepcopy(data)
     raw["trajectory"] = copy.deepcopy(task["trajectory"])
     carried = [m for m in raw.get("method", []) if (g := registry.GENERATORS.get(m.get("generator"))) and g.carries]
+    learnt = [m for m in raw.get("method", []) if m.get("name") in from_source]
     if "source" in task:
         source = str(_folder(out, stage, task["source"]).resolve())
         for m in carried:
             m["generator_options"] = {**m.get("generator_options", {}), "source": source}
+        for m in learnt:
+            opts = m.get("generator_options", {})
+            m["generator_options"] = {**opts, "from_runs": [*opts.get("from_runs", []), source]}
     else:
-        raw["method"] = [m for m in raw.get("method", []) if m not in carried]
+        raw["method"] = [m for m in raw.get("method", []) if m not in carried and m not in learnt]
     if others is None:
         raw["method"] = [m for m in raw.get("method", []) if m.get("name") not in trained]
     else:
@@ -140,9 +155,10 @@ def run_table(path: str | Path, read: tuple, out: str | Path, workers: int | Non
         raise ScenarioError(path, "--only", f"no task named {only!r}")
     folders, trained = {}, list(table.get("from_other_tasks", []))
     plain = [t["name"] for t in tasks if "source" not in t]
+    from_source = table.get("from_source", [])
     for stage in stages:
         # every task's folder (the table shows the finished ones), only --only's run
-        cases = [(t, *case(path, data, t, stage, out, trained)) for t in tasks]
+        cases = [(t, *case(path, data, t, stage, out, trained, from_source=from_source)) for t in tasks]
         todo = [(t, r, f) for t, r, f in cases if (only is None or t["name"] == only) and not is_finished(f, r)]
         log(f"reflearn tasks: {stage['name']}: {len(cases)} tasks, {len(cases) - len(todo)} finished, "
             f"{len(todo)} to run")
