@@ -36,4 +36,4 @@ for attempt in 1 2 3; do
   echo "setup: pip install failed (attempt $attempt of 3); trying again" >&2
   sleep 10
 done
-.venv/bin/reflearn build
+.venv/bin/reflearn build > /dev/null     # its log (stderr) says what was built

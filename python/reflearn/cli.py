@@ -33,7 +33,9 @@ MAP_HELP = "our signal (x_r, x, u_ff, d) -> the FMU's variable, e.g. --map x_r=s
 
 def _cmd_build(args):
     from .fmi.build import DEFAULT_OUT_DIR, build_all
-    paths = build_all(Path(args.out) if args.out else DEFAULT_OUT_DIR, force=args.force)
+    # what was built (progress) to stderr, the FMUs' paths (the result, for scripts) to stdout
+    paths = build_all(Path(args.out) if args.out else DEFAULT_OUT_DIR, force=args.force,
+                      log=lambda m: print(m, file=sys.stderr))
     for p in paths:
         print(p)
     return 0
