@@ -246,7 +246,9 @@ class ChosenStart:
     - The amplitude or the rate changed: the reference carried over the DNN, which answers the new amplitude's
       hysteresis and the new rate's dynamics itself, the learnt residual beyond it added.
 
-    `choice` says which it took and why once generate has run."""
+    Measured on three transfer tables (docs/transfer.md): the shifted-task branch is the best start on every
+    offset sine and worse than a DNN start on 9 of 11 offset triangles, sawtooths and multisines; the rule is
+    a first predictor, not a settled one. `choice` says which it took and why once generate has run."""
 
     def __init__(self, dnn, linear, source: str | None = None, method: str | None = None,
                  iteration: int | None = None, sample_time: float | None = None,
