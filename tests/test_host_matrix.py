@@ -315,3 +315,16 @@ def test_the_player_in_the_plants_units_from_the_command_line(runs, in_tmp, caps
     for extra in (["--reference", "csv"], ["--system", "ssp"]):
         assert main(["export", str(run), *extra, "--plant-units", "--out", "x.out"]) == 2
         assert "--plant-units is for --learner fmu and --reference fmu" in capsys.readouterr().err
+
+
+def test_a_run_folder_whose_return_time_is_no_whole_number_of_samples_is_refused(runs, in_tmp):
+    import shutil
+    from reflearn.run_folder import RunFolderError
+    run = in_tmp / "run"
+    shutil.copytree(runs["um_10kHz", "never_reset"], run)
+    path = run / "scenario.json"
+    data = json.loads(path.read_text())
+    data["run"]["return_time"] = 0.00015
+    path.write_text(json.dumps(data))
+    with pytest.raises(RunFolderError, match=r"scenario.json: run.return_time: 0.00015 s is not a whole number"):
+        rx.export_reference(run, "fmu", in_tmp / "p.fmu")

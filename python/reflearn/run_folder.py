@@ -159,7 +159,10 @@ def load_reference(run_dir: str | Path, iteration: int | None = None, method: st
     run = scenario.run
     # a run never reset ran one noise stream, seeded in its iteration 1
     replay, seed = _replay_parameters(plant, params, run, j if run.reset else 1)
-    gap = None if run.reset else return_samples(run.return_time, step)
+    try:
+        gap = None if run.reset else return_samples(run.return_time, step)
+    except ValueError as e:
+        raise RunFolderError(f"{run_dir / 'scenario.json'}: run.return_time: {e}") from None
     return Kept(run_dir, name, j, final, t, cols["x_r"], u_ff, cols["x_d"], float(e_rms), step, plant,
                 replay, source, sig.axis if scenario.axes.multi else "", seed, scenario.trajectory, gap,
                 len(entry.iterations))
