@@ -45,6 +45,7 @@ nav:
       - Changed tasks from learnt ones: transfer.md
       - Changed tasks, held out: transfer-held-out.md
       - Changed tasks, held out from everything: transfer-held-out-2.md
+      - Changed tasks, held out (third set): transfer-held-out-3.md
       - XY stage and raster scans: xy-scans.md
       - Speed: speed.md
   - Reference:

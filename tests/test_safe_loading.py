@@ -96,3 +96,14 @@ def test_an_fmu_with_a_symlink_is_refused(tmp_path):
         z.writestr(info, "/etc/passwd")
     with pytest.raises(UnsafeArchive, match="symbolic link"):
         safe_extract(evil, tmp_path / "out")
+
+
+def test_the_childs_default_limits_are_the_plant_sections():
+    """fmi.isolation's defaults (for children no scenario configures: the learner FMU's own, validate's probe) are
+    [plant]'s, which sits a layer above it and cannot be imported there."""
+    from reflearn.fmi import isolation
+    from reflearn.scenario import PlantSpec
+    keys = PlantSpec.KEYS
+    assert isolation.MEMORY_LIMIT == keys["memory_limit"].default * 1024 ** 2
+    assert (isolation.STEP_TIMEOUT, isolation.ITERATION_TIMEOUT) == (keys["step_timeout"].default,
+                                                                     keys["iteration_timeout"].default)

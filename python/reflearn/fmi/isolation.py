@@ -28,15 +28,15 @@ import signal
 import time
 from pathlib import Path
 
-from ..scenario import PlantSpec
 from .archive import owned_tempdir, sweep_stale
 from .component import FmuComponent, FmuError, FmuInterface
 
 STARTUP_TIMEOUT = 120.0    # s for the child to import Python and open the FMU
-# a child's limits where no scenario gives them: [plant]'s defaults, named once (scenario.PlantSpec)
-MEMORY_LIMIT = PlantSpec.KEYS["memory_limit"].default * 1024 ** 2     # bytes of address space
-STEP_TIMEOUT = PlantSpec.KEYS["step_timeout"].default                # s without progress: hung
-ITERATION_TIMEOUT = PlantSpec.KEYS["iteration_timeout"].default      # s one call may take
+# a child's limits where no scenario gives them: [plant]'s defaults (scenario.PlantSpec, a layer above this
+# one, cannot be imported here; tests/test_safe_loading.py checks that the two agree)
+MEMORY_LIMIT = 4 * 1024 ** 3     # bytes of address space for a child (plant.memory_limit)
+STEP_TIMEOUT = 10.0              # s without progress before a child counts as hung (plant.step_timeout)
+ITERATION_TIMEOUT = 600.0        # s one call may take (plant.iteration_timeout)
 PR_SET_PDEATHSIG = 1
 PREFIX = "reflearn_child_"      # <parent pid>_<random>: distinct from safe_extract's own reflearn_fmu_ folders
 
