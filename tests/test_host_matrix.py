@@ -296,7 +296,8 @@ def test_the_player_in_the_plants_units_from_the_command_line(runs, in_tmp, caps
     which put the player in the plant's units."""
     from reflearn.cli import main
     run = runs["m_20kHz", "reset"]
-    assert main(["export", str(run), "--reference", "fmu", "--plant-units", "--fmi-version", "3", "--out", "p.fmu"]) == 0
+    assert main(["export", str(run), "--reference", "fmu", "--plant-units", "--fmi-version", "3",
+                 "--out", "p.fmu"]) == 0
     md = read_model_description("p.fmu")
     assert md.fmiVersion == "3.0" and {v.name: v.unit for v in md.modelVariables}["x_r"] == "m"
     for path in ("p.fmu", lx.export_learner(run, in_tmp / "l.fmu", plant_units=True)):       # shown in um

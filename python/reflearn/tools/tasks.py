@@ -26,13 +26,13 @@ tables, read here and taken off before the scenario is parsed:
 Each task on each stage is one run (reflearn.master.run_scenario) in OUT/<stage>/<task>/; a run folder that
 holds a finished run of the same resolved scenario is kept (tools.sweep.is_finished), so re-running the
 command runs only what is missing. A task with a `source` runs after the tasks without, its methods with
-generator = "reference" or "dnn_reference" given generator_options.source = the source task's run folder on the
-same stage (a task without one runs without those methods), and its methods of [table] from_source (methods with a
-DNN) given the source task's run folder in generator_options.from_runs: their DNN is trained with what the source's
+generator = "reference", "dnn_reference" or "best_start" given generator_options.source = the source task's run
+folder on the same stage (a task without one runs without those methods), and its methods of [table] from_source
+(methods with a DNN) given that folder in generator_options.from_runs: their DNN is trained with what the source's
 learners converged to added (left out of the tasks without a source too). The methods of [table] from_other_tasks
-(generator = "dnn") are trained with the runs of every other task without a source on the same stage added ([dnn] from_runs:
-reflearn.experience), so each row is held out from its own; they run last, in OUT/<stage>/<task> + others/, from
-the other tasks' runs without them. A stage's first task runs alone (it trains the DNN and identifies the
+(generator = "dnn") are trained with the runs of every other task without a source on the same stage added
+([dnn] from_runs: reflearn.experience), so each row is held out from its own; they run last, in
+OUT/<stage>/<task> + others/, from the other tasks' runs without them. A stage's first task runs alone (it trains the DNN and identifies the
 plant that the stage's other tasks reuse); the others run in W processes (default: the usable cores).
 OUT/tasks.md holds one table per stage (e_rms in nm) with the command; --doc FILE writes it there too.
 """
