@@ -98,14 +98,15 @@ def omsimulator_e_rms(run_dir: Path, method: str, exe: str) -> tuple[list[float]
     never reset again and again with the return move between), e_rms per repetition of each."""
     sig = RunFolder(run_dir).read_iteration(method, 1)
     n_rep = len(json.loads((run_dir / "metrics.json").read_text())["methods"][method]["iterations"])
-    cycle = len(sig["x_d"]) + (_gap(run_dir) or 0)
+    gap = _gap(run_dir)
+    cycle = len(sig["x_d"]) + (gap or 0)
     with tempfile.TemporaryDirectory() as tmp:
         learning = system_export.export_learning_system(run_dir, "ssp", Path(tmp) / "learning.ssp", method=method)
         name, scale = _measured(run_dir, method)
         x = omsimulator_run(exe, learning, "plant." + name, cycle * n_rep) / scale
         learnt = _per_repetition(x, sig["x_d"], cycle, n_rep)
         replay = system_export.export_system(run_dir, "ssp", Path(tmp) / "replay.ssp", method=method)
-        n_play = 1 if _gap(run_dir) is None else n_rep
+        n_play = 1 if gap is None else n_rep
         x = omsimulator_run(exe, replay, "plant." + name, cycle * n_play) / scale
     return learnt, _per_repetition(x, sig["x_d"], cycle, n_play)
 

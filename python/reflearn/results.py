@@ -377,8 +377,9 @@ class RunMetrics:
         """ValueError when `data` is not the table of a metrics.json (naming the field of another type)."""
         try:
             for k in _RUN_FIELDS:
-                if k in data and not _RUN_FIELD_OK[k](data[k]):
-                    raise TypeError(f"{k} {data[k]!r} is not {_RUN_FIELD_WHAT[k]}")
+                ok, what = _RUN_FIELD_CHECKS[k]
+                if k in data and not ok(data[k]):
+                    raise TypeError(f"{k} {data[k]!r} is not {what}")
             return cls(**{k: data[k] for k in _RUN_FIELDS if k in data},
                        methods={n: MethodResult.from_json(m) for n, m in (data.get("methods") or {}).items()},
                        extra={k: copy.deepcopy(v) for k, v in data.items() if k not in (*_RUN_FIELDS, "methods")})
@@ -398,15 +399,17 @@ def _number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
-# what each run field of a metrics.json must hold (a tampered one is refused naming it, not used)
-_RUN_FIELD_OK = {"name": lambda v: isinstance(v, str), "description": lambda v: isinstance(v, str),
-                 "scenario_sha256": lambda v: isinstance(v, str), "plant": lambda v: isinstance(v, str),
-                 "step": lambda v: v is None or (_number(v) and v > 0),
-                 "samples": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
-                 "noise_floor_rms": lambda v: v is None or (_number(v) and v >= 0)}
-_RUN_FIELD_WHAT = {"name": "a string", "description": "a string", "scenario_sha256": "a string", "plant": "a string",
-                   "step": "a sample time in s (a positive number)", "samples": "a sample count",
-                   "noise_floor_rms": "a noise level in um (a number >= 0)"}
+def _text(v) -> bool:
+    return isinstance(v, str)
+
+
+# what each run field of a metrics.json must hold, and its name in a refusal (a tampered one is refused, not used)
+_RUN_FIELD_CHECKS = {
+    "name": (_text, "a string"), "description": (_text, "a string"), "scenario_sha256": (_text, "a string"),
+    "plant": (_text, "a string"),
+    "step": (lambda v: v is None or (_number(v) and v > 0), "a sample time in s (a positive number)"),
+    "samples": (lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0, "a sample count"),
+    "noise_floor_rms": (lambda v: v is None or (_number(v) and v >= 0), "a noise level in um (a number >= 0)")}
 
 
 class RunFolder:

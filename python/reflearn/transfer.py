@@ -278,41 +278,54 @@ class ChosenStart:
 TRANSFER_OPTIONS = ("source", "method", "iteration")      # the generator_options that say what is carried
 
 
+def _split_options(prepared, file, required: bool = True) -> tuple[dict, dict]:
+    """(the TRANSFER_OPTIONS given, the others) of the method's generator_options; a source that is not a path
+    is refused, and so is none where `required`."""
+    method = prepared.method
+    opts = dict(method.generator_options)
+    if not isinstance(opts.get("source"), str) and (required or "source" in opts):
+        raise ScenarioError(file, "method.generator_options.source", f"method {method.name}: generator "
+                            f"{method.generator!r} {'needs' if required else 'takes'} the run folder or CSV of a "
+                            "learnt reference")
+    return {k: opts.pop(k) for k in TRANSFER_OPTIONS if k in opts}, opts
+
+
+def _made(prepared, file, make):
+    """make(), an option no part takes (a TypeError) refused naming generator_options."""
+    try:
+        return make()
+    except TypeError as e:
+        raise ScenarioError(file, "method.generator_options", f"method {prepared.method.name}: {e}") from None
+
+
+def _task_span(resolved, plant):
+    traj = resolved.trajectory
+    return wave_span(traj.kind, traj.wave, plant.step)
+
+
+def _method_dnn(prepared, opts: dict):
+    """The DNN `prepare` trained or found (prepared.models[0]) with the method's options for it (its own
+    generator_options, family and from_runs, went into its training)."""
+    from .dnn.generator import DnnGenerator      # deferred: onnxruntime only where a DNN is used
+    from .wiring import DNN_OPTIONS
+    return DnnGenerator(prepared.models[0], **{k: v for k, v in opts.items() if k not in DNN_OPTIONS})
+
+
 def _transfer(prepared, resolved, plant, file, base_of):
     """ReferenceTransfer with the method's generator_options: TRANSFER_OPTIONS for the transfer, the others
     for `base_of(options)`, the base generator."""
-    method = prepared.method
-    opts = dict(method.generator_options)
-    if not isinstance(opts.get("source"), str):
-        raise ScenarioError(file, "method.generator_options.source", f"method {method.name}: generator "
-                            f"{method.generator!r} needs the run folder or CSV of a learnt reference")
-    carried = {k: opts.pop(k) for k in TRANSFER_OPTIONS if k in opts}
-    try:
-        traj = resolved.trajectory
-        return ReferenceTransfer(base=base_of(opts), sample_time=plant.step,
-                                 span=wave_span(traj.kind, traj.wave, plant.step), **carried)
-    except TypeError as e:
-        raise ScenarioError(file, "method.generator_options", f"method {method.name}: {e}") from None
+    carried, opts = _split_options(prepared, file)
+    return _made(prepared, file, lambda: ReferenceTransfer(base=base_of(opts), sample_time=plant.step,
+                                                           span=_task_span(resolved, plant), **carried))
 
 
 def best_start_generator(prepared, resolved, plant, file):
     """registry.GeneratorEntry's maker of "best_start" (prepares = ("inverse", "identified"): prepared.models
     holds the DNN's folder, then the identified model); generator_options: TRANSFER_OPTIONS (source optional)
     and the DNN's."""
-    from .dnn.generator import DnnGenerator      # deferred: onnxruntime only where a DNN is used
-    from .wiring import DNN_OPTIONS
-    opts = dict(prepared.method.generator_options)
-    carried = {k: opts.pop(k) for k in TRANSFER_OPTIONS if k in opts}
-    if "source" in carried and not isinstance(carried["source"], str):
-        raise ScenarioError(file, "method.generator_options.source", f"method {prepared.method.name}: the run "
-                            "folder or CSV of a learnt reference")
-    traj = resolved.trajectory
-    try:
-        dnn = DnnGenerator(prepared.models[0], **{k: v for k, v in opts.items() if k not in DNN_OPTIONS})
-        return ChosenStart(dnn, LinearInverseGenerator(prepared.models[1]), sample_time=plant.step,
-                           span=wave_span(traj.kind, traj.wave, plant.step), **carried)
-    except TypeError as e:
-        raise ScenarioError(file, "method.generator_options", f"method {prepared.method.name}: {e}") from None
+    carried, opts = _split_options(prepared, file, required=False)
+    return _made(prepared, file, lambda: ChosenStart(_method_dnn(prepared, opts), LinearInverseGenerator(
+        prepared.models[1]), sample_time=plant.step, span=_task_span(resolved, plant), **carried))
 
 
 def reference_generator(prepared, resolved, plant, file):
@@ -323,8 +336,5 @@ def reference_generator(prepared, resolved, plant, file):
 
 def dnn_reference_generator(prepared, resolved, plant, file):
     """registry.GeneratorEntry's maker of "dnn_reference": over the DNN that `prepare` trained or found
-    (prepares = "inverse"; the DNN's own generator_options, family and from_runs, went into its training)."""
-    from .dnn.generator import DnnGenerator      # deferred: onnxruntime only where a DNN is used
-    from .wiring import DNN_OPTIONS
-    return _transfer(prepared, resolved, plant, file, lambda opts: DnnGenerator(
-        prepared.models[0], **{k: v for k, v in opts.items() if k not in DNN_OPTIONS}))
+    (prepares = "inverse")."""
+    return _transfer(prepared, resolved, plant, file, lambda opts: _method_dnn(prepared, opts))

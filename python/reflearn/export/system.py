@@ -201,8 +201,8 @@ def in_plant_units(kept: Kept, wiring: Wiring, fmi_version: int = 2):
 
 
 def plant_with_start_values(plant: Path, parameters: dict, out: Path) -> Path:
-    """A copy of the plant FMU (FMI 2 or 3) whose modelDescription.xml has the run's parameters as start values. A plant
-    built here applies them itself (resources/start_values.txt, fmi.build.repack), so a host that ignores the
+    """A copy of the plant FMU (FMI 2 or 3) whose modelDescription.xml has the run's parameters as start values. A
+    plant built here applies them itself (resources/start_values.txt, fmi.build.repack), so a host that ignores the
     SSD's parameter bindings and sets nothing (fmpy's simulate_ssp) still runs the run's plant; a vendor's
     binary runs its own compiled values whatever its XML says, and needs the bindings (libcosim applies them,
     fmpy takes them as simulate_ssp's parameter_set: ssp_parameter_set)."""

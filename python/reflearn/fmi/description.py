@@ -56,9 +56,8 @@ def editor(fmi_version: int, where: str, *, starts: dict | None = None, causalit
             for name, base in unit_defs.items():
                 unit = next((u for u in defs if u.get("name") == name), None)
                 if unit is None:
-                    attrs = base if isinstance(base, dict) else {"m": "1", "factor": repr(float(base))}
                     unit = ET.SubElement(defs, "Unit", name=name)
-                    ET.SubElement(unit, "BaseUnit", **attrs)
+                    ET.SubElement(unit, "BaseUnit", **_base_unit(base))
                 if name in shown and not any(d.get("name") == DISPLAY_POSITION for d in unit.iter("DisplayUnit")):
                     ET.SubElement(unit, "DisplayUnit", name=DISPLAY_POSITION, factor=repr(shown[name]))
         found = set()
@@ -95,9 +94,14 @@ def editor(fmi_version: int, where: str, *, starts: dict | None = None, causalit
 DISPLAY_POSITION = "um"     # how a position in another unit of metres (m, mm) is shown
 
 
+def _base_unit(base) -> dict:
+    """A unit_defs entry as BaseUnit attributes: given as they are, or a factor to metres."""
+    return base if isinstance(base, dict) else {"m": "1", "factor": repr(float(base))}
+
+
 def _um_per_unit(name: str, base) -> float | None:
     """um per unit of a unit of metres other than um (its BaseUnit m = 1, no offset), else None."""
-    attrs = base if isinstance(base, dict) else {"m": "1", "factor": repr(float(base))}
+    attrs = _base_unit(base)
     if name == DISPLAY_POSITION or {k for k in attrs if k != "factor"} != {"m"} or str(attrs["m"]) != "1":
         return None
     return float(attrs.get("factor", 1.0)) / 1e-6

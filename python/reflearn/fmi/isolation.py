@@ -13,7 +13,8 @@ IsolatedLearner for a learner FMU, and the `reflearn validate` probe) starts thr
 address-space limit (RLIMIT_AS, so an FMU that allocates without bound fails in its own process) and a
 parent-death signal (a killed master takes its children with it). For a plant or generator the parent
 creates the extraction folder (`extraction_dir`) and removes it whatever the child did; a learner's child
-extracts its own, named after the child, which `Child.kill` sweeps once the child is gone. Folders left by a
+extracts its own, named after the child, and removes it when told to stop; `Child.kill` sweeps it where the child
+did not exit by itself. Folders left by a
 master that was itself killed are removed by the next one (`fmi.archive.sweep_stale`, which sweeps every
 temporary folder the package names after a process that no longer runs).
 """

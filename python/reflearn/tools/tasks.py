@@ -32,8 +32,9 @@ folder on the same stage (a task without one runs without those methods), and it
 learners converged to added (left out of the tasks without a source too). The methods of [table] from_other_tasks
 (generator = "dnn") are trained with the runs of every other task without a source on the same stage added
 ([dnn] from_runs: reflearn.experience), so each row is held out from its own; they run last, in
-OUT/<stage>/<task> + others/, from the other tasks' runs without them. A stage's first task runs alone (it trains the DNN and identifies the
-plant that the stage's other tasks reuse); the others run in W processes (default: the usable cores).
+OUT/<stage>/<task> + others/, from the other tasks' runs without them. A stage's first task runs alone (it trains
+the DNN and identifies the plant that the stage's other tasks reuse); the others run in W processes (default: the
+usable cores).
 OUT/tasks.md holds one table per stage (e_rms in nm) with the command; --doc FILE writes it there too.
 """
 from __future__ import annotations
