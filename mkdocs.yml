@@ -42,6 +42,7 @@ nav:
   - Results:
       - The paper's tables: results.md
       - The tasks stage users run: tasks.md
+      - The Tasks-DNN across training seeds: dnn-seeds.md
       - Changed tasks from learnt ones: transfer.md
       - Changed tasks, held out: transfer-held-out.md
       - Changed tasks, held out from everything: transfer-held-out-2.md

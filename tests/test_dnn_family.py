@@ -15,11 +15,13 @@ from reflearn import scenario
 from reflearn.dnn.family import Family, family_trajectory
 from reflearn.dnn.generator import DnnGenerator
 from reflearn.dnn.network import N_FEATURES, Network, fold_linear
+from reflearn.dnn.store import default_model_dir, model_key
 from reflearn.export import generator as generator_export
 from reflearn.fmi.component import FmuComponent
 from reflearn.master import run_scenario
 from reflearn.roles import FmuGenerator
 from reflearn.scenario import ScenarioError
+from reflearn.wiring import make_plant, with_method_dnn
 
 HELD_OUT = {"sine150": {"kind": "sine", "wave": {"frequency": 150.0, "amplitude": 30.0, "periods": 20}},
             "sawtooth30": {"kind": "sawtooth", "wave": {"frequency": 30.0, "amplitude": 20.0, "periods": 5}}}
@@ -132,3 +134,21 @@ def test_a_bad_stroke_or_family_is_refused_naming_its_key(fmus, tmp_path):
            "method": [{"name": "DNN", "generator": "dnn", "generator_options": {"family": "sines"}}]}
     with pytest.raises(ScenarioError, match=r"generator_options\.family.*'sines'.*'tasks'"):
         run_scenario(scenario.parse(raw), quiet=True)
+
+
+def test_a_methods_own_seed_trains_its_own_model_and_a_bad_one_is_refused(fmus, tmp_path):
+    """generator_options.seed: the method's own [dnn] seed (the seed table of docs/dnn-seeds.md), keyed into its
+    model's folder; anything but a whole number in the seed's range is refused naming the option."""
+    dnn = lambda name, **opts: {"name": name, "generator": "dnn", "generator_options": {"family": "tasks", **opts}}  # noqa: E731
+    raw = {"run": {"name": "f", "iterations": 1, "out": str(tmp_path / "f")}, "plant": {"fmu": "bundled:PiezoStage"},
+           "trajectory": HELD_OUT["sine150"], "method": [dnn("A"), dnn("B", seed=3)]}
+    resolved = scenario.parse(raw)
+    a, b = (with_method_dnn(resolved, m) for m in resolved.methods)
+    assert (a.dnn.seed, b.dnn.seed, a.dnn.family, b.dnn.family) == (0, 3, "tasks", "tasks")
+    plant = make_plant(resolved.plant)
+    plant.step = 1e-4
+    assert default_model_dir(model_key(a.dnn, plant)) != default_model_dir(model_key(b.dnn, plant))
+    for bad in ("one", -1, 2.5, True):
+        raw["method"] = [dnn("C", seed=bad)]
+        with pytest.raises(ScenarioError, match=rf"generator_options\.seed.*method C: {bad!r}, expected a whole"):
+            run_scenario(scenario.parse(raw), quiet=True)

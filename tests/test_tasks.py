@@ -4,6 +4,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from reflearn.cli import main
@@ -167,6 +168,19 @@ def test_a_dnn_learns_from_the_other_rows_runs_and_never_its_own(fmus, tmp_path,
              if len(c) > 2 and c[1].strip() in ("0", "1")}
     assert curve["1"] == dict((r[0], r[2]) for r in rows)["sine 150 Hz"] and float(curve["0"]) > 0
     assert (stage / "sine_150_Hz_0_runs" / "metrics.json").exists()
+    # --leave-one-out: each task held out in turn; with its one other task's run it is the table's own case again
+    proc = subprocess.run([sys.executable, str(script), str(path), "--leave-one-out", "--counts", "0,1",
+                           "--out", str(out)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = {c[1].strip(): [v.strip() for v in c[2:-1]] for c in (r.split("|") for r in proc.stdout.splitlines())
+             if len(c) > 3}
+    assert {name: e[1] for name, e in lines.items() if name.startswith("sine")} == {r[0]: r[2] for r in rows}
+    table_rows = {r[0]: float(r[2]) / float(lines[r[0]][0]) for r in rows}
+    geo = float(np.exp(np.mean(np.log(list(table_rows.values())))))
+    mean = lines["geometric mean against k = 0"]
+    assert mean[0] == "1.000" and abs(float(mean[1]) - geo) < 0.01, (mean, geo)      # from the rounded rows
+    assert lines["tasks lower than at k = 0"] == ["0 of 2", f"{sum(v < 1 for v in table_rows.values())} of 2"]
+    assert (stage / "sine_100_Hz_1_others" / "metrics.json").exists()
     bad = subprocess.run([sys.executable, str(script), str(path), "--held-out", "sine 9 Hz"], capture_output=True,
                          text=True)
     assert bad.returncode == 2 and "--held-out: no task named 'sine 9 Hz'" in bad.stderr

@@ -314,11 +314,11 @@ class MethodSpec(_Spec):
                      "plant identified once into models/ident-HASH)")
     generator_options: dict = key({}, doc="generator = 'linear_inverse': weight (regularisation, default 0.01); "
                                   "generator = 'dnn': band [Hz] (keep only the DNN's departure from x_d below it; "
-                                  "0, the default: all of it), family and from_runs (its training runs, in place "
-                                  "of [dnn]'s); generator = 'reference': source (a run folder, a CSV of time, "
+                                  "0, the default: all of it), family, from_runs and seed (its training runs and "
+                                  "seed, in place of [dnn]'s); generator = 'reference': source (a run folder, a CSV of time, "
                                   "x_d, x_r or a reference-player FMU, relative to the scenario), method and iteration (of a run folder), "
                                   "weight (of the linear inverse it adds); generator = 'dnn_reference': source, "
-                                  "method and iteration as 'reference', and the DNN's (band, family, from_runs); "
+                                  "method and iteration as 'reference', and the DNN's (band, family, from_runs, seed); "
                                   "generator = 'best_start': as 'dnn_reference', source optional (without one: "
                                   "the DNN)")
     reuse_model: bool = key(False, doc="use `model` even if it was trained on another plant or data set "

@@ -216,27 +216,31 @@ def ensure_coupled(model: str, resolved: Scenario, plant: Plant, x_d: np.ndarray
                          list(np.max(x_d, axis=0)), resolved.trajectory.max_speed, model)
 
 
-DNN_OPTIONS = ("family", "from_runs")    # a DNN method's generator_options that set its own [dnn] keys
+DNN_OPTIONS = ("family", "from_runs", "seed")    # a DNN method's generator_options that set its own [dnn] keys
 
 
 def with_method_dnn(resolved: Scenario, method: MethodSpec, file="<scenario>") -> Scenario:
-    """The scenario with [dnn] family and from_runs as the method's generator_options say (a DNN method's own
-    training runs, so that one scenario can set the paper's DNN beside the tasks family's, or beside one trained
-    on earlier runs too), and the source's run added for a generator that learns from it (registry's
-    learns_source)."""
+    """The scenario with [dnn] family, from_runs and seed as the method's generator_options say (a DNN method's
+    own training runs and seed, so that one scenario can set the paper's DNN beside the tasks family's, beside one
+    trained on earlier runs too, or the same DNN trained from other seeds), and the source's run added for a
+    generator that learns from it (registry's learns_source)."""
     opts = method.generator_options
+    keys = type(resolved.dnn).KEYS
     family = opts.get("family", resolved.dnn.family)
-    choices = type(resolved.dnn).KEYS["family"].choices
-    if family not in choices:
+    if family not in keys["family"].choices:
         raise ScenarioError(file, "method.generator_options.family", f"method {method.name}: {family!r}, expected "
-                            f"one of {', '.join(map(repr, choices))}")
+                            f"one of {', '.join(map(repr, keys['family'].choices))}")
+    seed = opts.get("seed", resolved.dnn.seed)
+    if isinstance(seed, bool) or not isinstance(seed, int) or not keys["seed"].min <= seed <= keys["seed"].max:
+        raise ScenarioError(file, "method.generator_options.seed", f"method {method.name}: {seed!r}, expected a "
+                            f"whole number from {keys['seed'].min} to {keys['seed'].max}")
     runs = tuple(opts.get("from_runs", resolved.dnn.from_runs))
     source = opts.get("source")
     if registry.generator(method.generator).learns_source and isinstance(source, str) and Path(source).is_dir():
         runs = (*runs, source)          # what the source's learners converged to, learnt too
-    if (family, runs) == (resolved.dnn.family, resolved.dnn.from_runs):
+    if (family, runs, seed) == (resolved.dnn.family, resolved.dnn.from_runs, resolved.dnn.seed):
         return resolved
-    return replace(resolved, dnn=replace(resolved.dnn, family=family, from_runs=runs))
+    return replace(resolved, dnn=replace(resolved.dnn, family=family, from_runs=runs, seed=seed))
 
 
 def method_experience(resolved: Scenario, plant: Plant, file="<scenario>", log=None):
