@@ -305,7 +305,7 @@ def _task_span(resolved, plant):
 
 def _method_dnn(prepared, opts: dict):
     """The DNN `prepare` trained or found (prepared.models[0]) with the method's options for it (its own
-    generator_options, family and from_runs, went into its training)."""
+    generator_options, family, from_runs and seed, went into its training)."""
     from .dnn.generator import DnnGenerator      # deferred: onnxruntime only where a DNN is used
     from .wiring import DNN_OPTIONS
     return DnnGenerator(prepared.models[0], **{k: v for k, v in opts.items() if k not in DNN_OPTIONS})
