@@ -139,7 +139,8 @@ def test_a_bad_stroke_or_family_is_refused_naming_its_key(fmus, tmp_path):
 def test_a_methods_own_seed_trains_its_own_model_and_a_bad_one_is_refused(fmus, tmp_path):
     """generator_options.seed: the method's own [dnn] seed (the seed table of docs/dnn-seeds.md), keyed into its
     model's folder; anything but a whole number in the seed's range is refused naming the option."""
-    dnn = lambda name, **opts: {"name": name, "generator": "dnn", "generator_options": {"family": "tasks", **opts}}  # noqa: E731
+    def dnn(name, **opts):
+        return {"name": name, "generator": "dnn", "generator_options": {"family": "tasks", **opts}}
     raw = {"run": {"name": "f", "iterations": 1, "out": str(tmp_path / "f")}, "plant": {"fmu": "bundled:PiezoStage"},
            "trajectory": HELD_OUT["sine150"], "method": [dnn("A"), dnn("B", seed=3)]}
     resolved = scenario.parse(raw)
