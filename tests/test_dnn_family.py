@@ -7,6 +7,7 @@ has the table's rows): 150 Hz sine over 0-60 um: linear inverse 2011, tasks DNN 
 history); 30 Hz sawtooth over 0-40 um: 562 and 258 (330-345 without); the 100 Hz triangle over 0-20 um, a
 nominal row, where the DNN without its history lost (826 against 231): 112."""
 import json
+import re
 
 import numpy as np
 import pytest
@@ -132,13 +133,14 @@ def test_a_bad_stroke_or_family_is_refused_naming_its_key(fmus, tmp_path):
     raw = {"run": {"name": "f", "iterations": 1, "out": str(tmp_path / "f")}, "plant": {"fmu": "bundled:PiezoStage"},
            "trajectory": HELD_OUT["sine150"],
            "method": [{"name": "DNN", "generator": "dnn", "generator_options": {"family": "sines"}}]}
-    with pytest.raises(ScenarioError, match=r"generator_options\.family.*'sines'.*'tasks'"):
+    with pytest.raises(ScenarioError, match=r"method\[0\]\.generator_options\.family.*'tasks'.*got 'sines'"):
         run_scenario(scenario.parse(raw), quiet=True)
 
 
 def test_a_methods_own_seed_trains_its_own_model_and_a_bad_one_is_refused(fmus, tmp_path):
     """generator_options.seed: the method's own [dnn] seed (the seed table of docs/dnn-seeds.md), keyed into its
-    model's folder; anything but a whole number in the seed's range is refused naming the option."""
+    model's folder; anything but a whole number in [dnn] seed's range is refused when the scenario is read, naming
+    the option."""
     def dnn(name, **opts):
         return {"name": name, "generator": "dnn", "generator_options": {"family": "tasks", **opts}}
     raw = {"run": {"name": "f", "iterations": 1, "out": str(tmp_path / "f")}, "plant": {"fmu": "bundled:PiezoStage"},
@@ -151,5 +153,5 @@ def test_a_methods_own_seed_trains_its_own_model_and_a_bad_one_is_refused(fmus, 
     assert default_model_dir(model_key(a.dnn, plant)) != default_model_dir(model_key(b.dnn, plant))
     for bad in ("one", -1, 2.5, True):
         raw["method"] = [dnn("C", seed=bad)]
-        with pytest.raises(ScenarioError, match=rf"generator_options\.seed.*method C: {bad!r}, expected a whole"):
+        with pytest.raises(ScenarioError, match=rf"method\[0\]\.generator_options\.seed.*got {re.escape(repr(bad))}"):
             run_scenario(scenario.parse(raw), quiet=True)

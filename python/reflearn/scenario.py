@@ -377,6 +377,9 @@ class DnnSpec(_Spec):
         return super().from_dict({"schedule": "constant", **table}, file, prefix)
 
 
+DNN_OPTIONS = ("family", "from_runs", "seed")    # a DNN method's generator_options that set its own [dnn] keys
+
+
 @section
 class IdentifySpec(_Spec):
     """Optional: the identification run of `reflearn identify` (tools/identify.py)."""
@@ -750,8 +753,7 @@ def _resolve(data: dict, file, base_dir: Path | None) -> dict:
     _check_run_list(file, "dnn.from_runs", out["dnn"]["from_runs"])
     for i, m in enumerate(out["method"]):
         m["parameters"] = _check_parameters(file, f"method[{i}].parameters.", m["parameters"])
-        if "from_runs" in m["generator_options"]:
-            _check_run_list(file, f"method[{i}].generator_options.from_runs", m["generator_options"]["from_runs"])
+        _check_dnn_options(file, f"method[{i}].generator_options.", m["generator_options"])
         if m["generator"] == registry.FMU_GENERATOR and not m["generator_fmu"]:
             raise ScenarioError(file, f"method[{i}].generator_fmu", "required when generator = 'fmu'")
     traj = out["trajectory"]
@@ -788,6 +790,14 @@ def _resolve_paths(out: dict, base: Path) -> None:
         if v and not (key == "model" and v == registry.AUTO_MODEL) and not v.startswith("bundled:") and \
                 not Path(v).is_absolute():
             holder[key] = str((base / v).resolve())
+
+
+def _check_dnn_options(file, prefix: str, opts: dict) -> None:
+    """A method's own [dnn] keys among its generator_options (DNN_OPTIONS) checked as [dnn]'s are."""
+    if "from_runs" in opts:
+        _check_run_list(file, f"{prefix}from_runs", opts["from_runs"])
+    own = {k: DnnSpec.KEYS[k] for k in DNN_OPTIONS if k in opts and k != "from_runs"}
+    _check_table(file, prefix, {k: opts[k] for k in own}, own)
 
 
 def _check_run_list(file, where: str, value) -> None:

@@ -43,7 +43,7 @@ import numpy as np
 from .ident.inverse import LinearInverseGenerator
 from .results import read_given_signals
 from .roles import Command
-from .scenario import ScenarioError
+from .scenario import DNN_OPTIONS, ScenarioError
 from .run_folder import PLAYER_TABLE, RunFolderError, load_reference
 from .waves import KINDS as WAVE_KINDS, WaveError, wave
 
@@ -307,7 +307,6 @@ def _method_dnn(prepared, opts: dict):
     """The DNN `prepare` trained or found (prepared.models[0]) with the method's options for it (its own
     generator_options, family, from_runs and seed, went into its training)."""
     from .dnn.generator import DnnGenerator      # deferred: onnxruntime only where a DNN is used
-    from .wiring import DNN_OPTIONS
     return DnnGenerator(prepared.models[0], **{k: v for k, v in opts.items() if k not in DNN_OPTIONS})
 
 

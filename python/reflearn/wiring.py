@@ -26,8 +26,8 @@ from .roles import FmuGenerator, Generator, IdentityGenerator, Learner, NoLearne
 from . import profile, registry, scans
 from .profile import PlantProfile
 from . import waves
-from .scenario import (BUNDLED, MAX_CSV_BYTES, MAX_SAMPLES, MIN_SAMPLES, SCAN_KINDS, MethodSpec, PlantSpec, Scenario,
-                       ScenarioError, TrajectorySpec, scan_name)
+from .scenario import (BUNDLED, DNN_OPTIONS, MAX_CSV_BYTES, MAX_SAMPLES, MIN_SAMPLES, SCAN_KINDS, MethodSpec,
+                       PlantSpec, Scenario, ScenarioError, TrajectorySpec, scan_name)
 from .trajectories import NurbsSpec, random_nurbs, resampled
 
 
@@ -216,24 +216,14 @@ def ensure_coupled(model: str, resolved: Scenario, plant: Plant, x_d: np.ndarray
                          list(np.max(x_d, axis=0)), resolved.trajectory.max_speed, model)
 
 
-DNN_OPTIONS = ("family", "from_runs", "seed")    # a DNN method's generator_options that set its own [dnn] keys
-
-
-def with_method_dnn(resolved: Scenario, method: MethodSpec, file="<scenario>") -> Scenario:
+def with_method_dnn(resolved: Scenario, method: MethodSpec) -> Scenario:
     """The scenario with [dnn] family, from_runs and seed as the method's generator_options say (a DNN method's
     own training runs and seed, so that one scenario can set the paper's DNN beside the tasks family's, beside one
-    trained on earlier runs too, or the same DNN trained from other seeds), and the source's run added for a
-    generator that learns from it (registry's learns_source)."""
+    trained on earlier runs too, or the same DNN trained from other seeds; scenario.parse checked them as [dnn]'s
+    keys), and the source's run added for a generator that learns from it (registry's learns_source)."""
     opts = method.generator_options
-    keys = type(resolved.dnn).KEYS
     family = opts.get("family", resolved.dnn.family)
-    if family not in keys["family"].choices:
-        raise ScenarioError(file, "method.generator_options.family", f"method {method.name}: {family!r}, expected "
-                            f"one of {', '.join(map(repr, keys['family'].choices))}")
     seed = opts.get("seed", resolved.dnn.seed)
-    if isinstance(seed, bool) or not isinstance(seed, int) or not keys["seed"].min <= seed <= keys["seed"].max:
-        raise ScenarioError(file, "method.generator_options.seed", f"method {method.name}: {seed!r}, expected a "
-                            f"whole number from {keys['seed'].min} to {keys['seed'].max}")
     runs = tuple(opts.get("from_runs", resolved.dnn.from_runs))
     source = opts.get("source")
     if registry.generator(method.generator).learns_source and isinstance(source, str) and Path(source).is_dir():
@@ -327,7 +317,7 @@ def prepare(method: MethodSpec, resolved: Scenario, plant: Plant, x_d=None, file
             family = experience = None
             dnn_resolved = resolved
             if kind == "inverse":
-                dnn_resolved = with_method_dnn(resolved, method, file)
+                dnn_resolved = with_method_dnn(resolved, method)
                 family = training_family(dnn_resolved, plant, file)
                 experience = method_experience(dnn_resolved, plant, file, log)
             stored = ensure_model(dnn_resolved, method, trained_on, force=force, log=log, kind=kind, family=family,
