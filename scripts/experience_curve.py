@@ -14,8 +14,8 @@ Prints a markdown table: k, then the first-trial e_rms [nm] of each held-out tas
 --leave-one-out: every task of the pool is held out in turn, NAME trained with k of the other tasks' runs (the
 first k of the others in an order drawn once per task, seeded by its place in the table), in DIR/<stage>/<task>
 + k others/. Prints the first-trial e_rms [nm] of each task per k, and per k the geometric mean of the ratio to
-k = 0 (the DNN without earlier runs) and on how many tasks it is lower. A finished run folder is kept, so a
-rerun only prints; k = 0 is the DNN without earlier runs.
+the first count's (k = 0: the DNN without earlier runs) and on how many tasks it is lower. A finished run folder
+is kept, so a rerun only prints; k = 0 is the DNN without earlier runs.
 """
 import argparse
 import math
@@ -65,11 +65,11 @@ def _leave_one_out_curve(args, data, by_name, pool, counts, stage, out, method) 
     print("| task | " + " | ".join(f"k = {k}" for k in counts) + " |\n|---" + "|---" * len(counts) + "|")
     for name, e in errors.items():
         print(f"| {name} | " + " | ".join(f"{v:.3g}" for v in e) + " |")
-    ratios = np.array([[v / e[0] for v in e] for e in errors.values()])
-    print("| geometric mean against k = 0 | " + " | ".join(f"{math.exp(np.mean(np.log(r))):.3f}" for r in ratios.T)
-          + " |")
-    print("| tasks lower than at k = 0 | " + " | ".join(f"{int(np.sum(r < 1))} of {len(r)}" for r in ratios.T)
-          + " |")
+    ratios = np.array([[v / e[0] for v in e] for e in errors.values()])     # against the first count's
+    print(f"| geometric mean against k = {counts[0]} | "
+          + " | ".join(f"{math.exp(np.mean(np.log(r))):.3f}" for r in ratios.T) + " |")
+    print(f"| tasks lower than at k = {counts[0]} | " + " | ".join(f"{int(np.sum(r < 1))} of {len(r)}"
+                                                             for r in ratios.T) + " |")
 
 
 def main(argv) -> int:
